@@ -1,0 +1,180 @@
+"""Experiment configuration: TOML files and command-line overrides, validated on load.
+
+A configuration file has up to four tables; every key is optional:
+
+    [scenario]      # Scenario settings in SI units, fin limits in degrees
+    dt = 0.01
+    horizon = 1300.0
+    fin_limit_deg = 13.6
+
+    [vehicle]       # coefficients of the simulated vehicle (Table 1 by default)
+    M_q = -6.0
+
+    [design]        # coefficients of the model the controllers are designed on
+    M_ds = -30.0
+
+    [controller]
+    name = "h2"     # h2 | h2_printed | pd | pd_rate | pd_filtered
+    lam = 10.2
+    lam_bar = 15.8
+
+An unknown table or key is an error that lists the valid ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping
+
+from remus_jax.controllers import (
+    PAPER_LAM,
+    PAPER_LAM_BAR,
+    PRESTERO_GAMMA,
+    PRESTERO_KP,
+    PRESTERO_TAU_D,
+    PRINTED_PITCH_GAIN,
+    Cascade,
+    h2_cascade,
+    pd_cascade,
+)
+from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
+from remus_jax.scenario import SCENARIO_FIELDS, Scenario
+from remus_jax.validation import RemusValueError
+
+CONTROLLER_NAMES = ("h2", "h2_printed", "pd", "pd_rate", "pd_filtered")
+"""h2: eqs. (37) and (49); h2_printed: eq. (53)'s gain -1/0.602; pd*: Prestero's cascade
+with the derivative on the error, on the measured rate q, or filtered."""
+
+_PD_DERIVATIVE = {"pd": "error", "pd_rate": "rate", "pd_filtered": "filtered"}
+_DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit"}
+SCENARIO_KEYS = tuple(name for name in SCENARIO_FIELDS if name not in _DEGREE_KEYS.values()) + tuple(_DEGREE_KEYS)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerSpec:
+    """Which cascade to build, with its knobs (H2: lam, lam_bar; PD: Kp, tau_d, gamma, N)."""
+
+    name: str = "h2"
+    lam: float = PAPER_LAM
+    lam_bar: float = PAPER_LAM_BAR
+    Kp: float = PRESTERO_KP
+    tau_d: float = PRESTERO_TAU_D
+    gamma: float = PRESTERO_GAMMA
+    N: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.name not in CONTROLLER_NAMES:
+            raise RemusValueError(f"controller {self.name!r} is unknown; choose one of {', '.join(CONTROLLER_NAMES)}")
+
+    def build(self, design: Vehicle, dt: float) -> Cascade:
+        """The discrete cascade, designed on `design` and sampled at `dt`."""
+        if self.name in ("h2", "h2_printed"):
+            gain = PRINTED_PITCH_GAIN if self.name == "h2_printed" else None
+            return h2_cascade(design, self.lam, self.lam_bar, dt, pitch_gain=gain)
+        return pd_cascade(dt, self.Kp, self.tau_d, self.gamma, derivative=_PD_DERIVATIVE[self.name], N=self.N)
+
+
+CONTROLLER_KEYS = tuple(field.name for field in dataclasses.fields(ControllerSpec))
+SECTIONS = {
+    "scenario": SCENARIO_KEYS,
+    "vehicle": VEHICLE_PARAMETERS,
+    "design": VEHICLE_PARAMETERS,
+    "controller": CONTROLLER_KEYS,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything one simulation needs: the run, the vehicle, the design model, the cascade."""
+
+    scenario: Scenario = Scenario()
+    vehicle: Vehicle = REMUS_NOMINAL
+    design: Vehicle = REMUS_NOMINAL
+    controller: ControllerSpec = ControllerSpec()
+
+    def cascade(self) -> Cascade:
+        """The configured controllers, designed on `design`."""
+        return self.controller.build(self.design, self.scenario.dt)
+
+
+def check_keys(where: str, given: Mapping[str, Any], valid: tuple[str, ...]) -> None:
+    """Raise for the first key of `given` not in `valid`, listing the valid keys."""
+    for key in given:
+        if key not in valid:
+            raise RemusValueError(f"unknown key {key!r} in {where}; valid keys are {', '.join(valid)}")
+
+
+def _number(where: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise RemusValueError(f"{where}.{key} = {value!r} must be a number")
+    if not math.isfinite(value):
+        raise RemusValueError(f"{where}.{key} = {value!r} is not finite; a finite number is required")
+    return float(value)
+
+
+def _scenario_settings(table: Mapping[str, Any]) -> dict[str, Any]:
+    settings: dict[str, Any] = {}
+    for key, value in table.items():
+        if key in ("depth_from_pitch_output", "exact_delay"):
+            if not isinstance(value, bool):
+                raise RemusValueError(f"scenario.{key} = {value!r} must be true or false")
+            settings[key] = value
+        elif key in _DEGREE_KEYS:
+            settings[_DEGREE_KEYS[key]] = None if value is None else math.radians(_number("scenario", key, value))
+        else:
+            settings[key] = _number("scenario", key, value)
+    return settings
+
+
+def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunConfig()) -> RunConfig:
+    """Apply validated tables (as from a TOML file) on top of `base`."""
+    check_keys("the configuration", tables, tuple(SECTIONS))
+    for section, valid in SECTIONS.items():
+        table = tables.get(section, {})
+        if not isinstance(table, Mapping):
+            raise RemusValueError(f"[{section}] must be a table of keys; got {table!r}")
+        check_keys(f"[{section}]", table, valid)
+    vehicle_table = {k: _number("vehicle", k, v) for k, v in tables.get("vehicle", {}).items()}
+    design_table = {k: _number("design", k, v) for k, v in tables.get("design", {}).items()}
+    controller_table = dict(tables.get("controller", {}))
+    for key, value in controller_table.items():
+        if key == "name":
+            if not isinstance(value, str):
+                raise RemusValueError(f"controller.name = {value!r} must be a string")
+        else:
+            controller_table[key] = _number("controller", key, value)
+    return RunConfig(
+        scenario=base.scenario.replace(**_scenario_settings(tables.get("scenario", {}))),
+        vehicle=with_overrides(base.vehicle, vehicle_table),
+        design=with_overrides(base.design, design_table),
+        controller=dataclasses.replace(base.controller, **controller_table),
+    )
+
+
+def load_config(path: str | Path, base: RunConfig = RunConfig()) -> RunConfig:
+    """Read and validate a TOML configuration file."""
+    path = Path(path)
+    try:
+        tables = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise RemusValueError(f"configuration file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as error:
+        raise RemusValueError(f"configuration file {str(path)!r} is not valid TOML: {error}") from None
+    return build_config(tables, base)
+
+
+def parse_assignment(text: str) -> tuple[str, float]:
+    """Split 'NAME=VALUE' into a name and a finite float."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise RemusValueError(f"{text!r} is not NAME=VALUE")
+    try:
+        number = float(value)
+    except ValueError:
+        raise RemusValueError(f"{text!r}: {value!r} is not a number") from None
+    if not math.isfinite(number):
+        raise RemusValueError(f"{text!r}: {value!r} is not finite; a finite number is required")
+    return name.strip(), number

@@ -1,0 +1,78 @@
+"""Result files, written atomically: a reader never sees a half-written file."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from remus_jax.validation import RemusValueError
+
+
+def ensure_dir(path: str | Path) -> Path:
+    """Create `path` (and parents) and check that it is a writable folder."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise RemusValueError(f"cannot create output folder {str(path)!r}: {error.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise RemusValueError(f"output folder {str(path)!r} is not writable")
+    return path
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write `data` to a temporary file beside `path`, then rename it into place."""
+    path = Path(path)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(descriptor, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def jsonable(value: Any) -> Any:
+    """Convert arrays and numpy scalars to JSON types; non-finite numbers become None."""
+    if isinstance(value, dict):
+        return {str(key): jsonable(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(item) for item in value]
+    if hasattr(value, "shape") or isinstance(value, np.generic):
+        array = np.asarray(value)
+        return jsonable(array.tolist()) if array.ndim else jsonable(array.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value
+
+
+def write_json(path: str | Path, payload: Any) -> Path:
+    """Atomically write `payload` as indented JSON."""
+    text = json.dumps(jsonable(payload), indent=2, sort_keys=False) + "\n"
+    return write_bytes(path, text.encode())
+
+
+def write_npz(path: str | Path, **arrays: Any) -> Path:
+    """Atomically write numpy arrays to an .npz file."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **{name: np.asarray(array) for name, array in arrays.items()})
+    return write_bytes(path, buffer.getvalue())
+
+
+def write_figure(path: str | Path, figure) -> Path:
+    """Atomically save a matplotlib figure (format from the suffix)."""
+    path = Path(path)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+    return write_bytes(path, buffer.getvalue())

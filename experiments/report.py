@@ -1,0 +1,51 @@
+"""Metrics as JSON-ready numbers and as a printed table (degrees appear only here and in plots)."""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+import numpy as np
+
+from remus_jax.metrics import sample_times, step_metrics
+from remus_jax.scenario import Scenario
+from remus_jax.simulate import Trajectory
+
+
+def metrics_report(trajectory: Trajectory, scenario: Scenario) -> dict:
+    """`step_metrics` as plain floats, with depth errors keyed by their time in s."""
+    values = {name: np.asarray(value, dtype=float) for name, value in step_metrics(trajectory, scenario).items()}
+    settling = float(values["settling_time_s"])
+    return {
+        "settling_time_s": settling if math.isfinite(settling) else None,
+        "overshoot_pct": float(values["overshoot_pct"]),
+        "peak_fin_rad": [float(v) for v in values["peak_fin_rad"]],
+        "depth_error_m": {f"{time:g}": float(v) for time, v in zip(sample_times(scenario), values["depth_error_m"])},
+        "ise_depth": float(values["ise_depth"]),
+        "peak_depth_error_after_pitch_disturbance_m": float(values["peak_depth_error_after_pitch_disturbance_m"]),
+    }
+
+
+def format_table(rows: Mapping[str, dict]) -> str:
+    """A fixed-width table of several controllers' `metrics_report` entries."""
+    first = next(iter(rows.values()))
+    error_times = list(first["depth_error_m"])
+    header = ["controller", "settle s", "overshoot %", "ISE m^2 s", "peak fin deg (3 windows)"]
+    header += [f"e_z({time}) m" for time in error_times] + ["peak e_z after d, m"]
+    lines = []
+    for name, entry in rows.items():
+        settle = entry["settling_time_s"]
+        fins = "/".join(f"{math.degrees(v):.1f}" for v in entry["peak_fin_rad"])
+        cells = [
+            name,
+            "never" if settle is None else f"{settle:.1f}",
+            f"{entry['overshoot_pct']:.1f}",
+            f"{entry['ise_depth']:.1f}",
+            fins,
+        ]
+        cells += [f"{entry['depth_error_m'][time]:+.4f}" for time in error_times]
+        cells.append(f"{entry['peak_depth_error_after_pitch_disturbance_m']:.3f}")
+        lines.append(cells)
+    widths = [max(len(row[i]) for row in [header] + lines) for i in range(len(header))]
+    render = lambda row: "  ".join(cell.rjust(width) for cell, width in zip(row, widths))  # noqa: E731
+    return "\n".join([render(header), render(["-" * w for w in widths])] + [render(row) for row in lines])

@@ -1,0 +1,257 @@
+"""Pitch and depth controllers behind one init/step interface.
+
+Every controller here is a discrete linear system with two inputs, the loop error
+e and the measured rate r of the loop's output (q for the pitch loop), and one
+output:
+
+    x[k+1] = A x[k] + B [e, r],    u[k] = C x[k] + D [e, r].
+
+The H2 controllers of eqs. (37) and (49), the Prestero PD variants and the
+proportional depth loop are all built as such a `LinearController`, so the
+cascade simulator has one code path and a batch of settings is a batched pytree.
+The continuous H2 controllers are realised in well-conditioned forms (parallel
+integrator plus a modal or companion section) and then sampled by Tustin on the
+state space: forming z-domain polynomials first would put three poles within
+1e-3 of z = 1 at dt = 0.01, which float32 coefficients cannot resolve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from remus_jax.linalg import dot, matvec
+from remus_jax.plant import Vehicle, design_constants
+from remus_jax.validation import RemusValueError, require_finite, require_positive
+
+PAPER_LAM = 10.2
+"""lambda of the paper's section 4.1 [s]."""
+PAPER_LAM_BAR = 15.8
+"""lambda-bar of the paper's section 4.1 [s]."""
+PRINTED_PITCH_GAIN = -1.0 / 0.602
+"""The gain eq. (53) prints in place of 1/K = -1/5.9965 (0.602 is Re(tau1), not -K)."""
+PRESTERO_KP = 0.21
+"""Prestero PD proportional gain as used by the paper [rad/rad]."""
+PRESTERO_TAU_D = 2.0
+"""Prestero PD derivative time as used by the paper [s]."""
+PRESTERO_GAMMA = -1.3
+"""Depth-loop proportional gain [rad/m]; negative so that the cascade is stable with K < 0."""
+DERIVATIVES = ("error", "rate", "filtered")
+"""How the PD pitch loop forms d(e_theta)/dt."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LinearController:
+    """x[k+1] = A x + B [e, r]; u = C x + D [e, r], with n states.
+
+    Attributes:
+        A: (n, n) state matrix.
+        B: (n, 2) input matrix, columns for the error and the measured rate.
+        C: (n,) output row.
+        D: (2,) feedthrough for the error and the measured rate.
+    """
+
+    A: jax.Array
+    B: jax.Array
+    C: jax.Array
+    D: jax.Array
+
+    def init(self) -> jax.Array:
+        """The zero initial state (the loops start at rest)."""
+        return jnp.zeros(self.C.shape[-1:], dtype=self.C.dtype)
+
+    def step(self, state: jax.Array, error: jax.Array, rate: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Advance one step; return the next state and the output u[k]."""
+        output = dot(self.C, state) + self.D[0] * error + self.D[1] * rate
+        state = matvec(self.A, state) + self.B[:, 0] * error + self.B[:, 1] * rate
+        return state, output
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Cascade:
+    """The inner pitch loop C and the outer depth loop C1 of Fig. 2."""
+
+    pitch: LinearController
+    depth: LinearController
+
+
+def tustin(A, B, C, D, dt: float) -> LinearController:
+    """Bilinear (Tustin) sampling of a continuous state-space controller.
+
+    Same formulas as `scipy.signal.cont2discrete(..., method="bilinear")`:
+    with M = I - A dt/2, Ad = M^-1 (I + A dt/2), Bd = M^-1 B dt,
+    Cd = C M^-1 and Dd = D + C Bd / 2.
+    """
+    n = A.shape[0]
+    if n == 0:
+        return LinearController(A=A, B=B, C=C, D=D)
+    identity = jnp.eye(n, dtype=A.dtype)
+    left = identity - 0.5 * dt * A
+    Ad = jnp.linalg.solve(left, identity + 0.5 * dt * A)
+    Bd = jnp.linalg.solve(left, dt * B)
+    Cd = jnp.linalg.solve(left.T, C)
+    Dd = D + 0.5 * (C @ Bd)
+    return LinearController(A=Ad, B=Bd, C=Cd, D=Dd)
+
+
+def _error_only(column: jax.Array) -> jax.Array:
+    """An (n, 2) input matrix that reads the error and ignores the rate."""
+    return jnp.stack([column, jnp.zeros_like(column)], axis=1)
+
+
+def h2_pitch(design: Vehicle, lam, dt: float, *, gain=None) -> LinearController:
+    """Eq. (37): C(s) = (1/K) (tau1 s + 1)(tau2 s + 1) / (lam tau s^2 + (lam + 2 tau) s).
+
+    Realised as d + r0/s + r1/(s - p) with p = -(lam + 2 tau)/(lam tau), then
+    sampled by Tustin.
+
+    Args:
+        design: nominal design model (Table 1 by default); its tau is the known delay.
+        lam: performance degree lambda [s], > 0.
+        dt: controller step [s].
+        gain: replaces 1/K; `PRINTED_PITCH_GAIN` gives eq. (53) as printed.
+    """
+    require_positive("lam", lam)
+    design.validate_design()
+    constants = design_constants(design)
+    g = 1.0 / constants.K if gain is None else gain
+    tau = design.tau
+    a2, a1 = constants.tau1_tau2, constants.tau1_plus_tau2
+    lam = jnp.asarray(lam, dtype=float)
+    pole = -(lam + 2.0 * tau) / (lam * tau)
+    feedthrough = g * a2 / (lam * tau)
+    residue_integrator = g / (lam + 2.0 * tau)
+    residue_pole = g * (a2 * pole**2 + a1 * pole + 1.0) / (lam * tau * pole)
+    zero = jnp.zeros_like(pole)
+    A = jnp.stack([jnp.stack([zero, zero]), jnp.stack([zero, pole])])
+    B = _error_only(jnp.stack([zero + 1.0, zero + 1.0]))
+    C = jnp.stack([residue_integrator, residue_pole])
+    D = jnp.stack([feedthrough, zero])
+    return tustin(A, B, C, D, dt)
+
+
+def h2_depth(design: Vehicle, lam, lam_bar, dt: float) -> LinearController:
+    """Eq. (49): C1(s) = (1/K') (lam s+1)(tau s+1)(a s+1) / (s (b2 s^2 + b1 s + b0)).
+
+    a = 3 lam_bar + 2 tau, b2 = lam_bar^3 tau, b1 = 3 lam_bar^2 tau + lam_bar^3,
+    b0 = 6 lam_bar tau + 3 lam_bar^2 + 2 tau^2 and K' = -U. Realised as
+    D + r0/s + (e2 s + e1)/(b2 s^2 + b1 s + b0) (the quadratic in companion form,
+    valid whether its roots are real, lam_bar > 8 tau, or complex) and sampled by
+    Tustin.
+    """
+    require_positive("lam", lam)
+    require_positive("lam_bar", lam_bar)
+    design.validate_design()
+    tau = design.tau
+    g = -1.0 / design.U
+    lam = jnp.asarray(lam, dtype=float)
+    lb = jnp.asarray(lam_bar, dtype=float)
+    a = 3.0 * lb + 2.0 * tau
+    n3 = lam * tau * a
+    n2 = lam * tau + a * (lam + tau)
+    n1 = lam + tau + a
+    b2 = lb**3 * tau
+    b1 = 3.0 * lb**2 * tau + lb**3
+    b0 = 6.0 * lb * tau + 3.0 * lb**2 + 2.0 * tau**2
+    feedthrough = g * n3 / b2
+    residue_integrator = g / b0
+    e2 = g * n2 - feedthrough * b1 - residue_integrator * b2
+    e1 = g * n1 - feedthrough * b0 - residue_integrator * b1
+    zero = jnp.zeros_like(b2)
+    A = jnp.stack(
+        [
+            jnp.stack([zero, zero, zero]),
+            jnp.stack([zero, zero, zero + 1.0]),
+            jnp.stack([zero, -b0 / b2, -b1 / b2]),
+        ]
+    )
+    B = _error_only(jnp.stack([zero + 1.0, zero, zero + 1.0]))
+    C = jnp.stack([residue_integrator, e1 / b2, e2 / b2])
+    D = jnp.stack([feedthrough, zero])
+    return tustin(A, B, C, D, dt)
+
+
+def h2_cascade(design: Vehicle, lam, lam_bar, dt: float, *, pitch_gain=None) -> Cascade:
+    """The paper's H2 cascade: eq. (37) inside eq. (49), both on the design model."""
+    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=h2_depth(design, lam, lam_bar, dt))
+
+
+def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0) -> LinearController:
+    """Prestero's pitch loop, delta_s = -Kp (e_theta + tau_d d(e_theta)/dt).
+
+    Args:
+        Kp: proportional gain [rad/rad].
+        tau_d: derivative time [s], >= 0.
+        dt: step [s].
+        derivative: how d(e_theta)/dt is formed:
+            "error": backward difference of the error (the paper's). A step in
+                theta_d or d kicks the fin by -Kp tau_d (step)/dt, so the kick grows
+                as 1/dt.
+            "rate": -q, the measured pitch rate (no kick; exact for a constant theta_d).
+            "filtered": tau_d s / (1 + tau_d s / N) on the error, sampled by Tustin.
+                At Kp = 0.21, tau_d = 2 with the 0.4 s delay this destabilises the
+                nominal cascade for N below about 13; the default N = 20 is stable.
+        N: derivative filter coefficient for "filtered", > 0.
+    """
+    require_finite("Kp", Kp)
+    require_positive("tau_d", tau_d, allow_zero=True)
+    require_positive("dt", dt)
+    if derivative not in DERIVATIVES:
+        raise RemusValueError(f"derivative = {derivative!r} is unknown; choose one of {', '.join(DERIVATIVES)}")
+    Kp = jnp.asarray(Kp, dtype=float)
+    tau_d = jnp.asarray(tau_d, dtype=float)
+    zero = jnp.zeros_like(Kp)
+    if derivative == "error":
+        # State: the previous error; u = -Kp (e + tau_d (e - e_prev)/dt).
+        return LinearController(
+            A=jnp.zeros((1, 1), dtype=Kp.dtype),
+            B=jnp.stack([jnp.stack([zero + 1.0, zero])]),
+            C=jnp.stack([Kp * tau_d / dt]),
+            D=jnp.stack([-Kp * (1.0 + tau_d / dt), zero]),
+        )
+    if derivative == "rate":
+        return LinearController(
+            A=jnp.zeros((0, 0), dtype=Kp.dtype),
+            B=jnp.zeros((0, 2), dtype=Kp.dtype),
+            C=jnp.zeros((0,), dtype=Kp.dtype),
+            D=jnp.stack([-Kp, Kp * tau_d]),
+        )
+    require_positive("N", N)
+    # -Kp (1 + tau_d s/(T_f s + 1)) = -Kp (1 + N) + Kp N / (T_f s + 1), T_f = tau_d / N.
+    T_f = tau_d / N
+    return tustin(
+        A=jnp.stack([jnp.stack([-1.0 / T_f])]),
+        B=jnp.stack([jnp.stack([1.0 / T_f, zero])]),
+        C=jnp.stack([Kp * N]),
+        D=jnp.stack([-Kp * (1.0 + N), zero]),
+        dt=dt,
+    )
+
+
+def p_depth(gamma) -> LinearController:
+    """Prestero's depth loop, theta_d = gamma e_z (no state)."""
+    require_finite("gamma", gamma)
+    gamma = jnp.asarray(gamma, dtype=float)
+    return LinearController(
+        A=jnp.zeros((0, 0), dtype=gamma.dtype),
+        B=jnp.zeros((0, 2), dtype=gamma.dtype),
+        C=jnp.zeros((0,), dtype=gamma.dtype),
+        D=jnp.stack([gamma, jnp.zeros_like(gamma)]),
+    )
+
+
+def pd_cascade(
+    dt: float,
+    Kp=PRESTERO_KP,
+    tau_d=PRESTERO_TAU_D,
+    gamma=PRESTERO_GAMMA,
+    *,
+    derivative: str = "error",
+    N: float = 20.0,
+) -> Cascade:
+    """Prestero's cascade: PD pitch loop inside a proportional depth loop."""
+    return Cascade(pitch=pd_pitch(Kp, tau_d, dt, derivative=derivative, N=N), depth=p_depth(gamma))

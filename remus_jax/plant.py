@@ -1,0 +1,214 @@
+"""The REMUS depth-plane plant: parameters, eq. (8) state space, exact sampling.
+
+Symbols (SI units, SNAME signs; a positive stern plane pitches the nose down):
+
+=========  =========  ==========================================================
+symbol     unit       meaning
+=========  =========  ==========================================================
+I_yy       kg m^2     pitch moment of inertia
+M_qdot     kg m^2     added inertia in pitch (negative)
+M_q        kg m^2/s   combined pitch damping (negative)
+M_theta    kg m^2/s^2 hydrostatic pitch stiffness (negative)
+M_ds       kg m^2/s^2 stern-plane moment per radian (negative)
+U          m/s        forward speed
+tau        s          input delay on delta_s
+=========  =========  ==========================================================
+
+The state is x = (q, z, theta): pitch rate [rad/s], depth [m, positive down] and
+pitch [rad, positive nose up]. Inputs are the delayed stern plane delta_s [rad] and
+the pitch-loop output disturbance d [rad] that enters the depth kinematics (Fig. 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from remus_jax.validation import (
+    RemusValueError,
+    require_finite,
+    require_negative,
+    require_positive,
+)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Vehicle:
+    """Depth-plane coefficients of one vehicle (Table 1) and its input delay."""
+
+    I_yy: jax.Array | float = 3.45
+    M_qdot: jax.Array | float = -4.88
+    M_q: jax.Array | float = -6.87
+    M_theta: jax.Array | float = -5.77
+    M_ds: jax.Array | float = -34.6
+    U: jax.Array | float = 1.0
+    tau: jax.Array | float = 0.4
+
+    def validate(self) -> "Vehicle":
+        """Raise `RemusValueError` for values the simulator cannot use; return self."""
+        for field in dataclasses.fields(self):
+            require_finite(field.name, getattr(self, field.name))
+        require_positive("I_yy - M_qdot (pitch inertia with added mass)", self.I_yy - self.M_qdot)
+        require_positive("U", self.U)
+        require_positive("tau", self.tau, allow_zero=True)
+        return self
+
+    def validate_design(self) -> "Vehicle":
+        """Raise unless eq. (10) and eq. (23) are defined (a design model needs them)."""
+        self.validate()
+        require_negative("M_theta", self.M_theta, "eq. (10) needs a restoring hydrostatic moment")
+        require_negative("M_q", self.M_q, "eq. (23) needs a stable, damped pitch plant")
+        require_positive("tau", self.tau)
+        return self
+
+    def replace(self, **changes) -> "Vehicle":
+        """A copy with some coefficients changed (see `with_overrides` for user input)."""
+        return dataclasses.replace(self, **changes)
+
+
+REMUS_NOMINAL = Vehicle()
+"""Table 1 with U = 1 m/s and tau = 0.4 s, as in the paper's section 4."""
+
+VEHICLE_PARAMETERS = tuple(field.name for field in dataclasses.fields(Vehicle))
+"""Names a user may override, in declaration order."""
+
+
+def with_overrides(vehicle: Vehicle, overrides: Mapping[str, float]) -> Vehicle:
+    """Return `vehicle` with named coefficients replaced, rejecting unknown names."""
+    unknown = sorted(set(overrides) - set(VEHICLE_PARAMETERS))
+    if unknown:
+        raise RemusValueError(
+            f"unknown vehicle parameter {unknown[0]!r}; valid names are {', '.join(VEHICLE_PARAMETERS)}"
+        )
+    return vehicle.replace(**{name: float(value) for name, value in overrides.items()}).validate()
+
+
+class PitchParameters(NamedTuple):
+    """Eq. (9)-(10): theta/delta_s = k / (s^2 + 2 xi varpi s + varpi^2)."""
+
+    k: jax.Array
+    varpi: jax.Array
+    xi: jax.Array
+
+
+class DesignConstants(NamedTuple):
+    """Eq. (23): G(s) = K e^{-tau s} / ((tau1 s + 1)(tau2 s + 1)).
+
+    tau1 and tau2 are complex conjugates for the REMUS (xi < 1); the controllers
+    only use their real symmetric functions tau1*tau2 = 1/varpi^2 and
+    tau1 + tau2 = 2 xi / varpi, so no complex arithmetic enters the simulation.
+    """
+
+    K: jax.Array
+    tau1: jax.Array
+    tau2: jax.Array
+    tau1_tau2: jax.Array
+    tau1_plus_tau2: jax.Array
+
+
+def pitch_parameters(vehicle: Vehicle) -> PitchParameters:
+    """k, varpi and xi of eqs. (9)-(10)."""
+    inertia = vehicle.I_yy - vehicle.M_qdot
+    k = vehicle.M_ds / inertia
+    varpi = jnp.sqrt(-vehicle.M_theta / inertia)
+    xi = -vehicle.M_q / (2.0 * jnp.sqrt(-vehicle.M_theta * inertia))
+    return PitchParameters(k=k, varpi=varpi, xi=xi)
+
+
+def design_constants(vehicle: Vehicle) -> DesignConstants:
+    """K, tau1 and tau2 of eq. (23), with tau1 tau2 and tau1 + tau2 as real numbers."""
+    k, varpi, xi = pitch_parameters(vehicle)
+    root = jnp.sqrt(jnp.asarray(xi**2 - 1.0, dtype=jnp.result_type(float, 1j)))
+    return DesignConstants(
+        K=k / varpi**2,
+        tau1=xi / varpi - root / varpi,
+        tau2=xi / varpi + root / varpi,
+        tau1_tau2=1.0 / varpi**2,
+        tau1_plus_tau2=2.0 * xi / varpi,
+    )
+
+
+class StateSpace(NamedTuple):
+    """Continuous eq. (8): dx/dt = A x + B delta_s + B_d d, for x = (q, z, theta)."""
+
+    A: jax.Array
+    B: jax.Array
+    B_d: jax.Array
+
+
+def state_space(vehicle: Vehicle, *, depth_from_pitch_output: bool = True) -> StateSpace:
+    """Eq. (8) with the output disturbance d routed into the depth kinematics.
+
+    Args:
+        vehicle: the simulated vehicle.
+        depth_from_pitch_output: True (the paper's Fig. 2) integrates
+            dz/dt = -U (theta + d): the depth loop's plant G1 is fed by the pitch
+            loop's output, disturbance included. False integrates the true pitch,
+            dz/dt = -U theta, so d only corrupts the pitch measurement.
+    """
+    inertia = vehicle.I_yy - vehicle.M_qdot
+    zero = jnp.zeros_like(jnp.asarray(inertia, dtype=float))
+    one = zero + 1.0
+    A = jnp.stack(
+        [
+            jnp.stack([vehicle.M_q / inertia, zero, vehicle.M_theta / inertia]),
+            jnp.stack([zero, zero, -vehicle.U + zero]),
+            jnp.stack([one, zero, zero]),
+        ]
+    )
+    B = jnp.stack([vehicle.M_ds / inertia, zero, zero])
+    coupling = 1.0 if depth_from_pitch_output else 0.0
+    B_d = jnp.stack([zero, -coupling * vehicle.U + zero, zero])
+    return StateSpace(A=A, B=B, B_d=B_d)
+
+
+class DiscretePlant(NamedTuple):
+    """x[k+1] = Phi x[k] + Gamma_now u[k-n] + Gamma_prev u[k-n-1] + Gamma_d d[k].
+
+    u is the (delayed) stern plane held constant over each step; n is the whole
+    number of delay steps. Gamma_prev is zero when tau is a whole number of steps.
+    """
+
+    Phi: jax.Array
+    Gamma_now: jax.Array
+    Gamma_prev: jax.Array
+    Gamma_d: jax.Array
+
+
+def _sampled(model: StateSpace, h: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Phi(h) = e^{A h} and the ZOH input matrices integral_0^h e^{A s} ds [B, B_d]."""
+    top = jnp.concatenate([model.A, model.B[:, None], model.B_d[:, None]], axis=1)
+    augmented = jnp.concatenate([top, jnp.zeros((2, 5), dtype=top.dtype)], axis=0)
+    exponential = jax.scipy.linalg.expm(augmented * h)
+    return exponential[:3, :3], exponential[:3, 3], exponential[:3, 4]
+
+
+def discretize(
+    vehicle: Vehicle, dt: float, delay_steps: int, *, depth_from_pitch_output: bool = True
+) -> DiscretePlant:
+    """Exact zero-order-hold sampling of eq. (8) with the input delay tau.
+
+    Write tau = (n + f) dt with n = `delay_steps` and 0 <= f < 1. Over one step the
+    plant sees u[k-n-1] for the first f dt and u[k-n] for the rest, so
+    Gamma_now = int_0^{(1-f)dt} e^{As} ds B and
+    Gamma_prev = e^{A(1-f)dt} int_0^{f dt} e^{As} ds B (the modified z-transform,
+    Astrom & Wittenmark, Computer-Controlled Systems, sec. 2.3). This is exact for
+    the piecewise-constant command and differentiable in tau; f = 0 is the
+    whole-sample delay. f is clipped to [0, 1]: callers fix n from the same tau
+    (see `remus_jax.delay.delay_steps`).
+    """
+    model = state_space(vehicle, depth_from_pitch_output=depth_from_pitch_output)
+    fraction = jnp.clip(vehicle.tau / dt - delay_steps, 0.0, 1.0)
+    Phi_late, Gamma_late, Gamma_d_late = _sampled(model, (1.0 - fraction) * dt)
+    Phi_early, Gamma_early, Gamma_d_early = _sampled(model, fraction * dt)
+    return DiscretePlant(
+        Phi=Phi_late @ Phi_early,
+        Gamma_now=Gamma_late,
+        Gamma_prev=Phi_late @ Gamma_early,
+        Gamma_d=Gamma_d_late + Phi_late @ Gamma_d_early,
+    )
+

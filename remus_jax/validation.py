@@ -1,0 +1,73 @@
+"""Input checks that turn bad values into one-line errors before any tracing.
+
+Every public constructor in the package calls these on *concrete* values. Inside
+`jit`, `vmap` or `grad` the values are tracers and the checks are skipped: the
+caller validated the concrete inputs at the edge, and a check on a tracer would
+either fail to trace or cost time in the hot path.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+
+class RemusValueError(ValueError):
+    """A user-supplied value is outside what the model or the tool allows."""
+
+
+def is_concrete(value: Any) -> bool:
+    """True when `value` holds numbers now (not a JAX tracer)."""
+    return not isinstance(value, jax.core.Tracer)
+
+
+def _as_float(value: Any) -> float | None:
+    if not is_concrete(value):
+        return None
+    array = np.asarray(value)
+    if array.size != 1:
+        return None
+    return float(array.reshape(()))
+
+
+def require_finite(name: str, value: Any) -> None:
+    """Raise when a concrete `value` (scalar or array) holds NaN or inf."""
+    if not is_concrete(value):
+        return
+    array = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise RemusValueError(f"{name} = {value!r} is not finite; a finite number is required")
+
+
+def require_positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
+    """Raise when a concrete scalar `value` is not finite and > 0 (or >= 0)."""
+    require_finite(name, value)
+    number = _as_float(value)
+    if number is None:
+        return
+    if number < 0 or (number == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise RemusValueError(f"{name} = {number:g} is not allowed; it must be {bound}")
+
+
+def require_negative(name: str, value: Any, reason: str) -> None:
+    """Raise when a concrete scalar `value` is not finite and < 0."""
+    require_finite(name, value)
+    number = _as_float(value)
+    if number is not None and not number < 0:
+        raise RemusValueError(f"{name} = {number:g} is not allowed; it must be < 0 ({reason})")
+
+
+def require_whole_multiple(name: str, value: float, step_name: str, step: float) -> int:
+    """Return round(value / step), raising when `value` is not a whole multiple of `step`."""
+    ratio = value / step
+    count = round(ratio)
+    if not math.isclose(ratio, count, rel_tol=1e-9, abs_tol=1e-9):
+        raise RemusValueError(
+            f"{name} = {value:g} s is not a whole multiple of {step_name} = {step:g} s "
+            f"({ratio:.6g} steps); choose {name} = n*{step_name} or turn exactness off"
+        )
+    return int(count)
