@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+import jax
+
 from experiments import outputs
 from experiments.config import CONTROLLER_NAMES, RunConfig, load_config, parse_assignment
 from remus_jax.plant import with_overrides
@@ -26,6 +28,9 @@ def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--true-pitch-kinematics", action="store_true",
                        help="integrate depth from the true pitch instead of the pitch-loop output theta + d")
     group.add_argument("--exact-delay", action="store_true", help="require tau to be a whole number of steps")
+    group.add_argument("--float32", action="store_true",
+                       help="simulate in float32 (default float64: single runs are cheap, and float32 leaves "
+                            "about 4e-4 m of rounding in the H2 integrators after 130,000 steps)")
     group.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the simulated vehicle (repeatable)")
     group.add_argument("--design-set", action="append", default=[], metavar="NAME=VALUE",
@@ -137,6 +142,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; bad input ends with a one-line error and exit status 2."""
     args = parser().parse_args(argv)
+    jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
     try:
         args.run(args)
     except RemusValueError as error:

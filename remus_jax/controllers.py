@@ -193,8 +193,10 @@ def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0
                 as 1/dt.
             "rate": -q, the measured pitch rate (no kick; exact for a constant theta_d).
             "filtered": tau_d s / (1 + tau_d s / N) on the error, sampled by Tustin.
-                At Kp = 0.21, tau_d = 2 with the 0.4 s delay this destabilises the
-                nominal cascade for N below about 13; the default N = 20 is stable.
+                At Kp = 0.21, tau_d = 2 and gamma = -1.3 with the 0.4 s delay this
+                destabilises the nominal cascade for N below about 12-13 (the
+                continuous loop loses stability at N = 12.2; see
+                tests/test_controllers.py); the default N = 20 is stable.
         N: derivative filter coefficient for "filtered", > 0.
     """
     require_finite("Kp", Kp)

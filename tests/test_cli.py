@@ -1,0 +1,95 @@
+"""The command line: files written, shapes of outputs, one-line errors for bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.config import load_config
+
+
+def run(argv, capsys):
+    status = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def test_reproduce_writes_figure_and_metrics(tmp_path, capsys):
+    status, out, _ = run(["reproduce", "--out", tmp_path, "--dt", 0.05], capsys)
+    assert status == 0
+    assert (tmp_path / "fig4.png").stat().st_size > 10_000
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(metrics["nominal"]) == {"h2", "h2_printed", "pd"}
+    for entry in metrics["nominal"].values():
+        assert set(entry) == {
+            "settling_time_s", "overshoot_pct", "peak_fin_rad", "depth_error_m", "ise_depth",
+            "peak_depth_error_after_pitch_disturbance_m",
+        }
+        assert set(entry["depth_error_m"]) == {"490", "890", "1290"}
+        assert len(entry["peak_fin_rad"]) == 3
+    assert metrics["nominal"]["pd"]["depth_error_m"]["890"] == pytest.approx(0.611, abs=2e-3)
+    assert abs(metrics["nominal"]["h2"]["depth_error_m"]["1290"]) < 1e-3
+    assert "h2_printed" in out and "ISE" in out
+
+
+def test_simulate_with_overrides(tmp_path, capsys):
+    argv = ["simulate", "--controller", "pd_rate", "--dt", 0.05, "--set", "M_q=-5.0", "--set", "U=1.1", "--out", tmp_path]
+    status, _, _ = run(argv, capsys)
+    assert status == 0
+    arrays = np.load(tmp_path / "trajectory.npz")
+    for name in ("t", "z", "z_meas", "theta", "delta_s"):
+        assert arrays[name].shape == (26000,)
+    record = json.loads((tmp_path / "metrics.json").read_text())
+    assert record["vehicle"]["M_q"] == -5.0 and record["design"]["M_q"] == -6.87
+    assert record["metrics"]["ise_depth"] > 0
+
+
+def test_tau_flag_sets_vehicle_and_design(tmp_path, capsys):
+    status, _, _ = run(["simulate", "--tau", 0.25, "--dt", 0.05, "--out", tmp_path], capsys)
+    assert status == 0
+    record = json.loads((tmp_path / "metrics.json").read_text())
+    assert record["vehicle"]["tau"] == record["design"]["tau"] == 0.25
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--lam", "0"], "lam = 0 is not allowed; it must be > 0"),
+        (["--lam-bar", "-2"], "lam_bar = -2 is not allowed; it must be > 0"),
+        (["--set", "M_q=nan"], "not finite"),
+        (["--set", "M_w=1"], "unknown vehicle parameter 'M_w'; valid names are I_yy"),
+        (["--dt", "0"], "dt = 0 is not allowed; it must be > 0"),
+        (["--tau", "-0.1"], "tau = -0.1 is not allowed; it must be >= 0"),
+        (["--horizon", "600"], "depth_disturbance_time = 900 s is not inside the horizon of 600 s"),
+        (["--tau", "0.405", "--exact-delay"], "tau = 0.405 s is not a whole multiple of dt = 0.01 s"),
+    ],
+)
+def test_bad_input_gives_one_line_error(tmp_path, capsys, argv, fragment):
+    status, _, err = run(["simulate", "--out", tmp_path, *argv], capsys)
+    assert status == 2
+    assert err.count("\n") == 1 and err.startswith("remus-jax: error: ")
+    assert fragment in err
+
+
+def test_config_rejects_unknown_keys(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text("[scenario]\ndt = 0.05\nhorizn = 1300\n")
+    with pytest.raises(ValueError, match="unknown key 'horizn' in \\[scenario\\]; valid keys are dt, horizon"):
+        load_config(path)
+    path.write_text("[scenaro]\n")
+    with pytest.raises(ValueError, match="unknown key 'scenaro' in the configuration; valid keys are scenario"):
+        load_config(path)
+
+
+def test_config_file_is_applied(tmp_path, capsys):
+    path = tmp_path / "run.toml"
+    path.write_text(
+        '[scenario]\ndt = 0.05\nfin_limit_deg = 13.6\n[vehicle]\nM_ds = -30.0\n[controller]\nname = "h2"\nlam = 5.0\n'
+    )
+    status, _, _ = run(["simulate", "--config", path, "--out", tmp_path], capsys)
+    assert status == 0
+    record = json.loads((tmp_path / "metrics.json").read_text())
+    assert record["scenario"]["fin_limit"] == pytest.approx(np.radians(13.6))
+    assert record["vehicle"]["M_ds"] == -30.0 and record["controller"]["lam"] == 5.0
+    assert np.max(np.abs(np.load(tmp_path / "trajectory.npz")["delta_s"])) <= np.radians(13.6) + 1e-9
