@@ -16,6 +16,7 @@ from pathlib import Path
 
 import jax
 
+from remus_jax.delay import DelayLine
 from remus_jax.controllers import h2_cascade, pd_cascade
 from remus_jax.plant import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
@@ -24,7 +25,7 @@ from remus_jax.simulate import rollout_jit
 
 def measure(cascade, scenario: Scenario, repeats: int = 10) -> dict:
     start = time.perf_counter()
-    compiled = rollout_jit.lower(REMUS_NOMINAL, cascade, scenario, 40).compile()
+    compiled = rollout_jit.lower(REMUS_NOMINAL, cascade, scenario, DelayLine(40)).compile()
     compile_s = time.perf_counter() - start
     jax.block_until_ready(compiled(REMUS_NOMINAL, cascade))
     runs = []

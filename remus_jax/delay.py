@@ -10,6 +10,7 @@ independent of the delay.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Callable
 
@@ -17,9 +18,32 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from remus_jax.validation import require_positive, require_whole_multiple
+from remus_jax.validation import RemusValueError, require_positive, require_whole_multiple
 
 Step = Callable[[Any, Any], tuple[Any, jax.Array, Any]]
+
+
+@dataclasses.dataclass(frozen=True)
+class DelayLine:
+    """Static shape of the delay: `steps` whole steps, plus up to `spread` more.
+
+    A single vehicle has spread = 0: its tau = (steps + f) dt with 0 <= f < 1. A
+    fleet whose tau is uncertain shares one `steps` (from the smallest tau) and
+    each vehicle may need up to `spread` extra whole steps; the plant's sampled
+    input then has `spread + 2` taps (see `remus_jax.plant.discretize`).
+    """
+
+    steps: int
+    spread: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.spread < 0:
+            raise RemusValueError(f"delay line of {self.steps} steps and spread {self.spread}; both must be >= 0")
+
+    @property
+    def taps(self) -> int:
+        """Delayed command samples the plant sees in one step."""
+        return self.spread + 2
 
 
 def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
@@ -45,6 +69,12 @@ def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
     if math.isclose(ratio, nearest, rel_tol=1e-9, abs_tol=1e-9):
         return int(nearest)
     return int(math.floor(ratio))
+
+
+def delay_line(tau_min: float, tau_max: float, dt: float, *, exact: bool = False) -> DelayLine:
+    """The `DelayLine` that covers every tau in [tau_min, tau_max]."""
+    steps = delay_steps(tau_min, dt, exact=exact)
+    return DelayLine(steps=steps, spread=delay_steps(tau_max, dt, exact=exact) - steps)
 
 
 def delayed_scan(step: Step, carry: Any, num_steps: int, n: int, dtype: Any) -> tuple[Any, Any]:

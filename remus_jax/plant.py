@@ -27,6 +27,7 @@ from typing import Mapping, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from remus_jax.delay import DelayLine
 from remus_jax.validation import (
     RemusValueError,
     require_finite,
@@ -167,15 +168,15 @@ def state_space(vehicle: Vehicle, *, depth_from_pitch_output: bool = True) -> St
 
 
 class DiscretePlant(NamedTuple):
-    """x[k+1] = Phi x[k] + Gamma_now u[k-n] + Gamma_prev u[k-n-1] + Gamma_d d[k].
+    """x[k+1] = Phi x[k] + sum_j Gamma[j] u[k-n-j] + Gamma_d d[k].
 
-    u is the (delayed) stern plane held constant over each step; n is the whole
-    number of delay steps. Gamma_prev is zero when tau is a whole number of steps.
+    u is the stern plane held constant over each step and n the delay line's whole
+    steps. Gamma has one row per tap (`DelayLine.taps`); at most two rows are
+    non-zero, and only one when tau is a whole number of steps.
     """
 
     Phi: jax.Array
-    Gamma_now: jax.Array
-    Gamma_prev: jax.Array
+    Gamma: jax.Array
     Gamma_d: jax.Array
 
 
@@ -188,27 +189,29 @@ def _sampled(model: StateSpace, h: jax.Array) -> tuple[jax.Array, jax.Array, jax
 
 
 def discretize(
-    vehicle: Vehicle, dt: float, delay_steps: int, *, depth_from_pitch_output: bool = True
+    vehicle: Vehicle, dt: float, delay: DelayLine, *, depth_from_pitch_output: bool = True
 ) -> DiscretePlant:
     """Exact zero-order-hold sampling of eq. (8) with the input delay tau.
 
-    Write tau = (n + f) dt with n = `delay_steps` and 0 <= f < 1. Over one step the
-    plant sees u[k-n-1] for the first f dt and u[k-n] for the rest, so
-    Gamma_now = int_0^{(1-f)dt} e^{As} ds B and
-    Gamma_prev = e^{A(1-f)dt} int_0^{f dt} e^{As} ds B (the modified z-transform,
-    Astrom & Wittenmark, Computer-Controlled Systems, sec. 2.3). This is exact for
-    the piecewise-constant command and differentiable in tau; f = 0 is the
-    whole-sample delay. f is clipped to [0, 1]: callers fix n from the same tau
-    (see `remus_jax.delay.delay_steps`).
+    Write tau = (n + i + f) dt with n = `delay.steps`, a whole i in [0, spread] and
+    0 <= f < 1. Over one step the plant sees u[k-n-i-1] for the first f dt and
+    u[k-n-i] for the rest, so tap i is int_0^{(1-f)dt} e^{As} ds B and tap i + 1 is
+    e^{A(1-f)dt} int_0^{f dt} e^{As} ds B (the modified z-transform; Astrom &
+    Wittenmark, Computer-Controlled Systems, sec. 2.3). This is exact for the
+    piecewise-constant command and differentiable in tau; f = 0 is the whole-sample
+    delay. tau outside the line's range is clipped to it: callers build the line
+    from the same tau (`remus_jax.delay.delay_line`).
     """
     model = state_space(vehicle, depth_from_pitch_output=depth_from_pitch_output)
-    fraction = jnp.clip(vehicle.tau / dt - delay_steps, 0.0, 1.0)
+    extra = jnp.clip(vehicle.tau / dt - delay.steps, 0.0, delay.spread + 1.0)
+    whole = jnp.clip(jnp.floor(extra), 0, delay.spread)
+    fraction = extra - whole
     Phi_late, Gamma_late, Gamma_d_late = _sampled(model, (1.0 - fraction) * dt)
     Phi_early, Gamma_early, Gamma_d_early = _sampled(model, fraction * dt)
+    taps = jnp.arange(delay.taps)[:, None]
+    Gamma = jnp.where(taps == whole, Gamma_late, 0.0) + jnp.where(taps == whole + 1, Phi_late @ Gamma_early, 0.0)
     return DiscretePlant(
         Phi=Phi_late @ Phi_early,
-        Gamma_now=Gamma_late,
-        Gamma_prev=Phi_late @ Gamma_early,
+        Gamma=Gamma,
         Gamma_d=Gamma_d_late + Phi_late @ Gamma_d_early,
     )
-

@@ -15,13 +15,13 @@ Fleets are `jax.vmap` of `rollout`; see `remus_jax.fleet`.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 
 from remus_jax.controllers import Cascade
-from remus_jax.delay import delay_steps, delayed_scan
+from remus_jax.delay import DelayLine, delay_line, delayed_scan
 from remus_jax.linalg import matvec
 from remus_jax.plant import Vehicle, discretize
 from remus_jax.scenario import Scenario
@@ -49,7 +49,9 @@ class Trajectory(NamedTuple):
     delta_s: jax.Array
 
 
-class _Sample(NamedTuple):
+class Sample(NamedTuple):
+    """The signals of one step, as the scan produces them (each a scalar)."""
+
     z: jax.Array
     z_meas: jax.Array
     theta: jax.Array
@@ -61,21 +63,44 @@ class _Sample(NamedTuple):
     delta_s: jax.Array
 
 
+class Fold(Protocol):
+    """Reduces the samples of a run inside the scan instead of storing them.
+
+    Implementations are hashable (frozen dataclasses), because they are static.
+    """
+
+    def init(self, dtype) -> Any: ...
+
+    def update(self, accumulator: Any, sample: Sample, t: jax.Array) -> Any: ...
+
+
+STATE_BOUND = 1e6
+"""|q|, |z| and |theta| are held below this, so that a diverging vehicle keeps finite
+numbers (and finite, maskable gradients) until it is flagged."""
+
+
 def _step_signal(k: jax.Array, amplitude: float, index: int) -> jax.Array:
     return jnp.where(k >= index, amplitude, 0.0)
 
 
-def rollout(vehicle: Vehicle, cascade: Cascade, scenario: Scenario, delay_steps: int) -> Trajectory:
+def rollout(
+    vehicle: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: Fold | None = None
+) -> Trajectory | Any:
     """Simulate one vehicle (pure, jit-able, differentiable; no input checks).
 
     Args:
         vehicle: the simulated vehicle, tau included.
         cascade: pitch and depth controllers, sampled at `scenario.dt`.
         scenario: static run settings.
-        delay_steps: whole steps in tau (static), from `remus_jax.delay.delay_steps`.
+        delay: static delay line (`remus_jax.delay.delay_line`) covering `vehicle.tau`.
+        fold: static reducer; when given, the run returns its final accumulator and
+            stores no trajectory (what fleets use).
+
+    Returns:
+        The `Trajectory`, or the fold's accumulator.
     """
     dt = scenario.dt
-    plant = discretize(vehicle, dt, delay_steps, depth_from_pitch_output=scenario.depth_from_pitch_output)
+    plant = discretize(vehicle, dt, delay, depth_from_pitch_output=scenario.depth_from_pitch_output)
     dtype = plant.Phi.dtype
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     reference = (scenario.reference_depth, scenario.step_index(scenario.reference_time))
@@ -84,7 +109,7 @@ def rollout(vehicle: Vehicle, cascade: Cascade, scenario: Scenario, delay_steps:
     rate_bound = None if scenario.fin_rate_limit is None else scenario.fin_rate_limit * dt
 
     def step(carry, delayed):
-        x, pitch_state, depth_state, applied_prev, k = carry
+        x, pitch_state, depth_state, history, k, accumulator = carry
         q, z, theta = x[0], x[1], x[2]
         z_d = _step_signal(k, *reference)
         d = _step_signal(k, *pitch_disturbance)
@@ -99,24 +124,29 @@ def rollout(vehicle: Vehicle, cascade: Cascade, scenario: Scenario, delay_steps:
         if scenario.fin_limit is not None:
             applied = jnp.clip(applied, -scenario.fin_limit, scenario.fin_limit)
         if rate_bound is not None:
-            applied = applied_prev + jnp.clip(applied - applied_prev, -rate_bound, rate_bound)
-        x_next = (
-            matvec(plant.Phi, x)
-            + plant.Gamma_now * applied
-            + plant.Gamma_prev * applied_prev
-            + plant.Gamma_d * d
-        )
-        sample = _Sample(z, z_meas, theta, q, theta_d, e_z, e_theta, command, applied)
-        return (x_next, pitch_state, depth_state, applied, k + 1), command, sample
+            applied = history[0] + jnp.clip(applied - history[0], -rate_bound, rate_bound)
+        x_next = matvec(plant.Phi, x) + plant.Gamma[0] * applied + plant.Gamma_d * d
+        for tap in range(1, delay.taps):
+            x_next = x_next + plant.Gamma[tap] * history[tap - 1]
+        x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
+        history = jnp.concatenate([applied[None], history[:-1]])
+        sample = Sample(z, z_meas, theta, q, theta_d, e_z, e_theta, command, applied)
+        if fold is not None:
+            accumulator = fold.update(accumulator, sample, k * dt)
+            sample = None
+        return (x_next, pitch_state, depth_state, history, k + 1, accumulator), command, sample
 
     carry = (
         jnp.zeros(3, dtype),
         cascade.pitch.init().astype(dtype),
         cascade.depth.init().astype(dtype),
-        jnp.zeros((), dtype),
+        jnp.zeros((delay.taps - 1,), dtype),
         jnp.zeros((), jnp.int32),
+        None if fold is None else fold.init(dtype),
     )
-    _, samples = delayed_scan(step, carry, scenario.num_steps, delay_steps, dtype)
+    carry, samples = delayed_scan(step, carry, scenario.num_steps, delay.steps, dtype)
+    if fold is not None:
+        return carry[-1]
     k = jnp.arange(scenario.num_steps)
     return Trajectory(
         t=(k * dt).astype(dtype),
@@ -127,33 +157,28 @@ def rollout(vehicle: Vehicle, cascade: Cascade, scenario: Scenario, delay_steps:
     )
 
 
-rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay_steps"))
-"""`rollout`, compiled once per scenario and delay length."""
+rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold"))
+"""`rollout`, compiled once per scenario, delay line and fold."""
 
 
-def resolve_delay_steps(vehicle: Vehicle, scenario: Scenario, given: int | None) -> int:
-    """The static whole-step delay for `vehicle`, checking concrete values."""
-    if given is not None:
-        return int(given)
+def vehicle_delay_line(vehicle: Vehicle, scenario: Scenario) -> DelayLine:
+    """The static delay line of one concrete vehicle."""
     if not is_concrete(vehicle.tau):
-        raise RemusValueError("vehicle.tau is traced; pass delay_steps= (see remus_jax.delay.delay_steps)")
-    return delay_steps(float(vehicle.tau), scenario.dt, exact=scenario.exact_delay)
+        raise RemusValueError("vehicle.tau is traced; call rollout with a DelayLine (remus_jax.delay.delay_line)")
+    tau = float(vehicle.tau)
+    return delay_line(tau, tau, scenario.dt, exact=scenario.exact_delay)
 
 
-def simulate(
-    vehicle: Vehicle, cascade: Cascade, scenario: Scenario = Scenario(), *, delay_steps: int | None = None
-) -> Trajectory:
+def simulate(vehicle: Vehicle, cascade: Cascade, scenario: Scenario = Scenario()) -> Trajectory:
     """Validate the inputs and simulate one vehicle through the delayed cascade.
 
     Args:
         vehicle: simulated vehicle (coefficients and tau).
         cascade: controllers from `h2_cascade` or `pd_cascade`, built with `scenario.dt`.
         scenario: run settings.
-        delay_steps: whole delay steps; computed from `vehicle.tau` when omitted.
 
     Returns:
         The `Trajectory`.
     """
     vehicle.validate()
-    n = resolve_delay_steps(vehicle, scenario, delay_steps)
-    return rollout_jit(vehicle, cascade, scenario, n)
+    return rollout_jit(vehicle, cascade, scenario, vehicle_delay_line(vehicle, scenario))

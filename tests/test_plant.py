@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from remus_jax.delay import delay_steps
+from remus_jax.delay import DelayLine, delay_line, delay_steps
 from remus_jax.plant import REMUS_NOMINAL, Vehicle, design_constants, discretize, pitch_parameters, with_overrides
 from remus_jax.validation import RemusValueError
 
@@ -31,15 +31,15 @@ def test_derived_constants_from_table1():
 
 def test_whole_sample_zoh_matches_scipy():
     dt = 0.05
-    plant = discretize(REMUS_NOMINAL, dt, delay_steps(0.4, dt))
+    plant = discretize(REMUS_NOMINAL, dt, delay_line(0.4, 0.4, dt))
     inertia = 3.45 + 4.88
     A = np.array([[-6.87 / inertia, 0, -5.77 / inertia], [0, 0, -1.0], [1, 0, 0]])
     B = np.array([[-34.6 / inertia, 0], [0, -1.0], [0, 0]])
     Ad, Bd, *_ = scipy.signal.cont2discrete((A, B, np.eye(3), np.zeros((3, 2))), dt, method="zoh")
     np.testing.assert_allclose(plant.Phi, Ad, rtol=1e-10, atol=1e-13)
-    np.testing.assert_allclose(plant.Gamma_now, Bd[:, 0], rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(plant.Gamma[0], Bd[:, 0], rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(plant.Gamma_d, Bd[:, 1], rtol=1e-10, atol=1e-13)
-    np.testing.assert_allclose(plant.Gamma_prev, 0.0, atol=1e-15)
+    np.testing.assert_allclose(plant.Gamma[1], 0.0, atol=1e-15)
 
 
 @pytest.mark.parametrize("tau", [0.4, 0.43, 0.477])
@@ -48,7 +48,7 @@ def test_fractional_delay_is_exact_for_a_held_step(tau):
     dt = 0.05
     vehicle = REMUS_NOMINAL.replace(tau=tau)
     n = delay_steps(tau, dt)
-    plant = discretize(vehicle, dt, n)
+    plant = discretize(vehicle, dt, DelayLine(n))
     inertia = 3.45 + 4.88
     A = np.array([[-6.87 / inertia, 0, -5.77 / inertia], [0, 0, -1.0], [1, 0, 0]])
     B = np.array([-34.6 / inertia, 0, 0])
@@ -57,7 +57,7 @@ def test_fractional_delay_is_exact_for_a_held_step(tau):
     for k in range(len(u)):
         now = u[k - n] if k - n >= 0 else 0.0
         prev = u[k - n - 1] if k - n - 1 >= 0 else 0.0
-        x = np.asarray(plant.Phi) @ x + np.asarray(plant.Gamma_now) * now + np.asarray(plant.Gamma_prev) * prev
+        x = np.asarray(plant.Phi) @ x + np.asarray(plant.Gamma[0]) * now + np.asarray(plant.Gamma[1]) * prev
         t = (k + 1) * dt
         augmented = np.zeros((4, 4))
         augmented[:3, :3], augmented[:3, 3] = A, B
@@ -69,8 +69,8 @@ def test_discretisation_is_differentiable_in_tau_and_coefficients():
     dt = 0.05
 
     def gamma_sum(tau, M_q):
-        plant = discretize(REMUS_NOMINAL.replace(tau=tau, M_q=M_q), dt, 8)
-        return jnp.sum(plant.Gamma_now * jnp.arange(1.0, 4.0)) + jnp.sum(plant.Gamma_prev * jnp.arange(4.0, 7.0))
+        plant = discretize(REMUS_NOMINAL.replace(tau=tau, M_q=M_q), dt, DelayLine(8))
+        return jnp.sum(plant.Gamma * jnp.arange(1.0, 7.0).reshape(2, 3))
 
     grad = jax.grad(gamma_sum, argnums=(0, 1))(0.43, -6.87)
     h = 1e-6
@@ -110,3 +110,17 @@ def test_exact_delay_refuses_fractional_tau():
     with pytest.raises(RemusValueError, match=r"tau = 0.405 s is not a whole multiple of dt = 0.01 s"):
         delay_steps(0.405, 0.01, exact=True)
     assert delay_steps(0.405, 0.01) == 40
+
+
+def test_delay_spread_taps_match_single_vehicle_sampling():
+    """A fleet's shared delay line gives each vehicle the taps its own line would, shifted."""
+    dt = 0.05
+    line = delay_line(0.36, 0.44, dt)
+    assert (line.steps, line.spread, line.taps) == (7, 1, 3)
+    for tau in (0.36, 0.41, 0.44):
+        shared = discretize(REMUS_NOMINAL.replace(tau=tau), dt, line)
+        own_line = delay_line(tau, tau, dt)
+        own = discretize(REMUS_NOMINAL.replace(tau=tau), dt, own_line)
+        shift = own_line.steps - line.steps
+        np.testing.assert_allclose(shared.Gamma[shift : shift + 2], own.Gamma, atol=1e-14)
+        np.testing.assert_allclose(np.delete(shared.Gamma, [shift, shift + 1], axis=0), 0.0, atol=1e-14)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from reference import TABLE1, cascade, discrete_delay, eq37, eq49, plant_ss
+from remus_jax.delay import DelayLine
 from remus_jax.controllers import h2_cascade, p_depth, pd_cascade, h2_pitch, Cascade
 from remus_jax.plant import REMUS_NOMINAL, Vehicle, design_constants
 from remus_jax.scenario import Scenario
@@ -109,7 +110,7 @@ def test_gradients_match_central_differences():
 
     def cost(lam, lam_bar, M_q, tau):
         vehicle = REMUS_NOMINAL.replace(M_q=M_q, tau=tau)
-        trajectory = rollout_jit(vehicle, h2_cascade(REMUS_NOMINAL, lam, lam_bar, scenario.dt), scenario, 8)
+        trajectory = rollout_jit(vehicle, h2_cascade(REMUS_NOMINAL, lam, lam_bar, scenario.dt), scenario, DelayLine(8))
         return jnp.sum(trajectory.e_z**2) * scenario.dt
 
     point = (10.2, 15.8, -6.87, 0.43)
