@@ -4,6 +4,7 @@ The simulator's matrices are 3x3 or smaller. Written with `@`, `jnp.sum` or eins
 a product of a vmapped batch of such matrices becomes a batched dot or a reduction
 that XLA:CPU runs through slow generic kernels at large batch sizes; as explicit
 multiply-adds over the (static) small dimension it fuses into elementwise loops.
+`expm` is the matrix exponential the exact sampling uses, free of LAPACK calls.
 """
 
 from __future__ import annotations
@@ -26,3 +27,41 @@ def dot(row: jax.Array, vector: jax.Array) -> jax.Array:
     for j in range(vector.shape[0]):
         out = out + row[j] * vector[j]
     return out
+
+
+MAX_SQUARINGS = 30
+TAYLOR_TERMS = 12
+
+
+def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
+def expm(matrix: jax.Array) -> jax.Array:
+    """Matrix exponential of a small square matrix: scaling, Taylor series, squaring.
+
+    Replaces `jax.scipy.linalg.expm`, which calls LAPACK's LU (getrf/trsm): XLA:CPU
+    was seen to deadlock running those batched over 2,048 or more vehicles beside
+    the simulation's loops (jax 0.10.2), and batched tiny LAPACK calls are slow. Here
+    s = ceil(log2 |M|_1) + 2 (at least 0) makes |M / 2^s| <= 1/4, where 12 Taylor
+    terms (Horner form) are accurate to (1/4)^13 / 13! ~ 2e-18; then s <= 30
+    squarings (|M|_1 up to 2^28), masked in a fixed-length scan. It runs once per
+    vehicle, outside the time loop. Differentiable: s is piecewise constant.
+    """
+    n = matrix.shape[0]
+    norm = jnp.max(jnp.sum(jnp.abs(matrix), axis=0))
+    squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-30))) + 2, 0, MAX_SQUARINGS).astype(jnp.int32)
+    scaled = matrix / (2.0 ** squarings.astype(matrix.dtype))
+    identity = jnp.eye(n, dtype=matrix.dtype)
+    result = identity
+    for order in range(TAYLOR_TERMS, 0, -1):
+        result = identity + _matmul(scaled, result) / order
+
+    def square(value, count):
+        squared = _matmul(value, value)
+        keep = count < squarings
+        return jnp.where(keep, squared, value), None
+
+    # A fixed-length scan with masked steps (not a while loop) keeps reverse mode available.
+    result, _ = jax.lax.scan(square, result, jnp.arange(MAX_SQUARINGS))
+    return result

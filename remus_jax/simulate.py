@@ -8,7 +8,7 @@ Signals at step k (time t = k dt), in the order they are computed:
     e_theta = theta_d - (theta + d)     pitch error against the disturbed pitch output
     delta_s_cmd = C[e_theta, q]         commanded stern plane
     delta_s = limits(delta_s_cmd delayed by tau)   stern plane the fin applies
-    x[k+1]  = Phi x + Gamma_now delta_s[k] + Gamma_prev delta_s[k-1] + Gamma_d d
+    x[k+1]  = Phi x + sum_j Gamma[j] delta_s[k-j] + Gamma_d d
 
 Fleets are `jax.vmap` of `rollout`; see `remus_jax.fleet`.
 """

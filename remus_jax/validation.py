@@ -24,41 +24,40 @@ def is_concrete(value: Any) -> bool:
     return not isinstance(value, jax.core.Tracer)
 
 
-def _as_float(value: Any) -> float | None:
+def _offender(name: str, value: Any, bad) -> str | None:
+    """'name = v' for the first entry of `value` where `bad` holds (None if none)."""
     if not is_concrete(value):
         return None
-    array = np.asarray(value)
-    if array.size != 1:
+    array = np.asarray(value, dtype=float)
+    mask = np.asarray(bad(array))
+    if not mask.any():
         return None
-    return float(array.reshape(()))
+    index = int(np.flatnonzero(mask.ravel())[0])
+    where = f" (entry {index} of {array.size})" if array.size > 1 else ""
+    return f"{name} = {array.ravel()[index]:g}{where}"
 
 
 def require_finite(name: str, value: Any) -> None:
     """Raise when a concrete `value` (scalar or array) holds NaN or inf."""
-    if not is_concrete(value):
-        return
-    array = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise RemusValueError(f"{name} = {value!r} is not finite; a finite number is required")
+    offender = _offender(name, value, lambda a: ~np.isfinite(a))
+    if offender:
+        raise RemusValueError(f"{offender} is not finite; a finite number is required")
 
 
 def require_positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
-    """Raise when a concrete scalar `value` is not finite and > 0 (or >= 0)."""
+    """Raise when a concrete `value` (scalar or array) is not finite and > 0 (or >= 0)."""
     require_finite(name, value)
-    number = _as_float(value)
-    if number is None:
-        return
-    if number < 0 or (number == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise RemusValueError(f"{name} = {number:g} is not allowed; it must be {bound}")
+    offender = _offender(name, value, (lambda a: a < 0) if allow_zero else (lambda a: a <= 0))
+    if offender:
+        raise RemusValueError(f"{offender} is not allowed; it must be {'>= 0' if allow_zero else '> 0'}")
 
 
 def require_negative(name: str, value: Any, reason: str) -> None:
-    """Raise when a concrete scalar `value` is not finite and < 0."""
+    """Raise when a concrete `value` (scalar or array) is not finite and < 0."""
     require_finite(name, value)
-    number = _as_float(value)
-    if number is not None and not number < 0:
-        raise RemusValueError(f"{name} = {number:g} is not allowed; it must be < 0 ({reason})")
+    offender = _offender(name, value, lambda a: a >= 0)
+    if offender:
+        raise RemusValueError(f"{offender} is not allowed; it must be < 0 ({reason})")
 
 
 def require_whole_multiple(name: str, value: float, step_name: str, step: float) -> int:

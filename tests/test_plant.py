@@ -124,3 +124,12 @@ def test_delay_spread_taps_match_single_vehicle_sampling():
         shift = own_line.steps - line.steps
         np.testing.assert_allclose(shared.Gamma[shift : shift + 2], own.Gamma, atol=1e-14)
         np.testing.assert_allclose(np.delete(shared.Gamma, [shift, shift + 1], axis=0), 0.0, atol=1e-14)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 0.05, 1.0, 40.0])
+def test_expm_matches_scipy(scale):
+    from remus_jax.linalg import expm
+
+    rng = np.random.default_rng(3)
+    matrix = rng.normal(size=(5, 5)) * scale
+    np.testing.assert_allclose(expm(jnp.asarray(matrix)), scipy.linalg.expm(matrix), rtol=1e-11, atol=1e-13)

@@ -1,0 +1,104 @@
+"""Batch evaluation: `vmap` of the single-vehicle rollout, in chunks, sharded over devices.
+
+`fleet_costs` is the pure, jitted, differentiable batch (what the tuner calls);
+`evaluate_fleet` runs any number of vehicles in fixed-size chunks so that memory
+stays bounded, spreads each chunk over all devices, and reports progress through
+a callback (the core never draws a progress bar itself).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from remus_jax.controllers import Cascade
+from remus_jax.costs import CostFold, RunningCosts, is_stable
+from remus_jax.delay import DelayLine, delay_line
+from remus_jax.plant import Vehicle
+from remus_jax.scenario import Scenario
+from remus_jax.simulate import rollout
+from remus_jax.uncertainty import batch_size, take
+from remus_jax.validation import RemusValueError
+
+
+def _fleet(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
+    return jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold))(vehicles)
+
+
+fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold"))
+"""RunningCosts of every vehicle in a batch, one shared cascade: (vehicles, cascade, scenario, delay, fold)."""
+
+
+def _grid(vehicles: Vehicle, cascades: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
+    return jax.vmap(lambda cascade: _fleet(vehicles, cascade, scenario, delay, fold))(cascades)
+
+
+grid_costs = jax.jit(_grid, static_argnames=("scenario", "delay", "fold"))
+"""RunningCosts for a batch of cascades (leading axis) times a batch of vehicles."""
+
+
+def fleet_delay_line(vehicles: Vehicle, scenario: Scenario) -> DelayLine:
+    """The delay line covering every vehicle's tau."""
+    taus = np.asarray(vehicles.tau, dtype=float)
+    return delay_line(float(taus.min()), float(taus.max()), scenario.dt, exact=scenario.exact_delay)
+
+
+def _shard(tree, devices: int):
+    if devices == 1:
+        return tree
+    mesh = Mesh(np.array(jax.devices()), ("vehicles",))
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("vehicles")))
+
+
+def evaluate_fleet(
+    vehicles: Vehicle,
+    cascade: Cascade,
+    scenario: Scenario,
+    *,
+    chunk_size: int = 10_000,
+    fold: CostFold | None = None,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """RunningCosts and stability of every vehicle, as numpy arrays of shape (n,).
+
+    Args:
+        vehicles: batched `Vehicle` (see `remus_jax.uncertainty`).
+        cascade: one cascade shared by all vehicles (designed on the nominal model).
+        scenario: run settings.
+        chunk_size: vehicles per compiled call; the last chunk is padded, so one
+            compilation serves the whole fleet. Rounded up to a multiple of the
+            device count.
+        fold: cost settings; `CostFold(scenario.dt)` by default.
+        on_chunk: called as on_chunk(vehicles_done, total) after each chunk.
+
+    Returns:
+        One array per `RunningCosts` field, plus "stable" (bool).
+    """
+    total = batch_size(vehicles)
+    if total <= 0:
+        raise RemusValueError(f"the fleet holds {total} vehicles; at least 1 is required")
+    if chunk_size <= 0:
+        raise RemusValueError(f"chunk_size = {chunk_size} is not allowed; it must be > 0")
+    vehicles.validate()
+    fold = fold or CostFold(scenario.dt)
+    delay = fleet_delay_line(vehicles, scenario)
+    devices = jax.device_count()
+    size = min(chunk_size, total)
+    size = int(math.ceil(size / devices) * devices)
+    pieces = []
+    for start in range(0, total, size):
+        stop = min(start + size, total)
+        index = np.arange(start, start + size)
+        index[stop - start :] = start  # pad with a repeat of the chunk's first vehicle
+        chunk = _shard(take(vehicles, jnp.asarray(index)), devices)
+        costs = fleet_costs(chunk, cascade, scenario, delay, fold)
+        costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
+        pieces.append(costs._asdict() | {"stable": np.asarray(is_stable(RunningCosts(**costs._asdict())))})
+        if on_chunk is not None:
+            on_chunk(stop, total)
+    return {name: np.concatenate([piece[name] for piece in pieces]) for name in pieces[0]}
