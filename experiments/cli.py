@@ -2,6 +2,16 @@
 
 from __future__ import annotations
 
+import os
+
+# XLA:CPU runs one computation on one thread; as many host "devices" as cores lets
+# fleets shard their vehicle axis over all cores (remus_jax.fleet). This must be set
+# before JAX starts, and a user's own XLA_FLAGS setting wins.
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
+    ).strip()
+
 import argparse
 import dataclasses
 import math
@@ -28,9 +38,9 @@ def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--true-pitch-kinematics", action="store_true",
                        help="integrate depth from the true pitch instead of the pitch-loop output theta + d")
     group.add_argument("--exact-delay", action="store_true", help="require tau to be a whole number of steps")
-    group.add_argument("--float32", action="store_true",
-                       help="simulate in float32 (default float64: single runs are cheap, and float32 leaves "
-                            "about 4e-4 m of rounding in the H2 integrators after 130,000 steps)")
+    group.add_argument("--precision", type=int, choices=(32, 64),
+                       help="floating-point bits (default 64 for single runs, where float32 leaves about 4e-4 m "
+                            "of rounding in the H2 integrators after 130,000 steps; 32 for fleets)")
     group.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the simulated vehicle (repeatable)")
     group.add_argument("--design-set", action="append", default=[], metavar="NAME=VALUE",
@@ -116,7 +126,27 @@ def _simulate(args: argparse.Namespace) -> None:
 def _reproduce(args: argparse.Namespace) -> None:
     from experiments.reproduce import reproduce
 
-    reproduce(args.out, build_run_config(args))
+    reproduce(args.out, build_run_config(args), samples=args.samples, seed=args.seed)
+
+
+def _batch(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from experiments.batch import run_batch
+
+    if args.samples <= 0:
+        raise RemusValueError(f"--samples = {args.samples} is not allowed; it must be > 0")
+    config = build_run_config(args)
+    out = outputs.ensure_dir(args.out)
+    with tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None) as bar:
+        result = run_batch(out, config, args.samples, args.seed, chunk_size=args.chunk_size,
+                           on_chunk=lambda done, total: bar.update(done - bar.n))
+    summary = result["summary"]
+    print(f"{summary['n']} vehicles, stable fraction {summary['stable_fraction']:.4f}, "
+          f"ISE mean {summary['ise_mean']:.1f} (p95 {summary['ise_p95']:.1f}, max {summary['ise_max']:.1f}), "
+          f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
+          f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s")
+    print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -129,20 +159,31 @@ def parser() -> argparse.ArgumentParser:
     _scenario_arguments(reproduce)
     reproduce.add_argument("--lam", type=float, help="H2 lambda [s] (default 10.2)")
     reproduce.add_argument("--lam-bar", type=float, help="H2 lambda-bar [s] (default 15.8)")
-    reproduce.set_defaults(run=_reproduce)
+    reproduce.add_argument("--samples", type=int, default=1000, help="uncertain vehicles for Figs. 5-6 (default 1000)")
+    reproduce.add_argument("--seed", type=int, default=0, help="PRNG seed of the uncertain vehicles")
+    reproduce.set_defaults(run=_reproduce, default_precision=64)
 
     simulate = commands.add_parser("simulate", help="simulate one vehicle through one cascade")
     simulate.add_argument("--out", type=Path, default=Path("runs/simulate"), help="output folder")
     _scenario_arguments(simulate)
     _controller_arguments(simulate)
-    simulate.set_defaults(run=_simulate)
+    simulate.set_defaults(run=_simulate, default_precision=64)
+
+    batch = commands.add_parser("batch", help="evaluate one cascade over a fleet of uncertain vehicles")
+    batch.add_argument("--samples", type=int, default=1000, help="vehicles to sample (default 1000)")
+    batch.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    batch.add_argument("--chunk-size", type=int, default=10_000, help="vehicles per compiled call (default 10000)")
+    batch.add_argument("--out", type=Path, default=Path("runs/batch"), help="output folder")
+    _scenario_arguments(batch)
+    _controller_arguments(batch)
+    batch.set_defaults(run=_batch, default_precision=32)
     return top
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; bad input ends with a one-line error and exit status 2."""
     args = parser().parse_args(argv)
-    jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
+    jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
     try:
         args.run(args)
     except RemusValueError as error:

@@ -54,3 +54,64 @@ def close(figure) -> None:
     """Release a figure's memory."""
     plt.close(figure)
 
+
+
+def cost_histogram(costs_by_controller: Mapping[str, dict]):
+    """ISE histogram of each fleet's stable vehicles (log-spaced bins)."""
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for name, costs in costs_by_controller.items():
+        ise = np.asarray(costs["ise"])[np.asarray(costs["stable"], dtype=bool)]
+        if ise.size:
+            bins = np.geomspace(max(ise.min(), 1e-9), ise.max() * 1.0001, 50)
+            axis.hist(ise, bins=bins, alpha=0.6, color=_STYLE.get(name, {}).get("color"), label=f"{name} (n = {ise.size})")
+    axis.set_xscale("log")
+    axis.set_xlabel("ISE of depth error [m^2 s]")
+    axis.set_ylabel("vehicles")
+    axis.legend()
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    return figure
+
+
+def envelope_figure(results: Mapping[str, dict], title: str = "Uncertain vehicles (Fig. 5)"):
+    """Depth, pitch and fin: nominal, p5-p95 band and the worst vehicle, one column per controller."""
+    figure, axes = plt.subplots(3, len(results), figsize=(6 * len(results), 9), sharex=True, squeeze=False)
+    rows = (("z", "depth z [m]", 1.0), ("theta", "pitch theta [deg]", 180 / np.pi), ("delta_s_cmd", "fin delta_s [deg]", 180 / np.pi))
+    for column, (name, result) in enumerate(results.items()):
+        envelope, color = result["envelope"], _STYLE.get(name, {}).get("color", "tab:blue")
+        for row, (field, label, scale) in enumerate(rows):
+            axis = axes[row, column]
+            low, mid, high = envelope[field] * scale
+            axis.fill_between(envelope["t"], low, high, color=color, alpha=0.25, lw=0, label="p5-p95")
+            axis.plot(np.asarray(result["nominal"].t), np.asarray(getattr(result["nominal"], field)) * scale, color=color, lw=1.2, label="nominal")
+            axis.plot(np.asarray(result["worst"].t), np.asarray(getattr(result["worst"], field)) * scale, color="k", lw=0.8, ls="--", label="worst ISE")
+            if field == "z":
+                axis.invert_yaxis()
+            axis.set_ylabel(label)
+            axis.grid(alpha=0.3)
+            axis.legend(loc="best", fontsize=8)
+        axes[0, column].set_title(_STYLE.get(name, {}).get("label", name))
+    for axis in axes[-1]:
+        axis.set_xlabel("t [s]")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def robustness_figure(responses, title: str = "Robust stability (Fig. 6)"):
+    """|T| against 1/|Delta_m| (pitch) and |T1| against 1/|Delta_1m| (depth)."""
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    omega = np.asarray(responses.omega)
+    for axis, T, Delta, loop in (
+        (axes[0], responses.T, responses.Delta_m, "pitch"),
+        (axes[1], responses.T1, responses.Delta_1m, "depth"),
+    ):
+        axis.loglog(omega, np.abs(np.asarray(T)), label=f"|T| ({loop})")
+        axis.loglog(omega, 1.0 / np.maximum(np.asarray(Delta), 1e-12), ls="--", label="1/|Delta|")
+        axis.set_xlabel("omega [rad/s]")
+        axis.grid(alpha=0.3, which="both")
+        axis.legend()
+        axis.set_title(f"{loop} loop: max |T Delta| = {np.max(np.abs(np.asarray(T)) * np.asarray(Delta)):.3f}")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure

@@ -49,3 +49,19 @@ def format_table(rows: Mapping[str, dict]) -> str:
     widths = [max(len(row[i]) for row in [header] + lines) for i in range(len(header))]
     render = lambda row: "  ".join(cell.rjust(width) for cell, width in zip(row, widths))  # noqa: E731
     return "\n".join([render(header), render(["-" * w for w in widths])] + [render(row) for row in lines])
+
+
+def format_fleet_table(summaries: Mapping[str, dict]) -> str:
+    """One line per controller: stability, ISE statistics, fin use and robust margins."""
+    header = f"{'controller':>10}  {'stable':>6}  {'ISE mean':>9}  {'p95':>9}  {'max':>9}  {'CVaR10':>9}  " \
+             f"{'fin>13.6':>8}  {'pitch |T D|':>11}  {'depth |T D|':>11}"
+    lines = [header, "-" * len(header)]
+    for name, s in summaries.items():
+        number = lambda key: "-" if s[key] is None else f"{s[key]:.1f}"  # noqa: E731
+        exceed = "-" if s["fin_limit_exceed_fraction"] is None else f"{s['fin_limit_exceed_fraction']:.3f}"
+        lines.append(
+            f"{name:>10}  {s['stable_fraction']:>6.3f}  {number('ise_mean'):>9}  {number('ise_p95'):>9}  "
+            f"{number('ise_max'):>9}  {number('ise_cvar10'):>9}  {exceed:>8}  "
+            f"{s['robust']['pitch_max_T_Delta']:>11.3f}  {s['robust']['depth_max_T_Delta']:>11.3f}"
+        )
+    return "\n".join(lines)

@@ -1,12 +1,13 @@
-"""The paper's experiments: the nominal case of Fig. 4, as files and a table."""
+"""The paper's experiments: nominal (Fig. 4), uncertain (Fig. 5), robust stability (Fig. 6)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
-from experiments import outputs, plots
+from experiments import batch, outputs, plots
 from experiments.config import ControllerSpec, RunConfig
-from experiments.report import format_table, metrics_report
+from experiments.report import format_fleet_table, format_table, metrics_report
 from remus_jax.simulate import Trajectory, simulate
 
 NOMINAL_CONTROLLERS = ("h2", "h2_printed", "pd")
@@ -22,18 +23,33 @@ def nominal_runs(config: RunConfig = RunConfig()) -> dict[str, Trajectory]:
     return runs
 
 
-def reproduce(out: str | Path, config: RunConfig = RunConfig()) -> dict:
-    """Write fig4.png and metrics.json to `out`, print the table, return the metrics."""
+def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int = 1000, seed: int = 0) -> dict:
+    """Write fig4.png, fig5.png, fig6.png and metrics.json to `out`, print tables, return the metrics."""
     out = outputs.ensure_dir(out)
     runs = nominal_runs(config)
     nominal = {name: metrics_report(trajectory, config.scenario) for name, trajectory in runs.items()}
-    metrics = {"nominal": nominal}
     figure = plots.nominal_figure(runs)
     outputs.write_figure(out / "fig4.png", figure)
     plots.close(figure)
-    outputs.write_json(out / "metrics.json", metrics)
     print(f"Nominal vehicle, dt = {config.scenario.dt:g} s, lam = {config.controller.lam:g}, "
           f"lam_bar = {config.controller.lam_bar:g}")
     print(format_table(nominal))
-    print(f"wrote {out / 'fig4.png'} and {out / 'metrics.json'}")
+
+    uncertain = {}
+    for name in NOMINAL_CONTROLLERS:
+        spec = dataclasses.replace(config.controller, name=name)
+        uncertain[name] = batch.evaluate(dataclasses.replace(config, controller=spec), samples, seed)
+    figure = plots.envelope_figure({name: uncertain[name] for name in ("h2", "pd")})
+    outputs.write_figure(out / "fig5.png", figure)
+    plots.close(figure)
+    figure = plots.robustness_figure(uncertain["h2"]["responses"])
+    outputs.write_figure(out / "fig6.png", figure)
+    plots.close(figure)
+    summaries = {name: result["summary"] for name, result in uncertain.items()}
+    print(f"\nUncertain vehicles: {samples} samples (seed {seed}) of the paper's set")
+    print(format_fleet_table(summaries))
+
+    metrics = {"nominal": nominal, "uncertain": summaries}
+    outputs.write_json(out / "metrics.json", metrics)
+    print(f"wrote fig4.png, fig5.png, fig6.png and metrics.json to {out}")
     return metrics

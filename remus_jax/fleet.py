@@ -102,3 +102,97 @@ def evaluate_fleet(
         if on_chunk is not None:
             on_chunk(stop, total)
     return {name: np.concatenate([piece[name] for piece in pieces]) for name in pieces[0]}
+
+
+CVAR_ALPHA = 0.10
+"""CVaR level of the summaries: the mean over the worst 10% of stable vehicles."""
+
+
+def cvar(values: np.ndarray, alpha: float = CVAR_ALPHA) -> float:
+    """Mean of the largest ceil(alpha n) values."""
+    ordered = np.sort(np.asarray(values, dtype=float))[::-1]
+    return float(ordered[: max(1, int(math.ceil(alpha * ordered.size)))].mean())
+
+
+def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float) -> dict:
+    """Statistics of a fleet's ISE and fin use over its stable vehicles.
+
+    Unstable vehicles are counted and listed separately; they never enter the
+    statistics, which stay finite even if every vehicle diverged (then they are None).
+    """
+    stable = np.asarray(costs["stable"], dtype=bool)
+    n = int(stable.size)
+    ise = np.asarray(costs["ise"], dtype=float)
+    peak_fin = np.asarray(costs["peak_fin"], dtype=float)
+    params = lambda i: {name: float(np.asarray(getattr(vehicles, name))[i]) for name in Vehicle.__dataclass_fields__}  # noqa: E731
+    unstable_index = np.flatnonzero(~stable)
+    summary: dict = {"n": n, "stable_fraction": float(stable.mean()), "n_unstable": int(unstable_index.size)}
+    if stable.any():
+        good = ise[stable]
+        worst = int(np.flatnonzero(stable)[np.argmax(good)])
+        summary |= {
+            "ise_mean": float(good.mean()),
+            "ise_median": float(np.median(good)),
+            "ise_p95": float(np.percentile(good, 95)),
+            "ise_p99": float(np.percentile(good, 99)),
+            "ise_max": float(good.max()),
+            "ise_cvar10": cvar(good),
+            "peak_fin_max_rad": float(peak_fin[stable].max()),
+            "fin_limit_exceed_fraction": float(np.mean(peak_fin[stable] > fin_limit)),
+            "worst_vehicle": {"index": worst, "ise": float(ise[worst]), **params(worst)},
+        }
+    else:
+        summary |= {key: None for key in ("ise_mean", "ise_median", "ise_p95", "ise_p99", "ise_max", "ise_cvar10",
+                                          "peak_fin_max_rad", "fin_limit_exceed_fraction", "worst_vehicle")}
+    summary["unstable"] = {
+        "count": int(unstable_index.size),
+        "first_indices": [int(i) for i in unstable_index[:20]],
+        "vehicles": [params(int(i)) for i in unstable_index[:5]],
+    }
+    return summary
+
+
+ENVELOPE_FIELDS = ("z", "theta", "delta_s_cmd")
+
+
+def _decimated(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, stride: int):
+    def one(vehicle):
+        trajectory = rollout(vehicle, cascade, scenario, delay)
+        return {name: getattr(trajectory, name)[::stride] for name in ENVELOPE_FIELDS}
+
+    return jax.vmap(one)(vehicles)
+
+
+decimated_trajectories = jax.jit(_decimated, static_argnames=("scenario", "delay", "stride"))
+"""z, theta and delta_s_cmd of a batch, every `stride`-th step, each (vehicles, steps)."""
+
+
+def fleet_envelope(
+    vehicles: Vehicle,
+    cascade: Cascade,
+    scenario: Scenario,
+    *,
+    percentiles: tuple[float, ...] = (5.0, 50.0, 95.0),
+    points: int = 2000,
+    chunk_size: int = 64,
+) -> dict[str, np.ndarray]:
+    """Per-time percentiles of z, theta and delta_s_cmd over `vehicles` (Fig. 5 bands).
+
+    Trajectories are kept every `stride` steps (about `points` samples per run) so
+    that memory stays small; pass a subsample of a large fleet.
+
+    Returns:
+        "t" (samples,) and, per field, an array (len(percentiles), samples).
+    """
+    total = batch_size(vehicles)
+    stride = max(1, scenario.num_steps // points)
+    delay = fleet_delay_line(vehicles, scenario)
+    pieces = []
+    for start in range(0, total, chunk_size):
+        index = np.minimum(np.arange(start, start + chunk_size), total - 1)
+        chunk = decimated_trajectories(take(vehicles, jnp.asarray(index)), cascade, scenario, delay, stride)
+        pieces.append({name: np.asarray(value)[: min(chunk_size, total - start)] for name, value in chunk.items()})
+    runs = {name: np.concatenate([piece[name] for piece in pieces]) for name in ENVELOPE_FIELDS}
+    envelope = {name: np.percentile(values, percentiles, axis=0) for name, values in runs.items()}
+    envelope["t"] = np.arange(0, scenario.num_steps, stride) * scenario.dt
+    return envelope

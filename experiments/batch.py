@@ -1,0 +1,74 @@
+"""Batch evaluation of one cascade over an uncertain fleet: summary, figures, timing."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from experiments import outputs, plots
+from experiments.config import RunConfig
+from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
+from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
+from remus_jax.scenario import REMUS_FIN_LIMIT
+from remus_jax.simulate import simulate
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, sample_vehicles, take
+
+ROBUST_SAMPLES = 10_000
+"""The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples."""
+ENVELOPE_SAMPLES = 256
+"""Fig. 5 bands use at most this many of the samples."""
+
+
+def evaluate(
+    config: RunConfig,
+    samples: int,
+    seed: int,
+    *,
+    uncertainty: UncertaintySet = PAPER_UNCERTAINTY,
+    chunk_size: int = 10_000,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Sample the fleet, evaluate it, and return summary, robust margins and plot data."""
+    started = time.perf_counter()
+    vehicles = sample_vehicles(uncertainty, config.vehicle, jax.random.key(seed), samples)
+    cascade = config.cascade()
+    scenario = config.scenario
+    # Compile (and run one chunk) first, so the throughput below is simulation only.
+    evaluate_fleet(take(vehicles, np.arange(min(chunk_size, samples))), cascade, scenario, chunk_size=chunk_size)
+    simulated = time.perf_counter()
+    costs = evaluate_fleet(vehicles, cascade, scenario, chunk_size=chunk_size, on_chunk=on_chunk)
+    simulation_s = time.perf_counter() - simulated
+    fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
+    summary = fleet_summary(costs, vehicles, fin_limit)
+    responses = uncertainty_responses(
+        config.design, take(vehicles, np.arange(min(samples, ROBUST_SAMPLES))), cascade, scenario.dt,
+        default_omega(scenario.dt),
+    )
+    summary["robust"] = {name: float(value) for name, value in robust_margins(responses).items()}
+    summary["wall_time_s"] = time.perf_counter() - started
+    summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
+    envelope = fleet_envelope(take(vehicles, np.arange(min(samples, ENVELOPE_SAMPLES))), cascade, scenario)
+    nominal = simulate(config.vehicle, cascade, scenario)
+    worst_index = summary["worst_vehicle"]["index"] if summary["worst_vehicle"] else 0
+    worst = simulate(take(vehicles, worst_index), cascade, scenario)
+    return {"summary": summary, "costs": costs, "envelope": envelope, "nominal": nominal, "worst": worst,
+            "responses": responses}
+
+
+def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, **options) -> dict:
+    """`evaluate`, then write summary.json, histogram.png and envelope.png to `out`."""
+    out = outputs.ensure_dir(out)
+    result = evaluate(config, samples, seed, **options)
+    summary = result["summary"]
+    outputs.write_json(out / "summary.json", summary)
+    figure = plots.cost_histogram({config.controller.name: result["costs"]})
+    outputs.write_figure(out / "histogram.png", figure)
+    plots.close(figure)
+    figure = plots.envelope_figure({config.controller.name: result})
+    outputs.write_figure(out / "envelope.png", figure)
+    plots.close(figure)
+    return result

@@ -1,0 +1,121 @@
+"""Robust stability of section 3.3 (Fig. 6): T, T1 and the multiplicative bounds.
+
+The pitch loop is robustly stable iff ||T Delta_m||_inf < 1 (eq. 50), the depth
+loop iff ||T1 Delta_1m||_inf < 1 (eq. 51). Here:
+
+- G(jw) = k e^{-jw tau} / ((jw)^2 + 2 xi varpi jw + varpi^2) is the continuous pitch
+  plant of a vehicle, delay included (eq. 12);
+- C is the controller the simulator runs, evaluated at z = e^{jw dt}; its rate input
+  (q = jw theta) folds into an effective C_eff = C_e - jw C_r;
+- T = G C / (1 + G C) on the nominal vehicle; G2 = -U/(jw) T is the depth loop's
+  plant and T1 = G2 C1 / (1 + G2 C1);
+- Delta_m(jw) = max over sampled vehicles of |G~/G - 1|, and Delta_1m the same for
+  G2 with each vehicle's own pitch closed loop T~ = G~ C / (1 + G~ C).
+
+Everything is JAX and differentiable in lambda, lambda-bar and the coefficients,
+so the margins can serve as tuning constraints.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from remus_jax.controllers import Cascade, LinearController
+from remus_jax.plant import Vehicle
+
+
+def default_omega(dt: float, points: int = 400) -> jax.Array:
+    """Log grid from 1e-4 rad/s to a quarter of the Nyquist rate pi/dt (at most 100 rad/s)."""
+    top = min(100.0, 0.25 * jnp.pi / dt)
+    return jnp.logspace(-4.0, jnp.log10(top), points)
+
+
+def pitch_plant_response(vehicle: Vehicle, omega: jax.Array) -> jax.Array:
+    """G(jw) of eq. (12), theta / delta_s with the delay, for a (possibly batched) vehicle."""
+    s = 1j * omega
+    inertia = vehicle.I_yy - vehicle.M_qdot
+    return (vehicle.M_ds / inertia) * jnp.exp(-s * vehicle.tau) / (
+        s**2 - (vehicle.M_q / inertia) * s - vehicle.M_theta / inertia
+    )
+
+
+def controller_response(controller: LinearController, omega: jax.Array, dt: float, *, rate_gain: jax.Array = 0.0):
+    """C(e^{jw dt}) from the error input, plus jw * (rate path) weighted by `rate_gain`.
+
+    For the pitch loop the rate input is q = jw theta = -jw e (the loop's output is
+    fed back with a minus sign), so `rate_gain = -1` gives the effective controller.
+    """
+    z = jnp.exp(1j * omega * dt)
+    n = controller.C.shape[0]
+
+    def one(zk, wk):
+        if n == 0:
+            error_part, rate_part = controller.D[0], controller.D[1]
+        else:
+            resolvent = jnp.linalg.solve(zk * jnp.eye(n) - controller.A, controller.B.astype(zk.dtype))
+            error_part = controller.C @ resolvent[:, 0] + controller.D[0]
+            rate_part = controller.C @ resolvent[:, 1] + controller.D[1]
+        return error_part + rate_gain * 1j * wk * rate_part
+
+    return jax.vmap(one)(z, omega)
+
+
+def complementary(loop_gain: jax.Array) -> jax.Array:
+    """T = L / (1 + L)."""
+    return loop_gain / (1.0 + loop_gain)
+
+
+class LoopResponses(NamedTuple):
+    """Frequency responses on `omega` (each (W,), complex unless noted).
+
+    Attributes:
+        omega: rad/s.
+        T: nominal pitch complementary sensitivity.
+        T1: nominal depth complementary sensitivity.
+        Delta_m: multiplicative pitch-plant bound (real, >= 0).
+        Delta_1m: multiplicative depth-plant bound (real, >= 0).
+    """
+
+    omega: jax.Array
+    T: jax.Array
+    T1: jax.Array
+    Delta_m: jax.Array
+    Delta_1m: jax.Array
+
+
+def loop_responses(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """T and T1 of `cascade` on one vehicle."""
+    C = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
+    C1 = controller_response(cascade.depth, omega, dt)
+    T = complementary(pitch_plant_response(nominal, omega) * C)
+    G2 = -nominal.U / (1j * omega) * T
+    return T, complementary(G2 * C1)
+
+
+def uncertainty_responses(
+    nominal: Vehicle, vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array
+) -> LoopResponses:
+    """T, T1 of the nominal loop and the bounds Delta_m, Delta_1m over `vehicles` (batched)."""
+    C = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
+    G = pitch_plant_response(nominal, omega)
+    T, T1 = loop_responses(nominal, cascade, dt, omega)
+    G2 = -nominal.U / (1j * omega) * T
+
+    def bounds(vehicle):
+        G_tilde = pitch_plant_response(vehicle, omega)
+        G2_tilde = -vehicle.U / (1j * omega) * complementary(G_tilde * C)
+        return jnp.abs(G_tilde / G - 1.0), jnp.abs(G2_tilde / G2 - 1.0)
+
+    pitch_bounds, depth_bounds = jax.vmap(bounds)(vehicles)
+    return LoopResponses(omega=omega, T=T, T1=T1, Delta_m=pitch_bounds.max(0), Delta_1m=depth_bounds.max(0))
+
+
+def robust_margins(responses: LoopResponses) -> dict[str, jax.Array]:
+    """max_w |T Delta_m| and max_w |T1 Delta_1m|; below 1 means robustly stable (eqs. 50-51)."""
+    return {
+        "pitch_max_T_Delta": jnp.max(jnp.abs(responses.T) * responses.Delta_m),
+        "depth_max_T_Delta": jnp.max(jnp.abs(responses.T1) * responses.Delta_1m),
+    }
