@@ -18,6 +18,7 @@ state space: forming z-domain polynomials first would put three poles within
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -42,7 +43,7 @@ DERIVATIVES = ("error", "rate", "filtered")
 """How the PD pitch loop forms d(e_theta)/dt."""
 
 
-@jax.tree_util.register_dataclass
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D"], meta_fields=["uses_rate"])
 @dataclasses.dataclass(frozen=True)
 class LinearController:
     """x[k+1] = A x + B [e, r]; u = C x + D [e, r], with n states.
@@ -52,12 +53,15 @@ class LinearController:
         B: (n, 2) input matrix, columns for the error and the measured rate.
         C: (n,) output row.
         D: (2,) feedthrough for the error and the measured rate.
+        uses_rate: static; False when the rate column of B and D is zero by
+            construction, so the simulator skips it (values stay traced).
     """
 
     A: jax.Array
     B: jax.Array
     C: jax.Array
     D: jax.Array
+    uses_rate: bool = False
 
     def init(self) -> jax.Array:
         """The zero initial state (the loops start at rest)."""
@@ -65,8 +69,11 @@ class LinearController:
 
     def step(self, state: jax.Array, error: jax.Array, rate: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Advance one step; return the next state and the output u[k]."""
-        output = dot(self.C, state) + self.D[0] * error + self.D[1] * rate
-        state = matvec(self.A, state) + self.B[:, 0] * error + self.B[:, 1] * rate
+        output = dot(self.C, state) + self.D[0] * error
+        state = matvec(self.A, state) + self.B[:, 0] * error
+        if self.uses_rate:
+            output = output + self.D[1] * rate
+            state = state + self.B[:, 1] * rate
         return state, output
 
 
@@ -221,6 +228,7 @@ def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0
             B=jnp.zeros((0, 2), dtype=Kp.dtype),
             C=jnp.zeros((0,), dtype=Kp.dtype),
             D=jnp.stack([-Kp, Kp * tau_d]),
+            uses_rate=True,
         )
     require_positive("N", N)
     # -Kp (1 + tau_d s/(T_f s + 1)) = -Kp (1 + N) + Kp N / (T_f s + 1), T_f = tau_d / N.

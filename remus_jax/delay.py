@@ -35,6 +35,7 @@ class DelayLine:
 
     steps: int
     spread: int = 0
+    fractional: bool = True
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.spread < 0:
@@ -42,8 +43,9 @@ class DelayLine:
 
     @property
     def taps(self) -> int:
-        """Delayed command samples the plant sees in one step."""
-        return self.spread + 2
+        """Delayed command samples the plant sees in one step (one fewer when every
+        tau is a whole number of steps, `fractional` = False)."""
+        return self.spread + (2 if self.fractional else 1)
 
 
 def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
@@ -71,10 +73,22 @@ def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
     return int(math.floor(ratio))
 
 
-def delay_line(tau_min: float, tau_max: float, dt: float, *, exact: bool = False) -> DelayLine:
-    """The `DelayLine` that covers every tau in [tau_min, tau_max]."""
+def is_whole(tau: float, dt: float) -> bool:
+    """True when tau is a whole number of steps (up to rounding)."""
+    ratio = float(tau) / float(dt)
+    return math.isclose(ratio, round(ratio), rel_tol=1e-9, abs_tol=1e-9)
+
+
+def delay_line(tau_min: float, tau_max: float, dt: float, *, exact: bool = False, whole: bool | None = None) -> DelayLine:
+    """The `DelayLine` that covers every tau in [tau_min, tau_max].
+
+    `whole` says every tau the line will carry is a whole number of steps (default:
+    tau_min and tau_max are, and they are equal); the fractional tap is then left out.
+    """
     steps = delay_steps(tau_min, dt, exact=exact)
-    return DelayLine(steps=steps, spread=delay_steps(tau_max, dt, exact=exact) - steps)
+    if whole is None:
+        whole = tau_min == tau_max and is_whole(tau_min, dt)
+    return DelayLine(steps=steps, spread=delay_steps(tau_max, dt, exact=exact) - steps, fractional=not whole)
 
 
 def delayed_scan(step: Step, carry: Any, num_steps: int, n: int, dtype: Any) -> tuple[Any, Any]:

@@ -18,7 +18,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from remus_jax.controllers import Cascade
 from remus_jax.costs import CostFold, RunningCosts, is_stable
-from remus_jax.delay import DelayLine, delay_line
+from remus_jax.delay import DelayLine, delay_line, is_whole
 from remus_jax.plant import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import rollout
@@ -45,7 +45,8 @@ grid_costs = jax.jit(_grid, static_argnames=("scenario", "delay", "fold"))
 def fleet_delay_line(vehicles: Vehicle, scenario: Scenario) -> DelayLine:
     """The delay line covering every vehicle's tau."""
     taus = np.asarray(vehicles.tau, dtype=float)
-    return delay_line(float(taus.min()), float(taus.max()), scenario.dt, exact=scenario.exact_delay)
+    whole = bool(np.all([is_whole(tau, scenario.dt) for tau in np.unique(taus)]))
+    return delay_line(float(taus.min()), float(taus.max()), scenario.dt, exact=scenario.exact_delay, whole=whole)
 
 
 def _shard(tree, devices: int):
@@ -90,12 +91,13 @@ def evaluate_fleet(
     devices = jax.device_count()
     size = min(chunk_size, total)
     size = int(math.ceil(size / devices) * devices)
+    host = jax.tree_util.tree_map(np.asarray, vehicles)
     pieces = []
     for start in range(0, total, size):
         stop = min(start + size, total)
         index = np.arange(start, start + size)
         index[stop - start :] = start  # pad with a repeat of the chunk's first vehicle
-        chunk = _shard(take(vehicles, jnp.asarray(index)), devices)
+        chunk = _shard(take(host, index), devices)
         costs = fleet_costs(chunk, cascade, scenario, delay, fold)
         costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
         pieces.append(costs._asdict() | {"stable": np.asarray(is_stable(RunningCosts(**costs._asdict())))})

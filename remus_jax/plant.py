@@ -201,15 +201,20 @@ def discretize(
     Wittenmark, Computer-Controlled Systems, sec. 2.3). This is exact for the
     piecewise-constant command and differentiable in tau; f = 0 is the whole-sample
     delay. tau outside the line's range is clipped to it: callers build the line
-    from the same tau (`remus_jax.delay.delay_line`).
+    from the same tau (`remus_jax.delay.delay_line`). A line without the fractional
+    tap (every tau a whole number of steps) samples once, with no fraction.
     """
     model = state_space(vehicle, depth_from_pitch_output=depth_from_pitch_output)
+    taps = jnp.arange(delay.taps)[:, None]
+    if not delay.fractional:
+        Phi, Gamma_step, Gamma_d = _sampled(model, dt)
+        whole = jnp.clip(jnp.round(vehicle.tau / dt - delay.steps), 0, delay.spread)
+        return DiscretePlant(Phi=Phi, Gamma=jnp.where(taps == whole, Gamma_step, 0.0), Gamma_d=Gamma_d)
     extra = jnp.clip(vehicle.tau / dt - delay.steps, 0.0, delay.spread + 1.0)
     whole = jnp.clip(jnp.floor(extra), 0, delay.spread)
     fraction = extra - whole
     Phi_late, Gamma_late, Gamma_d_late = _sampled(model, (1.0 - fraction) * dt)
     Phi_early, Gamma_early, Gamma_d_early = _sampled(model, fraction * dt)
-    taps = jnp.arange(delay.taps)[:, None]
     Gamma = jnp.where(taps == whole, Gamma_late, 0.0) + jnp.where(taps == whole + 1, Phi_late @ Gamma_early, 0.0)
     return DiscretePlant(
         Phi=Phi_late @ Phi_early,

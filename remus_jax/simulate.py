@@ -140,7 +140,8 @@ def rollout(
         jnp.zeros(3, dtype),
         cascade.pitch.init().astype(dtype),
         cascade.depth.init().astype(dtype),
-        jnp.zeros((delay.taps - 1,), dtype),
+        # Previous applied commands: the older taps, and the rate limiter's last value.
+        jnp.zeros((max(delay.taps - 1, 1),), dtype),
         jnp.zeros((), jnp.int32),
         None if fold is None else fold.init(dtype),
     )

@@ -39,7 +39,10 @@ def test_whole_sample_zoh_matches_scipy():
     np.testing.assert_allclose(plant.Phi, Ad, rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(plant.Gamma[0], Bd[:, 0], rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(plant.Gamma_d, Bd[:, 1], rtol=1e-10, atol=1e-13)
-    np.testing.assert_allclose(plant.Gamma[1], 0.0, atol=1e-15)
+    assert plant.Gamma.shape == (1, 3)  # a whole-sample delay needs no fractional tap
+    fractional = discretize(REMUS_NOMINAL, dt, DelayLine(8))
+    np.testing.assert_allclose(fractional.Gamma[0], Bd[:, 0], rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(fractional.Gamma[1], 0.0, atol=1e-15)
 
 
 @pytest.mark.parametrize("tau", [0.4, 0.43, 0.477])
@@ -116,10 +119,10 @@ def test_delay_spread_taps_match_single_vehicle_sampling():
     """A fleet's shared delay line gives each vehicle the taps its own line would, shifted."""
     dt = 0.05
     line = delay_line(0.36, 0.44, dt)
-    assert (line.steps, line.spread, line.taps) == (7, 1, 3)
+    assert (line.steps, line.spread, line.taps, line.fractional) == (7, 1, 3, True)
     for tau in (0.36, 0.41, 0.44):
         shared = discretize(REMUS_NOMINAL.replace(tau=tau), dt, line)
-        own_line = delay_line(tau, tau, dt)
+        own_line = DelayLine(delay_steps(tau, dt))
         own = discretize(REMUS_NOMINAL.replace(tau=tau), dt, own_line)
         shift = own_line.steps - line.steps
         np.testing.assert_allclose(shared.Gamma[shift : shift + 2], own.Gamma, atol=1e-14)
