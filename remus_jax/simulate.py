@@ -28,27 +28,6 @@ from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError, is_concrete
 
 
-class Trajectory(NamedTuple):
-    """One run, sampled at t = k dt, k = 0 .. num_steps - 1 (each field (num_steps,)).
-
-    Angles in rad, depths in m (positive down), time in s.
-    """
-
-    t: jax.Array
-    z_d: jax.Array
-    d: jax.Array
-    d1: jax.Array
-    z: jax.Array
-    z_meas: jax.Array
-    theta: jax.Array
-    q: jax.Array
-    theta_d: jax.Array
-    e_z: jax.Array
-    e_theta: jax.Array
-    delta_s_cmd: jax.Array
-    delta_s: jax.Array
-
-
 class Sample(NamedTuple):
     """The signals of one step, as the scan produces them (each a scalar)."""
 
@@ -61,6 +40,16 @@ class Sample(NamedTuple):
     e_theta: jax.Array
     delta_s_cmd: jax.Array
     delta_s: jax.Array
+
+
+Trajectory = NamedTuple(
+    "Trajectory", [(name, jax.Array) for name in ("t", "z_d", "d", "d1") + Sample._fields]
+)
+Trajectory.__doc__ = """One run, sampled at t = k dt, k = 0 .. num_steps - 1 (each field (num_steps,)).
+
+The time t, the reference z_d and the disturbances d, d1, then every `Sample` signal.
+Angles in rad, depths in m (positive down), time in s.
+"""
 
 
 class Fold(Protocol):
