@@ -1,0 +1,85 @@
+"""Tuning objectives: aggregates against numpy, gradients in every mode against finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from remus_jax.costs import RunningCosts
+from remus_jax.fleet import fleet_delay_line
+from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.scenario import Scenario
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
+from remus_jax.validation import RemusValueError
+from tuning.objective import Box, Objective, aggregate, value_and_forward_grad
+from tuning.problem import H2Problem, fleet_cost_function
+
+
+def test_aggregates_match_numpy_over_stable_vehicles():
+    rng = np.random.default_rng(0)
+    values = rng.gamma(2.0, 100.0, size=50)
+    stable = np.ones(50, bool)
+    stable[[3, 17]] = False
+    good = values[stable]
+    k = int(np.ceil(0.1 * 50))
+    tail = np.sort(good)[::-1][:k].mean()
+    expected = {
+        "mean": good.mean(),
+        "max": good.max(),
+        "cvar": tail,
+        "mean_cvar": good.mean() + 0.5 * tail,
+        "logsumexp": 30.0 * np.log(np.mean(np.exp(good / 30.0))),
+    }
+    for kind, value in expected.items():
+        objective = Objective(aggregate=kind, beta=0.5, temperature=30.0)
+        assert float(aggregate(jnp.asarray(values), jnp.asarray(stable), objective)) == pytest.approx(value, rel=1e-10)
+
+
+def test_unstable_vehicle_contributes_no_gradient():
+    values = jnp.array([1.0, 2.0, 1e30, 4.0])
+    stable = jnp.array([True, True, False, True])
+    for kind in ("mean", "max", "cvar", "mean_cvar", "logsumexp"):
+        grad = jax.grad(lambda v: aggregate(v, stable, Objective(aggregate=kind)))(values)
+        assert np.all(np.isfinite(grad)) and float(grad[2]) == 0.0
+
+
+@pytest.mark.parametrize(
+    "kwargs, fragment",
+    [
+        ({"weights": {"ise": 1.0, "overshoot": 1.0}}, "unknown objective term 'overshoot'; valid terms are ise"),
+        ({"weights": {"ise": -1.0}}, "weight of ise = -1.0 is not allowed"),
+        ({"weights": {"ise": 0.0}}, "every objective weight is zero"),
+        ({"aggregate": "median"}, "unknown aggregate 'median'; valid aggregates are mean"),
+        ({"alpha": 0.0}, "alpha = 0.0 is not allowed"),
+    ],
+)
+def test_bad_objectives(kwargs, fragment):
+    with pytest.raises(RemusValueError, match=fragment):
+        Objective(**kwargs)
+
+
+def test_bad_bounds_and_start():
+    with pytest.raises(RemusValueError, match=r"bounds \[5, 2\] are not allowed"):
+        Box((5.0, 1.0), (2.0, 50.0))
+    box = Box((1.0, 1.0), (50.0, 50.0))
+    with pytest.raises(RemusValueError, match="start lam = 60 is outside its bounds"):
+        box.check((60.0, 15.8), ("lam", "lam_bar"))
+
+
+def test_gradient_modes_agree_with_central_differences():
+    scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=100.0, depth_disturbance_time=150.0)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 6)
+    cost = fleet_cost_function(
+        H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
+        Objective(weights={"ise": 1.0, "fin_energy": 10.0, "itae": 0.01}), omega=jnp.logspace(-3, 1, 60),
+    )
+    point = jnp.log(jnp.array([10.2, 15.8]))
+    value, forward = value_and_forward_grad(cost, point)
+    reverse = jax.grad(cost)(point)
+    reverse_checkpointed = jax.grad(jax.checkpoint(cost))(point)
+    h = 1e-5
+    central = np.array([(cost(point + h * e) - cost(point - h * e)) / (2 * h) for e in np.eye(2)])
+    assert float(value) == pytest.approx(float(cost(point)), rel=1e-12)
+    np.testing.assert_allclose(forward, central, rtol=1e-5)
+    np.testing.assert_allclose(reverse, central, rtol=1e-5)
+    np.testing.assert_allclose(reverse_checkpointed, forward, rtol=1e-10)

@@ -1,0 +1,57 @@
+"""Tuning problems: which knobs are tuned, in log space, and the fleet cost as their function."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from remus_jax.controllers import Cascade, h2_cascade
+from remus_jax.costs import CostFold
+from remus_jax.delay import DelayLine
+from remus_jax.fleet import _fleet
+from remus_jax.plant import Vehicle
+from remus_jax.robust import robust_margins, uncertainty_responses
+from remus_jax.scenario import Scenario
+from tuning.objective import Objective, fleet_objective
+
+
+@dataclasses.dataclass(frozen=True)
+class H2Problem:
+    """Tune the paper's two knobs, theta = (log lambda, log lambda-bar), on `design`."""
+
+    design: Vehicle
+    names: tuple[str, ...] = ("lam", "lam_bar")
+
+    def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
+        lam, lam_bar = jnp.exp(log_params[0]), jnp.exp(log_params[1])
+        return h2_cascade(self.design, lam, lam_bar, dt)
+
+
+def fleet_cost_function(
+    problem: H2Problem,
+    vehicles: Vehicle,
+    scenario: Scenario,
+    delay: DelayLine,
+    objective: Objective,
+    *,
+    omega: jax.Array | None = None,
+) -> Callable[[jax.Array], jax.Array]:
+    """theta -> objective over `vehicles` (pure; jit, jvp or grad it).
+
+    With `omega`, the robust margins of `vehicles` against the design model enter
+    as penalties (see `tuning.objective.fleet_objective`).
+    """
+    fold = CostFold(scenario.dt)
+
+    def cost(log_params: jax.Array) -> jax.Array:
+        cascade = problem.cascade(log_params, scenario.dt)
+        costs = _fleet(vehicles, cascade, scenario, delay, fold)
+        margins = None
+        if omega is not None:
+            margins = robust_margins(uncertainty_responses(problem.design, vehicles, cascade, scenario.dt, omega))
+        return fleet_objective(costs, margins, objective)
+
+    return cost
