@@ -1,0 +1,153 @@
+"""Minimise a fleet cost over a few controller knobs with optax.
+
+The knobs live in a box; the optimiser works on unconstrained u with
+log(knob) = log(lower) + (log(upper) - log(lower)) sigmoid(u), so every iterate is
+inside the box and L-BFGS sees a smooth problem. Gradients come from forward mode
+(`forward_mode`), and `optax.apply_if_finite` drops any update whose gradient is
+not finite, so a NaN never reaches the parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from remus_jax.validation import RemusValueError
+from tuning.objective import Box, value_and_forward_grad
+
+METHODS = ("lbfgs", "adam")
+
+
+def forward_mode(function: Callable[[jax.Array], jax.Array]) -> Callable[[jax.Array], jax.Array]:
+    """`function` with a custom VJP that computes its gradient by forward mode.
+
+    optax's L-BFGS line search asks for reverse-mode gradients; through a long scan
+    those would store the whole trajectory of every vehicle. With a handful of
+    parameters, one jvp per parameter costs about as much as a primal run each and
+    needs no trajectory memory.
+    """
+
+    @jax.custom_vjp
+    def wrapped(point):
+        return function(point)
+
+    def forward(point):
+        value, gradient = value_and_forward_grad(function, point)
+        return value, gradient
+
+    def backward(gradient, cotangent):
+        return (cotangent * gradient,)
+
+    wrapped.defvjp(forward, backward)
+    return wrapped
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Optimiser settings.
+
+    Attributes:
+        method: "lbfgs" (default, a fixed training sample) or "adam".
+        max_iterations: iterations at most, > 0.
+        tolerance: stop when the relative decrease of the cost over one iteration
+            and the gradient norm (in u) are both below it.
+        learning_rate: Adam's step size in u.
+    """
+
+    method: str = "lbfgs"
+    max_iterations: int = 30
+    tolerance: float = 1e-5
+    learning_rate: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise RemusValueError(f"unknown method {self.method!r}; valid methods are {', '.join(METHODS)}")
+        if self.max_iterations < 1:
+            raise RemusValueError(f"max_iterations = {self.max_iterations} is not allowed; it must be >= 1")
+        if not self.tolerance > 0 or not self.learning_rate > 0:
+            raise RemusValueError("tolerance and learning_rate must be > 0")
+
+
+def to_unconstrained(box: Box, point) -> jax.Array:
+    """u for natural parameters `point` strictly inside `box`."""
+    low, high = jnp.log(jnp.asarray(box.lower)), jnp.log(jnp.asarray(box.upper))
+    fraction = (jnp.log(jnp.asarray(point, dtype=float)) - low) / (high - low)
+    fraction = jnp.clip(fraction, 1e-6, 1 - 1e-6)
+    return jnp.log(fraction) - jnp.log1p(-fraction)
+
+
+def to_log_params(box: Box, u: jax.Array) -> jax.Array:
+    """log(natural parameters) for unconstrained `u`."""
+    low, high = jnp.log(jnp.asarray(box.lower)), jnp.log(jnp.asarray(box.upper))
+    return low + (high - low) * jax.nn.sigmoid(u)
+
+
+class Iteration(NamedTuple):
+    """One optimiser iteration, for histories and progress bars."""
+
+    iteration: int
+    loss: float
+    params: tuple[float, ...]
+    grad_norm: float
+
+
+def _transformation(settings: Settings) -> optax.GradientTransformation:
+    inner = optax.lbfgs() if settings.method == "lbfgs" else optax.adam(settings.learning_rate)
+    # Never let a non-finite update through, however many come in a row.
+    return optax.apply_if_finite(inner, max_consecutive_errors=2**30)
+
+
+def minimize(
+    cost: Callable[[jax.Array], jax.Array],
+    box: Box,
+    start,
+    settings: Settings = Settings(),
+    *,
+    on_iteration: Callable[[Iteration], None] | None = None,
+):
+    """Minimise `cost(log_params)` over the box from natural parameters `start`.
+
+    Returns:
+        (natural parameters, final loss, iterations run, converged flag, history).
+    """
+    objective = forward_mode(lambda u: cost(to_log_params(box, u)))
+    transformation = _transformation(settings)
+    # L-BFGS keeps the line search's last value and gradient in its state; reuse them.
+    value_and_grad = (
+        optax.value_and_grad_from_state(objective) if settings.method == "lbfgs" else
+        (lambda u, state: jax.value_and_grad(objective)(u))
+    )
+
+    @jax.jit
+    def step(u, state):
+        value, gradient = value_and_grad(u, state=state)
+        # A non-finite loss poisons the gradient too, so apply_if_finite skips the step.
+        gradient = jnp.where(jnp.isfinite(value), gradient, jnp.nan)
+        if settings.method == "lbfgs":
+            updates, state = transformation.update(gradient, state, u, value=value, grad=gradient, value_fn=objective)
+        else:
+            updates, state = transformation.update(gradient, state, u)
+        return optax.apply_updates(u, updates), state, value, optax.tree_utils.tree_norm(gradient)
+
+    u = to_unconstrained(box, start)
+    state = transformation.init(u)
+    history, previous, converged = [], None, False
+    for iteration in range(1, settings.max_iterations + 1):
+        params = tuple(float(v) for v in jnp.exp(to_log_params(box, u)))
+        u, state, value, grad_norm = step(u, state)
+        # The loss and gradient norm belong to `params`, the point this iteration started from.
+        record = Iteration(iteration, float(value), params, float(grad_norm))
+        history.append(record)
+        if on_iteration is not None:
+            on_iteration(record)
+        if previous is not None and abs(previous - record.loss) <= settings.tolerance * max(abs(previous), 1.0) \
+                and record.grad_norm <= settings.tolerance * max(abs(record.loss), 1.0):
+            converged = True
+            break
+        previous = record.loss
+    final = jnp.exp(to_log_params(box, u))
+    return tuple(float(v) for v in final), float(cost(to_log_params(box, u))), len(history), converged, history
