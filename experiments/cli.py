@@ -149,6 +149,42 @@ def _batch(args: argparse.Namespace) -> None:
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
 
 
+def _tune(args: argparse.Namespace) -> None:
+    import time as _time
+
+    from tqdm import tqdm
+
+    from experiments.tune import TuneConfig, load_tune_config, tune
+
+    config = load_tune_config(args.config) if args.config else TuneConfig()
+    changes = {key: value for key, value in (("training_samples", args.samples), ("held_out_samples", args.held_out),
+                                             ("seed", args.seed)) if value is not None}
+    settings = {key: value for key, value in (("method", args.method), ("max_iterations", args.max_iterations))
+                if value is not None}
+    scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
+    config = dataclasses.replace(
+        config,
+        run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario)),
+        settings=dataclasses.replace(config.settings, **settings),
+        **changes,
+    )
+    out = args.out or Path("runs") / _time.strftime("tune-%Y%m%d-%H%M%S")
+    with tqdm(total=config.settings.max_iterations, desc="tune", unit="it", disable=None) as bar:
+        def show(record):
+            bar.update(1)
+            bar.set_postfix(loss=f"{record.loss:.4g}", lam=f"{record.params[0]:.3g}", lam_bar=f"{record.params[1]:.3g}")
+
+        result = tune(out, config, resume=args.resume, on_iteration=show)
+    held, paper = result["held_out"], result["paper_values"]["held_out"]
+    print(f"lam = {result['lam']:.4g} s, lam_bar = {result['lam_bar']:.4g} s after {result['iterations']} iterations "
+          f"(converged: {result['converged']}), {result['wall_time_s']:.1f} s")
+    print(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} at the "
+          f"paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f} (PD "
+          f"{result['baseline_pd']['held_out']['ise_mean']:.1f}); stable {held['stable_fraction']:.4f}; margins "
+          f"{held['robust']['pitch_max_T_Delta']:.3f} / {held['robust']['depth_max_T_Delta']:.3f}")
+    print(f"wrote result.json, history.csv and figures to {out}")
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser of `remus-jax`."""
     top = argparse.ArgumentParser(prog="remus-jax", description="Differentiable REMUS depth-autopilot simulator.")
@@ -177,6 +213,20 @@ def parser() -> argparse.ArgumentParser:
     _scenario_arguments(batch)
     _controller_arguments(batch)
     batch.set_defaults(run=_batch, default_precision=32)
+
+    tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
+    tune_parser.add_argument("--config", type=Path, help="TOML file: [scenario], [vehicle], [design], [tuning]")
+    tune_parser.add_argument("--out", type=Path, help="output folder (default runs/tune-<timestamp>)")
+    tune_parser.add_argument("--resume", action="store_true", help="continue the run checkpointed in --out")
+    tune_parser.add_argument("--samples", type=int, help="training vehicles (default 1000)")
+    tune_parser.add_argument("--held-out", type=int, help="held-out vehicles (default 10000)")
+    tune_parser.add_argument("--seed", type=int, help="training seed (default 0; held-out uses 1)")
+    tune_parser.add_argument("--method", choices=("lbfgs", "adam"), help="optimiser (default lbfgs)")
+    tune_parser.add_argument("--max-iterations", type=int, help="iterations at most (default 30)")
+    tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
+    tune_parser.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
+    tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
+    tune_parser.set_defaults(run=_tune, default_precision=32)
     return top
 
 

@@ -115,3 +115,58 @@ def robustness_figure(responses, title: str = "Robust stability (Fig. 6)"):
     figure.suptitle(title)
     figure.tight_layout()
     return figure
+
+
+def convergence_figure(history):
+    """Loss and knobs against the iteration of a tuning run."""
+    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    iterations = [record.iteration for record in history]
+    left.semilogy(iterations, [record.loss for record in history], marker="o")
+    left.set_xlabel("iteration")
+    left.set_ylabel("training objective")
+    left.grid(alpha=0.3, which="both")
+    right.plot(iterations, [record.params[0] for record in history], marker="o", label="lambda")
+    right.plot(iterations, [record.params[1] for record in history], marker="s", label="lambda-bar")
+    right.set_yscale("log")
+    right.set_xlabel("iteration")
+    right.set_ylabel("value [s]")
+    right.legend()
+    right.grid(alpha=0.3, which="both")
+    figure.tight_layout()
+    return figure
+
+
+def landscape_figure(lam_grid, lam_bar_grid, values, path):
+    """log10 of the objective over a (lambda, lambda-bar) grid, with the optimiser's path."""
+    figure, axis = plt.subplots(figsize=(7, 5.5))
+    mesh = axis.pcolormesh(lam_grid, lam_bar_grid, np.log10(np.maximum(values, 1e-12)), shading="auto", cmap="viridis")
+    figure.colorbar(mesh, ax=axis, label="log10 objective (landscape subsample)")
+    axis.plot(path[:, 0], path[:, 1], color="w", marker="o", ms=3, lw=1)
+    axis.plot(path[-1, 0], path[-1, 1], color="r", marker="*", ms=12, label="tuned")
+    axis.plot(path[0, 0], path[0, 1], color="w", marker="s", ms=7, label="start")
+    axis.set_xscale("log")
+    axis.set_yscale("log")
+    axis.set_xlabel("lambda [s]")
+    axis.set_ylabel("lambda-bar [s]")
+    axis.legend()
+    figure.tight_layout()
+    return figure
+
+
+def comparison_figure(runs: Mapping[str, Trajectory], title: str):
+    """Depth, pitch and fin of several runs overlaid."""
+    figure, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for name, trajectory in runs.items():
+        t = np.asarray(trajectory.t)
+        axes[0].plot(t, np.asarray(trajectory.z), label=name)
+        axes[1].plot(t, np.degrees(np.asarray(trajectory.theta)), label=name)
+        axes[2].plot(t, np.degrees(np.asarray(trajectory.delta_s_cmd)), label=name)
+    axes[0].invert_yaxis()
+    for axis, label in zip(axes, ("depth z [m]", "pitch theta [deg]", "fin delta_s [deg]")):
+        axis.set_ylabel(label)
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure

@@ -53,8 +53,8 @@ class Settings:
     Attributes:
         method: "lbfgs" (default, a fixed training sample) or "adam".
         max_iterations: iterations at most, > 0.
-        tolerance: stop when the relative decrease of the cost over one iteration
-            and the gradient norm (in u) are both below it.
+        tolerance: stop when the relative change of the cost over one iteration,
+            or the gradient norm (in u) relative to the cost, falls below it.
         learning_rate: Adam's step size in u.
     """
 
@@ -96,7 +96,11 @@ class Iteration(NamedTuple):
 
 
 def _transformation(settings: Settings) -> optax.GradientTransformation:
-    inner = optax.lbfgs() if settings.method == "lbfgs" else optax.adam(settings.learning_rate)
+    if settings.method == "lbfgs":
+        # A short zoom search: near the optimum, float32 noise makes long searches futile.
+        inner = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=8))
+    else:
+        inner = optax.adam(settings.learning_rate)
     # Never let a non-finite update through, however many come in a row.
     return optax.apply_if_finite(inner, max_consecutive_errors=2**30)
 
@@ -107,9 +111,19 @@ def minimize(
     start,
     settings: Settings = Settings(),
     *,
-    on_iteration: Callable[[Iteration], None] | None = None,
+    on_iteration: Callable[[Iteration, jax.Array, object], None] | None = None,
+    resume: tuple[jax.Array, object, list[Iteration]] | None = None,
 ):
     """Minimise `cost(log_params)` over the box from natural parameters `start`.
+
+    Args:
+        cost: log parameters -> scalar (pure).
+        box: bounds on the natural parameters.
+        start: natural parameters inside the box.
+        settings: optimiser settings.
+        on_iteration: called as on_iteration(record, u, state) after every
+            iteration, e.g. to checkpoint `u` and the optimiser `state`.
+        resume: (u, state, history) of an interrupted run, to continue it.
 
     Returns:
         (natural parameters, final loss, iterations run, converged flag, history).
@@ -133,21 +147,34 @@ def minimize(
             updates, state = transformation.update(gradient, state, u)
         return optax.apply_updates(u, updates), state, value, optax.tree_utils.tree_norm(gradient)
 
-    u = to_unconstrained(box, start)
-    state = transformation.init(u)
-    history, previous, converged = [], None, False
-    for iteration in range(1, settings.max_iterations + 1):
+    if resume is None:
+        u = to_unconstrained(box, start)
+        state, history = transformation.init(u), []
+    else:
+        u, state, history = resume
+        history = list(history)
+    converged = _converged(history, settings)
+    while not converged and len(history) < settings.max_iterations:
         params = tuple(float(v) for v in jnp.exp(to_log_params(box, u)))
         u, state, value, grad_norm = step(u, state)
         # The loss and gradient norm belong to `params`, the point this iteration started from.
-        record = Iteration(iteration, float(value), params, float(grad_norm))
+        record = Iteration(len(history) + 1, float(value), params, float(grad_norm))
         history.append(record)
         if on_iteration is not None:
-            on_iteration(record)
-        if previous is not None and abs(previous - record.loss) <= settings.tolerance * max(abs(previous), 1.0) \
-                and record.grad_norm <= settings.tolerance * max(abs(record.loss), 1.0):
-            converged = True
-            break
-        previous = record.loss
+            on_iteration(record, u, state)
+        converged = _converged(history, settings)
     final = jnp.exp(to_log_params(box, u))
     return tuple(float(v) for v in final), float(cost(to_log_params(box, u))), len(history), converged, history
+
+
+def initial_state(settings: Settings, u: jax.Array):
+    """A fresh optimiser state for `u` (the template a checkpoint's leaves fill)."""
+    return _transformation(settings).init(u)
+
+
+def _converged(history: list[Iteration], settings: Settings) -> bool:
+    if len(history) < 2:
+        return False
+    previous, last = history[-2], history[-1]
+    small_change = abs(previous.loss - last.loss) <= settings.tolerance * max(abs(previous.loss), 1.0)
+    return small_change or last.grad_norm <= settings.tolerance * max(abs(last.loss), 1.0)

@@ -1,0 +1,241 @@
+"""`remus-jax tune`: pick lambda and lambda-bar against a training fleet, check on a held-out one.
+
+Files in the output folder, each written atomically:
+- checkpoint.json and checkpoint_state.npz after every iteration (`--resume` continues);
+- history.csv (iteration, loss, lam, lam_bar, grad_norm, wall_s);
+- result.json; convergence.png, landscape.png, nominal.png.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import outputs, plots
+from experiments.config import RunConfig, build_config, check_keys
+from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, h2_cascade, pd_cascade
+from remus_jax.fleet import evaluate_fleet, fleet_delay_line, fleet_summary
+from remus_jax.robust import robust_margins, uncertainty_responses
+from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
+from remus_jax.simulate import simulate
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take
+from remus_jax.validation import RemusValueError
+from remus_jax.costs import RunningCosts
+from tuning.objective import Box, Objective, fleet_objective
+from tuning.optimize import Iteration, Settings, initial_state, minimize
+from tuning.problem import H2Problem, fleet_cost_function
+
+ROBUST_OMEGA = (-4.0, 1.5, 200)
+"""log10 range and points of the frequency grid of the robust-margin penalty."""
+LANDSCAPE_VEHICLES = 100
+LANDSCAPE_POINTS = 9
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Everything a tuning run depends on (its fingerprint guards `--resume`)."""
+
+    run: RunConfig = RunConfig(scenario=Scenario(dt=0.05))
+    training_samples: int = 1000
+    held_out_samples: int = 10_000
+    seed: int = 0
+    held_out_seed: int = 1
+    objective: Objective = Objective()
+    settings: Settings = Settings()
+    lower: tuple[float, float] = (0.1, 0.1)
+    upper: tuple[float, float] = (100.0, 100.0)
+    start: tuple[float, float] = (PAPER_LAM, PAPER_LAM_BAR)
+
+    def __post_init__(self) -> None:
+        for name in ("training_samples", "held_out_samples"):
+            if getattr(self, name) <= 0:
+                raise RemusValueError(f"{name} = {getattr(self, name)} is not allowed; it must be > 0")
+        self.box.check(self.start, ("lam", "lam_bar"))
+
+    @property
+    def box(self) -> Box:
+        return Box(tuple(self.lower), tuple(self.upper))
+
+    def fingerprint(self) -> str:
+        """A hash of every setting, as JSON."""
+        text = json.dumps(outputs.jsonable(dataclasses.asdict(self)), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+TUNING_KEYS = ("training_samples", "held_out_samples", "seed", "held_out_seed", "method", "max_iterations",
+               "tolerance", "learning_rate", "weights", "aggregate", "alpha", "beta", "temperature",
+               "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start")
+
+
+def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneConfig()) -> TuneConfig:
+    """Apply TOML tables: [tuning] here, the rest as for `simulate`."""
+    tables = dict(tables)
+    table = dict(tables.pop("tuning", {}))
+    check_keys("[tuning]", table, TUNING_KEYS)
+    run = build_config(tables, base.run)
+    settings = dataclasses.replace(base.settings, **{k: table.pop(k) for k in list(table)
+                                                     if k in ("method", "max_iterations", "tolerance", "learning_rate")})
+    objective = dataclasses.replace(base.objective, **{k: table.pop(k) for k in list(table) if k in (
+        "weights", "aggregate", "alpha", "beta", "temperature", "instability_weight", "robust_bound", "robust_weight")})
+    for key in ("lower", "upper", "start"):
+        if key in table:
+            table[key] = tuple(float(v) for v in table[key])
+    return dataclasses.replace(base, run=run, settings=settings, objective=objective, **table)
+
+
+def load_tune_config(path: str | Path) -> TuneConfig:
+    """Read a TOML file with optional [scenario], [vehicle], [design] and [tuning] tables."""
+    try:
+        return tune_config_from_tables(tomllib.loads(Path(path).read_text()))
+    except FileNotFoundError:
+        raise RemusValueError(f"configuration file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as error:
+        raise RemusValueError(f"configuration file {str(path)!r} is not valid TOML: {error}") from None
+
+
+def _omega() -> jax.Array:
+    return jnp.logspace(*ROBUST_OMEGA)
+
+
+def _save_checkpoint(out: Path, config: TuneConfig, u, state, history: list[Iteration], wall: list[float]) -> None:
+    leaves = jax.tree_util.tree_leaves(state)
+    buffer = io.BytesIO()
+    np.savez(buffer, u=np.asarray(u), **{f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)})
+    outputs.write_bytes(out / "checkpoint_state.npz", buffer.getvalue())
+    outputs.write_json(out / "checkpoint.json", {
+        "fingerprint": config.fingerprint(),
+        "history": [record._asdict() for record in history],
+        "wall_s": wall,
+    })
+
+
+def _load_checkpoint(out: Path, config: TuneConfig):
+    try:
+        record = json.loads((out / "checkpoint.json").read_text())
+        arrays = np.load(out / "checkpoint_state.npz")
+    except FileNotFoundError:
+        raise RemusValueError(f"--resume: {str(out)!r} holds no checkpoint of a tuning run") from None
+    if record["fingerprint"] != config.fingerprint():
+        raise RemusValueError(
+            f"--resume: the run in {str(out)!r} used a different configuration "
+            f"(fingerprint {record['fingerprint']}, now {config.fingerprint()}); resume with the same settings"
+        )
+    u = jnp.asarray(arrays["u"])
+    template = initial_state(config.settings, u)
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    state = jax.tree_util.tree_unflatten(
+        treedef, [jnp.asarray(arrays[f"leaf_{i}"], dtype=leaf.dtype) for i, leaf in enumerate(leaves)])
+    history = [Iteration(r["iteration"], r["loss"], tuple(r["params"]), r["grad_norm"]) for r in record["history"]]
+    return u, state, history, list(record["wall_s"])
+
+
+def _write_history(out: Path, history: list[Iteration], wall: list[float]) -> None:
+    lines = ["iteration,loss,lam,lam_bar,grad_norm,wall_s"]
+    lines += [f"{r.iteration},{r.loss!r},{r.params[0]!r},{r.params[1]!r},{r.grad_norm!r},{w:.3f}"
+              for r, w in zip(history, wall)]
+    outputs.write_bytes(out / "history.csv", ("\n".join(lines) + "\n").encode())
+
+
+def _summaries(config: TuneConfig, vehicles, cascade) -> dict:
+    """Fleet summary, robust margins and the tuning objective of `cascade` on `vehicles`."""
+    scenario = config.run.scenario
+    fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
+    costs = evaluate_fleet(vehicles, cascade, scenario)
+    summary = fleet_summary(costs, vehicles, fin_limit)
+    responses = uncertainty_responses(config.run.design, take(vehicles, np.arange(min(10_000, len(vehicles.U)))),
+                                      cascade, scenario.dt, _omega())
+    margins = robust_margins(responses)
+    summary["robust"] = {k: float(v) for k, v in margins.items()}
+    running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
+    summary["objective"] = float(fleet_objective(running, margins, config.objective))
+    return summary
+
+
+def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = False,
+         on_iteration: Callable[[Iteration], None] | None = None) -> dict:
+    """Run the tuner, evaluate on a held-out fleet, write every output; return result.json's content."""
+    started = time.perf_counter()
+    out = outputs.ensure_dir(out)
+    if not resume and (out / "checkpoint.json").exists():
+        raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume or choose another --out")
+    scenario, design = config.run.scenario, config.run.design
+    train = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.seed), config.training_samples)
+    problem = H2Problem(design)
+    train_cost = jax.jit(fleet_cost_function(
+        problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
+    previous = _load_checkpoint(out, config) if resume else None
+    wall = previous[3] if previous else []
+
+    def checkpoint(record: Iteration, u, state) -> None:
+        wall.append(time.perf_counter() - started + (previous[3][-1] if previous and previous[3] else 0.0))
+        _save_checkpoint(out, config, u, state, history_so_far + [record], wall)
+        history_so_far.append(record)
+        _write_history(out, history_so_far, wall)
+        if on_iteration is not None:
+            on_iteration(record)
+
+    history_so_far: list[Iteration] = list(previous[2]) if previous else []
+    params, loss, iterations, converged, history = minimize(
+        train_cost, config.box, config.start, config.settings, on_iteration=checkpoint,
+        resume=previous[:3] if previous else None,
+    )
+    held_out = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.held_out_seed),
+                               config.held_out_samples)
+    tuned = h2_cascade(design, *params, scenario.dt)
+    paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
+    pd = pd_cascade(scenario.dt)
+    result = {
+        "lam": params[0], "lam_bar": params[1], "objective": loss, "converged": converged, "iterations": iterations,
+        "train": _summaries(config, train, tuned),
+        "held_out": _summaries(config, held_out, tuned),
+        "paper_values": {
+            "lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR,
+            "train": _summaries(config, train, paper),
+            "held_out": _summaries(config, held_out, paper),
+        },
+        "baseline_pd": {"train": _summaries(config, train, pd), "held_out": _summaries(config, held_out, pd)},
+        "fingerprint": config.fingerprint(),
+    }
+    _figures(out, config, train, history, params)
+    result["wall_time_s"] = time.perf_counter() - started + (previous[3][-1] if previous and previous[3] else 0.0)
+    outputs.write_json(out / "result.json", result)
+    return result
+
+
+def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], params) -> None:
+    figure = plots.convergence_figure(history)
+    outputs.write_figure(out / "convergence.png", figure)
+    plots.close(figure)
+    scenario = config.run.scenario
+    subset = take(train, np.arange(min(LANDSCAPE_VEHICLES, config.training_samples)))
+    small = fleet_cost_function(H2Problem(config.run.design), subset, scenario, fleet_delay_line(subset, scenario),
+                                config.objective)
+    path = np.array([record.params for record in history] + [params])
+    low = np.maximum(np.min(path, axis=0) / 2, config.lower)
+    high = np.minimum(np.max(path, axis=0) * 2, config.upper)
+    lam_grid = np.geomspace(low[0], high[0], LANDSCAPE_POINTS)
+    lam_bar_grid = np.geomspace(low[1], high[1], LANDSCAPE_POINTS)
+    points = jnp.log(jnp.array([[a, b] for b in lam_bar_grid for a in lam_grid]))
+    values = np.asarray(jax.jit(jax.vmap(small))(points)).reshape(LANDSCAPE_POINTS, LANDSCAPE_POINTS)
+    figure = plots.landscape_figure(lam_grid, lam_bar_grid, values, path)
+    outputs.write_figure(out / "landscape.png", figure)
+    plots.close(figure)
+    design = config.run.design
+    runs = {
+        "paper values": simulate(config.run.vehicle, h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt), scenario),
+        "tuned": simulate(config.run.vehicle, h2_cascade(design, *params, scenario.dt), scenario),
+    }
+    figure = plots.comparison_figure(runs, "Nominal vehicle: H2 at the paper's and the tuned values")
+    outputs.write_figure(out / "nominal.png", figure)
+    plots.close(figure)
+

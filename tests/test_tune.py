@@ -1,0 +1,74 @@
+"""`remus-jax tune` end to end on a tiny problem: outputs, checkpoints, resume, bad input."""
+
+import csv
+import dataclasses
+import json
+
+import pytest
+
+from experiments.config import RunConfig
+from experiments.tune import TuneConfig, tune, tune_config_from_tables
+from remus_jax.scenario import Scenario
+from remus_jax.validation import RemusValueError
+from tuning.optimize import Settings
+
+TINY = TuneConfig(
+    run=RunConfig(scenario=Scenario(dt=0.1, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)),
+    training_samples=12,
+    held_out_samples=24,
+    settings=Settings(max_iterations=4),
+)
+
+
+class Killed(Exception):
+    pass
+
+
+def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
+    full = tune(tmp_path / "full", TINY)
+    assert {"lam", "lam_bar", "objective", "converged", "iterations", "wall_time_s", "train", "held_out",
+            "paper_values", "baseline_pd"} <= set(full)
+    assert full["held_out"]["n"] == 24 and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
+    for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png"):
+        assert (tmp_path / "full" / name).exists()
+    rows = list(csv.DictReader(open(tmp_path / "full" / "history.csv")))
+    assert list(rows[0]) == ["iteration", "loss", "lam", "lam_bar", "grad_norm", "wall_s"]
+    assert len(rows) == full["iterations"]
+
+    def kill_after_two(record):
+        if record.iteration == 2:
+            raise Killed
+
+    with pytest.raises(Killed):
+        tune(tmp_path / "killed", TINY, on_iteration=kill_after_two)
+    assert len(json.loads((tmp_path / "killed" / "checkpoint.json").read_text())["history"]) == 2
+    resumed = tune(tmp_path / "killed", TINY, resume=True)
+    rows = list(csv.DictReader(open(tmp_path / "killed" / "history.csv")))
+    assert [int(r["iteration"]) for r in rows] == list(range(1, resumed["iterations"] + 1))
+    assert resumed["iterations"] == full["iterations"]
+    assert resumed["lam"] == pytest.approx(full["lam"], rel=1e-5)
+    assert resumed["lam_bar"] == pytest.approx(full["lam_bar"], rel=1e-5)
+
+    with pytest.raises(RemusValueError, match="already holds a tuning run; pass --resume"):
+        tune(tmp_path / "full", TINY)
+    other = dataclasses.replace(TINY, seed=5)
+    with pytest.raises(RemusValueError, match="used a different configuration"):
+        tune(tmp_path / "full", other, resume=True)
+    with pytest.raises(RemusValueError, match="holds no checkpoint"):
+        tune(tmp_path / "empty", TINY, resume=True)
+
+
+@pytest.mark.parametrize(
+    "tables, fragment",
+    [
+        ({"tuning": {"start": [200.0, 15.8]}}, "start lam = 200 is outside its bounds"),
+        ({"tuning": {"lower": [5.0, 1.0], "upper": [2.0, 50.0]}}, r"bounds \[5, 2\] are not allowed"),
+        ({"tuning": {"aggregate": "median"}}, "unknown aggregate 'median'"),
+        ({"tuning": {"weights": {"ise": 1.0, "overshoot": 2.0}}}, "unknown objective term 'overshoot'"),
+        ({"tuning": {"weights": {"ise": -1.0}}}, "weight of ise = -1.0 is not allowed"),
+        ({"tuning": {"iterations": 3}}, "unknown key 'iterations' in \\[tuning\\]"),
+    ],
+)
+def test_bad_tuning_configuration(tables, fragment):
+    with pytest.raises(RemusValueError, match=fragment):
+        tune_config_from_tables(tables)
