@@ -10,7 +10,7 @@ import control
 import numpy as np
 
 from remus_jax.controllers import LinearController
-from remus_jax.plant import Vehicle, design_constants, pitch_parameters
+from remus_jax.plant import Vehicle, design_constants
 
 
 def h2_pitch_tf(design: Vehicle, lam: float, *, gain: float | None = None) -> control.TransferFunction:
@@ -35,12 +35,6 @@ def h2_depth_tf(design: Vehicle, lam: float, lam_bar: float) -> control.Transfer
         0.0,
     ]
     return control.tf(numerator, denominator)
-
-
-def pitch_plant_tf(vehicle: Vehicle) -> control.TransferFunction:
-    """Eq. (9) without the delay: theta/delta_s = k / (s^2 + 2 xi varpi s + varpi^2)."""
-    k, varpi, xi = (float(value) for value in pitch_parameters(vehicle))
-    return control.tf([k], [1.0, 2.0 * xi * varpi, varpi**2])
 
 
 def sampled_tf(controller: LinearController, dt: float, *, rate_input: bool = False) -> control.TransferFunction:

@@ -155,10 +155,6 @@ class Box:
             if not low <= value <= high:
                 raise RemusValueError(f"start {name} = {value:g} is outside its bounds [{low:g}, {high:g}]")
 
-    def project(self, log_point: jax.Array) -> jax.Array:
-        """Clip log-parameters into the box."""
-        return jnp.clip(log_point, jnp.log(jnp.asarray(self.lower)), jnp.log(jnp.asarray(self.upper)))
-
 
 def value_and_forward_grad(function: Callable[[jax.Array], jax.Array], point: jax.Array):
     """function(point) and its gradient by forward mode (one jvp per parameter).
