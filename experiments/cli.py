@@ -161,6 +161,8 @@ def _tune(args: argparse.Namespace) -> None:
                                              ("seed", args.seed)) if value is not None}
     settings = {key: value for key, value in (("method", args.method), ("max_iterations", args.max_iterations))
                 if value is not None}
+    if args.controller is not None:
+        changes["controller"] = args.controller
     scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
     config = dataclasses.replace(
         config,
@@ -176,11 +178,13 @@ def _tune(args: argparse.Namespace) -> None:
 
         result = tune(out, config, resume=args.resume, on_iteration=show)
     held, paper = result["held_out"], result["paper_values"]["held_out"]
-    print(f"lam = {result['lam']:.4g} s, lam_bar = {result['lam_bar']:.4g} s after {result['iterations']} iterations "
+    names = [name.replace("minus_gamma", "gamma") for name in config.problem.names]
+    knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in names)
+    print(f"{knobs} after {result['iterations']} iterations "
           f"(converged: {result['converged']}), {result['wall_time_s']:.1f} s")
     print(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} at the "
-          f"paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f} (PD "
-          f"{result['baseline_pd']['held_out']['ise_mean']:.1f}); stable {held['stable_fraction']:.4f}; margins "
+          f"paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
+          f"stable {held['stable_fraction']:.4f}; margins "
           f"{held['robust']['pitch_max_T_Delta']:.3f} / {held['robust']['depth_max_T_Delta']:.3f}")
     print(f"wrote result.json, history.csv and figures to {out}")
 
@@ -221,6 +225,8 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--samples", type=int, help="training vehicles (default 1000)")
     tune_parser.add_argument("--held-out", type=int, help="held-out vehicles (default 10000)")
     tune_parser.add_argument("--seed", type=int, help="training seed (default 0; held-out uses 1)")
+    tune_parser.add_argument("--controller", choices=("h2", "pd"),
+                             help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade")
     tune_parser.add_argument("--method", choices=("lbfgs", "adam"), help="optimiser (default lbfgs)")
     tune_parser.add_argument("--max-iterations", type=int, help="iterations at most (default 30)")
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")

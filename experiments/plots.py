@@ -117,7 +117,7 @@ def robustness_figure(responses, title: str = "Robust stability (Fig. 6)"):
     return figure
 
 
-def convergence_figure(history):
+def convergence_figure(history, names=("lambda", "lambda-bar")):
     """Loss and knobs against the iteration of a tuning run."""
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     iterations = [record.iteration for record in history]
@@ -125,19 +125,19 @@ def convergence_figure(history):
     left.set_xlabel("iteration")
     left.set_ylabel("training objective")
     left.grid(alpha=0.3, which="both")
-    right.plot(iterations, [record.params[0] for record in history], marker="o", label="lambda")
-    right.plot(iterations, [record.params[1] for record in history], marker="s", label="lambda-bar")
+    for index, name in enumerate(names):
+        right.plot(iterations, [record.params[index] for record in history], marker="o", label=name)
     right.set_yscale("log")
     right.set_xlabel("iteration")
-    right.set_ylabel("value [s]")
+    right.set_ylabel("knob value")
     right.legend()
     right.grid(alpha=0.3, which="both")
     figure.tight_layout()
     return figure
 
 
-def landscape_figure(lam_grid, lam_bar_grid, values, path):
-    """log10 of the objective over a (lambda, lambda-bar) grid, with the optimiser's path."""
+def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", "lambda-bar [s]")):
+    """log10 of the objective over a grid of the first two knobs, with the optimiser's path."""
     figure, axis = plt.subplots(figsize=(7, 5.5))
     mesh = axis.pcolormesh(lam_grid, lam_bar_grid, np.log10(np.maximum(values, 1e-12)), shading="auto", cmap="viridis")
     figure.colorbar(mesh, ax=axis, label="log10 objective (landscape subsample)")
@@ -146,8 +146,8 @@ def landscape_figure(lam_grid, lam_bar_grid, values, path):
     axis.plot(path[0, 0], path[0, 1], color="w", marker="s", ms=7, label="start")
     axis.set_xscale("log")
     axis.set_yscale("log")
-    axis.set_xlabel("lambda [s]")
-    axis.set_ylabel("lambda-bar [s]")
+    axis.set_xlabel(names[0])
+    axis.set_ylabel(names[1])
     axis.legend()
     figure.tight_layout()
     return figure

@@ -23,7 +23,15 @@ import numpy as np
 
 from experiments import outputs, plots
 from experiments.config import RunConfig, build_config, check_keys
-from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, h2_cascade, pd_cascade
+from remus_jax.controllers import (
+    PAPER_LAM,
+    PAPER_LAM_BAR,
+    PRESTERO_GAMMA,
+    PRESTERO_KP,
+    PRESTERO_TAU_D,
+    h2_cascade,
+    pd_cascade,
+)
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line, fleet_summary
 from remus_jax.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
@@ -33,12 +41,19 @@ from remus_jax.validation import RemusValueError
 from remus_jax.costs import RunningCosts
 from tuning.objective import Box, Objective, fleet_objective
 from tuning.optimize import Iteration, Settings, initial_state, minimize
-from tuning.problem import H2Problem, fleet_cost_function
+from tuning.problem import H2Problem, PDProblem, fleet_cost_function
 
 ROBUST_OMEGA = (-4.0, 1.5, 200)
 """log10 range and points of the frequency grid of the robust-margin penalty."""
 LANDSCAPE_VEHICLES = 100
 LANDSCAPE_POINTS = 9
+
+
+DEFAULT_BOXES = {
+    "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
+    "pd": ((0.01, 0.01, 0.01), (10.0, 20.0, 10.0), (PRESTERO_KP, PRESTERO_TAU_D, -PRESTERO_GAMMA)),
+}
+"""Per controller: lower bounds, upper bounds and start (PD's third knob is |gamma|)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,19 +67,36 @@ class TuneConfig:
     held_out_seed: int = 1
     objective: Objective = Objective()
     settings: Settings = Settings()
-    lower: tuple[float, float] = (0.1, 0.1)
-    upper: tuple[float, float] = (100.0, 100.0)
-    start: tuple[float, float] = (PAPER_LAM, PAPER_LAM_BAR)
+    controller: str = "h2"
+    lower: tuple[float, ...] | None = None
+    upper: tuple[float, ...] | None = None
+    start: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.controller not in DEFAULT_BOXES:
+            raise RemusValueError(f"controller {self.controller!r} cannot be tuned; choose one of h2, pd")
         for name in ("training_samples", "held_out_samples"):
             if getattr(self, name) <= 0:
                 raise RemusValueError(f"{name} = {getattr(self, name)} is not allowed; it must be > 0")
-        self.box.check(self.start, ("lam", "lam_bar"))
+        if not len(self.box.lower) == len(self.initial) == len(self.problem.names):
+            raise RemusValueError(f"{self.controller} tunes {', '.join(self.problem.names)}; lower, upper and start "
+                                  f"need {len(self.problem.names)} entries each")
+        self.box.check(self.initial, self.problem.names)
+
+    @property
+    def problem(self) -> H2Problem | PDProblem:
+        """The knobs: (lam, lam_bar) for H2, (Kp, tau_d, |gamma|) for PD."""
+        return H2Problem(self.run.design) if self.controller == "h2" else PDProblem(self.run.design)
 
     @property
     def box(self) -> Box:
-        return Box(tuple(self.lower), tuple(self.upper))
+        lower, upper, _ = DEFAULT_BOXES[self.controller]
+        return Box(tuple(self.lower or lower), tuple(self.upper or upper))
+
+    @property
+    def initial(self) -> tuple[float, ...]:
+        """The start, in the box's positive form (PD: |gamma|)."""
+        return tuple(self.start or DEFAULT_BOXES[self.controller][2])
 
     def fingerprint(self) -> str:
         """A hash of every setting, as JSON."""
@@ -74,7 +106,7 @@ class TuneConfig:
 
 TUNING_KEYS = ("training_samples", "held_out_samples", "seed", "held_out_seed", "method", "max_iterations",
                "tolerance", "learning_rate", "weights", "aggregate", "alpha", "beta", "temperature",
-               "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start")
+               "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start", "controller")
 
 
 def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneConfig()) -> TuneConfig:
@@ -139,9 +171,9 @@ def _load_checkpoint(out: Path, config: TuneConfig):
     return u, state, history, list(record["wall_s"])
 
 
-def _write_history(out: Path, history: list[Iteration], wall: list[float]) -> None:
-    lines = ["iteration,loss,lam,lam_bar,grad_norm,wall_s"]
-    lines += [f"{r.iteration},{r.loss!r},{r.params[0]!r},{r.params[1]!r},{r.grad_norm!r},{w:.3f}"
+def _write_history(out: Path, names: tuple[str, ...], history: list[Iteration], wall: list[float]) -> None:
+    lines = [",".join(("iteration", "loss") + names + ("grad_norm", "wall_s"))]
+    lines += [",".join([str(r.iteration), repr(r.loss)] + [repr(v) for v in r.params] + [repr(r.grad_norm), f"{w:.3f}"])
               for r, w in zip(history, wall)]
     outputs.write_bytes(out / "history.csv", ("\n".join(lines) + "\n").encode())
 
@@ -170,7 +202,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume or choose another --out")
     scenario, design = config.run.scenario, config.run.design
     train = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.seed), config.training_samples)
-    problem = H2Problem(design)
+    problem = config.problem
     train_cost = jax.jit(fleet_cost_function(
         problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
     previous = _load_checkpoint(out, config) if resume else None
@@ -180,30 +212,38 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         wall.append(time.perf_counter() - started + (previous[3][-1] if previous and previous[3] else 0.0))
         _save_checkpoint(out, config, u, state, history_so_far + [record], wall)
         history_so_far.append(record)
-        _write_history(out, history_so_far, wall)
+        _write_history(out, problem.names, history_so_far, wall)
         if on_iteration is not None:
             on_iteration(record)
 
     history_so_far: list[Iteration] = list(previous[2]) if previous else []
     params, loss, iterations, converged, history = minimize(
-        train_cost, config.box, config.start, config.settings, on_iteration=checkpoint,
+        train_cost, config.box, config.initial, config.settings, on_iteration=checkpoint,
         resume=previous[:3] if previous else None,
     )
     held_out = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.held_out_seed),
                                config.held_out_samples)
-    tuned = h2_cascade(design, *params, scenario.dt)
-    paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
-    pd = pd_cascade(scenario.dt)
+    tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
+    h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
+    pd_paper = pd_cascade(scenario.dt)
+    paper, other, other_name = (h2_paper, pd_paper, "baseline_pd") if config.controller == "h2" else (
+        pd_paper, h2_paper, "baseline_h2")
+    natural = dict(zip(problem.names, params))
+    if config.controller == "pd":
+        natural["gamma"] = -natural.pop("minus_gamma")
+    paper_settings = {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR} if config.controller == "h2" else {
+        "Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA}
     result = {
-        "lam": params[0], "lam_bar": params[1], "objective": loss, "converged": converged, "iterations": iterations,
+        "controller": config.controller, **natural,
+        "objective": loss, "converged": converged, "iterations": iterations,
         "train": _summaries(config, train, tuned),
         "held_out": _summaries(config, held_out, tuned),
         "paper_values": {
-            "lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR,
+            **paper_settings,
             "train": _summaries(config, train, paper),
             "held_out": _summaries(config, held_out, paper),
         },
-        "baseline_pd": {"train": _summaries(config, train, pd), "held_out": _summaries(config, held_out, pd)},
+        other_name: {"train": _summaries(config, train, other), "held_out": _summaries(config, held_out, other)},
         "fingerprint": config.fingerprint(),
     }
     _figures(out, config, train, history, params)
@@ -213,29 +253,29 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
 
 
 def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], params) -> None:
-    figure = plots.convergence_figure(history)
+    figure = plots.convergence_figure(history, config.problem.names)
     outputs.write_figure(out / "convergence.png", figure)
     plots.close(figure)
     scenario = config.run.scenario
     subset = take(train, np.arange(min(LANDSCAPE_VEHICLES, config.training_samples)))
-    small = fleet_cost_function(H2Problem(config.run.design), subset, scenario, fleet_delay_line(subset, scenario),
-                                config.objective)
+    problem = config.problem
+    small = fleet_cost_function(problem, subset, scenario, fleet_delay_line(subset, scenario), config.objective)
     path = np.array([record.params for record in history] + [params])
-    low = np.maximum(np.min(path, axis=0) / 2, config.lower)
-    high = np.minimum(np.max(path, axis=0) * 2, config.upper)
-    lam_grid = np.geomspace(low[0], high[0], LANDSCAPE_POINTS)
-    lam_bar_grid = np.geomspace(low[1], high[1], LANDSCAPE_POINTS)
-    points = jnp.log(jnp.array([[a, b] for b in lam_bar_grid for a in lam_grid]))
+    low = np.maximum(np.min(path, axis=0) / 2, config.box.lower)
+    high = np.minimum(np.max(path, axis=0) * 2, config.box.upper)
+    # Over the first two knobs; any others stay at their tuned values.
+    first = np.geomspace(low[0], high[0], LANDSCAPE_POINTS)
+    second = np.geomspace(low[1], high[1], LANDSCAPE_POINTS)
+    points = jnp.log(jnp.array([[a, b, *params[2:]] for b in second for a in first]))
     values = np.asarray(jax.jit(jax.vmap(small))(points)).reshape(LANDSCAPE_POINTS, LANDSCAPE_POINTS)
-    figure = plots.landscape_figure(lam_grid, lam_bar_grid, values, path)
+    figure = plots.landscape_figure(first, second, values, path, problem.names[:2])
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)
-    design = config.run.design
     runs = {
-        "paper values": simulate(config.run.vehicle, h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt), scenario),
-        "tuned": simulate(config.run.vehicle, h2_cascade(design, *params, scenario.dt), scenario),
+        "start": simulate(config.run.vehicle, problem.cascade(jnp.log(jnp.asarray(config.initial)), scenario.dt), scenario),
+        "tuned": simulate(config.run.vehicle, problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt), scenario),
     }
-    figure = plots.comparison_figure(runs, "Nominal vehicle: H2 at the paper's and the tuned values")
+    figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned")
     outputs.write_figure(out / "nominal.png", figure)
     plots.close(figure)
 

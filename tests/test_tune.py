@@ -72,3 +72,14 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
 def test_bad_tuning_configuration(tables, fragment):
     with pytest.raises(RemusValueError, match=fragment):
         tune_config_from_tables(tables)
+
+
+def test_tune_pd_gains(tmp_path):
+    config = dataclasses.replace(TINY, controller="pd", settings=Settings(max_iterations=2))
+    result = tune(tmp_path, config)
+    assert result["controller"] == "pd" and result["gamma"] < 0 < result["Kp"] and result["tau_d"] > 0
+    assert "baseline_h2" in result and result["paper_values"]["Kp"] == pytest.approx(0.21)
+    header = open(tmp_path / "history.csv").readline().strip()
+    assert header == "iteration,loss,Kp,tau_d,minus_gamma,grad_norm,wall_s"
+    with pytest.raises(RemusValueError, match="pd tunes Kp, tau_d, minus_gamma; lower, upper and start need 3 entries"):
+        dataclasses.replace(TINY, controller="pd", start=(10.2, 15.8))

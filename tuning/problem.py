@@ -8,7 +8,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from remus_jax.controllers import Cascade, h2_cascade
+from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
 from remus_jax.costs import CostFold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
@@ -30,8 +30,21 @@ class H2Problem:
         return h2_cascade(self.design, lam, lam_bar, dt)
 
 
+@dataclasses.dataclass(frozen=True)
+class PDProblem:
+    """Tune Prestero's gains, theta = (log Kp, log tau_d, log(-gamma)); gamma stays negative."""
+
+    design: Vehicle
+    derivative: str = "error"
+    names: tuple[str, ...] = ("Kp", "tau_d", "minus_gamma")
+
+    def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
+        Kp, tau_d, gamma = jnp.exp(log_params[0]), jnp.exp(log_params[1]), -jnp.exp(log_params[2])
+        return pd_cascade(dt, Kp, tau_d, gamma, derivative=self.derivative)
+
+
 def fleet_cost_function(
-    problem: H2Problem,
+    problem: H2Problem | PDProblem,
     vehicles: Vehicle,
     scenario: Scenario,
     delay: DelayLine,
