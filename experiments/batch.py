@@ -15,12 +15,27 @@ from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT
 from remus_jax.simulate import simulate
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, sample_vehicles, take
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
 
 ROBUST_SAMPLES = 10_000
 """The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples."""
 ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the samples."""
+
+
+def fleet_report(design, vehicles, cascade, scenario, omega, **options):
+    """Costs, fleet summary with robust margins, margins and responses of one cascade on a fleet.
+
+    The margins use at most `ROBUST_SAMPLES` of the vehicles; `options` go to `evaluate_fleet`.
+    """
+    costs = evaluate_fleet(vehicles, cascade, scenario, **options)
+    fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
+    summary = fleet_summary(costs, vehicles, fin_limit)
+    count = min(batch_size(vehicles), ROBUST_SAMPLES)
+    responses = uncertainty_responses(design, take(vehicles, np.arange(count)), cascade, scenario.dt, omega)
+    margins = robust_margins(responses)
+    summary["robust"] = {name: float(value) for name, value in margins.items()}
+    return costs, summary, margins, responses
 
 
 def evaluate(
@@ -39,16 +54,19 @@ def evaluate(
     scenario = config.scenario
     # Compile (and run one chunk) first, so the throughput below is simulation only.
     evaluate_fleet(take(vehicles, np.arange(min(chunk_size, samples))), cascade, scenario, chunk_size=chunk_size)
+    finished = []
+
+    def chunk_done(done: int, total: int) -> None:
+        finished.append(time.perf_counter())
+        if on_chunk is not None:
+            on_chunk(done, total)
+
     simulated = time.perf_counter()
-    costs = evaluate_fleet(vehicles, cascade, scenario, chunk_size=chunk_size, on_chunk=on_chunk)
-    simulation_s = time.perf_counter() - simulated
-    fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
-    summary = fleet_summary(costs, vehicles, fin_limit)
-    responses = uncertainty_responses(
-        config.design, take(vehicles, np.arange(min(samples, ROBUST_SAMPLES))), cascade, scenario.dt,
-        default_omega(scenario.dt),
+    costs, summary, _, responses = fleet_report(
+        config.design, vehicles, cascade, scenario, default_omega(scenario.dt), chunk_size=chunk_size,
+        on_chunk=chunk_done,
     )
-    summary["robust"] = {name: float(value) for name, value in robust_margins(responses).items()}
+    simulation_s = finished[-1] - simulated
     summary["wall_time_s"] = time.perf_counter() - started
     summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
     envelope = fleet_envelope(take(vehicles, np.arange(min(samples, ENVELOPE_SAMPLES))), cascade, scenario)

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import outputs, plots
+from experiments.batch import fleet_report
 from experiments.config import RunConfig, build_config, check_keys
 from remus_jax.controllers import (
     PAPER_LAM,
@@ -32,9 +33,8 @@ from remus_jax.controllers import (
     h2_cascade,
     pd_cascade,
 )
-from remus_jax.fleet import evaluate_fleet, fleet_delay_line, fleet_summary
-from remus_jax.robust import robust_margins, uncertainty_responses
-from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
+from remus_jax.fleet import fleet_delay_line
+from remus_jax.scenario import Scenario
 from remus_jax.simulate import simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take
 from remus_jax.validation import RemusValueError
@@ -180,14 +180,7 @@ def _write_history(out: Path, names: tuple[str, ...], history: list[Iteration], 
 
 def _summaries(config: TuneConfig, vehicles, cascade) -> dict:
     """Fleet summary, robust margins and the tuning objective of `cascade` on `vehicles`."""
-    scenario = config.run.scenario
-    fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
-    costs = evaluate_fleet(vehicles, cascade, scenario)
-    summary = fleet_summary(costs, vehicles, fin_limit)
-    responses = uncertainty_responses(config.run.design, take(vehicles, np.arange(min(10_000, len(vehicles.U)))),
-                                      cascade, scenario.dt, _omega())
-    margins = robust_margins(responses)
-    summary["robust"] = {k: float(v) for k, v in margins.items()}
+    costs, summary, margins, _ = fleet_report(config.run.design, vehicles, cascade, config.run.scenario, _omega())
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     summary["objective"] = float(fleet_objective(running, margins, config.objective))
     return summary
@@ -206,10 +199,12 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     train_cost = jax.jit(fleet_cost_function(
         problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
     previous = _load_checkpoint(out, config) if resume else None
-    wall = previous[3] if previous else []
+    wall = list(previous[3]) if previous else []
+    # Wall time continues from where a resumed run stopped.
+    offset = wall[-1] if wall else 0.0
 
     def checkpoint(record: Iteration, u, state) -> None:
-        wall.append(time.perf_counter() - started + (previous[3][-1] if previous and previous[3] else 0.0))
+        wall.append(time.perf_counter() - started + offset)
         _save_checkpoint(out, config, u, state, history_so_far + [record], wall)
         history_so_far.append(record)
         _write_history(out, problem.names, history_so_far, wall)
@@ -247,7 +242,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         "fingerprint": config.fingerprint(),
     }
     _figures(out, config, train, history, params)
-    result["wall_time_s"] = time.perf_counter() - started + (previous[3][-1] if previous and previous[3] else 0.0)
+    result["wall_time_s"] = time.perf_counter() - started + offset
     outputs.write_json(out / "result.json", result)
     return result
 

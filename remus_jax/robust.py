@@ -86,23 +86,27 @@ class LoopResponses(NamedTuple):
     Delta_1m: jax.Array
 
 
-def loop_responses(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """T and T1 of `cascade` on one vehicle."""
+def _nominal_loops(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array):
+    """C, G, T, G2 and T1 of the nominal loop."""
     C = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
     C1 = controller_response(cascade.depth, omega, dt)
-    T = complementary(pitch_plant_response(nominal, omega) * C)
+    G = pitch_plant_response(nominal, omega)
+    T = complementary(G * C)
     G2 = -nominal.U / (1j * omega) * T
-    return T, complementary(G2 * C1)
+    return C, G, T, G2, complementary(G2 * C1)
+
+
+def loop_responses(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """T and T1 of `cascade` on one vehicle."""
+    _, _, T, _, T1 = _nominal_loops(nominal, cascade, dt, omega)
+    return T, T1
 
 
 def uncertainty_responses(
     nominal: Vehicle, vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array
 ) -> LoopResponses:
     """T, T1 of the nominal loop and the bounds Delta_m, Delta_1m over `vehicles` (batched)."""
-    C = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
-    G = pitch_plant_response(nominal, omega)
-    T, T1 = loop_responses(nominal, cascade, dt, omega)
-    G2 = -nominal.U / (1j * omega) * T
+    C, G, T, G2, T1 = _nominal_loops(nominal, cascade, dt, omega)
 
     def bounds(vehicle):
         G_tilde = pitch_plant_response(vehicle, omega)

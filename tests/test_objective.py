@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax.costs import RunningCosts
 from remus_jax.fleet import fleet_delay_line
 from remus_jax.plant import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
