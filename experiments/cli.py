@@ -154,13 +154,16 @@ def _tune(args: argparse.Namespace) -> None:
 
     from tqdm import tqdm
 
-    from experiments.tune import TuneConfig, load_tune_config, tune
+    from experiments.tune import TuneConfig, load_tune_config, method_changes, tune
 
     config = load_tune_config(args.config) if args.config else TuneConfig()
     changes = {key: value for key, value in (("training_samples", args.samples), ("held_out_samples", args.held_out),
                                              ("seed", args.seed)) if value is not None}
-    settings = {key: value for key, value in (("method", args.method), ("max_iterations", args.max_iterations))
-                if value is not None}
+    settings = {"max_iterations": args.max_iterations} if args.max_iterations is not None else {}
+    if args.method is not None:
+        method = method_changes(args.method)
+        changes["search"] = method.pop("search")
+        settings.update(method)
     if args.controller is not None:
         changes["controller"] = args.controller
     scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
@@ -171,7 +174,9 @@ def _tune(args: argparse.Namespace) -> None:
         **changes,
     )
     out = args.out or Path("runs") / _time.strftime("tune-%Y%m%d-%H%M%S")
-    with tqdm(total=config.settings.max_iterations, desc="tune", unit="it", disable=None) as bar:
+    # The paper-grid search stops when its requirement is met: its length is not known in advance.
+    total = None if config.method == "paper-grid" else config.settings.max_iterations
+    with tqdm(total=total, desc=f"tune ({config.method})", unit="it", disable=None) as bar:
         def show(record):
             bar.update(1)
             bar.set_postfix(loss=f"{record.loss:.4g}", lam=f"{record.params[0]:.3g}", lam_bar=f"{record.params[1]:.3g}")
@@ -181,7 +186,8 @@ def _tune(args: argparse.Namespace) -> None:
     names = [name.replace("minus_gamma", "gamma") for name in config.problem.names]
     knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in names)
     print(f"{knobs} after {result['iterations']} iterations "
-          f"(converged: {result['converged']}), {result['wall_time_s']:.1f} s")
+          f"(converged: {result['converged']}), {result['vehicle_simulations']} vehicle simulations, "
+          f"{result['wall_time_s']:.1f} s")
     print(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} at the "
           f"paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
           f"stable {held['stable_fraction']:.4f}; margins "
@@ -227,7 +233,8 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--seed", type=int, help="training seed (default 0; held-out uses 1)")
     tune_parser.add_argument("--controller", choices=("h2", "pd"),
                              help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade")
-    tune_parser.add_argument("--method", choices=("lbfgs", "adam"), help="optimiser (default lbfgs)")
+    tune_parser.add_argument("--method", choices=("lbfgs", "adam", "paper-grid"),
+                             help="optimiser (default lbfgs), or paper-grid: the paper's manual 0.01 tau stepping")
     tune_parser.add_argument("--max-iterations", type=int, help="iterations at most (default 30)")
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
     tune_parser.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")

@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 import time
 import tomllib
 from pathlib import Path
@@ -33,21 +34,29 @@ from remus_jax.controllers import (
     h2_cascade,
     pd_cascade,
 )
-from remus_jax.fleet import fleet_delay_line
+from remus_jax.fleet import fleet_delay_line, shard_fleet
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take
 from remus_jax.validation import RemusValueError
-from remus_jax.costs import RunningCosts
+from remus_jax.costs import RunningCosts, is_stable
 from tuning.objective import Box, Objective, fleet_objective
 from tuning.optimize import Iteration, Settings, initial_state, minimize
-from tuning.problem import H2Problem, PDProblem, fleet_cost_function
+from tuning.paper_grid import GridCheck, GridStep, paper_grid
+from tuning.problem import H2Problem, PDProblem, fleet_cost_function, fleet_evaluation
 
+GRID_STEP_FRACTION = 0.01
+"""`--method paper-grid` raises a failing loop's knob by this fraction of tau per step (the paper: 0.01 tau)."""
 ROBUST_OMEGA = (-4.0, 1.5, 200)
 """log10 range and points of the frequency grid of the robust-margin penalty."""
 LANDSCAPE_VEHICLES = 100
 LANDSCAPE_POINTS = 9
 
+
+SEARCHES = ("gradient", "paper-grid")
+"""How the knobs are chosen: an optax optimiser on the gradient, or the paper's manual stepping."""
+METHODS = ("lbfgs", "adam", "paper-grid")
+"""`--method` values: the gradient search's two optimisers, and the paper-grid baseline."""
 
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
@@ -68,6 +77,7 @@ class TuneConfig:
     objective: Objective = Objective()
     settings: Settings = Settings()
     controller: str = "h2"
+    search: str = "gradient"
     lower: tuple[float, ...] | None = None
     upper: tuple[float, ...] | None = None
     start: tuple[float, ...] | None = None
@@ -82,6 +92,16 @@ class TuneConfig:
             raise RemusValueError(f"{self.controller} tunes {', '.join(self.problem.names)}; lower, upper and start "
                                   f"need {len(self.problem.names)} entries each")
         self.box.check(self.initial, self.problem.names)
+        if self.search not in SEARCHES:
+            raise RemusValueError(f"unknown search {self.search!r}; valid searches are {', '.join(SEARCHES)}")
+        if self.search == "paper-grid" and self.controller != "h2":
+            raise RemusValueError(f"--method paper-grid is the paper's procedure for lambda and lambda-bar; "
+                                  f"it cannot tune controller {self.controller!r} (use h2)")
+
+    @property
+    def method(self) -> str:
+        """"paper-grid", or the optimiser of the gradient search."""
+        return "paper-grid" if self.search == "paper-grid" else self.settings.method
 
     @property
     def problem(self) -> H2Problem | PDProblem:
@@ -115,6 +135,8 @@ def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneCo
     table = dict(tables.pop("tuning", {}))
     check_keys("[tuning]", table, TUNING_KEYS)
     run = build_config(tables, base.run)
+    if "method" in table:
+        table.update(method_changes(table.pop("method")))
     settings = dataclasses.replace(base.settings, **{k: table.pop(k) for k in list(table)
                                                      if k in ("method", "max_iterations", "tolerance", "learning_rate")})
     objective = dataclasses.replace(base.objective, **{k: table.pop(k) for k in list(table) if k in (
@@ -123,6 +145,13 @@ def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneCo
         if key in table:
             table[key] = tuple(float(v) for v in table[key])
     return dataclasses.replace(base, run=run, settings=settings, objective=objective, **table)
+
+
+def method_changes(method: str) -> dict[str, Any]:
+    """`TuneConfig` changes for a `--method` value (see `METHODS`)."""
+    if method not in METHODS:
+        raise RemusValueError(f"unknown method {method!r}; valid methods are {', '.join(METHODS)}")
+    return {"search": "paper-grid"} if method == "paper-grid" else {"search": "gradient", "method": method}
 
 
 def load_tune_config(path: str | Path) -> TuneConfig:
@@ -139,11 +168,13 @@ def _omega() -> jax.Array:
     return jnp.logspace(*ROBUST_OMEGA)
 
 
-def _save_checkpoint(out: Path, config: TuneConfig, u, state, history: list[Iteration], wall: list[float]) -> None:
-    leaves = jax.tree_util.tree_leaves(state)
-    buffer = io.BytesIO()
-    np.savez(buffer, u=np.asarray(u), **{f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)})
-    outputs.write_bytes(out / "checkpoint_state.npz", buffer.getvalue())
+def _save_checkpoint(out: Path, config: TuneConfig, history: list, wall: list[float], u=None, state=None) -> None:
+    """checkpoint.json (fingerprint, history, wall times) and, for the gradient search, its optimiser state."""
+    if u is not None:
+        leaves = jax.tree_util.tree_leaves(state)
+        buffer = io.BytesIO()
+        np.savez(buffer, u=np.asarray(u), **{f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)})
+        outputs.write_bytes(out / "checkpoint_state.npz", buffer.getvalue())
     outputs.write_json(out / "checkpoint.json", {
         "fingerprint": config.fingerprint(),
         "history": [record._asdict() for record in history],
@@ -151,10 +182,9 @@ def _save_checkpoint(out: Path, config: TuneConfig, u, state, history: list[Iter
     })
 
 
-def _load_checkpoint(out: Path, config: TuneConfig):
+def _load_checkpoint(out: Path, config: TuneConfig) -> dict:
     try:
         record = json.loads((out / "checkpoint.json").read_text())
-        arrays = np.load(out / "checkpoint_state.npz")
     except FileNotFoundError:
         raise RemusValueError(f"--resume: {str(out)!r} holds no checkpoint of a tuning run") from None
     if record["fingerprint"] != config.fingerprint():
@@ -162,13 +192,17 @@ def _load_checkpoint(out: Path, config: TuneConfig):
             f"--resume: the run in {str(out)!r} used a different configuration "
             f"(fingerprint {record['fingerprint']}, now {config.fingerprint()}); resume with the same settings"
         )
+    return record
+
+
+def _load_optimizer_state(out: Path, config: TuneConfig):
+    arrays = np.load(out / "checkpoint_state.npz")
     u = jnp.asarray(arrays["u"])
     template = initial_state(config.settings, u)
     leaves, treedef = jax.tree_util.tree_flatten(template)
     state = jax.tree_util.tree_unflatten(
         treedef, [jnp.asarray(arrays[f"leaf_{i}"], dtype=leaf.dtype) for i, leaf in enumerate(leaves)])
-    history = [Iteration(r["iteration"], r["loss"], tuple(r["params"]), r["grad_norm"]) for r in record["history"]]
-    return u, state, history, list(record["wall_s"])
+    return u, state
 
 
 def _write_history(out: Path, names: tuple[str, ...], history: list[Iteration], wall: list[float]) -> None:
@@ -194,28 +228,22 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     if not resume and (out / "checkpoint.json").exists():
         raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume or choose another --out")
     scenario, design = config.run.scenario, config.run.design
-    train = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.seed), config.training_samples)
-    problem = config.problem
-    train_cost = jax.jit(fleet_cost_function(
-        problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
+    train = shard_fleet(sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.seed),
+                                        config.training_samples))
     previous = _load_checkpoint(out, config) if resume else None
-    wall = list(previous[3]) if previous else []
     # Wall time continues from where a resumed run stopped.
+    wall = list(previous["wall_s"]) if previous else []
     offset = wall[-1] if wall else 0.0
 
-    def checkpoint(record: Iteration, u, state) -> None:
-        wall.append(time.perf_counter() - started + offset)
-        _save_checkpoint(out, config, u, state, history_so_far + [record], wall)
-        history_so_far.append(record)
-        _write_history(out, problem.names, history_so_far, wall)
-        if on_iteration is not None:
-            on_iteration(record)
+    def clock() -> float:
+        return time.perf_counter() - started + offset
 
-    history_so_far: list[Iteration] = list(previous[2]) if previous else []
-    params, loss, iterations, converged, history = minimize(
-        train_cost, config.box, config.initial, config.settings, on_iteration=checkpoint,
-        resume=previous[:3] if previous else None,
-    )
+    search = _paper_grid_search if config.method == "paper-grid" else _gradient_search
+    params, loss, converged, history = search(out, config, train, previous, wall, clock, on_iteration)
+    iterations = len(history)
+    # The gradient search evaluates its final point once more; the grid's last step is its final point.
+    evaluations = sum(record.evaluations for record in history) + (config.method != "paper-grid")
+    problem = config.problem
     held_out = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.held_out_seed),
                                config.held_out_samples)
     tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
@@ -229,8 +257,10 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     paper_settings = {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR} if config.controller == "h2" else {
         "Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA}
     result = {
-        "controller": config.controller, **natural,
+        "controller": config.controller, "method": config.method, **natural,
         "objective": loss, "converged": converged, "iterations": iterations,
+        "fleet_evaluations": evaluations,
+        "vehicle_simulations": evaluations * config.training_samples,
         "train": _summaries(config, train, tuned),
         "held_out": _summaries(config, held_out, tuned),
         "paper_values": {
@@ -242,9 +272,68 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         "fingerprint": config.fingerprint(),
     }
     _figures(out, config, train, history, params)
-    result["wall_time_s"] = time.perf_counter() - started + offset
+    result["wall_time_s"] = clock()
     outputs.write_json(out / "result.json", result)
     return result
+
+
+def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
+                     clock: Callable[[], float], on_iteration):
+    """L-BFGS or Adam on the training fleet's objective, checkpointed every iteration."""
+    scenario, problem = config.run.scenario, config.problem
+    train_cost = jax.jit(fleet_cost_function(
+        problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
+    history: list[Iteration] = [Iteration(**record) for record in previous["history"]] if previous else []
+
+    def checkpoint(record: Iteration, u, state) -> None:
+        history.append(record)
+        wall.append(clock())
+        _save_checkpoint(out, config, history, wall, u, state)
+        _write_history(out, problem.names, history, wall)
+        if on_iteration is not None:
+            on_iteration(record)
+
+    resume = (*_load_optimizer_state(out, config), list(history)) if previous else None
+    params, loss, _, converged, _ = minimize(
+        train_cost, config.box, config.initial, config.settings, on_iteration=checkpoint, resume=resume)
+    return params, loss, converged, history
+
+
+def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
+                       clock: Callable[[], float], on_iteration):
+    """The paper's manual procedure (`tuning.paper_grid`) from the box's lower corner, in 0.01 tau steps."""
+    scenario, problem = config.run.scenario, config.problem
+    evaluate = jax.jit(fleet_evaluation(
+        problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
+    bound = config.objective.robust_bound
+
+    def check(lam: float, lam_bar: float) -> GridCheck:
+        value, costs, margins = evaluate(jnp.log(jnp.asarray([lam, lam_bar])))
+        stable = bool(jnp.all(is_stable(costs)))
+        return GridCheck(float(value), float(margins["pitch_max_T_Delta"]) < bound,
+                         stable and float(margins["depth_max_T_Delta"]) < bound)
+
+    steps = [GridStep(**{**record, "params": tuple(record["params"])}) for record in previous["history"]] \
+        if previous else []
+    history = [_grid_iteration(step) for step in steps]
+
+    def checkpoint(step: GridStep) -> None:
+        steps.append(step)
+        history.append(_grid_iteration(step))
+        wall.append(clock())
+        _save_checkpoint(out, config, steps, wall)
+        _write_history(out, problem.names, history, wall)
+        if on_iteration is not None:
+            on_iteration(history[-1])
+
+    params, _, met = paper_grid(check, config.box.lower, GRID_STEP_FRACTION * config.run.design.tau,
+                                config.box.upper, history=list(steps), on_step=checkpoint)
+    return params, steps[-1].objective, met, history
+
+
+def _grid_iteration(step: GridStep) -> Iteration:
+    """A grid step as an optimiser iteration (no gradient), for history.csv and the figures."""
+    return Iteration(step.iteration, step.objective, step.params, math.nan, 1)
 
 
 def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], params) -> None:

@@ -56,6 +56,15 @@ def _shard(tree, devices: int):
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("vehicles")))
 
 
+def shard_fleet(vehicles: Vehicle) -> Vehicle:
+    """`vehicles` spread over all devices along the batch axis, so a jitted fleet function runs on all of them.
+
+    A batch that does not divide evenly among the devices stays where it is.
+    """
+    devices = jax.device_count()
+    return _shard(vehicles, devices) if batch_size(vehicles) % devices == 0 else vehicles
+
+
 def evaluate_fleet(
     vehicles: Vehicle,
     cascade: Cascade,

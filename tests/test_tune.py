@@ -83,3 +83,38 @@ def test_tune_pd_gains(tmp_path):
     assert header == "iteration,loss,Kp,tau_d,minus_gamma,grad_norm,wall_s"
     with pytest.raises(RemusValueError, match="pd tunes Kp, tau_d, minus_gamma; lower, upper and start need 3 entries"):
         dataclasses.replace(TINY, controller="pd", start=(10.2, 15.8))
+
+
+def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
+    # Start just below the step where the depth loop becomes robustly stable, so the test takes few steps.
+    config = dataclasses.replace(TINY, search="paper-grid", lower=(0.1, 0.33), start=(0.1, 0.33))
+    full = tune(tmp_path / "full", config)
+    assert full["method"] == "paper-grid" and full["converged"]
+    assert full["vehicle_simulations"] == full["iterations"] * config.training_samples
+    assert full["lam"] == pytest.approx(0.1) and full["lam_bar"] > 0.33
+    # Each step raises lambda-bar by 0.01 tau = 0.004 s while the depth loop fails.
+    assert full["lam_bar"] == pytest.approx(0.33 + 0.004 * (full["iterations"] - 1), abs=1e-9)
+    assert full["train"]["robust"]["depth_max_T_Delta"] < 1 and full["train"]["stable_fraction"] == 1
+    rows = list(csv.DictReader(open(tmp_path / "full" / "history.csv")))
+    assert len(rows) == full["iterations"] >= 3
+    assert float(rows[-1]["lam_bar"]) == pytest.approx(full["lam_bar"])
+
+    def kill_after_two(record):
+        if record.iteration == 2:
+            raise Killed
+
+    with pytest.raises(Killed):
+        tune(tmp_path / "killed", config, on_iteration=kill_after_two)
+    resumed = tune(tmp_path / "killed", config, resume=True)
+    assert resumed["iterations"] == full["iterations"] and resumed["lam_bar"] == pytest.approx(full["lam_bar"])
+    with pytest.raises(RemusValueError, match="used a different configuration"):
+        tune(tmp_path / "full", dataclasses.replace(config, search="gradient"), resume=True)
+
+
+def test_paper_grid_is_for_the_h2_knobs_only():
+    with pytest.raises(RemusValueError, match="cannot tune controller 'pd'"):
+        tune_config_from_tables({"tuning": {"method": "paper-grid", "controller": "pd"}})
+    with pytest.raises(RemusValueError, match="unknown method 'newton'; valid methods are lbfgs, adam, paper-grid"):
+        tune_config_from_tables({"tuning": {"method": "newton"}})
+    assert tune_config_from_tables({"tuning": {"method": "paper-grid"}}).method == "paper-grid"
+    assert tune_config_from_tables({"tuning": {"method": "adam"}}).settings.method == "adam"

@@ -93,6 +93,8 @@ class Iteration(NamedTuple):
     loss: float
     params: tuple[float, ...]
     grad_norm: float
+    evaluations: int = 1
+    """Fleet evaluations (value and gradient) this iteration took, line search included."""
 
 
 def _transformation(settings: Settings) -> optax.GradientTransformation:
@@ -126,7 +128,8 @@ def minimize(
         resume: (u, state, history) of an interrupted run, to continue it.
 
     Returns:
-        (natural parameters, final loss, iterations run, converged flag, history).
+        (natural parameters, final loss, iterations run, converged flag, history);
+        the final loss is one more evaluation, of the cost only.
     """
     objective = forward_mode(lambda u: cost(to_log_params(box, u)))
     transformation = _transformation(settings)
@@ -138,6 +141,7 @@ def minimize(
 
     @jax.jit
     def step(u, state):
+        evaluations = _evaluations(state, settings)
         value, gradient = value_and_grad(u, state=state)
         # A non-finite loss poisons the gradient too, so apply_if_finite skips the step.
         gradient = jnp.where(jnp.isfinite(value), gradient, jnp.nan)
@@ -145,7 +149,9 @@ def minimize(
             updates, state = transformation.update(gradient, state, u, value=value, grad=gradient, value_fn=objective)
         else:
             updates, state = transformation.update(gradient, state, u)
-        return optax.apply_updates(u, updates), state, value, optax.tree_utils.tree_norm(gradient)
+        if settings.method == "lbfgs":
+            evaluations = evaluations + optax.tree_utils.tree_get(state, "num_linesearch_steps")
+        return optax.apply_updates(u, updates), state, value, optax.tree_utils.tree_norm(gradient), evaluations
 
     if resume is None:
         u = to_unconstrained(box, start)
@@ -156,15 +162,22 @@ def minimize(
     converged = _converged(history, settings)
     while not converged and len(history) < settings.max_iterations:
         params = tuple(float(v) for v in jnp.exp(to_log_params(box, u)))
-        u, state, value, grad_norm = step(u, state)
+        u, state, value, grad_norm, evaluations = step(u, state)
         # The loss and gradient norm belong to `params`, the point this iteration started from.
-        record = Iteration(len(history) + 1, float(value), params, float(grad_norm))
+        record = Iteration(len(history) + 1, float(value), params, float(grad_norm), int(evaluations))
         history.append(record)
         if on_iteration is not None:
             on_iteration(record, u, state)
         converged = _converged(history, settings)
     final = jnp.exp(to_log_params(box, u))
     return tuple(float(v) for v in final), float(cost(to_log_params(box, u))), len(history), converged, history
+
+
+def _evaluations(state, settings: Settings) -> jax.Array:
+    """Evaluations an iteration makes before its line search: L-BFGS reuses the last one's value."""
+    if settings.method != "lbfgs":
+        return jnp.asarray(1)
+    return jnp.isinf(optax.tree_utils.tree_get(state, "value")).astype(int)
 
 
 def initial_state(settings: Settings, u: jax.Array):

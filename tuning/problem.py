@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
-from remus_jax.costs import CostFold
+from remus_jax.costs import CostFold, RunningCosts
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
 from remus_jax.plant import Vehicle
@@ -43,6 +43,33 @@ class PDProblem:
         return pd_cascade(dt, Kp, tau_d, gamma, derivative=self.derivative)
 
 
+def fleet_evaluation(
+    problem: H2Problem | PDProblem,
+    vehicles: Vehicle,
+    scenario: Scenario,
+    delay: DelayLine,
+    objective: Objective,
+    *,
+    omega: jax.Array | None = None,
+) -> Callable[[jax.Array], tuple[jax.Array, RunningCosts, dict[str, jax.Array] | None]]:
+    """theta -> (objective, every vehicle's running costs, robust margins or None); pure.
+
+    With `omega`, the robust margins of `vehicles` against the design model enter
+    the objective as penalties (see `tuning.objective.fleet_objective`).
+    """
+    fold = CostFold(scenario.dt)
+
+    def evaluate(log_params: jax.Array):
+        cascade = problem.cascade(log_params, scenario.dt)
+        costs = _fleet(vehicles, cascade, scenario, delay, fold)
+        margins = None
+        if omega is not None:
+            margins = robust_margins(uncertainty_responses(problem.design, vehicles, cascade, scenario.dt, omega))
+        return fleet_objective(costs, margins, objective), costs, margins
+
+    return evaluate
+
+
 def fleet_cost_function(
     problem: H2Problem | PDProblem,
     vehicles: Vehicle,
@@ -52,19 +79,6 @@ def fleet_cost_function(
     *,
     omega: jax.Array | None = None,
 ) -> Callable[[jax.Array], jax.Array]:
-    """theta -> objective over `vehicles` (pure; jit, jvp or grad it).
-
-    With `omega`, the robust margins of `vehicles` against the design model enter
-    as penalties (see `tuning.objective.fleet_objective`).
-    """
-    fold = CostFold(scenario.dt)
-
-    def cost(log_params: jax.Array) -> jax.Array:
-        cascade = problem.cascade(log_params, scenario.dt)
-        costs = _fleet(vehicles, cascade, scenario, delay, fold)
-        margins = None
-        if omega is not None:
-            margins = robust_margins(uncertainty_responses(problem.design, vehicles, cascade, scenario.dt, omega))
-        return fleet_objective(costs, margins, objective)
-
-    return cost
+    """theta -> objective over `vehicles` (pure; jit, jvp or grad it); see `fleet_evaluation`."""
+    evaluate = fleet_evaluation(problem, vehicles, scenario, delay, objective, omega=omega)
+    return lambda log_params: evaluate(log_params)[0]
