@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Callable
@@ -9,7 +11,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from experiments import outputs, plots
+from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
 from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
@@ -77,8 +79,9 @@ def evaluate(
             "responses": responses}
 
 
-def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, **options) -> dict:
-    """`evaluate`, then write summary.json, histogram.png and envelope.png to `out`."""
+def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,
+              recording: viewer.Recording | None = None, **options) -> dict:
+    """`evaluate`, then write summary.json, histogram.png and envelope.png to `out` (and log to `recording`)."""
     out = outputs.ensure_dir(out)
     result = evaluate(config, samples, seed, **options)
     summary = result["summary"]
@@ -89,4 +92,18 @@ def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, **opt
     figure = plots.envelope_figure({config.controller.name: result})
     outputs.write_figure(out / "envelope.png", figure)
     plots.close(figure)
+    if recording is not None:
+        name = config.controller.name
+        viewer.log_trajectory(recording, f"nominal/{name}", result["nominal"], config.scenario.fin_limit)
+        viewer.log_fleet(recording, name, result["envelope"], result["worst"])
+        recording.text("run/config", viewer.config_document(
+            f"remus-jax batch: {name}, {samples} vehicles",
+            {"config": dataclasses.asdict(config), "samples": samples, "seed": seed},
+            [json.dumps(outputs.jsonable(summary), indent=2)]))
     return result
+
+
+def batch_blueprint(name: str):
+    """Tabs: the fleet's bands, then the nominal vehicle's run."""
+    return viewer.blueprint({f"fleet {name}": viewer.fleet_views(name),
+                             f"nominal {name}": viewer.trajectory_views(f"nominal/{name}")})

@@ -21,7 +21,7 @@ from typing import Sequence
 
 import jax
 
-from experiments import outputs
+from experiments import outputs, viewer
 from experiments.config import CONTROLLER_NAMES, RunConfig, load_config, parse_assignment
 from remus_jax.plant import with_overrides
 from remus_jax.validation import RemusValueError
@@ -119,31 +119,41 @@ def _simulate(args: argparse.Namespace) -> None:
             "metrics": metrics,
         },
     )
-    print(format_table({config.controller.name: metrics}))
+    table = format_table({config.controller.name: metrics})
+    print(table)
     print(f"wrote {out / 'trajectory.npz'} and {out / 'metrics.json'}")
+    name = config.controller.name
+    with _recording(args, out, viewer.blueprint({name: viewer.trajectory_views(f"vehicle/{name}")})) as recording:
+        viewer.log_trajectory(recording, f"vehicle/{name}", trajectory, config.scenario.fin_limit)
+        recording.text("run/config", viewer.config_document(f"remus-jax simulate: {name}",
+                                                            dataclasses.asdict(config), [table]))
 
 
 def _reproduce(args: argparse.Namespace) -> None:
-    from experiments.reproduce import reproduce
+    from experiments.reproduce import reproduce, reproduce_blueprint
 
-    reproduce(args.out, build_run_config(args), samples=args.samples, seed=args.seed)
+    config = build_run_config(args)
+    with _recording(args, outputs.ensure_dir(args.out), reproduce_blueprint()) as recording:
+        reproduce(args.out, config, samples=args.samples, seed=args.seed, recording=recording)
 
 
 def _batch(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from experiments.batch import run_batch
+    from experiments.batch import batch_blueprint, run_batch
 
     if args.samples <= 0:
         raise RemusValueError(f"--samples = {args.samples} is not allowed; it must be > 0")
     config = build_run_config(args)
     out = outputs.ensure_dir(args.out)
-    with tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None) as bar:
-        result = run_batch(out, config, args.samples, args.seed, chunk_size=args.chunk_size,
+    with _recording(args, out, batch_blueprint(config.controller.name)) as recording, \
+            tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None) as bar:
+        result = run_batch(out, config, args.samples, args.seed, chunk_size=args.chunk_size, recording=recording,
                            on_chunk=lambda done, total: bar.update(done - bar.n))
     summary = result["summary"]
+    number = lambda key, digits: "-" if summary[key] is None else f"{summary[key]:.{digits}f}"  # noqa: E731
     print(f"{summary['n']} vehicles, stable fraction {summary['stable_fraction']:.4f}, "
-          f"ISE mean {summary['ise_mean']:.1f} (p95 {summary['ise_p95']:.1f}, max {summary['ise_max']:.1f}), "
+          f"ISE mean {number('ise_mean', 1)} (p95 {number('ise_p95', 1)}, max {number('ise_max', 1)}), "
           f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
           f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s")
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
@@ -154,7 +164,7 @@ def _tune(args: argparse.Namespace) -> None:
 
     from tqdm import tqdm
 
-    from experiments.tune import TuneConfig, load_tune_config, method_changes, tune
+    from experiments.tune import TuneConfig, load_tune_config, method_changes, tune, tune_blueprint
 
     config = load_tune_config(args.config) if args.config else TuneConfig()
     changes = {key: value for key, value in (("training_samples", args.samples), ("held_out_samples", args.held_out),
@@ -176,12 +186,13 @@ def _tune(args: argparse.Namespace) -> None:
     out = args.out or Path("runs") / _time.strftime("tune-%Y%m%d-%H%M%S")
     # The paper-grid search stops when its requirement is met: its length is not known in advance.
     total = None if config.method == "paper-grid" else config.settings.max_iterations
-    with tqdm(total=total, desc=f"tune ({config.method})", unit="it", disable=None) as bar:
+    with _recording(args, outputs.ensure_dir(out), tune_blueprint(config)) as recording, \
+            tqdm(total=total, desc=f"tune ({config.method})", unit="it", disable=None) as bar:
         def show(record):
             bar.update(1)
             bar.set_postfix(loss=f"{record.loss:.4g}", lam=f"{record.params[0]:.3g}", lam_bar=f"{record.params[1]:.3g}")
 
-        result = tune(out, config, resume=args.resume, on_iteration=show)
+        result = tune(out, config, resume=args.resume, on_iteration=show, recording=recording)
     held, paper = result["held_out"], result["paper_values"]["held_out"]
     names = [name.replace("minus_gamma", "gamma") for name in config.problem.names]
     knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in names)
@@ -193,6 +204,25 @@ def _tune(args: argparse.Namespace) -> None:
           f"stable {held['stable_fraction']:.4f}; margins "
           f"{held['robust']['pitch_max_T_Delta']:.3f} / {held['robust']['depth_max_T_Delta']:.3f}")
     print(f"wrote result.json, history.csv and figures to {out}")
+
+
+def _rerun_target(text: str):
+    try:
+        return viewer.parse_target(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _rerun_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rerun", type=_rerun_target, default=viewer.Target(),
+                        metavar="off|spawn|save[:PATH]|connect[:URL]",
+                        help="the rerun recording: off; spawn a viewer; save to PATH (default OUT/run.rrd); or "
+                             "connect to a running viewer (default rerun+http://127.0.0.1:9876/proxy). "
+                             "spawn and connect also save OUT/run.rrd")
+
+
+def _recording(args: argparse.Namespace, out: Path, blueprint) -> "viewer.Recording":
+    return viewer.Recording(args.rerun, out, blueprint)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -207,12 +237,14 @@ def parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--lam-bar", type=float, help="H2 lambda-bar [s] (default 15.8)")
     reproduce.add_argument("--samples", type=int, default=1000, help="uncertain vehicles for Figs. 5-6 (default 1000)")
     reproduce.add_argument("--seed", type=int, default=0, help="PRNG seed of the uncertain vehicles")
+    _rerun_argument(reproduce)
     reproduce.set_defaults(run=_reproduce, default_precision=64)
 
     simulate = commands.add_parser("simulate", help="simulate one vehicle through one cascade")
     simulate.add_argument("--out", type=Path, default=Path("runs/simulate"), help="output folder")
     _scenario_arguments(simulate)
     _controller_arguments(simulate)
+    _rerun_argument(simulate)
     simulate.set_defaults(run=_simulate, default_precision=64)
 
     batch = commands.add_parser("batch", help="evaluate one cascade over a fleet of uncertain vehicles")
@@ -222,6 +254,7 @@ def parser() -> argparse.ArgumentParser:
     batch.add_argument("--out", type=Path, default=Path("runs/batch"), help="output folder")
     _scenario_arguments(batch)
     _controller_arguments(batch)
+    _rerun_argument(batch)
     batch.set_defaults(run=_batch, default_precision=32)
 
     tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
@@ -239,6 +272,7 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
     tune_parser.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
     tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
+    _rerun_argument(tune_parser)
     tune_parser.set_defaults(run=_tune, default_precision=32)
     return top
 

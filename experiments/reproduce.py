@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from experiments import batch, outputs, plots
+from experiments import batch, outputs, plots, viewer
 from experiments.config import ControllerSpec, RunConfig
 from experiments.report import format_fleet_table, format_table, metrics_report
 from remus_jax.simulate import Trajectory, simulate
@@ -23,8 +23,12 @@ def nominal_runs(config: RunConfig = RunConfig()) -> dict[str, Trajectory]:
     return runs
 
 
-def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int = 1000, seed: int = 0) -> dict:
-    """Write fig4.png, fig5.png, fig6.png and metrics.json to `out`, print tables, return the metrics."""
+def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int = 1000, seed: int = 0,
+              recording: viewer.Recording | None = None) -> dict:
+    """Write fig4.png, fig5.png, fig6.png and metrics.json to `out`, print tables, return the metrics.
+
+    With a `recording`, the nominal runs and the fleets also go to the rerun viewer.
+    """
     out = outputs.ensure_dir(out)
     runs = nominal_runs(config)
     nominal = {name: metrics_report(trajectory, config.scenario) for name, trajectory in runs.items()}
@@ -52,4 +56,18 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     metrics = {"nominal": nominal, "uncertain": summaries}
     outputs.write_json(out / "metrics.json", metrics)
     print(f"wrote fig4.png, fig5.png, fig6.png and metrics.json to {out}")
+    if recording is not None:
+        for name, trajectory in runs.items():
+            viewer.log_trajectory(recording, f"nominal/{name}", trajectory, config.scenario.fin_limit)
+            viewer.log_fleet(recording, name, uncertain[name]["envelope"], uncertain[name]["worst"])
+        recording.text("run/config", viewer.config_document(
+            "remus-jax reproduce", {"config": dataclasses.asdict(config), "samples": samples, "seed": seed},
+            [format_table(nominal), format_fleet_table(summaries)]))
     return metrics
+
+
+def reproduce_blueprint():
+    """Tabs: each controller's nominal run, then each controller's fleet."""
+    sections = {f"nominal {name}": viewer.trajectory_views(f"nominal/{name}") for name in NOMINAL_CONTROLLERS}
+    sections |= {f"fleet {name}": viewer.fleet_views(name) for name in NOMINAL_CONTROLLERS}
+    return viewer.blueprint(sections)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import outputs, plots
+from experiments import outputs, plots, viewer
 from experiments.batch import fleet_report
 from experiments.config import RunConfig, build_config, check_keys
 from remus_jax.controllers import (
@@ -221,8 +221,13 @@ def _summaries(config: TuneConfig, vehicles, cascade) -> dict:
 
 
 def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = False,
-         on_iteration: Callable[[Iteration], None] | None = None) -> dict:
-    """Run the tuner, evaluate on a held-out fleet, write every output; return result.json's content."""
+         on_iteration: Callable[[Iteration], None] | None = None,
+         recording: viewer.Recording | None = None) -> dict:
+    """Run the tuner, evaluate on a held-out fleet, write every output; return result.json's content.
+
+    With a `recording`, every iteration (the restored ones of a resumed run too) and the
+    nominal response at its point go to the rerun viewer as they happen.
+    """
     started = time.perf_counter()
     out = outputs.ensure_dir(out)
     if not resume and (out / "checkpoint.json").exists():
@@ -238,6 +243,16 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     def clock() -> float:
         return time.perf_counter() - started + offset
 
+    if recording is not None:
+        show = on_iteration
+
+        def on_iteration(record: Iteration) -> None:
+            _log_iteration(recording, config, record)
+            if show is not None:
+                show(record)
+
+        for record in previous["history"] if previous else []:
+            _log_iteration(recording, config, _restored_iteration(config, record))
     search = _paper_grid_search if config.method == "paper-grid" else _gradient_search
     params, loss, converged, history = search(out, config, train, previous, wall, clock, on_iteration)
     iterations = len(history)
@@ -271,10 +286,48 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         other_name: {"train": _summaries(config, train, other), "held_out": _summaries(config, held_out, other)},
         "fingerprint": config.fingerprint(),
     }
-    _figures(out, config, train, history, params)
+    runs = _figures(out, config, train, history, params)
     result["wall_time_s"] = clock()
     outputs.write_json(out / "result.json", result)
+    if recording is not None:
+        for name, trajectory in runs.items():
+            viewer.log_trajectory(recording, f"nominal/{name}", trajectory, scenario.fin_limit)
+        recording.text("run/config", viewer.config_document(
+            f"remus-jax tune: {config.controller}, {config.method}", dataclasses.asdict(config),
+            [json.dumps(outputs.jsonable(result), indent=2)]))
     return result
+
+
+def tune_blueprint(config: TuneConfig):
+    """Tabs: the tuning curves with the nominal replay, then the start and tuned nominal runs."""
+    names = [f"tuning/{name}" for name in ("loss", *config.problem.names, "grad_norm")]
+    sections = {f"nominal {name}": viewer.trajectory_views(f"nominal/{name}") for name in ("start", "tuned")}
+    return viewer.blueprint(sections, iteration_views=names, curve_views=["tuning/nominal"])
+
+
+def _log_iteration(recording: viewer.Recording, config: TuneConfig, record: Iteration) -> None:
+    """The iteration's loss, knobs and gradient norm, and the nominal depth response at its knobs."""
+    scenario = config.run.scenario
+    cascade = config.problem.cascade(jnp.log(jnp.asarray(record.params)), scenario.dt)
+    nominal = simulate(config.run.vehicle, cascade, scenario)
+    values = {"tuning/loss": record.loss, "tuning/grad_norm": record.grad_norm}
+    values |= {f"tuning/{name}": value for name, value in zip(config.problem.names, record.params)}
+    reference = np.array([[0.0, 0.0], [0.0, scenario.reference_depth], [scenario.horizon / 60.0,
+                                                                          scenario.reference_depth]])
+    recording.at_iteration(record.iteration, values, {"tuning/nominal/depth": viewer.depth_curve(nominal),
+                                                      "tuning/nominal/z_d": reference})
+
+
+def _restored_iteration(config: TuneConfig, record: dict) -> Iteration:
+    """An iteration of checkpoint.json, whichever search wrote it."""
+    if config.method == "paper-grid":
+        return _grid_iteration(_restored(GridStep, record))
+    return _restored(Iteration, record)
+
+
+def _restored(kind, record: dict):
+    """A checkpoint.json record as `kind` (JSON has no tuples)."""
+    return kind(**{**record, "params": tuple(record["params"])})
 
 
 def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
@@ -283,7 +336,7 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     scenario, problem = config.run.scenario, config.problem
     train_cost = jax.jit(fleet_cost_function(
         problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
-    history: list[Iteration] = [Iteration(**record) for record in previous["history"]] if previous else []
+    history: list[Iteration] = [_restored(Iteration, record) for record in previous["history"]] if previous else []
 
     def checkpoint(record: Iteration, u, state) -> None:
         history.append(record)
@@ -313,8 +366,7 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
         return GridCheck(float(value), float(margins["pitch_max_T_Delta"]) < bound,
                          stable and float(margins["depth_max_T_Delta"]) < bound)
 
-    steps = [GridStep(**{**record, "params": tuple(record["params"])}) for record in previous["history"]] \
-        if previous else []
+    steps = [_restored(GridStep, record) for record in previous["history"]] if previous else []
     history = [_grid_iteration(step) for step in steps]
 
     def checkpoint(step: GridStep) -> None:
@@ -336,7 +388,8 @@ def _grid_iteration(step: GridStep) -> Iteration:
     return Iteration(step.iteration, step.objective, step.params, math.nan, 1)
 
 
-def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], params) -> None:
+def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], params) -> dict:
+    """Write the figures; return the nominal runs at the start and at the tuned knobs."""
     figure = plots.convergence_figure(history, config.problem.names)
     outputs.write_figure(out / "convergence.png", figure)
     plots.close(figure)
@@ -362,4 +415,5 @@ def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], par
     figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned")
     outputs.write_figure(out / "nominal.png", figure)
     plots.close(figure)
+    return runs
 

@@ -193,7 +193,8 @@ def fleet_envelope(
     that memory stays small; pass a subsample of a large fleet.
 
     Returns:
-        "t" (samples,) and, per field, an array (len(percentiles), samples).
+        "t" (samples,); per field, an array (len(percentiles), samples); and "runs",
+        per field the decimated trajectory of every vehicle, (n, samples).
     """
     total = batch_size(vehicles)
     stride = max(1, scenario.num_steps // points)
@@ -206,4 +207,5 @@ def fleet_envelope(
     runs = {name: np.concatenate([piece[name] for piece in pieces]) for name in ENVELOPE_FIELDS}
     envelope = {name: np.percentile(values, percentiles, axis=0) for name, values in runs.items()}
     envelope["t"] = np.arange(0, scenario.num_steps, stride) * scenario.dt
+    envelope["runs"] = runs
     return envelope

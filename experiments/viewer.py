@@ -1,0 +1,270 @@
+"""Recordings for the rerun viewer: where they go (`--rerun`) and what each command logs.
+
+Entity paths, read top-down:
+
+    run/config                                 the run's settings and results (Markdown)
+    <group>/<name>/depth/z, depth/z_d          depth and its reference [m]
+    <group>/<name>/pitch/theta, pitch/theta_d  pitch and the depth loop's pitch command [deg]
+    <group>/<name>/fin/command, fin/applied    stern plane before and after the limits [deg]
+    <group>/<name>/fin/limit                   the fin limit, +-13.6 deg by default
+    <group>/<name>/disturbance/d, d1           output disturbances (d in deg, d1 in m)
+    fleet/<name>/<signal>/band                 p5, p50, p95 over the fleet (one entity, three series)
+    fleet/<name>/<signal>/worst                the vehicle with the largest ISE
+    fleet/<name>/<signal>/vehicles             up to 64 vehicles, one multi-series entity
+    tuning/loss, lam, lam_bar, grad_norm       per iteration
+    tuning/nominal/depth                       the nominal depth response at each iteration
+                                               (a line: x in minutes, y the depth in m, down)
+
+<group> is "nominal" (reproduce), "vehicle" (simulate) or "worst" (batch). Timelines:
+`sim_time` (a duration, s) for every signal, `iteration` (a sequence) for tuning.
+Everything is converted to numpy before it is logged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import socket
+import sys
+import urllib.parse
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from experiments import outputs
+from remus_jax.scenario import REMUS_FIN_LIMIT
+
+APPLICATION_ID = "remus-jax"
+DEFAULT_FILE = "run.rrd"
+FLEET_SUBSAMPLE = 64
+"""Fleets log at most this many individual vehicles."""
+MODES = ("off", "spawn", "save", "connect")
+CONNECT_TIMEOUT_S = 1.0
+FLUSH_TIMEOUT_S = 20.0
+"""A viewer that stops reading cannot hold a finished run longer than this."""
+FLEET_SIGNALS = {"z": ("depth", 1.0), "theta": ("pitch", np.degrees(1.0)), "delta_s_cmd": ("fin", np.degrees(1.0))}
+"""Envelope field -> (entity name, scale to the logged unit)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """Where a recording goes: off, spawn (a viewer), save (a file) or connect (a running viewer).
+
+    `where` is the file of "save" (None: DIR/run.rrd) or the URL of "connect".
+    """
+
+    mode: str = "save"
+    where: str | None = None
+
+
+def parse_target(text: str) -> Target:
+    """`--rerun` value -> Target: off | spawn | save | save:PATH | connect | connect:URL."""
+    mode, _, where = text.partition(":")
+    if mode not in MODES or (mode in ("off", "spawn") and where) or (_ and not where):
+        raise ValueError(f"--rerun {text!r} is not allowed; use off, spawn, save, save:PATH, connect or connect:URL "
+                         f"(e.g. connect:rerun+http://127.0.0.1:9876/proxy)")
+    if mode == "connect" and where:
+        url = urllib.parse.urlparse(where)
+        if url.scheme not in ("rerun", "rerun+http", "rerun+https") or not url.hostname:
+            raise ValueError(f"--rerun connect URL {where!r} is not allowed; it must look like "
+                             f"rerun+http://HOST:PORT/proxy")
+    return Target(mode, where or None)
+
+
+def warn(message: str) -> None:
+    print(f"remus-jax: warning: {message}", file=sys.stderr)
+
+
+class Recording:
+    """An open recording stream, or nothing when `--rerun off` (then every call is a no-op).
+
+    Files are written under a temporary name and renamed when the recording closes,
+    so a killed run never leaves a truncated file under the final name.
+    """
+
+    def __init__(self, target: Target, out: Path, blueprint: rrb.Blueprint | None = None) -> None:
+        self.stream: rr.RecordingStream | None = None
+        self.path: Path | None = None
+        self._partial: Path | None = None
+        if target.mode == "off":
+            return
+        path = Path(target.where) if target.mode == "save" and target.where else Path(out) / DEFAULT_FILE
+        problem = _unwritable(path)
+        if problem:
+            warn(f"cannot write the rerun recording to {str(path)!r} ({problem}); the run goes on without one")
+            return
+        self.path, self._partial = path, path.with_name(path.name + ".partial")
+        sinks = [rr.FileSink(str(self._partial))]
+        if target.mode == "spawn":
+            sinks += _spawned_viewer(path)
+        elif target.mode == "connect":
+            sinks += _connected_viewer(target.where, path)
+        self.stream = rr.RecordingStream(APPLICATION_ID)
+        self.stream.set_sinks(*sinks, default_blueprint=blueprint)
+
+    def close(self) -> Path | None:
+        """Flush, close and move the file into place; returns its path (None when nothing was written)."""
+        if self.stream is None:
+            return None
+        self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        self.stream.disconnect()
+        self.stream = None
+        os.replace(self._partial, self.path)
+        print(f"rerun recording: {self.path} (open it with: rerun {self.path})")
+        return self.path
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def text(self, entity: str, markdown: str) -> None:
+        if self.stream is not None:
+            self.stream.log(entity, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def series(self, entity: str, t: np.ndarray, values: np.ndarray, names: Sequence[str] | str | None = None) -> None:
+        """Scalars over `sim_time`: values (T,) for one series, (T, k) for k series in one entity."""
+        if self.stream is None:
+            return
+        values = np.asarray(values, dtype=np.float64)
+        if names is not None:
+            self.stream.log(entity, rr.SeriesLines(names=[names] if isinstance(names, str) else list(names)),
+                            static=True)
+        self.stream.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t, dtype=float))],
+                                 columns=rr.Scalars.columns(scalars=values))
+
+    def at_iteration(self, iteration: int, values: Mapping[str, float], curves: Mapping[str, np.ndarray]) -> None:
+        """Scalars `values` and 2-D lines `curves` ((n, 2) points) at one `iteration`."""
+        if self.stream is None:
+            return
+        self.stream.set_time("iteration", sequence=iteration)
+        for entity, value in values.items():
+            self.stream.log(entity, rr.Scalars(float(value)))
+        for entity, points in curves.items():
+            self.stream.log(entity, rr.LineStrips2D([np.asarray(points, dtype=np.float32)]))
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why `path` cannot take a file, or None."""
+    if path.is_dir():
+        return "it is a folder"
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        return f"folder {str(parent)!r} does not exist"
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        return "permission denied"
+    return None
+
+
+def _has_display() -> bool:
+    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _spawned_viewer(path: Path) -> list:
+    """A gRPC sink to a freshly started viewer, or none (with the reason) when none can start."""
+    if not _has_display():
+        warn(f"no display (DISPLAY and WAYLAND_DISPLAY are unset), so no viewer was started; "
+             f"the recording is saved to {path}")
+        return []
+    try:
+        rr.spawn(connect=False)
+    except Exception as error:  # The viewer binary is an external program: report, do not fail the run.
+        warn(f"the rerun viewer did not start ({error}); the recording is saved to {path}")
+        return []
+    return [rr.GrpcSink()]
+
+
+def _connected_viewer(url: str | None, path: Path) -> list:
+    """A gRPC sink to the viewer at `url`, or none (with the reason) when nothing listens there."""
+    parsed = urllib.parse.urlparse(url or "rerun+http://127.0.0.1:9876/proxy")
+    address = (parsed.hostname, parsed.port or 9876)
+    try:
+        socket.create_connection(address, timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as error:
+        warn(f"nothing is listening at {parsed.geturl()} ({error.strerror or error}); "
+             f"the recording is saved to {path} instead")
+        return []
+    return [rr.GrpcSink(parsed.geturl())]
+
+
+def log_trajectory(recording: Recording, prefix: str, trajectory, fin_limit: float | None = None) -> None:
+    """One vehicle's run under `prefix` (see the module docstring for the layout)."""
+    if recording.stream is None:
+        return
+    run = {name: np.asarray(value) for name, value in trajectory._asdict().items()}
+    t = run["t"]
+    degrees = np.degrees
+    limit = degrees(fin_limit if fin_limit is not None else REMUS_FIN_LIMIT)
+    signals = {
+        "depth/z": (run["z"], "z"), "depth/z_d": (run["z_d"], "z_d"),
+        "pitch/theta": (degrees(run["theta"]), "theta"), "pitch/theta_d": (degrees(run["theta_d"]), "theta_d"),
+        "fin/command": (degrees(run["delta_s_cmd"]), "command"), "fin/applied": (degrees(run["delta_s"]), "applied"),
+        "disturbance/d": (degrees(run["d"]), "d [deg]"), "disturbance/d1": (run["d1"], "d1 [m]"),
+    }
+    for entity, (values, name) in signals.items():
+        recording.series(f"{prefix}/{entity}", t, values, name)
+    # The limit is a constant: its two ends are enough for the viewer to draw it.
+    ends = np.array([t[0], t[-1]])
+    recording.series(f"{prefix}/fin/limit", ends, np.array([[limit, -limit], [limit, -limit]]), ["+limit", "-limit"])
+
+
+def log_fleet(recording: Recording, name: str, envelope: Mapping, worst=None) -> None:
+    """A fleet's p5/p50/p95 bands, its worst vehicle and a subsample of its vehicles, per signal."""
+    if recording.stream is None:
+        return
+    t = np.asarray(envelope["t"])
+    stride = None
+    for field, (signal, scale) in FLEET_SIGNALS.items():
+        prefix = f"fleet/{name}/{signal}"
+        recording.series(f"{prefix}/band", t, np.asarray(envelope[field]).T * scale, ["p5", "p50", "p95"])
+        runs = np.asarray(envelope["runs"][field])[:FLEET_SUBSAMPLE]
+        recording.series(f"{prefix}/vehicles", t, runs.T * scale, [f"vehicle {i}" for i in range(runs.shape[0])])
+        if worst is not None:
+            values = np.asarray(getattr(worst, field))
+            stride = stride or max(1, len(values) // len(t))
+            recording.series(f"{prefix}/worst", np.asarray(worst.t)[::stride], values[::stride] * scale, "worst")
+
+
+def depth_curve(trajectory) -> np.ndarray:
+    """(n, 2) points of the depth response: minutes, metres (the 2-D view's y axis points down, like depth)."""
+    t, z = np.asarray(trajectory.t), np.asarray(trajectory.z)
+    stride = max(1, len(t) // 2000)
+    return np.stack([t[::stride] / 60.0, z[::stride]], axis=1)
+
+
+def blueprint(sections: Mapping[str, Sequence[str]], *, iteration_views: Sequence[str] = (),
+              curve_views: Sequence[str] = ()) -> rrb.Blueprint:
+    """Tabs of time-series views: {tab title: [entity origins]}, plus the run/config text.
+
+    `iteration_views` are plotted against the `iteration` timeline, `curve_views`
+    are 2-D views (the tuning replay).
+    """
+    tabs = [rrb.Vertical(*(rrb.TimeSeriesView(origin=origin, name=origin) for origin in origins), name=title)
+            for title, origins in sections.items()]
+    if iteration_views or curve_views:
+        views = [rrb.TimeSeriesView(origin=origin, name=origin) for origin in iteration_views]
+        views += [rrb.Spatial2DView(origin=origin, name=f"{origin} (x: min, y: m down)") for origin in curve_views]
+        tabs.append(rrb.Grid(*views, name="tuning"))
+    tabs.append(rrb.TextDocumentView(origin="run/config", name="config and results"))
+    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+
+
+def trajectory_views(prefix: str) -> list[str]:
+    """The origins of one vehicle's time-series views."""
+    return [f"{prefix}/{signal}" for signal in ("depth", "pitch", "fin", "disturbance")]
+
+
+def fleet_views(name: str) -> list[str]:
+    return [f"fleet/{name}/{signal}" for signal, _ in FLEET_SIGNALS.values()]
+
+
+def config_document(title: str, settings: Mapping, results: Sequence[str]) -> str:
+    """Markdown for run/config: the settings as JSON and the printed results tables."""
+    text = json.dumps(outputs.jsonable(settings), indent=2, default=str)
+    blocks = "\n\n".join(f"```\n{table}\n```" for table in results)
+    return f"# {title}\n\n## Settings\n\n```json\n{text}\n```\n\n## Results\n\n{blocks}\n"
