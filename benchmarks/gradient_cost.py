@@ -26,7 +26,7 @@ def measure(mode: str, samples: int, horizon: float) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from remus_jax.fleet import fleet_delay_line
+    from remus_jax.fleet import fleet_delay_line, shard_fleet
     from remus_jax.plant import REMUS_NOMINAL
     from remus_jax.scenario import Scenario
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
@@ -35,7 +35,8 @@ def measure(mode: str, samples: int, horizon: float) -> dict:
 
     scenario = Scenario(dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 500 / 1300,
                         depth_disturbance_time=horizon * 900 / 1300)
-    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
+    # Spread over one host device per core, as the tuner does.
+    vehicles = shard_fleet(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples))
     cost = fleet_cost_function(H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
                                Objective(), omega=jnp.logspace(-4, 1.5, 200))
     function = jax.jit(cost) if mode == "primal" else jax.jit(lambda p: value_and_forward_grad(cost, p))
