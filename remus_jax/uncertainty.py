@@ -135,9 +135,9 @@ def corner_vehicles(uncertainty: UncertaintySet, nominal: Vehicle) -> Vehicle:
     return _batched(nominal, signs.shape[0], values, dtype)
 
 
-def batch_size(vehicles: Vehicle) -> int:
-    """Number of vehicles in a batched `Vehicle`."""
-    return int(np.shape(vehicles.I_yy)[0])
+def batch_size(vehicles) -> int:
+    """Number of vehicles in a batched `Vehicle` (or `remus_jax.nonlinear.FlyingVehicle`)."""
+    return int(np.shape(vehicles.tau)[0])
 
 
 def take(vehicles: Vehicle, index) -> Vehicle:

@@ -1,0 +1,225 @@
+"""The depth cascade flying Prestero's nonlinear 6-DOF REMUS (`remus_jax.sixdof`).
+
+The same controllers, delay line, scenario, samples and folds as the linear
+rollout (`remus_jax.simulate`); only the plant differs. Each control step holds
+the fin for dt and integrates the 12 states with RK4 (`remus_jax.integrate`).
+
+What the controllers see and do, against the trim (straight, level flight):
+
+    z       = z_n (depth below the starting depth), theta = theta - theta_trim
+    z_meas  = z + d1, and the pitch output theta + d: the output disturbances act on
+              the measurements (the nonlinear depth integrates the true motion)
+    delta_s = delta_s_trim + the delayed command, limited as `Scenario` says; the
+              samples report the total fin angle, trim included
+    delta_r = held at its trim, or a heading hold (`NonlinearPlant.heading_gain`)
+
+A vehicle whose pitch passes `TUMBLE_PITCH` (the Euler angles' singularity is at
+90 deg) is frozen there and reported with |theta| = `TUMBLE_MARK`, so it is flagged
+unstable (`remus_jax.costs.is_stable`) with finite numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from remus_jax.controllers import Cascade
+from remus_jax.costs import DIVERGED_PITCH
+from remus_jax.delay import DelayLine, delayed_scan
+from remus_jax.integrate import rk4
+from remus_jax.plant import REMUS_NOMINAL, Vehicle
+from remus_jax.scenario import Scenario
+from remus_jax.simulate import STATE_BOUND, Fold, Sample, Trajectory, _step_signal
+from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
+from remus_jax.trim import Trim, trim
+from remus_jax.validation import RemusValueError
+
+TUMBLE_PITCH = 1.45
+"""|theta| [rad] (83 deg) beyond which a vehicle counts as tumbled."""
+TUMBLE_MARK = 10 * DIVERGED_PITCH
+
+
+@dataclasses.dataclass(frozen=True)
+class NonlinearPlant:
+    """Static settings of the 6-DOF plant.
+
+    Attributes:
+        coefficients: "adjusted" (Prestero's Appendix B, default) or "unadjusted".
+        substeps: RK4 steps per control step.
+        roll_torque: keep Prestero's propeller torque K_prop (-0.543 N m); False sets it to 0.
+        heading_gain: None holds the rudder at its trim; k > 0 runs the heading hold
+            delta_r = delta_r_trim + k (psi - psi_trim) + k r [s].
+    """
+
+    coefficients: str = "adjusted"
+    substeps: int = 1
+    roll_torque: bool = True
+    heading_gain: float | None = None
+
+    def __post_init__(self) -> None:
+        prestero(self.coefficients)
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise RemusValueError(f"substeps = {self.substeps!r} is not allowed; it must be an integer >= 1")
+        if self.heading_gain is not None and not self.heading_gain > 0:
+            raise RemusValueError(f"heading_gain = {self.heading_gain!r} is not allowed; it must be > 0 or None")
+
+    def base(self) -> SixDofParams:
+        """Prestero's vehicle with this plant's coefficient set and roll torque."""
+        return prestero(self.coefficients, **({} if self.roll_torque else {"K_prop": 0.0}))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FlyingVehicle:
+    """A 6-DOF vehicle at its trim: the nonlinear plant's counterpart of `Vehicle`.
+
+    Attributes:
+        params: its 6-DOF data; inverse_mass: inv(mass_matrix(params)).
+        x0, inputs0: the trim state (12) and fins (2).
+        tau: input delay [s].
+    """
+
+    params: SixDofParams
+    inverse_mass: jax.Array
+    x0: jax.Array
+    inputs0: jax.Array
+    tau: jax.Array
+
+
+def six_dof_params(vehicle: Vehicle, base: SixDofParams, nominal: Vehicle = REMUS_NOMINAL) -> SixDofParams:
+    """Carry a depth-plane `Vehicle`'s deviation from `nominal` onto the 6-DOF data.
+
+    I_yy and M_qdot are taken as they are; M_q scales M_uq and M_q|q|, M_theta scales
+    z_g (M_theta = -z_g W), M_ds scales M_uu-delta_s, and U scales the thrust by U^2
+    (the trim speed goes as its square root). The nominal vehicle gives `base`.
+    """
+    c = dict(base.coefficients)
+    damping = vehicle.M_q / nominal.M_q
+    c["M_uq"] = c["M_uq"] * damping
+    c["M_qq"] = c["M_qq"] * damping
+    c["M_uuds"] = c["M_uuds"] * vehicle.M_ds / nominal.M_ds
+    c["M_qdot"] = vehicle.M_qdot
+    return dataclasses.replace(
+        base, coefficients=c, I_yy=vehicle.I_yy, z_g=base.z_g * vehicle.M_theta / nominal.M_theta,
+        X_prop=base.X_prop * (vehicle.U / nominal.U) ** 2)
+
+
+def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limit: float | None = None) -> FlyingVehicle:
+    """Trim every vehicle of a batch (or one) on the host; the result is what the nonlinear rollout takes.
+
+    Raises:
+        RemusValueError: a vehicle cannot trim (see `remus_jax.trim.trim`).
+    """
+    base = plant.base()
+    leaves = jax.tree_util.tree_map(np.asarray, vehicles)
+    single = np.ndim(leaves.tau) == 0
+    batch = jax.tree_util.tree_map(lambda leaf: np.atleast_1d(leaf), leaves)
+    params, trims = [], []
+    for index in range(np.shape(batch.tau)[0]):
+        one = jax.tree_util.tree_map(lambda leaf: float(leaf[index]), batch)
+        p = jax.tree_util.tree_map(jnp.asarray, six_dof_params(one, base))
+        params.append(p)
+        trims.append(_cached_trim(p, fin_limit))
+    stacked = jax.tree_util.tree_map(lambda *leaf: jnp.stack(leaf), *params)
+    result = FlyingVehicle(
+        params=stacked,
+        inverse_mass=jax.vmap(lambda p: invert(mass_matrix(p)))(stacked),
+        x0=jnp.stack([t.x for t in trims]),
+        inputs0=jnp.stack([t.inputs for t in trims]),
+        tau=jnp.asarray(batch.tau),
+    )
+    return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else result
+
+
+def _cached_trim(params: SixDofParams, fin_limit: float | None) -> Trim:
+    key = (tuple(sorted((k, float(v)) for k, v in params.coefficients.items())),
+           tuple(float(getattr(params, f.name)) for f in dataclasses.fields(params) if f.name != "coefficients"),
+           fin_limit)
+    if key not in _TRIMS:
+        _TRIMS[key] = trim(params, fin_limit=fin_limit)
+    return _TRIMS[key]
+
+
+_TRIMS: dict = {}
+
+
+def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine,
+            fold: Fold | None = None, plant: NonlinearPlant = NonlinearPlant()) -> Trajectory:
+    """Simulate one trimmed 6-DOF vehicle through the delayed cascade (pure, jit-able, differentiable).
+
+    Same arguments and result as `remus_jax.simulate.rollout`; `delay` must have
+    whole steps only and no spread (one tau).
+    """
+    if delay.fractional or delay.spread:
+        raise RemusValueError("the nonlinear plant needs tau to be one whole number of steps of dt "
+                              f"(got a delay line with fractional={delay.fractional}, spread={delay.spread})")
+    dt = scenario.dt
+    dtype = vehicle.x0.dtype
+    reference = (scenario.reference_depth, scenario.step_index(scenario.reference_time))
+    pitch_disturbance = (scenario.pitch_disturbance, scenario.step_index(scenario.pitch_disturbance_time))
+    depth_disturbance = (scenario.depth_disturbance, scenario.step_index(scenario.depth_disturbance_time))
+    rate_bound = None if scenario.fin_rate_limit is None else scenario.fin_rate_limit * dt
+    coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
+    x0, (fin0, rudder0) = vehicle.x0, (vehicle.inputs0[0], vehicle.inputs0[1])
+    speed = x0[0]
+
+    def model(params, x, inputs):
+        return derivative(params, x, inputs, vehicle.inverse_mass)
+
+    def step(carry, delayed):
+        x, pitch_state, depth_state, last_fin, tumbled, k, accumulator = carry
+        z, theta, q = x[8] - x0[8], x[10] - x0[10], x[4]
+        z_d = _step_signal(k, *reference)
+        d = _step_signal(k, *pitch_disturbance)
+        d1 = _step_signal(k, *depth_disturbance)
+        z_meas = z + d1
+        e_z = z_d - z_meas
+        depth_state, theta_d = cascade.depth.step(depth_state, e_z, -speed * (theta + coupling * d))
+        e_theta = theta_d - (theta + d)
+        pitch_state, command = cascade.pitch.step(pitch_state, e_theta, q)
+        fin = fin0 + (command if delayed is None else delayed)
+        if scenario.fin_limit is not None:
+            fin = jnp.clip(fin, -scenario.fin_limit, scenario.fin_limit)
+        if rate_bound is not None:
+            fin = last_fin + jnp.clip(fin - last_fin, -rate_bound, rate_bound)
+        rudder = rudder0
+        if plant.heading_gain is not None:
+            # A positive rudder gives a negative yaw moment (N_uu-delta_r < 0), so it turns a heading error back.
+            rudder = rudder0 + plant.heading_gain * ((x[11] - x0[11]) + x[5])
+        x_next = rk4(model, vehicle.params, x, jnp.stack([fin, rudder]), dt, plant.substeps)
+        x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
+        tumbled = tumbled | (jnp.abs(x_next[10]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
+        x_next = jnp.where(tumbled, x, x_next)
+        reported = jnp.where(tumbled, TUMBLE_MARK, theta)
+        sample = Sample(z, z_meas, reported, q, theta_d, e_z, e_theta, fin0 + command, fin)
+        if fold is not None:
+            accumulator = fold.update(accumulator, sample, k * dt)
+            sample = None
+        return (x_next, pitch_state, depth_state, fin, tumbled, k + 1, accumulator), command, sample
+
+    carry = (
+        x0,
+        cascade.pitch.init().astype(dtype),
+        cascade.depth.init().astype(dtype),
+        fin0,
+        jnp.zeros((), bool),
+        jnp.zeros((), jnp.int32),
+        None if fold is None else fold.init(dtype),
+    )
+    carry, samples = delayed_scan(step, carry, scenario.num_steps, delay.steps, dtype)
+    if fold is not None:
+        return carry[-1]
+    k = jnp.arange(scenario.num_steps)
+    return Trajectory(
+        t=(k * dt).astype(dtype),
+        z_d=_step_signal(k, *reference).astype(dtype),
+        d=_step_signal(k, *pitch_disturbance).astype(dtype),
+        d1=_step_signal(k, *depth_disturbance).astype(dtype),
+        **samples._asdict(),
+    )
+
+
+rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold", "plant"))

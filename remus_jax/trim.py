@@ -1,0 +1,141 @@
+"""Trim and linearise the 6-DOF REMUS at straight, level flight (`jax.jacfwd` on the model).
+
+Straight and level: p = q = r = 0, constant depth (z_n dot = 0), constant heading.
+The unknowns are u, v, w, phi, theta, delta_s, delta_r; the equations are the six
+body accelerations and the depth rate, all zero. With Prestero's propeller torque
+K_prop the vehicle trims at a small roll angle (his measured -5.3 deg offset).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from remus_jax.sixdof import SixDofParams, derivative, forces, mass_matrix
+from remus_jax.validation import RemusValueError
+
+TRIM_TOLERANCE = 1e-9
+"""Largest |acceleration| or |depth rate| a trim may leave (SI units)."""
+TRIM_ITERATIONS = 50
+
+
+class Trim(NamedTuple):
+    """A straight, level equilibrium: the 12-state `x` and the inputs [delta_s, delta_r]."""
+
+    x: jax.Array
+    inputs: jax.Array
+
+    @property
+    def speed(self) -> jax.Array:
+        return self.x[0]
+
+
+def _unpack(unknowns: jax.Array) -> tuple[jax.Array, jax.Array]:
+    u, v, w, phi, theta, delta_s, delta_r = (unknowns[i] for i in range(7))
+    zero = jnp.zeros_like(u)
+    x = jnp.stack([u, v, w, zero, zero, zero, zero, zero, zero, phi, theta, zero])
+    return x, jnp.stack([delta_s, delta_r])
+
+
+def _residual(params: SixDofParams, unknowns: jax.Array) -> jax.Array:
+    x, inputs = _unpack(unknowns)
+    rates = derivative(params, x, inputs)
+    # Body accelerations and the depth rate; the Euler-angle rates vanish with p = q = r = 0.
+    return jnp.concatenate([rates[:6], rates[8:9]])
+
+
+def trim(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
+    """Newton's method (Jacobian by `jax.jacfwd`) from straight flight at the drag-balance speed.
+
+    Raises:
+        RemusValueError: the thrust cannot hold the vehicle in straight, level flight
+            (no forward speed, no convergence, or a trim fin beyond `fin_limit`).
+    """
+    thrust, drag = float(params.X_prop), float(params.coefficients["X_uu"])
+    if not thrust > 0 or not drag < 0:
+        raise RemusValueError(f"X_prop = {thrust:g} N cannot trim the vehicle: straight, level flight needs a "
+                              f"forward thrust > 0 against the axial drag X_u|u| = {drag:g}")
+    guess = jnp.array([np.sqrt(thrust / -drag), 0, 0, 0, 0, 0, 0], dtype=float)
+    residual = jax.jit(lambda z: _residual(params, z))
+    jacobian = jax.jit(jax.jacfwd(lambda z: _residual(params, z)))
+    unknowns = guess
+    for _ in range(TRIM_ITERATIONS):
+        value = residual(unknowns)
+        if float(jnp.max(jnp.abs(value))) < TRIM_TOLERANCE:
+            break
+        unknowns = unknowns - jnp.linalg.solve(jacobian(unknowns), value)
+        if not bool(jnp.all(jnp.isfinite(unknowns))):
+            break
+    value = residual(unknowns)
+    if not bool(jnp.all(jnp.isfinite(unknowns))) or float(jnp.max(jnp.abs(value))) >= TRIM_TOLERANCE * 1e3:
+        raise RemusValueError(f"X_prop = {thrust:g} N cannot trim the vehicle in straight, level flight "
+                              f"(Newton's method left a residual of {float(jnp.max(jnp.abs(value))):.3g})")
+    x, inputs = _unpack(unknowns)
+    if float(x[0]) <= 0:
+        raise RemusValueError(f"X_prop = {thrust:g} N trims at u = {float(x[0]):.3g} m/s; it must move forward")
+    if fin_limit is not None and float(jnp.max(jnp.abs(inputs))) > fin_limit:
+        raise RemusValueError(f"X_prop = {thrust:g} N needs fins of {np.degrees(float(jnp.max(jnp.abs(inputs)))):.1f} "
+                              f"deg to trim, beyond the limit of {np.degrees(fin_limit):.1f} deg")
+    return Trim(x, inputs)
+
+
+class Linearisation(NamedTuple):
+    """dx/dt = A (x - x0) + B (inputs - inputs0) at a trim."""
+
+    A: jax.Array
+    B: jax.Array
+
+
+def linearise(params: SixDofParams, point: Trim) -> Linearisation:
+    """The Jacobians of `derivative` in the state and the inputs (`jax.jacfwd`)."""
+    A = jax.jacfwd(lambda x: derivative(params, x, point.inputs))(point.x)
+    B = jax.jacfwd(lambda inputs: derivative(params, point.x, inputs))(point.inputs)
+    return Linearisation(A, B)
+
+
+DEPTH_PLANE = {
+    "Z_w": (2, "w"), "Z_q": (2, "q"), "Z_ds": (2, "delta_s"),
+    "M_w": (4, "w"), "M_q": (4, "q"), "M_theta": (4, "theta"), "M_ds": (4, "delta_s"),
+    "X_u": (0, "u"), "X_theta": (0, "theta"),
+}
+"""Linear depth-plane derivative -> (force row, variable), as in Prestero's Table 9.3."""
+
+
+def depth_plane_coefficients(params: SixDofParams, point: Trim) -> dict[str, float]:
+    """Prestero-style dimensional derivatives at the trim: d(force)/d(variable), plus the added masses.
+
+    Forces here include the rigid body's Coriolis terms (Z_q then holds m U, as
+    in the thesis's eq. 9.28 the term (m U + Z_q) q does), so Z_q is reported as
+    dZ/dq + m U; the added-mass terms come from the mass matrix.
+    """
+    variables = {"u": 0, "w": 2, "q": 4, "theta": 10}
+
+    def force(x, inputs):
+        return forces(params, x, inputs)
+
+    by_state = jax.jacfwd(force, argnums=0)(point.x, point.inputs)
+    by_input = jax.jacfwd(force, argnums=1)(point.x, point.inputs)
+    result = {}
+    for name, (row, variable) in DEPTH_PLANE.items():
+        value = by_input[row, 0] if variable == "delta_s" else by_state[row, variables[variable]]
+        result[name] = float(value)
+    speed = float(point.x[0])
+    # The rigid body's -m(-u q) in Z and m x_g u q in M belong to the left-hand side of eq. 9.28-9.29.
+    result["Z_q"] -= params.m * speed
+    result["M_q"] -= params.m * params.x_g * speed
+    mass = mass_matrix(params)
+    result["Z_wdot"] = float(params.m - mass[2, 2])
+    result["M_qdot"] = float(params.I_yy - mass[4, 4])
+    result["U"] = speed
+    result["theta_trim_deg"] = float(np.degrees(point.x[10]))
+    result["delta_s_trim_deg"] = float(np.degrees(point.inputs[0]))
+    return result
+
+
+PRESTERO_TABLE_9_3 = {"X_u": -13.5, "X_theta": 8.90, "Z_w": -66.6, "Z_q": -9.67, "Z_wdot": -35.5, "Z_ds": -50.6,
+                      "M_theta": -5.77, "M_w": 30.7, "M_q": -6.87, "M_qdot": -4.88, "M_ds": -34.6, "U": 1.54}
+"""Prestero's linearised depth-plane coefficients (Table 9.3 / D.2), at U = 1.54 m/s."""
+

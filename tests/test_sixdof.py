@@ -1,0 +1,147 @@
+"""Prestero's 6-DOF REMUS: trim, RK4 order, linearisation, decoupling, agreement with the linear plant."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from remus_jax import nonlinear
+from remus_jax.controllers import pd_cascade
+from remus_jax.delay import delay_line
+from remus_jax.integrate import rk4_step
+from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.scenario import Scenario
+from remus_jax.sixdof import ADJUSTED, COEFFICIENT_NAMES, coefficient_set, derivative, prestero
+from remus_jax.trim import PRESTERO_TABLE_9_3, Trim, depth_plane_coefficients, linearise, trim
+from remus_jax.validation import RemusValueError
+
+
+@pytest.fixture(scope="module")
+def remus():
+    params = prestero()
+    return params, trim(params)
+
+
+def test_trim_is_an_equilibrium(remus):
+    params, point = remus
+    rates = np.asarray(derivative(params, point.x, point.inputs))
+    # Body accelerations, depth rate and attitude rates vanish; only x_n and y_n move on.
+    assert np.max(np.abs(np.delete(rates, [6, 7]))) < 1e-9
+    assert 1.4 < float(point.speed) < 1.6
+    # Prestero's propeller torque rolls the trimmed vehicle by about -5 deg (his measured -5.3 deg).
+    assert np.degrees(float(point.x[9])) == pytest.approx(-5.3, abs=0.3)
+
+
+def test_rk4_converges_at_fourth_order(remus):
+    params, point = remus
+    x0 = point.x.at[4].set(0.2).at[2].set(0.1)
+    inputs = point.inputs + jnp.array([0.05, 0.02])
+
+    def integrate(steps):
+        h = 2.0 / steps
+        step = lambda _, x: rk4_step(derivative, params, x, inputs, h)  # noqa: E731
+        return np.asarray(jax.jit(lambda x: jax.lax.fori_loop(0, steps, step, x))(x0))
+
+    reference = integrate(8192)
+    errors = [np.max(np.abs(integrate(n) - reference)) for n in (64, 128, 256)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    # The observed order approaches 4 from above (4.32, then 4.18) as h shrinks.
+    assert np.all(np.abs(orders - 4.0) < 0.35), orders
+
+
+def test_linearisation_matches_central_differences(remus):
+    params, trimmed = remus
+    # Away from zero velocities, where the quadratic drags x|x| are smooth.
+    point = Trim(trimmed.x + jnp.array([0.1, 0.05, 0.03, 0.02, 0.04, 0.03, 0, 0, 0, 0.1, 0.05, 0.2]),
+                 trimmed.inputs + 0.01)
+    A, B = map(np.asarray, linearise(params, point))
+    h = 1e-6
+    for column in range(12):
+        step = jnp.zeros(12).at[column].set(h)
+        difference = (derivative(params, point.x + step, point.inputs) - derivative(params, point.x - step, point.inputs)) / (2 * h)
+        np.testing.assert_allclose(A[:, column], np.asarray(difference), rtol=1e-6, atol=1e-8)
+    for column in range(2):
+        step = jnp.zeros(2).at[column].set(h)
+        difference = (derivative(params, point.x, point.inputs + step) - derivative(params, point.x, point.inputs - step)) / (2 * h)
+        np.testing.assert_allclose(B[:, column], np.asarray(difference), rtol=1e-6, atol=1e-8)
+
+
+def test_pure_pitch_command_excites_no_lateral_motion_without_roll_torque():
+    params = prestero(K_prop=0.0)
+    point = trim(params)
+    assert abs(float(point.x[9])) < 1e-12 and abs(float(point.inputs[1])) < 1e-12
+
+    def step(k, x):
+        fin = point.inputs[0] + 0.1 * jnp.sin(0.05 * k)
+        return rk4_step(derivative, params, x, jnp.stack([fin, 0.0]), 0.05)
+
+    x = jax.jit(lambda x: jax.lax.fori_loop(0, 400, step, x))(point.x)
+    lateral = np.asarray(x)[[1, 3, 5, 7, 9, 11]]  # v, p, r, y_n, phi, psi
+    assert np.max(np.abs(lateral)) == 0.0
+    assert abs(float(x[8])) > 0.01  # it did move in depth
+
+
+def test_depth_plane_coefficients_against_prestero_table(remus):
+    params, point = remus
+    ours = depth_plane_coefficients(params, point)
+    # Same hydrostatics and added mass as Table 9.3; the fin and damping terms differ (see README).
+    assert ours["M_qdot"] == pytest.approx(PRESTERO_TABLE_9_3["M_qdot"]) and ours["Z_wdot"] == pytest.approx(-35.5)
+    assert ours["M_theta"] == pytest.approx(-params.z_g * params.W * np.cos(float(point.x[10])), rel=1e-9)
+    assert ours["M_ds"] == pytest.approx(ADJUSTED["M_uuds"] * float(point.speed) ** 2, rel=1e-9)
+
+
+def depth_steps(step_m):
+    """z(t) of a small depth step on the 6-DOF vehicle and on its linearisation, same loop, same RK4."""
+    # A one-step delay, where this PD stabilises the vehicle.
+    plant = nonlinear.NonlinearPlant(roll_torque=False)
+    flying = nonlinear.fly(REMUS_NOMINAL.replace(tau=0.05), plant)
+    scenario = Scenario(dt=0.05, horizon=60.0, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0)
+    cascade = pd_cascade(scenario.dt, 2.0, 1.0, -0.3)
+    z_nonlinear = np.asarray(nonlinear.rollout_jit(flying, cascade, scenario, delay_line(0.05, 0.05, 0.05), None, plant).z)
+    point = trim(plant.base())
+    A, B = map(np.asarray, linearise(plant.base(), point))
+    linear = lambda _, x, u: A @ x + B @ u  # noqa: E731
+
+    def step(carry, _):
+        x, pitch, depth, pending = carry
+        depth, theta_d = cascade.depth.step(depth, step_m - x[8], -point.x[0] * x[10])
+        pitch, command = cascade.pitch.step(pitch, theta_d - x[10], x[4])
+        return (rk4_step(linear, None, x, jnp.stack([pending, 0.0]), scenario.dt), pitch, depth, command), x[8]
+
+    carry = (jnp.zeros(12), cascade.pitch.init(), cascade.depth.init(), jnp.zeros(()))
+    _, z_linear = jax.lax.scan(step, carry, None, length=scenario.num_steps)
+    return z_nonlinear, np.asarray(z_linear)
+
+
+def test_small_depth_steps_nonlinear_against_its_linearisation():
+    errors = {}
+    for step_m in (0.05, 0.005):
+        z_nonlinear, z_linear = depth_steps(step_m)
+        assert np.abs(z_linear[-1] - step_m) < 0.02 * step_m
+        errors[step_m] = np.max(np.abs(z_nonlinear - z_linear)) / step_m
+    # Documented tolerance: within 1 % of a 5 mm step. The gap is the quadratic drag
+    # (M_q|q| = -188 beside the linear M_q = -2.9), so it shrinks in proportion to the step.
+    assert errors[0.005] < 0.01
+    assert errors[0.05] / errors[0.005] == pytest.approx(10, rel=0.3)
+
+
+@pytest.mark.parametrize("values, fragment", [
+    ({**ADJUSTED, "Z_bogus": 1.0}, "unknown coefficient name(s) Z_bogus"),
+    ({k: v for k, v in ADJUSTED.items() if k != "M_uuds"}, "missing coefficient(s) M_uuds"),
+    ({**ADJUSTED, "M_qq": float("nan")}, "M_qq = nan is not allowed"),
+])
+def test_bad_coefficient_sets(values, fragment):
+    with pytest.raises(RemusValueError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        coefficient_set(values)
+
+
+def test_a_thrust_that_cannot_trim():
+    with pytest.raises(RemusValueError, match="X_prop = -1 N cannot trim"):
+        trim(prestero(X_prop=-1.0))
+    with pytest.raises(RemusValueError, match="needs fins of .* deg to trim, beyond the limit"):
+        trim(prestero(X_prop=2.5), fin_limit=np.radians(13.6))
+    with pytest.raises(RemusValueError, match="X_prop = 0.5 N cannot trim the vehicle in straight, level flight"):
+        trim(prestero(X_prop=0.5))
+    with pytest.raises(RemusValueError, match="unknown coefficient set 'fodrea'"):
+        prestero("fodrea")
+    assert len(COEFFICIENT_NAMES) == len(set(COEFFICIENT_NAMES)) == len(ADJUSTED)
