@@ -16,7 +16,6 @@ from experiments.config import RunConfig
 from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT
-from remus_jax.simulate import simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
 
 ROBUST_SAMPLES = 10_000
@@ -25,12 +24,14 @@ ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the samples."""
 
 
-def fleet_report(design, vehicles, cascade, scenario, omega, **options):
+def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
     """Costs, fleet summary with robust margins, margins and responses of one cascade on a fleet.
 
-    The margins use at most `ROBUST_SAMPLES` of the vehicles; `options` go to `evaluate_fleet`.
+    `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts); the
+    margins are of the depth-plane `vehicles`, at most `ROBUST_SAMPLES` of them;
+    `options` go to `evaluate_fleet`.
     """
-    costs = evaluate_fleet(vehicles, cascade, scenario, **options)
+    costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
     fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
     summary = fleet_summary(costs, vehicles, fin_limit)
     count = min(batch_size(vehicles), ROBUST_SAMPLES)
@@ -54,8 +55,9 @@ def evaluate(
     vehicles = sample_vehicles(uncertainty, config.vehicle, jax.random.key(seed), samples)
     cascade = config.cascade()
     scenario = config.scenario
+    simulated = config.simulated(vehicles)
     # Compile (and run one chunk) first, so the throughput below is simulation only.
-    evaluate_fleet(take(vehicles, np.arange(min(chunk_size, samples))), cascade, scenario, chunk_size=chunk_size)
+    evaluate_fleet(take(simulated, np.arange(min(chunk_size, samples))), cascade, scenario, chunk_size=chunk_size)
     finished = []
 
     def chunk_done(done: int, total: int) -> None:
@@ -63,18 +65,19 @@ def evaluate(
         if on_chunk is not None:
             on_chunk(done, total)
 
-    simulated = time.perf_counter()
+    simulation_started = time.perf_counter()
     costs, summary, _, responses = fleet_report(
-        config.design, vehicles, cascade, scenario, default_omega(scenario.dt), chunk_size=chunk_size,
-        on_chunk=chunk_done,
+        config.design, vehicles, cascade, scenario, default_omega(scenario.dt), simulated=simulated,
+        chunk_size=chunk_size, on_chunk=chunk_done,
     )
-    simulation_s = finished[-1] - simulated
+    simulation_s = finished[-1] - simulation_started
+    summary["plant"] = "linear" if config.plant is None else dataclasses.asdict(config.plant)
     summary["wall_time_s"] = time.perf_counter() - started
     summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
-    envelope = fleet_envelope(take(vehicles, np.arange(min(samples, ENVELOPE_SAMPLES))), cascade, scenario)
-    nominal = simulate(config.vehicle, cascade, scenario)
+    envelope = fleet_envelope(take(simulated, np.arange(min(samples, ENVELOPE_SAMPLES))), cascade, scenario)
+    nominal = config.simulate(cascade=cascade)
     worst_index = summary["worst_vehicle"]["index"] if summary["worst_vehicle"] else 0
-    worst = simulate(take(vehicles, worst_index), cascade, scenario)
+    worst = config.simulate(take(vehicles, worst_index), cascade)
     return {"summary": summary, "costs": costs, "envelope": envelope, "nominal": nominal, "worst": worst,
             "responses": responses}
 

@@ -41,10 +41,29 @@ def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--precision", type=int, choices=(32, 64),
                        help="floating-point bits (default 64 for single runs, where float32 leaves about 4e-4 m "
                             "of rounding in the H2 integrators after 130,000 steps; 32 for fleets)")
+    _plant_arguments(group)
     group.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the simulated vehicle (repeatable)")
     group.add_argument("--design-set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the design model (repeatable)")
+
+
+def _plant_arguments(group) -> None:
+    group.add_argument("--plant", choices=("linear", "nonlinear"), default="linear",
+                       help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
+    group.add_argument("--coefficients", choices=("adjusted", "unadjusted"), default="adjusted",
+                       help="Prestero's coefficient set for --plant nonlinear (default adjusted, Appendix B)")
+    group.add_argument("--heading-gain", type=float, default=1.0,
+                       help="rudder heading hold k for --plant nonlinear (default 1; 0 holds the rudder at trim)")
+
+
+def _plant(args: argparse.Namespace):
+    """The `NonlinearPlant` the flags ask for, or None for the linear plant."""
+    from remus_jax.nonlinear import NonlinearPlant
+
+    if args.plant == "linear":
+        return None
+    return NonlinearPlant(coefficients=args.coefficients, heading_gain=args.heading_gain or None)
 
 
 def _controller_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,16 +116,16 @@ def build_run_config(args: argparse.Namespace) -> RunConfig:
         vehicle=with_overrides(config.vehicle, vehicle_changes),
         design=with_overrides(config.design, design_changes),
         controller=dataclasses.replace(config.controller, **controller_changes),
+        plant=_plant(args),
     )
 
 
 def _simulate(args: argparse.Namespace) -> None:
     from experiments.report import format_table, metrics_report
-    from remus_jax.simulate import simulate
 
     config = build_run_config(args)
     out = outputs.ensure_dir(args.out)
-    trajectory = simulate(config.vehicle, config.cascade(), config.scenario)
+    trajectory = config.simulate()
     metrics = metrics_report(trajectory, config.scenario)
     outputs.write_npz(out / "trajectory.npz", **trajectory._asdict())
     outputs.write_json(
@@ -116,6 +135,7 @@ def _simulate(args: argparse.Namespace) -> None:
             "vehicle": dataclasses.asdict(config.vehicle),
             "design": dataclasses.asdict(config.design),
             "scenario": dataclasses.asdict(config.scenario),
+            "plant": "linear" if config.plant is None else dataclasses.asdict(config.plant),
             "metrics": metrics,
         },
     )
@@ -179,7 +199,8 @@ def _tune(args: argparse.Namespace) -> None:
     scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
     config = dataclasses.replace(
         config,
-        run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario)),
+        run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
+                                plant=_plant(args) or config.run.plant),
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
     )
@@ -272,6 +293,7 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
     tune_parser.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
     tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
+    _plant_arguments(tune_parser)
     _rerun_argument(tune_parser)
     tune_parser.set_defaults(run=_tune, default_precision=32)
     return top

@@ -40,8 +40,11 @@ from remus_jax.controllers import (
     h2_cascade,
     pd_cascade,
 )
+from remus_jax import nonlinear
+from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
+from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
 from remus_jax.validation import RemusValueError
 
 CONTROLLER_NAMES = ("h2", "h2_printed", "pd", "pd_rate", "pd_filtered")
@@ -94,10 +97,28 @@ class RunConfig:
     vehicle: Vehicle = REMUS_NOMINAL
     design: Vehicle = REMUS_NOMINAL
     controller: ControllerSpec = ControllerSpec()
+    plant: NonlinearPlant | None = None
+    """None: the paper's linear plant; a `NonlinearPlant`: Prestero's 6-DOF vehicle."""
 
     def cascade(self) -> Cascade:
         """The configured controllers, designed on `design`."""
         return self.controller.build(self.design, self.scenario.dt)
+
+    def simulated(self, vehicles: Vehicle):
+        """What the fleet simulator runs: `vehicles` themselves, or them trimmed as 6-DOF vehicles."""
+        if self.plant is None:
+            return vehicles
+        return nonlinear.fly(vehicles, self.plant, fin_limit=self.scenario.fin_limit)
+
+    def simulate(self, vehicle: Vehicle | None = None, cascade: Cascade | None = None) -> Trajectory:
+        """One run of `vehicle` (default: the configured one) on the configured plant."""
+        vehicle = self.vehicle if vehicle is None else vehicle
+        cascade = self.cascade() if cascade is None else cascade
+        if self.plant is None:
+            return simulate(vehicle, cascade, self.scenario)
+        vehicle.validate()
+        return nonlinear.rollout_jit(self.simulated(vehicle), cascade, self.scenario,
+                                     vehicle_delay_line(vehicle, self.scenario))
 
 
 def check_keys(where: str, given: Mapping[str, Any], valid: tuple[str, ...]) -> None:

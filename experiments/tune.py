@@ -16,7 +16,7 @@ import math
 import time
 import tomllib
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +36,7 @@ from remus_jax.controllers import (
 )
 from remus_jax.fleet import fleet_delay_line, shard_fleet
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import simulate
+from remus_jax.plant import Vehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 from remus_jax.costs import RunningCosts, is_stable
@@ -212,9 +212,22 @@ def _write_history(out: Path, names: tuple[str, ...], history: list[Iteration], 
     outputs.write_bytes(out / "history.csv", ("\n".join(lines) + "\n").encode())
 
 
-def _summaries(config: TuneConfig, vehicles, cascade) -> dict:
-    """Fleet summary, robust margins and the tuning objective of `cascade` on `vehicles`."""
-    costs, summary, margins, _ = fleet_report(config.run.design, vehicles, cascade, config.run.scenario, _omega())
+class Fleet(NamedTuple):
+    """Depth-plane vehicles (for the robust margins) and what is simulated (themselves, or their 6-DOF trims)."""
+
+    vehicles: Vehicle
+    simulated: Any
+
+
+def _fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(seed), count)
+    return Fleet(vehicles, shard_fleet(config.run.simulated(vehicles)))
+
+
+def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
+    """Fleet summary, robust margins and the tuning objective of `cascade` on `fleet`."""
+    costs, summary, margins, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
+                                              _omega(), simulated=fleet.simulated)
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     summary["objective"] = float(fleet_objective(running, margins, config.objective))
     return summary
@@ -233,8 +246,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     if not resume and (out / "checkpoint.json").exists():
         raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume or choose another --out")
     scenario, design = config.run.scenario, config.run.design
-    train = shard_fleet(sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.seed),
-                                        config.training_samples))
+    train = _fleet(config, config.seed, config.training_samples)
     previous = _load_checkpoint(out, config) if resume else None
     # Wall time continues from where a resumed run stopped.
     wall = list(previous["wall_s"]) if previous else []
@@ -259,8 +271,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     # The gradient search evaluates its final point once more; the grid's last step is its final point.
     evaluations = sum(record.evaluations for record in history) + (config.method != "paper-grid")
     problem = config.problem
-    held_out = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(config.held_out_seed),
-                               config.held_out_samples)
+    held_out = _fleet(config, config.held_out_seed, config.held_out_samples)
     tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
     h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
     pd_paper = pd_cascade(scenario.dt)
@@ -309,7 +320,7 @@ def _log_iteration(recording: viewer.Recording, config: TuneConfig, record: Iter
     """The iteration's loss, knobs and gradient norm, and the nominal depth response at its knobs."""
     scenario = config.run.scenario
     cascade = config.problem.cascade(jnp.log(jnp.asarray(record.params)), scenario.dt)
-    nominal = simulate(config.run.vehicle, cascade, scenario)
+    nominal = config.run.simulate(cascade=cascade)
     values = {"tuning/loss": record.loss, "tuning/grad_norm": record.grad_norm}
     values |= {f"tuning/{name}": value for name, value in zip(config.problem.names, record.params)}
     reference = np.array([[0.0, 0.0], [0.0, scenario.reference_depth], [scenario.horizon / 60.0,
@@ -335,7 +346,8 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     """L-BFGS or Adam on the training fleet's objective, checkpointed every iteration."""
     scenario, problem = config.run.scenario, config.problem
     train_cost = jax.jit(fleet_cost_function(
-        problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
+        problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario), config.objective,
+        omega=_omega(), margin_vehicles=train.vehicles))
     history: list[Iteration] = [_restored(Iteration, record) for record in previous["history"]] if previous else []
 
     def checkpoint(record: Iteration, u, state) -> None:
@@ -357,7 +369,8 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
     """The paper's manual procedure (`tuning.paper_grid`) from the box's lower corner, in 0.01 tau steps."""
     scenario, problem = config.run.scenario, config.problem
     evaluate = jax.jit(fleet_evaluation(
-        problem, train, scenario, fleet_delay_line(train, scenario), config.objective, omega=_omega()))
+        problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario), config.objective,
+        omega=_omega(), margin_vehicles=train.vehicles))
     bound = config.objective.robust_bound
 
     def check(lam: float, lam_bar: float) -> GridCheck:
@@ -388,13 +401,13 @@ def _grid_iteration(step: GridStep) -> Iteration:
     return Iteration(step.iteration, step.objective, step.params, math.nan, 1)
 
 
-def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], params) -> dict:
+def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params) -> dict:
     """Write the figures; return the nominal runs at the start and at the tuned knobs."""
     figure = plots.convergence_figure(history, config.problem.names)
     outputs.write_figure(out / "convergence.png", figure)
     plots.close(figure)
     scenario = config.run.scenario
-    subset = take(train, np.arange(min(LANDSCAPE_VEHICLES, config.training_samples)))
+    subset = take(train.simulated, np.arange(min(LANDSCAPE_VEHICLES, config.training_samples)))
     problem = config.problem
     small = fleet_cost_function(problem, subset, scenario, fleet_delay_line(subset, scenario), config.objective)
     path = np.array([record.params for record in history] + [params])
@@ -409,8 +422,8 @@ def _figures(out: Path, config: TuneConfig, train, history: list[Iteration], par
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)
     runs = {
-        "start": simulate(config.run.vehicle, problem.cascade(jnp.log(jnp.asarray(config.initial)), scenario.dt), scenario),
-        "tuned": simulate(config.run.vehicle, problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt), scenario),
+        "start": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(config.initial)), scenario.dt)),
+        "tuned": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)),
     }
     figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned")
     outputs.write_figure(out / "nominal.png", figure)

@@ -66,17 +66,22 @@ def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
         return require_whole_multiple("tau", float(tau), "dt", float(dt))
     ratio = float(tau) / float(dt)
     nearest = round(ratio)
-    # A tau that is a whole multiple up to rounding (0.4 / 0.01 = 40.000000000000004)
-    # is treated as one, so the fractional path is not entered for representation noise.
-    if math.isclose(ratio, nearest, rel_tol=1e-9, abs_tol=1e-9):
+    # A tau that is a whole multiple up to rounding (0.4 / 0.01 = 40.000000000000004,
+    # or float32's 0.4 / 0.05 = 8.0000001) is treated as one, so the fractional path
+    # is not entered for representation noise.
+    if math.isclose(ratio, nearest, rel_tol=WHOLE_TOLERANCE, abs_tol=WHOLE_TOLERANCE):
         return int(nearest)
     return int(math.floor(ratio))
+
+
+WHOLE_TOLERANCE = 1e-6
+"""tau / dt within this (relative) of an integer counts as whole: float32 resolves about 1e-7."""
 
 
 def is_whole(tau: float, dt: float) -> bool:
     """True when tau is a whole number of steps (up to rounding)."""
     ratio = float(tau) / float(dt)
-    return math.isclose(ratio, round(ratio), rel_tol=1e-9, abs_tol=1e-9)
+    return math.isclose(ratio, round(ratio), rel_tol=WHOLE_TOLERANCE, abs_tol=WHOLE_TOLERANCE)
 
 
 def delay_line(tau_min: float, tau_max: float, dt: float, *, exact: bool = False, whole: bool | None = None) -> DelayLine:

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from remus_jax import nonlinear
 from remus_jax.controllers import Cascade
 from remus_jax.costs import CostFold, RunningCosts, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
@@ -26,8 +27,14 @@ from remus_jax.uncertainty import batch_size, take
 from remus_jax.validation import RemusValueError
 
 
-def _fleet(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
-    return jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold))(vehicles)
+def simulator(vehicles):
+    """The rollout for this kind of vehicle: the linear plant for `Vehicle`, the 6-DOF one for `FlyingVehicle`."""
+    return nonlinear.rollout if isinstance(vehicles, nonlinear.FlyingVehicle) else rollout
+
+
+def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
+    simulate_one = simulator(vehicles)
+    return jax.vmap(lambda vehicle: simulate_one(vehicle, cascade, scenario, delay, fold))(vehicles)
 
 
 fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold"))
@@ -166,9 +173,11 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
 ENVELOPE_FIELDS = ("z", "theta", "delta_s_cmd")
 
 
-def _decimated(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, stride: int):
+def _decimated(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, stride: int):
+    simulate_one = simulator(vehicles)
+
     def one(vehicle):
-        trajectory = rollout(vehicle, cascade, scenario, delay)
+        trajectory = simulate_one(vehicle, cascade, scenario, delay)
         return {name: getattr(trajectory, name)[::stride] for name in ENVELOPE_FIELDS}
 
     return jax.vmap(one)(vehicles)

@@ -21,6 +21,7 @@ unstable (`remus_jax.costs.is_stable`) with finite numbers.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -34,8 +35,8 @@ from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import STATE_BOUND, Fold, Sample, Trajectory, _step_signal
 from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
-from remus_jax.trim import Trim, trim
-from remus_jax.validation import RemusValueError
+from remus_jax.trim import trim_fleet
+from remus_jax.validation import RemusValueError, require_positive
 
 TUMBLE_PITCH = 1.45
 """|theta| [rad] (83 deg) beyond which a vehicle counts as tumbled."""
@@ -50,14 +51,16 @@ class NonlinearPlant:
         coefficients: "adjusted" (Prestero's Appendix B, default) or "unadjusted".
         substeps: RK4 steps per control step.
         roll_torque: keep Prestero's propeller torque K_prop (-0.543 N m); False sets it to 0.
-        heading_gain: None holds the rudder at its trim; k > 0 runs the heading hold
-            delta_r = delta_r_trim + k (psi - psi_trim) + k r [s].
+        heading_gain: k > 0 runs the heading hold delta_r = delta_r_trim + k (psi -
+            psi_trim) + k r (default k = 1, in rad per rad and s); None holds the rudder
+            at its trim. The vehicle is directionally unstable (a yaw pole near
+            +0.9 rad/s at trim), so with the rudder held it turns away.
     """
 
     coefficients: str = "adjusted"
     substeps: int = 1
     roll_torque: bool = True
-    heading_gain: float | None = None
+    heading_gain: float | None = 1.0
 
     def __post_init__(self) -> None:
         prestero(self.coefficients)
@@ -71,7 +74,8 @@ class NonlinearPlant:
         return prestero(self.coefficients, **({} if self.roll_torque else {"K_prop": 0.0}))
 
 
-@jax.tree_util.register_dataclass
+@functools.partial(jax.tree_util.register_dataclass,
+                   data_fields=["params", "inverse_mass", "x0", "inputs0", "tau"], meta_fields=["plant"])
 @dataclasses.dataclass(frozen=True)
 class FlyingVehicle:
     """A 6-DOF vehicle at its trim: the nonlinear plant's counterpart of `Vehicle`.
@@ -80,6 +84,7 @@ class FlyingVehicle:
         params: its 6-DOF data; inverse_mass: inv(mass_matrix(params)).
         x0, inputs0: the trim state (12) and fins (2).
         tau: input delay [s].
+        plant: the static plant settings it flies with.
     """
 
     params: SixDofParams
@@ -87,6 +92,12 @@ class FlyingVehicle:
     x0: jax.Array
     inputs0: jax.Array
     tau: jax.Array
+    plant: NonlinearPlant = NonlinearPlant()
+
+    def validate(self) -> "FlyingVehicle":
+        """Raise `RemusValueError` for a tau the simulator cannot use; the rest was checked by `fly`."""
+        require_positive("tau", self.tau, allow_zero=True)
+        return self
 
 
 def six_dof_params(vehicle: Vehicle, base: SixDofParams, nominal: Vehicle = REMUS_NOMINAL) -> SixDofParams:
@@ -108,46 +119,30 @@ def six_dof_params(vehicle: Vehicle, base: SixDofParams, nominal: Vehicle = REMU
 
 
 def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limit: float | None = None) -> FlyingVehicle:
-    """Trim every vehicle of a batch (or one) on the host; the result is what the nonlinear rollout takes.
+    """Trim every vehicle of a batch (or one); the result is what the nonlinear rollout takes.
 
     Raises:
-        RemusValueError: a vehicle cannot trim (see `remus_jax.trim.trim`).
+        RemusValueError: a vehicle cannot trim (see `remus_jax.trim`).
     """
-    base = plant.base()
-    leaves = jax.tree_util.tree_map(np.asarray, vehicles)
-    single = np.ndim(leaves.tau) == 0
-    batch = jax.tree_util.tree_map(lambda leaf: np.atleast_1d(leaf), leaves)
-    params, trims = [], []
-    for index in range(np.shape(batch.tau)[0]):
-        one = jax.tree_util.tree_map(lambda leaf: float(leaf[index]), batch)
-        p = jax.tree_util.tree_map(jnp.asarray, six_dof_params(one, base))
-        params.append(p)
-        trims.append(_cached_trim(p, fin_limit))
-    stacked = jax.tree_util.tree_map(lambda *leaf: jnp.stack(leaf), *params)
+    single = np.ndim(vehicles.tau) == 0
+    batch = jax.tree_util.tree_map(lambda leaf: jnp.atleast_1d(jnp.asarray(leaf, dtype=float)), vehicles)
+    count = np.shape(batch.tau)[0]
+    params = six_dof_params(batch, plant.base())
+    params = jax.tree_util.tree_map(lambda leaf: jnp.broadcast_to(jnp.asarray(leaf, dtype=float), (count,)), params)
+    trims = trim_fleet(params, fin_limit=fin_limit)
     result = FlyingVehicle(
-        params=stacked,
-        inverse_mass=jax.vmap(lambda p: invert(mass_matrix(p)))(stacked),
-        x0=jnp.stack([t.x for t in trims]),
-        inputs0=jnp.stack([t.inputs for t in trims]),
-        tau=jnp.asarray(batch.tau),
+        params=params,
+        inverse_mass=jax.vmap(lambda p: invert(mass_matrix(p)))(params),
+        x0=trims.x,
+        inputs0=trims.inputs,
+        tau=batch.tau,
+        plant=plant,
     )
     return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else result
 
 
-def _cached_trim(params: SixDofParams, fin_limit: float | None) -> Trim:
-    key = (tuple(sorted((k, float(v)) for k, v in params.coefficients.items())),
-           tuple(float(getattr(params, f.name)) for f in dataclasses.fields(params) if f.name != "coefficients"),
-           fin_limit)
-    if key not in _TRIMS:
-        _TRIMS[key] = trim(params, fin_limit=fin_limit)
-    return _TRIMS[key]
-
-
-_TRIMS: dict = {}
-
-
 def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine,
-            fold: Fold | None = None, plant: NonlinearPlant = NonlinearPlant()) -> Trajectory:
+            fold: Fold | None = None) -> Trajectory:
     """Simulate one trimmed 6-DOF vehicle through the delayed cascade (pure, jit-able, differentiable).
 
     Same arguments and result as `remus_jax.simulate.rollout`; `delay` must have
@@ -156,7 +151,7 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     if delay.fractional or delay.spread:
         raise RemusValueError("the nonlinear plant needs tau to be one whole number of steps of dt "
                               f"(got a delay line with fractional={delay.fractional}, spread={delay.spread})")
-    dt = scenario.dt
+    dt, plant = scenario.dt, vehicle.plant
     dtype = vehicle.x0.dtype
     reference = (scenario.reference_depth, scenario.step_index(scenario.reference_time))
     pitch_disturbance = (scenario.pitch_disturbance, scenario.step_index(scenario.pitch_disturbance_time))
@@ -222,4 +217,4 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     )
 
 
-rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold", "plant"))
+rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold"))

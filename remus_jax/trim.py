@@ -82,6 +82,48 @@ def trim(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
     return Trim(x, inputs)
 
 
+def trim_fleet(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
+    """`trim` of a batch of vehicles at once (a fixed count of vmapped Newton steps).
+
+    Raises:
+        RemusValueError: naming the first vehicles that cannot trim.
+    """
+    thrust, drag = np.asarray(params.X_prop), np.asarray(params.coefficients["X_uu"])
+    bad = np.flatnonzero(~((thrust > 0) & (drag < 0)))
+    if bad.size:
+        raise RemusValueError(f"vehicles {bad[:5].tolist()} cannot trim: X_prop = {thrust[bad[0]]:g} N, straight, "
+                              f"level flight needs a forward thrust > 0")
+    guess = jnp.zeros((thrust.shape[0], 7)).at[:, 0].set(jnp.sqrt(thrust / -drag))
+    unknowns, residual = _newton_fleet(params, guess)
+    worst = np.max(np.abs(np.asarray(residual)), axis=1)
+    failed = np.flatnonzero(~(worst < TRIM_TOLERANCE * 1e3))
+    if failed.size:
+        raise RemusValueError(f"vehicles {failed[:5].tolist()} cannot trim in straight, level flight "
+                              f"(X_prop = {thrust[failed[0]]:g} N; Newton's method left a residual of "
+                              f"{worst[failed[0]]:.3g})")
+    x, inputs = jax.vmap(_unpack)(unknowns)
+    if fin_limit is not None:
+        over = np.flatnonzero(np.max(np.abs(np.asarray(inputs)), axis=1) > fin_limit)
+        if over.size:
+            raise RemusValueError(f"vehicles {over[:5].tolist()} need trim fins beyond the limit of "
+                                  f"{np.degrees(fin_limit):.1f} deg")
+    return Trim(x, inputs)
+
+
+@jax.jit
+def _newton_fleet(params: SixDofParams, guess: jax.Array):
+    def newton(one, start):
+        function = lambda z: _residual(one, z)  # noqa: E731
+
+        def iteration(_, z):
+            return z - jnp.linalg.solve(jax.jacfwd(function)(z), function(z))
+
+        solution = jax.lax.fori_loop(0, TRIM_ITERATIONS // 2, iteration, start)
+        return solution, function(solution)
+
+    return jax.vmap(newton)(params, guess)
+
+
 class Linearisation(NamedTuple):
     """dx/dt = A (x - x0) + B (inputs - inputs0) at a trim."""
 

@@ -97,7 +97,7 @@ def depth_steps(step_m):
     flying = nonlinear.fly(REMUS_NOMINAL.replace(tau=0.05), plant)
     scenario = Scenario(dt=0.05, horizon=60.0, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0)
     cascade = pd_cascade(scenario.dt, 2.0, 1.0, -0.3)
-    z_nonlinear = np.asarray(nonlinear.rollout_jit(flying, cascade, scenario, delay_line(0.05, 0.05, 0.05), None, plant).z)
+    z_nonlinear = np.asarray(nonlinear.rollout_jit(flying, cascade, scenario, delay_line(0.05, 0.05, 0.05)).z)
     point = trim(plant.base())
     A, B = map(np.asarray, linearise(plant.base(), point))
     linear = lambda _, x, u: A @ x + B @ u  # noqa: E731

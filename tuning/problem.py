@@ -51,12 +51,17 @@ def fleet_evaluation(
     objective: Objective,
     *,
     omega: jax.Array | None = None,
+    margin_vehicles: Vehicle | None = None,
 ) -> Callable[[jax.Array], tuple[jax.Array, RunningCosts, dict[str, jax.Array] | None]]:
     """theta -> (objective, every vehicle's running costs, robust margins or None); pure.
 
-    With `omega`, the robust margins of `vehicles` against the design model enter
-    the objective as penalties (see `tuning.objective.fleet_objective`).
+    `vehicles` are what is simulated: depth-plane `Vehicle`s, or 6-DOF
+    `remus_jax.nonlinear.FlyingVehicle`s. With `omega`, the robust margins of
+    `margin_vehicles` (default `vehicles`, which must then be depth-plane ones)
+    against the design model enter the objective as penalties (see
+    `tuning.objective.fleet_objective`).
     """
+    margin_vehicles = vehicles if margin_vehicles is None else margin_vehicles
     fold = CostFold(scenario.dt)
 
     def evaluate(log_params: jax.Array):
@@ -64,7 +69,7 @@ def fleet_evaluation(
         costs = _fleet(vehicles, cascade, scenario, delay, fold)
         margins = None
         if omega is not None:
-            margins = robust_margins(uncertainty_responses(problem.design, vehicles, cascade, scenario.dt, omega))
+            margins = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
         return fleet_objective(costs, margins, objective), costs, margins
 
     return evaluate
@@ -78,7 +83,9 @@ def fleet_cost_function(
     objective: Objective,
     *,
     omega: jax.Array | None = None,
+    margin_vehicles: Vehicle | None = None,
 ) -> Callable[[jax.Array], jax.Array]:
     """theta -> objective over `vehicles` (pure; jit, jvp or grad it); see `fleet_evaluation`."""
-    evaluate = fleet_evaluation(problem, vehicles, scenario, delay, objective, omega=omega)
+    evaluate = fleet_evaluation(problem, vehicles, scenario, delay, objective, omega=omega,
+                                margin_vehicles=margin_vehicles)
     return lambda log_params: evaluate(log_params)[0]
