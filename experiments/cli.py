@@ -227,6 +227,23 @@ def _tune(args: argparse.Namespace) -> None:
     print(f"wrote result.json, history.csv and figures to {out}")
 
 
+def _steps(args: argparse.Namespace) -> None:
+    from experiments.steps import TUNED, run_steps, steps_blueprint
+
+    # The steps set their own scenario (no disturbances), so the horizon is not the paper's run's.
+    horizon, args.horizon = args.horizon or 300.0, None
+    config = build_run_config(args)
+    tuned = tuple(args.tuned) if args.tuned else TUNED
+    plant = config.plant or _plant(argparse.Namespace(plant="nonlinear", coefficients=args.coefficients,
+                                                      heading_gain=args.heading_gain))
+    out = outputs.ensure_dir(args.out)
+    with _recording(args, out, steps_blueprint(args.step, tuned)) as recording:
+        result = run_steps(out, dataclasses.replace(config, plant=None), steps_m=tuple(args.step), tuned=tuned,
+                           dt=args.dt or 0.05, horizon=horizon, plant=plant, recording=recording)
+    print(result["table"])
+    print(f"wrote {out / 'steps.json'} and {out / 'steps.png'}")
+
+
 def _rerun_target(text: str):
     try:
         return viewer.parse_target(text)
@@ -277,6 +294,16 @@ def parser() -> argparse.ArgumentParser:
     _controller_arguments(batch)
     _rerun_argument(batch)
     batch.set_defaults(run=_batch, default_precision=32)
+
+    steps = commands.add_parser("steps", help="depth steps on the nonlinear 6-DOF REMUS, fin saturating, "
+                                              "beside the linear plant")
+    steps.add_argument("--out", type=Path, default=Path("runs/steps"), help="output folder")
+    steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
+    steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
+                       help="the tuned H2 values (default 1.32 2.28, where remus-jax tune ends)")
+    _scenario_arguments(steps)
+    _rerun_argument(steps)
+    steps.set_defaults(run=_steps, default_precision=64)
 
     tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
     tune_parser.add_argument("--config", type=Path, help="TOML file: [scenario], [vehicle], [design], [tuning]")

@@ -170,3 +170,29 @@ def comparison_figure(runs: Mapping[str, Trajectory], title: str):
     figure.suptitle(title)
     figure.tight_layout()
     return figure
+
+
+def steps_figure(runs: Mapping[tuple, Trajectory], steps_m, names):
+    """Depth (top of each cell) of each controller (column) for each step (row): 6-DOF solid, linear dashed."""
+    figure, axes = plt.subplots(len(steps_m), len(names), figsize=(4 * len(names), 2.8 * len(steps_m)),
+                                sharex=True, squeeze=False)
+    for row, step_m in enumerate(steps_m):
+        for column, name in enumerate(names):
+            axis = axes[row][column]
+            for plant, style in (("nonlinear", dict(color="tab:blue", lw=1.3, label="6-DOF (Prestero)")),
+                                 ("linear", dict(color="tab:gray", lw=1.0, ls="--", label="linear (paper)"))):
+                trajectory = runs[(step_m, name, plant)]
+                axis.plot(np.asarray(trajectory.t), np.asarray(trajectory.z), **style)
+            axis.axhline(step_m, color="k", lw=0.6, ls=":")
+            axis.set_ylim(3 * step_m, -1.5 * step_m)
+            axis.grid(alpha=0.3)
+            if row == 0:
+                axis.set_title(name)
+            if column == 0:
+                axis.set_ylabel(f"{step_m:g} m step: z [m]")
+    axes[0][0].legend(fontsize=8)
+    for axis in axes[-1]:
+        axis.set_xlabel("t [s]")
+    figure.suptitle("Depth steps with the fin limited to 13.6 deg")
+    figure.tight_layout()
+    return figure

@@ -13,8 +13,8 @@ What the controllers see and do, against the trim (straight, level flight):
               samples report the total fin angle, trim included
     delta_r = held at its trim, or a heading hold (`NonlinearPlant.heading_gain`)
 
-A vehicle whose pitch passes `TUMBLE_PITCH` (the Euler angles' singularity is at
-90 deg) is frozen there and reported with |theta| = `TUMBLE_MARK`, so it is flagged
+A vehicle whose pitch passes `TUMBLE_PITCH` (69 deg; the Euler angles' singularity
+is at 90 deg) is frozen there and reported with |theta| = `TUMBLE_MARK`, so it is flagged
 unstable (`remus_jax.costs.is_stable`) with finite numbers.
 """
 
@@ -38,8 +38,10 @@ from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, pres
 from remus_jax.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
 
-TUMBLE_PITCH = 1.45
-"""|theta| [rad] (83 deg) beyond which a vehicle counts as tumbled."""
+TUMBLE_PITCH = 1.2
+"""|theta| [rad] (69 deg) beyond which a vehicle counts as tumbled. Closer to 90 deg the
+Euler-angle kinematics (tan theta, 1/cos theta) blow up in a single step; the REMUS's
+own software stops the vehicle at 30 deg."""
 TUMBLE_MARK = 10 * DIVERGED_PITCH
 
 

@@ -145,3 +145,35 @@ def test_a_thrust_that_cannot_trim():
     with pytest.raises(RemusValueError, match="unknown coefficient set 'fodrea'"):
         prestero("fodrea")
     assert len(COEFFICIENT_NAMES) == len(set(COEFFICIENT_NAMES)) == len(ADJUSTED)
+
+
+def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
+    import json
+
+    from experiments.cli import main
+
+    status = main(["steps", "--out", str(tmp_path), "--step", "1", "--horizon", "40", "--rerun", "off"])
+    assert status == 0
+    result = json.loads((tmp_path / "steps.json").read_text())["results"]["1 m"]
+    assert set(result) == {"H2 paper", "H2 tuned", "PD"}
+    for entry in result.values():
+        assert set(entry) == {"nonlinear", "linear"}
+        assert {"saturated_s", "overshoot_pct", "ise", "tumbled"} <= set(entry["nonlinear"])
+    # The linear plant never saturates the PD for long on a 1 m step; the 6-DOF vehicle, trimmed at
+    # -9.3 deg of fin against its 7 N of buoyancy, has 4.3 deg left before 13.6 deg.
+    assert result["PD"]["nonlinear"]["saturated_s"] > result["PD"]["linear"]["saturated_s"]
+    assert (tmp_path / "steps.png").exists() and "PD" in capsys.readouterr().out
+
+
+def test_batch_on_the_nonlinear_plant(tmp_path, capsys):
+    import json
+
+    from experiments.cli import main
+
+    status = main(["batch", "--plant", "nonlinear", "--controller", "pd", "--samples", "16", "--dt", "0.1",
+                   "--out", str(tmp_path), "--rerun", "off"])
+    assert status == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["n"] == 16 and summary["plant"]["coefficients"] == "adjusted"
+    status = main(["simulate", "--plant", "nonlinear", "--dt", "0.03", "--out", str(tmp_path), "--rerun", "off"])
+    assert status == 2 and "whole number of steps" in capsys.readouterr().err

@@ -1,0 +1,108 @@
+"""`remus-jax steps`: depth steps on the nonlinear 6-DOF REMUS, with the fin saturating, beside the linear plant.
+
+For each controller (H2 at the paper's values, H2 at tuned values, Prestero's PD)
+and each step size (1, 5 and 10 m by default), one run of the trimmed 6-DOF
+vehicle and one of the paper's linear plant, both with the fin limited to
+13.6 deg, no output disturbances. Writes steps.json, steps.png and the table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from experiments import outputs, plots, viewer
+from experiments.config import ControllerSpec, RunConfig
+from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
+from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant
+from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
+
+STEPS_M = (1.0, 5.0, 10.0)
+TUNED = (1.32, 2.28)
+"""Where `remus-jax tune` with its defaults ends (README, "Tuning"); pass --tuned to use another result."""
+
+
+def controllers(tuned: tuple[float, float] = TUNED) -> dict[str, ControllerSpec]:
+    return {
+        "H2 paper": ControllerSpec("h2", PAPER_LAM, PAPER_LAM_BAR),
+        "H2 tuned": ControllerSpec("h2", *tuned),
+        "PD": ControllerSpec("pd"),
+    }
+
+
+def step_scenario(step_m: float, dt: float, horizon: float) -> Scenario:
+    return Scenario(dt=dt, horizon=horizon, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0,
+                    fin_limit=REMUS_FIN_LIMIT)
+
+
+def step_report(trajectory, scenario: Scenario) -> dict:
+    """Time in saturation, overshoot, ISE, settling (2 %) and the final error of one step run."""
+    z, fin = np.asarray(trajectory.z, float), np.asarray(trajectory.delta_s, float)
+    step, dt = scenario.reference_depth, scenario.dt
+    error = step - z
+    tumbled = bool(np.any(np.abs(np.asarray(trajectory.theta)) >= TUMBLE_MARK))
+    outside = np.flatnonzero(np.abs(error) > 0.02 * abs(step))
+    settled = outside.size == 0 or outside[-1] < len(z) - 1
+    return {
+        "saturated_s": float(np.sum(np.abs(fin) >= REMUS_FIN_LIMIT * (1 - 1e-6)) * dt),
+        "overshoot_pct": float(max(np.max(z - step), 0.0) / abs(step) * 100),
+        "ise": float(np.sum(error**2) * dt),
+        "settling_s": float((outside[-1] + 1) * dt) if settled and outside.size else (0.0 if settled else math.inf),
+        "final_error_m": float(error[-1]),
+        "peak_pitch_deg": float(np.degrees(np.max(np.abs(np.asarray(trajectory.theta))))) if not tumbled else None,
+        "tumbled": tumbled,
+    }
+
+
+def run_steps(out: str | Path, base: RunConfig = RunConfig(), *, steps_m=STEPS_M, tuned=TUNED, dt: float = 0.05,
+              horizon: float = 300.0, plant: NonlinearPlant = NonlinearPlant(),
+              recording: viewer.Recording | None = None) -> dict:
+    """Every controller on every step, on the 6-DOF and the linear plant; write steps.json and steps.png."""
+    out = outputs.ensure_dir(out)
+    results, runs = {}, {}
+    for step_m in steps_m:
+        scenario = step_scenario(step_m, dt, horizon)
+        for name, spec in controllers(tuned).items():
+            for plant_name, chosen in (("nonlinear", plant), ("linear", None)):
+                config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)
+                trajectory = config.simulate()
+                results.setdefault(f"{step_m:g} m", {}).setdefault(name, {})[plant_name] = step_report(trajectory,
+                                                                                                      scenario)
+                runs[(step_m, name, plant_name)] = trajectory
+    summary = {"tau_s": float(base.vehicle.tau), "dt": dt, "horizon_s": horizon, "plant": dataclasses.asdict(plant),
+               "tuned": list(tuned), "fin_limit_deg": math.degrees(REMUS_FIN_LIMIT), "results": results}
+    outputs.write_json(out / "steps.json", summary)
+    figure = plots.steps_figure(runs, steps_m, list(controllers(tuned)))
+    outputs.write_figure(out / "steps.png", figure)
+    plots.close(figure)
+    table = format_steps_table(results)
+    if recording is not None:
+        for (step_m, name, plant_name), trajectory in runs.items():
+            prefix = f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant_name}"
+            viewer.log_trajectory(recording, prefix, trajectory, REMUS_FIN_LIMIT)
+        recording.text("run/config", viewer.config_document("remus-jax steps", summary | {"results": None}, [table]))
+    return summary | {"table": table}
+
+
+def steps_blueprint(steps_m=STEPS_M, tuned=TUNED):
+    sections = {f"{step_m:g} m": [f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant}/depth"
+                                  for name in controllers(tuned) for plant in ("nonlinear", "linear")]
+                for step_m in steps_m}
+    return viewer.blueprint(sections)
+
+
+def format_steps_table(results: dict) -> str:
+    header = (f"{'step':>5}  {'controller':>9}  {'plant':>9}  {'saturated s':>11}  {'overshoot %':>11}  "
+              f"{'ISE m^2 s':>10}  {'settling s':>10}  {'final e_z m':>11}  {'peak pitch':>10}")
+    lines = [header, "-" * len(header)]
+    for step, by_controller in results.items():
+        for name, by_plant in by_controller.items():
+            for plant, r in by_plant.items():
+                pitch = "tumbled" if r["tumbled"] else f"{r['peak_pitch_deg']:.1f} deg"
+                settling = "never" if math.isinf(r["settling_s"]) else f"{r['settling_s']:.1f}"
+                lines.append(f"{step:>5}  {name:>9}  {plant:>9}  {r['saturated_s']:11.1f}  {r['overshoot_pct']:11.1f}  "
+                             f"{r['ise']:10.4g}  {settling:>10}  {r['final_error_m']:+11.3g}  {pitch:>10}")
+    return "\n".join(lines)
