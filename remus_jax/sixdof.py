@@ -21,6 +21,7 @@ from typing import Mapping
 import jax
 import jax.numpy as jnp
 
+from remus_jax.linalg import matvec
 from remus_jax.validation import RemusValueError
 
 STATE_NAMES = ("u", "v", "w", "p", "q", "r", "x_n", "y_n", "z_n", "phi", "theta", "psi")
@@ -205,7 +206,8 @@ def derivative(params: SixDofParams, x: jax.Array, inputs: jax.Array, inverse_ma
     """
     if inverse_mass is None:
         inverse_mass = invert(mass_matrix(params))
-    nu_dot = inverse_mass @ forces(params, x, inputs)
+    # An unrolled product: under vmap, a batch of 6x6 dot products is slow on XLA:CPU.
+    nu_dot = matvec(inverse_mass, forces(params, x, inputs))
     return jnp.concatenate([nu_dot, kinematics(x)])
 
 
