@@ -341,13 +341,19 @@ def _restored(kind, record: dict):
     return kind(**{**record, "params": tuple(record["params"])})
 
 
+def _train_evaluation(config: TuneConfig, train: Fleet):
+    """theta -> (objective, costs, margins) on the training fleet, robust penalties included."""
+    scenario = config.run.scenario
+    return fleet_evaluation(config.problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario),
+                            config.objective, omega=_omega(), margin_vehicles=train.vehicles)
+
+
 def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
                      clock: Callable[[], float], on_iteration):
     """L-BFGS or Adam on the training fleet's objective, checkpointed every iteration."""
-    scenario, problem = config.run.scenario, config.problem
-    train_cost = jax.jit(fleet_cost_function(
-        problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario), config.objective,
-        omega=_omega(), margin_vehicles=train.vehicles))
+    problem = config.problem
+    evaluate = _train_evaluation(config, train)
+    train_cost = jax.jit(lambda log_params: evaluate(log_params)[0])
     history: list[Iteration] = [_restored(Iteration, record) for record in previous["history"]] if previous else []
 
     def checkpoint(record: Iteration, u, state) -> None:
@@ -367,10 +373,8 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
                        clock: Callable[[], float], on_iteration):
     """The paper's manual procedure (`tuning.paper_grid`) from the box's lower corner, in 0.01 tau steps."""
-    scenario, problem = config.run.scenario, config.problem
-    evaluate = jax.jit(fleet_evaluation(
-        problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario), config.objective,
-        omega=_omega(), margin_vehicles=train.vehicles))
+    problem = config.problem
+    evaluate = jax.jit(_train_evaluation(config, train))
     bound = config.objective.robust_bound
 
     def check(lam: float, lam_bar: float) -> GridCheck:

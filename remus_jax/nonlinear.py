@@ -29,11 +29,11 @@ import numpy as np
 
 from remus_jax.controllers import Cascade
 from remus_jax.costs import DIVERGED_PITCH
-from remus_jax.delay import DelayLine, delayed_scan
+from remus_jax.delay import DelayLine
 from remus_jax.integrate import rk4
 from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import STATE_BOUND, Fold, Sample, Trajectory, _step_signal
+from remus_jax.simulate import STATE_BOUND, Fold, Sample, Trajectory, step_signal, scan_cascade, scenario_steps
 from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
@@ -155,9 +155,7 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
                               f"(got a delay line with fractional={delay.fractional}, spread={delay.spread})")
     dt, plant = scenario.dt, vehicle.plant
     dtype = vehicle.x0.dtype
-    reference = (scenario.reference_depth, scenario.step_index(scenario.reference_time))
-    pitch_disturbance = (scenario.pitch_disturbance, scenario.step_index(scenario.pitch_disturbance_time))
-    depth_disturbance = (scenario.depth_disturbance, scenario.step_index(scenario.depth_disturbance_time))
+    reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     rate_bound = None if scenario.fin_rate_limit is None else scenario.fin_rate_limit * dt
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     x0, (fin0, rudder0) = vehicle.x0, (vehicle.inputs0[0], vehicle.inputs0[1])
@@ -169,9 +167,9 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     def step(carry, delayed):
         x, pitch_state, depth_state, last_fin, tumbled, k, accumulator = carry
         z, theta, q = x[8] - x0[8], x[10] - x0[10], x[4]
-        z_d = _step_signal(k, *reference)
-        d = _step_signal(k, *pitch_disturbance)
-        d1 = _step_signal(k, *depth_disturbance)
+        z_d = step_signal(k, *reference)
+        d = step_signal(k, *pitch_disturbance)
+        d1 = step_signal(k, *depth_disturbance)
         z_meas = z + d1
         e_z = z_d - z_meas
         depth_state, theta_d = cascade.depth.step(depth_state, e_z, -speed * (theta + coupling * d))
@@ -206,17 +204,7 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
         jnp.zeros((), jnp.int32),
         None if fold is None else fold.init(dtype),
     )
-    carry, samples = delayed_scan(step, carry, scenario.num_steps, delay.steps, dtype)
-    if fold is not None:
-        return carry[-1]
-    k = jnp.arange(scenario.num_steps)
-    return Trajectory(
-        t=(k * dt).astype(dtype),
-        z_d=_step_signal(k, *reference).astype(dtype),
-        d=_step_signal(k, *pitch_disturbance).astype(dtype),
-        d1=_step_signal(k, *depth_disturbance).astype(dtype),
-        **samples._asdict(),
-    )
+    return scan_cascade(step, carry, scenario, delay, fold, dtype)
 
 
 rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold"))

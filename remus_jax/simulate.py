@@ -68,7 +68,7 @@ STATE_BOUND = 1e6
 numbers (and finite, maskable gradients) until it is flagged."""
 
 
-def _step_signal(k: jax.Array, amplitude: float, index: int) -> jax.Array:
+def step_signal(k: jax.Array, amplitude: float, index: int) -> jax.Array:
     return jnp.where(k >= index, amplitude, 0.0)
 
 
@@ -92,17 +92,15 @@ def rollout(
     plant = discretize(vehicle, dt, delay, depth_from_pitch_output=scenario.depth_from_pitch_output)
     dtype = plant.Phi.dtype
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
-    reference = (scenario.reference_depth, scenario.step_index(scenario.reference_time))
-    pitch_disturbance = (scenario.pitch_disturbance, scenario.step_index(scenario.pitch_disturbance_time))
-    depth_disturbance = (scenario.depth_disturbance, scenario.step_index(scenario.depth_disturbance_time))
+    reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     rate_bound = None if scenario.fin_rate_limit is None else scenario.fin_rate_limit * dt
 
     def step(carry, delayed):
         x, pitch_state, depth_state, history, k, accumulator = carry
         q, z, theta = x[0], x[1], x[2]
-        z_d = _step_signal(k, *reference)
-        d = _step_signal(k, *pitch_disturbance)
-        d1 = _step_signal(k, *depth_disturbance)
+        z_d = step_signal(k, *reference)
+        d = step_signal(k, *pitch_disturbance)
+        d1 = step_signal(k, *depth_disturbance)
         z_meas = z + d1
         e_z = z_d - z_meas
         depth_rate = -vehicle.U * (theta + coupling * d)
@@ -134,15 +132,33 @@ def rollout(
         jnp.zeros((), jnp.int32),
         None if fold is None else fold.init(dtype),
     )
+    return scan_cascade(step, carry, scenario, delay, fold, dtype)
+
+
+def scenario_steps(scenario: Scenario) -> tuple[tuple[float, int], tuple[float, int], tuple[float, int]]:
+    """(amplitude, step index) of the reference z_d, the pitch disturbance d and the depth disturbance d1."""
+    return (
+        (scenario.reference_depth, scenario.step_index(scenario.reference_time)),
+        (scenario.pitch_disturbance, scenario.step_index(scenario.pitch_disturbance_time)),
+        (scenario.depth_disturbance, scenario.step_index(scenario.depth_disturbance_time)),
+    )
+
+
+def scan_cascade(step, carry, scenario: Scenario, delay: DelayLine, fold: Fold | None, dtype) -> Trajectory | Any:
+    """Run a plant's cascade `step` (see `delayed_scan`) over the scenario; the fold's result or the `Trajectory`.
+
+    The carry's last entry is the fold's accumulator. Shared by every plant.
+    """
     carry, samples = delayed_scan(step, carry, scenario.num_steps, delay.steps, dtype)
     if fold is not None:
         return carry[-1]
     k = jnp.arange(scenario.num_steps)
+    reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     return Trajectory(
-        t=(k * dt).astype(dtype),
-        z_d=_step_signal(k, *reference).astype(dtype),
-        d=_step_signal(k, *pitch_disturbance).astype(dtype),
-        d1=_step_signal(k, *depth_disturbance).astype(dtype),
+        t=(k * scenario.dt).astype(dtype),
+        z_d=step_signal(k, *reference).astype(dtype),
+        d=step_signal(k, *pitch_disturbance).astype(dtype),
+        d1=step_signal(k, *depth_disturbance).astype(dtype),
         **samples._asdict(),
     )
 

@@ -96,7 +96,9 @@ def trim_fleet(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
     guess = jnp.zeros((thrust.shape[0], 7)).at[:, 0].set(jnp.sqrt(thrust / -drag))
     unknowns, residual = _newton_fleet(params, guess)
     worst = np.max(np.abs(np.asarray(residual)), axis=1)
-    failed = np.flatnonzero(~(worst < TRIM_TOLERANCE * 1e3))
+    # float32 resolves accelerations of the 300 N weight on 66 kg to about 1e-6 m/s^2.
+    tolerance = TRIM_TOLERANCE * 1e3 if unknowns.dtype == jnp.float64 else 1e-4
+    failed = np.flatnonzero(~(worst < tolerance))
     if failed.size:
         raise RemusValueError(f"vehicles {failed[:5].tolist()} cannot trim in straight, level flight "
                               f"(X_prop = {thrust[failed[0]]:g} N; Newton's method left a residual of "
