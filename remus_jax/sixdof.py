@@ -138,19 +138,25 @@ def mass_matrix(params: SixDofParams) -> jax.Array:
     return jnp.array([[jnp.asarray(entry) for entry in row] for row in rows])
 
 
-def forces(params: SixDofParams, x: jax.Array, inputs: jax.Array) -> jax.Array:
+def attitude(x: jax.Array) -> tuple[jax.Array, ...]:
+    """sin and cos of roll, pitch and yaw: (s_phi, c_phi, s_theta, c_theta, s_psi, c_psi)."""
+    phi, theta, psi = x[9], x[10], x[11]
+    return jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta), jnp.sin(psi), jnp.cos(psi)
+
+
+def forces(params: SixDofParams, x: jax.Array, inputs: jax.Array, trig: tuple | None = None) -> jax.Array:
     """The right-hand side F of M_total nu_dot = F: every force and moment but the acceleration terms.
 
     Hydrostatics (Prestero eq. 4.3), quadratic drag, added-mass and lift cross terms,
-    fins, propeller, minus the rigid body's Coriolis and centripetal terms.
+    fins, propeller, minus the rigid body's Coriolis and centripetal terms. `trig` is
+    `attitude(x)` when the caller has it.
     """
     c, m = params.coefficients, params.m
     u, v, w, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
-    phi, theta = x[9], x[10]
     delta_s, delta_r = inputs[0], inputs[1]
     x_g, y_g, z_g = params.x_g, params.y_g, params.z_g
     W, B = params.W, params.B
-    s_phi, c_phi, s_theta, c_theta = jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta)
+    s_phi, c_phi, s_theta, c_theta, _, _ = attitude(x) if trig is None else trig
 
     X = (-(W - B) * s_theta + c["X_uu"] * u * jnp.abs(u) + c["X_wq"] * w * q + c["X_qq"] * q * q
          + c["X_vr"] * v * r + c["X_rr"] * r * r + params.X_prop)
@@ -179,19 +185,22 @@ def forces(params: SixDofParams, x: jax.Array, inputs: jax.Array) -> jax.Array:
     return jnp.stack([X, Y, Z, K, M, N])
 
 
-def kinematics(x: jax.Array) -> jax.Array:
-    """d/dt of the position (north-east-down) and the ZYX Euler angles."""
+def kinematics(x: jax.Array, trig: tuple | None = None) -> jax.Array:
+    """d/dt of the position (north-east-down) and the ZYX Euler angles; `trig` as for `forces`."""
     u, v, w, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
-    phi, theta, psi = x[9], x[10], x[11]
-    s_phi, c_phi = jnp.sin(phi), jnp.cos(phi)
-    s_theta, c_theta = jnp.sin(theta), jnp.cos(theta)
-    s_psi, c_psi = jnp.sin(psi), jnp.cos(psi)
-    north = c_psi * c_theta * u + (c_psi * s_theta * s_phi - s_psi * c_phi) * v + (c_psi * s_theta * c_phi + s_psi * s_phi) * w
-    east = s_psi * c_theta * u + (s_psi * s_theta * s_phi + c_psi * c_phi) * v + (s_psi * s_theta * c_phi - c_psi * s_phi) * w
-    down = -s_theta * u + c_theta * s_phi * v + c_theta * c_phi * w
-    phi_dot = p + (s_phi * q + c_phi * r) * s_theta / c_theta
+    s_phi, c_phi, s_theta, c_theta, s_psi, c_psi = attitude(x) if trig is None else trig
+    # The body velocity turned by roll, then pitch, then yaw.
+    v_roll = c_phi * v - s_phi * w
+    w_roll = s_phi * v + c_phi * w
+    u_pitch = c_theta * u + s_theta * w_roll
+    north = c_psi * u_pitch - s_psi * v_roll
+    east = s_psi * u_pitch + c_psi * v_roll
+    down = -s_theta * u + c_theta * w_roll
+    turn = s_phi * q + c_phi * r
+    secant = 1.0 / c_theta
+    phi_dot = p + turn * s_theta * secant
     theta_dot = c_phi * q - s_phi * r
-    psi_dot = (s_phi * q + c_phi * r) / c_theta
+    psi_dot = turn * secant
     return jnp.stack([north, east, down, phi_dot, theta_dot, psi_dot])
 
 
@@ -206,9 +215,11 @@ def derivative(params: SixDofParams, x: jax.Array, inputs: jax.Array, inverse_ma
     """
     if inverse_mass is None:
         inverse_mass = invert(mass_matrix(params))
-    # An unrolled product: under vmap, a batch of 6x6 dot products is slow on XLA:CPU.
-    nu_dot = matvec(inverse_mass, forces(params, x, inputs))
-    return jnp.concatenate([nu_dot, kinematics(x)])
+    # The attitude's sines and cosines once for forces and kinematics; an unrolled
+    # product, because under vmap a batch of 6x6 dot products is slow on XLA:CPU.
+    trig = attitude(x)
+    nu_dot = matvec(inverse_mass, forces(params, x, inputs, trig))
+    return jnp.concatenate([nu_dot, kinematics(x, trig)])
 
 
 def invert(matrix: jax.Array) -> jax.Array:
