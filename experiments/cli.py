@@ -224,6 +224,11 @@ def _tune(args: argparse.Namespace) -> None:
           f"paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
           f"stable {held['stable_fraction']:.4f}; margins "
           f"{held['robust']['pitch_max_T_Delta']:.3f} / {held['robust']['depth_max_T_Delta']:.3f}")
+    if not result["constraints"]["met"]:
+        failed = [f"{fleet}: {name.replace('_', ' ')}" for fleet, entry in result["constraints"].items()
+                  if fleet != "met" for name, ok in entry.items() if not ok]
+        print(f"remus-jax: warning: the tuned settings miss a constraint the objective only penalises "
+              f"({'; '.join(failed)}); raise robust_weight or instability_weight in [tuning]", file=sys.stderr)
     print(f"wrote result.json, history.csv and figures to {out}")
 
 

@@ -297,6 +297,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         other_name: {"train": _summaries(config, train, other), "held_out": _summaries(config, held_out, other)},
         "fingerprint": config.fingerprint(),
     }
+    result["constraints"] = constraint_report(result, config.objective.robust_bound)
     runs = _figures(out, config, train, history, params)
     result["wall_time_s"] = clock()
     outputs.write_json(out / "result.json", result)
@@ -307,6 +308,22 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
             f"remus-jax tune: {config.controller}, {config.method}", dataclasses.asdict(config),
             [json.dumps(outputs.jsonable(result), indent=2)]))
     return result
+
+
+def constraint_report(result: Mapping, bound: float) -> dict:
+    """Whether the tuned settings meet the constraints the objective only penalises, on both fleets.
+
+    The penalties are soft, so a tuned point can end just past them; this says so.
+    """
+    report = {}
+    for fleet in ("train", "held_out"):
+        summary = result[fleet]
+        report[fleet] = {
+            "all_stable": summary["stable_fraction"] == 1.0,
+            "robust_margins_below_bound": all(margin < bound for margin in summary["robust"].values()),
+        }
+    report["met"] = all(all(entry.values()) for entry in report.values())
+    return report
 
 
 def tune_blueprint(config: TuneConfig):

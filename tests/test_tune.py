@@ -29,6 +29,12 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
     assert {"lam", "lam_bar", "objective", "converged", "iterations", "wall_time_s", "train", "held_out",
             "paper_values", "baseline_pd"} <= set(full)
     assert full["held_out"]["n"] == 24 and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
+    constraints = full["constraints"]
+    assert constraints["met"] == (constraints["train"]["all_stable"] and constraints["held_out"]["all_stable"]
+                                  and full["held_out"]["robust"]["depth_max_T_Delta"] < 1
+                                  and full["held_out"]["robust"]["pitch_max_T_Delta"] < 1
+                                  and full["train"]["robust"]["depth_max_T_Delta"] < 1
+                                  and full["train"]["robust"]["pitch_max_T_Delta"] < 1)
     for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png"):
         assert (tmp_path / "full" / name).exists()
     rows = list(csv.DictReader(open(tmp_path / "full" / "history.csv")))
@@ -109,6 +115,16 @@ def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
     assert resumed["iterations"] == full["iterations"] and resumed["lam_bar"] == pytest.approx(full["lam_bar"])
     with pytest.raises(RemusValueError, match="used a different configuration"):
         tune(tmp_path / "full", dataclasses.replace(config, search="gradient"), resume=True)
+
+
+def test_constraint_report_flags_a_margin_past_the_bound():
+    from experiments.tune import constraint_report
+
+    fleet = {"stable_fraction": 1.0, "robust": {"pitch_max_T_Delta": 0.55, "depth_max_T_Delta": 1.06}}
+    report = constraint_report({"train": fleet, "held_out": dict(fleet, stable_fraction=0.99)}, 1.0)
+    assert not report["met"]
+    assert report["train"] == {"all_stable": True, "robust_margins_below_bound": False}
+    assert report["held_out"] == {"all_stable": False, "robust_margins_below_bound": False}
 
 
 def test_paper_grid_is_for_the_h2_knobs_only():
