@@ -57,11 +57,11 @@ def _plant_arguments(group) -> None:
                        help="rudder heading hold k for --plant nonlinear (default 1; 0 holds the rudder at trim)")
 
 
-def _plant(args: argparse.Namespace):
-    """The `NonlinearPlant` the flags ask for, or None for the linear plant."""
+def _plant(args: argparse.Namespace, *, nonlinear: bool = False):
+    """The `NonlinearPlant` the flags ask for (always, with `nonlinear`), or None for the linear plant."""
     from remus_jax.nonlinear import NonlinearPlant
 
-    if args.plant == "linear":
+    if args.plant == "linear" and not nonlinear:
         return None
     return NonlinearPlant(coefficients=args.coefficients, heading_gain=args.heading_gain or None)
 
@@ -239,8 +239,7 @@ def _steps(args: argparse.Namespace) -> None:
     horizon, args.horizon = args.horizon or 300.0, None
     config = build_run_config(args)
     tuned = tuple(args.tuned) if args.tuned else TUNED
-    plant = config.plant or _plant(argparse.Namespace(plant="nonlinear", coefficients=args.coefficients,
-                                                      heading_gain=args.heading_gain))
+    plant = _plant(args, nonlinear=True)
     out = outputs.ensure_dir(args.out)
     with _recording(args, out, steps_blueprint(args.step, tuned)) as recording:
         result = run_steps(out, dataclasses.replace(config, plant=None), steps_m=tuple(args.step), tuned=tuned,

@@ -218,7 +218,8 @@ def log_fleet(recording: Recording, name: str, envelope: Mapping, worst=None) ->
     if recording.stream is None:
         return
     t = np.asarray(envelope["t"])
-    stride = None
+    # The worst vehicle's full run, thinned to about the envelope's sampling.
+    stride = None if worst is None else max(1, len(np.asarray(worst.t)) // len(t))
     for field, (signal, scale) in FLEET_SIGNALS.items():
         prefix = f"fleet/{name}/{signal}"
         recording.series(f"{prefix}/band", t, np.asarray(envelope[field]).T * scale, ["p5", "p50", "p95"])
@@ -226,7 +227,6 @@ def log_fleet(recording: Recording, name: str, envelope: Mapping, worst=None) ->
         recording.series(f"{prefix}/vehicles", t, runs.T * scale, [f"vehicle {i}" for i in range(runs.shape[0])])
         if worst is not None:
             values = np.asarray(getattr(worst, field))
-            stride = stride or max(1, len(values) // len(t))
             recording.series(f"{prefix}/worst", np.asarray(worst.t)[::stride], values[::stride] * scale, "worst")
 
 

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from remus_jax.validation import RemusValueError, require_positive, require_whole_multiple
+from remus_jax.validation import WHOLE_TOLERANCE, RemusValueError, require_positive, require_whole_multiple
 
 Step = Callable[[Any, Any], tuple[Any, jax.Array, Any]]
 
@@ -72,10 +72,6 @@ def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
     if math.isclose(ratio, nearest, rel_tol=WHOLE_TOLERANCE, abs_tol=WHOLE_TOLERANCE):
         return int(nearest)
     return int(math.floor(ratio))
-
-
-WHOLE_TOLERANCE = 1e-6
-"""tau / dt within this (relative) of an integer counts as whole: float32 resolves about 1e-7."""
 
 
 def is_whole(tau: float, dt: float) -> bool:

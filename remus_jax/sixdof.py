@@ -25,7 +25,6 @@ from remus_jax.linalg import matvec
 from remus_jax.validation import RemusValueError
 
 STATE_NAMES = ("u", "v", "w", "p", "q", "r", "x_n", "y_n", "z_n", "phi", "theta", "psi")
-INPUT_NAMES = ("delta_s", "delta_r")
 
 COEFFICIENT_NAMES = (
     "X_uu", "X_udot", "X_wq", "X_qq", "X_vr", "X_rr",
@@ -58,10 +57,6 @@ ADJUSTED = UNADJUSTED | {"Y_vv": -1310.0, "K_pp": -0.130, "K_pdot": -7.04e-2, "M
 COEFFICIENT_SETS = {"adjusted": ADJUSTED, "unadjusted": UNADJUSTED}
 
 
-def _field(default: float):
-    return dataclasses.field(default=default)
-
-
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class SixDofParams:
@@ -77,23 +72,20 @@ class SixDofParams:
     """
 
     coefficients: Mapping[str, jax.Array]
-    m: float = _field(299.0 / 9.81)
-    W: float = _field(299.0)
-    B: float = _field(306.0)
-    x_g: float = _field(0.0)
-    y_g: float = _field(0.0)
-    z_g: float = _field(0.0196)
-    x_b: float = _field(0.0)
-    y_b: float = _field(0.0)
-    z_b: float = _field(0.0)
-    I_xx: float = _field(0.177)
-    I_yy: float = _field(3.45)
-    I_zz: float = _field(3.45)
-    X_prop: float = _field(3.86)
-    K_prop: float = _field(-0.543)
-
-    def replace(self, **changes) -> "SixDofParams":
-        return dataclasses.replace(self, **changes)
+    m: float = 299.0 / 9.81
+    W: float = 299.0
+    B: float = 306.0
+    x_g: float = 0.0
+    y_g: float = 0.0
+    z_g: float = 0.0196
+    x_b: float = 0.0
+    y_b: float = 0.0
+    z_b: float = 0.0
+    I_xx: float = 0.177
+    I_yy: float = 3.45
+    I_zz: float = 3.45
+    X_prop: float = 3.86
+    K_prop: float = -0.543
 
 
 def coefficient_set(values: Mapping[str, float], source: str = "coefficients") -> dict[str, float]:

@@ -19,7 +19,8 @@ from remus_jax.validation import RemusValueError
 
 TRIM_TOLERANCE = 1e-9
 """Largest |acceleration| or |depth rate| a trim may leave (SI units)."""
-TRIM_ITERATIONS = 50
+TRIM_ITERATIONS = 25
+"""Newton steps, a fixed count so that fleets trim in one vmapped loop."""
 
 
 class Trim(NamedTuple):
@@ -48,67 +49,51 @@ def _residual(params: SixDofParams, unknowns: jax.Array) -> jax.Array:
 
 
 def trim(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
-    """Newton's method (Jacobian by `jax.jacfwd`) from straight flight at the drag-balance speed.
+    """One vehicle's trim: `trim_fleet` of a batch of one.
 
     Raises:
         RemusValueError: the thrust cannot hold the vehicle in straight, level flight
             (no forward speed, no convergence, or a trim fin beyond `fin_limit`).
     """
-    thrust, drag = float(params.X_prop), float(params.coefficients["X_uu"])
-    if not thrust > 0 or not drag < 0:
-        raise RemusValueError(f"X_prop = {thrust:g} N cannot trim the vehicle: straight, level flight needs a "
-                              f"forward thrust > 0 against the axial drag X_u|u| = {drag:g}")
-    guess = jnp.array([np.sqrt(thrust / -drag), 0, 0, 0, 0, 0, 0], dtype=float)
-    residual = jax.jit(lambda z: _residual(params, z))
-    jacobian = jax.jit(jax.jacfwd(lambda z: _residual(params, z)))
-    unknowns = guess
-    for _ in range(TRIM_ITERATIONS):
-        value = residual(unknowns)
-        if float(jnp.max(jnp.abs(value))) < TRIM_TOLERANCE:
-            break
-        unknowns = unknowns - jnp.linalg.solve(jacobian(unknowns), value)
-        if not bool(jnp.all(jnp.isfinite(unknowns))):
-            break
-    value = residual(unknowns)
-    if not bool(jnp.all(jnp.isfinite(unknowns))) or float(jnp.max(jnp.abs(value))) >= TRIM_TOLERANCE * 1e3:
-        raise RemusValueError(f"X_prop = {thrust:g} N cannot trim the vehicle in straight, level flight "
-                              f"(Newton's method left a residual of {float(jnp.max(jnp.abs(value))):.3g})")
-    x, inputs = _unpack(unknowns)
-    if float(x[0]) <= 0:
-        raise RemusValueError(f"X_prop = {thrust:g} N trims at u = {float(x[0]):.3g} m/s; it must move forward")
-    if fin_limit is not None and float(jnp.max(jnp.abs(inputs))) > fin_limit:
-        raise RemusValueError(f"X_prop = {thrust:g} N needs fins of {np.degrees(float(jnp.max(jnp.abs(inputs)))):.1f} "
-                              f"deg to trim, beyond the limit of {np.degrees(fin_limit):.1f} deg")
-    return Trim(x, inputs)
+    batch = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf, dtype=float)[None], params)
+    point = trim_fleet(batch, fin_limit=fin_limit)
+    return Trim(point.x[0], point.inputs[0])
 
 
 def trim_fleet(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
-    """`trim` of a batch of vehicles at once (a fixed count of vmapped Newton steps).
+    """Trim a batch of vehicles at once: Newton's method (Jacobian by `jax.jacfwd`), vmapped,
+    from straight flight at the drag-balance speed.
 
     Raises:
-        RemusValueError: naming the first vehicles that cannot trim.
+        RemusValueError: for the first vehicle that cannot trim (the others that
+            cannot are listed when there are several).
     """
     thrust, drag = np.asarray(params.X_prop), np.asarray(params.coefficients["X_uu"])
+
+    def fail(index: np.ndarray, reason: str) -> RemusValueError:
+        where = f" (vehicles {index[:5].tolist()})" if thrust.shape[0] > 1 else ""
+        return RemusValueError(f"X_prop = {thrust[index[0]]:g} N {reason}{where}")
+
     bad = np.flatnonzero(~((thrust > 0) & (drag < 0)))
     if bad.size:
-        raise RemusValueError(f"vehicles {bad[:5].tolist()} cannot trim: X_prop = {thrust[bad[0]]:g} N, straight, "
-                              f"level flight needs a forward thrust > 0")
+        raise fail(bad, f"cannot trim the vehicle: straight, level flight needs a forward thrust > 0 against "
+                        f"the axial drag X_u|u| = {drag[bad[0]]:g}")
     guess = jnp.zeros((thrust.shape[0], 7)).at[:, 0].set(jnp.sqrt(thrust / -drag))
     unknowns, residual = _newton_fleet(params, guess)
     worst = np.max(np.abs(np.asarray(residual)), axis=1)
     # float32 resolves accelerations of the 300 N weight on 66 kg to about 1e-6 m/s^2.
     tolerance = TRIM_TOLERANCE * 1e3 if unknowns.dtype == jnp.float64 else 1e-4
-    failed = np.flatnonzero(~(worst < tolerance))
+    failed = np.flatnonzero(~(worst < tolerance) | ~(np.asarray(unknowns[:, 0]) > 0))
     if failed.size:
-        raise RemusValueError(f"vehicles {failed[:5].tolist()} cannot trim in straight, level flight "
-                              f"(X_prop = {thrust[failed[0]]:g} N; Newton's method left a residual of "
-                              f"{worst[failed[0]]:.3g})")
+        raise fail(failed, f"cannot trim the vehicle in straight, level flight (Newton's method left a residual "
+                           f"of {worst[failed[0]]:.3g} at u = {float(unknowns[failed[0], 0]):.3g} m/s)")
     x, inputs = jax.vmap(_unpack)(unknowns)
     if fin_limit is not None:
-        over = np.flatnonzero(np.max(np.abs(np.asarray(inputs)), axis=1) > fin_limit)
+        fins = np.max(np.abs(np.asarray(inputs)), axis=1)
+        over = np.flatnonzero(fins > fin_limit)
         if over.size:
-            raise RemusValueError(f"vehicles {over[:5].tolist()} need trim fins beyond the limit of "
-                                  f"{np.degrees(fin_limit):.1f} deg")
+            raise fail(over, f"needs fins of {np.degrees(fins[over[0]]):.1f} deg to trim, beyond the limit of "
+                             f"{np.degrees(fin_limit):.1f} deg")
     return Trim(x, inputs)
 
 
@@ -120,7 +105,7 @@ def _newton_fleet(params: SixDofParams, guess: jax.Array):
         def iteration(_, z):
             return z - jnp.linalg.solve(jax.jacfwd(function)(z), function(z))
 
-        solution = jax.lax.fori_loop(0, TRIM_ITERATIONS // 2, iteration, start)
+        solution = jax.lax.fori_loop(0, TRIM_ITERATIONS, iteration, start)
         return solution, function(solution)
 
     return jax.vmap(newton)(params, guess)

@@ -60,11 +60,15 @@ def require_negative(name: str, value: Any, reason: str) -> None:
         raise RemusValueError(f"{offender} is not allowed; it must be < 0 ({reason})")
 
 
+WHOLE_TOLERANCE = 1e-6
+"""A ratio within this (relative) of an integer counts as whole: float32 resolves about 1e-7."""
+
+
 def require_whole_multiple(name: str, value: float, step_name: str, step: float) -> int:
     """Return round(value / step), raising when `value` is not a whole multiple of `step`."""
     ratio = value / step
     count = round(ratio)
-    if not math.isclose(ratio, count, rel_tol=1e-9, abs_tol=1e-9):
+    if not math.isclose(ratio, count, rel_tol=WHOLE_TOLERANCE, abs_tol=WHOLE_TOLERANCE):
         raise RemusValueError(
             f"{name} = {value:g} s is not a whole multiple of {step_name} = {step:g} s "
             f"({ratio:.6g} steps); choose {name} = n*{step_name} or turn exactness off"
