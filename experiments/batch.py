@@ -14,6 +14,7 @@ import numpy as np
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
 from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
+from remus_jax.margins import fleet_margins, worst_margins
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
@@ -25,10 +26,11 @@ ENVELOPE_SAMPLES = 256
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
-    """Costs, fleet summary with robust margins, margins and responses of one cascade on a fleet.
+    """Costs, fleet summary with robust and classical margins, margins and responses of one cascade on a fleet.
 
     `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts); the
-    margins are of the depth-plane `vehicles`, at most `ROBUST_SAMPLES` of them;
+    margins (`summary["robust"]`, and the worst classical ones at the fin input in
+    `summary["margins"]`) are of the depth-plane `vehicles`, at most `ROBUST_SAMPLES` of them;
     `options` go to `evaluate_fleet`.
     """
     costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
@@ -38,6 +40,8 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     responses = uncertainty_responses(design, take(vehicles, np.arange(count)), cascade, scenario.dt, omega)
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
+    classical = worst_margins(fleet_margins(take(vehicles, np.arange(count)), cascade, scenario.dt))
+    summary["margins"] = {name: float(value) for name, value in classical.items()}
     return costs, summary, margins, responses
 
 
@@ -92,7 +96,7 @@ def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,
     figure = plots.cost_histogram({config.controller.name: result["costs"]})
     outputs.write_figure(out / "histogram.png", figure)
     plots.close(figure)
-    figure = plots.envelope_figure({config.controller.name: result})
+    figure = plots.envelope_figure({config.controller.name: result}, fin_limit=config.scenario.fin_limit)
     outputs.write_figure(out / "envelope.png", figure)
     plots.close(figure)
     if recording is not None:

@@ -24,17 +24,47 @@ import jax
 from experiments import outputs, viewer
 from experiments.config import CONTROLLER_NAMES, RunConfig, load_config, parse_assignment
 from remus_jax.plant import with_overrides
+from remus_jax.scenario import DEPLOYMENT
 from remus_jax.validation import RemusValueError
 
 
-def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
+def _limit(text: str) -> float | None:
+    """A limit in degrees, or none/off for no limit."""
+    if text.strip().lower() in ("none", "off"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of degrees or 'none'") from None
+
+
+def _limit_arguments(group, *, default: str) -> None:
+    group.add_argument("--fin-limit-deg", type=_limit, default=argparse.SUPPRESS,
+                       help=f"stern-plane saturation [deg], or none; REMUS: 13.6 ({default})")
+    group.add_argument("--fin-rate-limit-deg-s", type=_limit, default=argparse.SUPPRESS,
+                       help=f"stern-plane rate limit [deg/s], or none ({default})")
+    group.add_argument("--pitch-limit-deg", type=_limit, default=argparse.SUPPRESS,
+                       help=f"limit on the depth loop's pitch command theta_d [deg], or none ({default})")
+
+
+def _scenario_choice(group, *, default: str) -> None:
+    group.add_argument("--scenario", choices=("paper", "deployment"), default=default,
+                       help="paper: the paper's section 4 (unit steps, 1 rad pitch disturbance, no limits); "
+                            "deployment: a 5 m step, disturbances inside the fin's authority, measurement noise "
+                            f"and the REMUS limits in the loop (remus_jax.scenario.DEPLOYMENT) (default {default})")
+
+
+def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = True) -> None:
     group = parser.add_argument_group("scenario")
     group.add_argument("--config", type=Path, help="TOML configuration file (see experiments/config.py)")
+    if scenarios:
+        _scenario_choice(group, default="paper")
     group.add_argument("--dt", type=float, help="step [s] (default 0.01)")
     group.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
     group.add_argument("--tau", type=float, help="input delay [s] of the vehicle and of the H2 design (default 0.4)")
-    group.add_argument("--fin-limit-deg", type=float, help="stern-plane saturation [deg]; REMUS: 13.6 (default off)")
-    group.add_argument("--fin-rate-limit-deg-s", type=float, help="stern-plane rate limit [deg/s] (default off)")
+    _limit_arguments(group, default="default: off in the paper's scenario, the deployment scenario's otherwise")
+    group.add_argument("--no-anti-windup", action="store_true",
+                       help="run the H2 controllers without their anti-windup (as eqs. 37 and 49 alone)")
     group.add_argument("--true-pitch-kinematics", action="store_true",
                        help="integrate depth from the true pitch instead of the pitch-loop output theta + d")
     group.add_argument("--exact-delay", action="store_true", help="require tau to be a whole number of steps")
@@ -77,18 +107,30 @@ def _controller_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--filter-n", type=float, help="PD derivative filter N for pd_filtered (default 20)")
 
 
+def limit_changes(args: argparse.Namespace) -> dict:
+    """Scenario changes for the limit flags that were given (in rad; None for 'none')."""
+    changes = {}
+    for flag, field in (("fin_limit_deg", "fin_limit"), ("fin_rate_limit_deg_s", "fin_rate_limit"),
+                        ("pitch_limit_deg", "pitch_command_limit")):
+        if hasattr(args, flag):
+            value = getattr(args, flag)
+            if value is not None and not value > 0:
+                raise RemusValueError(f"--{flag.replace('_', '-')} = {value:g} is not allowed; it must be > 0 "
+                                      f"(or none for no limit)")
+            changes[field] = None if value is None else math.radians(value)
+    return changes
+
+
 def build_run_config(args: argparse.Namespace) -> RunConfig:
-    """Defaults, then the configuration file, then the flags."""
-    config = load_config(args.config) if args.config else RunConfig()
+    """Defaults (the chosen scenario), then the configuration file, then the flags."""
+    base = RunConfig(scenario=DEPLOYMENT) if getattr(args, "scenario", "paper") == "deployment" else RunConfig()
+    config = load_config(args.config, base) if args.config else base
     scenario_changes = {
         key: value
         for key, value in (("dt", args.dt), ("horizon", args.horizon))
         if value is not None
     }
-    if args.fin_limit_deg is not None:
-        scenario_changes["fin_limit"] = math.radians(args.fin_limit_deg)
-    if args.fin_rate_limit_deg_s is not None:
-        scenario_changes["fin_rate_limit"] = math.radians(args.fin_rate_limit_deg_s)
+    scenario_changes |= limit_changes(args)
     if args.true_pitch_kinematics:
         scenario_changes["depth_from_pitch_output"] = False
     if args.exact_delay:
@@ -115,7 +157,8 @@ def build_run_config(args: argparse.Namespace) -> RunConfig:
         scenario=config.scenario.replace(**scenario_changes),
         vehicle=with_overrides(config.vehicle, vehicle_changes),
         design=with_overrides(config.design, design_changes),
-        controller=dataclasses.replace(config.controller, **controller_changes),
+        controller=dataclasses.replace(config.controller, **controller_changes,
+                                       **({"anti_windup": False} if args.no_anti_windup else {})),
         plant=_plant(args),
     )
 
@@ -179,14 +222,15 @@ def _batch(args: argparse.Namespace) -> None:
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
 
 
-def _tune(args: argparse.Namespace) -> None:
+def _tune(args: argparse.Namespace) -> int:
     import time as _time
 
     from tqdm import tqdm
 
-    from experiments.tune import TuneConfig, load_tune_config, method_changes, tune, tune_blueprint
+    from experiments.tune import load_tune_config, method_changes, scenario_base, tune, tune_blueprint
 
-    config = load_tune_config(args.config) if args.config else TuneConfig()
+    base = scenario_base(args.scenario)
+    config = load_tune_config(args.config, base) if args.config else base
     changes = {key: value for key, value in (("training_samples", args.samples), ("held_out_samples", args.held_out),
                                              ("seed", args.seed)) if value is not None}
     settings = {"max_iterations": args.max_iterations} if args.max_iterations is not None else {}
@@ -197,6 +241,7 @@ def _tune(args: argparse.Namespace) -> None:
     if args.controller is not None:
         changes["controller"] = args.controller
     scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
+    scenario |= limit_changes(args)
     config = dataclasses.replace(
         config,
         run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
@@ -205,31 +250,62 @@ def _tune(args: argparse.Namespace) -> None:
         **changes,
     )
     out = args.out or Path("runs") / _time.strftime("tune-%Y%m%d-%H%M%S")
+    if args.front:
+        from experiments.front import run_front
+
+        with _recording(args, outputs.ensure_dir(out), None) as recording:
+            front = run_front(out, config, recording=recording, on_level=lambda row: print(
+                f"Ms <= {row['ms_bound']:g}: {row['knobs']}, held-out ISE mean {row['held_out_ise_mean']:.1f}, "
+                f"feasible {row['feasible']}", flush=True))
+        print(front["table"])
+        print(f"wrote front.csv, front.json and front.png to {out}")
+        return 0
     # The paper-grid search stops when its requirement is met: its length is not known in advance.
-    total = None if config.method == "paper-grid" else config.settings.max_iterations
+    total = None if config.method == "paper-grid" else config.settings.max_iterations * config.max_outer
     with _recording(args, outputs.ensure_dir(out), tune_blueprint(config)) as recording, \
             tqdm(total=total, desc=f"tune ({config.method})", unit="it", disable=None) as bar:
         def show(record):
             bar.update(1)
-            bar.set_postfix(loss=f"{record.loss:.4g}", lam=f"{record.params[0]:.3g}", lam_bar=f"{record.params[1]:.3g}")
+            bar.set_postfix(loss=f"{record.loss:.4g}", **{name: f"{value:.3g}" for name, value in
+                                                            zip(config.problem.names, record.params)})
 
         result = tune(out, config, resume=args.resume, on_iteration=show, recording=recording)
+    print(summary_lines(config, result))
+    print(f"wrote result.json, report.md, history.csv and figures to {out}")
+    if not result["feasible"]:
+        print(f"remus-jax: error: no point in the box meets every hard goal; the least-violating point is printed "
+              f"above (largest violation {100 * result['violation']:.1f}% of its bound)", file=sys.stderr)
+        return 3
+    return 0
+
+
+def summary_lines(config, result: dict) -> str:
+    """The console summary of a tuning run: knobs, authority, goals table, decision report."""
     held, paper = result["held_out"], result["paper_values"]["held_out"]
     names = [name.replace("minus_gamma", "gamma") for name in config.problem.names]
     knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in names)
-    print(f"{knobs} after {result['iterations']} iterations "
-          f"(converged: {result['converged']}), {result['vehicle_simulations']} vehicle simulations, "
-          f"{result['wall_time_s']:.1f} s")
-    print(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} at the "
-          f"paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
-          f"stable {held['stable_fraction']:.4f}; margins "
-          f"{held['robust']['pitch_max_T_Delta']:.3f} / {held['robust']['depth_max_T_Delta']:.3f}")
-    if not result["constraints"]["met"]:
-        failed = [f"{fleet}: {name.replace('_', ' ')}" for fleet, entry in result["constraints"].items()
-                  if fleet != "met" for name, ok in entry.items() if not ok]
-        print(f"remus-jax: warning: the tuned settings miss a constraint the objective only penalises "
-              f"({'; '.join(failed)}); raise robust_weight or instability_weight in [tuning]", file=sys.stderr)
-    print(f"wrote result.json, history.csv and figures to {out}")
+    lines = [f"{knobs} after {result['iterations']} iterations in {len(result['outer'])} outer iterations "
+             f"(converged: {result['converged']}, every goal met on training: {result['feasible']}), "
+             f"{result['primal_equivalent_simulations']} primal-equivalent vehicle simulations, "
+             f"{result['wall_time_s']:.1f} s"]
+    if result["active_bounds"]:
+        lines.append(f"remus-jax: warning: the tuned point is on the box: {'; '.join(result['active_bounds'])}")
+    for fleet, entry in result["authority"].items():
+        if entry["assessed"] and entry["unholdable"]:
+            lines.append(f"{fleet}: {entry['unholdable']} of {entry['n']} vehicles ({100 * entry['fraction']:.1f}%) "
+                         f"cannot hold depth with any controller (steady fin up to {entry['steady_fin_max_deg']:.1f} "
+                         f"deg against the {entry['fin_limit_deg']:g} deg limit); left out of the objective")
+    lines.append(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} "
+                 f"at the paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
+                 f"holdable vehicles stable {held['holdable_stable_fraction']:.4f}; peak applied fin "
+                 f"{math.degrees(held['peak_applied_fin_max_rad']):.1f} deg, at the limit "
+                 f"{held['saturated_time_mean_s']:.1f} s on average")
+    lines.append(f"{'hard goal':>38}  {'bound':>8}  {'train':>9}  {'held-out':>9}  met")
+    for row in result["constraints"]["goals"]:
+        lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {row['train']:>9.4g}  "
+                     f"{row['held_out']:>9.4g}  {'yes' if row['met'] else 'NO'}")
+    lines.append(result["report"]["table"])
+    return "\n".join(lines)
 
 
 def _steps(args: argparse.Namespace) -> None:
@@ -274,7 +350,7 @@ def parser() -> argparse.ArgumentParser:
 
     reproduce = commands.add_parser("reproduce", help="the paper's nominal experiment (Fig. 4) with metrics")
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
-    _scenario_arguments(reproduce)
+    _scenario_arguments(reproduce, scenarios=False)
     reproduce.add_argument("--lam", type=float, help="H2 lambda [s] (default 10.2)")
     reproduce.add_argument("--lam-bar", type=float, help="H2 lambda-bar [s] (default 15.8)")
     reproduce.add_argument("--samples", type=int, default=1000, help="uncertain vehicles for Figs. 5-6 (default 1000)")
@@ -305,12 +381,13 @@ def parser() -> argparse.ArgumentParser:
     steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
     steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
                        help="the tuned H2 values (default 1.32 2.28, where remus-jax tune ends)")
-    _scenario_arguments(steps)
+    _scenario_arguments(steps, scenarios=False)
     _rerun_argument(steps)
     steps.set_defaults(run=_steps, default_precision=64)
 
     tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
-    tune_parser.add_argument("--config", type=Path, help="TOML file: [scenario], [vehicle], [design], [tuning]")
+    tune_parser.add_argument("--config", type=Path,
+                             help="TOML file: [scenario], [vehicle], [design], [tuning], [goals]")
     tune_parser.add_argument("--out", type=Path, help="output folder (default runs/tune-<timestamp>)")
     tune_parser.add_argument("--resume", action="store_true", help="continue the run checkpointed in --out")
     tune_parser.add_argument("--samples", type=int, help="training vehicles (default 1000)")
@@ -324,22 +401,37 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
     tune_parser.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
     tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
+    _scenario_choice(tune_parser, default="deployment")
+    _limit_arguments(tune_parser, default="default: the scenario's; 13.6 deg for the fin in both")
+    tune_parser.add_argument("--front", action="store_true",
+                             help="sweep the Ms goal (1.3 to 3) and tune at each level: front.csv, front.png")
     _plant_arguments(tune_parser)
     _rerun_argument(tune_parser)
     tune_parser.set_defaults(run=_tune, default_precision=32)
     return top
 
 
+def _compilation_cache() -> None:
+    """Keep XLA's compiled programs between runs (a second `remus-jax tune` skips most of its compile time).
+
+    The folder is $REMUS_JAX_CACHE, by default ~/.cache/remus-jax/xla; an empty value switches it off.
+    """
+    folder = os.environ.get("REMUS_JAX_CACHE", str(Path.home() / ".cache" / "remus-jax" / "xla"))
+    if folder:
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; bad input ends with a one-line error and exit status 2."""
     args = parser().parse_args(argv)
     jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
+    _compilation_cache()
     try:
-        args.run(args)
+        return args.run(args) or 0
     except RemusValueError as error:
         print(f"remus-jax: error: {error}", file=sys.stderr)
         return 2
-    return 0
 
 
 if __name__ == "__main__":

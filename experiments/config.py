@@ -2,10 +2,13 @@
 
 A configuration file has up to four tables; every key is optional:
 
-    [scenario]      # Scenario settings in SI units, fin limits in degrees
+    [scenario]      # Scenario settings in SI units, angles in degrees
     dt = 0.01
     horizon = 1300.0
-    fin_limit_deg = 13.6
+    fin_limit_deg = 13.6            # false: no limit
+    fin_rate_limit_deg_s = 30.0
+    pitch_command_limit_deg = 30.0
+    noise_depth = 0.02              # m; noise_pitch_deg, noise_rate_deg_s; noise_seed
 
     [vehicle]       # coefficients of the simulated vehicle (Table 1 by default)
     M_q = -6.0
@@ -17,6 +20,7 @@ A configuration file has up to four tables; every key is optional:
     name = "h2"     # h2 | h2_printed | pd | pd_rate | pd_filtered
     lam = 10.2
     lam_bar = 15.8
+    anti_windup = true
 
 An unknown table or key is an error that lists the valid ones.
 """
@@ -52,7 +56,11 @@ CONTROLLER_NAMES = ("h2", "h2_printed", "pd", "pd_rate", "pd_filtered")
 with the derivative on the error, on the measured rate q, or filtered."""
 
 _PD_DERIVATIVE = {"pd": "error", "pd_rate": "rate", "pd_filtered": "filtered"}
-_DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit"}
+_DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit",
+                "pitch_command_limit_deg": "pitch_command_limit", "noise_pitch_deg": "noise_pitch",
+                "noise_rate_deg_s": "noise_rate"}
+_OPTIONAL_KEYS = ("fin_limit_deg", "fin_rate_limit_deg_s", "pitch_command_limit_deg")
+"""Degree keys that `false` switches off."""
 SCENARIO_KEYS = tuple(name for name in SCENARIO_FIELDS if name not in _DEGREE_KEYS.values()) + tuple(_DEGREE_KEYS)
 
 
@@ -67,6 +75,7 @@ class ControllerSpec:
     tau_d: float = PRESTERO_TAU_D
     gamma: float = PRESTERO_GAMMA
     N: float = 20.0
+    anti_windup: bool = True
 
     def __post_init__(self) -> None:
         if self.name not in CONTROLLER_NAMES:
@@ -76,7 +85,7 @@ class ControllerSpec:
         """The discrete cascade, designed on `design` and sampled at `dt`."""
         if self.name in ("h2", "h2_printed"):
             gain = PRINTED_PITCH_GAIN if self.name == "h2_printed" else None
-            return h2_cascade(design, self.lam, self.lam_bar, dt, pitch_gain=gain)
+            return h2_cascade(design, self.lam, self.lam_bar, dt, pitch_gain=gain, anti_windup=self.anti_windup)
         return pd_cascade(dt, self.Kp, self.tau_d, self.gamma, derivative=_PD_DERIVATIVE[self.name], N=self.N)
 
 
@@ -143,8 +152,14 @@ def _scenario_settings(table: Mapping[str, Any]) -> dict[str, Any]:
             if not isinstance(value, bool):
                 raise RemusValueError(f"scenario.{key} = {value!r} must be true or false")
             settings[key] = value
+        elif key == "noise_seed":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise RemusValueError(f"scenario.noise_seed = {value!r} must be a whole number")
+            settings[key] = value
+        elif key in _OPTIONAL_KEYS and value is False:
+            settings[_DEGREE_KEYS[key]] = None
         elif key in _DEGREE_KEYS:
-            settings[_DEGREE_KEYS[key]] = None if value is None else math.radians(_number("scenario", key, value))
+            settings[_DEGREE_KEYS[key]] = math.radians(_number("scenario", key, value))
         else:
             settings[key] = _number("scenario", key, value)
     return settings
@@ -165,6 +180,9 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
         if key == "name":
             if not isinstance(value, str):
                 raise RemusValueError(f"controller.name = {value!r} must be a string")
+        elif key == "anti_windup":
+            if not isinstance(value, bool):
+                raise RemusValueError(f"controller.anti_windup = {value!r} must be true or false")
         else:
             controller_table[key] = _number("controller", key, value)
     return RunConfig(

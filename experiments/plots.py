@@ -19,7 +19,7 @@ _STYLE = {
 }
 
 
-def nominal_figure(runs: Mapping[str, Trajectory], title: str = "Nominal vehicle (Fig. 4)"):
+def nominal_figure(runs: Mapping[str, Trajectory], title: str = "Nominal vehicle (Fig. 4)", fin_limit: float | None = None):
     """The paper's Fig. 4: pitch, depth and fin, H2 in the left column and PD in the right."""
     figure, axes = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
     columns = {0: [name for name in runs if name.startswith("h2")], 1: [name for name in runs if name.startswith("pd")]}
@@ -38,6 +38,8 @@ def nominal_figure(runs: Mapping[str, Trajectory], title: str = "Nominal vehicle
             if field == "z" and names:
                 axis.plot(np.asarray(runs[names[0]].t), np.asarray(runs[names[0]].z_d), color="k", lw=0.7, ls=":", label="z_d")
                 axis.invert_yaxis()
+            if field == "delta_s_cmd":
+                fin_limit_lines(axis, fin_limit)
             axis.set_ylabel(label)
             axis.grid(alpha=0.3)
             axis.legend(loc="best", fontsize=8)
@@ -53,6 +55,48 @@ def nominal_figure(runs: Mapping[str, Trajectory], title: str = "Nominal vehicle
 def close(figure) -> None:
     """Release a figure's memory."""
     plt.close(figure)
+
+
+REMUS_FIN_LIMIT_DEG = 13.6
+"""Drawn on fin plots whose run had no limit, as the REMUS's physical limit."""
+
+
+def fin_limit_lines(axis, limit_rad: float | None) -> None:
+    """The fin limit as dashed red lines at +-limit (the REMUS's 13.6 deg when the run had none)."""
+    limit = REMUS_FIN_LIMIT_DEG if limit_rad is None else np.degrees(limit_rad)
+    label = f"fin limit +-{limit:.1f} deg" + ("" if limit_rad is not None else " (not in this run's loop)")
+    for sign in (1, -1):
+        axis.axhline(sign * limit, color="tab:red", lw=0.8, ls="--", label=label if sign > 0 else None)
+
+
+def report_figure(runs: Mapping[tuple, Trajectory], fin_limit: float | None, pitch_limit: float | None, title: str):
+    """Depth, pitch and applied fin of each (vehicle, step) run, one column per step, limits drawn."""
+    steps = sorted({step for _, step in runs})
+    figure, axes = plt.subplots(3, len(steps), figsize=(6 * len(steps), 8), sharex=True, squeeze=False)
+    for column, step in enumerate(steps):
+        for (name, run_step), trajectory in runs.items():
+            if run_step != step:
+                continue
+            t = np.asarray(trajectory.t)
+            axes[0, column].plot(t, np.asarray(trajectory.z), label=name)
+            axes[1, column].plot(t, np.degrees(np.asarray(trajectory.theta)), label=name)
+            axes[2, column].plot(t, np.degrees(np.asarray(trajectory.delta_s)), label=f"{name}, applied")
+        axes[0, column].axhline(step, color="k", lw=0.6, ls=":", label="z_d")
+        axes[0, column].invert_yaxis()
+        axes[0, column].set_title(f"{step:g} m step")
+        if pitch_limit is not None:
+            for sign in (1, -1):
+                axes[1, column].axhline(sign * np.degrees(pitch_limit), color="tab:orange", lw=0.8, ls="--",
+                                        label="pitch command limit" if sign > 0 else None)
+        fin_limit_lines(axes[2, column], fin_limit)
+        for axis, label in zip(axes[:, column], ("depth z [m]", "pitch theta [deg]", "fin delta_s [deg]")):
+            axis.set_ylabel(label)
+            axis.grid(alpha=0.3)
+            axis.legend(fontsize=8)
+        axes[-1, column].set_xlabel("t [s]")
+    figure.suptitle(title)
+    figure.tight_layout()
+    return figure
 
 
 
@@ -73,7 +117,7 @@ def cost_histogram(costs_by_controller: Mapping[str, dict]):
     return figure
 
 
-def envelope_figure(results: Mapping[str, dict], title: str = "Uncertain vehicles (Fig. 5)"):
+def envelope_figure(results: Mapping[str, dict], title: str = "Uncertain vehicles (Fig. 5)", fin_limit: float | None = None):
     """Depth, pitch and fin: nominal, p5-p95 band and the worst vehicle, one column per controller."""
     figure, axes = plt.subplots(3, len(results), figsize=(6 * len(results), 9), sharex=True, squeeze=False)
     rows = (("z", "depth z [m]", 1.0), ("theta", "pitch theta [deg]", 180 / np.pi), ("delta_s_cmd", "fin delta_s [deg]", 180 / np.pi))
@@ -87,6 +131,8 @@ def envelope_figure(results: Mapping[str, dict], title: str = "Uncertain vehicle
             axis.plot(np.asarray(result["worst"].t), np.asarray(getattr(result["worst"], field)) * scale, color="k", lw=0.8, ls="--", label="worst ISE")
             if field == "z":
                 axis.invert_yaxis()
+            if field == "delta_s_cmd":
+                fin_limit_lines(axis, fin_limit)
             axis.set_ylabel(label)
             axis.grid(alpha=0.3)
             axis.legend(loc="best", fontsize=8)
@@ -153,15 +199,16 @@ def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", 
     return figure
 
 
-def comparison_figure(runs: Mapping[str, Trajectory], title: str):
-    """Depth, pitch and fin of several runs overlaid."""
+def comparison_figure(runs: Mapping[str, Trajectory], title: str, fin_limit: float | None = None):
+    """Depth, pitch and fin of several runs overlaid (the fin limit drawn)."""
     figure, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for name, trajectory in runs.items():
         t = np.asarray(trajectory.t)
         axes[0].plot(t, np.asarray(trajectory.z), label=name)
         axes[1].plot(t, np.degrees(np.asarray(trajectory.theta)), label=name)
-        axes[2].plot(t, np.degrees(np.asarray(trajectory.delta_s_cmd)), label=name)
+        axes[2].plot(t, np.degrees(np.asarray(trajectory.delta_s)), label=f"{name}, applied")
     axes[0].invert_yaxis()
+    fin_limit_lines(axes[2], fin_limit)
     for axis, label in zip(axes, ("depth z [m]", "pitch theta [deg]", "fin delta_s [deg]")):
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)
@@ -194,5 +241,30 @@ def steps_figure(runs: Mapping[tuple, Trajectory], steps_m, names):
     for axis in axes[-1]:
         axis.set_xlabel("t [s]")
     figure.suptitle("Depth steps with the fin limited to 13.6 deg")
+    figure.tight_layout()
+    return figure
+
+
+def front_figure(rows, references, title: str):
+    """Held-out ISE, fin activity and pitch-noise-to-fin gain against the achieved worst Ms."""
+    panels = (("held_out_ise_mean", "ISE mean [m^2 s]"), ("held_out_fin_activity_mean", "fin activity [rad^2/s]"),
+              ("held_out_noise_to_fin_pitch", "pitch noise to fin [rad/rad]"))
+    figure, axes = plt.subplots(1, len(panels), figsize=(15, 4.5))
+    markers = iter(("*", "s", "^", "D"))
+    for axis, (key, label) in zip(axes, panels):
+        ms = [row["held_out_ms"] for row in rows]
+        axis.plot(ms, [row[key] for row in rows], "o-", color="tab:blue", label="tuned at each Ms goal")
+        for row in rows:
+            axis.annotate(f"{row['ms_bound']:g}", (row["held_out_ms"], row[key]), fontsize=7,
+                          textcoords="offset points", xytext=(3, 3))
+        for reference, marker in zip(references, markers):
+            axis.plot(reference["held_out_ms"], reference[key], marker, ms=9, ls="none", label=reference["label"])
+        markers = iter(("*", "s", "^", "D"))
+        axis.set_xlabel("worst held-out Ms")
+        axis.set_ylabel(label)
+        axis.set_yscale("log")
+        axis.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8)
+    figure.suptitle(title + " (labels: the Ms goal)")
     figure.tight_layout()
     return figure

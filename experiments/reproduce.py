@@ -32,7 +32,7 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     out = outputs.ensure_dir(out)
     runs = nominal_runs(config)
     nominal = {name: metrics_report(trajectory, config.scenario) for name, trajectory in runs.items()}
-    figure = plots.nominal_figure(runs)
+    figure = plots.nominal_figure(runs, fin_limit=config.scenario.fin_limit)
     outputs.write_figure(out / "fig4.png", figure)
     plots.close(figure)
     print(f"Nominal vehicle, dt = {config.scenario.dt:g} s, lam = {config.controller.lam:g}, "
@@ -43,7 +43,7 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     for name in NOMINAL_CONTROLLERS:
         spec = dataclasses.replace(config.controller, name=name)
         uncertain[name] = batch.evaluate(dataclasses.replace(config, controller=spec), samples, seed)
-    figure = plots.envelope_figure({name: uncertain[name] for name in ("h2", "pd")})
+    figure = plots.envelope_figure({name: uncertain[name] for name in ("h2", "pd")}, fin_limit=config.scenario.fin_limit)
     outputs.write_figure(out / "fig5.png", figure)
     plots.close(figure)
     figure = plots.robustness_figure(uncertain["h2"]["responses"])

@@ -13,17 +13,38 @@ The continuous H2 controllers are realised in well-conditioned forms (parallel
 integrator plus a modal or companion section) and then sampled by Tustin on the
 state space: forming z-domain polynomials first would put three poles within
 1e-3 of z = 1 at dt = 0.01, which float32 coefficients cannot resolve.
+
+Anti-windup (`Cascade.command` and `Cascade.applied`):
+
+- The H2 pitch loop is run in its IMC form (Zheng, Kothare and Morari, "Anti-windup
+  design for internal model control", Int. J. Control 60(5), 1994). With the internal
+  model M = G~ e^{-tau s} and Q = C / (1 + M C), the IMC law u = Q (r - y + M u_applied)
+  is the same as u = C [e + M (u_applied - u)]. The pitch controller is therefore fed
+  e_theta plus the design model's pitch response to the fin the actuator did not
+  deliver (applied minus commanded, both at the plant's time, so the delay is the
+  plant's own). Unsaturated the correction is exactly zero and the loop is today's
+  eq. (37) to the last bit; saturated, the controller never integrates what the fin
+  did not do.
+- The depth loop's pitch command theta_d may be limited; its controller then uses
+  back-calculation in the conditioning form of Hanus, Kinnaert and Henrotte
+  (Automatica 23(6), 1987): x[k+1] = A x + B (e + (theta_d - theta_d_raw) / D), the
+  state the controller would have had if its error had produced the limited output.
+  That needs the controller's zeros inside the unit circle (eq. 49's are at -1/lam,
+  -1/tau and -1/(3 lam_bar + 2 tau), all stable).
+- Prestero's PD/P cascade holds no integrator, so it has nothing to wind up: the
+  limits act on it as they are, and its `windup` is empty.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from remus_jax.linalg import dot, matvec
+from remus_jax.linalg import dot, expm, matvec
 from remus_jax.plant import Vehicle, design_constants
 from remus_jax.validation import RemusValueError, require_finite, require_positive
 
@@ -43,7 +64,8 @@ DERIVATIVES = ("error", "rate", "filtered")
 """How the PD pitch loop forms d(e_theta)/dt."""
 
 
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D"], meta_fields=["uses_rate"])
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D", "windup"],
+                   meta_fields=["uses_rate"])
 @dataclasses.dataclass(frozen=True)
 class LinearController:
     """x[k+1] = A x + B [e, r]; u = C x + D [e, r], with n states.
@@ -53,6 +75,8 @@ class LinearController:
         B: (n, 2) input matrix, columns for the error and the measured rate.
         C: (n,) output row.
         D: (2,) feedthrough for the error and the measured rate.
+        windup: (n,) back-calculation gain, or None: when the output u is limited to
+            u_lim, the next state gains windup * (u_lim - u) (see the module notes).
         uses_rate: static; False when the rate column of B and D is zero by
             construction, so the simulator skips it (values stay traced).
     """
@@ -61,6 +85,7 @@ class LinearController:
     B: jax.Array
     C: jax.Array
     D: jax.Array
+    windup: jax.Array | None = None
     uses_rate: bool = False
 
     def init(self) -> jax.Array:
@@ -79,11 +104,86 @@ class LinearController:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
+class InternalModel:
+    """The delay-free design pitch model of the IMC anti-windup, sampled by ZOH.
+
+    m[k+1] = Phi m + Gamma v, theta_hat = C m, for m = (q, theta) and v the fin
+    shortfall (applied minus commanded) [rad].
+    """
+
+    Phi: jax.Array
+    Gamma: jax.Array
+    C: jax.Array
+
+    def init(self) -> jax.Array:
+        return jnp.zeros(self.C.shape[-1:], dtype=self.C.dtype)
+
+    def step(self, state: jax.Array, shortfall: jax.Array) -> jax.Array:
+        return matvec(self.Phi, state) + self.Gamma * shortfall
+
+
+def internal_model(design: Vehicle, dt: float) -> InternalModel:
+    """ZOH sampling of the design model's pitch dynamics (eq. 8 without depth and delay)."""
+    inertia = design.I_yy - design.M_qdot
+    A = jnp.array([[design.M_q / inertia, design.M_theta / inertia], [1.0, 0.0]], dtype=float)
+    B = jnp.array([design.M_ds / inertia, 0.0], dtype=float)
+    augmented = jnp.zeros((3, 3), dtype=float).at[:2, :2].set(A).at[:2, 2].set(B)
+    exponential = expm(augmented * dt)
+    return InternalModel(Phi=exponential[:2, :2], Gamma=exponential[:2, 2], C=jnp.array([0.0, 1.0], dtype=float))
+
+
+class CascadeState(NamedTuple):
+    """The controllers' states: pitch, depth, and the IMC model's (empty without one)."""
+
+    pitch: jax.Array
+    depth: jax.Array
+    model: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class Cascade:
-    """The inner pitch loop C and the outer depth loop C1 of Fig. 2."""
+    """The inner pitch loop C and the outer depth loop C1 of Fig. 2, with their anti-windup.
+
+    Attributes:
+        pitch, depth: the two controllers.
+        model: the IMC anti-windup model of the pitch loop, or None (no anti-windup).
+    """
 
     pitch: LinearController
     depth: LinearController
+    model: InternalModel | None = None
+
+    def init(self, dtype) -> CascadeState:
+        """Every loop at rest."""
+        model = jnp.zeros((0,), dtype) if self.model is None else self.model.init().astype(dtype)
+        return CascadeState(self.pitch.init().astype(dtype), self.depth.init().astype(dtype), model)
+
+    def command(self, state: CascadeState, e_z, depth_rate, pitch_output, q, pitch_limit: float | None):
+        """One controller step: (state, theta_d, e_theta, fin command).
+
+        Args:
+            state: the loops' states.
+            e_z: depth error as measured [m]; depth_rate: the depth loop's rate input.
+            pitch_output: the pitch the loop sees, theta + d (+ noise) [rad]; q: pitch rate [rad/s].
+            pitch_limit: static |theta_d| bound [rad], or None.
+        """
+        depth_state, theta_d = self.depth.step(state.depth, e_z, depth_rate)
+        if pitch_limit is not None:
+            limited = jnp.clip(theta_d, -pitch_limit, pitch_limit)
+            if self.depth.windup is not None:
+                depth_state = depth_state + self.depth.windup * (limited - theta_d)
+            theta_d = limited
+        e_theta = theta_d - pitch_output
+        seen = e_theta if self.model is None else e_theta + dot(self.model.C, state.model)
+        pitch_state, command = self.pitch.step(state.pitch, seen, q)
+        return CascadeState(pitch_state, depth_state, state.model), theta_d, e_theta, command
+
+    def applied(self, state: CascadeState, shortfall: jax.Array) -> CascadeState:
+        """Tell the IMC model the fin shortfall (applied minus commanded) of this step."""
+        if self.model is None:
+            return state
+        return state._replace(model=self.model.step(state.model, shortfall))
 
 
 def tustin(A, B, C, D, dt: float) -> LinearController:
@@ -182,9 +282,19 @@ def h2_depth(design: Vehicle, lam, lam_bar, dt: float) -> LinearController:
     return tustin(A, B, C, D, dt)
 
 
-def h2_cascade(design: Vehicle, lam, lam_bar, dt: float, *, pitch_gain=None) -> Cascade:
-    """The paper's H2 cascade: eq. (37) inside eq. (49), both on the design model."""
-    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=h2_depth(design, lam, lam_bar, dt))
+def h2_cascade(design: Vehicle, lam, lam_bar, dt: float, *, pitch_gain=None, anti_windup: bool = True) -> Cascade:
+    """The paper's H2 cascade: eq. (37) inside eq. (49), both on the design model.
+
+    With `anti_windup` (the default) the pitch loop runs in IMC form and the depth
+    loop back-calculates a limited theta_d (see the module notes); without limits
+    acting, both are exactly eqs. (37) and (49).
+    """
+    depth = h2_depth(design, lam, lam_bar, dt)
+    if not anti_windup:
+        return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth)
+    # Hanus conditioning: the error that would have produced the limited output.
+    depth = dataclasses.replace(depth, windup=depth.B[:, 0] / depth.D[0])
+    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt))
 
 
 def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0) -> LinearController:

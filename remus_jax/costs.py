@@ -17,6 +17,12 @@ from remus_jax.simulate import Sample
 
 DIVERGED_PITCH = 100.0
 """A vehicle whose |theta| or |q| ever exceeds this [rad, rad/s] is flagged unstable."""
+SETTLE_WINDOW = 60.0
+"""The loop must have settled over the last this many seconds of a run [s]."""
+SETTLE_TOLERANCE = 0.05
+"""Settled: the depth error's peak-to-peak over `SETTLE_WINDOW` is at most this [m]."""
+SATURATION_BAND = 0.01
+"""Width of the smooth saturation indicator, as a fraction of the fin limit."""
 
 
 class RunningCosts(NamedTuple):
@@ -27,10 +33,18 @@ class RunningCosts(NamedTuple):
         iae: integral of |e_z| [m s].
         itae: integral of t |e_z| [m s^2].
         fin_energy: integral of the applied delta_s^2 [rad^2 s].
-        fin_excess: integral of max(|delta_s_cmd| - limit, 0)^2 [rad^2 s].
+        fin_excess: integral of max(|delta_s_cmd| - limit, 0)^2 [rad^2 s] (the demand
+            beyond the limit; with the limit in the loop it needs anti-windup to mean much).
+        fin_activity: integral of the applied fin rate squared [rad^2/s], what measurement
+            noise amplified into the fin costs the actuator.
+        saturated_time: time the applied fin spends at its limit [s], counted by a smooth
+            indicator sigmoid((|delta_s| - (1 - band) limit) / (band limit / 4)), so it has
+            a gradient; band = `SATURATION_BAND`.
         pitch_ise: integral of e_theta^2 [rad^2 s].
         peak_fin: max |delta_s_cmd| [rad].
+        peak_applied_fin: max |delta_s| [rad], the fin actually applied.
         peak_pitch: max of |theta| and |q|, for divergence detection.
+        tail_high, tail_low: max and min of e_z over the last `settle_window` s [m].
     """
 
     ise: jax.Array
@@ -38,9 +52,19 @@ class RunningCosts(NamedTuple):
     itae: jax.Array
     fin_energy: jax.Array
     fin_excess: jax.Array
+    fin_activity: jax.Array
+    saturated_time: jax.Array
     pitch_ise: jax.Array
     peak_fin: jax.Array
+    peak_applied_fin: jax.Array
     peak_pitch: jax.Array
+    tail_high: jax.Array
+    tail_low: jax.Array
+
+    @property
+    def tail_spread(self) -> jax.Array:
+        """Peak-to-peak depth error over the run's last `settle_window` s [m]."""
+        return self.tail_high - self.tail_low
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,33 +73,59 @@ class CostFold:
 
     Attributes:
         dt: step [s], the integrals' weight.
-        fin_limit: the excess term's threshold [rad] (13.6 deg by default).
+        fin_limit: the excess and saturation terms' threshold [rad] (13.6 deg by default).
+        settle_from: start of the settling window [s] (the run's last `SETTLE_WINDOW` s:
+            see `cost_fold`); None checks no settling (tail_high = tail_low = 0).
     """
 
     dt: float
     fin_limit: float = REMUS_FIN_LIMIT
+    settle_from: float | None = None
 
     def init(self, dtype) -> RunningCosts:
-        return RunningCosts(*(jnp.zeros((), dtype) for _ in RunningCosts._fields))
+        zeros = {name: jnp.zeros((), dtype) for name in RunningCosts._fields}
+        if self.settle_from is None:
+            return RunningCosts(**zeros)
+        return RunningCosts(**zeros | {"tail_high": jnp.full((), -jnp.inf, dtype),
+                                       "tail_low": jnp.full((), jnp.inf, dtype)})
 
     def update(self, costs: RunningCosts, sample: Sample, t: jax.Array) -> RunningCosts:
         dt = self.dt
         error = jnp.abs(sample.e_z)
         fin = jnp.abs(sample.delta_s_cmd)
+        applied = jnp.abs(sample.delta_s)
         excess = jnp.maximum(fin - self.fin_limit, 0.0)
+        band = SATURATION_BAND * self.fin_limit
+        at_limit = jax.nn.sigmoid((applied - (self.fin_limit - band)) / (0.25 * band))
+        in_tail = (t >= self.settle_from - 0.5 * dt) if self.settle_from is not None else False
         return RunningCosts(
             ise=costs.ise + sample.e_z**2 * dt,
             iae=costs.iae + error * dt,
             itae=costs.itae + t * error * dt,
             fin_energy=costs.fin_energy + sample.delta_s**2 * dt,
             fin_excess=costs.fin_excess + excess**2 * dt,
+            fin_activity=costs.fin_activity + sample.fin_rate**2 * dt,
+            saturated_time=costs.saturated_time + at_limit * dt,
             pitch_ise=costs.pitch_ise + sample.e_theta**2 * dt,
             peak_fin=jnp.maximum(costs.peak_fin, fin),
+            peak_applied_fin=jnp.maximum(costs.peak_applied_fin, applied),
             peak_pitch=jnp.maximum(costs.peak_pitch, jnp.maximum(jnp.abs(sample.theta), jnp.abs(sample.q))),
+            tail_high=jnp.where(in_tail, jnp.maximum(costs.tail_high, sample.e_z), costs.tail_high),
+            tail_low=jnp.where(in_tail, jnp.minimum(costs.tail_low, sample.e_z), costs.tail_low),
         )
 
 
+def cost_fold(scenario) -> CostFold:
+    """The fold of a `Scenario`: integrals at its dt, its fin limit (13.6 deg without one),
+    and the settling window over its last `SETTLE_WINDOW` s (or its second half, if shorter)."""
+    window = min(SETTLE_WINDOW, 0.5 * scenario.horizon)
+    return CostFold(scenario.dt, scenario.fin_limit or REMUS_FIN_LIMIT, scenario.horizon - window)
+
+
 def is_stable(costs: RunningCosts) -> jax.Array:
-    """Divergence detection: finite costs and pitch that stayed below `DIVERGED_PITCH`."""
+    """The loop settles: finite costs, pitch below `DIVERGED_PITCH`, and a depth error whose
+    peak-to-peak over the settling window is within `SETTLE_TOLERANCE` (so a depth that runs
+    away, drifts or rides a limit cycle counts as unstable, whatever the pitch did)."""
     finite = jnp.isfinite(costs.ise) & jnp.isfinite(costs.fin_energy) & jnp.isfinite(costs.peak_pitch)
-    return finite & (costs.peak_pitch < DIVERGED_PITCH)
+    settled = jnp.isfinite(costs.tail_spread) & (costs.tail_spread <= SETTLE_TOLERANCE)
+    return finite & (costs.peak_pitch < DIVERGED_PITCH) & settled

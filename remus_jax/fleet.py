@@ -18,7 +18,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from remus_jax import nonlinear
 from remus_jax.controllers import Cascade
-from remus_jax.costs import CostFold, RunningCosts, is_stable
+from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
 from remus_jax.plant import Vehicle
 from remus_jax.scenario import Scenario
@@ -90,7 +90,7 @@ def evaluate_fleet(
         chunk_size: vehicles per compiled call; the last chunk is padded, so one
             compilation serves the whole fleet. Rounded up to a multiple of the
             device count.
-        fold: cost settings; `CostFold(scenario.dt)` by default.
+        fold: cost settings; `cost_fold(scenario)` by default.
         on_chunk: called as on_chunk(vehicles_done, total) after each chunk.
 
     Returns:
@@ -102,7 +102,7 @@ def evaluate_fleet(
     if chunk_size <= 0:
         raise RemusValueError(f"chunk_size = {chunk_size} is not allowed; it must be > 0")
     vehicles.validate()
-    fold = fold or CostFold(scenario.dt)
+    fold = fold or cost_fold(scenario)
     delay = fleet_delay_line(vehicles, scenario)
     devices = jax.device_count()
     size = min(chunk_size, total)
@@ -157,11 +157,17 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
             "ise_cvar10": cvar(good),
             "peak_fin_max_rad": float(peak_fin[stable].max()),
             "fin_limit_exceed_fraction": float(np.mean(peak_fin[stable] > fin_limit)),
+            "peak_applied_fin_max_rad": float(np.asarray(costs["peak_applied_fin"])[stable].max()),
+            "saturated_time_mean_s": float(np.asarray(costs["saturated_time"])[stable].mean()),
+            "saturated_time_max_s": float(np.asarray(costs["saturated_time"])[stable].max()),
+            "fin_activity_mean": float(np.asarray(costs["fin_activity"])[stable].mean()),
             "worst_vehicle": {"index": worst, "ise": float(ise[worst]), **params(worst)},
         }
     else:
         summary |= {key: None for key in ("ise_mean", "ise_median", "ise_p95", "ise_p99", "ise_max", "ise_cvar10",
-                                          "peak_fin_max_rad", "fin_limit_exceed_fraction", "worst_vehicle")}
+                                          "peak_fin_max_rad", "fin_limit_exceed_fraction", "peak_applied_fin_max_rad",
+                                          "saturated_time_mean_s", "saturated_time_max_s", "fin_activity_mean",
+                                          "worst_vehicle")}
     summary["unstable"] = {
         "count": int(unstable_index.size),
         "first_indices": [int(i) for i in unstable_index[:20]],

@@ -33,7 +33,8 @@ from remus_jax.delay import DelayLine
 from remus_jax.integrate import rk4
 from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import STATE_BOUND, Fold, Sample, Trajectory, step_signal, scan_cascade, scenario_steps
+from remus_jax.simulate import (STATE_BOUND, Fold, Sample, Trajectory, limit_fin, measurement_noise, scan_cascade,
+                                scenario_steps, step_signal)
 from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
@@ -156,7 +157,6 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     dt, plant = scenario.dt, vehicle.plant
     dtype = vehicle.x0.dtype
     reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
-    rate_bound = None if scenario.fin_rate_limit is None else scenario.fin_rate_limit * dt
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     x0, (fin0, rudder0) = vehicle.x0, (vehicle.inputs0[0], vehicle.inputs0[1])
     speed = x0[0]
@@ -165,21 +165,19 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
         return derivative(params, x, inputs, vehicle.inverse_mass)
 
     def step(carry, delayed):
-        x, pitch_state, depth_state, last_fin, tumbled, k, accumulator = carry
+        x, controls, last_fin, tumbled, k, accumulator = carry
         z, theta, q = x[8] - x0[8], x[10] - x0[10], x[4]
         z_d = step_signal(k, *reference)
         d = step_signal(k, *pitch_disturbance)
         d1 = step_signal(k, *depth_disturbance)
-        z_meas = z + d1
-        e_z = z_d - z_meas
-        depth_state, theta_d = cascade.depth.step(depth_state, e_z, -speed * (theta + coupling * d))
-        e_theta = theta_d - (theta + d)
-        pitch_state, command = cascade.pitch.step(pitch_state, e_theta, q)
-        fin = fin0 + (command if delayed is None else delayed)
-        if scenario.fin_limit is not None:
-            fin = jnp.clip(fin, -scenario.fin_limit, scenario.fin_limit)
-        if rate_bound is not None:
-            fin = last_fin + jnp.clip(fin - last_fin, -rate_bound, rate_bound)
+        noise = measurement_noise(scenario, k, dtype)
+        z_meas = z + d1 + noise[0]
+        controls, theta_d, e_theta, command = cascade.command(
+            controls, z_d - z_meas, -speed * (theta + coupling * d), theta + d + noise[1], q + noise[2],
+            scenario.pitch_command_limit)
+        raw = fin0 + (command if delayed is None else delayed)
+        fin = limit_fin(scenario, raw, last_fin)
+        controls = cascade.applied(controls, fin - raw)
         rudder = rudder0
         if plant.heading_gain is not None:
             # A positive rudder gives a negative yaw moment (N_uu-delta_r < 0), so it turns a heading error back.
@@ -189,16 +187,16 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
         tumbled = tumbled | (jnp.abs(x_next[10]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
         x_next = jnp.where(tumbled, x, x_next)
         reported = jnp.where(tumbled, TUMBLE_MARK, theta)
-        sample = Sample(z, z_meas, reported, q, theta_d, e_z, e_theta, fin0 + command, fin)
+        sample = Sample(z, z_meas, reported, q, theta_d, z_d - (z + d1), e_theta, fin0 + command, fin,
+                        (fin - last_fin) / dt)
         if fold is not None:
             accumulator = fold.update(accumulator, sample, k * dt)
             sample = None
-        return (x_next, pitch_state, depth_state, fin, tumbled, k + 1, accumulator), command, sample
+        return (x_next, controls, fin, tumbled, k + 1, accumulator), command, sample
 
     carry = (
         x0,
-        cascade.pitch.init().astype(dtype),
-        cascade.depth.init().astype(dtype),
+        cascade.init(dtype),
         fin0,
         jnp.zeros((), bool),
         jnp.zeros((), jnp.int32),

@@ -18,6 +18,7 @@ so the margins can serve as tuning constraints.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -102,10 +103,11 @@ def loop_responses(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Arr
     return T, T1
 
 
+@functools.partial(jax.jit, static_argnames=("dt",))
 def uncertainty_responses(
     nominal: Vehicle, vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array
 ) -> LoopResponses:
-    """T, T1 of the nominal loop and the bounds Delta_m, Delta_1m over `vehicles` (batched)."""
+    """T, T1 of the nominal loop and the bounds Delta_m, Delta_1m over `vehicles` (batched; jitted)."""
     C, G, T, G2, T1 = _nominal_loops(nominal, cascade, dt, omega)
 
     def bounds(vehicle):

@@ -13,6 +13,10 @@ from remus_jax.validation import RemusValueError, require_finite, require_positi
 
 REMUS_FIN_LIMIT = math.radians(13.6)
 """Prestero's maximum stern-plane angle, 13.6 deg, in rad (his Table 2.2)."""
+PITCH_COMMAND_LIMIT = math.radians(30.0)
+"""|theta_d| bound of the deployment scenario, 30 deg, in rad: Fossen's REMUS 100 depth
+autopilot saturates its pitch command at 30 deg (MSS / PythonVehicleSimulator), and
+the nonlinear plant's docstring notes the REMUS's own software stops the vehicle there."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +36,12 @@ class Scenario:
         depth_disturbance: step in d1 [m]; depth_disturbance_time: when [s].
         fin_limit: |delta_s| bound [rad] (`REMUS_FIN_LIMIT` for the REMUS), or None.
         fin_rate_limit: |d delta_s / dt| bound [rad/s], or None.
+        pitch_command_limit: |theta_d| bound [rad] on the depth loop's output, or None.
+        noise_depth, noise_pitch, noise_rate: standard deviations of white measurement
+            noise on z [m], theta [rad] and q [rad/s], each held for one step. The
+            controllers see it; the tracking error e_z and the costs do not.
+        noise_seed: seed of the noise. Every vehicle of a fleet sees the same sequence
+            (common random numbers), so the cost stays a smooth function of the knobs.
         depth_from_pitch_output: the depth kinematics integrate theta + d (Fig. 2,
             True) or the true theta (False); see `remus_jax.plant.state_space`.
         exact_delay: require tau to be a whole number of steps.
@@ -47,6 +57,11 @@ class Scenario:
     depth_disturbance_time: float = 900.0
     fin_limit: float | None = None
     fin_rate_limit: float | None = None
+    pitch_command_limit: float | None = None
+    noise_depth: float = 0.0
+    noise_pitch: float = 0.0
+    noise_rate: float = 0.0
+    noise_seed: int = 0
     depth_from_pitch_output: bool = True
     exact_delay: bool = False
 
@@ -74,6 +89,18 @@ class Scenario:
             require_positive("fin_limit", self.fin_limit)
         if self.fin_rate_limit is not None:
             require_positive("fin_rate_limit", self.fin_rate_limit)
+        if self.pitch_command_limit is not None:
+            require_positive("pitch_command_limit", self.pitch_command_limit)
+        for name in ("noise_depth", "noise_pitch", "noise_rate"):
+            require_positive(name, getattr(self, name), allow_zero=True)
+        if not isinstance(self.noise_seed, int) or isinstance(self.noise_seed, bool) or not 0 <= self.noise_seed < 2**32:
+            raise RemusValueError(f"noise_seed = {self.noise_seed!r} is not allowed; it must be a whole number "
+                                  f"from 0 to {2**32 - 1}")
+
+    @property
+    def noisy(self) -> bool:
+        """True when any measurement carries noise."""
+        return bool(self.noise_depth or self.noise_pitch or self.noise_rate)
 
     @property
     def num_steps(self) -> int:
@@ -88,6 +115,40 @@ class Scenario:
         """A validated copy with some settings changed."""
         return dataclasses.replace(self, **changes)
 
+
+DEPLOYMENT = Scenario(
+    dt=0.05,
+    horizon=600.0,
+    reference_depth=5.0,
+    reference_time=0.0,
+    pitch_disturbance=math.radians(5.0),
+    pitch_disturbance_time=200.0,
+    depth_disturbance=0.5,
+    depth_disturbance_time=400.0,
+    fin_limit=REMUS_FIN_LIMIT,
+    fin_rate_limit=math.radians(30.0),
+    pitch_command_limit=PITCH_COMMAND_LIMIT,
+    noise_depth=0.02,
+    noise_pitch=math.radians(0.3),
+    noise_rate=math.radians(0.5),
+)
+"""The deployment scenario the tuner uses by default: what a real dive resembles.
+
+- a 5 m depth step at 0 s (a change of survey depth);
+- a 5 deg pitch-loop output disturbance at 200 s (a trim or sensor offset; holding
+  depth against it needs a steady fin of M_theta/M_ds x 5 deg, at most 1.3 deg over
+  the paper's uncertainty set, far inside the fin's authority);
+- a 0.5 m depth-loop output disturbance at 400 s (a pressure-sensor offset);
+- 600 s in all, at dt = 0.05 s;
+- the REMUS fin limit of 13.6 deg and an assumed servo rate limit of 30 deg/s
+  (Prestero assumes an instantaneous fin; no source gives a rate), and a 30 deg pitch
+  command limit (`PITCH_COMMAND_LIMIT`);
+- white measurement noise: 2 cm on depth (a pressure sensor), 0.3 deg on pitch and
+  0.5 deg/s on pitch rate (a MEMS attitude unit), so the cost sees the noise the
+  controllers amplify into the fin.
+
+Every value can be overridden in a TOML [scenario] table.
+"""
 
 SCENARIO_FIELDS = tuple(field.name for field in dataclasses.fields(Scenario))
 """Setting names, for configuration files and error messages."""

@@ -2,11 +2,11 @@
 
 Signals at step k (time t = k dt), in the order they are computed:
 
-    z_meas  = z + d1                    depth measured through the output disturbance
-    e_z     = z_d - z_meas              depth error
-    theta_d = C1[e_z]                   depth loop output, the pitch reference
+    z_meas  = z + d1 + n_z              depth measured through the output disturbance (and noise)
+    e_z     = z_d - (z + d1)            depth error (the costs' tracking error, noise-free)
+    theta_d = C1[z_d - z_meas]          depth loop output, the pitch reference (limited, if asked)
     e_theta = theta_d - (theta + d)     pitch error against the disturbed pitch output
-    delta_s_cmd = C[e_theta, q]         commanded stern plane
+    delta_s_cmd = C[e_theta - n_theta, q + n_q]   commanded stern plane (IMC-corrected, see controllers)
     delta_s = limits(delta_s_cmd delayed by tau)   stern plane the fin applies
     x[k+1]  = Phi x + sum_j Gamma[j] delta_s[k-j] + Gamma_d d
 
@@ -40,6 +40,7 @@ class Sample(NamedTuple):
     e_theta: jax.Array
     delta_s_cmd: jax.Array
     delta_s: jax.Array
+    fin_rate: jax.Array
 
 
 Trajectory = NamedTuple(
@@ -72,6 +73,26 @@ def step_signal(k: jax.Array, amplitude: float, index: int) -> jax.Array:
     return jnp.where(k >= index, amplitude, 0.0)
 
 
+def measurement_noise(scenario: Scenario, k: jax.Array, dtype) -> jax.Array:
+    """(n_z, n_theta, n_q) at step k: seeded white noise, the same for every vehicle (zeros without noise)."""
+    if not scenario.noisy:
+        return jnp.zeros(3, dtype)
+    scale = jnp.asarray([scenario.noise_depth, scenario.noise_pitch, scenario.noise_rate], dtype)
+    key = jax.random.fold_in(jax.random.key(scenario.noise_seed), k)
+    return scale * jax.random.normal(key, (3,), dtype)
+
+
+def limit_fin(scenario: Scenario, raw: jax.Array, last: jax.Array) -> jax.Array:
+    """The fin the actuator delivers for a `raw` demand: saturation, then the rate limit from `last`."""
+    applied = raw
+    if scenario.fin_limit is not None:
+        applied = jnp.clip(applied, -scenario.fin_limit, scenario.fin_limit)
+    if scenario.fin_rate_limit is not None:
+        bound = scenario.fin_rate_limit * scenario.dt
+        applied = last + jnp.clip(applied - last, -bound, bound)
+    return applied
+
+
 def rollout(
     vehicle: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: Fold | None = None
 ) -> Trajectory | Any:
@@ -93,40 +114,36 @@ def rollout(
     dtype = plant.Phi.dtype
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
-    rate_bound = None if scenario.fin_rate_limit is None else scenario.fin_rate_limit * dt
 
     def step(carry, delayed):
-        x, pitch_state, depth_state, history, k, accumulator = carry
+        x, controls, history, k, accumulator = carry
         q, z, theta = x[0], x[1], x[2]
         z_d = step_signal(k, *reference)
         d = step_signal(k, *pitch_disturbance)
         d1 = step_signal(k, *depth_disturbance)
-        z_meas = z + d1
-        e_z = z_d - z_meas
+        noise = measurement_noise(scenario, k, dtype)
+        z_meas = z + d1 + noise[0]
         depth_rate = -vehicle.U * (theta + coupling * d)
-        depth_state, theta_d = cascade.depth.step(depth_state, e_z, depth_rate)
-        e_theta = theta_d - (theta + d)
-        pitch_state, command = cascade.pitch.step(pitch_state, e_theta, q)
-        applied = command if delayed is None else delayed
-        if scenario.fin_limit is not None:
-            applied = jnp.clip(applied, -scenario.fin_limit, scenario.fin_limit)
-        if rate_bound is not None:
-            applied = history[0] + jnp.clip(applied - history[0], -rate_bound, rate_bound)
+        controls, theta_d, e_theta, command = cascade.command(
+            controls, z_d - z_meas, depth_rate, theta + d + noise[1], q + noise[2], scenario.pitch_command_limit)
+        raw = command if delayed is None else delayed
+        applied = limit_fin(scenario, raw, history[0])
+        controls = cascade.applied(controls, applied - raw)
         x_next = matvec(plant.Phi, x) + plant.Gamma[0] * applied + plant.Gamma_d * d
         for tap in range(1, delay.taps):
             x_next = x_next + plant.Gamma[tap] * history[tap - 1]
         x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
+        sample = Sample(z, z_meas, theta, q, theta_d, z_d - (z + d1), e_theta, command, applied,
+                        (applied - history[0]) / dt)
         history = jnp.concatenate([applied[None], history[:-1]])
-        sample = Sample(z, z_meas, theta, q, theta_d, e_z, e_theta, command, applied)
         if fold is not None:
             accumulator = fold.update(accumulator, sample, k * dt)
             sample = None
-        return (x_next, pitch_state, depth_state, history, k + 1, accumulator), command, sample
+        return (x_next, controls, history, k + 1, accumulator), command, sample
 
     carry = (
         jnp.zeros(3, dtype),
-        cascade.pitch.init().astype(dtype),
-        cascade.depth.init().astype(dtype),
+        cascade.init(dtype),
         # Previous applied commands: the older taps, and the rate limiter's last value.
         jnp.zeros((max(delay.taps - 1, 1),), dtype),
         jnp.zeros((), jnp.int32),

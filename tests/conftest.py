@@ -1,7 +1,12 @@
 """Tests compare numbers tightly, so they run JAX in float64."""
 
+import os
+
 import jax
 import pytest
+
+# CLI calls in the tests do not write to the user's compilation cache.
+os.environ["REMUS_JAX_CACHE"] = ""
 
 jax.config.update("jax_enable_x64", True)
 

@@ -14,7 +14,7 @@ import pytest
 
 from reference import TABLE1, eq37, pitch_tf
 from remus_jax.controllers import h2_cascade, pd_cascade
-from remus_jax.costs import CostFold, is_stable
+from remus_jax.costs import cost_fold, is_stable
 from remus_jax.fleet import evaluate_fleet, fleet_costs, fleet_delay_line, fleet_summary, grid_costs
 from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.robust import controller_response, loop_responses, robust_margins, uncertainty_responses
@@ -23,7 +23,8 @@ from remus_jax.simulate import simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, corner_vehicles, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 
-SHORT = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)
+# Long enough after the last disturbance for the paper's lambda-bar to settle (remus_jax.costs.is_stable).
+SHORT = Scenario(dt=0.05, horizon=400.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)
 
 
 def single_ise(vehicle, cascade, scenario):
@@ -112,7 +113,7 @@ def test_unstable_vehicles_are_flagged_and_excluded():
 
     def masked_mean(lam):
         c = h2_cascade(REMUS_NOMINAL, lam, 15.8, SHORT.dt)
-        result = fleet_costs(vehicles, c, SHORT, fleet_delay_line(vehicles, SHORT), CostFold(SHORT.dt))
+        result = fleet_costs(vehicles, c, SHORT, fleet_delay_line(vehicles, SHORT), cost_fold(SHORT))
         stable = jax.lax.stop_gradient(is_stable(result))
         return jnp.sum(jnp.where(stable, result.ise, 0.0)) / jnp.sum(stable)
 
@@ -123,7 +124,7 @@ def test_grid_over_controller_settings():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(4), 3)
     lams = jnp.array([6.0, 10.2])
     cascades = jax.vmap(lambda lam: h2_cascade(REMUS_NOMINAL, lam, 15.8, SHORT.dt))(lams)
-    grid = grid_costs(vehicles, cascades, SHORT, fleet_delay_line(vehicles, SHORT), CostFold(SHORT.dt))
+    grid = grid_costs(vehicles, cascades, SHORT, fleet_delay_line(vehicles, SHORT), cost_fold(SHORT))
     assert grid.ise.shape == (2, 3)
     for i, lam in enumerate((6.0, 10.2)):
         expected = evaluate_fleet(vehicles, h2_cascade(REMUS_NOMINAL, lam, 15.8, SHORT.dt), SHORT)["ise"]
@@ -141,7 +142,7 @@ def test_sharded_run_matches_unsharded(tmp_path):
         from remus_jax.scenario import Scenario
         from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
         assert jax.device_count() == 4
-        scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)
+        scenario = Scenario(dt=0.05, horizon=400.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)
         vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 10)
         costs = evaluate_fleet(vehicles, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.05), scenario, chunk_size=6)
         np.save({str(tmp_path / "sharded.npy")!r}, costs["ise"])

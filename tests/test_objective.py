@@ -66,7 +66,8 @@ def test_bad_bounds_and_start():
 
 
 def test_gradient_modes_agree_with_central_differences():
-    scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=100.0, depth_disturbance_time=150.0)
+    # The last disturbance 200 s before the end, so every vehicle settles (remus_jax.costs.is_stable).
+    scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=50.0, depth_disturbance_time=100.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 6)
     cost = fleet_cost_function(
         H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),

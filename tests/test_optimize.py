@@ -25,7 +25,8 @@ def test_forward_mode_wrapper_gives_the_reverse_gradient():
     import jax
 
     point = jnp.array([0.3, -0.2])
-    np.testing.assert_allclose(jax.grad(forward_mode(bowl))(point), jax.grad(bowl)(point), rtol=1e-6)
+    wrapped = forward_mode(lambda p, args: bowl(p) * args)
+    np.testing.assert_allclose(jax.grad(wrapped)(point, 2.0), 2.0 * jax.grad(bowl)(point), rtol=1e-6)
 
 
 @pytest.mark.parametrize("method, iterations", [("lbfgs", 30), ("adam", 400)])

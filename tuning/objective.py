@@ -16,10 +16,10 @@ from typing import Callable, Mapping
 import jax
 import jax.numpy as jnp
 
-from remus_jax.costs import DIVERGED_PITCH, RunningCosts, is_stable
+from remus_jax.costs import DIVERGED_PITCH, SETTLE_TOLERANCE, RunningCosts, is_stable
 from remus_jax.validation import RemusValueError
 
-TERMS = ("ise", "iae", "itae", "fin_energy", "fin_excess", "pitch_ise")
+TERMS = ("ise", "iae", "itae", "fin_energy", "fin_excess", "fin_activity", "saturated_time", "pitch_ise")
 """Per-vehicle cost terms, the integrals of `RunningCosts`."""
 AGGREGATES = ("mean", "max", "logsumexp", "cvar", "mean_cvar")
 """How a fleet's vehicle costs become one number."""
@@ -115,18 +115,31 @@ def aggregate(values: jax.Array, stable: jax.Array, objective: Objective) -> jax
 
 
 def instability(costs: RunningCosts) -> jax.Array:
-    """Smooth measure of divergence: mean of log(peak pitch / bound)_+ over the fleet.
+    """Smooth measure of divergence: mean of log(peak pitch / bound)_+^2 plus
+    log(tail spread / settle tolerance)_+^2 over the fleet.
 
-    Zero while every vehicle's pitch stays below a tenth of the divergence bound;
-    it grows smoothly as vehicles approach and pass it.
+    Zero while every vehicle's pitch stays below a tenth of the divergence bound and
+    its depth error has settled (`remus_jax.costs.is_stable`); it grows smoothly as
+    vehicles approach and pass either bound, so a vehicle that stops settling is
+    pushed back rather than merely dropped from the aggregate.
     """
     excess = jnp.log(jnp.maximum(costs.peak_pitch, 1e-12) / (0.1 * DIVERGED_PITCH))
-    return jnp.mean(jnp.maximum(excess, 0.0) ** 2)
+    spread = jnp.where(jnp.isfinite(costs.tail_spread), costs.tail_spread, 0.0)
+    unsettled = jnp.log(jnp.maximum(spread, 1e-12) / SETTLE_TOLERANCE)
+    return jnp.mean(jnp.maximum(excess, 0.0) ** 2 + jnp.maximum(unsettled, 0.0) ** 2)
 
 
-def fleet_objective(costs: RunningCosts, margins: Mapping[str, jax.Array] | None, objective: Objective) -> jax.Array:
-    """Aggregate cost plus the instability and robust-margin penalties."""
+def fleet_objective(costs: RunningCosts, margins: Mapping[str, jax.Array] | None, objective: Objective, *,
+                    include: jax.Array | None = None) -> jax.Array:
+    """Aggregate cost plus the instability and robust-margin penalties.
+
+    `include` (bool per vehicle) leaves vehicles out of the aggregate and the
+    instability penalty alike.
+    """
     stable = is_stable(costs)
+    if include is not None:
+        stable = stable & include
+        costs = jax.tree_util.tree_map(lambda leaf: jnp.where(include, leaf, jnp.zeros_like(leaf)), costs)
     total = aggregate(vehicle_costs(costs, objective.weights), stable, objective)
     total = total + objective.instability_weight * instability(costs)
     if margins is not None:

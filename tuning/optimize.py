@@ -10,6 +10,8 @@ not finite, so a NaN never reaches the parameters.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from typing import Callable, NamedTuple
 
 import jax
@@ -22,25 +24,27 @@ from tuning.objective import Box, value_and_forward_grad
 METHODS = ("lbfgs", "adam")
 
 
-def forward_mode(function: Callable[[jax.Array], jax.Array]) -> Callable[[jax.Array], jax.Array]:
-    """`function` with a custom VJP that computes its gradient by forward mode.
+def forward_mode(function: Callable[..., jax.Array]) -> Callable[..., jax.Array]:
+    """`function(point, args)` with a custom VJP that computes its gradient in `point` by forward mode.
 
     optax's L-BFGS line search asks for reverse-mode gradients; through a long scan
     those would store the whole trajectory of every vehicle. With a handful of
     parameters, one jvp per parameter costs about as much as a primal run each and
-    needs no trajectory memory.
+    needs no trajectory memory. `args` (any pytree, e.g. the multipliers of
+    `tuning.augmented`) is traced but not differentiated.
     """
 
     @jax.custom_vjp
-    def wrapped(point):
-        return function(point)
+    def wrapped(point, args):
+        return function(point, args)
 
-    def forward(point):
-        value, gradient = value_and_forward_grad(function, point)
-        return value, gradient
+    def forward(point, args):
+        value, gradient = value_and_forward_grad(lambda p: function(p, args), point)
+        return value, (gradient, args)
 
-    def backward(gradient, cotangent):
-        return (cotangent * gradient,)
+    def backward(residuals, cotangent):
+        gradient, args = residuals
+        return cotangent * gradient, jax.tree_util.tree_map(jnp.zeros_like, args)
 
     wrapped.defvjp(forward, backward)
     return wrapped
@@ -107,62 +111,77 @@ def _transformation(settings: Settings) -> optax.GradientTransformation:
     return optax.apply_if_finite(inner, max_consecutive_errors=2**30)
 
 
-def minimize(
-    cost: Callable[[jax.Array], jax.Array],
-    box: Box,
-    start,
-    settings: Settings = Settings(),
-    *,
-    on_iteration: Callable[[Iteration, jax.Array, object], None] | None = None,
-    resume: tuple[jax.Array, object, list[Iteration]] | None = None,
-):
-    """Minimise `cost(log_params)` over the box from natural parameters `start`.
-
-    Args:
-        cost: log parameters -> scalar (pure).
-        box: bounds on the natural parameters.
-        start: natural parameters inside the box.
-        settings: optimiser settings.
-        on_iteration: called as on_iteration(record, u, state) after every
-            iteration, e.g. to checkpoint `u` and the optimiser `state`.
-        resume: (u, state, history) of an interrupted run, to continue it.
-
-    Returns:
-        (natural parameters, final loss, iterations run, converged flag, history);
-        the final loss is one more evaluation, of the cost only.
-    """
-    objective = forward_mode(lambda u: cost(to_log_params(box, u)))
+@functools.lru_cache(maxsize=16)
+def _stepper(cost: Callable, box: Box, settings: Settings):
+    """The jitted iteration of `minimize`, built once per cost, box and settings (no recompiles)."""
+    objective = forward_mode(lambda u, args: cost(to_log_params(box, u), args))
     transformation = _transformation(settings)
     # L-BFGS keeps the line search's last value and gradient in its state; reuse them.
     value_and_grad = (
         optax.value_and_grad_from_state(objective) if settings.method == "lbfgs" else
-        (lambda u, state: jax.value_and_grad(objective)(u))
+        (lambda u, args, state: jax.value_and_grad(objective)(u, args))
     )
 
     @jax.jit
-    def step(u, state):
+    def step(u, state, args):
         evaluations = _evaluations(state, settings)
-        value, gradient = value_and_grad(u, state=state)
+        value, gradient = value_and_grad(u, args, state=state)
         # A non-finite loss poisons the gradient too, so apply_if_finite skips the step.
         gradient = jnp.where(jnp.isfinite(value), gradient, jnp.nan)
         if settings.method == "lbfgs":
-            updates, state = transformation.update(gradient, state, u, value=value, grad=gradient, value_fn=objective)
+            updates, state = transformation.update(gradient, state, u, value=value, grad=gradient,
+                                                   value_fn=objective, args=args)
         else:
             updates, state = transformation.update(gradient, state, u)
         if settings.method == "lbfgs":
             evaluations = evaluations + optax.tree_utils.tree_get(state, "num_linesearch_steps")
         return optax.apply_updates(u, updates), state, value, optax.tree_utils.tree_norm(gradient), evaluations
 
+    return step
+
+
+def minimize(
+    cost: Callable[..., jax.Array],
+    box: Box,
+    start,
+    settings: Settings = Settings(),
+    *,
+    args=None,
+    on_iteration: Callable[[Iteration, jax.Array, object], None] | None = None,
+    resume: tuple[jax.Array, object, list[Iteration]] | None = None,
+    final_value: bool = True,
+):
+    """Minimise `cost(log_params)` (or `cost(log_params, args)`) over the box from natural parameters `start`.
+
+    Args:
+        cost: log parameters -> scalar (pure); with `args`, log parameters and args -> scalar.
+        box: bounds on the natural parameters.
+        start: natural parameters inside the box.
+        settings: optimiser settings.
+        args: a pytree handed to `cost` as a traced argument, so that calls with new values
+            (new multipliers, say) reuse the compiled iteration.
+        on_iteration: called as on_iteration(record, u, state) after every
+            iteration, e.g. to checkpoint `u` and the optimiser `state`.
+        resume: (u, state, history) of an interrupted run, to continue it.
+        final_value: evaluate the cost once more at the final point (else the final loss is nan).
+
+    Returns:
+        (natural parameters, final loss, iterations run, converged flag, history);
+        the final loss is one more evaluation, of the cost only.
+    """
+    if args is None:
+        cost, args = _without_args(cost), ()
+    step = _stepper(cost, box, settings)
     if resume is None:
         u = to_unconstrained(box, start)
-        state, history = transformation.init(u), []
+        state, history = _transformation(settings).init(u), []
     else:
         u, state, history = resume
         history = list(history)
     converged = _converged(history, settings)
     while not converged and len(history) < settings.max_iterations:
         params = tuple(float(v) for v in jnp.exp(to_log_params(box, u)))
-        u, state, value, grad_norm, evaluations = step(u, state)
+        u, state, value, grad_norm, evaluations = step(u, state, args)
         # The loss and gradient norm belong to `params`, the point this iteration started from.
         record = Iteration(len(history) + 1, float(value), params, float(grad_norm), int(evaluations))
         history.append(record)
@@ -170,7 +189,19 @@ def minimize(
             on_iteration(record, u, state)
         converged = _converged(history, settings)
     final = jnp.exp(to_log_params(box, u))
-    return tuple(float(v) for v in final), float(cost(to_log_params(box, u))), len(history), converged, history
+    value = _jitted(cost)(to_log_params(box, u), args) if final_value else math.nan
+    return tuple(float(v) for v in final), float(value), len(history), converged, history
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted(cost: Callable) -> Callable:
+    return jax.jit(cost)
+
+
+@functools.lru_cache(maxsize=16)
+def _without_args(cost: Callable[[jax.Array], jax.Array]) -> Callable:
+    """`cost` as a function of (log_params, args) that ignores args (cached, so its stepper is too)."""
+    return lambda log_params, args: cost(log_params)
 
 
 def _evaluations(state, settings: Settings) -> jax.Array:

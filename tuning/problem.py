@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
-from remus_jax.costs import CostFold, RunningCosts
+from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
 from remus_jax.plant import Vehicle
+from remus_jax.margins import fleet_margins, worst_margins
 from remus_jax.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
+from remus_jax.validation import RemusValueError
+from tuning.goals import Goals, constraint_vector
 from tuning.objective import Objective, fleet_objective
 
 
@@ -35,12 +38,31 @@ class PDProblem:
     """Tune Prestero's gains, theta = (log Kp, log tau_d, log(-gamma)); gamma stays negative."""
 
     design: Vehicle
-    derivative: str = "error"
+    derivative: str = "rate"
     names: tuple[str, ...] = ("Kp", "tau_d", "minus_gamma")
 
     def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
         Kp, tau_d, gamma = jnp.exp(log_params[0]), jnp.exp(log_params[1]), -jnp.exp(log_params[2])
         return pd_cascade(dt, Kp, tau_d, gamma, derivative=self.derivative)
+
+
+class Evaluation(NamedTuple):
+    """One fleet evaluation at a point.
+
+    Attributes:
+        objective: the cost f (with the robust-margin penalties only when no goals are given).
+        costs: every simulated vehicle's running costs.
+        robust: the robust margins max |T Delta| of the margin vehicles, or None.
+        worst: the margin vehicles' worst classical margins (`remus_jax.margins.worst_margins`), or None.
+        constraints: the goals as g <= 0 with their slack, and without it ((0,) without goals).
+    """
+
+    objective: jax.Array
+    costs: RunningCosts
+    robust: dict[str, jax.Array] | None
+    worst: dict[str, jax.Array] | None
+    constraints: jax.Array
+    violations: jax.Array
 
 
 def fleet_evaluation(
@@ -52,40 +74,45 @@ def fleet_evaluation(
     *,
     omega: jax.Array | None = None,
     margin_vehicles: Vehicle | None = None,
-) -> Callable[[jax.Array], tuple[jax.Array, RunningCosts, dict[str, jax.Array] | None]]:
-    """theta -> (objective, every vehicle's running costs, robust margins or None); pure.
+    goals: Goals | None = None,
+    include: jax.Array | None = None,
+) -> Callable[[jax.Array], Evaluation]:
+    """theta -> `Evaluation` on `vehicles` (pure; jit, jvp or grad it).
 
     `vehicles` are what is simulated: depth-plane `Vehicle`s, or 6-DOF
     `remus_jax.nonlinear.FlyingVehicle`s. With `omega`, the robust margins of
     `margin_vehicles` (default `vehicles`, which must then be depth-plane ones)
-    against the design model enter the objective as penalties (see
-    `tuning.objective.fleet_objective`).
+    against the design model are computed; without `goals` they enter the objective
+    as penalties (see `tuning.objective.fleet_objective`), with `goals` they and the
+    classical margins of the same vehicles are the constraints. `include` (bool, one
+    per simulated vehicle) leaves vehicles out of the objective, e.g. those no
+    controller can hold (`remus_jax.authority.holdable`).
     """
     margin_vehicles = vehicles if margin_vehicles is None else margin_vehicles
-    fold = CostFold(scenario.dt)
+    fold = cost_fold(scenario)
+    if goals is not None and omega is None:
+        raise RemusValueError("goals need the robust margins' frequency grid (omega)")
 
-    def evaluate(log_params: jax.Array):
+    def evaluate(log_params: jax.Array) -> Evaluation:
         cascade = problem.cascade(log_params, scenario.dt)
         costs = _fleet(vehicles, cascade, scenario, delay, fold)
-        margins = None
+        robust = worst = None
         if omega is not None:
-            margins = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
-        return fleet_objective(costs, margins, objective), costs, margins
+            robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
+        if goals is not None:
+            worst = worst_margins(fleet_margins(margin_vehicles, cascade, scenario.dt))
+            g = constraint_vector(worst | robust, goals)
+            g_true = constraint_vector(worst | robust, goals, slack=0.0)
+        else:
+            g = g_true = jnp.zeros((0,))
+        value = fleet_objective(costs, None if goals is not None else robust, objective, include=include)
+        return Evaluation(value, costs, robust, worst, g, g_true)
 
     return evaluate
 
 
-def fleet_cost_function(
-    problem: H2Problem | PDProblem,
-    vehicles: Vehicle,
-    scenario: Scenario,
-    delay: DelayLine,
-    objective: Objective,
-    *,
-    omega: jax.Array | None = None,
-    margin_vehicles: Vehicle | None = None,
-) -> Callable[[jax.Array], jax.Array]:
+def fleet_cost_function(problem: H2Problem | PDProblem, vehicles: Vehicle, scenario: Scenario, delay: DelayLine,
+                        objective: Objective, **options) -> Callable[[jax.Array], jax.Array]:
     """theta -> objective over `vehicles` (pure; jit, jvp or grad it); see `fleet_evaluation`."""
-    evaluate = fleet_evaluation(problem, vehicles, scenario, delay, objective, omega=omega,
-                                margin_vehicles=margin_vehicles)
-    return lambda log_params: evaluate(log_params)[0]
+    evaluate = fleet_evaluation(problem, vehicles, scenario, delay, objective, **options)
+    return lambda log_params: evaluate(log_params).objective

@@ -1,0 +1,144 @@
+"""The decision report of a tuned controller: what an engineer signing off a dive reads.
+
+For each vehicle given (the nominal one and the worst held-out one), 1 m and 5 m
+depth steps with the scenario's actuator limits in the loop (fin, rate and pitch
+command; no disturbances and no noise, so the step response itself is measured),
+and the classical margins of the loop broken at the fin input
+(`remus_jax.margins`). Written to result.json (`report`), report.md and report.png.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from experiments import outputs, plots
+from experiments.config import RunConfig
+from remus_jax.controllers import Cascade
+from remus_jax.margins import controller_responses, margin_omega, vehicle_margins
+from remus_jax.metrics import overshoot_pct, settling_time
+from remus_jax.plant import Vehicle
+from remus_jax.scenario import Scenario
+
+REPORT_STEPS = (1.0, 5.0)
+"""Depth steps of the report [m]."""
+REPORT_HORIZON = 300.0
+"""Length of each step run [s]."""
+SATURATED = 1.0 - 1e-6
+"""The fin counts as saturated at this fraction of its limit or beyond."""
+
+
+def step_scenario(scenario: Scenario, step_m: float, horizon: float = REPORT_HORIZON) -> Scenario:
+    """`scenario`'s limits with a clean depth step: no disturbances, no noise."""
+    return scenario.replace(reference_depth=step_m, reference_time=0.0, pitch_disturbance=0.0,
+                            depth_disturbance=0.0, pitch_disturbance_time=horizon, depth_disturbance_time=horizon,
+                            noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0, horizon=horizon)
+
+
+def step_row(trajectory, scenario: Scenario) -> dict:
+    """Settling (2%), overshoot, peak pitch, peak applied fin and time at the fin limit of one step run."""
+    fin = np.abs(np.asarray(trajectory.delta_s))
+    limit = scenario.fin_limit
+    settle = float(settling_time(trajectory, scenario))
+    return {
+        "settling_time_s": settle if math.isfinite(settle) else None,
+        "overshoot_pct": float(overshoot_pct(trajectory, scenario)),
+        "peak_pitch_deg": float(np.degrees(np.max(np.abs(np.asarray(trajectory.theta))))),
+        "peak_fin_deg": float(np.degrees(fin.max())),
+        "saturated_s": 0.0 if limit is None else float(np.sum(fin >= SATURATED * limit) * scenario.dt),
+        "final_error_m": float(np.asarray(trajectory.e_z)[-1]),
+    }
+
+
+def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Vehicle], *,
+                    title: str) -> dict:
+    """Steps and margins of `cascade` on each named vehicle; writes report.md and report.png to `out`.
+
+    Returns {"vehicles": {name: {"steps": {"1 m": row, ...}, "margins": {...}, "parameters": {...}}},
+    "table": the printed table}.
+    """
+    dt = run.scenario.dt
+    responses = controller_responses(cascade, dt, margin_omega(dt))
+    report, runs = {}, {}
+    for name, vehicle in vehicles.items():
+        steps = {}
+        for step_m in REPORT_STEPS:
+            scenario = step_scenario(run.scenario, step_m)
+            trajectory = RunConfig(scenario=scenario, vehicle=vehicle, design=run.design, plant=run.plant).simulate(
+                vehicle, cascade)
+            runs[(name, step_m)] = trajectory
+            steps[f"{step_m:g} m"] = step_row(trajectory, scenario)
+        margins = vehicle_margins(vehicle, responses)
+        report[name] = {
+            "steps": steps,
+            "margins": {key: float(value) for key, value in margins._asdict().items()},
+            "parameters": {key: float(np.asarray(value)) for key, value in vars(vehicle).items()},
+        }
+    table = format_report(report)
+    figure = plots.report_figure(runs, run.scenario.fin_limit, run.scenario.pitch_command_limit, title)
+    outputs.write_figure(out / "report.png", figure)
+    plots.close(figure)
+    outputs.write_bytes(out / "report.md", markdown(report, title, run.scenario).encode())
+    return {"vehicles": report, "table": table}
+
+
+def _cell(value, digits: int = 1) -> str:
+    return "never" if value is None else f"{value:.{digits}f}"
+
+
+def format_report(report: Mapping[str, dict]) -> str:
+    """The printed table: one line per vehicle and step, then one per vehicle with its margins."""
+    header = f"{'vehicle':>15}  {'step':>5}  {'settle s':>8}  {'overshoot %':>11}  {'peak pitch deg':>14}  " \
+             f"{'peak fin deg':>12}  {'saturated s':>11}"
+    lines = [header, "-" * len(header)]
+    for name, entry in report.items():
+        for step, row in entry["steps"].items():
+            lines.append(f"{name:>15}  {step:>5}  {_cell(row['settling_time_s']):>8}  {row['overshoot_pct']:>11.1f}  "
+                         f"{row['peak_pitch_deg']:>14.1f}  {row['peak_fin_deg']:>12.1f}  {row['saturated_s']:>11.1f}")
+    lines.append("")
+    header = f"{'vehicle':>15}  {'GM':>6}  {'GM down':>7}  {'PM deg':>6}  {'DM s':>6}  {'Ms':>5}  " \
+             f"{'noise->fin pitch':>16}  {'noise->fin depth':>16}"
+    lines += [header, "-" * len(header)]
+    for name, entry in report.items():
+        m = entry["margins"]
+        lines.append(f"{name:>15}  {m['gain_margin']:>6.2f}  {m['gain_reduction_margin']:>7.3f}  "
+                     f"{m['phase_margin_deg']:>6.1f}  {m['delay_margin_s']:>6.2f}  {m['ms']:>5.2f}  "
+                     f"{m['noise_to_fin_pitch']:>16.3f}  {m['noise_to_fin_depth']:>16.3f}")
+    return "\n".join(lines)
+
+
+def markdown(report: Mapping[str, dict], title: str, scenario: Scenario) -> str:
+    """report.md: the steps and margins tables and the figure."""
+    limits = []
+    if scenario.fin_limit is not None:
+        limits.append(f"fin limit {math.degrees(scenario.fin_limit):g} deg")
+    if scenario.fin_rate_limit is not None:
+        limits.append(f"fin rate limit {math.degrees(scenario.fin_rate_limit):g} deg/s")
+    if scenario.pitch_command_limit is not None:
+        limits.append(f"pitch command limit {math.degrees(scenario.pitch_command_limit):g} deg")
+    lines = [f"# Decision report: {title}", "",
+             f"Depth steps of {', '.join(f'{s:g}' for s in REPORT_STEPS)} m, {REPORT_HORIZON:g} s, "
+             f"dt = {scenario.dt:g} s, {', '.join(limits) or 'no actuator limits'}; no disturbances, no noise. "
+             "Margins of the loop broken at the fin input.", "",
+             "| vehicle | step | settling (2%) s | overshoot % | peak pitch deg | peak fin deg | saturated s |",
+             "|---|---|---|---|---|---|---|"]
+    for name, entry in report.items():
+        for step, row in entry["steps"].items():
+            lines.append(f"| {name} | {step} | {_cell(row['settling_time_s'])} | {row['overshoot_pct']:.1f} | "
+                         f"{row['peak_pitch_deg']:.1f} | {row['peak_fin_deg']:.1f} | {row['saturated_s']:.1f} |")
+    lines += ["", "| vehicle | gain margin | gain-reduction margin | phase margin deg | delay margin s | Ms | "
+                  "noise to fin, pitch rad/rad | noise to fin, depth rad/m |", "|---|---|---|---|---|---|---|---|"]
+    for name, entry in report.items():
+        m = entry["margins"]
+        lines.append(f"| {name} | {m['gain_margin']:.2f} | {m['gain_reduction_margin']:.3f} | "
+                     f"{m['phase_margin_deg']:.1f} | {m['delay_margin_s']:.2f} | {m['ms']:.2f} | "
+                     f"{m['noise_to_fin_pitch']:.3f} | {m['noise_to_fin_depth']:.3f} |")
+    lines += ["", "Vehicles:", ""]
+    for name, entry in report.items():
+        parameters = ", ".join(f"{key} = {value:.4g}" for key, value in entry["parameters"].items())
+        lines.append(f"- {name}: {parameters}")
+    lines += ["", "![steps](report.png)", ""]
+    return "\n".join(lines)

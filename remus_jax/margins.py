@@ -1,0 +1,159 @@
+"""Classical loop margins of the cascade, broken at the fin input, per vehicle and differentiable.
+
+Break the loop where the stern-plane command enters the actuator. With the
+references and disturbances at zero, a fin angle delta entering the vehicle returns
+as -L delta, with
+
+    L(jw) = H(jw) G(jw) [C_e (1 + C1 G1) - jw C_r],   G1 = -U / (jw),
+
+where G is the vehicle's pitch plant with its delay (eq. 12), C_e and C_r are the
+sampled pitch controller's error and rate paths at z = e^{jw dt}, C1 is the depth
+controller, and H(jw) = (1 - e^{-jw dt}) / (jw dt) is the zero-order hold (half a
+sample of delay). On a log frequency grid this gives, per vehicle:
+
+- `gain_margin`: the factor by which the loop gain may grow, the smallest 1/|L| > 1 at
+  the phase crossovers (L real and negative);
+- `gain_reduction_margin`: the factor to which it may shrink, the largest 1/|L| < 1 at
+  the phase crossovers (the cascade has three integrators in L, so it is conditionally
+  stable and has one);
+- `phase_margin_deg`: 180 deg + arg L at the gain crossovers |L| = 1, the smallest;
+- `delay_margin_s`: the extra input delay the loop tolerates beyond the vehicle's own,
+  min over gain crossovers of phase margin / crossover frequency;
+- `ms`: the peak sensitivity max |1 / (1 + L)| (1/ms is the distance of L from -1);
+- `noise_to_fin_pitch`: max |C_e / (1 + L)| [rad/rad], pitch-measurement noise to fin;
+- `noise_to_fin_depth`: max |C_e C1 / (1 + L)| [rad/m], depth-measurement noise to fin.
+
+Crossings are found between grid points and placed by linear interpolation, so the
+margins are piecewise smooth in the knobs and carry gradients (`jax.grad` works
+through them). A grid of 1500 points per decade-spanning range resolves them to
+well under a percent against python-control (tests/test_margins.py).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from remus_jax.controllers import Cascade
+from remus_jax.plant import Vehicle
+from remus_jax.robust import controller_response, pitch_plant_response
+
+NO_CROSSING = 1e3
+"""Reported for a margin whose crossing the grid does not contain (e.g. |L| < 1 everywhere):
+phase margin in deg, delay margin in s, gain margin as a factor."""
+
+
+class Margins(NamedTuple):
+    """Per-vehicle classical margins (each a scalar, or (n,) for a fleet); see the module notes."""
+
+    gain_margin: jax.Array
+    gain_reduction_margin: jax.Array
+    phase_margin_deg: jax.Array
+    delay_margin_s: jax.Array
+    ms: jax.Array
+    noise_to_fin_pitch: jax.Array
+    noise_to_fin_depth: jax.Array
+
+
+def margin_omega(dt: float, points: int = 1500) -> jax.Array:
+    """Log grid from 1e-3 rad/s to 0.9 of the Nyquist rate pi/dt."""
+    return jnp.logspace(-3.0, jnp.log10(0.9 * jnp.pi / dt), points)
+
+
+class ControllerResponses(NamedTuple):
+    """C_e, C_r and C1 on a frequency grid: they do not depend on the vehicle, so compute them once."""
+
+    omega: jax.Array
+    pitch_error: jax.Array
+    pitch_rate: jax.Array
+    depth: jax.Array
+    hold: jax.Array
+
+
+def controller_responses(cascade: Cascade, dt: float, omega: jax.Array) -> ControllerResponses:
+    """The cascade's controller responses and the zero-order hold on `omega`."""
+    effective = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
+    error = controller_response(cascade.pitch, omega, dt)
+    # controller_response returns C_e - jw C_r for rate_gain = -1.
+    rate = (error - effective) / (1j * omega)
+    s_dt = 1j * omega * dt
+    return ControllerResponses(omega, error, rate, controller_response(cascade.depth, omega, dt),
+                               (1.0 - jnp.exp(-s_dt)) / s_dt)
+
+
+def loop_gain(vehicle: Vehicle, responses: ControllerResponses) -> jax.Array:
+    """L(jw) of the cascade broken at the fin input, for one vehicle."""
+    omega = responses.omega
+    G = pitch_plant_response(vehicle, omega)
+    G1 = -vehicle.U / (1j * omega)
+    controller = responses.pitch_error * (1.0 + responses.depth * G1) - 1j * omega * responses.pitch_rate
+    return responses.hold * G * controller
+
+
+def _wrap(angle: jax.Array) -> jax.Array:
+    return jnp.angle(jnp.exp(1j * angle))
+
+
+def margins_from_loop(L: jax.Array, omega: jax.Array) -> tuple[jax.Array, ...]:
+    """(gain margin, gain-reduction margin, phase margin [deg], delay margin [s], Ms) of a loop gain on `omega`."""
+    log_omega = jnp.log(omega)
+    # Gain crossovers: log|L| changes sign between neighbours.
+    level = jnp.log(jnp.abs(L))
+    a, b = level[:-1], level[1:]
+    gain_cross = (a * b <= 0) & (a != b)
+    t = jnp.where(gain_cross, a / jnp.where(gain_cross, a - b, 1.0), 0.0)
+    phase = jnp.angle(-L)  # phase margin at a point where |L| = 1, in (-pi, pi]
+    crossing_phase = phase[:-1] + t * _wrap(phase[1:] - phase[:-1])
+    crossing_omega = jnp.exp(log_omega[:-1] + t * (log_omega[1:] - log_omega[:-1]))
+    pm = jnp.min(jnp.where(gain_cross, crossing_phase, jnp.radians(NO_CROSSING)))
+    # A crossing with negative phase margin gives a negative delay margin: the loop is unstable there.
+    dm = jnp.min(jnp.where(gain_cross, crossing_phase / crossing_omega, NO_CROSSING))
+    # Phase crossovers: Im L changes sign where Re L < 0.
+    im, re = L.imag, L.real
+    phase_cross = (im[:-1] * im[1:] <= 0) & (im[:-1] != im[1:])
+    u = jnp.where(phase_cross, im[:-1] / jnp.where(phase_cross, im[:-1] - im[1:], 1.0), 0.0)
+    real_at = re[:-1] + u * (re[1:] - re[:-1])
+    negative = phase_cross & (real_at < 0)
+    gm_all = 1.0 / jnp.where(negative, -real_at, 1.0)
+    gm = jnp.min(jnp.where(negative & (gm_all > 1.0), gm_all, NO_CROSSING))
+    reduction = jnp.max(jnp.where(negative & (gm_all < 1.0), gm_all, 0.0))
+    ms = jnp.max(1.0 / jnp.abs(1.0 + L))
+    return gm, reduction, jnp.degrees(pm), dm, ms
+
+
+def vehicle_margins(vehicle: Vehicle, responses: ControllerResponses) -> Margins:
+    """Every margin of the module notes for one vehicle (vmap it over a fleet)."""
+    L = loop_gain(vehicle, responses)
+    gm, reduction, pm, dm, ms = margins_from_loop(L, responses.omega)
+    sensitivity = 1.0 / (1.0 + L)
+    pitch_noise = jnp.max(jnp.abs(responses.pitch_error * sensitivity))
+    depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
+    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise)
+
+
+def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array | None = None) -> Margins:
+    """`vehicle_margins` of every vehicle of a batch, (n,) each (jitted when called from outside a trace)."""
+    return _fleet_margins(vehicles, cascade, dt, margin_omega(dt) if omega is None else omega)
+
+
+@functools.partial(jax.jit, static_argnames=("dt",))
+def _fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> Margins:
+    responses = controller_responses(cascade, dt, omega)
+    return jax.vmap(lambda vehicle: vehicle_margins(vehicle, responses))(vehicles)
+
+
+def worst_margins(margins: Margins) -> dict[str, jax.Array]:
+    """The fleet's worst case of each margin: the smallest gain, phase and delay margins,
+    the largest gain-reduction margin, Ms and noise gains."""
+    return {
+        "gain_margin": jnp.min(margins.gain_margin),
+        "gain_reduction_margin": jnp.max(margins.gain_reduction_margin),
+        "phase_margin_deg": jnp.min(margins.phase_margin_deg),
+        "delay_margin_s": jnp.min(margins.delay_margin_s),
+        "ms": jnp.max(margins.ms),
+        "noise_to_fin_pitch": jnp.max(margins.noise_to_fin_pitch),
+        "noise_to_fin_depth": jnp.max(margins.noise_to_fin_depth),
+    }

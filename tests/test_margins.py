@@ -1,0 +1,89 @@
+"""Classical margins at the fin input against python-control's `stability_margins`, and their gradients."""
+
+import control as ct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from remus_jax.controllers import h2_cascade, pd_cascade
+from remus_jax.export import sampled_tf
+from remus_jax.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins, worst_margins
+from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
+
+DT = 0.05
+
+
+def reference_margins(vehicle, cascade, dt):
+    """L built from python-control's own evaluation of the sampled controllers, margins by python-control."""
+    omega = np.logspace(-3, np.log10(0.9 * np.pi / dt), 20_000)
+    z = np.exp(1j * omega * dt)
+    inertia = vehicle.I_yy - vehicle.M_qdot
+    pitch = ct.tf([vehicle.M_ds / inertia], [1.0, -vehicle.M_q / inertia, -vehicle.M_theta / inertia])
+    G = pitch(1j * omega) * np.exp(-1j * omega * vehicle.tau)
+    error = sampled_tf(cascade.pitch, dt)(z)
+    rate = sampled_tf(cascade.pitch, dt, rate_input=True)(z)
+    depth = sampled_tf(cascade.depth, dt)(z)
+    hold = (1 - np.exp(-1j * omega * dt)) / (1j * omega * dt)
+    L = hold * G * (error * (1 - depth * vehicle.U / (1j * omega)) - 1j * omega * rate)
+    gm, pm, sm, *_ = ct.stability_margins(ct.frd(L, omega), returnall=True)
+    wc = ct.stability_margins(ct.frd(L, omega), returnall=True)[4]
+    return {
+        "gain_margin": np.min(gm[gm > 1]),
+        # The PD loop holds no integrator: no crossing with |L| > 1, reported as 0.
+        "gain_reduction_margin": np.max(gm[gm < 1], initial=0.0),
+        "phase_margin_deg": np.min(pm),
+        "delay_margin_s": np.min(np.radians(pm) / wc),
+        "ms": 1.0 / np.min(sm),
+    }
+
+
+@pytest.mark.parametrize("cascade", [
+    h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT),
+    h2_cascade(REMUS_NOMINAL, 1.32, 2.28, DT),
+    pd_cascade(DT, derivative="rate"),
+    pd_cascade(DT, 0.2, 1.0, -0.5, derivative="error"),
+], ids=["h2-paper", "h2-aggressive", "pd-rate", "pd-error"])
+def test_margins_agree_with_python_control(cascade):
+    vehicle = REMUS_NOMINAL.replace(M_q=-5.5, M_ds=-30.0)
+    ours = vehicle_margins(vehicle, controller_responses(cascade, DT, margin_omega(DT)))
+    reference = reference_margins(vehicle, cascade, DT)
+    # 1500 log points against python-control's 20,000 and its root finder: 0.5% (0.3 deg on the phase).
+    # A sharp peak (Ms above about 5) needs a finer grid than the default to be resolved this well.
+    for name, value in reference.items():
+        np.testing.assert_allclose(float(getattr(ours, name)), value, rtol=5e-3, atol=0.3 if "deg" in name else 0,
+                                   err_msg=name)
+
+
+def test_ms_is_the_inverse_distance_to_minus_one_and_noise_gains_are_peaks():
+    cascade = h2_cascade(REMUS_NOMINAL, 3.0, 5.0, DT)
+    omega = margin_omega(DT)
+    responses = controller_responses(cascade, DT, omega)
+    margins = vehicle_margins(REMUS_NOMINAL, responses)
+    # An Ms <= 2 loop keeps L outside the circle of radius 1/2 about -1, so GM >= 2 and PM >= 29 deg.
+    assert float(margins.ms) < 2.0
+    assert float(margins.gain_margin) >= 2.0 and float(margins.phase_margin_deg) >= 29.0
+    # The pitch-noise gain is bounded below by its high-frequency value |C_e| / |1 + L| at the grid's end.
+    assert float(margins.noise_to_fin_pitch) >= float(np.abs(responses.pitch_error[-1])) / 1.5
+
+
+def test_worst_margins_are_over_the_fleet_and_differentiable():
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 64)
+
+    def worst(log_params):
+        cascade = h2_cascade(REMUS_NOMINAL, jnp.exp(log_params[0]), jnp.exp(log_params[1]), DT)
+        return worst_margins(fleet_margins(vehicles, cascade, DT))
+
+    point = jnp.log(jnp.array([2.0, 4.0]))
+    values = worst(point)
+    per_vehicle = fleet_margins(vehicles, h2_cascade(REMUS_NOMINAL, 2.0, 4.0, DT), DT)
+    assert float(values["ms"]) == pytest.approx(float(np.max(per_vehicle.ms)))
+    assert float(values["phase_margin_deg"]) == pytest.approx(float(np.min(per_vehicle.phase_margin_deg)))
+    for name in ("ms", "phase_margin_deg", "delay_margin_s"):
+        gradient = jax.grad(lambda p: worst(p)[name])(point)
+        step = 1e-5
+        numeric = [(float(worst(point + step * e)[name]) - float(worst(point - step * e)[name])) / (2 * step)
+                   for e in np.eye(2)]
+        # Central differences against the interpolated crossings: 1e-3 relative.
+        np.testing.assert_allclose(np.asarray(gradient), numeric, rtol=1e-3, atol=1e-6, err_msg=name)

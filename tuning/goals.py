@@ -1,0 +1,106 @@
+"""Hard tuning goals, the way `systune` treats them: classical margins on the worst vehicle.
+
+Each goal is a bound on a fleet's worst case (`remus_jax.margins.worst_margins` and the
+robust margins of `remus_jax.robust`). As constraints they are written g <= 0 with g
+normalised by its bound, and enforced by an augmented Lagrangian
+(Powell-Hestenes-Rockafellar, for inequalities; Nocedal and Wright, Numerical
+Optimization, sec. 17.4):
+
+    L_A(theta; mu, rho) = f(theta) + 1/(2 rho) sum_i [max(0, mu_i + rho g_i)^2 - mu_i^2],
+
+minimised over theta by L-BFGS for fixed multipliers mu, then mu_i <- max(0, mu_i +
+rho g_i), and rho grows while the worst violation does not shrink. The constraints
+are enforced with a small `slack`, so that the point returned satisfies the goals
+themselves rather than ending just past them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Mapping
+
+import jax
+import jax.numpy as jnp
+
+from remus_jax.validation import RemusValueError
+
+GOAL_NAMES = ("ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta")
+"""The hard goals, in the order of the constraint vector."""
+UPPER = {"ms": True, "phase_margin_deg": False, "delay_margin_s": False, "pitch_max_T_Delta": True,
+         "depth_max_T_Delta": True}
+"""True: the worst value must stay at or below the bound; False: at or above."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Goals:
+    """Bounds on the training fleet's worst case; None switches a goal off.
+
+    Attributes:
+        ms: largest peak sensitivity max |1/(1 + L)| (2 keeps L outside a circle of
+            radius 1/2 about -1: a gain margin of at least 2 and 29 deg of phase).
+        phase_margin_deg: smallest phase margin [deg].
+        delay_margin_s: smallest delay margin beyond the known delay [s].
+        pitch_max_T_Delta, depth_max_T_Delta: the robust-stability tests of eqs. (50)-(51).
+        slack: the constraints are enforced this fraction inside their bounds.
+    """
+
+    ms: float | None = 2.0
+    phase_margin_deg: float | None = 30.0
+    delay_margin_s: float | None = 0.2
+    pitch_max_T_Delta: float | None = 1.0
+    depth_max_T_Delta: float | None = 1.0
+    slack: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in GOAL_NAMES:
+            bound = getattr(self, name)
+            if bound is not None and not (isinstance(bound, int | float) and math.isfinite(bound) and bound > 0):
+                raise RemusValueError(f"goal {name} = {bound!r} is not allowed; it must be a finite number > 0, "
+                                      f"or off")
+        if not (isinstance(self.slack, int | float) and 0 <= self.slack < 0.5):
+            raise RemusValueError(f"goal slack = {self.slack!r} is not allowed; it must be in [0, 0.5)")
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        """The goals that are on."""
+        return tuple(name for name in GOAL_NAMES if getattr(self, name) is not None)
+
+    def replace(self, **changes) -> "Goals":
+        return dataclasses.replace(self, **changes)
+
+
+def constraint_vector(worst: Mapping[str, jax.Array], goals: Goals, *, slack: float | None = None) -> jax.Array:
+    """g_i <= 0 for each active goal, normalised by its bound (a 10% violation is 0.1)."""
+    slack = goals.slack if slack is None else slack
+    values = []
+    for name in goals.active:
+        bound = getattr(goals, name)
+        if UPPER[name]:
+            values.append(worst[name] / bound - (1.0 - slack))
+        else:
+            values.append((1.0 + slack) - worst[name] / bound)
+    return jnp.stack(values) if values else jnp.zeros((0,))
+
+
+def augmented_term(g: jax.Array, multipliers: jax.Array, penalty: float) -> jax.Array:
+    """1/(2 rho) sum [max(0, mu + rho g)^2 - mu^2]: zero gradient where a constraint is slack and mu = 0."""
+    return jnp.sum(jnp.maximum(0.0, multipliers + penalty * g) ** 2 - multipliers**2) / (2.0 * penalty)
+
+
+def update_multipliers(g, multipliers, penalty: float):
+    """mu <- max(0, mu + rho g)."""
+    return jnp.maximum(0.0, multipliers + penalty * g)
+
+
+def goal_table(worst_train: Mapping[str, float], worst_held_out: Mapping[str, float], goals: Goals) -> list[dict]:
+    """Rows of result.json's `constraints`: name, sense, bound, train value, held-out value, met (on both)."""
+    rows = []
+    for name in goals.active:
+        bound = getattr(goals, name)
+        upper = UPPER[name]
+        met = lambda value: value <= bound if upper else value >= bound  # noqa: E731
+        train, held = float(worst_train[name]), float(worst_held_out[name])
+        rows.append({"name": name, "sense": "<=" if upper else ">=", "bound": bound, "train": train,
+                     "held_out": held, "met": bool(met(train) and met(held))})
+    return rows
