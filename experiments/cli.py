@@ -380,7 +380,7 @@ def parser() -> argparse.ArgumentParser:
     steps.add_argument("--out", type=Path, default=Path("runs/steps"), help="output folder")
     steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
     steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
-                       help="the tuned H2 values (default 1.32 2.28, where remus-jax tune ends)")
+                       help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
     _scenario_arguments(steps, scenarios=False)
     _rerun_argument(steps)
     steps.set_defaults(run=_steps, default_precision=64)
@@ -399,7 +399,8 @@ def parser() -> argparse.ArgumentParser:
                              help="optimiser (default lbfgs), or paper-grid: the paper's manual 0.01 tau stepping")
     tune_parser.add_argument("--max-iterations", type=int, help="iterations at most (default 30)")
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
-    tune_parser.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
+    tune_parser.add_argument("--horizon", type=float,
+                             help="simulated time [s] (default: the scenario's, 600 deployment, 1300 paper)")
     tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
     _scenario_choice(tune_parser, default="deployment")
     _limit_arguments(tune_parser, default="default: the scenario's; 13.6 deg for the fin in both")

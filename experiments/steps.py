@@ -3,7 +3,8 @@
 For each controller (H2 at the paper's values, H2 at tuned values, Prestero's PD)
 and each step size (1, 5 and 10 m by default), one run of the trimmed 6-DOF
 vehicle and one of the paper's linear plant, both with the fin limited to
-13.6 deg, no output disturbances. Writes steps.json, steps.png and the table.
+13.6 deg and the pitch command to 30 deg, anti-windup on, no output disturbances.
+Writes steps.json, steps.png and the table.
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from experiments import outputs, plots, viewer
 from experiments.config import ControllerSpec, RunConfig
 from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant
-from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
+from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 
 STEPS_M = (1.0, 5.0, 10.0)
-TUNED = (1.32, 2.28)
+TUNED = (1.82, 6.52)
 """Where `remus-jax tune` with its defaults ends (README, "Tuning"); pass --tuned to use another result."""
 
 
@@ -35,7 +36,7 @@ def controllers(tuned: tuple[float, float] = TUNED) -> dict[str, ControllerSpec]
 
 def step_scenario(step_m: float, dt: float, horizon: float) -> Scenario:
     return Scenario(dt=dt, horizon=horizon, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0,
-                    fin_limit=REMUS_FIN_LIMIT)
+                    fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT)
 
 
 def step_report(trajectory, scenario: Scenario) -> dict:

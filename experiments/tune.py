@@ -50,7 +50,7 @@ from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, batch_size, corner_vehicles, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 from tuning.augmented import minimize_augmented
-from tuning.goals import GOAL_NAMES, Goals, goal_table
+from tuning.goals import GOAL_NAMES, Goals, goal_table, goal_values
 from tuning.objective import Box, Objective, fleet_objective
 from tuning.optimize import Iteration, Settings
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
@@ -234,7 +234,8 @@ class Fleet(NamedTuple):
     margin_vehicles: Vehicle
 
 
-def _fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
+def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
+    """The fleet of `count` vehicles drawn with `seed` from the paper's uncertainty set."""
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(seed), count)
     include = holdable(vehicles, config.run.scenario) if config.run.plant is None else np.ones(count, bool)
     subset = take(vehicles, np.arange(min(config.margin_samples, count)))
@@ -284,7 +285,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume or choose another --out")
     scenario, design = config.run.scenario, config.run.design
     previous = load_checkpoint(out, config.fingerprint()) if resume else None
-    train = _fleet(config, config.seed, config.training_samples)
+    train = sample_fleet(config, config.seed, config.training_samples)
     # Wall time continues from where a resumed run stopped.
     wall = list(previous["wall_s"]) if previous else []
     offset = wall[-1] if wall else 0.0
@@ -309,7 +310,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     evaluations = sum(record.evaluations for record in history) + found["extra_evaluations"]
     tangents = 0 if config.method == "paper-grid" else len(params)
     problem = config.problem
-    held_out = _fleet(config, config.held_out_seed, config.held_out_samples)
+    held_out = sample_fleet(config, config.held_out_seed, config.held_out_samples)
     tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
     h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
     pd_paper = pd_cascade(scenario.dt)
@@ -339,7 +340,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         other_name: {"train": _summaries(config, train, other), "held_out": _summaries(config, held_out, other)},
         "fingerprint": config.fingerprint(),
     }
-    result["constraints"] = constraint_report(result, config)
+    result["constraints"] = constraint_report(result, config, found["goals_train"])
     worst = _worst_margin_vehicle(config, held_out, tuned)
     result["report"] = decision.decision_report(out, config.run, tuned, {"nominal": config.run.vehicle,
                                                                          "worst held-out": worst},
@@ -369,10 +370,12 @@ def active_bounds(config: TuneConfig, params) -> list[str]:
     return active
 
 
-def constraint_report(result: Mapping, config: TuneConfig) -> dict:
+def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[str, float]) -> dict:
     """The hard goals on both fleets (name, bound, train, held-out, met), and whether every vehicle
-    that can be held settles, on both fleets."""
-    rows = goal_table(_worst(result["train"]), _worst(result["held_out"]), config.goals)
+    that can be held settles, on both fleets. The training values are those the goals were enforced
+    on (`MARGIN_SAMPLES` training vehicles and the box's corners); the held-out ones are over the
+    held-out fleet."""
+    rows = goal_table(goals_train, _worst(result["held_out"]), config.goals)
     settle = {fleet: result[fleet]["holdable_unstable"] == 0 for fleet in ("train", "held_out")}
     rows.append({"name": "holdable vehicles that do not settle", "sense": "<=", "bound": 0,
                  "train": result["train"]["holdable_unstable"], "held_out": result["held_out"]["holdable_unstable"],
@@ -464,7 +467,8 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     # Each outer iteration ends with one evaluation of its point (value and constraints, no tangents).
     return {"params": outcome.params, "cost": outcome.cost, "converged": outcome.converged,
             "feasible": outcome.feasible, "violation": outcome.violation, "history": history,
-            "outer": outcome.outer, "extra_evaluations": len(outcome.outer)}
+            "outer": outcome.outer, "extra_evaluations": len(outcome.outer),
+            "goals_train": goal_values(outcome.constraints, config.goals)}
 
 
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
@@ -499,7 +503,8 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
     final = evaluate(jnp.log(jnp.asarray(params)))
     violation = float(np.max(np.asarray(final.violations), initial=-np.inf))
     return {"params": params, "cost": steps[-1].objective, "converged": met, "feasible": violation <= 0,
-            "violation": violation, "history": history, "outer": [], "extra_evaluations": 0}
+            "violation": violation, "history": history, "outer": [], "extra_evaluations": 0,
+            "goals_train": goal_values(np.asarray(final.violations), config.goals)}
 
 
 def _grid_iteration(step: GridStep) -> Iteration:

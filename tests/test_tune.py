@@ -4,19 +4,25 @@ import csv
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from experiments.config import RunConfig
-from experiments.tune import TuneConfig, tune, tune_config_from_tables
-from remus_jax.scenario import Scenario
+from experiments.tune import TuneConfig, active_bounds, scenario_base, tune, tune_config_from_tables
+from remus_jax.scenario import DEPLOYMENT, Scenario
 from remus_jax.validation import RemusValueError
+from tuning.goals import Goals
 from tuning.optimize import Settings
 
+# The deployment scenario, short and coarse: its limits, noise and goals, at a fraction of the cost.
 TINY = TuneConfig(
-    run=RunConfig(scenario=Scenario(dt=0.1, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)),
+    run=RunConfig(scenario=DEPLOYMENT.replace(dt=0.1, horizon=240.0, pitch_disturbance_time=60.0,
+                                              depth_disturbance_time=120.0)),
     training_samples=12,
     held_out_samples=24,
     settings=Settings(max_iterations=4),
+    max_outer=2,
+    margin_samples=8,
 )
 
 
@@ -26,16 +32,21 @@ class Killed(Exception):
 
 def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
     full = tune(tmp_path / "full", TINY)
-    assert {"lam", "lam_bar", "objective", "converged", "iterations", "wall_time_s", "train", "held_out",
-            "paper_values", "baseline_pd"} <= set(full)
+    assert {"lam", "lam_bar", "objective", "converged", "feasible", "active_bounds", "iterations", "outer",
+            "wall_time_s", "train", "held_out", "paper_values", "baseline_pd", "authority", "report"} <= set(full)
     assert full["held_out"]["n"] == 24 and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
-    constraints = full["constraints"]
-    assert constraints["met"] == (constraints["train"]["all_stable"] and constraints["held_out"]["all_stable"]
-                                  and full["held_out"]["robust"]["depth_max_T_Delta"] < 1
-                                  and full["held_out"]["robust"]["pitch_max_T_Delta"] < 1
-                                  and full["train"]["robust"]["depth_max_T_Delta"] < 1
-                                  and full["train"]["robust"]["pitch_max_T_Delta"] < 1)
-    for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png"):
+    rows = {row["name"]: row for row in full["constraints"]["goals"]}
+    assert set(rows) == {"ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta",
+                         "holdable vehicles that do not settle"}
+    for name, row in rows.items():
+        if name in full["held_out"]["margins"]:
+            assert row["held_out"] == pytest.approx(full["held_out"]["margins"][name])
+    assert full["constraints"]["met"] == all(row["met"] for row in rows.values())
+    assert full["primal_equivalent_simulations"] == 3 * full["vehicle_simulations"]
+    report = full["report"]["vehicles"]
+    assert set(report) == {"nominal", "worst held-out"} and set(report["nominal"]["steps"]) == {"1 m", "5 m"}
+    for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png", "report.md",
+                 "report.png"):
         assert (tmp_path / "full" / name).exists()
     rows = list(csv.DictReader(open(tmp_path / "full" / "history.csv")))
     assert list(rows[0]) == ["iteration", "loss", "lam", "lam_bar", "grad_norm", "wall_s"]
@@ -49,6 +60,8 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
         tune(tmp_path / "killed", TINY, on_iteration=kill_after_two)
     assert len(json.loads((tmp_path / "killed" / "checkpoint.json").read_text())["history"]) == 2
     resumed = tune(tmp_path / "killed", TINY, resume=True)
+    np.testing.assert_allclose([r["params"] for r in resumed["outer"]], [r["params"] for r in full["outer"]],
+                               rtol=1e-5)
     rows = list(csv.DictReader(open(tmp_path / "killed" / "history.csv")))
     assert [int(r["iteration"]) for r in rows] == list(range(1, resumed["iterations"] + 1))
     assert resumed["iterations"] == full["iterations"]
@@ -73,6 +86,10 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
         ({"tuning": {"weights": {"ise": 1.0, "overshoot": 2.0}}}, "unknown objective term 'overshoot'"),
         ({"tuning": {"weights": {"ise": -1.0}}}, "weight of ise = -1.0 is not allowed"),
         ({"tuning": {"iterations": 3}}, "unknown key 'iterations' in \\[tuning\\]"),
+        ({"goals": {"ms": -2}}, "goal ms = -2.0 is not allowed"),
+        ({"goals": {"gain": 2}}, "unknown key 'gain' in \\[goals\\]"),
+        ({"goals": {"ms": "two"}}, "goals.ms = 'two' must be a number or false"),
+        ({"tuning": {"max_outer": 0}}, "max_outer = 0 is not allowed"),
     ],
 )
 def test_bad_tuning_configuration(tables, fragment):
@@ -81,10 +98,11 @@ def test_bad_tuning_configuration(tables, fragment):
 
 
 def test_tune_pd_gains(tmp_path):
-    config = dataclasses.replace(TINY, controller="pd", settings=Settings(max_iterations=2))
+    config = dataclasses.replace(TINY, controller="pd", settings=Settings(max_iterations=2), max_outer=1)
     result = tune(tmp_path, config)
     assert result["controller"] == "pd" and result["gamma"] < 0 < result["Kp"] and result["tau_d"] > 0
     assert "baseline_h2" in result and result["paper_values"]["Kp"] == pytest.approx(0.21)
+    assert result["paper_values"]["derivative"] == "rate"
     header = open(tmp_path / "history.csv").readline().strip()
     assert header == "iteration,loss,Kp,tau_d,minus_gamma,grad_norm,wall_s"
     with pytest.raises(RemusValueError, match="pd tunes Kp, tau_d, minus_gamma; lower, upper and start need 3 entries"):
@@ -92,8 +110,11 @@ def test_tune_pd_gains(tmp_path):
 
 
 def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
-    # Start just below the step where the depth loop becomes robustly stable, so the test takes few steps.
-    config = dataclasses.replace(TINY, search="paper-grid", lower=(0.1, 0.33), start=(0.1, 0.33))
+    # The paper's scenario (no limits), started just below the step where the depth loop becomes robustly
+    # stable, so the test takes few steps.
+    config = dataclasses.replace(TINY, run=RunConfig(scenario=Scenario(
+        dt=0.1, horizon=400.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)),
+        search="paper-grid", lower=(0.1, 0.33), start=(0.1, 0.33))
     full = tune(tmp_path / "full", config)
     assert full["method"] == "paper-grid" and full["converged"]
     assert full["vehicle_simulations"] == full["iterations"] * config.training_samples
@@ -117,14 +138,41 @@ def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
         tune(tmp_path / "full", dataclasses.replace(config, search="gradient"), resume=True)
 
 
-def test_constraint_report_flags_a_margin_past_the_bound():
-    from experiments.tune import constraint_report
+def test_goals_are_met_on_the_returned_point_or_the_run_says_it_is_infeasible(tmp_path):
+    # An Ms goal tighter than the unconstrained answer: the returned point meets it on the training fleet.
+    # (An Ms goal of 100 never binds, but it is reported.)
+    free = tune(tmp_path / "free", dataclasses.replace(TINY, goals=Goals(ms=100.0, phase_margin_deg=None,
+                                                                          delay_margin_s=None)))
+    bound = 0.9 * {row["name"]: row for row in free["constraints"]["goals"]}["ms"]["train"]
+    tight = tune(tmp_path / "tight", dataclasses.replace(TINY, goals=Goals(ms=bound), max_outer=4))
+    assert tight["feasible"] and tight["violation"] <= 0
+    ms = {row["name"]: row for row in tight["constraints"]["goals"]}["ms"]
+    assert ms["bound"] == pytest.approx(bound) and ms["train"] <= bound
+    # The goal was active: its multiplier is positive.
+    assert tight["outer"][-1]["multipliers"][0] > 0
+    # No knob setting in the box reaches Ms = 1.01: the run says so and returns the least-violating point.
+    impossible = tune(tmp_path / "impossible", dataclasses.replace(TINY, goals=Goals(ms=1.01)))
+    assert not impossible["feasible"] and impossible["violation"] > 0
+    assert not {row["name"]: row for row in impossible["constraints"]["goals"]}["ms"]["met"]
 
-    fleet = {"stable_fraction": 1.0, "robust": {"pitch_max_T_Delta": 0.55, "depth_max_T_Delta": 1.06}}
-    report = constraint_report({"train": fleet, "held_out": dict(fleet, stable_fraction=0.99)}, 1.0)
-    assert not report["met"]
-    assert report["train"] == {"all_stable": True, "robust_margins_below_bound": False}
-    assert report["held_out"] == {"all_stable": False, "robust_margins_below_bound": False}
+
+def test_a_point_on_the_box_says_which_bound_is_active():
+    assert active_bounds(TINY, (0.1, 15.8)) == ["lam at its lower bound 0.1"]
+    assert active_bounds(TINY, (10.2, 100.0)) == ["lam_bar at its upper bound 100"]
+    assert active_bounds(TINY, (10.2, 15.8)) == []
+
+
+def test_paper_scenario_counts_and_excludes_the_vehicles_no_fin_can_hold(tmp_path):
+    paper = scenario_base("paper")
+    config = dataclasses.replace(TINY, run=dataclasses.replace(paper.run, scenario=paper.run.scenario.replace(
+        dt=0.1, horizon=400.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)),
+        training_samples=200, held_out_samples=200, scenario_name="paper", objective=paper.objective,
+        settings=Settings(max_iterations=1), max_outer=1)
+    result = tune(tmp_path, config)
+    authority = result["authority"]["held_out"]
+    assert authority["assessed"] and 0 < authority["unholdable"] < 20
+    assert authority["steady_fin_max_deg"] > 13.6 > 0
+    assert result["held_out"]["n_unstable"] >= authority["unholdable"]
 
 
 def test_paper_grid_is_for_the_h2_knobs_only():

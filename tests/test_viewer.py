@@ -96,7 +96,8 @@ def test_tune_records_each_iteration_for_the_time_slider(tmp_path, capsys):
     for name in ("loss", "lam", "lam_bar", "grad_norm", "nominal/depth"):
         assert rows[f"/tuning/{name}"] == iterations
         assert "iteration" in timelines[f"/tuning/{name}"]
-    assert rows["/nominal/tuned/depth/z"] == STEPS and rows["/nominal/start/depth/z"] == STEPS
+    # The tuner's deployment scenario lasts 600 s.
+    assert rows["/nominal/tuned/depth/z"] == 1200 and rows["/nominal/start/depth/z"] == 1200
 
 
 def test_unwritable_save_path_warns_and_the_run_still_writes(tmp_path, capsys):

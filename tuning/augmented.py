@@ -41,8 +41,10 @@ class Outcome(NamedTuple):
     """Largest normalised constraint value at `params` without slack (<= 0: every goal met)."""
     feasible: bool
     converged: bool
+    constraints: list[float]
+    """The normalised constraint values (no slack) at `params`, in the order of the active goals."""
     outer: list[dict]
-    """One record per outer iteration: params, cost, violation, multipliers, penalty, inner iterations."""
+    """One record per outer iteration: params, cost, violation, constraints, multipliers, penalty, inner iterations."""
 
 
 def fresh_state(constraints: int) -> dict:
@@ -121,6 +123,7 @@ def minimize_augmented(
         state["outer"] += 1
         state["inner_start"] = len(history)
         state["records"].append({"params": list(point), "cost": float(f), "violation": violation,
+                                 "constraints": [float(v) for v in g_true],
                                  "slack_violation": worst, "multipliers": state["multipliers"],
                                  "penalty": penalty, "inner_iterations": inner_iterations,
                                  "inner_converged": bool(inner_converged), "done": bool(done)})
@@ -130,4 +133,5 @@ def minimize_augmented(
     records = state["records"]
     feasible = [r for r in records if r["violation"] <= 0]
     chosen = min(feasible, key=lambda r: r["cost"]) if feasible else min(records, key=lambda r: r["violation"])
-    return Outcome(tuple(chosen["params"]), chosen["cost"], chosen["violation"], bool(feasible), converged, records)
+    return Outcome(tuple(chosen["params"]), chosen["cost"], chosen["violation"], bool(feasible), converged,
+                   chosen["constraints"], records)

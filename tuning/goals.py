@@ -93,6 +93,15 @@ def update_multipliers(g, multipliers, penalty: float):
     return jnp.maximum(0.0, multipliers + penalty * g)
 
 
+def goal_values(constraints, goals: Goals) -> dict[str, float]:
+    """The worst values behind a constraint vector without slack (the inverse of `constraint_vector`)."""
+    values = {}
+    for name, g in zip(goals.active, constraints):
+        bound = getattr(goals, name)
+        values[name] = float((g + 1.0) * bound if UPPER[name] else (1.0 - g) * bound)
+    return values
+
+
 def goal_table(worst_train: Mapping[str, float], worst_held_out: Mapping[str, float], goals: Goals) -> list[dict]:
     """Rows of result.json's `constraints`: name, sense, bound, train value, held-out value, met (on both)."""
     rows = []

@@ -1,0 +1,69 @@
+"""The tuning results README quotes: default H2 and PD tunes, their Ms fronts, the paper scenario's fin authority.
+
+    python benchmarks/tuning_results.py [--skip-front]
+
+Runs, each in a fresh process on the idle machine (the H2 tune with the compilation
+cache off, so its wall time is a cold start):
+- `remus-jax tune` (defaults: deployment scenario, H2) into benchmarks/results/tuning/h2;
+- `remus-jax tune --controller pd` into .../pd;
+- `remus-jax tune --front` for H2 and PD into .../front-h2 and .../front-pd (held-out 2000 vehicles per level);
+`remus-jax steps` into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
+set no controller can hold at depth in the paper's scenario with the 13.6 deg fin. Checkpoint
+files and recordings are removed; result.json, report.md and the figures stay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent / "results" / "tuning"
+
+
+def run(arguments: list[str], out: Path, *, cache: bool = True) -> float:
+    env = dict(os.environ)
+    if not cache:
+        env["REMUS_JAX_CACHE"] = ""
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "experiments.cli", "tune", "--out", str(out), "--rerun", "off", *arguments],
+                   check=False, env=env)
+    for path in list(out.rglob("checkpoint*")) + list(out.rglob("*.rrd")):
+        path.unlink()
+    return time.perf_counter() - started
+
+
+def steps(out: Path) -> None:
+    """`remus-jax steps` with its defaults (the tuned H2 included) into `out`."""
+    subprocess.run([sys.executable, "-m", "experiments.cli", "steps", "--out", str(out), "--rerun", "off"], check=False)
+
+
+def paper_authority() -> dict:
+    """The paper's scenario with the 13.6 deg fin, over its held-out fleet of 10,000 vehicles."""
+    from experiments.tune import authority_report, sample_fleet, scenario_base
+
+    config = scenario_base("paper")
+    return authority_report(config, sample_fleet(config, config.held_out_seed, config.held_out_samples))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--skip-front", action="store_true", help="only the two point tunes and the authority count")
+    args = parser.parse_args()
+    ROOT.mkdir(parents=True, exist_ok=True)
+    timings = {"h2_cold_s": run([], ROOT / "h2", cache=False), "pd_s": run(["--controller", "pd"], ROOT / "pd")}
+    if not args.skip_front:
+        timings["front_h2_s"] = run(["--front", "--held-out", "2000"], ROOT / "front-h2")
+        timings["front_pd_s"] = run(["--front", "--controller", "pd", "--held-out", "2000"], ROOT / "front-pd")
+    steps(ROOT.parent / "steps")
+    (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
+    (ROOT / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+    print(json.dumps(timings, indent=2))
+
+
+if __name__ == "__main__":
+    main()
