@@ -2,8 +2,11 @@
 
 Run:  python benchmarks/tuner_comparison.py
 
-Both run `experiments.tune.tune` with the built-in defaults (1000 training
-vehicles, 10,000 held-out, dt = 0.05, float32); only the search differs. Recorded:
+Both run `experiments.tune.tune` in the paper's scenario without actuator limits and
+with the robust margins as soft penalties (the paper-grid's own acceptance test; the
+tuner's deployment defaults would leave the grid thousands of 0.004 s steps to
+climb), 1000 training vehicles, 10,000 held-out, dt = 0.05, float32; only the search
+differs. Recorded:
 simulated vehicle-trajectories, the final (lambda, lambda-bar), the objective on the
 training and held-out fleets, and wall time. Target: the gradient tuner reaches a
 cost <= the paper-grid's with >= 10x fewer simulated vehicle-trajectories.
@@ -22,14 +25,22 @@ from pathlib import Path
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from experiments.tune import TuneConfig, tune  # noqa: E402
+from experiments.tune import tune  # noqa: E402
+from experiments.tune_config import scenario_base  # noqa: E402
+from tuning.goals import GOAL_NAMES, Goals  # noqa: E402
+
+PAPER = scenario_base("paper")
+CONFIG = dataclasses.replace(
+    PAPER, run=dataclasses.replace(PAPER.run, scenario=PAPER.run.scenario.replace(fin_limit=None)),
+    goals=Goals(**{name: None for name in GOAL_NAMES}))
+"""The paper's scenario, no fin limit, no hard goals (soft robust-margin penalties instead)."""
 
 RESULTS = Path(__file__).parent / "results" / "tuner_comparison.json"
 
 
 def run(search: str) -> dict:
     with tempfile.TemporaryDirectory() as folder:
-        result = tune(folder, dataclasses.replace(TuneConfig(), search=search))
+        result = tune(folder, dataclasses.replace(CONFIG, search=search))
     return {
         "method": result["method"],
         "lam": result["lam"],

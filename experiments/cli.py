@@ -227,7 +227,8 @@ def _tune(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from experiments.tune import load_tune_config, method_changes, scenario_base, tune, tune_blueprint
+    from experiments.tune import tune, tune_blueprint
+    from experiments.tune_config import load_tune_config, method_changes, scenario_base
 
     base = scenario_base(args.scenario)
     config = load_tune_config(args.config, base) if args.config else base

@@ -3,14 +3,12 @@
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from remus_jax import nonlinear
 from remus_jax.authority import holdable, steady_fin
 from remus_jax.controllers import h2_cascade, internal_model, pd_cascade
-from remus_jax.costs import cost_fold, is_stable
 from remus_jax.fleet import evaluate_fleet
 from remus_jax.plant import REMUS_NOMINAL, discretize
 from remus_jax.delay import DelayLine

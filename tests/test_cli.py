@@ -63,6 +63,8 @@ def test_tau_flag_sets_vehicle_and_design(tmp_path, capsys):
         (["--tau", "-0.1"], "tau = -0.1 is not allowed; it must be >= 0"),
         (["--horizon", "600"], "depth_disturbance_time = 900 s is not inside the horizon of 600 s"),
         (["--tau", "0.405", "--exact-delay"], "tau = 0.405 s is not a whole multiple of dt = 0.01 s"),
+        (["--fin-limit-deg", "-5"], "--fin-limit-deg = -5 is not allowed; it must be > 0 (or none for no limit)"),
+        (["--pitch-limit-deg", "0"], "--pitch-limit-deg = 0 is not allowed"),
     ],
 )
 def test_bad_input_gives_one_line_error(tmp_path, capsys, argv, fragment):
@@ -93,3 +95,27 @@ def test_config_file_is_applied(tmp_path, capsys):
     assert record["scenario"]["fin_limit"] == pytest.approx(np.radians(13.6))
     assert record["vehicle"]["M_ds"] == -30.0 and record["controller"]["lam"] == 5.0
     assert np.max(np.abs(np.load(tmp_path / "trajectory.npz")["delta_s"])) <= np.radians(13.6) + 1e-9
+
+
+def test_deployment_scenario_and_limits_from_the_command_line(tmp_path, capsys):
+    argv = ["simulate", "--scenario", "deployment", "--dt", 0.1, "--horizon", 500, "--out", tmp_path]
+    status, _, _ = run(argv, capsys)
+    assert status == 0
+    record = json.loads((tmp_path / "metrics.json").read_text())["scenario"]
+    assert record["fin_limit"] == pytest.approx(np.radians(13.6)) and record["noise_depth"] == 0.02
+    assert record["pitch_command_limit"] == pytest.approx(np.radians(30.0))
+    status, _, _ = run(argv + ["--fin-limit-deg", "none", "--pitch-limit-deg", "none"], capsys)
+    record = json.loads((tmp_path / "metrics.json").read_text())["scenario"]
+    assert status == 0 and record["fin_limit"] is None and record["pitch_command_limit"] is None
+
+
+def test_tune_exits_3_with_the_least_violating_point_when_no_point_meets_the_goals(tmp_path, capsys):
+    config = tmp_path / "tiny.toml"
+    config.write_text("[scenario]\ndt = 0.1\nhorizon = 240.0\npitch_disturbance_time = 60.0\n"
+                      "depth_disturbance_time = 120.0\n[tuning]\ntraining_samples = 8\nheld_out_samples = 8\n"
+                      "max_iterations = 2\nmax_outer = 1\nmargin_samples = 4\n[goals]\nms = 1.01\n")
+    status, out, err = run(["tune", "--config", config, "--out", tmp_path / "run", "--rerun", "off"], capsys)
+    assert status == 3
+    assert "no point in the box meets every hard goal" in err
+    assert "ms" in out and " NO" in out
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["feasible"] is False

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from experiments.config import RunConfig
-from experiments.tune import TuneConfig, active_bounds, scenario_base, tune, tune_config_from_tables
+from experiments.tune import active_bounds, tune
+from experiments.tune_config import TuneConfig, scenario_base, tune_config_from_tables
 from remus_jax.scenario import DEPLOYMENT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import Goals

@@ -1,0 +1,191 @@
+"""What a tuning run depends on: `TuneConfig`, the scenarios it tunes in, and its TOML tables.
+
+A TOML file for `remus-jax tune` holds the tables of `experiments.config` ([scenario],
+[vehicle], [design]) and two of its own:
+
+    [tuning]        # the fleets, the objective, the optimiser, the box
+    training_samples = 1000
+    weights = { ise = 1.0, fin_activity = 10.0, saturated_time = 10.0 }
+    max_iterations = 15
+    max_outer = 6
+
+    [goals]         # hard goals on the worst training vehicle (false switches one off)
+    ms = 2.0
+    phase_margin_deg = 30.0
+    delay_margin_s = 0.2
+
+An unknown key is an error that lists the valid ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping
+
+from experiments import outputs
+from experiments.config import RunConfig, build_config, check_keys
+from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D
+from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.validation import RemusValueError
+from tuning.goals import GOAL_NAMES, Goals
+from tuning.objective import Box, Objective
+from tuning.optimize import Settings
+from tuning.problem import H2Problem, PDProblem
+
+SEARCHES = ("gradient", "paper-grid")
+"""How the knobs are chosen: an optax optimiser on the gradient, or the paper's manual stepping."""
+METHODS = ("lbfgs", "adam", "paper-grid")
+"""`--method` values: the gradient search's two optimisers, and the paper-grid baseline."""
+
+SCENARIOS = {
+    "deployment": (DEPLOYMENT, Objective(weights={"ise": 1.0, "fin_activity": 10.0, "saturated_time": 10.0})),
+    "paper": (Scenario(dt=0.05, fin_limit=REMUS_FIN_LIMIT), Objective()),
+}
+"""`--scenario`: the scenario the tuner flies and its default objective. "paper" is the
+paper's section 4 (unit steps, 1 rad pitch disturbance, 1300 s) with the fin limit in
+the loop; its default objective is ISE + 1000 x the fin demand beyond 13.6 deg. The
+deployment objective is ISE + 10 x fin activity (the applied fin rate squared, which
+measurement noise drives) + 10 x the time the fin spends at its limit."""
+MARGIN_SAMPLES = 256
+"""The goals are checked on this many training vehicles plus the uncertainty box's 16 corners."""
+
+DEFAULT_BOXES = {
+    "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
+    "pd": ((0.01, 0.01, 0.01), (10.0, 20.0, 10.0), (PRESTERO_KP, PRESTERO_TAU_D, -PRESTERO_GAMMA)),
+}
+"""Per controller: lower bounds, upper bounds and start (PD's third knob is |gamma|)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Everything a tuning run depends on (its fingerprint guards `--resume`)."""
+
+    run: RunConfig = RunConfig(scenario=DEPLOYMENT)
+    scenario_name: str = "deployment"
+    training_samples: int = 1000
+    held_out_samples: int = 10_000
+    seed: int = 0
+    held_out_seed: int = 1
+    objective: Objective = SCENARIOS["deployment"][1]
+    goals: Goals = Goals()
+    settings: Settings = Settings(max_iterations=15)
+    max_outer: int = 6
+    margin_samples: int = MARGIN_SAMPLES
+    controller: str = "h2"
+    search: str = "gradient"
+    lower: tuple[float, ...] | None = None
+    upper: tuple[float, ...] | None = None
+    start: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.controller not in DEFAULT_BOXES:
+            raise RemusValueError(f"controller {self.controller!r} cannot be tuned; choose one of h2, pd")
+        if self.scenario_name not in SCENARIOS:
+            raise RemusValueError(f"unknown scenario {self.scenario_name!r}; choose one of {', '.join(SCENARIOS)}")
+        for name in ("training_samples", "held_out_samples", "max_outer", "margin_samples"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise RemusValueError(f"{name} = {value!r} is not allowed; it must be a whole number > 0")
+        if not len(self.box.lower) == len(self.initial) == len(self.problem.names):
+            raise RemusValueError(f"{self.controller} tunes {', '.join(self.problem.names)}; lower, upper and start "
+                                  f"need {len(self.problem.names)} entries each")
+        self.box.check(self.initial, self.problem.names)
+        if self.search not in SEARCHES:
+            raise RemusValueError(f"unknown search {self.search!r}; valid searches are {', '.join(SEARCHES)}")
+        if self.search == "paper-grid" and self.controller != "h2":
+            raise RemusValueError(f"--method paper-grid is the paper's procedure for lambda and lambda-bar; "
+                                  f"it cannot tune controller {self.controller!r} (use h2)")
+
+    @property
+    def method(self) -> str:
+        """"paper-grid", or the optimiser of the gradient search."""
+        return "paper-grid" if self.search == "paper-grid" else self.settings.method
+
+    @property
+    def problem(self) -> H2Problem | PDProblem:
+        """The knobs: (lam, lam_bar) for H2, (Kp, tau_d, |gamma|) for PD."""
+        return H2Problem(self.run.design) if self.controller == "h2" else PDProblem(self.run.design)
+
+    @property
+    def box(self) -> Box:
+        lower, upper, _ = DEFAULT_BOXES[self.controller]
+        return Box(tuple(self.lower or lower), tuple(self.upper or upper))
+
+    @property
+    def initial(self) -> tuple[float, ...]:
+        """The start, in the box's positive form (PD: |gamma|)."""
+        return tuple(self.start or DEFAULT_BOXES[self.controller][2])
+
+    def fingerprint(self) -> str:
+        """A hash of every setting, as JSON."""
+        text = json.dumps(outputs.jsonable(dataclasses.asdict(self)), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+TUNING_KEYS = ("training_samples", "held_out_samples", "seed", "held_out_seed", "method", "max_iterations",
+               "tolerance", "learning_rate", "weights", "aggregate", "alpha", "beta", "temperature",
+               "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start", "controller",
+               "max_outer", "margin_samples")
+GOAL_KEYS = GOAL_NAMES + ("slack",)
+
+
+def scenario_base(name: str) -> TuneConfig:
+    """The default `TuneConfig` of a `--scenario` (see `SCENARIOS`)."""
+    if name not in SCENARIOS:
+        raise RemusValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    scenario, objective = SCENARIOS[name]
+    return TuneConfig(run=RunConfig(scenario=scenario), scenario_name=name, objective=objective)
+
+
+def _goals(table: Mapping[str, Any], base: Goals) -> Goals:
+    """[goals]: a bound per goal (false switches it off) and the slack."""
+    check_keys("[goals]", table, GOAL_KEYS)
+    changes = {}
+    for key, value in table.items():
+        if value is False and key != "slack":
+            changes[key] = None
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise RemusValueError(f"goals.{key} = {value!r} must be a number{'' if key == 'slack' else ' or false'}")
+        else:
+            changes[key] = float(value)
+    return base.replace(**changes)
+
+
+def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneConfig()) -> TuneConfig:
+    """Apply TOML tables: [tuning] and [goals] here, the rest as for `simulate`."""
+    tables = dict(tables)
+    table = dict(tables.pop("tuning", {}))
+    goals = _goals(dict(tables.pop("goals", {})), base.goals)
+    check_keys("[tuning]", table, TUNING_KEYS)
+    run = build_config(tables, base.run)
+    if "method" in table:
+        table.update(method_changes(table.pop("method")))
+    settings = dataclasses.replace(base.settings, **{k: table.pop(k) for k in list(table)
+                                                     if k in ("method", "max_iterations", "tolerance", "learning_rate")})
+    objective = dataclasses.replace(base.objective, **{k: table.pop(k) for k in list(table) if k in (
+        "weights", "aggregate", "alpha", "beta", "temperature", "instability_weight", "robust_bound", "robust_weight")})
+    for key in ("lower", "upper", "start"):
+        if key in table:
+            table[key] = tuple(float(v) for v in table[key])
+    return dataclasses.replace(base, run=run, settings=settings, objective=objective, goals=goals, **table)
+
+
+def method_changes(method: str) -> dict[str, Any]:
+    """`TuneConfig` changes for a `--method` value (see `METHODS`)."""
+    if method not in METHODS:
+        raise RemusValueError(f"unknown method {method!r}; valid methods are {', '.join(METHODS)}")
+    return {"search": "paper-grid"} if method == "paper-grid" else {"search": "gradient", "method": method}
+
+
+def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:
+    """Read a TOML file with optional [scenario], [vehicle], [design], [tuning] and [goals] tables."""
+    try:
+        return tune_config_from_tables(tomllib.loads(Path(path).read_text()), base)
+    except FileNotFoundError:
+        raise RemusValueError(f"configuration file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as error:
+        raise RemusValueError(f"configuration file {str(path)!r} is not valid TOML: {error}") from None
