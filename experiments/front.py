@@ -14,6 +14,7 @@ is kept under `levels/`.
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import Callable
 
@@ -53,6 +54,16 @@ def _reference(summary: dict, label: str) -> dict:
             "held_out_noise_to_fin_pitch": summary["margins"]["noise_to_fin_pitch"]}
 
 
+def plot_front(out: str | Path) -> None:
+    """front.png from the folder's front.json."""
+    record = json.loads((Path(out) / "front.json").read_text())
+    figure = plots.front_figure(record["rows"], record["references"],
+                                f"{record['controller'].upper()} front over the Ms goal "
+                                f"({record.get('scenario', 'deployment')} scenario, held-out fleet)")
+    outputs.write_figure(Path(out) / "front.png", figure)
+    plots.close(figure)
+
+
 def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recording: viewer.Recording | None = None,
               on_level: Callable[[dict], None] | None = None) -> dict:
     """Tune at every Ms level and once unconstrained; write front.csv, front.json and front.png."""
@@ -83,11 +94,9 @@ def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recordin
     ]
     lines = [",".join(COLUMNS)] + [",".join(str(row[key]) for key in COLUMNS) for row in rows]
     outputs.write_bytes(out / "front.csv", ("\n".join(lines) + "\n").encode())
-    outputs.write_json(out / "front.json", {"controller": config.controller, "rows": rows, "references": references})
-    figure = plots.front_figure(rows, references, f"{config.controller.upper()} front over the Ms goal "
-                                                  f"({config.scenario_name} scenario, held-out fleet)")
-    outputs.write_figure(out / "front.png", figure)
-    plots.close(figure)
+    outputs.write_json(out / "front.json", {"controller": config.controller, "scenario": config.scenario_name,
+                                            "rows": rows, "references": references})
+    plot_front(out)
     header = f"{'Ms <=':>6}  {'feasible':>8}  {'knobs':>36}  {'Ms':>5}  {'ISE mean':>9}  {'fin activity':>12}  " \
              f"{'noise->fin':>10}"
     table = [header, "-" * len(header)] + [

@@ -257,14 +257,21 @@ def front_figure(rows, references, title: str):
         for row in rows:
             axis.annotate(f"{row['ms_bound']:g}", (row["held_out_ms"], row[key]), fontsize=7,
                           textcoords="offset points", xytext=(3, 3))
+        scale = 2 * max(ms)
         for reference, marker in zip(references, markers):
+            if reference[key] is None or reference["held_out_ms"] > scale:
+                # Nothing to draw on this scale, but say why in the legend.
+                why = "no vehicle settles" if reference[key] is None else "off scale"
+                axis.plot([], [], marker, ms=9, ls="none",
+                          label=f"{reference['label']} ({why}; Ms = {reference['held_out_ms']:.3g})")
+                continue
             axis.plot(reference["held_out_ms"], reference[key], marker, ms=9, ls="none", label=reference["label"])
         markers = iter(("*", "s", "^", "D"))
         axis.set_xlabel("worst held-out Ms")
         axis.set_ylabel(label)
         axis.set_yscale("log")
         axis.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=8, loc="upper right")
     figure.suptitle(title + " (labels: the Ms goal)")
     figure.tight_layout()
     return figure
