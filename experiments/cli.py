@@ -292,10 +292,13 @@ def summary_lines(config, result: dict) -> str:
     if result["active_bounds"]:
         lines.append(f"remus-jax: warning: the tuned point is on the box: {'; '.join(result['active_bounds'])}")
     for fleet, entry in result["authority"].items():
-        if entry["assessed"] and entry["unholdable"]:
+        if not entry["assessed"]:
+            lines.append(f"{fleet}: which vehicles the fin can hold is not assessed on the 6-DOF plant")
+        elif entry["fin_limit_deg"] is not None:
             lines.append(f"{fleet}: {entry['unholdable']} of {entry['n']} vehicles ({100 * entry['fraction']:.1f}%) "
                          f"cannot hold depth with any controller (steady fin up to {entry['steady_fin_max_deg']:.1f} "
-                         f"deg against the {entry['fin_limit_deg']:g} deg limit); left out of the objective")
+                         f"deg against the {entry['fin_limit_deg']:g} deg limit)"
+                         + ("; left out of the objective" if entry["unholdable"] else ""))
     lines.append(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} "
                  f"at the paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
                  f"holdable vehicles stable {held['holdable_stable_fraction']:.4f}; peak applied fin "
