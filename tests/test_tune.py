@@ -139,22 +139,17 @@ def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
         tune(tmp_path / "full", dataclasses.replace(config, search="gradient"), resume=True)
 
 
-def test_goals_are_met_on_the_returned_point_or_the_run_says_it_is_infeasible(tmp_path):
-    # An Ms goal tighter than the unconstrained answer: the returned point meets it on the training fleet.
-    # (An Ms goal of 100 never binds, but it is reported.)
-    free = tune(tmp_path / "free", dataclasses.replace(TINY, goals=Goals(ms=100.0, phase_margin_deg=None,
-                                                                          delay_margin_s=None)))
-    bound = 0.9 * {row["name"]: row for row in free["constraints"]["goals"]}["ms"]["train"]
+def test_a_tighter_goal_is_met_on_the_returned_point(tmp_path):
+    # An Ms goal 10% below where the default run ends: the returned point meets it on the training set.
+    # (An impossible goal, and the exit status it gives, are tested through the CLI in test_cli.py.)
+    default = tune(tmp_path / "default", TINY)
+    bound = 0.9 * {row["name"]: row for row in default["constraints"]["goals"]}["ms"]["train"]
     tight = tune(tmp_path / "tight", dataclasses.replace(TINY, goals=Goals(ms=bound), max_outer=4))
     assert tight["feasible"] and tight["violation"] <= 0
     ms = {row["name"]: row for row in tight["constraints"]["goals"]}["ms"]
     assert ms["bound"] == pytest.approx(bound) and ms["train"] <= bound
     # The goal was active: its multiplier is positive.
     assert tight["outer"][-1]["multipliers"][0] > 0
-    # No knob setting in the box reaches Ms = 1.01: the run says so and returns the least-violating point.
-    impossible = tune(tmp_path / "impossible", dataclasses.replace(TINY, goals=Goals(ms=1.01)))
-    assert not impossible["feasible"] and impossible["violation"] > 0
-    assert not {row["name"]: row for row in impossible["constraints"]["goals"]}["ms"]["met"]
 
 
 def test_a_point_on_the_box_says_which_bound_is_active():
