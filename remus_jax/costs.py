@@ -44,7 +44,7 @@ class RunningCosts(NamedTuple):
         peak_fin: max |delta_s_cmd| [rad].
         peak_applied_fin: max |delta_s| [rad], the fin actually applied.
         peak_pitch: max of |theta| and |q|, for divergence detection.
-        tail_high, tail_low: max and min of e_z over the last `settle_window` s [m].
+        tail_high, tail_low: max and min of e_z over the settling window (`CostFold.settle_from` on) [m].
     """
 
     ise: jax.Array
@@ -63,7 +63,7 @@ class RunningCosts(NamedTuple):
 
     @property
     def tail_spread(self) -> jax.Array:
-        """Peak-to-peak depth error over the run's last `settle_window` s [m]."""
+        """Peak-to-peak depth error over the settling window [m]."""
         return self.tail_high - self.tail_low
 
 
@@ -97,7 +97,6 @@ class CostFold:
         excess = jnp.maximum(fin - self.fin_limit, 0.0)
         band = SATURATION_BAND * self.fin_limit
         at_limit = jax.nn.sigmoid((applied - (self.fin_limit - band)) / (0.25 * band))
-        in_tail = (t >= self.settle_from - 0.5 * dt) if self.settle_from is not None else False
         return RunningCosts(
             ise=costs.ise + sample.e_z**2 * dt,
             iae=costs.iae + error * dt,
@@ -110,9 +109,16 @@ class CostFold:
             peak_fin=jnp.maximum(costs.peak_fin, fin),
             peak_applied_fin=jnp.maximum(costs.peak_applied_fin, applied),
             peak_pitch=jnp.maximum(costs.peak_pitch, jnp.maximum(jnp.abs(sample.theta), jnp.abs(sample.q))),
-            tail_high=jnp.where(in_tail, jnp.maximum(costs.tail_high, sample.e_z), costs.tail_high),
-            tail_low=jnp.where(in_tail, jnp.minimum(costs.tail_low, sample.e_z), costs.tail_low),
+            **self._tail(costs, sample.e_z, t),
         )
+
+    def _tail(self, costs: RunningCosts, error: jax.Array, t: jax.Array) -> dict:
+        """The settling window's max and min of e_z (untouched, statically, without a window)."""
+        if self.settle_from is None:
+            return {"tail_high": costs.tail_high, "tail_low": costs.tail_low}
+        in_tail = t >= self.settle_from - 0.5 * self.dt
+        return {"tail_high": jnp.where(in_tail, jnp.maximum(costs.tail_high, error), costs.tail_high),
+                "tail_low": jnp.where(in_tail, jnp.minimum(costs.tail_low, error), costs.tail_low)}
 
 
 def cost_fold(scenario) -> CostFold:
