@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 from typing import Callable
@@ -18,11 +19,53 @@ from remus_jax.margins import fleet_margins, worst_margins
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
+from remus_jax.validation import RemusValueError
 
 ROBUST_SAMPLES = 10_000
 """The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples."""
 ENVELOPE_SAMPLES = 256
-"""Fig. 5 bands use at most this many of the samples."""
+"""Fig. 5 bands use at most this many of the stable samples."""
+BASE_MEMORY_BYTES = 1.6e9
+"""What a fleet run holds besides its vehicles: JAX, XLA's compiled programs, the margins
+(measured: 1.36 GB resident for 200,000 vehicles, 1.66 GB for 2,000,000, float32)."""
+BYTES_PER_VEHICLE = 200.0
+"""Resident bytes per sampled vehicle in float32 (measured 169: the vehicles on host and
+device, their costs, the summary's copies), with a margin; float64 doubles it."""
+BYTES_PER_CHUNK_VEHICLE = 1000.0
+"""Working set per vehicle of one compiled chunk (measured about 600)."""
+
+
+def memory_estimate(samples: int, chunk_size: int) -> float:
+    """Bytes a fleet run of `samples` vehicles in chunks of `chunk_size` is expected to hold."""
+    scale = 2.0 if jax.config.jax_enable_x64 else 1.0
+    return BASE_MEMORY_BYTES + scale * (BYTES_PER_VEHICLE * samples + BYTES_PER_CHUNK_VEHICLE * chunk_size)
+
+
+def available_memory() -> float | None:
+    """Bytes of memory available to a new allocation now (MemAvailable), or None where unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(samples: int, chunk_size: int, flag: str = "--samples") -> None:
+    """Refuse, before anything runs, a fleet that would not fit in the memory available."""
+    need, have = memory_estimate(samples, chunk_size), available_memory()
+    if have is None or need <= have:
+        return
+    scale = 2.0 if jax.config.jax_enable_x64 else 1.0
+    fits = int(max(0.0, have - BASE_MEMORY_BYTES - scale * BYTES_PER_CHUNK_VEHICLE * chunk_size)
+               / (scale * BYTES_PER_VEHICLE))
+    raise RemusValueError(f"{flag} {samples} needs about {need / 1e9:.1f} GB of memory ({scale * BYTES_PER_VEHICLE:.0f} "
+                          f"bytes per vehicle), and {have / 1e9:.1f} GB is available: at most about {fits:.3g} "
+                          f"vehicles fit; run the fleet in several runs with different --seed")
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
@@ -78,7 +121,12 @@ def evaluate(
     summary["plant"] = "linear" if config.plant is None else dataclasses.asdict(config.plant)
     summary["wall_time_s"] = time.perf_counter() - started
     summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
-    envelope = fleet_envelope(take(simulated, np.arange(min(samples, ENVELOPE_SAMPLES))), cascade, scenario)
+    # The bands are over stable vehicles: one that diverged to the state clamp would stretch them to +-1e6.
+    stable = np.flatnonzero(np.asarray(costs["stable"], bool))
+    chosen = stable[:ENVELOPE_SAMPLES] if stable.size else np.arange(min(samples, ENVELOPE_SAMPLES))
+    envelope = fleet_envelope(take(simulated, chosen), cascade, scenario)
+    envelope["vehicles"] = {"n": int(chosen.size), "stable_only": bool(stable.size), "unstable_left_out":
+                            int(samples - stable.size) if stable.size else 0}
     nominal = config.simulate(cascade=cascade)
     worst_index = summary["worst_vehicle"]["index"] if summary["worst_vehicle"] else 0
     worst = config.simulate(take(vehicles, worst_index), cascade)
@@ -113,4 +161,5 @@ def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,
 def batch_blueprint(name: str):
     """Tabs: the fleet's bands, then the nominal vehicle's run."""
     return viewer.blueprint({f"fleet {name}": viewer.fleet_views(name),
-                             f"nominal {name}": viewer.trajectory_views(f"nominal/{name}")})
+                             f"nominal {name}": viewer.trajectory_views(f"nominal/{name}")},
+                            names=viewer.fleet_view_names(name))

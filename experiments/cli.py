@@ -15,14 +15,25 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 import argparse
 import dataclasses
 import math
+import signal
+import socket
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Sequence
 
 import jax
 
 from experiments import outputs, viewer
-from experiments.config import CONTROLLER_NAMES, RunConfig, load_config, parse_assignment
+from experiments.config import (
+    CONTROLLER_NAMES,
+    SEED_LIMIT,
+    RunConfig,
+    controller_knobs,
+    load_config,
+    parse_assignment,
+)
 from remus_jax.plant import with_overrides
 from remus_jax.scenario import DEPLOYMENT
 from remus_jax.validation import RemusValueError
@@ -36,6 +47,36 @@ def _limit(text: str) -> float | None:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of degrees or 'none'") from None
+
+
+def _folder(text: str) -> Path:
+    """An output folder; an empty name (which would mean the current folder) is refused."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty folder name is not allowed; name a folder, e.g. --out runs/mine")
+    return Path(text)
+
+
+def _seed(text: str) -> int:
+    """A PRNG seed: a whole number from 0 to 2**32 - 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not 0 <= value < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; a seed is a whole number from 0 to "
+                                         f"{SEED_LIMIT - 1}")
+    return value
+
+
+def _count(text: str) -> int:
+    """A whole number >= 1 (vehicles, iterations, a chunk size)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; it must be a whole number >= 1")
+    return value
 
 
 def _limit_arguments(group, *, default: str) -> None:
@@ -54,13 +95,16 @@ def _scenario_choice(group, *, default: str) -> None:
                             f"and the REMUS limits in the loop (remus_jax.scenario.DEPLOYMENT) (default {default})")
 
 
-def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = True) -> None:
+def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = True, plants: str = "choice",
+                        defaults: tuple[float, float] = (0.01, 1300.0)) -> None:
+    """The scenario's flags. `plants`: "choice" (--plant linear|nonlinear and the 6-DOF settings),
+    "nonlinear" (the 6-DOF settings only: the command always flies it) or "linear" (none)."""
     group = parser.add_argument_group("scenario")
     group.add_argument("--config", type=Path, help="TOML configuration file (see experiments/config.py)")
     if scenarios:
         _scenario_choice(group, default="paper")
-    group.add_argument("--dt", type=float, help="step [s] (default 0.01)")
-    group.add_argument("--horizon", type=float, help="simulated time [s] (default 1300)")
+    group.add_argument("--dt", type=float, help=f"step [s] (default {defaults[0]:g})")
+    group.add_argument("--horizon", type=float, help=f"simulated time [s] (default {defaults[1]:g})")
     group.add_argument("--tau", type=float, help="input delay [s] of the vehicle and of the H2 design (default 0.4)")
     _limit_arguments(group, default="default: off in the paper's scenario, the deployment scenario's otherwise")
     group.add_argument("--no-anti-windup", action="store_true",
@@ -71,29 +115,38 @@ def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tr
     group.add_argument("--precision", type=int, choices=(32, 64),
                        help="floating-point bits (default 64 for single runs, where float32 leaves about 4e-4 m "
                             "of rounding in the H2 integrators after 130,000 steps; 32 for fleets)")
-    _plant_arguments(group)
+    if plants != "linear":
+        _plant_arguments(group, choice=plants == "choice")
     group.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the simulated vehicle (repeatable)")
     group.add_argument("--design-set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the design model (repeatable)")
 
 
-def _plant_arguments(group) -> None:
-    group.add_argument("--plant", choices=("linear", "nonlinear"), default="linear",
-                       help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
-    group.add_argument("--coefficients", choices=("adjusted", "unadjusted"), default="adjusted",
-                       help="Prestero's coefficient set for --plant nonlinear (default adjusted, Appendix B)")
-    group.add_argument("--heading-gain", type=float, default=1.0,
-                       help="rudder heading hold k for --plant nonlinear (default 1; 0 holds the rudder at trim)")
+def _plant_arguments(group, *, choice: bool = True) -> None:
+    if choice:
+        group.add_argument("--plant", choices=("linear", "nonlinear"), default="linear",
+                           help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
+    group.add_argument("--coefficients", choices=("adjusted", "unadjusted"),
+                       help="Prestero's coefficient set of the 6-DOF plant (default adjusted, Appendix B)")
+    group.add_argument("--heading-gain", type=float,
+                       help="rudder heading hold k of the 6-DOF plant (default 1; 0 holds the rudder at trim)")
 
 
 def _plant(args: argparse.Namespace, *, nonlinear: bool = False):
     """The `NonlinearPlant` the flags ask for (always, with `nonlinear`), or None for the linear plant."""
     from remus_jax.nonlinear import NonlinearPlant
 
-    if args.plant == "linear" and not nonlinear:
+    if getattr(args, "plant", "linear") == "linear" and not nonlinear:
+        for flag in ("coefficients", "heading_gain"):
+            if getattr(args, flag, None) is not None:
+                raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; it needs --plant nonlinear")
         return None
-    return NonlinearPlant(coefficients=args.coefficients, heading_gain=args.heading_gain or None)
+    gain = 1.0 if args.heading_gain is None else args.heading_gain
+    if not (math.isfinite(gain) and gain >= 0):
+        raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "
+                              f"at trim)")
+    return NonlinearPlant(coefficients=args.coefficients or "adjusted", heading_gain=gain or None)
 
 
 def _controller_arguments(parser: argparse.ArgumentParser) -> None:
@@ -121,9 +174,31 @@ def limit_changes(args: argparse.Namespace) -> dict:
     return changes
 
 
-def build_run_config(args: argparse.Namespace) -> RunConfig:
-    """Defaults (the chosen scenario), then the configuration file, then the flags."""
-    base = RunConfig(scenario=DEPLOYMENT) if getattr(args, "scenario", "paper") == "deployment" else RunConfig()
+_KNOB_FLAGS = {"lam": "--lam", "lam_bar": "--lam-bar", "Kp": "--kp", "tau_d": "--tau-d", "gamma": "--gamma",
+               "N": "--filter-n"}
+
+
+def _controller_changes(args: argparse.Namespace, config: RunConfig) -> dict:
+    """The controller flags given, refusing a knob the chosen cascade does not have."""
+    name = getattr(args, "controller", None) or config.controller.name
+    changes = {"name": name} if getattr(args, "controller", None) else {}
+    knobs = controller_knobs(name)
+    for field, flag in _KNOB_FLAGS.items():
+        value = getattr(args, flag[2:].replace("-", "_"), None)
+        if value is None:
+            continue
+        if field not in knobs:
+            raise RemusValueError(f"{flag} is not a knob of controller {name!r}, whose knobs are "
+                                  f"{', '.join(_KNOB_FLAGS[knob] for knob in knobs)}")
+        changes[field] = value
+    return changes
+
+
+def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) -> RunConfig:
+    """Defaults (`base`, or the chosen scenario's), then the configuration file, then the flags;
+    checked (`RunConfig.check`) before anything runs."""
+    if base is None:
+        base = RunConfig(scenario=DEPLOYMENT) if getattr(args, "scenario", "paper") == "deployment" else RunConfig()
     config = load_config(args.config, base) if args.config else base
     scenario_changes = {
         key: value
@@ -138,29 +213,23 @@ def build_run_config(args: argparse.Namespace) -> RunConfig:
     vehicle_changes = dict(parse_assignment(text) for text in args.set)
     design_changes = dict(parse_assignment(text) for text in args.design_set)
     if args.tau is not None:
+        if not (math.isfinite(args.tau) and args.tau > 0):
+            raise RemusValueError(f"--tau = {args.tau:g} is not allowed; it must be > 0 (it is the delay of the "
+                                  f"vehicle and of the H2 design)")
+        for flag, changes in (("--set", vehicle_changes), ("--design-set", design_changes)):
+            if "tau" in changes:
+                raise RemusValueError(f"--tau and {flag} tau={changes['tau']:g} both set the delay; give one "
+                                      f"(--tau sets the vehicle's and the design's)")
         vehicle_changes["tau"] = args.tau
         design_changes["tau"] = args.tau
-    controller_changes = {
-        field: value
-        for field, value in (
-            ("name", getattr(args, "controller", None)),
-            ("lam", getattr(args, "lam", None)),
-            ("lam_bar", getattr(args, "lam_bar", None)),
-            ("Kp", getattr(args, "kp", None)),
-            ("tau_d", getattr(args, "tau_d", None)),
-            ("gamma", getattr(args, "gamma", None)),
-            ("N", getattr(args, "filter_n", None)),
-        )
-        if value is not None
-    }
     return RunConfig(
         scenario=config.scenario.replace(**scenario_changes),
         vehicle=with_overrides(config.vehicle, vehicle_changes),
         design=with_overrides(config.design, design_changes),
-        controller=dataclasses.replace(config.controller, **controller_changes,
+        controller=dataclasses.replace(config.controller, **_controller_changes(args, config),
                                        **({"anti_windup": False} if args.no_anti_windup else {})),
         plant=_plant(args),
-    )
+    ).check()
 
 
 def _simulate(args: argparse.Namespace) -> None:
@@ -184,6 +253,9 @@ def _simulate(args: argparse.Namespace) -> None:
     )
     table = format_table({config.controller.name: metrics})
     print(table)
+    if not metrics["stable"]:
+        viewer.warn(f"the run is not stable: {metrics['why_unstable']}; its metrics describe a loop that "
+                    f"does not settle")
     print(f"wrote {out / 'trajectory.npz'} and {out / 'metrics.json'}")
     name = config.controller.name
     with _recording(args, out, viewer.blueprint({name: viewer.trajectory_views(f"vehicle/{name}")})) as recording:
@@ -193,21 +265,23 @@ def _simulate(args: argparse.Namespace) -> None:
 
 
 def _reproduce(args: argparse.Namespace) -> None:
+    from experiments.batch import check_memory
     from experiments.reproduce import reproduce, reproduce_blueprint
 
     config = build_run_config(args)
+    check_memory(args.samples, min(args.samples, 10_000), "--samples")
     with _recording(args, outputs.ensure_dir(args.out), reproduce_blueprint()) as recording:
-        reproduce(args.out, config, samples=args.samples, seed=args.seed, recording=recording)
+        reproduce(args.out, config, samples=args.samples, seed=args.seed, recording=recording,
+                  on_stage=lambda text: print(text, flush=True))
 
 
 def _batch(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from experiments.batch import batch_blueprint, run_batch
+    from experiments.batch import batch_blueprint, check_memory, run_batch
 
-    if args.samples <= 0:
-        raise RemusValueError(f"--samples = {args.samples} is not allowed; it must be > 0")
     config = build_run_config(args)
+    check_memory(args.samples, min(args.chunk_size, args.samples), "--samples")
     out = outputs.ensure_dir(args.out)
     with _recording(args, out, batch_blueprint(config.controller.name)) as recording, \
             tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None) as bar:
@@ -215,19 +289,16 @@ def _batch(args: argparse.Namespace) -> None:
                            on_chunk=lambda done, total: bar.update(done - bar.n))
     summary = result["summary"]
     number = lambda key, digits: "-" if summary[key] is None else f"{summary[key]:.{digits}f}"  # noqa: E731
-    print(f"{summary['n']} vehicles, stable fraction {summary['stable_fraction']:.4f}, "
+    print(f"{summary['n']} vehicles, stable fraction {summary['stable_fraction']:.4f} "
+          f"({summary['n_unstable']} unstable, left out of the statistics), "
           f"ISE mean {number('ise_mean', 1)} (p95 {number('ise_p95', 1)}, max {number('ise_max', 1)}), "
           f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
           f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s")
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
 
 
-def _tune(args: argparse.Namespace) -> int:
-    import time as _time
-
-    from tqdm import tqdm
-
-    from experiments.tune import tune, tune_blueprint
+def _tune_config(args: argparse.Namespace):
+    """The `TuneConfig` of the flags: the scenario's defaults, the TOML file, then the flags."""
     from experiments.tune_config import load_tune_config, method_changes, scenario_base
 
     base = scenario_base(args.scenario)
@@ -250,10 +321,27 @@ def _tune(args: argparse.Namespace) -> int:
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
     )
-    out = args.out or Path("runs") / _time.strftime("tune-%Y%m%d-%H%M%S")
+    config.run.check()
+    return config
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from experiments.batch import check_memory
+    from experiments.tune import expected_iterations, preflight, tune, tune_blueprint
+
+    config = _tune_config(args)
+    out = args.out
+    check_memory(max(config.training_samples, config.held_out_samples), min(config.training_samples, 10_000),
+                 "--samples/--held-out")
     if args.front:
         from experiments.front import run_front
 
+        if args.resume:
+            raise RemusValueError("--resume does not apply to --front; rerun the front into a new --out")
+        if out.exists() and any(out.iterdir()):
+            raise RemusValueError(f"{str(out)!r} is not empty; a front needs a new --out folder")
         with _recording(args, outputs.ensure_dir(out), None) as recording:
             front = run_front(out, config, recording=recording, on_level=lambda row: print(
                 f"Ms <= {row['ms_bound']:g}: {row['knobs']}, held-out ISE mean {row['held_out_ise_mean']:.1f}, "
@@ -261,16 +349,25 @@ def _tune(args: argparse.Namespace) -> int:
         print(front["table"])
         print(f"wrote front.csv, front.json and front.png to {out}")
         return 0
-    # The paper-grid search stops when its requirement is met: its length is not known in advance.
-    total = None if config.method == "paper-grid" else config.settings.max_iterations * config.max_outer
+    previous = preflight(out, config, args.resume)
+    done = len(previous["history"]) if previous else 0
+    total = expected_iterations(config)
     with _recording(args, outputs.ensure_dir(out), tune_blueprint(config)) as recording, \
-            tqdm(total=total, desc=f"tune ({config.method})", unit="it", disable=None) as bar:
+            tqdm(total=None if total is None else max(total, done), initial=done, desc=f"tune ({config.method})",
+                 unit="it", disable=None) as bar:
         def show(record):
+            if bar.total is not None and bar.n + 1 > bar.total:
+                bar.total = bar.n + 1
             bar.update(1)
             bar.set_postfix(loss=f"{record.loss:.4g}", **{name: f"{value:.3g}" for name, value in
                                                             zip(config.problem.names, record.params)})
 
-        result = tune(out, config, resume=args.resume, on_iteration=show, recording=recording)
+        def stage(text):
+            bar.clear()
+            print(text, file=sys.stderr, flush=True)
+            bar.refresh()
+
+        result = tune(out, config, resume=args.resume, on_iteration=show, on_stage=stage, recording=recording)
     print(summary_lines(config, result))
     print(f"wrote result.json, report.md, history.csv and figures to {out}")
     if not result["feasible"]:
@@ -278,6 +375,14 @@ def _tune(args: argparse.Namespace) -> int:
               f"above (largest violation {100 * result['violation']:.1f}% of its bound)", file=sys.stderr)
         return 3
     return 0
+
+
+def _shown(value, spec: str) -> str:
+    """`value` formatted by `spec` (e.g. ">9.4g"), or "-" as wide where there is none (no stable vehicle)."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        width = spec.lstrip("<>").split(".")[0]
+        return "-".rjust(int(width or 0))
+    return format(value, spec)
 
 
 def summary_lines(config, result: dict) -> str:
@@ -299,31 +404,32 @@ def summary_lines(config, result: dict) -> str:
                          f"cannot hold depth with any controller (steady fin up to {entry['steady_fin_max_deg']:.1f} "
                          f"deg against the {entry['fin_limit_deg']:g} deg limit)"
                          + ("; left out of the objective" if entry["unholdable"] else ""))
-    lines.append(f"held-out ({held['n']} vehicles): objective {held['objective']:.4g} against {paper['objective']:.4g} "
-                 f"at the paper's values; ISE mean {held['ise_mean']:.1f} against {paper['ise_mean']:.1f}; "
-                 f"holdable vehicles stable {held['holdable_stable_fraction']:.4f}; peak applied fin "
-                 f"{math.degrees(held['peak_applied_fin_max_rad']):.1f} deg, at the limit "
-                 f"{held['saturated_time_mean_s']:.1f} s on average")
+    peak = held["peak_applied_fin_max_rad"]
+    lines.append(f"held-out ({held['n']} vehicles): objective {_shown(held['objective'], '.4g')} against "
+                 f"{_shown(paper['objective'], '.4g')} at the paper's values; ISE mean {_shown(held['ise_mean'], '.1f')} "
+                 f"against {_shown(paper['ise_mean'], '.1f')}; holdable vehicles stable "
+                 f"{_shown(held['holdable_stable_fraction'], '.4f')}; peak applied fin "
+                 f"{_shown(None if peak is None else math.degrees(peak), '.1f')} deg, at the limit "
+                 f"{_shown(held['saturated_time_mean_s'], '.1f')} s on average (over the stable vehicles; '-': none)")
     lines.append(f"{'hard goal':>38}  {'bound':>8}  {'train':>9}  {'held-out':>9}  met")
     for row in result["constraints"]["goals"]:
-        lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {row['train']:>9.4g}  "
-                     f"{row['held_out']:>9.4g}  {'yes' if row['met'] else 'NO'}")
+        lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {_shown(row['train'], '>9.4g')}  "
+                     f"{_shown(row['held_out'], '>9.4g')}  {'yes' if row['met'] else 'NO'}")
     lines.append(result["report"]["table"])
     return "\n".join(lines)
 
 
 def _steps(args: argparse.Namespace) -> None:
-    from experiments.steps import TUNED, run_steps, steps_blueprint
+    from experiments.steps import STEP_SCENARIO, TUNED, check_steps, run_steps, steps_blueprint
 
-    # The steps set their own scenario (no disturbances), so the horizon is not the paper's run's.
-    horizon, args.horizon = args.horizon or 300.0, None
-    config = build_run_config(args)
+    config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
     tuned = tuple(args.tuned) if args.tuned else TUNED
+    steps_m = check_steps(args.step, tuned, config)
     plant = _plant(args, nonlinear=True)
+    dataclasses.replace(config, plant=plant).check()
     out = outputs.ensure_dir(args.out)
-    with _recording(args, out, steps_blueprint(args.step, tuned)) as recording:
-        result = run_steps(out, dataclasses.replace(config, plant=None), steps_m=tuple(args.step), tuned=tuned,
-                           dt=args.dt or 0.05, horizon=horizon, plant=plant, recording=recording)
+    with _recording(args, out, steps_blueprint(steps_m, tuned)) as recording:
+        result = run_steps(out, config, steps_m=steps_m, tuned=tuned, plant=plant, recording=recording)
     print(result["table"])
     print(f"wrote {out / 'steps.json'} and {out / 'steps.png'}")
 
@@ -353,27 +459,29 @@ def parser() -> argparse.ArgumentParser:
     commands = top.add_subparsers(dest="command", required=True)
 
     reproduce = commands.add_parser("reproduce", help="the paper's nominal experiment (Fig. 4) with metrics")
-    reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
-    _scenario_arguments(reproduce, scenarios=False)
+    reproduce.add_argument("--out", type=_folder, default=Path("runs/reproduce"), help="output folder")
+    _scenario_arguments(reproduce, scenarios=False, plants="linear")
     reproduce.add_argument("--lam", type=float, help="H2 lambda [s] (default 10.2)")
     reproduce.add_argument("--lam-bar", type=float, help="H2 lambda-bar [s] (default 15.8)")
-    reproduce.add_argument("--samples", type=int, default=1000, help="uncertain vehicles for Figs. 5-6 (default 1000)")
-    reproduce.add_argument("--seed", type=int, default=0, help="PRNG seed of the uncertain vehicles")
+    reproduce.add_argument("--samples", type=_count, default=1000,
+                           help="uncertain vehicles for Figs. 5-6 (default 1000)")
+    reproduce.add_argument("--seed", type=_seed, default=0, help="PRNG seed of the uncertain vehicles")
     _rerun_argument(reproduce)
     reproduce.set_defaults(run=_reproduce, default_precision=64)
 
     simulate = commands.add_parser("simulate", help="simulate one vehicle through one cascade")
-    simulate.add_argument("--out", type=Path, default=Path("runs/simulate"), help="output folder")
+    simulate.add_argument("--out", type=_folder, default=Path("runs/simulate"), help="output folder")
     _scenario_arguments(simulate)
     _controller_arguments(simulate)
     _rerun_argument(simulate)
     simulate.set_defaults(run=_simulate, default_precision=64)
 
     batch = commands.add_parser("batch", help="evaluate one cascade over a fleet of uncertain vehicles")
-    batch.add_argument("--samples", type=int, default=1000, help="vehicles to sample (default 1000)")
-    batch.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    batch.add_argument("--chunk-size", type=int, default=10_000, help="vehicles per compiled call (default 10000)")
-    batch.add_argument("--out", type=Path, default=Path("runs/batch"), help="output folder")
+    batch.add_argument("--samples", type=_count, default=1000, help="vehicles to sample (default 1000)")
+    batch.add_argument("--seed", type=_seed, default=0, help="PRNG seed (default 0)")
+    batch.add_argument("--chunk-size", type=_count, default=10_000,
+                       help="vehicles per compiled call (default 10000)")
+    batch.add_argument("--out", type=_folder, default=Path("runs/batch"), help="output folder")
     _scenario_arguments(batch)
     _controller_arguments(batch)
     _rerun_argument(batch)
@@ -381,27 +489,28 @@ def parser() -> argparse.ArgumentParser:
 
     steps = commands.add_parser("steps", help="depth steps on the nonlinear 6-DOF REMUS, fin saturating, "
                                               "beside the linear plant")
-    steps.add_argument("--out", type=Path, default=Path("runs/steps"), help="output folder")
+    steps.add_argument("--out", type=_folder, default=Path("runs/steps"), help="output folder")
     steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
     steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
                        help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
-    _scenario_arguments(steps, scenarios=False)
+    _scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 300.0))
     _rerun_argument(steps)
     steps.set_defaults(run=_steps, default_precision=64)
 
     tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
     tune_parser.add_argument("--config", type=Path,
                              help="TOML file: [scenario], [vehicle], [design], [tuning], [goals]")
-    tune_parser.add_argument("--out", type=Path, help="output folder (default runs/tune-<timestamp>)")
+    tune_parser.add_argument("--out", type=_folder, help="output folder (default runs/tune-<timestamp>)")
     tune_parser.add_argument("--resume", action="store_true", help="continue the run checkpointed in --out")
-    tune_parser.add_argument("--samples", type=int, help="training vehicles (default 1000)")
-    tune_parser.add_argument("--held-out", type=int, help="held-out vehicles (default 10000)")
-    tune_parser.add_argument("--seed", type=int, help="training seed (default 0; held-out uses 1)")
+    tune_parser.add_argument("--samples", type=_count, help="training vehicles (default 1000)")
+    tune_parser.add_argument("--held-out", type=_count, help="held-out vehicles (default 10000)")
+    tune_parser.add_argument("--seed", type=_seed, help="training seed (default 0; held-out uses 1)")
     tune_parser.add_argument("--controller", choices=("h2", "pd"),
                              help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade")
     tune_parser.add_argument("--method", choices=("lbfgs", "adam", "paper-grid"),
                              help="optimiser (default lbfgs), or paper-grid: the paper's manual 0.01 tau stepping")
-    tune_parser.add_argument("--max-iterations", type=int, help="iterations at most (default 30)")
+    tune_parser.add_argument("--max-iterations", type=_count, help="iterations at most per outer iteration "
+                                                                   "(default 15)")
     tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
     tune_parser.add_argument("--horizon", type=float,
                              help="simulated time [s] (default: the scenario's, 600 deployment, 1300 paper)")
@@ -427,16 +536,84 @@ def _compilation_cache() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+INTERRUPT_GRACE_S = 3.0
+"""After Ctrl-C, a run still inside a compiled computation gets this long to stop on its own
+before the process exits anyway (every file it has finished is already in place)."""
+
+
+_WAKEUP: list = []
+
+
+def _interrupt_message(args: argparse.Namespace) -> str:
+    if args.command == "tune" and not args.front:
+        return f"remus-jax: interrupted; resume with: remus-jax tune --resume --out {args.out} (and the same settings)"
+    return "remus-jax: interrupted; the run did not finish (its rerun recording, if any, is left as run.rrd.partial)"
+
+
+def _exit_promptly_on_interrupt(message: str, reported: threading.Event) -> None:
+    """Exit with status 130 within `INTERRUPT_GRACE_S` of Ctrl-C even while XLA runs.
+
+    Python raises KeyboardInterrupt only between bytecodes, which a long compiled call
+    delays; the signal's wakeup byte reaches this watcher thread at once.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+    receiver, sender = socket.socketpair()
+    sender.setblocking(False)
+    try:
+        signal.set_wakeup_fd(sender.fileno(), warn_on_full_buffer=False)
+    except ValueError:
+        return
+
+    def watch() -> None:
+        while True:
+            data = receiver.recv(16)
+            if signal.SIGINT in data:
+                time.sleep(INTERRUPT_GRACE_S)
+                if not reported.is_set():
+                    print(message, file=sys.stderr, flush=True)
+                os._exit(130)
+
+    _WAKEUP[:] = [receiver, sender]  # the sockets live as long as the process
+    threading.Thread(target=watch, name="remus-jax-interrupt", daemon=True).start()
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; bad input ends with a one-line error and exit status 2."""
+    """Entry point; bad input ends with a one-line error and exit status 2, Ctrl-C with status 130.
+
+    Everything is checked before any output is opened; an output folder this run created
+    and left empty is removed."""
     args = parser().parse_args(argv)
+    if args.command == "tune" and args.out is None:
+        args.out = Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")
     jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
     _compilation_cache()
+    created = not args.out.exists()
+    reported = threading.Event()
+    _exit_promptly_on_interrupt(_interrupt_message(args), reported)
+    status = 1
     try:
-        return args.run(args) or 0
+        status = args.run(args) or 0
+        return status
     except RemusValueError as error:
         print(f"remus-jax: error: {error}", file=sys.stderr)
-        return 2
+        status = 2
+        return status
+    except KeyboardInterrupt:
+        reported.set()
+        print(_interrupt_message(args), file=sys.stderr, flush=True)
+        status = 130
+        return status
+    finally:
+        if status != 0 and created:
+            _remove_if_empty(args.out)
 
 
 if __name__ == "__main__":

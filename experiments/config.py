@@ -45,6 +45,7 @@ from remus_jax.controllers import (
     pd_cascade,
 )
 from remus_jax import nonlinear
+from remus_jax.delay import is_whole
 from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
@@ -54,6 +55,13 @@ from remus_jax.validation import RemusValueError
 CONTROLLER_NAMES = ("h2", "h2_printed", "pd", "pd_rate", "pd_filtered")
 """h2: eqs. (37) and (49); h2_printed: eq. (53)'s gain -1/0.602; pd*: Prestero's cascade
 with the derivative on the error, on the measured rate q, or filtered."""
+
+def controller_knobs(name: str) -> tuple[str, ...]:
+    """The `ControllerSpec` fields that controller `name` uses."""
+    if name in ("h2", "h2_printed"):
+        return ("lam", "lam_bar")
+    return ("Kp", "tau_d", "gamma") + (("N",) if name == "pd_filtered" else ())
+
 
 _PD_DERIVATIVE = {"pd": "error", "pd_rate": "rate", "pd_filtered": "filtered"}
 _DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit",
@@ -109,6 +117,21 @@ class RunConfig:
     plant: NonlinearPlant | None = None
     """None: the paper's linear plant; a `NonlinearPlant`: Prestero's 6-DOF vehicle."""
 
+    def check(self) -> "RunConfig":
+        """Raise `RemusValueError` for anything the run would refuse later: the vehicles, the
+        cascade's design, the delay line, and a delay the 6-DOF plant cannot take. Cheap: no
+        simulation. Returns self."""
+        self.vehicle.validate()
+        self.cascade()
+        vehicle_delay_line(self.vehicle, self.scenario)
+        if self.plant is not None and not is_whole(float(self.vehicle.tau), self.scenario.dt):
+            tau, dt = float(self.vehicle.tau), self.scenario.dt
+            below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
+            raise RemusValueError(f"the 6-DOF plant needs the delay to be a whole number of steps: tau = {tau:g} s "
+                                  f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
+                                  f"or a dt that divides tau")
+        return self
+
     def cascade(self) -> Cascade:
         """The configured controllers, designed on `design`."""
         return self.controller.build(self.design, self.scenario.dt)
@@ -137,7 +160,19 @@ def check_keys(where: str, given: Mapping[str, Any], valid: tuple[str, ...]) -> 
             raise RemusValueError(f"unknown key {key!r} in {where}; valid keys are {', '.join(valid)}")
 
 
-def _number(where: str, key: str, value: Any) -> float:
+SEED_LIMIT = 2**32
+"""Seeds are whole numbers from 0 to SEED_LIMIT - 1."""
+
+
+def whole(where: str, key: str, value: Any, low: int = 1, high: int | None = None) -> int:
+    """`value` as an int in [low, high), or a `RemusValueError` naming it and what is allowed."""
+    allowed = f"a whole number >= {low}" if high is None else f"a whole number from {low} to {high - 1}"
+    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value >= high):
+        raise RemusValueError(f"{where}.{key} = {value!r} is not allowed; it must be {allowed}")
+    return value
+
+
+def number(where: str, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise RemusValueError(f"{where}.{key} = {value!r} must be a number")
     if not math.isfinite(value):
@@ -153,15 +188,17 @@ def _scenario_settings(table: Mapping[str, Any]) -> dict[str, Any]:
                 raise RemusValueError(f"scenario.{key} = {value!r} must be true or false")
             settings[key] = value
         elif key == "noise_seed":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise RemusValueError(f"scenario.noise_seed = {value!r} must be a whole number")
-            settings[key] = value
+            settings[key] = whole("scenario", key, value, 0, SEED_LIMIT)
         elif key in _OPTIONAL_KEYS and value is False:
             settings[_DEGREE_KEYS[key]] = None
         elif key in _DEGREE_KEYS:
-            settings[_DEGREE_KEYS[key]] = math.radians(_number("scenario", key, value))
+            degrees = number("scenario", key, value)
+            if degrees < 0 or (degrees == 0 and key in _OPTIONAL_KEYS):
+                allowed = "> 0, or false for no limit" if key in _OPTIONAL_KEYS else ">= 0"
+                raise RemusValueError(f"scenario.{key} = {degrees:g} is not allowed; it must be {allowed}")
+            settings[_DEGREE_KEYS[key]] = math.radians(degrees)
         else:
-            settings[key] = _number("scenario", key, value)
+            settings[key] = number("scenario", key, value)
     return settings
 
 
@@ -173,8 +210,8 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
         if not isinstance(table, Mapping):
             raise RemusValueError(f"[{section}] must be a table of keys; got {table!r}")
         check_keys(f"[{section}]", table, valid)
-    vehicle_table = {k: _number("vehicle", k, v) for k, v in tables.get("vehicle", {}).items()}
-    design_table = {k: _number("design", k, v) for k, v in tables.get("design", {}).items()}
+    vehicle_table = {k: number("vehicle", k, v) for k, v in tables.get("vehicle", {}).items()}
+    design_table = {k: number("design", k, v) for k, v in tables.get("design", {}).items()}
     controller_table = dict(tables.get("controller", {}))
     for key, value in controller_table.items():
         if key == "name":
@@ -184,7 +221,13 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
             if not isinstance(value, bool):
                 raise RemusValueError(f"controller.anti_windup = {value!r} must be true or false")
         else:
-            controller_table[key] = _number("controller", key, value)
+            controller_table[key] = number("controller", key, value)
+    name = controller_table.get("name", base.controller.name)
+    if name in CONTROLLER_NAMES:
+        for key in controller_table:
+            if key not in ("name", "anti_windup") + controller_knobs(name):
+                raise RemusValueError(f"controller.{key} is not a knob of controller {name!r}, whose knobs are "
+                                      f"{', '.join(controller_knobs(name))}")
     return RunConfig(
         scenario=base.scenario.replace(**_scenario_settings(tables.get("scenario", {}))),
         vehicle=with_overrides(base.vehicle, vehicle_table),
@@ -193,16 +236,27 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
     )
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML file; a missing, unreadable or malformed file is a `RemusValueError`."""
+    path = Path(path)
+    where = f"configuration file {str(path)!r}"
+    if path.is_dir():
+        raise RemusValueError(f"{where} is a folder; --config takes a TOML file")
+    try:
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise RemusValueError(f"{where} does not exist") from None
+    except OSError as error:
+        raise RemusValueError(f"{where} cannot be read: {error.strerror or error}") from None
+    except UnicodeDecodeError as error:
+        raise RemusValueError(f"{where} is not UTF-8 text (byte {error.start}); TOML files must be UTF-8") from None
+    except tomllib.TOMLDecodeError as error:
+        raise RemusValueError(f"{where} is not valid TOML: {error}") from None
+
+
 def load_config(path: str | Path, base: RunConfig = RunConfig()) -> RunConfig:
     """Read and validate a TOML configuration file."""
-    path = Path(path)
-    try:
-        tables = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RemusValueError(f"configuration file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as error:
-        raise RemusValueError(f"configuration file {str(path)!r} is not valid TOML: {error}") from None
-    return build_config(tables, base)
+    return build_config(read_toml(path), base)
 
 
 def parse_assignment(text: str) -> tuple[str, float]:

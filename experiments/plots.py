@@ -101,13 +101,19 @@ def report_figure(runs: Mapping[tuple, Trajectory], fin_limit: float | None, pit
 
 
 def cost_histogram(costs_by_controller: Mapping[str, dict]):
-    """ISE histogram of each fleet's stable vehicles (log-spaced bins)."""
+    """ISE histogram of each fleet's stable vehicles (log-spaced bins); the legend counts the
+    unstable vehicles it leaves out."""
     figure, axis = plt.subplots(figsize=(7, 4))
     for name, costs in costs_by_controller.items():
-        ise = np.asarray(costs["ise"])[np.asarray(costs["stable"], dtype=bool)]
+        stable = np.asarray(costs["stable"], dtype=bool)
+        ise = np.asarray(costs["ise"])[stable]
+        left_out = int(stable.size - ise.size)
+        label = f"{name} (n = {ise.size} stable; {left_out} unstable not shown)"
         if ise.size:
             bins = np.geomspace(max(ise.min(), 1e-9), ise.max() * 1.0001, 50)
-            axis.hist(ise, bins=bins, alpha=0.6, color=_STYLE.get(name, {}).get("color"), label=f"{name} (n = {ise.size})")
+            axis.hist(ise, bins=bins, alpha=0.6, color=_STYLE.get(name, {}).get("color"), label=label)
+        else:
+            axis.plot([], [], label=f"{name}: all {left_out} vehicles unstable, none shown")
     axis.set_xscale("log")
     axis.set_xlabel("ISE of depth error [m^2 s]")
     axis.set_ylabel("vehicles")
@@ -126,7 +132,11 @@ def envelope_figure(results: Mapping[str, dict], title: str = "Uncertain vehicle
         for row, (field, label, scale) in enumerate(rows):
             axis = axes[row, column]
             low, mid, high = envelope[field] * scale
-            axis.fill_between(envelope["t"], low, high, color=color, alpha=0.25, lw=0, label="p5-p95")
+            counted = envelope.get("vehicles", {})
+            band = "p5-p95" if not counted else (
+                f"p5-p95 of {counted['n']} {'stable ' if counted['stable_only'] else ''}vehicles"
+                + (f" ({counted['unstable_left_out']} unstable left out)" if counted["unstable_left_out"] else ""))
+            axis.fill_between(envelope["t"], low, high, color=color, alpha=0.25, lw=0, label=band)
             axis.plot(np.asarray(result["nominal"].t), np.asarray(getattr(result["nominal"], field)) * scale, color=color, lw=1.2, label="nominal")
             axis.plot(np.asarray(result["worst"].t), np.asarray(getattr(result["worst"], field)) * scale, color="k", lw=0.8, ls="--", label="worst ISE")
             if field == "z":

@@ -7,17 +7,45 @@ from typing import Mapping
 
 import numpy as np
 
+from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, is_stable, trajectory_costs
 from remus_jax.metrics import sample_times, step_metrics
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import Trajectory
 
 
+def stability_report(trajectory: Trajectory, scenario: Scenario) -> dict:
+    """Whether one run settles, by the fleets' test (`remus_jax.costs.is_stable`), and why not."""
+    costs = trajectory_costs(trajectory, scenario)
+    stable = bool(is_stable(costs))
+    samples = np.stack([np.asarray(getattr(trajectory, name), float) for name in ("z", "theta", "q", "delta_s")])
+    bad = int(np.sum(~np.all(np.isfinite(samples), axis=0)))
+    spread, peak = float(costs.tail_spread), float(costs.peak_pitch)
+    offset = float(max(abs(costs.tail_high), abs(costs.tail_low)))
+    reasons = []
+    if bad:
+        reasons.append(f"{bad} of {samples.shape[1]} samples are not finite")
+    elif not peak < DIVERGED_PITCH:
+        reasons.append(f"|theta| or |q| reached {peak:.3g} (limit {DIVERGED_PITCH:g})")
+    if not spread <= SETTLE_TOLERANCE:
+        reasons.append(f"the depth error moves {spread:.3g} m peak-to-peak over the last part of the run "
+                       f"(settled: <= {SETTLE_TOLERANCE:g} m)")
+    elif not offset <= SETTLE_OFFSET:
+        reasons.append(f"the depth error stays at {offset:.3g} m (settled: within {SETTLE_OFFSET:g} m)")
+    if not reasons and not stable:
+        reasons.append("a cost is not finite")
+    return {"stable": stable, "non_finite_samples": bad, "tail_peak_to_peak_m": spread if math.isfinite(spread) else None,
+            "why_unstable": "; ".join(reasons) or None}
+
+
 def metrics_report(trajectory: Trajectory, scenario: Scenario) -> dict:
-    """`step_metrics` as plain floats, with depth errors keyed by their time in s."""
+    """`step_metrics` as plain floats, with depth errors keyed by their time in s, and the
+    stability verdict (`stability_report`); an unstable run has no settling time."""
     values = {name: np.asarray(value, dtype=float) for name, value in step_metrics(trajectory, scenario).items()}
+    stability = stability_report(trajectory, scenario)
     settling = float(values["settling_time_s"])
     return {
-        "settling_time_s": settling if math.isfinite(settling) else None,
+        **stability,
+        "settling_time_s": settling if math.isfinite(settling) and stability["stable"] else None,
         "overshoot_pct": float(values["overshoot_pct"]),
         "peak_fin_rad": [float(v) for v in values["peak_fin_rad"]],
         "depth_error_m": {f"{time:g}": float(v) for time, v in zip(sample_times(scenario), values["depth_error_m"])},
@@ -30,7 +58,7 @@ def format_table(rows: Mapping[str, dict]) -> str:
     """A fixed-width table of several controllers' `metrics_report` entries."""
     first = next(iter(rows.values()))
     error_times = list(first["depth_error_m"])
-    header = ["controller", "settle s", "overshoot %", "ISE m^2 s", "peak fin deg (3 windows)"]
+    header = ["controller", "stable", "settle s", "overshoot %", "ISE m^2 s", "peak fin deg (3 windows)"]
     header += [f"e_z({time}) m" for time in error_times] + ["peak e_z after d, m"]
     lines = []
     for name, entry in rows.items():
@@ -38,6 +66,7 @@ def format_table(rows: Mapping[str, dict]) -> str:
         fins = "/".join(f"{math.degrees(v):.1f}" for v in entry["peak_fin_rad"])
         cells = [
             name,
+            "yes" if entry["stable"] else "NO",
             "never" if settle is None else f"{settle:.1f}",
             f"{entry['overshoot_pct']:.1f}",
             f"{entry['ise_depth']:.1f}",

@@ -1,9 +1,14 @@
-"""The paper's experiments: nominal (Fig. 4), uncertain (Fig. 5), robust stability (Fig. 6)."""
+"""The paper's experiments: nominal (Fig. 4), uncertain (Fig. 5), robust stability (Fig. 6).
+
+All on the paper's linear depth-plane plant, as in the paper; the 6-DOF vehicle is flown
+by `remus-jax steps`, `batch --plant nonlinear` and `tune --plant nonlinear`.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Callable
 
 from experiments import batch, outputs, plots, viewer
 from experiments.config import ControllerSpec, RunConfig
@@ -24,12 +29,17 @@ def nominal_runs(config: RunConfig = RunConfig()) -> dict[str, Trajectory]:
 
 
 def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int = 1000, seed: int = 0,
-              recording: viewer.Recording | None = None) -> dict:
+              recording: viewer.Recording | None = None, on_stage: Callable[[str], None] | None = None) -> dict:
     """Write fig4.png, fig5.png, fig6.png and metrics.json to `out`, print tables, return the metrics.
 
-    With a `recording`, the nominal runs and the fleets also go to the rerun viewer.
+    With a `recording`, the nominal runs and the fleets also go to the rerun viewer;
+    `on_stage` hears what is being computed, before each long part.
     """
+    if config.plant is not None:
+        raise ValueError("reproduce runs the paper's linear plant; config.plant must be None")
+    stage = on_stage or (lambda text: None)
     out = outputs.ensure_dir(out)
+    stage(f"[1/3] nominal runs of {', '.join(NOMINAL_CONTROLLERS)} ({config.scenario.num_steps} steps each)")
     runs = nominal_runs(config)
     nominal = {name: metrics_report(trajectory, config.scenario) for name, trajectory in runs.items()}
     figure = plots.nominal_figure(runs, fin_limit=config.scenario.fin_limit)
@@ -40,12 +50,14 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     print(format_table(nominal))
 
     uncertain = {}
-    for name in NOMINAL_CONTROLLERS:
+    for index, name in enumerate(NOMINAL_CONTROLLERS):
+        stage(f"[2/3] fleet {index + 1} of {len(NOMINAL_CONTROLLERS)}: {samples} uncertain vehicles on {name}")
         spec = dataclasses.replace(config.controller, name=name)
         uncertain[name] = batch.evaluate(dataclasses.replace(config, controller=spec), samples, seed)
     figure = plots.envelope_figure({name: uncertain[name] for name in ("h2", "pd")}, fin_limit=config.scenario.fin_limit)
     outputs.write_figure(out / "fig5.png", figure)
     plots.close(figure)
+    stage("[3/3] figures 5 and 6, robust-stability bounds")
     figure = plots.robustness_figure(uncertain["h2"]["responses"])
     outputs.write_figure(out / "fig6.png", figure)
     plots.close(figure)
@@ -70,4 +82,5 @@ def reproduce_blueprint():
     """Tabs: each controller's nominal run, then each controller's fleet."""
     sections = {f"nominal {name}": viewer.trajectory_views(f"nominal/{name}") for name in NOMINAL_CONTROLLERS}
     sections |= {f"fleet {name}": viewer.fleet_views(name) for name in NOMINAL_CONTROLLERS}
-    return viewer.blueprint(sections)
+    names = {origin: title for name in NOMINAL_CONTROLLERS for origin, title in viewer.fleet_view_names(name).items()}
+    return viewer.blueprint(sections, names=names)

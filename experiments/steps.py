@@ -2,8 +2,9 @@
 
 For each controller (H2 at the paper's values, H2 at tuned values, Prestero's PD)
 and each step size (1, 5 and 10 m by default), one run of the trimmed 6-DOF
-vehicle and one of the paper's linear plant, both with the fin limited to
-13.6 deg and the pitch command to 30 deg, anti-windup on, no output disturbances.
+vehicle and one of the paper's linear plant, in `STEP_SCENARIO` (the fin limited to
+13.6 deg and the pitch command to 30 deg, anti-windup on, no output disturbances,
+dt = 0.05 s, 300 s) with any [scenario] settings and flags on top of it.
 Writes steps.json, steps.png and the table.
 """
 
@@ -20,6 +21,7 @@ from experiments.config import ControllerSpec, RunConfig
 from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant
 from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.validation import RemusValueError
 
 STEPS_M = (1.0, 5.0, 10.0)
 TUNED = (1.82, 6.52)
@@ -34,13 +36,29 @@ def controllers(tuned: tuple[float, float] = TUNED) -> dict[str, ControllerSpec]
     }
 
 
-def step_scenario(step_m: float, dt: float, horizon: float) -> Scenario:
-    return Scenario(dt=dt, horizon=horizon, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0,
-                    fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT)
+STEP_SCENARIO = Scenario(dt=0.05, horizon=300.0, pitch_disturbance=0.0, depth_disturbance=0.0,
+                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT)
+"""The steps' scenario before the step size: no disturbances, the REMUS limits in the loop."""
+
+
+def step_scenario(step_m: float, base: Scenario = STEP_SCENARIO) -> Scenario:
+    return base.replace(reference_depth=step_m)
+
+
+def check_steps(steps_m, tuned, base: RunConfig) -> tuple[float, ...]:
+    """The step sizes, each a finite depth change other than 0 [m]; raises, too, for tuned values
+    that design no cascade."""
+    for step in steps_m:
+        if not (math.isfinite(step) and step != 0):
+            raise RemusValueError(f"--step {step:g} is not allowed; a step is a finite depth change other than 0 m")
+    for spec in controllers(tuned).values():
+        spec.build(base.design, base.scenario.dt)
+    return tuple(float(step) for step in steps_m)
 
 
 def step_report(trajectory, scenario: Scenario) -> dict:
-    """Time in saturation, overshoot, ISE, settling (2 %) and the final error of one step run."""
+    """Time in saturation, overshoot, ISE, settling (2 %) and the final error of one step run
+    (no time in saturation without a fin limit)."""
     z, fin = np.asarray(trajectory.z, float), np.asarray(trajectory.delta_s, float)
     step, dt = scenario.reference_depth, scenario.dt
     error = step - z
@@ -48,7 +66,8 @@ def step_report(trajectory, scenario: Scenario) -> dict:
     outside = np.flatnonzero(np.abs(error) > 0.02 * abs(step))
     settled = outside.size == 0 or outside[-1] < len(z) - 1
     return {
-        "saturated_s": float(np.sum(np.abs(fin) >= REMUS_FIN_LIMIT * (1 - 1e-6)) * dt),
+        "saturated_s": 0.0 if scenario.fin_limit is None else float(
+            np.sum(np.abs(fin) >= scenario.fin_limit * (1 - 1e-6)) * dt),
         "overshoot_pct": float(max(np.max(z - step), 0.0) / abs(step) * 100),
         "ise": float(np.sum(error**2) * dt),
         "settling_s": float((outside[-1] + 1) * dt) if settled and outside.size else (0.0 if settled else math.inf),
@@ -58,14 +77,15 @@ def step_report(trajectory, scenario: Scenario) -> dict:
     }
 
 
-def run_steps(out: str | Path, base: RunConfig = RunConfig(), *, steps_m=STEPS_M, tuned=TUNED, dt: float = 0.05,
-              horizon: float = 300.0, plant: NonlinearPlant = NonlinearPlant(),
+def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARIO), *, steps_m=STEPS_M,
+              tuned=TUNED, plant: NonlinearPlant = NonlinearPlant(),
               recording: viewer.Recording | None = None) -> dict:
-    """Every controller on every step, on the 6-DOF and the linear plant; write steps.json and steps.png."""
+    """Every controller on every step, on the 6-DOF and the linear plant, in `base.scenario` with the
+    step as its reference; write steps.json and steps.png."""
     out = outputs.ensure_dir(out)
     results, runs = {}, {}
     for step_m in steps_m:
-        scenario = step_scenario(step_m, dt, horizon)
+        scenario = step_scenario(step_m, base.scenario)
         for name, spec in controllers(tuned).items():
             for plant_name, chosen in (("nonlinear", plant), ("linear", None)):
                 config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)
@@ -73,8 +93,10 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(), *, steps_m=STEPS_M
                 results.setdefault(f"{step_m:g} m", {}).setdefault(name, {})[plant_name] = step_report(trajectory,
                                                                                                       scenario)
                 runs[(step_m, name, plant_name)] = trajectory
-    summary = {"tau_s": float(base.vehicle.tau), "dt": dt, "horizon_s": horizon, "plant": dataclasses.asdict(plant),
-               "tuned": list(tuned), "fin_limit_deg": math.degrees(REMUS_FIN_LIMIT), "results": results}
+    fin_limit = base.scenario.fin_limit
+    summary = {"tau_s": float(base.vehicle.tau), "dt": base.scenario.dt, "horizon_s": base.scenario.horizon,
+               "plant": dataclasses.asdict(plant), "tuned": list(tuned),
+               "fin_limit_deg": None if fin_limit is None else math.degrees(fin_limit), "results": results}
     outputs.write_json(out / "steps.json", summary)
     figure = plots.steps_figure(runs, steps_m, list(controllers(tuned)))
     outputs.write_figure(out / "steps.png", figure)
@@ -83,7 +105,7 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(), *, steps_m=STEPS_M
     if recording is not None:
         for (step_m, name, plant_name), trajectory in runs.items():
             prefix = f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant_name}"
-            viewer.log_trajectory(recording, prefix, trajectory, REMUS_FIN_LIMIT)
+            viewer.log_trajectory(recording, prefix, trajectory, fin_limit)
         recording.text("run/config", viewer.config_document("remus-jax steps", summary | {"results": None}, [table]))
     return summary | {"table": table}
 

@@ -113,20 +113,45 @@ def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     return summary
 
 
+def preflight(out: str | Path, config: TuneConfig, resume: bool) -> dict | None:
+    """Check that a run may start in `out` without touching it: a fresh run needs a folder that
+    holds no run, a resumed one a checkpoint with the same settings. Returns that checkpoint."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RemusValueError(f"--out {str(out)!r} is a file; it must be a folder")
+    if not resume:
+        if (out / "checkpoint.json").exists() or (out / "result.json").exists():
+            raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume to continue it or "
+                                  f"choose another --out")
+        return None
+    return load_checkpoint(out, config.fingerprint())
+
+
+def expected_iterations(config: TuneConfig) -> int | None:
+    """About how many iterations a run takes (the progress bar's total): the cap of the first outer
+    iteration plus a third of it for each later one, which start near their answer; None for the
+    paper-grid search, whose length is not known in advance."""
+    if config.method == "paper-grid":
+        return None
+    cap = config.settings.max_iterations
+    return cap + (config.max_outer - 1) * max(1, cap // 3)
+
+
 def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = False,
          on_iteration: Callable[[Iteration], None] | None = None,
+         on_stage: Callable[[str], None] | None = None,
          recording: viewer.Recording | None = None) -> dict:
     """Run the tuner, evaluate on a held-out fleet, write every output; return result.json's content.
 
     With a `recording`, every iteration (the restored ones of a resumed run too) and the
-    nominal response at its point go to the rerun viewer as they happen.
+    nominal response at its point go to the rerun viewer as they happen; `on_stage` hears
+    each long step after the search (the held-out evaluation, the report, the figures).
     """
     started = time.perf_counter()
+    previous = preflight(out, config, resume)
+    stage = on_stage or (lambda text: None)
     out = outputs.ensure_dir(out)
-    if not resume and (out / "checkpoint.json").exists():
-        raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume or choose another --out")
     scenario, design = config.run.scenario, config.run.design
-    previous = load_checkpoint(out, config.fingerprint()) if resume else None
     train = sample_fleet(config, config.seed, config.training_samples)
     # Wall time continues from where a resumed run stopped.
     wall = list(previous["wall_s"]) if previous else []
@@ -152,6 +177,8 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     evaluations = sum(record.evaluations for record in history) + found["extra_evaluations"]
     tangents = 0 if config.method == "paper-grid" else len(params)
     problem = config.problem
+    stage(f"evaluating the tuned, the paper's and the baseline cascades on {config.training_samples} training and "
+          f"{config.held_out_samples} held-out vehicles")
     held_out = sample_fleet(config, config.held_out_seed, config.held_out_samples)
     tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
     h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
@@ -183,10 +210,12 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         "fingerprint": config.fingerprint(),
     }
     result["constraints"] = constraint_report(result, config, found["goals_train"])
+    stage("decision report: the nominal and the worst held-out vehicle on 1 and 5 m steps")
     worst = _worst_margin_vehicle(config, held_out, tuned)
     result["report"] = decision.decision_report(out, config.run, tuned, {"nominal": config.run.vehicle,
                                                                          "worst held-out": worst},
                                                 title=f"{config.controller.upper()} tuned")
+    stage("figures: convergence, landscape, nominal runs")
     runs = _figures(out, config, train, history, params)
     result["wall_time_s"] = clock()
     outputs.write_json(out / "result.json", result)

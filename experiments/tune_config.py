@@ -22,12 +22,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
 from experiments import outputs
-from experiments.config import RunConfig, build_config, check_keys
+from experiments.config import SEED_LIMIT, RunConfig, build_config, check_keys, number, read_toml, whole
 from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D
 from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
@@ -131,6 +130,32 @@ TUNING_KEYS = ("training_samples", "held_out_samples", "seed", "held_out_seed", 
                "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start", "controller",
                "max_outer", "margin_samples")
 GOAL_KEYS = GOAL_NAMES + ("slack",)
+_WHOLE_KEYS = ("training_samples", "held_out_samples", "max_iterations", "max_outer", "margin_samples")
+_TEXT_KEYS = ("method", "aggregate", "controller")
+_LIST_KEYS = ("lower", "upper", "start")
+
+
+def _tuning_value(key: str, value: Any) -> Any:
+    """One [tuning] value, type-checked (ranges are checked by the objects it goes into)."""
+    if key in _WHOLE_KEYS:
+        return whole("tuning", key, value)
+    if key in ("seed", "held_out_seed"):
+        return whole("tuning", key, value, 0, SEED_LIMIT)
+    if key in _TEXT_KEYS:
+        if not isinstance(value, str):
+            raise RemusValueError(f"tuning.{key} = {value!r} must be a string")
+        return value
+    if key == "weights":
+        if not isinstance(value, Mapping):
+            raise RemusValueError(f"tuning.weights = {value!r} must be a table of term = weight, "
+                                  f"e.g. weights = {{ ise = 1.0, fin_activity = 10.0 }}")
+        return {name: number("tuning.weights", name, weight) for name, weight in value.items()}
+    if key in _LIST_KEYS:
+        if not isinstance(value, list):
+            raise RemusValueError(f"tuning.{key} = {value!r} must be a list with one number per knob, "
+                                  f"e.g. {key} = [1.0, 2.0]")
+        return tuple(number(f"tuning.{key}", str(index), item) for index, item in enumerate(value))
+    return number("tuning", key, value)
 
 
 def scenario_base(name: str) -> TuneConfig:
@@ -158,9 +183,17 @@ def _goals(table: Mapping[str, Any], base: Goals) -> Goals:
 def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneConfig()) -> TuneConfig:
     """Apply TOML tables: [tuning] and [goals] here, the rest as for `simulate`."""
     tables = dict(tables)
+    if "controller" in tables:
+        raise RemusValueError("a [controller] table does not apply to tune: the tuner chooses the knobs. Choose "
+                              "the cascade with [tuning] controller = \"h2\" or \"pd\" and its start with "
+                              "[tuning] start = [...]")
+    for name in ("tuning", "goals"):
+        if not isinstance(tables.get(name, {}), Mapping):
+            raise RemusValueError(f"[{name}] must be a table of keys; got {tables[name]!r}")
     table = dict(tables.pop("tuning", {}))
     goals = _goals(dict(tables.pop("goals", {})), base.goals)
     check_keys("[tuning]", table, TUNING_KEYS)
+    table = {key: _tuning_value(key, value) for key, value in table.items()}
     run = build_config(tables, base.run)
     if "method" in table:
         table.update(method_changes(table.pop("method")))
@@ -168,9 +201,6 @@ def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneCo
                                                      if k in ("method", "max_iterations", "tolerance", "learning_rate")})
     objective = dataclasses.replace(base.objective, **{k: table.pop(k) for k in list(table) if k in (
         "weights", "aggregate", "alpha", "beta", "temperature", "instability_weight", "robust_bound", "robust_weight")})
-    for key in ("lower", "upper", "start"):
-        if key in table:
-            table[key] = tuple(float(v) for v in table[key])
     return dataclasses.replace(base, run=run, settings=settings, objective=objective, goals=goals, **table)
 
 
@@ -183,9 +213,4 @@ def method_changes(method: str) -> dict[str, Any]:
 
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:
     """Read a TOML file with optional [scenario], [vehicle], [design], [tuning] and [goals] tables."""
-    try:
-        return tune_config_from_tables(tomllib.loads(Path(path).read_text()), base)
-    except FileNotFoundError:
-        raise RemusValueError(f"configuration file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as error:
-        raise RemusValueError(f"configuration file {str(path)!r} is not valid TOML: {error}") from None
+    return tune_config_from_tables(read_toml(path), base)

@@ -46,6 +46,10 @@ MODES = ("off", "spawn", "save", "connect")
 CONNECT_TIMEOUT_S = 1.0
 FLUSH_TIMEOUT_S = 20.0
 """A viewer that stops reading cannot hold a finished run longer than this."""
+BAND_COLORS = [(31, 119, 180), (0, 0, 0), (31, 119, 180)]
+"""p5, p50, p95 of a fleet in the viewer: bold blue bounds around a bold black median."""
+WORST_COLOR = (214, 39, 40)
+VEHICLE_COLOR = (170, 170, 170)
 FLEET_SIGNALS = {"z": ("depth", 1.0), "theta": ("pitch", np.degrees(1.0)), "delta_s_cmd": ("fin", np.degrees(1.0))}
 """Envelope field -> (entity name, scale to the logged unit)."""
 
@@ -82,8 +86,9 @@ def warn(message: str) -> None:
 class Recording:
     """An open recording stream, or nothing when `--rerun off` (then every call is a no-op).
 
-    Files are written under a temporary name and renamed when the recording closes,
-    so a killed run never leaves a truncated file under the final name.
+    Files are written under a temporary name (PATH.partial) and renamed only when the
+    run finishes: a run that fails or is interrupted leaves its recording as PATH.partial,
+    and never touches the recording of an earlier, finished run at PATH.
     """
 
     def __init__(self, target: Target, out: Path, blueprint: rrb.Blueprint | None = None) -> None:
@@ -106,13 +111,17 @@ class Recording:
         self.stream = rr.RecordingStream(APPLICATION_ID)
         self.stream.set_sinks(*sinks, default_blueprint=blueprint)
 
-    def close(self) -> Path | None:
-        """Flush, close and move the file into place; returns its path (None when nothing was written)."""
+    def close(self, finished: bool = True) -> Path | None:
+        """Flush and close; a `finished` run's file moves into place. Returns the file written
+        (PATH, or PATH.partial for an unfinished run; None when nothing was written)."""
         if self.stream is None:
             return None
-        self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S if finished else 2.0)
         self.stream.disconnect()
         self.stream = None
+        if not finished:
+            print(f"rerun recording of the unfinished run: {self._partial}", file=sys.stderr)
+            return self._partial
         os.replace(self._partial, self.path)
         print(f"rerun recording: {self.path} (open it with: rerun {self.path})")
         return self.path
@@ -120,21 +129,23 @@ class Recording:
     def __enter__(self) -> "Recording":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, kind, *exc) -> None:
+        self.close(finished=kind is None)
 
     def text(self, entity: str, markdown: str) -> None:
         if self.stream is not None:
             self.stream.log(entity, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
 
-    def series(self, entity: str, t: np.ndarray, values: np.ndarray, names: Sequence[str] | str | None = None) -> None:
-        """Scalars over `sim_time`: values (T,) for one series, (T, k) for k series in one entity."""
+    def series(self, entity: str, t: np.ndarray, values: np.ndarray, names: Sequence[str] | str | None = None,
+               *, colors: Sequence | None = None, widths: Sequence[float] | None = None) -> None:
+        """Scalars over `sim_time`: values (T,) for one series, (T, k) for k series in one entity
+        (named, and optionally coloured (RGB) and sized, one entry per series)."""
         if self.stream is None:
             return
         values = np.asarray(values, dtype=np.float64)
         if names is not None:
-            self.stream.log(entity, rr.SeriesLines(names=[names] if isinstance(names, str) else list(names)),
-                            static=True)
+            self.stream.log(entity, rr.SeriesLines(names=[names] if isinstance(names, str) else list(names),
+                                                   colors=colors, widths=widths), static=True)
         self.stream.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t, dtype=float))],
                                  columns=rr.Scalars.columns(scalars=values))
 
@@ -222,12 +233,16 @@ def log_fleet(recording: Recording, name: str, envelope: Mapping, worst=None) ->
     stride = None if worst is None else max(1, len(np.asarray(worst.t)) // len(t))
     for field, (signal, scale) in FLEET_SIGNALS.items():
         prefix = f"fleet/{name}/{signal}"
-        recording.series(f"{prefix}/band", t, np.asarray(envelope[field]).T * scale, ["p5", "p50", "p95"])
+        # The vehicles first, thin and grey, so that the band is drawn over them.
         runs = np.asarray(envelope["runs"][field])[:FLEET_SUBSAMPLE]
-        recording.series(f"{prefix}/vehicles", t, runs.T * scale, [f"vehicle {i}" for i in range(runs.shape[0])])
+        recording.series(f"{prefix}/vehicles", t, runs.T * scale, [f"vehicle {i}" for i in range(runs.shape[0])],
+                         colors=[VEHICLE_COLOR] * runs.shape[0], widths=[0.5] * runs.shape[0])
+        recording.series(f"{prefix}/band", t, np.asarray(envelope[field]).T * scale, ["p5", "p50", "p95"],
+                         colors=BAND_COLORS, widths=[2.5, 2.5, 2.5])
         if worst is not None:
             values = np.asarray(getattr(worst, field))
-            recording.series(f"{prefix}/worst", np.asarray(worst.t)[::stride], values[::stride] * scale, "worst")
+            recording.series(f"{prefix}/worst", np.asarray(worst.t)[::stride], values[::stride] * scale, "worst",
+                             colors=[WORST_COLOR], widths=[2.0])
 
 
 def depth_curve(trajectory) -> np.ndarray:
@@ -237,21 +252,40 @@ def depth_curve(trajectory) -> np.ndarray:
     return np.stack([t[::stride] / 60.0, z[::stride]], axis=1)
 
 
+def _whole_run(timeline: str) -> rrb.VisibleTimeRange:
+    """A view's visible range: the whole timeline (the viewer's default is a window near the cursor)."""
+    return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                end=rrb.TimeRangeBoundary.infinite())
+
+
+def _series_view(origin: str, timeline: str, name: str | None = None) -> rrb.TimeSeriesView:
+    """A time-series view of the whole run; a view with its own `name` (which says how its series
+    are drawn) hides its legend."""
+    legend = None if name is None else rrb.PlotLegend(visible=False)
+    return rrb.TimeSeriesView(origin=origin, name=name or origin, time_ranges=[_whole_run(timeline)],
+                              plot_legend=legend)
+
+
 def blueprint(sections: Mapping[str, Sequence[str]], *, iteration_views: Sequence[str] = (),
-              curve_views: Sequence[str] = ()) -> rrb.Blueprint:
+              curve_views: Sequence[str] = (), names: Mapping[str, str] | None = None) -> rrb.Blueprint:
     """Tabs of time-series views: {tab title: [entity origins]}, plus the run/config text.
 
-    `iteration_views` are plotted against the `iteration` timeline, `curve_views`
-    are 2-D views (the tuning replay).
+    Every time-series view shows its whole run, against `sim_time` (seconds). With
+    `iteration_views` (plotted against the `iteration` timeline) or `curve_views` (2-D
+    views: the tuning replay), their "tuning" tab comes first and the viewer opens on it,
+    on the `iteration` timeline. `names` gives views titles other than their origin.
     """
-    tabs = [rrb.Vertical(*(rrb.TimeSeriesView(origin=origin, name=origin) for origin in origins), name=title)
+    names = names or {}
+    tabs = [rrb.Vertical(*(_series_view(origin, "sim_time", names.get(origin)) for origin in origins), name=title)
             for title, origins in sections.items()]
+    panels = []
     if iteration_views or curve_views:
-        views = [rrb.TimeSeriesView(origin=origin, name=origin) for origin in iteration_views]
+        views = [_series_view(origin, "iteration") for origin in iteration_views]
         views += [rrb.Spatial2DView(origin=origin, name=f"{origin} (x: min, y: m down)") for origin in curve_views]
-        tabs.append(rrb.Grid(*views, name="tuning"))
+        tabs.insert(0, rrb.Grid(*views, name="tuning"))
+        panels.append(rrb.TimePanel(state="collapsed", timeline="iteration"))
     tabs.append(rrb.TextDocumentView(origin="run/config", name="config and results"))
-    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=0), *panels, collapse_panels=True)
 
 
 def trajectory_views(prefix: str) -> list[str]:
@@ -261,6 +295,13 @@ def trajectory_views(prefix: str) -> list[str]:
 
 def fleet_views(name: str) -> list[str]:
     return [f"fleet/{name}/{signal}" for signal, _ in FLEET_SIGNALS.values()]
+
+
+def fleet_view_names(name: str) -> dict[str, str]:
+    """Titles of a fleet's views, which say how each series is drawn (their legends are hidden:
+    64 vehicle names would fill them)."""
+    return {origin: f"{origin}: p5/p95 blue, p50 black, worst red, {FLEET_SUBSAMPLE} vehicles grey"
+            for origin in fleet_views(name)}
 
 
 def config_document(title: str, settings: Mapping, results: Sequence[str]) -> str:

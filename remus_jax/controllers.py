@@ -46,7 +46,7 @@ import jax.numpy as jnp
 
 from remus_jax.linalg import dot, expm, matvec
 from remus_jax.plant import Vehicle, design_constants
-from remus_jax.validation import RemusValueError, require_finite, require_positive
+from remus_jax.validation import RemusValueError, is_concrete, require_finite, require_positive
 
 PAPER_LAM = 10.2
 """lambda of the paper's section 4.1 [s]."""
@@ -282,6 +282,15 @@ def h2_depth(design: Vehicle, lam, lam_bar, dt: float) -> LinearController:
     return tustin(A, B, C, D, dt)
 
 
+def _require_finite_coefficients(cascade: Cascade, knobs: str) -> Cascade:
+    """Raise when concrete knobs give a cascade non-finite coefficients (e.g. lam = 1e-300)."""
+    leaves = [leaf for leaf in jax.tree_util.tree_leaves(cascade) if is_concrete(leaf)]
+    if not all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in leaves):
+        raise RemusValueError(f"{knobs} give controller coefficients that are not finite at this dt; "
+                              f"choose knobs of a sensible size (the paper's: lam = 10.2, lam_bar = 15.8)")
+    return cascade
+
+
 def h2_cascade(design: Vehicle, lam, lam_bar, dt: float, *, pitch_gain=None, anti_windup: bool = True) -> Cascade:
     """The paper's H2 cascade: eq. (37) inside eq. (49), both on the design model.
 
@@ -290,11 +299,15 @@ def h2_cascade(design: Vehicle, lam, lam_bar, dt: float, *, pitch_gain=None, ant
     acting, both are exactly eqs. (37) and (49).
     """
     depth = h2_depth(design, lam, lam_bar, dt)
+    knobs = f"lam = {lam:g} and lam_bar = {lam_bar:g}" if is_concrete(lam) and is_concrete(lam_bar) else ""
     if not anti_windup:
-        return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth)
+        return _require_finite_coefficients(Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth),
+                                            knobs)
     # Hanus conditioning: the error that would have produced the limited output.
     depth = dataclasses.replace(depth, windup=depth.B[:, 0] / depth.D[0])
-    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt))
+    return _require_finite_coefficients(
+        Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt)),
+        knobs)
 
 
 def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0) -> LinearController:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.scenario import REMUS_FIN_LIMIT
-from remus_jax.simulate import Sample
+from remus_jax.simulate import Sample, Trajectory
 
 DIVERGED_PITCH = 100.0
 """A vehicle whose |theta| or |q| ever exceeds this [rad, rad/s] is flagged unstable."""
@@ -21,6 +21,9 @@ SETTLE_WINDOW = 60.0
 """The loop must have settled over the last this many seconds of a run [s]."""
 SETTLE_TOLERANCE = 0.05
 """Settled: the depth error's peak-to-peak over `SETTLE_WINDOW` is at most this [m]."""
+SETTLE_OFFSET = 1.0
+"""Settled also means |e_z| stays within this over `SETTLE_WINDOW` [m]: a run stuck at the
+state clamp (`remus_jax.simulate.STATE_BOUND`) has no spread but has not settled."""
 SATURATION_BAND = 0.01
 """Width of the smooth saturation indicator, as a fraction of the fin limit."""
 
@@ -130,8 +133,25 @@ def cost_fold(scenario) -> CostFold:
 
 def is_stable(costs: RunningCosts) -> jax.Array:
     """The loop settles: finite costs, pitch below `DIVERGED_PITCH`, and a depth error whose
-    peak-to-peak over the settling window is within `SETTLE_TOLERANCE` (so a depth that runs
-    away, drifts or rides a limit cycle counts as unstable, whatever the pitch did)."""
+    peak-to-peak over the settling window is within `SETTLE_TOLERANCE` and whose size there is
+    within `SETTLE_OFFSET` (so a depth that runs away, drifts, rides a limit cycle or sticks at
+    the state clamp counts as unstable, whatever the pitch did)."""
     finite = jnp.isfinite(costs.ise) & jnp.isfinite(costs.fin_energy) & jnp.isfinite(costs.peak_pitch)
-    settled = jnp.isfinite(costs.tail_spread) & (costs.tail_spread <= SETTLE_TOLERANCE)
+    offset = jnp.maximum(jnp.abs(costs.tail_high), jnp.abs(costs.tail_low))
+    settled = jnp.isfinite(costs.tail_spread) & (costs.tail_spread <= SETTLE_TOLERANCE) & (offset <= SETTLE_OFFSET)
     return finite & (costs.peak_pitch < DIVERGED_PITCH) & settled
+
+
+@jax.jit(static_argnames="scenario")
+def trajectory_costs(trajectory: Trajectory, scenario) -> RunningCosts:
+    """The `RunningCosts` of a stored run, folded exactly as fleets fold theirs (`cost_fold`),
+    so one simulated vehicle gets the same stability verdict (`is_stable`) as a fleet's."""
+    fold = cost_fold(scenario)
+    samples = Sample(**{name: getattr(trajectory, name) for name in Sample._fields})
+
+    def step(costs, inputs):
+        sample, t = inputs
+        return fold.update(costs, sample, t), None
+
+    costs, _ = jax.lax.scan(step, fold.init(trajectory.t.dtype), (samples, trajectory.t))
+    return costs

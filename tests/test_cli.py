@@ -23,9 +23,11 @@ def test_reproduce_writes_figure_and_metrics(tmp_path, capsys):
     assert set(metrics["nominal"]) == {"h2", "h2_printed", "pd"}
     for entry in metrics["nominal"].values():
         assert set(entry) == {
+            "stable", "non_finite_samples", "tail_peak_to_peak_m", "why_unstable",
             "settling_time_s", "overshoot_pct", "peak_fin_rad", "depth_error_m", "ise_depth",
             "peak_depth_error_after_pitch_disturbance_m",
         }
+        assert entry["stable"] and entry["why_unstable"] is None
         assert set(entry["depth_error_m"]) == {"490", "890", "1290"}
         assert len(entry["peak_fin_rad"]) == 3
     assert metrics["nominal"]["pd"]["depth_error_m"]["890"] == pytest.approx(0.611, abs=2e-3)
@@ -60,7 +62,8 @@ def test_tau_flag_sets_vehicle_and_design(tmp_path, capsys):
         (["--set", "M_q=nan"], "not finite"),
         (["--set", "M_w=1"], "unknown vehicle parameter 'M_w'; valid names are I_yy"),
         (["--dt", "0"], "dt = 0 is not allowed; it must be > 0"),
-        (["--tau", "-0.1"], "tau = -0.1 is not allowed; it must be >= 0"),
+        (["--tau", "-0.1"], "--tau = -0.1 is not allowed; it must be > 0"),
+        (["--set", "tau=-0.1"], "tau = -0.1 is not allowed; it must be >= 0"),
         (["--horizon", "600"], "depth_disturbance_time = 900 s is not inside the horizon of 600 s"),
         (["--tau", "0.405", "--exact-delay"], "tau = 0.405 s is not a whole multiple of dt = 0.01 s"),
         (["--fin-limit-deg", "-5"], "--fin-limit-deg = -5 is not allowed; it must be > 0 (or none for no limit)"),

@@ -1,0 +1,240 @@
+"""Reliability: refused or failed runs never touch a finished run's files, bad input is refused
+up front with one line, Ctrl-C exits 130 at once, and divergence is never counted as stable."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import batch, viewer
+from experiments.cli import build_run_config, main, parser
+from experiments.config import RunConfig
+from experiments.steps import STEP_SCENARIO
+from experiments.tune import expected_iterations, tune_blueprint
+from experiments.tune_config import TuneConfig
+from remus_jax.costs import RunningCosts, is_stable
+
+FINISHED = {"run.rrd": b"a finished recording " * 1000, "result.json": b'{"finished": true}\n',
+            "checkpoint.json": b'{"fingerprint": "0000000000000000", "history": [], "wall_s": [], "outer": null}\n',
+            "summary.json": b'{"finished": true}\n'}
+
+
+def run(argv, capsys):
+    status = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def finished_run(folder):
+    """A folder holding a finished run's files; returns their bytes and modification times."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, data in FINISHED.items():
+        (folder / name).write_bytes(data)
+    return {path.name: (path.read_bytes(), path.stat().st_mtime_ns) for path in folder.iterdir()}
+
+
+def snapshot(folder):
+    return {path.name: (path.read_bytes(), path.stat().st_mtime_ns) for path in folder.iterdir()}
+
+
+def attempt(argv, capsys):
+    """(exit status, stderr) of a command, whether main returns or the parser exits."""
+    try:
+        status = main([str(a) for a in argv])
+    except SystemExit as exit_:
+        status = exit_.code
+    return status, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["tune"], "already holds a tuning run"),
+    (["tune", "--resume", "--samples", "500"], "used a different configuration"),
+    (["batch", "--chunk-size", "0"], "--chunk-size: '0' is not allowed"),
+    (["batch", "--samples", "1000000000"], "GB of memory"),
+    (["simulate", "--lam", "-1"], "lam = -1 is not allowed"),
+])
+def test_a_refused_run_leaves_a_finished_run_untouched(tmp_path, capsys, monkeypatch, argv, fragment):
+    monkeypatch.setattr(batch, "available_memory", lambda: 16e9)
+    before = finished_run(tmp_path / "done")
+    status, err = attempt([*argv, "--out", tmp_path / "done"], capsys)
+    assert status == 2 and fragment in err
+    assert snapshot(tmp_path / "done") == before
+
+
+def test_resume_of_a_folder_without_a_run_writes_nothing(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    for folder in (tmp_path / "empty", tmp_path / "new"):
+        status, _, err = run(["tune", "--resume", "--out", folder], capsys)
+        assert status == 2 and "holds no checkpoint" in err
+    assert list((tmp_path / "empty").iterdir()) == []
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_failed_recording_stays_partial_and_never_replaces_a_finished_one(tmp_path):
+    (tmp_path / "run.rrd").write_bytes(b"finished")
+    with pytest.raises(RuntimeError):
+        with viewer.Recording(viewer.Target("save"), tmp_path) as recording:
+            recording.text("run/config", "partial")
+            raise RuntimeError("the run failed")
+    assert (tmp_path / "run.rrd").read_bytes() == b"finished"
+    assert (tmp_path / "run.rrd.partial").exists()
+    with viewer.Recording(viewer.Target("save"), tmp_path) as recording:
+        recording.text("run/config", "done")
+    assert (tmp_path / "run.rrd").read_bytes() != b"finished" and (tmp_path / "run.rrd").stat().st_size > 0
+
+
+def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp_path):
+    before = finished_run(tmp_path / "done")
+    environment = dict(os.environ, REMUS_JAX_CACHE="", PYTHONUNBUFFERED="1")
+    process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "200000",
+                                "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True, env=environment)
+    time.sleep(8)
+    assert process.poll() is None, process.stderr.read()
+    process.send_signal(signal.SIGINT)
+    interrupted = time.monotonic()
+    status = process.wait(timeout=30)
+    waited = time.monotonic() - interrupted
+    err = process.stderr.read()
+    assert status == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    # The grace period (3 s) plus the time to stop.
+    assert waited < 10
+    after = snapshot(tmp_path / "done")
+    assert {name: after[name] for name in before} == before
+    assert set(after) - set(before) <= {"run.rrd.partial"}
+
+
+@pytest.mark.parametrize("text, fragment", [
+    (None, "is a folder; --config takes a TOML file"),
+    (b"\xff\xfe[tuning]\n", "is not UTF-8 text"),
+    (b'[tuning]\ntraining_samples = "abc"\n', "tuning.training_samples = 'abc' is not allowed"),
+    (b"[tuning]\nlower = 5\n", "tuning.lower = 5 must be a list"),
+    (b'[tuning]\nlower = ["a", 1]\n', "must be a number"),
+    (b"[tuning]\nweights = 3\n", "tuning.weights = 3 must be a table"),
+    (b'[tuning]\nseed = "x"\n', "tuning.seed = 'x' is not allowed"),
+    (b"[tuning]\nseed = 99999999999999999\n", "from 0 to 4294967295"),
+    (b"[controller]\nlam = 3.0\n", "a [controller] table does not apply to tune"),
+    (b"[scenario]\nfin_limit_deg = -5\n", "scenario.fin_limit_deg = -5 is not allowed"),
+])
+def test_bad_configuration_files_are_one_line_errors(tmp_path, capsys, text, fragment):
+    path = tmp_path / "run.toml"
+    if text is None:
+        path.mkdir()
+    else:
+        path.write_bytes(text)
+    status, _, err = run(["tune", "--config", path, "--out", tmp_path / "out"], capsys)
+    assert status == 2 and fragment in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["batch", "--seed", "99999999999999999999"], "a seed is a whole number from 0 to 4294967295"),
+    (["simulate", "--out", ""], "an empty folder name is not allowed"),
+    (["reproduce", "--samples", "0"], "--samples: '0' is not allowed"),
+    (["reproduce", "--plant", "nonlinear"], "unrecognized arguments: --plant nonlinear"),
+    (["steps", "--plant", "linear"], "unrecognized arguments: --plant linear"),
+])
+def test_bad_flags_are_refused_by_the_parser(tmp_path, capsys, argv, fragment):
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, *(["--out", str(tmp_path / "out")] if "--out" not in argv else [])])
+    assert exit_.value.code == 2 and fragment in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["simulate", "--controller", "h2", "--kp", "3"], "--kp is not a knob of controller 'h2'"),
+    (["simulate", "--controller", "h2", "--filter-n", "5"], "--filter-n is not a knob of controller 'h2'"),
+    (["simulate", "--controller", "pd", "--lam", "3"], "--lam is not a knob of controller 'pd'"),
+    (["simulate", "--set", "tau=0.2", "--tau", "0.6"], "--tau and --set tau=0.2 both set the delay"),
+    (["simulate", "--coefficients", "unadjusted"], "--coefficients sets up the 6-DOF plant"),
+    (["simulate", "--tau", "-0.4"], "--tau = -0.4 is not allowed; it must be > 0"),
+    (["simulate", "--tau", "0"], "--tau = 0 is not allowed; it must be > 0"),
+    (["simulate", "--lam", "1e-300"], "give controller coefficients that are not finite"),
+    (["simulate", "--plant", "nonlinear", "--heading-gain", "-1"], "--heading-gain = -1 is not allowed; it must be >= 0"),
+    (["steps", "--tau", "0.43"], "tau = 0.43 s is 8.6 steps of dt = 0.05 s; choose tau = 0.4 or 0.45 s"),
+    (["steps", "--horizon", "0"], "horizon = 0 is not allowed"),
+    (["steps", "--step", "0"], "--step 0 is not allowed"),
+    (["steps", "--tuned", "-1", "5"], "lam = -1 is not allowed"),
+])
+def test_conflicting_or_meaningless_flags_are_one_line_errors_before_any_output(tmp_path, capsys, argv, fragment):
+    status, _, err = run([*argv, "--out", tmp_path / "out"], capsys)
+    assert status == 2 and fragment in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_controller_table_with_another_cascades_knob_is_refused(tmp_path, capsys):
+    path = tmp_path / "run.toml"
+    path.write_text('[controller]\nname = "pd"\nlam = 3.0\n')
+    status, _, err = run(["simulate", "--config", path, "--out", tmp_path / "out"], capsys)
+    assert status == 2 and "controller.lam is not a knob of controller 'pd'" in err
+
+
+def test_steps_take_their_scenario_from_flags_and_files(tmp_path):
+    path = tmp_path / "steps.toml"
+    path.write_text("[scenario]\ndt = 0.1\n")
+    args = parser().parse_args(["steps", "--config", str(path), "--fin-limit-deg", "20", "--horizon", "100"])
+    config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
+    assert config.scenario.dt == 0.1 and config.scenario.horizon == 100.0
+    assert config.scenario.fin_limit == pytest.approx(np.radians(20.0))
+    assert config.scenario.pitch_disturbance == 0 and config.scenario.depth_disturbance == 0
+    assert "default 0.05" in parser()._subparsers._group_actions[0].choices["steps"].format_help()
+
+
+def test_the_memory_estimate_refuses_what_cannot_fit_and_says_what_would(monkeypatch):
+    monkeypatch.setattr(batch, "available_memory", lambda: 8e9)
+    batch.check_memory(1_000_000, 10_000)
+    need = batch.memory_estimate(1_000_000_000, 10_000)
+    fits = int(1_000_000_000 * (8e9 - batch.memory_estimate(0, 10_000)) / (need - batch.memory_estimate(0, 10_000)))
+    with pytest.raises(ValueError, match=rf"needs about {need / 1e9:.1f} GB.*8.0 GB is available: at most about "
+                                         rf"{fits:.3g}".replace("+", "\\+")):
+        batch.check_memory(1_000_000_000, 10_000)
+
+
+def test_an_unstable_single_run_is_flagged_on_the_console_and_in_its_metrics(tmp_path, capsys):
+    status, out, err = run(["simulate", "--controller", "pd", "--kp", "-1", "--dt", "0.5", "--rerun", "off",
+                            "--out", tmp_path], capsys)
+    record = json.loads((tmp_path / "metrics.json").read_text())["metrics"]
+    assert status == 0 and not record["stable"] and record["settling_time_s"] is None
+    assert "|theta| or |q| reached" in record["why_unstable"]
+    assert " NO " in out and "warning: the run is not stable" in err
+
+
+def test_a_run_stuck_at_the_state_clamp_is_not_stable():
+    zeros = {name: jnp.zeros(()) for name in RunningCosts._fields}
+    settled = RunningCosts(**zeros | {"tail_high": jnp.asarray(0.01), "tail_low": jnp.asarray(-0.01)})
+    clamped = RunningCosts(**zeros | {"tail_high": jnp.asarray(-1e6), "tail_low": jnp.asarray(-1e6)})
+    assert bool(is_stable(settled)) and not bool(is_stable(clamped))
+
+
+def test_fleet_bands_leave_unstable_vehicles_out_and_say_so():
+    # A 1.2 s delay with the printed gain: about half this fleet does not settle.
+    args = parser().parse_args(["batch", "--set", "tau=1.2", "--design-set", "tau=1.2", "--controller", "h2_printed",
+                                "--dt", "0.1"])
+    result = batch.evaluate(build_run_config(args), 64, 0)
+    unstable = result["summary"]["n_unstable"]
+    assert 0 < unstable < 64
+    assert result["envelope"]["vehicles"] == {"n": 64 - unstable, "stable_only": True, "unstable_left_out": unstable}
+    assert np.max(np.abs(result["envelope"]["z"])) < 100
+
+
+def test_the_tune_recording_opens_on_the_tuning_tab_and_every_view_shows_its_whole_run():
+    blueprint = tune_blueprint(TuneConfig())
+    assert blueprint.time_panel.timeline is not None
+    tabs = blueprint.root_container
+    assert tabs.active_tab is not None and tabs.contents[0].name is not None
+    assert str(tabs.contents[0].name) == "tuning"
+    views = [view for tab in tabs.contents for view in getattr(tab, "contents", [])
+             if hasattr(view, "properties") and "VisibleTimeRanges" in view.properties]
+    assert len(views) == 1 + 2 + 1 + 2 * 4  # loss, lam, lam_bar, grad_norm, and two nominal runs' four views
+
+
+def test_the_tune_progress_total_is_an_estimate_not_the_cap():
+    config = TuneConfig()
+    assert expected_iterations(config) == 15 + 5 * 5
+    assert expected_iterations(TuneConfig(search="paper-grid")) is None
