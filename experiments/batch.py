@@ -15,7 +15,9 @@ import numpy as np
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
 from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
-from remus_jax.margins import fleet_margins, worst_margins
+from remus_jax.heave import heave_fleet
+from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
+from remus_jax.nonlinear import FlyingVehicle
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
@@ -68,12 +70,21 @@ def check_memory(samples: int, chunk_size: int, flag: str = "--samples") -> None
                           f"vehicles fit; run the fleet in several runs with different --seed")
 
 
+def classical_margins(vehicles, simulated, cascade, dt: float):
+    """Per-vehicle classical margins at the fin input (`remus_jax.margins`): of the depth-plane
+    `vehicles`, or, when `simulated` are their 6-DOF trims, of those vehicles' 4-state models
+    (`remus_jax.heave`), which keep the heave the depth-plane model drops."""
+    if isinstance(simulated, FlyingVehicle):
+        return fleet_plant_margins(heave_fleet(simulated), simulated.tau, cascade, dt)
+    return fleet_margins(vehicles, cascade, dt)
+
+
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
     """Costs, fleet summary with robust and classical margins, margins and responses of one cascade on a fleet.
 
     `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts); the
     margins (`summary["robust"]`, and the worst classical ones at the fin input in
-    `summary["margins"]`) are of the depth-plane `vehicles`, at most `ROBUST_SAMPLES` of them;
+    `summary["margins"]`, see `classical_margins`) are of at most `ROBUST_SAMPLES` vehicles;
     `options` go to `evaluate_fleet`.
     """
     costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
@@ -83,7 +94,9 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     responses = uncertainty_responses(design, take(vehicles, np.arange(count)), cascade, scenario.dt, omega)
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
-    classical = worst_margins(fleet_margins(take(vehicles, np.arange(count)), cascade, scenario.dt))
+    subset = np.arange(count)
+    classical = worst_margins(classical_margins(take(vehicles, subset), None if simulated is None else
+                                                take(simulated, subset), cascade, scenario.dt))
     summary["margins"] = {name: float(value) for name, value in classical.items()}
     return costs, summary, margins, responses
 

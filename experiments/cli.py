@@ -154,6 +154,7 @@ def _controller_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--controller", choices=CONTROLLER_NAMES, help="cascade to simulate (default h2)")
     group.add_argument("--lam", type=float, help="H2 pitch performance degree lambda [s] (default 10.2)")
     group.add_argument("--lam-bar", type=float, help="H2 depth performance degree lambda-bar [s] (default 15.8)")
+    group.add_argument("--kq", type=float, help="h2_heave pitch-rate SAS gain k_q [rad per rad/s] (default 1)")
     group.add_argument("--kp", type=float, help="PD proportional gain Kp (default 0.21)")
     group.add_argument("--tau-d", type=float, help="PD derivative time [s] (default 2)")
     group.add_argument("--gamma", type=float, help="depth-loop gain gamma [rad/m] (default -1.3)")
@@ -174,8 +175,8 @@ def limit_changes(args: argparse.Namespace) -> dict:
     return changes
 
 
-_KNOB_FLAGS = {"lam": "--lam", "lam_bar": "--lam-bar", "Kp": "--kp", "tau_d": "--tau-d", "gamma": "--gamma",
-               "N": "--filter-n"}
+_KNOB_FLAGS = {"lam": "--lam", "lam_bar": "--lam-bar", "k_q": "--kq", "Kp": "--kp", "tau_d": "--tau-d",
+               "gamma": "--gamma", "N": "--filter-n"}
 
 
 def _controller_changes(args: argparse.Namespace, config: RunConfig) -> dict:
@@ -420,16 +421,17 @@ def summary_lines(config, result: dict) -> str:
 
 
 def _steps(args: argparse.Namespace) -> None:
-    from experiments.steps import STEP_SCENARIO, TUNED, check_steps, run_steps, steps_blueprint
+    from experiments.steps import HEAVE, STEP_SCENARIO, TUNED, check_steps, run_steps, steps_blueprint
 
     config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
     tuned = tuple(args.tuned) if args.tuned else TUNED
-    steps_m = check_steps(args.step, tuned, config)
+    heave = tuple(args.heave) if args.heave else HEAVE
+    steps_m = check_steps(args.step, tuned, config, heave)
     plant = _plant(args, nonlinear=True)
     dataclasses.replace(config, plant=plant).check()
     out = outputs.ensure_dir(args.out)
-    with _recording(args, out, steps_blueprint(steps_m, tuned)) as recording:
-        result = run_steps(out, config, steps_m=steps_m, tuned=tuned, plant=plant, recording=recording)
+    with _recording(args, out, steps_blueprint(steps_m, tuned, heave)) as recording:
+        result = run_steps(out, config, steps_m=steps_m, tuned=tuned, heave=heave, plant=plant, recording=recording)
     print(result["table"])
     print(f"wrote {out / 'steps.json'} and {out / 'steps.png'}")
 
@@ -493,6 +495,8 @@ def parser() -> argparse.ArgumentParser:
     steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
     steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
                        help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
+    steps.add_argument("--heave", type=float, nargs=3, metavar=("LAM", "LAM_BAR", "K_Q"),
+                       help="the heave-aware H2 cascade's values (default 1 10 1.5)")
     _scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 300.0))
     _rerun_argument(steps)
     steps.set_defaults(run=_steps, default_precision=64)
@@ -505,8 +509,9 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--samples", type=_count, help="training vehicles (default 1000)")
     tune_parser.add_argument("--held-out", type=_count, help="held-out vehicles (default 10000)")
     tune_parser.add_argument("--seed", type=_seed, help="training seed (default 0; held-out uses 1)")
-    tune_parser.add_argument("--controller", choices=("h2", "pd"),
-                             help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade")
+    tune_parser.add_argument("--controller", choices=("h2", "pd", "h2_heave"),
+                             help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade; "
+                                  "h2_heave (with --plant nonlinear): lambda, lambda-bar and the pitch-rate SAS k_q")
     tune_parser.add_argument("--method", choices=("lbfgs", "adam", "paper-grid"),
                              help="optimiser (default lbfgs), or paper-grid: the paper's manual 0.01 tau stepping")
     tune_parser.add_argument("--max-iterations", type=_count, help="iterations at most per outer iteration "
@@ -542,6 +547,9 @@ before the process exits anyway (every file it has finished is already in place)
 
 
 _WAKEUP: list = []
+"""The watcher's socket pair, once per process (the wakeup fd is process-wide)."""
+_INTERRUPT: list = []
+"""The message of the command now running, and whether it has been printed."""
 
 
 def _interrupt_message(args: argparse.Namespace) -> str:
@@ -556,7 +564,8 @@ def _exit_promptly_on_interrupt(message: str, reported: threading.Event) -> None
     Python raises KeyboardInterrupt only between bytecodes, which a long compiled call
     delays; the signal's wakeup byte reaches this watcher thread at once.
     """
-    if threading.current_thread() is not threading.main_thread():
+    _INTERRUPT[:] = [message, reported]
+    if _WAKEUP or threading.current_thread() is not threading.main_thread():
         return
     receiver, sender = socket.socketpair()
     sender.setblocking(False)
@@ -570,8 +579,9 @@ def _exit_promptly_on_interrupt(message: str, reported: threading.Event) -> None
             data = receiver.recv(16)
             if signal.SIGINT in data:
                 time.sleep(INTERRUPT_GRACE_S)
-                if not reported.is_set():
-                    print(message, file=sys.stderr, flush=True)
+                latest, done = _INTERRUPT
+                if not done.is_set():
+                    print(latest, file=sys.stderr, flush=True)
                 os._exit(130)
 
     _WAKEUP[:] = [receiver, sender]  # the sockets live as long as the process

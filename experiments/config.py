@@ -46,20 +46,25 @@ from remus_jax.controllers import (
 )
 from remus_jax import nonlinear
 from remus_jax.delay import is_whole
+from remus_jax.heave import HEAVE_K_Q, design_heave_model, h2_heave_cascade
 from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
 from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
 from remus_jax.validation import RemusValueError
 
-CONTROLLER_NAMES = ("h2", "h2_printed", "pd", "pd_rate", "pd_filtered")
-"""h2: eqs. (37) and (49); h2_printed: eq. (53)'s gain -1/0.602; pd*: Prestero's cascade
-with the derivative on the error, on the measured rate q, or filtered."""
+CONTROLLER_NAMES = ("h2", "h2_printed", "h2_heave", "pd", "pd_rate", "pd_filtered")
+"""h2: eqs. (37) and (49); h2_printed: eq. (53)'s gain -1/0.602; h2_heave: a pitch-rate
+SAS k_q and eqs. (37)/(49) designed on the augmented heave-and-pitch model
+(`remus_jax.heave`); pd*: Prestero's cascade with the derivative on the error, on the
+measured rate q, or filtered."""
 
 def controller_knobs(name: str) -> tuple[str, ...]:
     """The `ControllerSpec` fields that controller `name` uses."""
     if name in ("h2", "h2_printed"):
         return ("lam", "lam_bar")
+    if name == "h2_heave":
+        return ("lam", "lam_bar", "k_q")
     return ("Kp", "tau_d", "gamma") + (("N",) if name == "pd_filtered" else ())
 
 
@@ -83,14 +88,20 @@ class ControllerSpec:
     tau_d: float = PRESTERO_TAU_D
     gamma: float = PRESTERO_GAMMA
     N: float = 20.0
+    k_q: float = HEAVE_K_Q
     anti_windup: bool = True
 
     def __post_init__(self) -> None:
         if self.name not in CONTROLLER_NAMES:
             raise RemusValueError(f"controller {self.name!r} is unknown; choose one of {', '.join(CONTROLLER_NAMES)}")
 
-    def build(self, design: Vehicle, dt: float) -> Cascade:
-        """The discrete cascade, designed on `design` and sampled at `dt`."""
+    def build(self, design: Vehicle, dt: float, plant: NonlinearPlant | None = None) -> Cascade:
+        """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on
+        the 4-state model of `design` flown as a 6-DOF vehicle (`plant`'s coefficients, default
+        adjusted)."""
+        if self.name == "h2_heave":
+            return h2_heave_cascade(design_heave_model(design, plant or NonlinearPlant()), design, self.lam,
+                                    self.lam_bar, self.k_q, dt, anti_windup=self.anti_windup)
         if self.name in ("h2", "h2_printed"):
             gain = PRINTED_PITCH_GAIN if self.name == "h2_printed" else None
             return h2_cascade(design, self.lam, self.lam_bar, dt, pitch_gain=gain, anti_windup=self.anti_windup)
@@ -134,7 +145,7 @@ class RunConfig:
 
     def cascade(self) -> Cascade:
         """The configured controllers, designed on `design`."""
-        return self.controller.build(self.design, self.scenario.dt)
+        return self.controller.build(self.design, self.scenario.dt, self.plant)
 
     def simulated(self, vehicles: Vehicle):
         """What the fleet simulator runs: `vehicles` themselves, or them trimmed as 6-DOF vehicles."""

@@ -19,21 +19,49 @@ import numpy as np
 from experiments import outputs, plots, viewer
 from experiments.config import ControllerSpec, RunConfig
 from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
-from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant
+from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest_delay, spectral_radius
+from remus_jax.costs import is_stable, trajectory_costs
+from remus_jax.heave import heave_model
+from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
 from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 
 STEPS_M = (1.0, 5.0, 10.0)
 TUNED = (1.82, 6.52)
 """Where `remus-jax tune` with its defaults ends (README, "Tuning"); pass --tuned to use another result."""
+HEAVE = (1.0, 10.0, 1.5)
+"""lambda, lambda-bar and k_q of the heave-aware H2 cascade (`remus_jax.heave`); pass --heave to use another."""
+LINEAR_DELAY_LIMIT = 2.0
+"""The largest delay searched for on the linearised loop [s]."""
 
 
-def controllers(tuned: tuple[float, float] = TUNED) -> dict[str, ControllerSpec]:
+def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, float] = HEAVE
+                ) -> dict[str, ControllerSpec]:
     return {
         "H2 paper": ControllerSpec("h2", PAPER_LAM, PAPER_LAM_BAR),
         "H2 tuned": ControllerSpec("h2", *tuned),
+        "H2 heave": ControllerSpec("h2_heave", heave[0], heave[1], k_q=heave[2]),
         "PD": ControllerSpec("pd"),
     }
+
+
+def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: NonlinearPlant) -> dict:
+    """Per controller, on the nominal 6-DOF vehicle's 4-state model at trim: the closed loop's
+    spectral radius at the vehicle's delay and the largest delay it tolerates (`remus_jax.closed_loop`),
+    beside the same on the paper's 3-state model."""
+    dt, tau = base.scenario.dt, float(base.vehicle.tau)
+    four = heave_model(fly(base.vehicle, plant, fin_limit=base.scenario.fin_limit))
+    three = depth_plane_model(base.vehicle)
+    steps = int(round(tau / dt))
+    report = {}
+    for name, spec in specs.items():
+        cascade = spec.build(base.design, dt, plant)
+        report[name] = {
+            f"{model}_spectral_radius": spectral_radius(closed_loop_matrix(linear, cascade, dt, steps))
+            for model, linear in (("four_state", four), ("three_state", three))}
+        report[name]["four_state_largest_delay_s"] = largest_delay(four, cascade, dt, LINEAR_DELAY_LIMIT)
+        report[name]["three_state_largest_delay_s"] = largest_delay(three, cascade, dt, LINEAR_DELAY_LIMIT)
+    return report
 
 
 STEP_SCENARIO = Scenario(dt=0.05, horizon=300.0, pitch_disturbance=0.0, depth_disturbance=0.0,
@@ -45,13 +73,13 @@ def step_scenario(step_m: float, base: Scenario = STEP_SCENARIO) -> Scenario:
     return base.replace(reference_depth=step_m)
 
 
-def check_steps(steps_m, tuned, base: RunConfig) -> tuple[float, ...]:
+def check_steps(steps_m, tuned, base: RunConfig, heave=HEAVE) -> tuple[float, ...]:
     """The step sizes, each a finite depth change other than 0 [m]; raises, too, for tuned values
     that design no cascade."""
     for step in steps_m:
         if not (math.isfinite(step) and step != 0):
             raise RemusValueError(f"--step {step:g} is not allowed; a step is a finite depth change other than 0 m")
-    for spec in controllers(tuned).values():
+    for spec in controllers(tuned, heave).values():
         spec.build(base.design, base.scenario.dt)
     return tuple(float(step) for step in steps_m)
 
@@ -65,7 +93,10 @@ def step_report(trajectory, scenario: Scenario) -> dict:
     tumbled = bool(np.any(np.abs(np.asarray(trajectory.theta)) >= TUMBLE_MARK))
     outside = np.flatnonzero(np.abs(error) > 0.02 * abs(step))
     settled = outside.size == 0 or outside[-1] < len(z) - 1
+    costs = trajectory_costs(trajectory, scenario)
     return {
+        "stable": bool(is_stable(costs)),
+        "tail_peak_to_peak_m": float(costs.tail_spread),
         "saturated_s": 0.0 if scenario.fin_limit is None else float(
             np.sum(np.abs(fin) >= scenario.fin_limit * (1 - 1e-6)) * dt),
         "overshoot_pct": float(max(np.max(z - step), 0.0) / abs(step) * 100),
@@ -78,7 +109,7 @@ def step_report(trajectory, scenario: Scenario) -> dict:
 
 
 def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARIO), *, steps_m=STEPS_M,
-              tuned=TUNED, plant: NonlinearPlant = NonlinearPlant(),
+              tuned=TUNED, heave=HEAVE, plant: NonlinearPlant = NonlinearPlant(),
               recording: viewer.Recording | None = None) -> dict:
     """Every controller on every step, on the 6-DOF and the linear plant, in `base.scenario` with the
     step as its reference; write steps.json and steps.png."""
@@ -86,7 +117,7 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     results, runs = {}, {}
     for step_m in steps_m:
         scenario = step_scenario(step_m, base.scenario)
-        for name, spec in controllers(tuned).items():
+        for name, spec in controllers(tuned, heave).items():
             for plant_name, chosen in (("nonlinear", plant), ("linear", None)):
                 config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)
                 trajectory = config.simulate()
@@ -95,13 +126,14 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
                 runs[(step_m, name, plant_name)] = trajectory
     fin_limit = base.scenario.fin_limit
     summary = {"tau_s": float(base.vehicle.tau), "dt": base.scenario.dt, "horizon_s": base.scenario.horizon,
-               "plant": dataclasses.asdict(plant), "tuned": list(tuned),
+               "plant": dataclasses.asdict(plant), "tuned": list(tuned), "heave": list(heave),
+               "linearised": linearised_report(base, controllers(tuned, heave), plant),
                "fin_limit_deg": None if fin_limit is None else math.degrees(fin_limit), "results": results}
     outputs.write_json(out / "steps.json", summary)
-    figure = plots.steps_figure(runs, steps_m, list(controllers(tuned)))
+    figure = plots.steps_figure(runs, steps_m, list(controllers(tuned, heave)))
     outputs.write_figure(out / "steps.png", figure)
     plots.close(figure)
-    table = format_steps_table(results)
+    table = format_steps_table(results) + "\n\n" + format_linearised_table(summary["linearised"], summary["tau_s"])
     if recording is not None:
         for (step_m, name, plant_name), trajectory in runs.items():
             prefix = f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant_name}"
@@ -110,22 +142,33 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     return summary | {"table": table}
 
 
-def steps_blueprint(steps_m=STEPS_M, tuned=TUNED):
+def steps_blueprint(steps_m=STEPS_M, tuned=TUNED, heave=HEAVE):
     sections = {f"{step_m:g} m": [f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant}/depth"
-                                  for name in controllers(tuned) for plant in ("nonlinear", "linear")]
+                                  for name in controllers(tuned, heave) for plant in ("nonlinear", "linear")]
                 for step_m in steps_m}
     return viewer.blueprint(sections)
 
 
+def format_linearised_table(report: dict, tau: float) -> str:
+    header = (f"{'controller':>9}  {'rho 4-state':>11}  {'max delay 4-state':>17}  {'rho 3-state':>11}  "
+              f"{'max delay 3-state':>17}   (spectral radius at tau = {tau:g} s; < 1 is stable)")
+    lines = [header, "-" * len(header)]
+    for name, r in report.items():
+        lines.append(f"{name:>9}  {r['four_state_spectral_radius']:11.5f}  {r['four_state_largest_delay_s']:15.2f} s"
+                     f"  {r['three_state_spectral_radius']:11.5f}  {r['three_state_largest_delay_s']:15.2f} s")
+    return "\n".join(lines)
+
+
 def format_steps_table(results: dict) -> str:
-    header = (f"{'step':>5}  {'controller':>9}  {'plant':>9}  {'saturated s':>11}  {'overshoot %':>11}  "
-              f"{'ISE m^2 s':>10}  {'settling s':>10}  {'final e_z m':>11}  {'peak pitch':>10}")
+    header = (f"{'step':>5}  {'controller':>9}  {'plant':>9}  {'stable':>6}  {'saturated s':>11}  {'overshoot %':>11}  "
+              f"{'ISE m^2 s':>10}  {'settling s':>10}  {'final e_z m':>11}  {'p2p last 60 s m':>15}  {'peak pitch':>10}")
     lines = [header, "-" * len(header)]
     for step, by_controller in results.items():
         for name, by_plant in by_controller.items():
             for plant, r in by_plant.items():
                 pitch = "tumbled" if r["tumbled"] else f"{r['peak_pitch_deg']:.1f} deg"
                 settling = "never" if math.isinf(r["settling_s"]) else f"{r['settling_s']:.1f}"
-                lines.append(f"{step:>5}  {name:>9}  {plant:>9}  {r['saturated_s']:11.1f}  {r['overshoot_pct']:11.1f}  "
-                             f"{r['ise']:10.4g}  {settling:>10}  {r['final_error_m']:+11.3g}  {pitch:>10}")
+                lines.append(f"{step:>5}  {name:>9}  {plant:>9}  {'yes' if r['stable'] else 'NO':>6}  "
+                             f"{r['saturated_s']:11.1f}  {r['overshoot_pct']:11.1f}  {r['ise']:10.4g}  {settling:>10}  "
+                             f"{r['final_error_m']:+11.3g}  {r['tail_peak_to_peak_m']:15.3g}  {pitch:>10}")
     return "\n".join(lines)

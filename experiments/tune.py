@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import decision, outputs, plots, viewer
-from experiments.batch import fleet_report
+from experiments.batch import classical_margins, fleet_report
 from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.tune_config import TuneConfig
 from remus_jax.authority import holdable, steady_fin
@@ -51,12 +51,18 @@ from tuning.goals import goal_table, goal_values
 from tuning.objective import fleet_objective
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from tuning.problem import fleet_cost_function, fleet_evaluation
+from remus_jax.heave import heave_fleet
+from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation
+from tuning.start import stabilising_start
 
 GRID_STEP_FRACTION = 0.01
 """`--method paper-grid` raises a failing loop's knob by this fraction of tau per step (the paper: 0.01 tau)."""
 ROBUST_OMEGA = (-4.0, 1.5, 200)
 """log10 range and points of the frequency grid of the robust-margin penalty."""
+START_CANDIDATES = 6
+"""On the 6-DOF plant the search starts at the best of this many of the sweep's stable points..."""
+START_VEHICLES = 64
+"""...flown on this many training vehicles."""
 LANDSCAPE_VEHICLES = 100
 LANDSCAPE_POINTS = 9
 
@@ -68,12 +74,12 @@ def _omega() -> jax.Array:
 class Fleet(NamedTuple):
     """A sampled fleet: depth-plane vehicles, what is simulated (themselves or their 6-DOF trims),
     which vehicles the objective includes (those that can be held), and the vehicles the goals are
-    checked on."""
+    checked on (on the 6-DOF plant, their 4-state models)."""
 
     vehicles: Vehicle
     simulated: Any
     include: np.ndarray
-    margin_vehicles: Vehicle
+    margin_vehicles: Vehicle | MarginPlants
 
 
 def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
@@ -83,6 +89,9 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     subset = take(vehicles, np.arange(min(config.margin_samples, count)))
     corners = corner_vehicles(PAPER_UNCERTAINTY, config.run.vehicle)
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
+    if config.run.plant is not None:
+        # The 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
+        margin_vehicles = MarginPlants(heave_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau)
     return Fleet(vehicles, shard_fleet(config.run.simulated(vehicles)), include, margin_vehicles)
 
 
@@ -105,7 +114,7 @@ def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
                                               chunk_size=min(config.training_samples, 10_000))
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     include = jnp.asarray(fleet.include)
-    penalties = None if config.goals.active else margins
+    penalties = None if config.goals_in_use.active else margins
     summary["objective"] = float(fleet_objective(running, penalties, config.objective, include=include))
     stable = np.asarray(costs["stable"], bool)
     summary["holdable_stable_fraction"] = float(stable[fleet.include].mean()) if fleet.include.any() else None
@@ -170,8 +179,9 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
 
         for record in previous["history"] if previous else []:
             _log_iteration(recording, config, _restored_iteration(config, record))
+    start = resolve_start(config, train, stage)
     search = _paper_grid_search if config.method == "paper-grid" else _gradient_search
-    found = search(out, config, train, previous, wall, clock, on_iteration)
+    found = search(out, config, train, previous, wall, clock, on_iteration, start["params"])
     params, history = found["params"], found["history"]
     # Each gradient evaluation carries one tangent per knob beside the primal: count them as simulations.
     evaluations = sum(record.evaluations for record in history) + found["extra_evaluations"]
@@ -183,18 +193,20 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
     h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
     pd_paper = pd_cascade(scenario.dt)
-    paper, other, other_name = (h2_paper, pd_paper, "baseline_pd") if config.controller == "h2" else (
+    # h2_heave is compared with the paper's own cascade, which has no SAS (k_q = 0).
+    h2_family = config.controller in ("h2", "h2_heave")
+    paper, other, other_name = (h2_paper, pd_paper, "baseline_pd") if h2_family else (
         pd_cascade(scenario.dt, derivative=problem.derivative), h2_paper, "baseline_h2")
     natural = dict(zip(problem.names, params))
     if config.controller == "pd":
         natural["gamma"] = -natural.pop("minus_gamma")
-    paper_settings = {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR} if config.controller == "h2" else {
+    paper_settings = {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR} if h2_family else {
         "Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA, "derivative": problem.derivative}
     result = {
         "controller": config.controller, "method": config.method, "scenario": config.scenario_name, **natural,
         "objective": found["cost"], "converged": found["converged"], "feasible": found["feasible"],
         "violation": found["violation"], "active_bounds": active_bounds(config, params),
-        "iterations": len(history), "outer": found["outer"],
+        "iterations": len(history), "outer": found["outer"], "start": start,
         "fleet_evaluations": evaluations,
         "vehicle_simulations": evaluations * config.training_samples,
         "primal_equivalent_simulations": evaluations * (1 + tangents) * config.training_samples,
@@ -216,7 +228,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
                                                                          "worst held-out": worst},
                                                 title=f"{config.controller.upper()} tuned")
     stage("figures: convergence, landscape, nominal runs")
-    runs = _figures(out, config, train, history, params)
+    runs = _figures(out, config, train, history, params, start["params"])
     result["wall_time_s"] = clock()
     outputs.write_json(out / "result.json", result)
     if recording is not None:
@@ -246,7 +258,7 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
     that can be held settles, on both fleets. The training values are those the goals were enforced
     on (`MARGIN_SAMPLES` training vehicles and the box's corners); the held-out ones are over the
     held-out fleet."""
-    rows = goal_table(goals_train, _worst(result["held_out"]), config.goals)
+    rows = goal_table(goals_train, _worst(result["held_out"]), config.goals_in_use)
     settle = {fleet: result[fleet]["holdable_unstable"] == 0 for fleet in ("train", "held_out")}
     rows.append({"name": "holdable vehicles that do not settle", "sense": "<=", "bound": 0,
                  "train": result["train"]["holdable_unstable"], "held_out": result["held_out"]["holdable_unstable"],
@@ -260,9 +272,7 @@ def _worst(summary: Mapping) -> dict:
 
 def _worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
     """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability)."""
-    from remus_jax.margins import fleet_margins
-
-    margins = fleet_margins(fleet.vehicles, cascade, config.run.scenario.dt)
+    margins = classical_margins(fleet.vehicles, fleet.simulated, cascade, config.run.scenario.dt)
     ms = np.where(fleet.include, np.asarray(margins.ms), -np.inf)
     return take(fleet.vehicles, int(np.argmax(ms)))
 
@@ -299,14 +309,40 @@ def train_evaluation(config: TuneConfig, train: Fleet):
     """theta -> `tuning.problem.Evaluation` on the training fleet: objective over the holdable vehicles,
     the goals on the margin vehicles."""
     scenario = config.run.scenario
-    goals = config.goals if config.goals.active else None
+    goals = config.goals_in_use if config.goals_in_use.active else None
     return fleet_evaluation(config.problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario),
                             config.objective, omega=_omega(), margin_vehicles=train.margin_vehicles,
                             goals=goals, include=jnp.asarray(train.include))
 
 
+def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
+    """Where the search starts: the given start, the default one on the depth-plane plant, and on
+    the 6-DOF plant the stabilising sweep's point (`tuning.start`) on the margin vehicles' 4-state models."""
+    if config.start is not None or config.run.plant is None or config.method == "paper-grid":
+        return {"params": config.initial, "how": "given" if config.start is not None else "default"}
+    plants = train.margin_vehicles
+    stage(f"stabilising sweep: {len(config.problem.names)} knobs on a coarse grid, closed-loop spectral radius of "
+          f"{np.shape(plants.taus)[0]} vehicles' 4-state models")
+    found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box)
+    stable = [entry for entry in found.ranked if entry[1] < 1.0][:START_CANDIDATES] or found.ranked[:1]
+    # The linear test is necessary, not sufficient: fly the best few on part of the training fleet.
+    count = min(START_VEHICLES, config.training_samples)
+    subset = take(train.simulated, np.arange(count))
+    scenario = config.run.scenario
+    cost = jax.jit(fleet_cost_function(config.problem, subset, scenario, fleet_delay_line(subset, scenario),
+                                       config.objective, include=jnp.asarray(train.include[:count])))
+    tried = [(params, radius, float(cost(jnp.log(jnp.asarray(params))))) for params, radius in stable]
+    params, radius, objective = min(tried, key=lambda entry: entry[2])
+    stage(f"start {dict(zip(config.problem.names, np.round(params, 4)))}: worst spectral radius {radius:.5f} "
+          f"({found.stable_points} of {found.points} grid points stable on every model), objective {objective:.4g} "
+          f"on {count} 6-DOF vehicles, the best of {len(tried)} flown")
+    return {"params": params, "how": "stabilising sweep", "worst_spectral_radius": radius,
+            "stable_points": found.stable_points, "points": found.points,
+            "flown": [{"params": list(p), "worst_spectral_radius": r, "objective": o} for p, r, o in tried]}
+
+
 def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
-                     clock: Callable[[], float], on_iteration) -> dict:
+                     clock: Callable[[], float], on_iteration, start) -> dict:
     """L-BFGS (or Adam) on the training objective inside the augmented Lagrangian of the goals,
     checkpointed every iteration."""
     problem = config.problem
@@ -332,18 +368,18 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     resume_inner = None
     if outer is not None and len(history) > outer["inner_start"]:
         resume_inner = load_optimizer_state(out, config.settings)
-    outcome = minimize_augmented(value_and_constraints, config.box, config.initial, config.settings,
+    outcome = minimize_augmented(value_and_constraints, config.box, start, config.settings,
                                  max_outer=config.max_outer, state=outer, history=history,
                                  resume_inner=resume_inner, on_iteration=checkpoint, on_outer=outer_done)
     # Each outer iteration ends with one evaluation of its point (value and constraints, no tangents).
     return {"params": outcome.params, "cost": outcome.cost, "converged": outcome.converged,
             "feasible": outcome.feasible, "violation": outcome.violation, "history": history,
             "outer": outcome.outer, "extra_evaluations": len(outcome.outer),
-            "goals_train": goal_values(outcome.constraints, config.goals)}
+            "goals_train": goal_values(outcome.constraints, config.goals_in_use)}
 
 
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
-                       clock: Callable[[], float], on_iteration) -> dict:
+                       clock: Callable[[], float], on_iteration, start=None) -> dict:
     """The paper's manual procedure (`tuning.paper_grid`) from the box's lower corner, in 0.01 tau steps."""
     problem = config.problem
     evaluate = jax.jit(train_evaluation(config, train))
@@ -375,7 +411,7 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
     violation = float(np.max(np.asarray(final.violations), initial=-np.inf))
     return {"params": params, "cost": steps[-1].objective, "converged": met, "feasible": violation <= 0,
             "violation": violation, "history": history, "outer": [], "extra_evaluations": 0,
-            "goals_train": goal_values(np.asarray(final.violations), config.goals)}
+            "goals_train": goal_values(np.asarray(final.violations), config.goals_in_use)}
 
 
 def _grid_iteration(step: GridStep) -> Iteration:
@@ -383,7 +419,7 @@ def _grid_iteration(step: GridStep) -> Iteration:
     return Iteration(step.iteration, step.objective, step.params, math.nan, 1)
 
 
-def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params) -> dict:
+def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params, start) -> dict:
     """Write the figures; return the nominal runs at the start and at the tuned knobs."""
     figure = plots.convergence_figure(history, config.problem.names)
     outputs.write_figure(out / "convergence.png", figure)
@@ -404,7 +440,7 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)
     runs = {
-        "start": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(config.initial)), scenario.dt)),
+        "start": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(start)), scenario.dt)),
         "tuned": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)),
     }
     figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned",

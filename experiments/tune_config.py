@@ -33,7 +33,8 @@ from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
 from tuning.objective import Box, Objective
 from tuning.optimize import Settings
-from tuning.problem import H2Problem, PDProblem
+from remus_jax.heave import HEAVE_K_Q, design_heave_model
+from tuning.problem import H2HeaveProblem, H2Problem, PDProblem
 
 SEARCHES = ("gradient", "paper-grid")
 """How the knobs are chosen: an optax optimiser on the gradient, or the paper's manual stepping."""
@@ -55,8 +56,14 @@ MARGIN_SAMPLES = 256
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
     "pd": ((0.01, 0.01, 0.01), (10.0, 20.0, 10.0), (PRESTERO_KP, PRESTERO_TAU_D, -PRESTERO_GAMMA)),
+    "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (PAPER_LAM, PAPER_LAM_BAR, HEAVE_K_Q)),
 }
-"""Per controller: lower bounds, upper bounds and start (PD's third knob is |gamma|)."""
+"""Per controller: lower bounds, upper bounds and start (PD's third knob is |gamma|; h2_heave's k_q
+starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not
+damped, `remus_jax.heave`). On the
+6-DOF plant a tune without a given start begins at a stabilising sweep's point instead
+(`tuning.start`)."""
+TUNABLE = tuple(DEFAULT_BOXES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +89,10 @@ class TuneConfig:
 
     def __post_init__(self) -> None:
         if self.controller not in DEFAULT_BOXES:
-            raise RemusValueError(f"controller {self.controller!r} cannot be tuned; choose one of h2, pd")
+            raise RemusValueError(f"controller {self.controller!r} cannot be tuned; choose one of {', '.join(TUNABLE)}")
+        if self.controller == "h2_heave" and self.run.plant is None:
+            raise RemusValueError("h2_heave is designed on the 6-DOF vehicle's 4-state model and tuned on the 6-DOF "
+                                  "fleet; use --plant nonlinear")
         if self.scenario_name not in SCENARIOS:
             raise RemusValueError(f"unknown scenario {self.scenario_name!r}; choose one of {', '.join(SCENARIOS)}")
         for name in ("training_samples", "held_out_samples", "max_outer", "margin_samples"):
@@ -105,9 +115,19 @@ class TuneConfig:
         return "paper-grid" if self.search == "paper-grid" else self.settings.method
 
     @property
-    def problem(self) -> H2Problem | PDProblem:
-        """The knobs: (lam, lam_bar) for H2, (Kp, tau_d, |gamma|) for PD."""
+    def problem(self) -> H2Problem | PDProblem | H2HeaveProblem:
+        """The knobs: (lam, lam_bar) for H2, (Kp, tau_d, |gamma|) for PD, (lam, lam_bar, k_q) for h2_heave."""
+        if self.controller == "h2_heave":
+            return H2HeaveProblem(self.run.design, design_heave_model(self.run.design, self.run.plant))
         return H2Problem(self.run.design) if self.controller == "h2" else PDProblem(self.run.design)
+
+    @property
+    def goals_in_use(self) -> Goals:
+        """The goals as enforced: on the 6-DOF plant the classical margins are those of the 4-state
+        models and the paper's robust tests (of the depth-plane model) are off."""
+        if self.run.plant is None:
+            return self.goals
+        return self.goals.replace(pitch_max_T_Delta=None, depth_max_T_Delta=None)
 
     @property
     def box(self) -> Box:
@@ -116,7 +136,7 @@ class TuneConfig:
 
     @property
     def initial(self) -> tuple[float, ...]:
-        """The start, in the box's positive form (PD: |gamma|)."""
+        """The given start, in the box's positive form (PD: |gamma|), or the default one."""
         return tuple(self.start or DEFAULT_BOXES[self.controller][2])
 
     def fingerprint(self) -> str:

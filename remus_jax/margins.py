@@ -37,6 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from remus_jax.closed_loop import LinearPlant
 from remus_jax.controllers import Cascade
 from remus_jax.plant import Vehicle
 from remus_jax.robust import controller_response, pitch_plant_response
@@ -124,14 +125,39 @@ def margins_from_loop(L: jax.Array, omega: jax.Array) -> tuple[jax.Array, ...]:
     return gm, reduction, jnp.degrees(pm), dm, ms
 
 
-def vehicle_margins(vehicle: Vehicle, responses: ControllerResponses) -> Margins:
-    """Every margin of the module notes for one vehicle (vmap it over a fleet)."""
-    L = loop_gain(vehicle, responses)
+def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> jax.Array:
+    """L(jw) at the fin input for any linear plant (e.g. the 4-state heave model), with input delay tau:
+
+        L = H e^{-jw tau} [C_e (P_theta + C1 P_z) - jw C_r P_theta],
+
+    P_theta, P_z the plant's responses from the fin to theta and z. The 3-state model has
+    P_z = -U P_theta / (jw), which is `loop_gain`.
+    """
+    s = 1j * responses.omega
+    n = plant.A.shape[-1]
+    resolvent = s[:, None, None] * jnp.eye(n) - plant.A
+    X = jnp.linalg.solve(resolvent, jnp.broadcast_to(plant.B.astype(resolvent.dtype), (s.shape[0], n))[..., None])
+    P_theta, P_z = X[:, plant.theta, 0], X[:, plant.z, 0]
+    controller = responses.pitch_error * (P_theta + responses.depth * P_z) - s * responses.pitch_rate * P_theta
+    return responses.hold * jnp.exp(-s * tau) * controller
+
+
+def _margins(L: jax.Array, responses: ControllerResponses) -> Margins:
     gm, reduction, pm, dm, ms = margins_from_loop(L, responses.omega)
     sensitivity = 1.0 / (1.0 + L)
     pitch_noise = jnp.max(jnp.abs(responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
     return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise)
+
+
+def vehicle_margins(vehicle: Vehicle, responses: ControllerResponses) -> Margins:
+    """Every margin of the module notes for one vehicle (vmap it over a fleet)."""
+    return _margins(loop_gain(vehicle, responses), responses)
+
+
+def plant_margins(plant: LinearPlant, tau, responses: ControllerResponses) -> Margins:
+    """Every margin of the module notes for one linear plant with input delay tau."""
+    return _margins(plant_loop_gain(plant, tau, responses), responses)
 
 
 def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array | None = None) -> Margins:
@@ -143,6 +169,18 @@ def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Arr
 def _fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> Margins:
     responses = controller_responses(cascade, dt, omega)
     return jax.vmap(lambda vehicle: vehicle_margins(vehicle, responses))(vehicles)
+
+
+def fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float,
+                        omega: jax.Array | None = None) -> Margins:
+    """`plant_margins` of a batch of linear plants (e.g. `remus_jax.heave.heave_fleet`), (n,) each."""
+    return _fleet_plant_margins(plants, jnp.asarray(taus), cascade, dt, margin_omega(dt) if omega is None else omega)
+
+
+@functools.partial(jax.jit, static_argnames=("dt",))
+def _fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float, omega: jax.Array) -> Margins:
+    responses = controller_responses(cascade, dt, omega)
+    return jax.vmap(lambda plant, tau: plant_margins(plant, tau, responses))(plants, taus)
 
 
 def worst_margins(margins: Margins) -> dict[str, jax.Array]:

@@ -200,5 +200,6 @@ def test_batch_cli(tmp_path, capsys):
     assert summary["n"] == 40 and summary["stable_fraction"] == 1.0
     assert set(summary["robust"]) == {"pitch_max_T_Delta", "depth_max_T_Delta"}
     assert (tmp_path / "histogram.png").exists() and (tmp_path / "envelope.png").exists()
-    assert main(["batch", "--samples", "0", "--out", str(tmp_path)]) == 2
-    assert "--samples = 0 is not allowed" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["batch", "--samples", "0", "--out", str(tmp_path / "refused")])
+    assert exit_.value.code == 2 and "--samples: '0' is not allowed" in capsys.readouterr().err

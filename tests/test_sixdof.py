@@ -155,10 +155,15 @@ def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
     status = main(["steps", "--out", str(tmp_path), "--step", "1", "--horizon", "40", "--rerun", "off"])
     assert status == 0
     result = json.loads((tmp_path / "steps.json").read_text())["results"]["1 m"]
-    assert set(result) == {"H2 paper", "H2 tuned", "PD"}
+    assert set(result) == {"H2 paper", "H2 tuned", "H2 heave", "PD"}
     for entry in result.values():
         assert set(entry) == {"nonlinear", "linear"}
-        assert {"saturated_s", "overshoot_pct", "ise", "tumbled"} <= set(entry["nonlinear"])
+        assert {"stable", "tail_peak_to_peak_m", "saturated_s", "overshoot_pct", "ise", "tumbled"} <= set(
+            entry["nonlinear"])
+    linearised = json.loads((tmp_path / "steps.json").read_text())["linearised"]
+    # The paper's structure cannot hold the 4-state vehicle at tau = 0.4 s; the heave-aware one can.
+    assert linearised["H2 paper"]["four_state_spectral_radius"] > 1 > linearised["H2 heave"]["four_state_spectral_radius"]
+    assert linearised["H2 heave"]["four_state_largest_delay_s"] >= 0.4
     # The linear plant never saturates the PD for long on a 1 m step; the 6-DOF vehicle, trimmed at
     # -9.3 deg of fin against its 7 N of buoyancy, has 4.3 deg left before 13.6 deg.
     assert result["PD"]["nonlinear"]["saturated_s"] > result["PD"]["linear"]["saturated_s"]

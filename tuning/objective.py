@@ -87,7 +87,8 @@ def cvar(values: jax.Array, mask: jax.Array, alpha: float) -> jax.Array:
     the tail holds ceil(alpha n) of the stable ones.
     """
     k = max(1, int(math.ceil(alpha * values.shape[0])))
-    floor = jnp.min(jnp.where(mask, values, jnp.inf))
+    # With no vehicle masked in, every value is the floor 0 (the caller has zeroed them).
+    floor = jnp.where(jnp.any(mask), jnp.min(jnp.where(mask, values, jnp.inf)), 0.0)
     top, _ = jax.lax.top_k(jnp.where(mask, values, floor), k)
     return jnp.mean(top)
 
@@ -96,8 +97,11 @@ def aggregate(values: jax.Array, stable: jax.Array, objective: Objective) -> jax
     """The fleet cost of per-vehicle `values` over the `stable` vehicles.
 
     The mask carries no gradient, and masked-out values are replaced before any
-    arithmetic, so an unstable vehicle contributes neither value nor gradient.
+    arithmetic, so an unstable vehicle contributes neither value nor gradient. A fleet
+    with no stable vehicle aggregates to 0, so the instability penalty alone (finite,
+    with a gradient) leads the search back.
     """
+    any_stable = jnp.any(stable)
     stable = jax.lax.stop_gradient(stable)
     safe = jnp.where(stable, values, 0.0)
     count = jnp.maximum(jnp.sum(stable), 1)
@@ -106,10 +110,10 @@ def aggregate(values: jax.Array, stable: jax.Array, objective: Objective) -> jax
     if kind == "mean":
         return mean
     if kind == "max":
-        return jnp.max(jnp.where(stable, values, -jnp.inf))
+        return jnp.where(any_stable, jnp.max(jnp.where(stable, values, -jnp.inf)), 0.0)
     if kind == "logsumexp":
         scaled = jnp.where(stable, values / objective.temperature, -jnp.inf)
-        return objective.temperature * (jax.nn.logsumexp(scaled) - jnp.log(count))
+        return jnp.where(any_stable, objective.temperature * (jax.nn.logsumexp(scaled) - jnp.log(count)), 0.0)
     tail = cvar(safe, stable, objective.alpha)
     return tail if kind == "cvar" else mean + objective.beta * tail
 

@@ -8,12 +8,14 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from remus_jax.closed_loop import LinearPlant
 from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
+from remus_jax.heave import h2_heave_cascade
 from remus_jax.plant import Vehicle
-from remus_jax.margins import fleet_margins, worst_margins
+from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
 from remus_jax.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
@@ -46,6 +48,29 @@ class PDProblem:
         return pd_cascade(dt, Kp, tau_d, gamma, derivative=self.derivative)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class H2HeaveProblem:
+    """Tune the heave-aware H2 cascade (`remus_jax.heave`), theta = (log lambda, log lambda-bar, log k_q):
+    the SAS gain k_q and the paper's two knobs, designed on `heave`, the 4-state model of `design`
+    flown as a 6-DOF vehicle."""
+
+    design: Vehicle
+    heave: LinearPlant
+    names: tuple[str, ...] = ("lam", "lam_bar", "k_q")
+
+    def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
+        lam, lam_bar, k_q = jnp.exp(log_params[0]), jnp.exp(log_params[1]), jnp.exp(log_params[2])
+        return h2_heave_cascade(self.heave, self.design, lam, lam_bar, k_q, dt)
+
+
+class MarginPlants(NamedTuple):
+    """Linear plants the goals are checked on, with their delays: the 6-DOF vehicles' 4-state
+    models (`remus_jax.heave.heave_fleet`), where the depth-plane model does not describe them."""
+
+    plants: LinearPlant
+    taus: jax.Array
+
+
 class Evaluation(NamedTuple):
     """One fleet evaluation at a point.
 
@@ -73,7 +98,7 @@ def fleet_evaluation(
     objective: Objective,
     *,
     omega: jax.Array | None = None,
-    margin_vehicles: Vehicle | None = None,
+    margin_vehicles: Vehicle | MarginPlants | None = None,
     goals: Goals | None = None,
     include: jax.Array | None = None,
 ) -> Callable[[jax.Array], Evaluation]:
@@ -84,7 +109,9 @@ def fleet_evaluation(
     `margin_vehicles` (default `vehicles`, which must then be depth-plane ones)
     against the design model are computed; without `goals` they enter the objective
     as penalties (see `tuning.objective.fleet_objective`), with `goals` they and the
-    classical margins of the same vehicles are the constraints. `include` (bool, one
+    classical margins of the same vehicles are the constraints. With `MarginPlants`
+    instead, the classical margins are those plants' and there are no robust margins
+    (the paper's multiplicative uncertainty is of the depth-plane model). `include` (bool, one
     per simulated vehicle) leaves vehicles out of the objective, e.g. those no
     controller can hold (`remus_jax.authority.holdable`).
     """
@@ -97,10 +124,13 @@ def fleet_evaluation(
         cascade = problem.cascade(log_params, scenario.dt)
         costs = _fleet(vehicles, cascade, scenario, delay, fold)
         robust = worst = None
-        if omega is not None:
+        linear = isinstance(margin_vehicles, MarginPlants)
+        if omega is not None and not linear:
             robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
         if goals is not None:
-            worst = worst_margins(fleet_margins(margin_vehicles, cascade, scenario.dt))
+            worst = worst_margins(fleet_plant_margins(*margin_vehicles, cascade, scenario.dt) if linear else
+                                  fleet_margins(margin_vehicles, cascade, scenario.dt))
+            robust = robust or {}
             g = constraint_vector(worst | robust, goals)
             g_true = constraint_vector(worst | robust, goals, slack=0.0)
         else:

@@ -1,0 +1,90 @@
+"""The linear closed loop as one matrix: a linear plant, the whole-step input delay and a cascade.
+
+With every limit out of the loop and no references, disturbances or noise, one
+step of the simulated cascade is a linear map of the loop's state
+
+    s = (plant x, pitch controller, depth controller, the n delayed commands),
+
+and the loop is stable exactly when that map's spectral radius is below 1. The
+map is `jax.jacfwd` of the step below, which follows `remus_jax.simulate.rollout`
+term by term (the IMC anti-windup model is driven only by the fin shortfall, which
+is zero without limits, so it is left out). The plant is any continuous (A, B),
+sampled by zero-order hold: the paper's 3-state depth-plane model
+(`depth_plane_model`) or the 4-state heave-and-pitch model of the 6-DOF vehicle
+linearised at trim (`remus_jax.heave.heave_model`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from remus_jax.controllers import Cascade
+from remus_jax.linalg import expm
+from remus_jax.plant import Vehicle, state_space
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "U"], meta_fields=["q", "z", "theta"])
+@dataclasses.dataclass(frozen=True)
+class LinearPlant:
+    """dx/dt = A x + B delta_s, with the speed U (the depth loop's rate input is -U theta) and
+    the static indices of q, z and theta in x. A batch (leading axes on A, B, U) vmaps."""
+
+    A: jax.Array
+    B: jax.Array
+    q: int
+    z: int
+    theta: int
+    U: jax.Array
+
+
+def depth_plane_model(vehicle: Vehicle) -> LinearPlant:
+    """Eq. (8): x = (q, z, theta)."""
+    model = state_space(vehicle)
+    return LinearPlant(model.A, model.B, 0, 1, 2, jnp.asarray(vehicle.U, dtype=float))
+
+
+def sampled(plant: LinearPlant, dt: float) -> tuple[jax.Array, jax.Array]:
+    """Zero-order-hold sampling: (e^{A dt}, integral_0^dt e^{A s} ds B)."""
+    n = plant.A.shape[0]
+    augmented = jnp.zeros((n + 1, n + 1), dtype=plant.A.dtype).at[:n, :n].set(plant.A).at[:n, n].set(plant.B)
+    exponential = expm(augmented * dt)
+    return exponential[:n, :n], exponential[:n, n]
+
+
+def closed_loop_matrix(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
+    """The one-step map of the unlimited loop, for a delay of `delay_steps` whole steps."""
+    Phi, Gamma = sampled(plant, dt)
+    n_x, n_p, n_d = Phi.shape[0], cascade.pitch.C.shape[-1], cascade.depth.C.shape[-1]
+    sizes = np.cumsum([n_x, n_p, n_d])
+
+    def step(state):
+        x, pitch, depth, line = jnp.split(state, sizes)
+        depth, theta_d = cascade.depth.step(depth, -x[plant.z], -plant.U * x[plant.theta])
+        pitch, command = cascade.pitch.step(pitch, theta_d - x[plant.theta], x[plant.q])
+        applied = line[-1] if delay_steps else command
+        line = jnp.concatenate([command[None], line[:-1]]) if delay_steps else line
+        return jnp.concatenate([Phi @ x + Gamma * applied, pitch, depth, line])
+
+    size = int(sizes[-1]) + delay_steps
+    return jax.jacfwd(step)(jnp.zeros(size, dtype=Phi.dtype))
+
+
+def spectral_radius(matrix) -> float:
+    """max |eigenvalue| (< 1: the loop is stable)."""
+    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
+
+
+def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:
+    """The largest input delay, in whole steps of dt up to `max_delay`, at which the loop is still
+    stable (spectral radius < 1) at every delay from 0 up to it; 0.0 when even none is."""
+    stable_up_to = None
+    for steps in range(int(round(max_delay / dt)) + 1):
+        if spectral_radius(closed_loop_matrix(plant, cascade, dt, steps)) >= 1.0:
+            break
+        stable_up_to = steps * dt
+    return 0.0 if stable_up_to is None else float(stable_up_to)

@@ -1,0 +1,120 @@
+"""The heave-aware H2 cascade and the closed loop's spectral radius, against python-control and the 6-DOF vehicle."""
+
+import control as ct
+import jax
+import numpy as np
+import pytest
+
+from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, sampled, spectral_radius
+from remus_jax.controllers import h2_cascade
+from remus_jax.costs import is_stable, trajectory_costs
+from remus_jax.heave import h2_heave_cascade, heave_model, open_loop_poles, prestero_heave_model
+from remus_jax.margins import fleet_margins, fleet_plant_margins
+from remus_jax.nonlinear import NonlinearPlant, fly, rollout_jit
+from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.simulate import vehicle_delay_line
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
+from tuning.start import stabilising_start
+from tuning.objective import Box
+from tuning.problem import H2HeaveProblem
+
+DT = 0.05
+STEPS = 8  # tau = 0.4 s
+FLOWN = (1.0, 10.0, 1.5)
+"""lambda, lambda-bar, k_q of a heave-aware cascade that flies the nominal 6-DOF vehicle."""
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    vehicle = fly(REMUS_NOMINAL, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT)
+    return vehicle, heave_model(vehicle)
+
+
+def python_control_radius(plant, cascade, dt, steps):
+    """The loop's spectral radius from python-control: ZOH plant, delay, both controllers, interconnected."""
+    Phi, Gamma = (np.asarray(m, float) for m in sampled(plant, dt))
+    n = Phi.shape[0]
+    outputs = np.zeros((3, n))
+    outputs[0, plant.z], outputs[1, plant.theta], outputs[2, plant.q] = 1.0, 1.0, 1.0
+    P = ct.ss(Phi, Gamma[:, None], outputs, np.zeros((3, 1)), dt, inputs=["ua"], outputs=["z", "theta", "q"])
+    shift = np.eye(steps, k=-1)
+    line = ct.ss(shift, np.eye(steps)[:, :1], np.eye(steps)[-1:], [[0.0]], dt, inputs=["u"], outputs=["ua"])
+
+    def controller(part, inputs, output):
+        A, B, C, D = (np.asarray(m, float) for m in (part.A, part.B, part.C, part.D))
+        return ct.ss(A, B, C[None, :], D[None, :], dt, inputs=inputs, outputs=[output])
+
+    depth = controller(cascade.depth, ["ez", "zr"], "thd")
+    pitch = controller(cascade.pitch, ["e", "r"], "u")
+    gain = lambda k, i, o: ct.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[k]], dt,  # noqa: E731
+                                 inputs=[i], outputs=[o])
+    error = ct.summing_junction(inputs=["thd", "-theta", "ref"], output="e", dt=dt)
+    loop = ct.interconnect([P, line, depth, pitch, error, gain(-1.0, "z", "ez"), gain(-float(plant.U), "theta", "zr"),
+                            gain(1.0, "q", "r")], inplist=["ref"], outlist=["z"])
+    return float(np.max(np.abs(loop.poles())))
+
+
+def test_spectral_radius_matches_python_control_on_both_models(nominal):
+    _, four = nominal
+    three = depth_plane_model(REMUS_NOMINAL)
+    cases = [(three, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT)), (four, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT)),
+             (four, h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT))]
+    for plant, cascade in cases:
+        ours = spectral_radius(closed_loop_matrix(plant, cascade, DT, STEPS))
+        assert ours == pytest.approx(python_control_radius(plant, cascade, DT, STEPS), abs=1e-9)
+
+
+def test_the_4_state_models_are_unstable_and_the_paper_cascade_cannot_hold_them(nominal):
+    _, four = nominal
+    for plant in (four, prestero_heave_model()):
+        assert np.max(open_loop_poles(plant).real) > 0.1  # the Munk moment's pitch-heave divergence
+        augmented = open_loop_poles(plant, 1.5)
+        # The pitch-rate SAS alone stabilises it (all but the depth integrator's pole at 0).
+        assert np.max(augmented.real[np.abs(augmented) > 1e-9]) < 0
+    paper = spectral_radius(closed_loop_matrix(four, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT), DT, STEPS))
+    heave = spectral_radius(closed_loop_matrix(four, h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT), DT, STEPS))
+    assert paper > 1.0 > heave
+
+
+def test_without_heave_and_sas_the_design_is_the_papers_cascade_exactly():
+    three = depth_plane_model(REMUS_NOMINAL)
+    ours = h2_heave_cascade(three, REMUS_NOMINAL, 10.2, 15.8, 0.0, DT)
+    paper = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT)
+    for mine, theirs in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(paper)):
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(theirs), rtol=1e-12, atol=1e-12)
+
+
+def test_margins_of_a_linear_plant_are_the_depth_plane_margins_on_the_3_state_model():
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 6)
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT)
+    plants = jax.vmap(depth_plane_model)(vehicles)
+    for ours, reference in zip(fleet_plant_margins(plants, vehicles.tau, cascade, DT),
+                               fleet_margins(vehicles, cascade, DT)):
+        np.testing.assert_allclose(np.asarray(ours), np.asarray(reference), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("step_m", [1.0, 5.0])
+def test_the_heave_aware_cascade_flies_the_6dof_vehicle_with_the_fin_limit(nominal, step_m):
+    vehicle, four = nominal
+    scenario = Scenario(dt=DT, horizon=400.0, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0,
+                        fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT)
+    cascade = h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT)
+    trajectory = rollout_jit(vehicle, cascade, scenario, vehicle_delay_line(REMUS_NOMINAL, scenario))
+    costs = trajectory_costs(trajectory, scenario)
+    assert bool(is_stable(costs)) and float(costs.tail_spread) < 0.01
+    assert abs(float(trajectory.z[-1]) - step_m) < 0.01
+    assert float(np.max(np.abs(np.asarray(trajectory.delta_s)))) <= REMUS_FIN_LIMIT + 1e-9
+    # The paper's own cascade, without the SAS, does not fly it.
+    paper = rollout_jit(vehicle, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT), scenario,
+                        vehicle_delay_line(REMUS_NOMINAL, scenario))
+    assert not bool(is_stable(trajectory_costs(paper, scenario)))
+
+
+def test_the_stabilising_sweep_finds_a_start_stable_on_every_model(nominal):
+    vehicle, four = nominal
+    problem = H2HeaveProblem(REMUS_NOMINAL, four)
+    plants = jax.tree_util.tree_map(lambda leaf: np.stack([np.asarray(leaf)] * 2), four)
+    start = stabilising_start(problem, plants, np.full(2, 0.4), DT, Box((0.1, 0.1, 0.2), (100.0, 100.0, 5.0)),
+                              points=3)
+    assert start.worst_radius < 1.0 and start.stable_points >= 1 and start.points == 27

@@ -1,0 +1,75 @@
+"""A start the search can use: a coarse stabilising sweep over the box on linear models.
+
+A gradient search on a fleet that does not settle only learns how far each point is
+from settling. Before tuning on the 6-DOF fleet, `stabilising_start` evaluates a
+log grid over the box (`POINTS_PER_KNOB` per knob) on the margin plants (the 4-state
+models of the margin vehicles at trim, `remus_jax.heave.heave_fleet`): at each point
+the closed loop's spectral radius (`remus_jax.closed_loop`) of every plant, and it
+ranks the points by their worst radius. That is cheap (no simulation) and exact for
+the linearised loop; a stable radius does not make a loop that settles under the
+fin limit, noise and the 6-DOF nonlinearity, so the caller then simulates the best
+few on the fleet (`experiments.tune.resolve_start`).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from remus_jax.closed_loop import LinearPlant, closed_loop_matrix
+from remus_jax.delay import delay_steps
+from remus_jax.validation import RemusValueError
+
+POINTS_PER_KNOB = 5
+
+
+class Start(NamedTuple):
+    """The grid points by their worst spectral radius over the plants, smallest first (`ranked`:
+    (params, radius) pairs), and how many grid points were stable on every plant."""
+
+    ranked: list[tuple[tuple[float, ...], float]]
+    stable_points: int
+    points: int
+
+    @property
+    def params(self) -> tuple[float, ...]:
+        return self.ranked[0][0]
+
+    @property
+    def worst_radius(self) -> float:
+        return self.ranked[0][1]
+
+
+def _worst_radius(problem, plants: LinearPlant, steps: int, dt: float, log_params) -> float:
+    cascade = problem.cascade(jnp.asarray(log_params), dt)
+    matrices = jax.vmap(lambda plant: closed_loop_matrix(plant, cascade, dt, steps))(plants)
+    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrices)))))
+
+
+def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points: int = POINTS_PER_KNOB) -> Start:
+    """The grid points of `box` ranked by their worst closed-loop spectral radius over `plants`.
+
+    Raises:
+        RemusValueError: the plants' delays differ, or are not whole steps of dt.
+    """
+    steps = {delay_steps(float(tau), dt, exact=True) for tau in np.unique(np.asarray(taus))}
+    if len(steps) != 1:
+        raise RemusValueError(f"the stabilising sweep needs one delay of whole steps; the fleet has {sorted(steps)}")
+    (n,) = steps
+    axes = [np.geomspace(low, high, points + 2)[1:-1] for low, high in zip(box.lower, box.upper)]
+    ranked, total = [], 0
+    for point in itertools.product(*axes):
+        total += 1
+        try:
+            radius = _worst_radius(problem, plants, n, dt, np.log(point))
+        except RemusValueError:
+            continue  # a point the design refuses (e.g. an SAS gain that leaves the pitch model unstable)
+        ranked.append((tuple(float(v) for v in point), radius))
+    if not ranked:
+        raise RemusValueError("no point of the stabilising sweep gives a controller that can be designed")
+    ranked.sort(key=lambda entry: entry[1])
+    return Start(ranked, sum(radius < 1.0 for _, radius in ranked), total)
