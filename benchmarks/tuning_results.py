@@ -1,13 +1,16 @@
 """The tuning results README quotes: default H2 and PD tunes, their Ms fronts, the paper scenario's fin authority.
 
-    python benchmarks/tuning_results.py [--skip-front]
+    python benchmarks/tuning_results.py [--skip-front] [--sixdof]
 
 Runs, each in a fresh process on the idle machine (the H2 tune with the compilation
 cache off, so its wall time is a cold start):
 - `remus-jax tune` (defaults: deployment scenario, H2) into benchmarks/results/tuning/h2;
 - `remus-jax tune --controller pd` into .../pd;
 - `remus-jax tune --front` for H2 and PD into .../front-h2 and .../front-pd (held-out 2000 vehicles per level);
-`remus-jax steps` into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
+with `--sixdof`, the heave-aware H2 tuned on the 6-DOF fleet (`benchmarks/sixdof_tune.toml`: 64 training and
+256 held-out vehicles, margin goals off, no measurement noise) into .../sixdof-h2_heave, the same with the noise
+(`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, then `benchmarks/sixdof_fleet.py` at the first's values;
+`remus-jax steps` (the 6-DOF tune's values as --heave, when it ran) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
 set no controller can hold at depth in the paper's scenario with the 13.6 deg fin. Checkpoint
 files and recordings are removed; result.json, report.md and the figures stay.
 """
@@ -23,6 +26,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent / "results" / "tuning"
+SIXDOF_CONFIG = Path(__file__).resolve().with_name("sixdof_tune.toml")
 
 
 def run(arguments: list[str], out: Path, *, cache: bool = True) -> float:
@@ -37,9 +41,10 @@ def run(arguments: list[str], out: Path, *, cache: bool = True) -> float:
     return time.perf_counter() - started
 
 
-def steps(out: Path) -> None:
-    """`remus-jax steps` with its defaults (the tuned H2 included) into `out`."""
-    subprocess.run([sys.executable, "-m", "experiments.cli", "steps", "--out", str(out), "--rerun", "off"], check=False)
+def steps(out: Path, heave: list[str]) -> None:
+    """`remus-jax steps` with its defaults (the tuned H2 included; `heave`: the heave-aware values) into `out`."""
+    subprocess.run([sys.executable, "-m", "experiments.cli", "steps", "--out", str(out), "--rerun", "off",
+                    *(["--heave", *heave] if heave else [])], check=False)
 
 
 def paper_authority() -> dict:
@@ -54,13 +59,25 @@ def paper_authority() -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-front", action="store_true", help="only the two point tunes and the authority count")
+    parser.add_argument("--sixdof", action="store_true", help="also tune h2_heave on the 6-DOF fleet and validate it")
     args = parser.parse_args()
     ROOT.mkdir(parents=True, exist_ok=True)
     timings = {"h2_cold_s": run([], ROOT / "h2", cache=False), "pd_s": run(["--controller", "pd"], ROOT / "pd")}
     if not args.skip_front:
         timings["front_h2_s"] = run(["--front", "--held-out", "2000"], ROOT / "front-h2")
         timings["front_pd_s"] = run(["--front", "--controller", "pd", "--held-out", "2000"], ROOT / "front-pd")
-    steps(ROOT.parent / "steps")
+    heave = []
+    if args.sixdof:
+        timings["sixdof_h2_heave_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
+                                            str(SIXDOF_CONFIG)], ROOT / "sixdof-h2_heave")
+        timings["sixdof_h2_heave_noisy_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
+                                                  str(SIXDOF_CONFIG.with_name("sixdof_tune_noisy.toml"))],
+                                                 ROOT / "sixdof-h2_heave-noisy")
+        result = json.loads((ROOT / "sixdof-h2_heave" / "result.json").read_text())
+        heave = [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
+        subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")), "--heave", *heave],
+                       check=False)
+    steps(ROOT.parent / "steps", heave)
     (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
     (ROOT / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
     print(json.dumps(timings, indent=2))

@@ -75,6 +75,8 @@ def classical_margins(vehicles, simulated, cascade, dt: float):
     `vehicles`, or, when `simulated` are their 6-DOF trims, of those vehicles' 4-state models
     (`remus_jax.heave`), which keep the heave the depth-plane model drops."""
     if isinstance(simulated, FlyingVehicle):
+        # On the host: a fleet sharded over the CPU devices would need cross-device reductions here.
+        simulated = jax.tree_util.tree_map(np.asarray, simulated)
         return fleet_plant_margins(heave_fleet(simulated), simulated.tau, cascade, dt)
     return fleet_margins(vehicles, cascade, dt)
 

@@ -620,7 +620,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         reported.set()
         print(_interrupt_message(args), file=sys.stderr, flush=True)
         status = 130
-        return status
+        if created:
+            _remove_if_empty(args.out)
+        # End here: an interpreter shutdown right after an interrupted XLA call can crash.
+        sys.stdout.flush()
+        os._exit(130)
     finally:
         if status != 0 and created:
             _remove_if_empty(args.out)

@@ -42,7 +42,9 @@ from remus_jax.controllers import (
     pd_cascade,
 )
 from remus_jax.costs import RunningCosts, is_stable
+from remus_jax.delay import delay_steps
 from remus_jax.fleet import fleet_delay_line, shard_fleet
+from remus_jax.heave import heave_fleet
 from remus_jax.plant import Vehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles, take
 from remus_jax.validation import RemusValueError
@@ -51,17 +53,17 @@ from tuning.goals import goal_table, goal_values
 from tuning.objective import fleet_objective
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from remus_jax.heave import heave_fleet
 from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation
-from tuning.start import stabilising_start
+from tuning.start import stabilising_start, worst_radius
 
 GRID_STEP_FRACTION = 0.01
 """`--method paper-grid` raises a failing loop's knob by this fraction of tau per step (the paper: 0.01 tau)."""
 ROBUST_OMEGA = (-4.0, 1.5, 200)
 """log10 range and points of the frequency grid of the robust-margin penalty."""
-START_CANDIDATES = 6
-"""On the 6-DOF plant the search starts at the best of this many of the sweep's stable points..."""
-START_VEHICLES = 64
+START_CANDIDATES = 24
+"""On the 6-DOF plant the search starts at the best of this many of the sweep's stable points
+(and the default start)..."""
+START_VEHICLES = 16
 """...flown on this many training vehicles."""
 LANDSCAPE_VEHICLES = 100
 LANDSCAPE_POINTS = 9
@@ -325,6 +327,11 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
           f"{np.shape(plants.taus)[0]} vehicles' 4-state models")
     found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box)
     stable = [entry for entry in found.ranked if entry[1] < 1.0][:START_CANDIDATES] or found.ranked[:1]
+    if config.initial not in [params for params, _ in stable]:
+        # The default start is always tried too.
+        steps = delay_steps(float(np.asarray(plants.taus)[0]), config.run.scenario.dt, exact=True)
+        stable.append((config.initial, worst_radius(config.problem, plants.plants, steps, config.run.scenario.dt,
+                                                    np.log(config.initial))))
     # The linear test is necessary, not sufficient: fly the best few on part of the training fleet.
     count = min(START_VEHICLES, config.training_samples)
     subset = take(train.simulated, np.arange(count))

@@ -56,7 +56,7 @@ MARGIN_SAMPLES = 256
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
     "pd": ((0.01, 0.01, 0.01), (10.0, 20.0, 10.0), (PRESTERO_KP, PRESTERO_TAU_D, -PRESTERO_GAMMA)),
-    "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (PAPER_LAM, PAPER_LAM_BAR, HEAVE_K_Q)),
+    "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q)),
 }
 """Per controller: lower bounds, upper bounds and start (PD's third knob is |gamma|; h2_heave's k_q
 starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not
@@ -123,11 +123,15 @@ class TuneConfig:
 
     @property
     def goals_in_use(self) -> Goals:
-        """The goals as enforced: on the 6-DOF plant the classical margins are those of the 4-state
-        models and the paper's robust tests (of the depth-plane model) are off."""
+        """The goals as enforced. On the 6-DOF plant the margins are those of the vehicles' 4-state
+        models, which are open-loop unstable (the Munk moment): there the phase and delay margin
+        taken as the smallest over the gain crossovers are no stability margins (a stable loop
+        must encircle -1), so only the Ms goal stays, beside the closed loop's own stability in
+        the objective; the paper's robust tests, of the depth-plane model, are off too."""
         if self.run.plant is None:
             return self.goals
-        return self.goals.replace(pitch_max_T_Delta=None, depth_max_T_Delta=None)
+        return self.goals.replace(phase_margin_deg=None, delay_margin_s=None, pitch_max_T_Delta=None,
+                                  depth_max_T_Delta=None)
 
     @property
     def box(self) -> Box:

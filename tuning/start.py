@@ -44,7 +44,8 @@ class Start(NamedTuple):
         return self.ranked[0][1]
 
 
-def _worst_radius(problem, plants: LinearPlant, steps: int, dt: float, log_params) -> float:
+def worst_radius(problem, plants: LinearPlant, steps: int, dt: float, log_params) -> float:
+    """The largest closed-loop spectral radius over `plants` at one point (log knobs)."""
     cascade = problem.cascade(jnp.asarray(log_params), dt)
     matrices = jax.vmap(lambda plant: closed_loop_matrix(plant, cascade, dt, steps))(plants)
     return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrices)))))
@@ -65,7 +66,7 @@ def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points
     for point in itertools.product(*axes):
         total += 1
         try:
-            radius = _worst_radius(problem, plants, n, dt, np.log(point))
+            radius = worst_radius(problem, plants, n, dt, np.log(point))
         except RemusValueError:
             continue  # a point the design refuses (e.g. an SAS gain that leaves the pitch model unstable)
         ranked.append((tuple(float(v) for v in point), radius))

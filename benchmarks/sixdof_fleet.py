@@ -1,0 +1,110 @@
+"""Validation on the truth model: depth steps over 1000 uncertain 6-DOF vehicles.
+
+For each controller (the heave-aware H2 cascade and Prestero's PD, at the values given
+below or on the command line) and each step (1, 5 and 10 m), the paper's uncertainty
+set is sampled (seed 0), every vehicle is trimmed and flown as Prestero's 6-DOF REMUS
+with tau = 0.4 s, the 13.6 deg fin and 30 deg pitch-command limits, anti-windup on and
+no disturbances (`experiments.steps.STEP_SCENARIO`, 300 s at dt = 0.05), and the fleet
+is summarised: stable fraction (`remus_jax.costs.is_stable`), vehicles that tumble, the
+peak-to-peak depth error over the last 60 s (p50, p95, max), ISE, the fin's time at its
+limit, and the worst vehicle (largest tail peak-to-peak, then largest ISE) with its own
+step report (settling time, overshoot, peak pitch). Beside it, the closed loop's spectral
+radius on the nominal vehicle's 4-state model and the largest delay it tolerates.
+
+    python benchmarks/sixdof_fleet.py [--heave LAM LAM_BAR K_Q] [--pd KP TAU_D GAMMA] [--samples 1000] [--out FILE]
+
+writes benchmarks/results/sixdof_fleet.json (or FILE).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments import outputs  # noqa: E402
+from experiments.config import ControllerSpec, RunConfig  # noqa: E402
+from experiments.steps import HEAVE, LINEAR_DELAY_LIMIT, STEP_SCENARIO, step_report, step_scenario  # noqa: E402
+from remus_jax.closed_loop import closed_loop_matrix, largest_delay, spectral_radius  # noqa: E402
+from remus_jax.fleet import evaluate_fleet  # noqa: E402
+from remus_jax.heave import heave_model  # noqa: E402
+from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly  # noqa: E402
+from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take  # noqa: E402
+
+RESULT = Path(__file__).resolve().parent / "results" / "sixdof_fleet.json"
+PD_FLOWN = (0.3, 3.0, -0.3)
+"""A rate-PD that flies the nominal 6-DOF vehicle (Kp, tau_d, gamma)."""
+
+
+def fleet_steps(spec: ControllerSpec, samples: int, steps_m=(1.0, 5.0, 10.0)) -> dict:
+    plant = NonlinearPlant()
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
+    flying = fly(vehicles, plant, fin_limit=STEP_SCENARIO.fin_limit)
+    results = {}
+    for step in steps_m:
+        scenario = step_scenario(step)
+        cascade = spec.build(REMUS_NOMINAL, scenario.dt, plant)
+        started = time.perf_counter()
+        costs = evaluate_fleet(flying, cascade, scenario, chunk_size=samples)
+        elapsed = time.perf_counter() - started
+        stable = np.asarray(costs["stable"], bool)
+        spread = np.asarray(costs["tail_high"] - costs["tail_low"], float)
+        tumbled = np.asarray(costs["peak_pitch"]) >= 0.99 * TUMBLE_MARK
+        worst = int(np.lexsort((np.asarray(costs["ise"]), spread))[-1])
+        config = RunConfig(scenario=scenario, vehicle=take(vehicles, worst), design=REMUS_NOMINAL, controller=spec,
+                           plant=plant)
+        results[f"{step:g} m"] = {
+            "n": samples, "stable_fraction": float(stable.mean()), "unstable": int((~stable).sum()),
+            "tumbled": int(tumbled.sum()),
+            "tail_peak_to_peak_m": {"p50": float(np.median(spread)), "p95": float(np.percentile(spread, 95)),
+                                    "max": float(spread.max())},
+            "ise_mean": float(np.mean(costs["ise"])), "ise_max": float(np.max(costs["ise"])),
+            "saturated_time_mean_s": float(np.mean(costs["saturated_time"])),
+            "worst_vehicle": {"index": worst, **{name: float(np.asarray(getattr(vehicles, name))[worst])
+                                                 for name in ("M_q", "M_theta", "M_ds", "U")},
+                              **step_report(config.simulate(), scenario)},
+            "seconds": elapsed,
+        }
+    four = heave_model(fly(REMUS_NOMINAL, plant))
+    cascade = spec.build(REMUS_NOMINAL, STEP_SCENARIO.dt, plant)
+    steps = int(round(REMUS_NOMINAL.tau / STEP_SCENARIO.dt))
+    return {"controller": dataclasses.asdict(spec), "steps": results,
+            "nominal_four_state_spectral_radius": spectral_radius(closed_loop_matrix(four, cascade, STEP_SCENARIO.dt,
+                                                                                     steps)),
+            "nominal_four_state_largest_delay_s": largest_delay(four, cascade, STEP_SCENARIO.dt, LINEAR_DELAY_LIMIT)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--heave", type=float, nargs=3, default=HEAVE, metavar=("LAM", "LAM_BAR", "K_Q"))
+    parser.add_argument("--pd", type=float, nargs=3, default=PD_FLOWN, metavar=("KP", "TAU_D", "GAMMA"))
+    parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--out", type=Path, default=RESULT)
+    args = parser.parse_args()
+    jax.config.update("jax_enable_x64", True)
+    specs = {"H2 heave": ControllerSpec("h2_heave", args.heave[0], args.heave[1], k_q=args.heave[2]),
+             "PD (rate)": ControllerSpec("pd_rate", Kp=args.pd[0], tau_d=args.pd[1], gamma=args.pd[2])}
+    record = {name: fleet_steps(spec, args.samples) for name, spec in specs.items()}
+    outputs.write_json(args.out, record)
+    for name, entry in record.items():
+        for step, r in entry["steps"].items():
+            w = r["worst_vehicle"]
+            print(f"{name:>10} {step:>5}: stable {r['stable_fraction']:.3f} ({r['unstable']} unstable, "
+                  f"{r['tumbled']} tumbled), tail p2p p95 {r['tail_peak_to_peak_m']['p95']:.3g} m, max "
+                  f"{r['tail_peak_to_peak_m']['max']:.3g} m; worst vehicle settles in {w['settling_s']:.1f} s, "
+                  f"overshoot {w['overshoot_pct']:.1f}%")
+        print(f"{name:>10}: nominal 4-state spectral radius {entry['nominal_four_state_spectral_radius']:.5f}, "
+              f"largest delay {entry['nominal_four_state_largest_delay_s']:.2f} s")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
