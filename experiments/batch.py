@@ -14,6 +14,8 @@ import numpy as np
 
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
+from remus_jax.closed_loop import fleet_spectral_radii
+from remus_jax.delay import is_whole
 from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
 from remus_jax.heave import heave_fleet
 from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
@@ -27,6 +29,8 @@ ROBUST_SAMPLES = 10_000
 """The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples."""
 ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the stable samples."""
+RADIUS_TOLERANCE = 1e-9
+"""A linear loop counts as growing when its spectral radius exceeds 1 by more than this."""
 BASE_MEMORY_BYTES = 1.6e9
 """What a fleet run holds besides its vehicles: JAX, XLA's compiled programs, the margins
 (measured: 1.36 GB resident for 200,000 vehicles, 1.66 GB for 2,000,000, float32)."""
@@ -81,6 +85,20 @@ def classical_margins(vehicles, simulated, cascade, dt: float):
     return fleet_margins(vehicles, cascade, dt)
 
 
+def linear_divergence(vehicles, simulated, cascade, scenario) -> np.ndarray | None:
+    """Per vehicle, whether the unlimited linear loop grows (spectral radius above 1,
+    `remus_jax.closed_loop`): exact for the depth-plane plant, whose equilibrium a limit
+    cannot then make stable. None where it does not apply: the 6-DOF plant, or a delay
+    that is not one whole number of steps for every vehicle."""
+    if isinstance(simulated, FlyingVehicle):
+        return None
+    taus = np.unique(np.asarray(vehicles.tau, dtype=float))
+    if taus.size != 1 or not is_whole(float(taus[0]), scenario.dt):
+        return None
+    steps = int(round(float(taus[0]) / scenario.dt))
+    return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps) > 1.0 + RADIUS_TOLERANCE
+
+
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
     """Costs, fleet summary with robust and classical margins, margins and responses of one cascade on a fleet.
 
@@ -90,8 +108,14 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     `options` go to `evaluate_fleet`.
     """
     costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
+    growing = linear_divergence(vehicles, simulated, cascade, scenario)
+    if growing is not None:
+        # A loop whose linearisation grows does not settle, however small its last 60 s look.
+        costs["stable"] = costs["stable"] & ~growing
     fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
     summary = fleet_summary(costs, vehicles, fin_limit)
+    summary["linear_divergence"] = None if growing is None else {
+        "checked": int(growing.size), "growing": int(growing.sum())}
     count = min(batch_size(vehicles), ROBUST_SAMPLES)
     responses = uncertainty_responses(design, take(vehicles, np.arange(count)), cascade, scenario.dt, omega)
     margins = robust_margins(responses)
@@ -146,7 +170,7 @@ def evaluate(
     worst_index = summary["worst_vehicle"]["index"] if summary["worst_vehicle"] else 0
     worst = config.simulate(take(vehicles, worst_index), cascade)
     return {"summary": summary, "costs": costs, "envelope": envelope, "nominal": nominal, "worst": worst,
-            "responses": responses}
+            "responses": responses, "vehicles": vehicles}
 
 
 def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,

@@ -88,3 +88,21 @@ def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: fl
             break
         stable_up_to = steps * dt
     return 0.0 if stable_up_to is None else float(stable_up_to)
+
+
+@functools.partial(jax.jit, static_argnames=("dt", "delay_steps"))
+def _fleet_matrices(vehicles: Vehicle, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
+    return jax.vmap(lambda vehicle: closed_loop_matrix(depth_plane_model(vehicle), cascade, dt, delay_steps))(vehicles)
+
+
+def fleet_spectral_radii(vehicles: Vehicle, cascade: Cascade, dt: float, delay_steps: int,
+                         chunk_size: int = 10_000) -> np.ndarray:
+    """The unlimited loop's spectral radius of every depth-plane vehicle of a batch, (n,)."""
+    host = jax.tree_util.tree_map(np.asarray, vehicles)
+    total = int(np.shape(host.tau)[0])
+    radii = []
+    for start in range(0, total, chunk_size):
+        chunk = jax.tree_util.tree_map(lambda leaf: leaf[start:start + chunk_size], host)
+        matrices = np.asarray(_fleet_matrices(chunk, cascade, dt, delay_steps), dtype=float)
+        radii.append(np.max(np.abs(np.linalg.eigvals(matrices)), axis=-1))
+    return np.concatenate(radii)

@@ -221,6 +221,11 @@ def test_fleet_bands_leave_unstable_vehicles_out_and_say_so():
     assert 0 < unstable < 64
     assert result["envelope"]["vehicles"] == {"n": 64 - unstable, "stable_only": True, "unstable_left_out": unstable}
     assert np.max(np.abs(result["envelope"]["z"])) < 100
+    # Every vehicle whose linear loop grows is counted unstable, whatever its last 60 s looked like.
+    growing = batch.linear_divergence(result["vehicles"], None, build_run_config(args).cascade(),
+                                      build_run_config(args).scenario)
+    assert result["summary"]["linear_divergence"] == {"checked": 64, "growing": int(growing.sum())}
+    assert 0 < growing.sum() <= unstable and not np.any(np.asarray(result["costs"]["stable"])[growing])
 
 
 def test_the_tune_recording_opens_on_the_tuning_tab_and_every_view_shows_its_whole_run():
