@@ -106,7 +106,9 @@ def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tr
     group.add_argument("--dt", type=float, help=f"step [s] (default {defaults[0]:g})")
     group.add_argument("--horizon", type=float, help=f"simulated time [s] (default {defaults[1]:g})")
     group.add_argument("--tau", type=float, help="input delay [s] of the vehicle and of the H2 design (default 0.4)")
-    _limit_arguments(group, default="default: off in the paper's scenario, the deployment scenario's otherwise")
+    _limit_arguments(group, default="default: off in the paper's scenario, the deployment scenario's otherwise"
+                     if plants != "nonlinear" else "default: the steps' 13.6 deg fin and 30 deg pitch command, "
+                                                   "no rate limit")
     group.add_argument("--no-anti-windup", action="store_true",
                        help="run the H2 controllers without their anti-windup (as eqs. 37 and 49 alone)")
     group.add_argument("--true-pitch-kinematics", action="store_true",
