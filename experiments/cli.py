@@ -343,8 +343,8 @@ def _tune(args: argparse.Namespace) -> int:
 
         if args.resume:
             raise RemusValueError("--resume does not apply to --front; rerun the front into a new --out")
-        if out.exists() and any(out.iterdir()):
-            raise RemusValueError(f"{str(out)!r} is not empty; a front needs a new --out folder")
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise RemusValueError(f"{str(out)!r} is not an empty folder; a front needs a new --out folder")
         with _recording(args, outputs.ensure_dir(out), None) as recording:
             front = run_front(out, config, recording=recording, on_level=lambda row: print(
                 f"Ms <= {row['ms_bound']:g}: {row['knobs']}, held-out ISE mean {row['held_out_ise_mean']:.1f}, "
