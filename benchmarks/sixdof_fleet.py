@@ -31,10 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments import outputs  # noqa: E402
 from experiments.config import ControllerSpec, RunConfig  # noqa: E402
-from experiments.steps import HEAVE, LINEAR_DELAY_LIMIT, STEP_SCENARIO, step_report, step_scenario  # noqa: E402
-from remus_jax.closed_loop import closed_loop_matrix, largest_delay, spectral_radius  # noqa: E402
+from experiments.steps import HEAVE, STEP_SCENARIO, linearised_report, step_report, step_scenario  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
-from remus_jax.heave import heave_model  # noqa: E402
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take  # noqa: E402
@@ -73,13 +71,10 @@ def fleet_steps(spec: ControllerSpec, samples: int, steps_m=(1.0, 5.0, 10.0)) ->
                               **step_report(config.simulate(), scenario)},
             "seconds": elapsed,
         }
-    four = heave_model(fly(REMUS_NOMINAL, plant))
-    cascade = spec.build(REMUS_NOMINAL, STEP_SCENARIO.dt, plant)
-    steps = int(round(REMUS_NOMINAL.tau / STEP_SCENARIO.dt))
+    linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, plant)["nominal"]
     return {"controller": dataclasses.asdict(spec), "steps": results,
-            "nominal_four_state_spectral_radius": spectral_radius(closed_loop_matrix(four, cascade, STEP_SCENARIO.dt,
-                                                                                     steps)),
-            "nominal_four_state_largest_delay_s": largest_delay(four, cascade, STEP_SCENARIO.dt, LINEAR_DELAY_LIMIT)}
+            "nominal_four_state_spectral_radius": linear["four_state_spectral_radius"],
+            "nominal_four_state_largest_delay_s": linear["four_state_largest_delay_s"]}
 
 
 def main() -> None:

@@ -66,10 +66,9 @@ def check_memory(samples: int, chunk_size: int, flag: str = "--samples") -> None
     need, have = memory_estimate(samples, chunk_size), available_memory()
     if have is None or need <= have:
         return
-    scale = 2.0 if jax.config.jax_enable_x64 else 1.0
-    fits = int(max(0.0, have - BASE_MEMORY_BYTES - scale * BYTES_PER_CHUNK_VEHICLE * chunk_size)
-               / (scale * BYTES_PER_VEHICLE))
-    raise RemusValueError(f"{flag} {samples} needs about {need / 1e9:.1f} GB of memory ({scale * BYTES_PER_VEHICLE:.0f} "
+    per_vehicle = memory_estimate(1, 0) - memory_estimate(0, 0)
+    fits = int(max(0.0, have - memory_estimate(0, chunk_size)) / per_vehicle)
+    raise RemusValueError(f"{flag} {samples} needs about {need / 1e9:.1f} GB of memory ({per_vehicle:.0f} "
                           f"bytes per vehicle), and {have / 1e9:.1f} GB is available: at most about {fits:.3g} "
                           f"vehicles fit; run the fleet in several runs with different --seed")
 

@@ -42,7 +42,6 @@ from remus_jax.controllers import (
     pd_cascade,
 )
 from remus_jax.costs import RunningCosts, is_stable
-from remus_jax.delay import delay_steps
 from remus_jax.fleet import fleet_delay_line, shard_fleet
 from remus_jax.heave import heave_fleet
 from remus_jax.plant import Vehicle
@@ -54,7 +53,7 @@ from tuning.objective import fleet_objective
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
 from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation
-from tuning.start import stabilising_start, worst_radius
+from tuning.start import stabilising_start
 
 GRID_STEP_FRACTION = 0.01
 """`--method paper-grid` raises a failing loop's knob by this fraction of tau per step (the paper: 0.01 tau)."""
@@ -325,13 +324,11 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     plants = train.margin_vehicles
     stage(f"stabilising sweep: {len(config.problem.names)} knobs on a coarse grid, closed-loop spectral radius of "
           f"{np.shape(plants.taus)[0]} vehicles' 4-state models")
-    found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box)
+    found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box,
+                              extra=(config.initial,))
     stable = [entry for entry in found.ranked if entry[1] < 1.0][:START_CANDIDATES] or found.ranked[:1]
-    if config.initial not in [params for params, _ in stable]:
-        # The default start is always tried too.
-        steps = delay_steps(float(np.asarray(plants.taus)[0]), config.run.scenario.dt, exact=True)
-        stable.append((config.initial, worst_radius(config.problem, plants.plants, steps, config.run.scenario.dt,
-                                                    np.log(config.initial))))
+    # The default start is always tried too.
+    stable += [entry for entry in found.extra if entry[0] not in [params for params, _ in stable]]
     # The linear test is necessary, not sufficient: fly the best few on part of the training fleet.
     count = min(START_VEHICLES, config.training_samples)
     subset = take(train.simulated, np.arange(count))

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.controllers import Cascade
-from remus_jax.linalg import expm
+from remus_jax.linalg import zoh
 from remus_jax.plant import Vehicle, state_space
 
 
@@ -48,17 +48,9 @@ def depth_plane_model(vehicle: Vehicle) -> LinearPlant:
     return LinearPlant(model.A, model.B, 0, 1, 2, jnp.asarray(vehicle.U, dtype=float))
 
 
-def sampled(plant: LinearPlant, dt: float) -> tuple[jax.Array, jax.Array]:
-    """Zero-order-hold sampling: (e^{A dt}, integral_0^dt e^{A s} ds B)."""
-    n = plant.A.shape[0]
-    augmented = jnp.zeros((n + 1, n + 1), dtype=plant.A.dtype).at[:n, :n].set(plant.A).at[:n, n].set(plant.B)
-    exponential = expm(augmented * dt)
-    return exponential[:n, :n], exponential[:n, n]
-
-
 def closed_loop_matrix(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
     """The one-step map of the unlimited loop, for a delay of `delay_steps` whole steps."""
-    Phi, Gamma = sampled(plant, dt)
+    Phi, Gamma = zoh(jnp.asarray(plant.A), jnp.asarray(plant.B), dt)
     n_x, n_p, n_d = Phi.shape[0], cascade.pitch.C.shape[-1], cascade.depth.C.shape[-1]
     sizes = np.cumsum([n_x, n_p, n_d])
 
@@ -91,18 +83,21 @@ def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: fl
 
 
 @functools.partial(jax.jit, static_argnames=("dt", "delay_steps"))
-def _fleet_matrices(vehicles: Vehicle, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
-    return jax.vmap(lambda vehicle: closed_loop_matrix(depth_plane_model(vehicle), cascade, dt, delay_steps))(vehicles)
+def _matrices(plants: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
+    return jax.vmap(lambda plant: closed_loop_matrix(plant, cascade, dt, delay_steps))(plants)
+
+
+def spectral_radii(plants: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> np.ndarray:
+    """`spectral_radius` of the loop around every plant of a batch (leading axis n), (n,)."""
+    matrices = np.asarray(_matrices(plants, cascade, dt, delay_steps), dtype=float)
+    return np.max(np.abs(np.linalg.eigvals(matrices)), axis=-1)
 
 
 def fleet_spectral_radii(vehicles: Vehicle, cascade: Cascade, dt: float, delay_steps: int,
                          chunk_size: int = 10_000) -> np.ndarray:
-    """The unlimited loop's spectral radius of every depth-plane vehicle of a batch, (n,)."""
+    """`spectral_radii` of every depth-plane vehicle of a batch (`depth_plane_model`), in chunks, (n,)."""
     host = jax.tree_util.tree_map(np.asarray, vehicles)
     total = int(np.shape(host.tau)[0])
-    radii = []
-    for start in range(0, total, chunk_size):
-        chunk = jax.tree_util.tree_map(lambda leaf: leaf[start:start + chunk_size], host)
-        matrices = np.asarray(_fleet_matrices(chunk, cascade, dt, delay_steps), dtype=float)
-        radii.append(np.max(np.abs(np.linalg.eigvals(matrices)), axis=-1))
-    return np.concatenate(radii)
+    chunks = [jax.vmap(depth_plane_model)(jax.tree_util.tree_map(lambda leaf: leaf[start:start + chunk_size], host))
+              for start in range(0, total, chunk_size)]
+    return np.concatenate([spectral_radii(plants, cascade, dt, delay_steps) for plants in chunks])

@@ -44,7 +44,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.linalg import dot, expm, matvec
+from remus_jax.linalg import dot, matvec, zoh
 from remus_jax.plant import Vehicle, design_constants
 from remus_jax.validation import RemusValueError, is_concrete, require_finite, require_positive
 
@@ -127,9 +127,8 @@ def internal_model(design: Vehicle, dt: float) -> InternalModel:
     inertia = design.I_yy - design.M_qdot
     A = jnp.array([[design.M_q / inertia, design.M_theta / inertia], [1.0, 0.0]], dtype=float)
     B = jnp.array([design.M_ds / inertia, 0.0], dtype=float)
-    augmented = jnp.zeros((3, 3), dtype=float).at[:2, :2].set(A).at[:2, 2].set(B)
-    exponential = expm(augmented * dt)
-    return InternalModel(Phi=exponential[:2, :2], Gamma=exponential[:2, 2], C=jnp.array([0.0, 1.0], dtype=float))
+    Phi, Gamma = zoh(A, B, dt)
+    return InternalModel(Phi=Phi, Gamma=Gamma, C=jnp.array([0.0, 1.0], dtype=float))
 
 
 class CascadeState(NamedTuple):

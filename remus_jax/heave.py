@@ -96,10 +96,14 @@ def prestero_heave_model(table: dict = PRESTERO_TABLE_9_3, *, m: float = 30.48, 
     return LinearPlant(A, B, 1, 2, 3, jnp.asarray(U))
 
 
+def _with_sas(A, B, q: int, k_q):
+    """The state matrix under delta_s = delta_c + k_q q (state q at index `q`)."""
+    return A + k_q * jnp.outer(B, jnp.eye(A.shape[0])[q])
+
+
 def open_loop_poles(plant: LinearPlant, k_q: float = 0.0) -> np.ndarray:
     """The poles of the plant with the SAS gain k_q (0: open loop), slowest first."""
-    A, B = np.asarray(plant.A, float), np.asarray(plant.B, float)
-    poles = np.linalg.eigvals(A + k_q * np.outer(B, np.eye(A.shape[0])[plant.q]))
+    poles = np.linalg.eigvals(np.asarray(_with_sas(jnp.asarray(plant.A), jnp.asarray(plant.B), plant.q, k_q), float))
     return poles[np.argsort(-poles.real)]
 
 
@@ -108,8 +112,7 @@ def _pitch_subsystem(plant: LinearPlant, k_q):
     keep = [i for i in range(plant.A.shape[0]) if i != plant.z]
     A = jnp.asarray(plant.A)[np.ix_(keep, keep)]
     B = jnp.asarray(plant.B)[np.asarray(keep)]
-    A = A + k_q * jnp.outer(B, jnp.eye(len(keep))[keep.index(plant.q)])
-    return A, B, keep.index(plant.theta)
+    return _with_sas(A, B, keep.index(plant.q), k_q), B, keep.index(plant.theta)
 
 
 def _slow_pair(A) -> tuple[jax.Array, jax.Array]:

@@ -4,7 +4,8 @@ The simulator's matrices are 3x3 or smaller. Written with `@`, `jnp.sum` or eins
 a product of a vmapped batch of such matrices becomes a batched dot or a reduction
 that XLA:CPU runs through slow generic kernels at large batch sizes; as explicit
 multiply-adds over the (static) small dimension it fuses into elementwise loops.
-`expm` is the matrix exponential the exact sampling uses, free of LAPACK calls.
+`expm` is the matrix exponential the exact sampling uses, free of LAPACK calls, and
+`zoh` the zero-order-hold sampling built on it.
 """
 
 from __future__ import annotations
@@ -65,3 +66,14 @@ def expm(matrix: jax.Array) -> jax.Array:
     # A fixed-length scan with masked steps (not a while loop) keeps reverse mode available.
     result, _ = jax.lax.scan(square, result, jnp.arange(MAX_SQUARINGS))
     return result
+
+
+def zoh(A: jax.Array, B: jax.Array, h) -> tuple[jax.Array, jax.Array]:
+    """Zero-order-hold sampling over h: (e^{A h}, integral_0^h e^{A s} ds B), for B of shape
+    (n,) or (n, m), from the exponential of the augmented matrix [[A, B], [0, 0]]."""
+    n = A.shape[0]
+    columns = B.reshape(n, -1)
+    m = columns.shape[1]
+    augmented = jnp.zeros((n + m, n + m), dtype=jnp.result_type(A, columns)).at[:n, :n].set(A).at[:n, n:].set(columns)
+    exponential = expm(augmented * h)
+    return exponential[:n, :n], exponential[:n, n:].reshape(B.shape)

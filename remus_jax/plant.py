@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.delay import DelayLine
-from remus_jax.linalg import expm
+from remus_jax.linalg import zoh
 from remus_jax.validation import (
     RemusValueError,
     require_finite,
@@ -183,10 +183,8 @@ class DiscretePlant(NamedTuple):
 
 def _sampled(model: StateSpace, h: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Phi(h) = e^{A h} and the ZOH input matrices integral_0^h e^{A s} ds [B, B_d]."""
-    top = jnp.concatenate([model.A, model.B[:, None], model.B_d[:, None]], axis=1)
-    augmented = jnp.concatenate([top, jnp.zeros((2, 5), dtype=top.dtype)], axis=0)
-    exponential = expm(augmented * h)
-    return exponential[:3, :3], exponential[:3, 3], exponential[:3, 4]
+    Phi, Gamma = zoh(model.A, jnp.stack([model.B, model.B_d], axis=1), h)
+    return Phi, Gamma[:, 0], Gamma[:, 1]
 
 
 def discretize(

@@ -2,10 +2,12 @@
 
 import control as ct
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, sampled, spectral_radius
+from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, spectral_radius
+from remus_jax.linalg import zoh
 from remus_jax.controllers import h2_cascade
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.heave import h2_heave_cascade, heave_model, open_loop_poles, prestero_heave_model
@@ -33,7 +35,7 @@ def nominal():
 
 def python_control_radius(plant, cascade, dt, steps):
     """The loop's spectral radius from python-control: ZOH plant, delay, both controllers, interconnected."""
-    Phi, Gamma = (np.asarray(m, float) for m in sampled(plant, dt))
+    Phi, Gamma = (np.asarray(m, float) for m in zoh(jnp.asarray(plant.A), jnp.asarray(plant.B), dt))
     n = Phi.shape[0]
     outputs = np.zeros((3, n))
     outputs[0, plant.z], outputs[1, plant.theta], outputs[2, plant.q] = 1.0, 1.0, 1.0

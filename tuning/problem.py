@@ -120,11 +120,12 @@ def fleet_evaluation(
     if goals is not None and omega is None:
         raise RemusValueError("goals need the robust margins' frequency grid (omega)")
 
+    linear = isinstance(margin_vehicles, MarginPlants)
+
     def evaluate(log_params: jax.Array) -> Evaluation:
         cascade = problem.cascade(log_params, scenario.dt)
         costs = _fleet(vehicles, cascade, scenario, delay, fold)
         robust = worst = None
-        linear = isinstance(margin_vehicles, MarginPlants)
         if omega is not None and not linear:
             robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
         if goals is not None:

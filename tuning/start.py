@@ -16,11 +16,10 @@ from __future__ import annotations
 import itertools
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.closed_loop import LinearPlant, closed_loop_matrix
+from remus_jax.closed_loop import LinearPlant, spectral_radii
 from remus_jax.delay import delay_steps
 from remus_jax.validation import RemusValueError
 
@@ -29,11 +28,13 @@ POINTS_PER_KNOB = 5
 
 class Start(NamedTuple):
     """The grid points by their worst spectral radius over the plants, smallest first (`ranked`:
-    (params, radius) pairs), and how many grid points were stable on every plant."""
+    (params, radius) pairs), how many grid points were stable on every plant, and the `extra`
+    points asked for beside the grid, as (params, radius) pairs in their order."""
 
     ranked: list[tuple[tuple[float, ...], float]]
     stable_points: int
     points: int
+    extra: tuple[tuple[tuple[float, ...], float], ...] = ()
 
     @property
     def params(self) -> tuple[float, ...]:
@@ -46,13 +47,13 @@ class Start(NamedTuple):
 
 def worst_radius(problem, plants: LinearPlant, steps: int, dt: float, log_params) -> float:
     """The largest closed-loop spectral radius over `plants` at one point (log knobs)."""
-    cascade = problem.cascade(jnp.asarray(log_params), dt)
-    matrices = jax.vmap(lambda plant: closed_loop_matrix(plant, cascade, dt, steps))(plants)
-    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrices)))))
+    return float(np.max(spectral_radii(plants, problem.cascade(jnp.asarray(log_params), dt), dt, steps)))
 
 
-def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points: int = POINTS_PER_KNOB) -> Start:
-    """The grid points of `box` ranked by their worst closed-loop spectral radius over `plants`.
+def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points: int = POINTS_PER_KNOB,
+                      extra: tuple[tuple[float, ...], ...] = ()) -> Start:
+    """The grid points of `box` ranked by their worst closed-loop spectral radius over `plants`
+    (and the radius of each `extra` point, e.g. the default start).
 
     Raises:
         RemusValueError: the plants' delays differ, or are not whole steps of dt.
@@ -73,4 +74,5 @@ def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points
     if not ranked:
         raise RemusValueError("no point of the stabilising sweep gives a controller that can be designed")
     ranked.sort(key=lambda entry: entry[1])
-    return Start(ranked, sum(radius < 1.0 for _, radius in ranked), total)
+    others = tuple((tuple(point), worst_radius(problem, plants, n, dt, np.log(point))) for point in extra)
+    return Start(ranked, sum(radius < 1.0 for _, radius in ranked), total, others)
