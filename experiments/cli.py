@@ -25,7 +25,7 @@ from typing import Sequence
 
 import jax
 
-from experiments import outputs, viewer
+from experiments import cluster, outputs, viewer
 from experiments.config import (
     CONTROLLER_NAMES,
     SEED_LIMIT,
@@ -287,7 +287,8 @@ def _batch(args: argparse.Namespace) -> None:
     check_memory(args.samples, min(args.chunk_size, args.samples), "--samples")
     out = outputs.ensure_dir(args.out)
     with _recording(args, out, batch_blueprint(config.controller.name)) as recording, \
-            tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None) as bar:
+            tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None if cluster.is_writer() else True) \
+            as bar:
         result = run_batch(out, config, args.samples, args.seed, chunk_size=args.chunk_size, recording=recording,
                            on_chunk=lambda done, total: bar.update(done - bar.n))
     summary = result["summary"]
@@ -357,7 +358,7 @@ def _tune(args: argparse.Namespace) -> int:
     total = expected_iterations(config)
     with _recording(args, outputs.ensure_dir(out), tune_blueprint(config)) as recording, \
             tqdm(total=None if total is None else max(total, done), initial=done, desc=f"tune ({config.method})",
-                 unit="it", disable=None) as bar:
+                 unit="it", disable=None if cluster.is_writer() else True) as bar:
         def show(record):
             if bar.total is not None and bar.n + 1 > bar.total:
                 bar.total = bar.n + 1
@@ -366,6 +367,8 @@ def _tune(args: argparse.Namespace) -> int:
                                                             zip(config.problem.names, record.params)})
 
         def stage(text):
+            if not cluster.is_writer():
+                return
             bar.clear()
             print(text, file=sys.stderr, flush=True)
             bar.refresh()
@@ -489,6 +492,7 @@ def parser() -> argparse.ArgumentParser:
     _scenario_arguments(batch)
     _controller_arguments(batch)
     _rerun_argument(batch)
+    cluster.add_arguments(batch)
     batch.set_defaults(run=_batch, default_precision=32)
 
     steps = commands.add_parser("steps", help="depth steps on the nonlinear 6-DOF REMUS, fin saturating, "
@@ -528,6 +532,7 @@ def parser() -> argparse.ArgumentParser:
                              help="sweep the Ms goal (1.3 to 3) and tune at each level: front.csv, front.png")
     _plant_arguments(tune_parser)
     _rerun_argument(tune_parser)
+    cluster.add_arguments(tune_parser)
     tune_parser.set_defaults(run=_tune, default_precision=32)
     return top
 
@@ -603,10 +608,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     Everything is checked before any output is opened; an output folder this run created
     and left empty is removed."""
     args = parser().parse_args(argv)
+    try:
+        processes = cluster.requested(args) if hasattr(args, "process_timeout") else None
+    except RemusValueError as error:
+        print(f"remus-jax: error: {error}", file=sys.stderr)
+        return 2
+    if processes is not None and args.command == "tune" and args.out is None:
+        # Each process would stamp its own time: they must agree on the folder.
+        print("remus-jax: error: tune with several processes needs --out (the same folder for every process)",
+              file=sys.stderr)
+        return 2
     if args.command == "tune" and args.out is None:
         args.out = Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")
     jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
     _compilation_cache()
+    if processes is not None:
+        cluster.join(processes)
+        if not cluster.is_writer():
+            # Process 0 reports; the others only compute (errors still reach their stderr).
+            sys.stdout = open(os.devnull, "w")
     created = not args.out.exists()
     reported = threading.Event()
     _exit_promptly_on_interrupt(_interrupt_message(args), reported)

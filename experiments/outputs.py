@@ -1,4 +1,8 @@
-"""Result files, written atomically: a reader never sees a half-written file."""
+"""Result files, written atomically: a reader never sees a half-written file.
+
+With several processes (`experiments.cluster`) only process 0 writes; on the others
+every function here is a no-op, so the commands need no branches of their own.
+"""
 
 from __future__ import annotations
 
@@ -12,12 +16,15 @@ from typing import Any
 
 import numpy as np
 
+from experiments.cluster import is_writer
 from remus_jax.validation import RemusValueError
 
 
 def ensure_dir(path: str | Path) -> Path:
     """Create `path` (and parents) and check that it is a writable folder."""
     path = Path(path)
+    if not is_writer():
+        return path
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -30,6 +37,8 @@ def ensure_dir(path: str | Path) -> Path:
 def write_bytes(path: str | Path, data: bytes) -> Path:
     """Write `data` to a temporary file beside `path`, then rename it into place."""
     path = Path(path)
+    if not is_writer():
+        return path
     descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(descriptor, "wb") as handle:

@@ -42,7 +42,7 @@ from remus_jax.controllers import (
     pd_cascade,
 )
 from remus_jax.costs import RunningCosts, is_stable
-from remus_jax.fleet import fleet_delay_line, shard_fleet
+from remus_jax.fleet import check_spread, fleet_delay_line, spread_fleet
 from remus_jax.heave import heave_fleet
 from remus_jax.plant import Vehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles, take
@@ -93,7 +93,7 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     if config.run.plant is not None:
         # The 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
         margin_vehicles = MarginPlants(heave_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau)
-    return Fleet(vehicles, shard_fleet(config.run.simulated(vehicles)), include, margin_vehicles)
+    return Fleet(vehicles, config.run.simulated(vehicles), include, margin_vehicles)
 
 
 def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
@@ -127,6 +127,7 @@ def preflight(out: str | Path, config: TuneConfig, resume: bool) -> dict | None:
     """Check that a run may start in `out` without touching it: a fresh run needs a folder that
     holds no run, a resumed one a checkpoint with the same settings. Returns that checkpoint."""
     out = Path(out)
+    check_spread(config.training_samples)
     if out.exists() and not out.is_dir():
         raise RemusValueError(f"--out {str(out)!r} is a file; it must be a folder")
     if not resume:
@@ -352,8 +353,8 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     problem = config.problem
     evaluate = train_evaluation(config, train)
 
-    def value_and_constraints(log_params):
-        evaluation = evaluate(log_params)
+    def value_and_constraints(log_params, simulated):
+        evaluation = evaluate(log_params, simulated)
         return evaluation.objective, evaluation.constraints, evaluation.violations
 
     history: list[Iteration] = [restored(Iteration, record) for record in previous["history"]] if previous else []
@@ -373,7 +374,7 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     if outer is not None and len(history) > outer["inner_start"]:
         resume_inner = load_optimizer_state(out, config.settings)
     outcome = minimize_augmented(value_and_constraints, config.box, start, config.settings,
-                                 max_outer=config.max_outer, state=outer, history=history,
+                                 data=spread_fleet(train.simulated), max_outer=config.max_outer, state=outer, history=history,
                                  resume_inner=resume_inner, on_iteration=checkpoint, on_outer=outer_done)
     # Each outer iteration ends with one evaluation of its point (value and constraints, no tangents).
     return {"params": outcome.params, "cost": outcome.cost, "converged": outcome.converged,
@@ -386,16 +387,22 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
                        clock: Callable[[], float], on_iteration, start=None) -> dict:
     """The paper's manual procedure (`tuning.paper_grid`) from the box's lower corner, in 0.01 tau steps."""
     problem = config.problem
-    evaluate = jax.jit(train_evaluation(config, train))
+    train_evaluate = train_evaluation(config, train)
     bound = config.objective.robust_bound
-    include = np.asarray(train.include)
+    include = jnp.asarray(train.include)
+    simulated = spread_fleet(train.simulated)
+
+    @jax.jit
+    def evaluate(log_params, simulated):
+        # Scalars only: the per-vehicle costs of a fleet spread over processes stay where they are.
+        evaluation = train_evaluate(log_params, simulated)
+        stable = jnp.all(is_stable(evaluation.costs) | ~include)
+        return evaluation.objective, stable, evaluation.robust, evaluation.violations
 
     def check(lam: float, lam_bar: float) -> GridCheck:
-        evaluation = evaluate(jnp.log(jnp.asarray([lam, lam_bar])))
-        stable = bool(np.all(np.asarray(is_stable(evaluation.costs))[include]))
-        robust = evaluation.robust
-        return GridCheck(float(evaluation.objective), float(robust["pitch_max_T_Delta"]) < bound,
-                         stable and float(robust["depth_max_T_Delta"]) < bound)
+        objective, stable, robust, _ = evaluate(jnp.log(jnp.asarray([lam, lam_bar])), simulated)
+        return GridCheck(float(objective), float(robust["pitch_max_T_Delta"]) < bound,
+                         bool(stable) and float(robust["depth_max_T_Delta"]) < bound)
 
     steps = [restored(GridStep, record) for record in previous["history"]] if previous else []
     history = [_grid_iteration(step) for step in steps]
@@ -411,11 +418,11 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
 
     params, _, met = paper_grid(check, config.box.lower, GRID_STEP_FRACTION * config.run.design.tau,
                                 config.box.upper, history=list(steps), on_step=checkpoint)
-    final = evaluate(jnp.log(jnp.asarray(params)))
-    violation = float(np.max(np.asarray(final.violations), initial=-np.inf))
+    violations = np.asarray(evaluate(jnp.log(jnp.asarray(params)), simulated)[3])
+    violation = float(np.max(violations, initial=-np.inf))
     return {"params": params, "cost": steps[-1].objective, "converged": met, "feasible": violation <= 0,
             "violation": violation, "history": history, "outer": [], "extra_evaluations": 0,
-            "goals_train": goal_values(np.asarray(final.violations), config.goals_in_use)}
+            "goals_train": goal_values(violations, config.goals_in_use)}
 
 
 def _grid_iteration(step: GridStep) -> Iteration:

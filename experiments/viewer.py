@@ -36,6 +36,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from experiments import outputs
+from experiments.cluster import is_writer
 from remus_jax.scenario import REMUS_FIN_LIMIT
 
 APPLICATION_ID = "remus-jax"
@@ -84,7 +85,8 @@ def warn(message: str) -> None:
 
 
 class Recording:
-    """An open recording stream, or nothing when `--rerun off` (then every call is a no-op).
+    """An open recording stream, or nothing when `--rerun off` or on any process but the first of
+    several (then every call is a no-op).
 
     Files are written under a temporary name (PATH.partial) and renamed only when the
     run finishes: a run that fails or is interrupted leaves its recording as PATH.partial,
@@ -95,7 +97,7 @@ class Recording:
         self.stream: rr.RecordingStream | None = None
         self.path: Path | None = None
         self._partial: Path | None = None
-        if target.mode == "off":
+        if target.mode == "off" or not is_writer():
             return
         path = Path(target.where) if target.mode == "save" and target.where else Path(out) / DEFAULT_FILE
         problem = _unwritable(path)

@@ -1,9 +1,15 @@
-"""Batch evaluation: `vmap` of the single-vehicle rollout, in chunks, sharded over devices.
+"""Batch evaluation: `vmap` of the single-vehicle rollout, in chunks, sharded over devices and processes.
 
 `fleet_costs` is the pure, jitted, differentiable batch (what the tuner calls);
 `evaluate_fleet` runs any number of vehicles in fixed-size chunks so that memory
-stays bounded, spreads each chunk over all devices, and reports progress through
-a callback (the core never draws a progress bar itself).
+stays bounded, spreads each chunk over this process's devices, and reports progress
+through a callback (the core never draws a progress bar itself).
+
+With several processes (`jax.distributed`), every process holds the same fleet,
+`evaluate_fleet` simulates only its block (`process_block`) and gathers every
+block's results, so each process ends with the single-process answer; `spread_fleet`
+lays a fleet over every process's devices for a jitted objective whose reductions
+XLA then makes across processes.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from remus_jax import nonlinear
@@ -57,19 +64,70 @@ def fleet_delay_line(vehicles: Vehicle, scenario: Scenario) -> DelayLine:
 
 
 def _shard(tree, devices: int):
+    """`tree` spread along its batch axis over this process's `devices` (one: left where it is)."""
     if devices == 1:
         return tree
-    mesh = Mesh(np.array(jax.devices()), ("vehicles",))
+    mesh = Mesh(np.array(jax.local_devices()), ("vehicles",))
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("vehicles")))
 
 
 def shard_fleet(vehicles: Vehicle) -> Vehicle:
-    """`vehicles` spread over all devices along the batch axis, so a jitted fleet function runs on all of them.
+    """`vehicles` spread over this process's devices along the batch axis, so a jitted fleet function
+    runs on all of them.
 
     A batch that does not divide evenly among the devices stays where it is.
     """
-    devices = jax.device_count()
+    devices = jax.local_device_count()
     return _shard(vehicles, devices) if batch_size(vehicles) % devices == 0 else vehicles
+
+
+def spread_fleet(vehicles: Vehicle) -> Vehicle:
+    """`vehicles` (the same on every process) laid over every device of every process, each process
+    holding its `process_block`: the argument of a jitted fleet objective, whose reductions XLA then
+    makes across processes. With one process, `shard_fleet`.
+
+    Raises unless the fleet divides evenly among all the devices (uneven blocks would change the
+    objective's statistics).
+    """
+    if jax.process_count() == 1:
+        return shard_fleet(vehicles)
+    total = batch_size(vehicles)
+    check_spread(total)
+    sharding = NamedSharding(Mesh(np.array(jax.devices()), ("vehicles",)), PartitionSpec("vehicles"))
+    start, stop = process_block(total)
+    return jax.tree_util.tree_map(
+        lambda leaf: jax.make_array_from_process_local_data(sharding, np.asarray(leaf)[start:stop],
+                                                            np.shape(leaf)), vehicles)
+
+
+def check_spread(total: int) -> None:
+    """Raise unless a fleet of `total` can be laid evenly over every process's devices (`spread_fleet`)."""
+    devices = jax.device_count()
+    if jax.process_count() > 1 and total % devices:
+        below, above = total // devices * devices, -(-total // devices) * devices
+        raise RemusValueError(f"{total} training vehicles cannot be split evenly over the {devices} devices of "
+                              f"{jax.process_count()} processes; use a multiple of {devices}, e.g. "
+                              f"{below or above} or {above}")
+
+
+def process_block(total: int) -> tuple[int, int]:
+    """This process's vehicles [start, stop) of a fleet of `total`: contiguous, in process order,
+    ceil(total / processes) each (the last ones may hold fewer, or none)."""
+    size = -(-total // jax.process_count())
+    index = jax.process_index()
+    return min(total, index * size), min(total, (index + 1) * size)
+
+
+def gather_blocks(block: dict[str, np.ndarray], total: int) -> dict[str, np.ndarray]:
+    """Every process's `block` of per-vehicle arrays (each padded to ceil(total / processes)), joined in
+    process order and cut to `total`: the same arrays on every process."""
+    if jax.process_count() == 1:
+        return {name: value[:total] for name, value in block.items()}
+    # gloo carries numbers: booleans travel as bytes.
+    kinds = {name: value.dtype for name, value in block.items()}
+    sent = {name: value.astype(np.uint8) if value.dtype == bool else value for name, value in block.items()}
+    gathered = multihost_utils.process_allgather(sent, tiled=True)
+    return {name: np.asarray(value).astype(kinds[name])[:total] for name, value in gathered.items()}
 
 
 def evaluate_fleet(
@@ -83,15 +141,18 @@ def evaluate_fleet(
 ) -> dict[str, np.ndarray]:
     """RunningCosts and stability of every vehicle, as numpy arrays of shape (n,).
 
+    With several processes each simulates its `process_block` and every process returns
+    the whole fleet's arrays (`gather_blocks`).
+
     Args:
-        vehicles: batched `Vehicle` (see `remus_jax.uncertainty`).
+        vehicles: batched `Vehicle` (see `remus_jax.uncertainty`), the same on every process.
         cascade: one cascade shared by all vehicles (designed on the nominal model).
         scenario: run settings.
         chunk_size: vehicles per compiled call; the last chunk is padded, so one
             compilation serves the whole fleet. Rounded up to a multiple of the
-            device count.
+            process's device count.
         fold: cost settings; `cost_fold(scenario)` by default.
-        on_chunk: called as on_chunk(vehicles_done, total) after each chunk.
+        on_chunk: called as on_chunk(vehicles_done, total) of this process's block after each chunk.
 
     Returns:
         One array per `RunningCosts` field, plus "stable" (bool).
@@ -104,22 +165,24 @@ def evaluate_fleet(
     vehicles.validate()
     fold = fold or cost_fold(scenario)
     delay = fleet_delay_line(vehicles, scenario)
-    devices = jax.device_count()
-    size = min(chunk_size, total)
-    size = int(math.ceil(size / devices) * devices)
+    devices = jax.local_device_count()
+    first, last = process_block(total)
+    # Every process runs a block of the same size: an empty or short one repeats the fleet's last vehicle.
+    block = -(-total // jax.process_count())
+    size = int(math.ceil(min(chunk_size, block) / devices) * devices)
     host = jax.tree_util.tree_map(np.asarray, vehicles)
     pieces = []
-    for start in range(0, total, size):
-        stop = min(start + size, total)
-        index = np.arange(start, start + size)
-        index[stop - start :] = start  # pad with a repeat of the chunk's first vehicle
+    for start in range(first, first + block, size):
+        stop = min(start + size, first + block)
+        index = np.minimum(np.arange(start, start + size), total - 1)
         chunk = _shard(take(host, index), devices)
         costs = fleet_costs(chunk, cascade, scenario, delay, fold)
         costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
         pieces.append(costs._asdict() | {"stable": np.asarray(is_stable(RunningCosts(**costs._asdict())))})
         if on_chunk is not None:
-            on_chunk(stop, total)
-    return {name: np.concatenate([piece[name] for piece in pieces]) for name in pieces[0]}
+            on_chunk(min(stop, last) - first, last - first)
+    local = {name: np.concatenate([piece[name] for piece in pieces]) for name in pieces[0]}
+    return gather_blocks(local, total)
 
 
 CVAR_ALPHA = 0.10

@@ -54,11 +54,12 @@ def fresh_state(constraints: int) -> dict:
 
 
 def minimize_augmented(
-    evaluate: Callable[[jax.Array], tuple[jax.Array, jax.Array, jax.Array]],
+    evaluate: Callable[..., tuple[jax.Array, jax.Array, jax.Array]],
     box: Box,
     start: tuple[float, ...],
     settings: Settings,
     *,
+    data=None,
     max_outer: int = 6,
     state: dict | None = None,
     history: list[Iteration] | None = None,
@@ -69,7 +70,10 @@ def minimize_augmented(
     """Minimise f subject to g <= 0 over the box.
 
     Args:
-        evaluate: log params -> (f, g with slack, g without slack); pure and jit-able.
+        evaluate: log params -> (f, g with slack, g without slack); pure and jit-able. With `data`,
+            (log params, data) -> the same.
+        data: a pytree handed to `evaluate` as a traced argument, e.g. a fleet laid over several
+            processes (`remus_jax.fleet.spread_fleet`), which a jitted function may not close over.
         box, start, settings: as for `minimize`; `settings.max_iterations` caps each outer iteration.
         max_outer: outer iterations at most.
         state, history, resume_inner: a checkpointed outer state, the iterations run so far and,
@@ -78,20 +82,22 @@ def minimize_augmented(
             inner iteration (to checkpoint).
         on_outer: called with the outer state after each outer iteration.
     """
+    if data is None:
+        evaluate, data = _with_data(evaluate), ()
     if state is None:
-        constraints = jax.eval_shape(evaluate, jnp.log(jnp.asarray(start, dtype=float)))[1].shape[0]
+        constraints = jax.eval_shape(evaluate, jnp.log(jnp.asarray(start, dtype=float)), data)[1].shape[0]
         state = fresh_state(constraints)
     history = [] if history is None else history
     point = tuple(state["records"][-1]["params"]) if state["records"] else tuple(start)
     converged = bool(state["records"]) and state["records"][-1].get("done", False)
     evaluate_jit = jax.jit(evaluate)
     if state["scale"] is None:
-        state["scale"] = max(abs(float(evaluate_jit(jnp.log(jnp.asarray(point)))[0])), 1e-12)
+        state["scale"] = max(abs(float(evaluate_jit(jnp.log(jnp.asarray(point)), data)[0])), 1e-12)
 
     def inner_cost(log_params, args):
         # The multipliers, penalty and scale are traced arguments: new values reuse the compiled search.
-        multipliers, penalty, scale = args
-        f, g, _ = evaluate(log_params)
+        multipliers, penalty, scale, data = args
+        f, g, _ = evaluate(log_params, data)
         return f / scale + augmented_term(g, multipliers, penalty)
 
     while not converged and state["outer"] < max_outer:
@@ -106,10 +112,10 @@ def minimize_augmented(
         inner_history = [h._replace(iteration=i + 1) for i, h in enumerate(history[state["inner_start"]:])]
         resume = None if resume_inner is None else (*resume_inner, inner_history)
         resume_inner = None
-        args = (multipliers, jnp.asarray(penalty, multipliers.dtype), jnp.asarray(scale, multipliers.dtype))
+        args = (multipliers, jnp.asarray(penalty, multipliers.dtype), jnp.asarray(scale, multipliers.dtype), data)
         point, _, inner_iterations, inner_converged, _ = minimize(
             inner_cost, box, point, settings, args=args, on_iteration=record, resume=resume, final_value=False)
-        f, g, g_true = (np.asarray(v) for v in evaluate_jit(jnp.log(jnp.asarray(point))))
+        f, g, g_true = (np.asarray(v) for v in evaluate_jit(jnp.log(jnp.asarray(point)), data))
         violation = float(np.max(g_true, initial=-np.inf))
         previous = state["records"][-1] if state["records"] else None
         state["multipliers"] = [float(v) for v in update_multipliers(g, multipliers, penalty)]
@@ -135,3 +141,8 @@ def minimize_augmented(
     chosen = min(feasible, key=lambda r: r["cost"]) if feasible else min(records, key=lambda r: r["violation"])
     return Outcome(tuple(chosen["params"]), chosen["cost"], chosen["violation"], bool(feasible), converged,
                    chosen["constraints"], records)
+
+
+def _with_data(evaluate: Callable) -> Callable:
+    """`evaluate(log_params)` as a function of (log_params, data) that ignores data."""
+    return lambda log_params, data: evaluate(log_params)

@@ -16,6 +16,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from remus_jax.validation import RemusValueError
@@ -44,10 +45,17 @@ def forward_mode(function: Callable[..., jax.Array]) -> Callable[..., jax.Array]
 
     def backward(residuals, cotangent):
         gradient, args = residuals
-        return cotangent * gradient, jax.tree_util.tree_map(jnp.zeros_like, args)
+        return cotangent * gradient, jax.tree_util.tree_map(_zero_cotangent, args)
 
     wrapped.defvjp(forward, backward)
     return wrapped
+
+
+def _zero_cotangent(leaf):
+    """The zero cotangent of an argument that is not differentiated (float0 for integers and booleans)."""
+    if jnp.issubdtype(jnp.result_type(leaf), jnp.inexact):
+        return jnp.zeros_like(leaf)
+    return np.zeros(np.shape(leaf), dtype=jax.dtypes.float0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -102,7 +102,8 @@ def fleet_evaluation(
     goals: Goals | None = None,
     include: jax.Array | None = None,
 ) -> Callable[[jax.Array], Evaluation]:
-    """theta -> `Evaluation` on `vehicles` (pure; jit, jvp or grad it).
+    """theta -> `Evaluation` on `vehicles` (pure; jit, jvp or grad it); (theta, vehicles) -> the same, with
+    the same vehicles as an argument (e.g. laid over several processes, `remus_jax.fleet.spread_fleet`).
 
     `vehicles` are what is simulated: depth-plane `Vehicle`s, or 6-DOF
     `remus_jax.nonlinear.FlyingVehicle`s. With `omega`, the robust margins of
@@ -122,9 +123,10 @@ def fleet_evaluation(
 
     linear = isinstance(margin_vehicles, MarginPlants)
 
-    def evaluate(log_params: jax.Array) -> Evaluation:
+    def evaluate(log_params: jax.Array, simulated=vehicles) -> Evaluation:
+        # `simulated` passed in is a traced argument: a fleet laid over several processes must be one.
         cascade = problem.cascade(log_params, scenario.dt)
-        costs = _fleet(vehicles, cascade, scenario, delay, fold)
+        costs = _fleet(simulated, cascade, scenario, delay, fold)
         robust = worst = None
         if omega is not None and not linear:
             robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
