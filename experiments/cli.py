@@ -630,24 +630,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     created = not args.out.exists()
     reported = threading.Event()
     _exit_promptly_on_interrupt(_interrupt_message(args), reported)
-    status = 1
+    status, failure = 1, "an unexpected error (see its output)"
     try:
         status = args.run(args) or 0
+        failure = None
         return status
     except RemusValueError as error:
         print(f"remus-jax: error: {error}", file=sys.stderr)
-        status = 2
+        status, failure = 2, str(error)
         return status
     except KeyboardInterrupt:
         reported.set()
         print(_interrupt_message(args), file=sys.stderr, flush=True)
         status = 130
+        if processes is not None:
+            cluster.finish("interrupted (Ctrl-C)")
         if created:
             _remove_if_empty(args.out)
         # End here: an interpreter shutdown right after an interrupted XLA call can crash.
         sys.stdout.flush()
         os._exit(130)
     finally:
+        if processes is not None:
+            cluster.finish(failure)
         if status != 0 and created:
             _remove_if_empty(args.out)
 

@@ -31,7 +31,9 @@ PROCESS_TIMEOUT_S = 60
 """How long a process waits for the others to join, and for a silent one, by default."""
 HEARTBEAT_S = 1.0
 """How often each process says it is alive."""
-_KEY = "remus-jax/alive/"
+_KEY = "remus-jax/"
+_DONE = threading.Event()
+"""Set when this process has finished (or failed): its watchdog stops."""
 
 
 class Processes(NamedTuple):
@@ -127,31 +129,56 @@ def join(processes: Processes) -> None:
 
 
 def _watch(processes: Processes) -> None:
-    """Beat this process's counter in the coordinator's key-value store; stop when another's stalls."""
+    """Beat this process's counter in the coordinator's key-value store; stop when another's stalls
+    or it reports a failure, until this process is done."""
     from jax._src.distributed import global_state
 
     client = global_state.client
     last = {other: (None, time.monotonic()) for other in range(processes.count) if other != processes.index}
     beat = 0
-    while True:
+    while not _DONE.is_set():
         beat += 1
         try:
-            client.key_value_set(f"{_KEY}{processes.index}", str(beat), allow_overwrite=True)
+            client.key_value_set(f"{_KEY}alive/{processes.index}", str(beat), allow_overwrite=True)
             now = time.monotonic()
-            for other, (seen, since) in last.items():
-                try:
-                    value = client.key_value_try_get(f"{_KEY}{other}")
-                except Exception:  # not written yet
-                    value = None
-                if value != seen:
+            for other in list(last):
+                failed, finished, value = (_read(client, f"{_KEY}{kind}/{other}") for kind in ("failed", "done",
+                                                                                               "alive"))
+                if failed is not None:
+                    _stop(f"process {other} of {processes.count} stopped with: {failed}")
+                seen, since = last[other]
+                if finished is not None:
+                    del last[other]
+                elif value != seen:
                     last[other] = (value, now)
                 elif now - since > processes.timeout_s:
                     _stop(f"process {other} of {processes.count} stopped responding (silent for "
                           f"{processes.timeout_s} s); the run is abandoned, and files written so far are complete")
         except Exception as error:  # the coordinator (process 0) is gone
-            if processes.index != 0:
+            if processes.index != 0 and not _DONE.is_set():
                 _stop(f"lost the coordinator, process 0 ({type(error).__name__}); the run is abandoned")
-        time.sleep(HEARTBEAT_S)
+        _DONE.wait(HEARTBEAT_S)
+
+
+def _read(client, key: str) -> str | None:
+    try:
+        return client.key_value_try_get(key)
+    except Exception:  # not written
+        return None
+
+
+def finish(error: str | None = None) -> None:
+    """Tell the others this process is done (or failed with `error`), and stop watching them."""
+    from jax._src.distributed import global_state
+
+    if global_state.client is None or _DONE.is_set():
+        return
+    _DONE.set()
+    try:
+        global_state.client.key_value_set(f"{_KEY}{'failed' if error else 'done'}/{jax.process_index()}",
+                                          error or "done", allow_overwrite=True)
+    except Exception:  # the coordinator is already gone: nothing to tell
+        pass
 
 
 def _stop(message: str) -> None:

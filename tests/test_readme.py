@@ -1,4 +1,5 @@
-"""README's 6-DOF tables against the result files they quote, so that they cannot drift."""
+"""README's tables against the result files they quote, so that they cannot drift: each cell must be the
+recorded value rounded to the digits it shows."""
 
 import json
 import math
@@ -12,6 +13,11 @@ README = (ROOT / "README.md").read_text()
 STEPS = json.loads((ROOT / "benchmarks/results/steps/steps.json").read_text())
 FLEET = json.loads((ROOT / "benchmarks/results/sixdof_fleet.json").read_text())
 TUNED = json.loads((ROOT / "benchmarks/results/tuning/sixdof-h2_heave/result.json").read_text())
+RESULTS = ROOT / "benchmarks/results"
+
+
+def result(path: str) -> dict:
+    return json.loads((RESULTS / path).read_text())
 NAMES = {"H2 paper": "H2 paper", "H2 tuned (3-state)": "H2 tuned", "H2 tuned": "H2 tuned", "PD (Prestero)": "PD",
          "PD": "PD", "H2 heave, tuned on the 6-DOF fleet": "H2 heave", "H2 heave": "H2 heave"}
 
@@ -61,3 +67,139 @@ def test_the_fleet_table_is_sixdof_fleet_json():
         assert int(heave_tumbled) == FLEET["H2 heave"]["steps"][step]["tumbled"]
         assert int(pd_tumbled) == FLEET["PD (rate)"]["steps"][step]["tumbled"]
     assert FLEET["H2 heave"]["controller"]["k_q"] == pytest.approx(TUNED["k_q"], rel=1e-3)
+
+
+def shown(cell: str, value) -> bool:
+    """Whether `cell` is `value` rounded to the digits the cell shows ("-" for None)."""
+    text = cell.replace("**", "").replace(",", "").strip()
+    if text == "-":
+        return value is None
+    match = re.search(r"[-+]?\d+(\.(\d+))?", text)
+    decimals = len(match.group(2) or "")
+    return value is not None and abs(float(match.group()) - value) <= 0.5 * 10.0 ** -decimals * (1 + 1e-9) + 1e-12
+
+
+def check_row(cells: list[str], values: list) -> None:
+    for cell, value in zip(cells, values, strict=True):
+        assert shown(cell, value), (cell, value)
+
+
+def knobs(text: str) -> list[str]:
+    return re.findall(r"=\s*([-+]?\d+(?:\.\d+)?)", text)
+
+
+def g(value: float, digits: int) -> str:
+    """`value` to `digits` significant figures as the README writes it: 1.85e8, not 1.85e+08."""
+    return f"{value:.{digits}g}".replace("e+0", "e").replace("e+", "e")
+
+
+def summary_cells(summary: dict) -> list:
+    """The columns of the held-out table from a fleet summary."""
+    margins, robust = summary["margins"], summary["robust"]
+    fin = summary["peak_applied_fin_max_rad"]
+    return [summary["objective"], summary["ise_mean"], summary["ise_max"], summary["holdable_stable_fraction"],
+            None if fin is None else math.degrees(fin), summary["saturated_time_mean_s"],
+            summary["fin_activity_mean"], margins["ms"], margins["phase_margin_deg"], margins["delay_margin_s"],
+            margins["noise_to_fin_pitch"]]
+
+
+def test_the_tuning_table_is_the_h2_and_pd_result_files():
+    h2, pd = result("tuning/h2/result.json"), result("tuning/pd/result.json")
+    sources = {"H2 tuned": (h2["held_out"], [h2["lam"], h2["lam_bar"]]),
+               "H2 at the paper's": (h2["paper_values"]["held_out"], []),
+               "PD tuned": (pd["held_out"], [pd["Kp"], pd["tau_d"], pd["gamma"]]),
+               "PD at Prestero's gains, rate": (pd["paper_values"]["held_out"], []),
+               "PD at Prestero's gains, error": (h2["baseline_pd"]["held_out"], [])}
+    table = rows("| held-out, 10,000 vehicles | objective")
+    assert len(table) == len(sources)
+    for cells in table:
+        [(summary, values)] = [entry for name, entry in sources.items() if cells[0].startswith(name)]
+        assert summary["n"] == 10_000
+        check_row(knobs(cells[0].split(":")[-1]) if values else [], values)
+        check_row(cells[1:-1], summary_cells(summary))
+        pitch, depth = cells[-1].split("/")
+        check_row([pitch, depth], [summary["robust"]["pitch_max_T_Delta"], summary["robust"]["depth_max_T_Delta"]])
+
+
+def test_the_hard_goals_table_is_the_h2_constraints():
+    goals = {row["name"]: row for row in result("tuning/h2/result.json")["constraints"]["goals"]}
+    table = rows("| goal | bound | train (enforced)")
+    assert [cells[0] for cells in table] == list(goals)
+    for name, bound, train, held_out, met in table:
+        row = goals[name]
+        check_row([bound, train, held_out], [row["bound"], row["train"], row["held_out"]])
+        assert (met == "yes") == row["met"]
+
+
+@pytest.mark.parametrize("controller", ["h2", "pd"])
+def test_the_decision_report_tables_are_the_report_files(controller):
+    report = result(f"tuning/{controller}/result.json")["report"]["table"]
+    recorded = [line.split() for line in report.splitlines()[2:6]]
+    # The README's table for this controller follows the mention of its report.md.
+    lines = README.splitlines()
+    at = next(i for i, line in enumerate(lines) if f"tuning/{controller}/report.md" in line)
+    header = next(i for i in range(at, len(lines)) if lines[i].startswith("| vehicle | step"))
+    table = [[c.strip() for c in line.strip("|").split("|")] for line in lines[header + 2:header + 6]]
+    for cells, words in zip(table, recorded, strict=True):
+        assert words[-7:-5] == cells[1].split() and " ".join(words[:-7]) == cells[0]
+        check_row(cells[2:], [float(w) for w in words[-5:]])
+
+
+def test_the_front_tables_are_the_front_files():
+    table = rows("| controller | Ms goal | feasible | knobs")
+    for controller in ("H2", "PD"):
+        front = result(f"tuning/front-{controller.lower()}/front.json")
+        mine = [cells for cells in table if cells[0] == controller]
+        levels, references = mine[:len(front["rows"])], mine[len(front["rows"]):]
+        assert len(references) == len(front["references"])
+        for cells, row in zip(levels, front["rows"], strict=True):
+            assert shown(cells[1], row["ms_bound"]) and (cells[2] == "yes") == row["feasible"]
+            check_row(knobs(cells[3]), [float(v) for v in knobs(row["knobs"])])
+            check_row(cells[4:], [row[f"held_out_{key}"] for key in (
+                "ms", "ise_mean", "fin_activity_mean", "noise_to_fin_pitch", "phase_margin_deg", "delay_margin_s")])
+        for cells, row in zip(references, front["references"], strict=True):
+            check_row(cells[4:8], [row[f"held_out_{key}"] for key in (
+                "ms", "ise_mean", "fin_activity_mean", "noise_to_fin_pitch")])
+
+
+def test_the_search_comparison_table_is_tuner_comparison_json():
+    recorded = result("tuner_comparison.json")
+    for cells, key in zip(rows("| search | lambda | lambda-bar"), ("gradient", "paper_grid"), strict=True):
+        entry = recorded[key]
+        check_row(cells[1:], [entry["lam"], entry["lam_bar"], entry["vehicle_simulations"], entry["objective_train"],
+                              entry["objective_held_out"], entry["wall_time_s"]])
+
+
+def test_the_paper_scenario_authority_numbers_are_paper_authority_json():
+    authority = result("tuning/paper_authority.json")
+    text = " ".join(README.split())
+    assert (f"13.6 deg for {authority['unholdable']} of them ({100 * authority['fraction']:.2f}%), up to "
+            f"{authority['steady_fin_max_deg']:.1f} deg") in text
+
+
+def benchmark(name: str) -> list[str]:
+    [cells] = [cells for cells in rows("| benchmark (2-core") if cells[0].startswith(name)]
+    return cells
+
+
+def test_the_benchmark_table_is_the_benchmark_files():
+    single = result("single_vehicle.json")["h2"]
+    assert shown(benchmark("one vehicle")[2], single["run_median_s"])
+    assert shown(benchmark("compile of the same")[2], single["compile_s"])
+    fleet = result("fleet_throughput.json")
+    assert g(fleet["remus-jax"]["vehicle_steps_per_s"], 3) == benchmark("fleet, N = 10,000")[2]
+    numpy_row = benchmark("the same, numpy")[2]
+    assert numpy_row.startswith(g(fleet["numpy"]["vehicle_steps_per_s"], 3))
+    assert f"{fleet['speedup_vs_numpy']:.1f}x" in numpy_row
+    assert f"{fleet['speedup_vs_python_control']:.0f}x" in benchmark("the same, python-control")[2]
+    assert shown(benchmark("peak memory")[2], fleet["remus-jax"]["peak_rss_mb"])
+    big = result("batch_1m.json")
+    assert g(big["summary"]["vehicle_steps_per_s"], 3) in benchmark("fleet, N = 1,000,000")[2]
+    gradient = result("gradient_cost.json")["horizon_1300s"]
+    assert benchmark("tuning gradient")[2].startswith(f"{gradient['gradient_over_primal']:.1f}x")
+    sixdof = result("nonlinear_throughput.json")
+    assert g(sixdof["vehicle_steps_per_s"], 2) in benchmark("nonlinear 6-DOF fleet")[2]
+    rerun = result("rerun_overhead.json")
+    assert f"+{rerun['overhead_pct']:.1f}%" in benchmark("rerun recording")[2]
+    tuned = result("tuning/h2/result.json")
+    assert f"{tuned['wall_time_s']:.1f} s" in benchmark("`remus-jax tune`, defaults")[2]
