@@ -192,19 +192,35 @@ def convergence_figure(history, names=("lambda", "lambda-bar")):
     return figure
 
 
-def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", "lambda-bar [s]")):
-    """log10 of the objective over a grid of the first two knobs, with the optimiser's path."""
-    figure, axis = plt.subplots(figsize=(7, 5.5))
-    mesh = axis.pcolormesh(lam_grid, lam_bar_grid, np.log10(np.maximum(values, 1e-12)), shading="auto", cmap="viridis")
-    figure.colorbar(mesh, ax=axis, label="log10 objective (landscape subsample)")
+def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", "lambda-bar [s]"), *,
+                     boundaries: Mapping[str, np.ndarray] | None = None, vehicles: int | None = None):
+    """Filled contours of log10 of the objective over a grid of the first two knobs, the optimiser's path,
+    and each hard goal's boundary (where its normalised value g crosses 0), hatched on the side that fails it."""
+    figure, axis = plt.subplots(figsize=(7.5, 5.8))
+    levels = np.log10(np.maximum(values, 1e-12))
+    finite = np.isfinite(levels)
+    filled = axis.contourf(lam_grid, lam_bar_grid, np.where(finite, levels, np.nanmax(levels[finite])), levels=24,
+                           cmap="viridis")
+    axis.contour(lam_grid, lam_bar_grid, np.where(finite, levels, np.nanmax(levels[finite])), levels=12,
+                 colors="k", linewidths=0.4, alpha=0.5)
+    label = "log10 objective" + (f" ({vehicles} training vehicles)" if vehicles else "")
+    figure.colorbar(filled, ax=axis, label=label)
+    handles = []
+    for (name, g), color in zip((boundaries or {}).items(), ("tab:red", "tab:orange", "tab:pink", "w", "tab:cyan")):
+        if np.nanmin(g) < 0 < np.nanmax(g):
+            axis.contour(lam_grid, lam_bar_grid, g, levels=[0.0], colors=[color], linewidths=2)
+            axis.contourf(lam_grid, lam_bar_grid, g, levels=[0.0, np.inf], colors="none", hatches=["//"])
+            handles.append(plt.Line2D([], [], color=color, lw=2, label=f"{name} goal boundary (hatched: fails)"))
+        elif np.nanmin(g) >= 0:
+            handles.append(plt.Line2D([], [], color=color, lw=0, label=f"{name}: fails everywhere shown"))
     axis.plot(path[:, 0], path[:, 1], color="w", marker="o", ms=3, lw=1)
-    axis.plot(path[-1, 0], path[-1, 1], color="r", marker="*", ms=12, label="tuned")
-    axis.plot(path[0, 0], path[0, 1], color="w", marker="s", ms=7, label="start")
+    axis.plot(path[-1, 0], path[-1, 1], color="r", marker="*", ms=12, ls="", label="tuned")
+    axis.plot(path[0, 0], path[0, 1], color="w", marker="s", ms=7, ls="", label="start")
     axis.set_xscale("log")
     axis.set_yscale("log")
     axis.set_xlabel(names[0])
     axis.set_ylabel(names[1])
-    axis.legend()
+    axis.legend(handles=axis.get_legend_handles_labels()[0] + handles, fontsize=8, loc="best")
     figure.tight_layout()
     return figure
 

@@ -52,7 +52,7 @@ from tuning.goals import goal_table, goal_values
 from tuning.objective import fleet_objective
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation
+from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation, goal_function
 from tuning.start import stabilising_start
 
 GRID_STEP_FRACTION = 0.01
@@ -65,7 +65,9 @@ START_CANDIDATES = 24
 START_VEHICLES = 16
 """...flown on this many training vehicles."""
 LANDSCAPE_VEHICLES = 100
-LANDSCAPE_POINTS = 9
+"""landscape.png: the objective over this many training vehicles..."""
+LANDSCAPE_POINTS = 25
+"""...on a grid of this many points per knob (log-spaced), with each goal's boundary."""
 
 
 def _omega() -> jax.Array:
@@ -436,9 +438,11 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
     outputs.write_figure(out / "convergence.png", figure)
     plots.close(figure)
     scenario = config.run.scenario
-    subset = take(train.simulated, np.arange(min(LANDSCAPE_VEHICLES, config.training_samples)))
+    count = min(LANDSCAPE_VEHICLES, config.training_samples)
+    subset = take(train.simulated, np.arange(count))
     problem = config.problem
-    small = fleet_cost_function(problem, subset, scenario, fleet_delay_line(subset, scenario), config.objective)
+    small = fleet_cost_function(problem, subset, scenario, fleet_delay_line(subset, scenario), config.objective,
+                                include=jnp.asarray(train.include[:count]))
     path = np.array([record.params for record in history] + [params])
     low = np.maximum(np.min(path, axis=0) / 2, config.box.lower)
     high = np.minimum(np.max(path, axis=0) * 2, config.box.upper)
@@ -446,8 +450,19 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
     first = np.geomspace(low[0], high[0], LANDSCAPE_POINTS)
     second = np.geomspace(low[1], high[1], LANDSCAPE_POINTS)
     points = jnp.log(jnp.array([[a, b, *params[2:]] for b in second for a in first]))
-    values = np.asarray(jax.jit(jax.vmap(small))(points)).reshape(LANDSCAPE_POINTS, LANDSCAPE_POINTS)
-    figure = plots.landscape_figure(first, second, values, path, problem.names[:2])
+    values = np.asarray(jax.jit(jax.vmap(small))(points))
+    # The goals as in the search, on all the margin vehicles; in a computation of their own (no simulation).
+    goals = config.goals_in_use if config.goals_in_use.active else None
+    violations = np.zeros((points.shape[0], 0))
+    if goals is not None:
+        check = goal_function(problem, train.margin_vehicles, scenario.dt, goals, _omega())
+        # One point at a time: batched over the grid and the margin vehicles at once, XLA:CPU's
+        # linear algebra was seen to deadlock (as jax.scipy.linalg.expm did, see remus_jax.linalg).
+        violations = np.asarray(jax.jit(lambda p: jax.lax.map(check, p))(points))
+    shape = (LANDSCAPE_POINTS, LANDSCAPE_POINTS)
+    boundaries = {name: violations[:, i].reshape(shape) for i, name in enumerate(goals.active if goals else ())}
+    figure = plots.landscape_figure(first, second, values.reshape(shape), path, problem.names[:2],
+                                    boundaries=boundaries, vehicles=count)
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)
     runs = {

@@ -95,7 +95,7 @@ def g(value: float, digits: int) -> str:
 
 def summary_cells(summary: dict) -> list:
     """The columns of the held-out table from a fleet summary."""
-    margins, robust = summary["margins"], summary["robust"]
+    margins = summary["margins"]
     fin = summary["peak_applied_fin_max_rad"]
     return [summary["objective"], summary["ise_mean"], summary["ise_max"], summary["holdable_stable_fraction"],
             None if fin is None else math.degrees(fin), summary["saturated_time_mean_s"],

@@ -121,18 +121,12 @@ def fleet_evaluation(
     if goals is not None and omega is None:
         raise RemusValueError("goals need the robust margins' frequency grid (omega)")
 
-    linear = isinstance(margin_vehicles, MarginPlants)
-
     def evaluate(log_params: jax.Array, simulated=vehicles) -> Evaluation:
         # `simulated` passed in is a traced argument: a fleet laid over several processes must be one.
         cascade = problem.cascade(log_params, scenario.dt)
         costs = _fleet(simulated, cascade, scenario, delay, fold)
-        robust = worst = None
-        if omega is not None and not linear:
-            robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, scenario.dt, omega))
+        robust, worst = _margins(problem, cascade, margin_vehicles, scenario.dt, omega, goals is not None)
         if goals is not None:
-            worst = worst_margins(fleet_plant_margins(*margin_vehicles, cascade, scenario.dt) if linear else
-                                  fleet_margins(margin_vehicles, cascade, scenario.dt))
             robust = robust or {}
             g = constraint_vector(worst | robust, goals)
             g_true = constraint_vector(worst | robust, goals, slack=0.0)
@@ -142,6 +136,31 @@ def fleet_evaluation(
         return Evaluation(value, costs, robust, worst, g, g_true)
 
     return evaluate
+
+
+def _margins(problem, cascade: Cascade, margin_vehicles, dt: float, omega, classical: bool):
+    """The robust margins (with `omega`, of depth-plane vehicles) and, if `classical`, the worst classical
+    ones of `margin_vehicles`; None for what is not computed."""
+    linear = isinstance(margin_vehicles, MarginPlants)
+    robust = worst = None
+    if omega is not None and not linear:
+        robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, dt, omega))
+    if classical:
+        worst = worst_margins(fleet_plant_margins(*margin_vehicles, cascade, dt) if linear else
+                              fleet_margins(margin_vehicles, cascade, dt))
+    return robust, worst
+
+
+def goal_function(problem, margin_vehicles: Vehicle | MarginPlants, dt: float, goals: Goals,
+                  omega: jax.Array) -> Callable[[jax.Array], jax.Array]:
+    """theta -> the goals' normalised values without slack (<= 0: met) on `margin_vehicles`, as in
+    `fleet_evaluation`'s `violations`, with no simulation (pure; e.g. vmap it over a grid)."""
+
+    def violations(log_params: jax.Array) -> jax.Array:
+        robust, worst = _margins(problem, problem.cascade(log_params, dt), margin_vehicles, dt, omega, True)
+        return constraint_vector(worst | (robust or {}), goals, slack=0.0)
+
+    return violations
 
 
 def fleet_cost_function(problem: H2Problem | PDProblem, vehicles: Vehicle, scenario: Scenario, delay: DelayLine,
