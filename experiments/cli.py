@@ -398,7 +398,8 @@ def summary_lines(config, result: dict) -> str:
     knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in names)
     lines = [f"{knobs} after {result['iterations']} iterations in {len(result['outer'])} outer iterations "
              f"(converged: {result['converged']}, every goal met on training: {result['feasible']}), "
-             f"{result['primal_equivalent_simulations']} primal-equivalent vehicle simulations, "
+             f"{result['primal_equivalent_simulations']} vehicle trajectories in the search (tangents included; "
+             f"{result['work']['total']} in the whole run), "
              f"{result['wall_time_s']:.1f} s"]
     if result["active_bounds"]:
         lines.append(f"remus-jax: warning: the tuned point is on the box: {'; '.join(result['active_bounds'])}")

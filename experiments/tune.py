@@ -233,6 +233,7 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
                                                 title=f"{config.controller.upper()} tuned")
     stage("figures: convergence, landscape, nominal runs")
     runs = _figures(out, config, train, history, params, start["params"])
+    result["work"] = run_work(config, result, tangents)
     result["wall_time_s"] = clock()
     outputs.write_json(out / "result.json", result)
     if recording is not None:
@@ -242,6 +243,20 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
             f"remus-jax tune: {config.controller}, {config.method}", dataclasses.asdict(config),
             [result["report"]["table"], json.dumps(outputs.jsonable(result), indent=2)]))
     return result
+
+
+def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
+    """Every vehicle trajectory the run simulated, by stage. A tangent carried beside a primal run
+    counts as one more trajectory (in wall time it costs more: `benchmarks/results/gradient_cost.json`)."""
+    search = result["primal_equivalent_simulations"]
+    flown = len(result["start"].get("flown", ())) * min(START_VEHICLES, config.training_samples)
+    # The tuned point, the paper's values and the other baseline, on both fleets.
+    summaries = 3 * (config.training_samples + config.held_out_samples)
+    report = sum(len(entry["steps"]) for entry in result["report"]["vehicles"].values())
+    landscape = LANDSCAPE_POINTS**2 * min(LANDSCAPE_VEHICLES, config.training_samples) + 2
+    work = {"search": search, "search_tangents_per_evaluation": tangents, "start": flown, "summaries": summaries,
+            "decision_report": report, "figures": landscape}
+    return work | {"total": sum(value for key, value in work.items() if key != "search_tangents_per_evaluation")}
 
 
 def active_bounds(config: TuneConfig, params) -> list[str]:

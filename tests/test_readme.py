@@ -197,6 +197,8 @@ def test_the_benchmark_table_is_the_benchmark_files():
     assert g(big["summary"]["vehicle_steps_per_s"], 3) in benchmark("fleet, N = 1,000,000")[2]
     gradient = result("gradient_cost.json")["horizon_1300s"]
     assert benchmark("tuning gradient")[2].startswith(f"{gradient['gradient_over_primal']:.1f}x")
+    per_tangent = (gradient["gradient_over_primal"] - 1) / 2
+    assert f"a tangent costs about {per_tangent:.1f} primal" in " ".join(README.split())
     sixdof = result("nonlinear_throughput.json")
     assert g(sixdof["vehicle_steps_per_s"], 2) in benchmark("nonlinear 6-DOF fleet")[2]
     rerun = result("rerun_overhead.json")

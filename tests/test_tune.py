@@ -44,6 +44,10 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
             assert row["held_out"] == pytest.approx(full["held_out"]["margins"][name])
     assert full["constraints"]["met"] == all(row["met"] for row in rows.values())
     assert full["primal_equivalent_simulations"] == 3 * full["vehicle_simulations"]
+    work = full["work"]
+    assert work["search"] == full["primal_equivalent_simulations"] and work["search_tangents_per_evaluation"] == 2
+    assert work["summaries"] == 3 * (TINY.training_samples + TINY.held_out_samples) and work["decision_report"] == 4
+    assert work["total"] == sum(work[key] for key in ("search", "start", "summaries", "decision_report", "figures"))
     report = full["report"]["vehicles"]
     assert set(report) == {"nominal", "worst held-out"} and set(report["nominal"]["steps"]) == {"1 m", "5 m"}
     for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png", "report.md",
