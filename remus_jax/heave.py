@@ -56,7 +56,7 @@ NEWTON_STEPS = 40
 def heave_model(vehicle) -> LinearPlant:
     """The 4-state (w, q, z, theta) model of a trimmed 6-DOF vehicle (`remus_jax.nonlinear.fly`),
     the rows and columns of its `jax.jacfwd` linearisation at trim."""
-    linear = linearise(vehicle.params, Trim(vehicle.x0, vehicle.inputs0))
+    linear = linearise(vehicle.constants(), Trim(vehicle.x0, vehicle.inputs0))
     index = jnp.asarray(HEAVE_STATES)
     return LinearPlant(linear.A[index][:, index], linear.B[index, 0], 1, 2, 3, vehicle.x0[..., 0])
 

@@ -78,7 +78,7 @@ class NonlinearPlant:
 
 
 @functools.partial(jax.tree_util.register_dataclass,
-                   data_fields=["params", "inverse_mass", "x0", "inputs0", "tau"], meta_fields=["plant"])
+                   data_fields=["params", "inverse_mass", "x0", "inputs0", "tau"], meta_fields=["plant", "shared"])
 @dataclasses.dataclass(frozen=True)
 class FlyingVehicle:
     """A 6-DOF vehicle at its trim: the nonlinear plant's counterpart of `Vehicle`.
@@ -88,6 +88,9 @@ class FlyingVehicle:
         x0, inputs0: the trim state (12) and fins (2).
         tau: input delay [s].
         plant: the static plant settings it flies with.
+        shared: (name, value) of the 6-DOF data every vehicle of its batch has alike ("X_uu" for a
+            coefficient, "m" for a rigid-body value), which the rollout takes as compile-time
+            constants (`share_constants`); () for none.
     """
 
     params: SixDofParams
@@ -96,11 +99,40 @@ class FlyingVehicle:
     inputs0: jax.Array
     tau: jax.Array
     plant: NonlinearPlant = NonlinearPlant()
+    shared: tuple = ()
 
     def validate(self) -> "FlyingVehicle":
         """Raise `RemusValueError` for a tau the simulator cannot use; the rest was checked by `fly`."""
         require_positive("tau", self.tau, allow_zero=True)
         return self
+
+    def constants(self) -> SixDofParams:
+        """params with every `shared` value a Python float: in a vmapped rollout, constants XLA
+        folds rather than one more array per coefficient to stream through every step (measured:
+        7% more vehicle-steps/s on a 10,000-vehicle fleet). Sharing the inverse mass's entries
+        too, and its zeros, was measured slower."""
+        shared = dict(self.shared)
+        coefficients = {name: shared.get(name, value) for name, value in self.params.coefficients.items()}
+        rigid = {field.name: shared.get(field.name, getattr(self.params, field.name))
+                 for field in dataclasses.fields(SixDofParams) if field.name != "coefficients"}
+        return SixDofParams(coefficients=coefficients, **rigid)
+
+
+def share_constants(vehicles: FlyingVehicle) -> FlyingVehicle:
+    """`vehicles` with the 6-DOF data every one of them has alike marked `shared` (exact equality).
+
+    The uncertain vehicles of a fleet differ in a handful of values (M_q, M_theta, M_ds and U enter
+    M_uq, M_q|q|, M_uu-delta_s, z_g and the thrust) and share the other fifty-odd.
+    """
+    host = jax.tree_util.tree_map(np.asarray, vehicles)
+    shared = []
+    named = [*host.params.coefficients.items(), *((field.name, getattr(host.params, field.name)) for field in
+                                                  dataclasses.fields(SixDofParams) if field.name != "coefficients")]
+    for name, value in named:
+        flat = np.ravel(value)
+        if flat.size and np.all(flat == flat[0]):
+            shared.append((name, float(flat[0])))
+    return dataclasses.replace(vehicles, shared=tuple(shared))
 
 
 def six_dof_params(vehicle: Vehicle, base: SixDofParams, nominal: Vehicle = REMUS_NOMINAL) -> SixDofParams:
@@ -141,7 +173,7 @@ def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limi
         tau=batch.tau,
         plant=plant,
     )
-    return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else result
+    return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else share_constants(result)
 
 
 def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine,
@@ -160,6 +192,8 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     x0, (fin0, rudder0) = vehicle.x0, (vehicle.inputs0[0], vehicle.inputs0[1])
     speed = x0[0]
+
+    params = vehicle.constants()
 
     def model(params, x, inputs):
         return derivative(params, x, inputs, vehicle.inverse_mass)
@@ -182,7 +216,7 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
         if plant.heading_gain is not None:
             # A positive rudder gives a negative yaw moment (N_uu-delta_r < 0), so it turns a heading error back.
             rudder = rudder0 + plant.heading_gain * ((x[11] - x0[11]) + x[5])
-        x_next = rk4(model, vehicle.params, x, jnp.stack([fin, rudder]), dt, plant.substeps)
+        x_next = rk4(model, params, x, jnp.stack([fin, rudder]), dt, plant.substeps)
         x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
         tumbled = tumbled | (jnp.abs(x_next[10]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
         x_next = jnp.where(tumbled, x, x_next)

@@ -200,7 +200,10 @@ def test_the_benchmark_table_is_the_benchmark_files():
     per_tangent = (gradient["gradient_over_primal"] - 1) / 2
     assert f"a tangent costs about {per_tangent:.1f} primal" in " ".join(README.split())
     sixdof = result("nonlinear_throughput.json")
-    assert g(sixdof["vehicle_steps_per_s"], 2) in benchmark("nonlinear 6-DOF fleet")[2]
+    row = benchmark("nonlinear 6-DOF fleet")[2]
+    assert row.startswith(g(sixdof["vehicle_steps_per_s"], 3))
+    assert f"against {g(sixdof['without_shared_constants']['vehicle_steps_per_s'], 2)}" in row
+    assert f"{sixdof['peak_rss_mb']:.0f} MB" in row and f"takes {sixdof['trim_s']:.1f} s" in row
     rerun = result("rerun_overhead.json")
     assert f"+{rerun['overhead_pct']:.1f}%" in benchmark("rerun recording")[2]
     tuned = result("tuning/h2/result.json")

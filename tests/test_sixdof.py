@@ -1,5 +1,7 @@
 """Prestero's 6-DOF REMUS: trim, RK4 order, linearisation, decoupling, agreement with the linear plant."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -182,3 +184,22 @@ def test_batch_on_the_nonlinear_plant(tmp_path, capsys):
     assert summary["n"] == 16 and summary["plant"]["coefficients"] == "adjusted"
     status = main(["simulate", "--plant", "nonlinear", "--dt", "0.03", "--out", str(tmp_path), "--rerun", "off"])
     assert status == 2 and "whole number of steps" in capsys.readouterr().err
+
+
+def test_data_every_vehicle_shares_are_constants_and_change_no_result():
+    from remus_jax.fleet import evaluate_fleet
+    from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
+
+    fleet = nonlinear.fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 6))
+    shared = dict(fleet.shared)
+    # The uncertain values are not shared; the rest of Prestero's data is.
+    assert not {"M_uq", "M_qq", "M_uuds", "z_g", "X_prop"} & set(shared)
+    assert shared["X_uu"] == ADJUSTED["X_uu"] and shared["m"] == pytest.approx(299.0 / 9.81)
+    # 44 coefficients and 14 rigid-body values, less the five uncertain ones.
+    assert len(shared) == len(COEFFICIENT_NAMES) + 14 - 5
+    scenario = Scenario(dt=0.05, horizon=60.0, pitch_disturbance_time=20.0, depth_disturbance_time=40.0)
+    cascade = pd_cascade(scenario.dt, derivative="rate")
+    plain = evaluate_fleet(dataclasses.replace(fleet, shared=()), cascade, scenario)
+    constant = evaluate_fleet(fleet, cascade, scenario)
+    for name in ("ise", "iae", "peak_pitch", "fin_activity"):
+        np.testing.assert_allclose(constant[name], plain[name], rtol=1e-12, atol=1e-15)
