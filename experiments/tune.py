@@ -67,7 +67,9 @@ START_VEHICLES = 16
 LANDSCAPE_VEHICLES = 100
 """landscape.png: the objective over this many training vehicles..."""
 LANDSCAPE_POINTS = 25
-"""...on a grid of this many points per knob (log-spaced), with each goal's boundary."""
+"""...on a grid of this many points per knob (log-spaced), with each goal's boundary; on the
+6-DOF plant, whose rollout costs about 15 times the linear one's, `LANDSCAPE_POINTS_6DOF`."""
+LANDSCAPE_POINTS_6DOF = 13
 
 
 def _omega() -> jax.Array:
@@ -245,6 +247,11 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     return result
 
 
+def landscape_points(config: TuneConfig) -> int:
+    """Grid points per knob of landscape.png."""
+    return LANDSCAPE_POINTS if config.run.plant is None else LANDSCAPE_POINTS_6DOF
+
+
 def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
     """Every vehicle trajectory the run simulated, by stage. A tangent carried beside a primal run
     counts as one more trajectory (in wall time it costs more: `benchmarks/results/gradient_cost.json`)."""
@@ -253,7 +260,7 @@ def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
     # The tuned point, the paper's values and the other baseline, on both fleets.
     summaries = 3 * (config.training_samples + config.held_out_samples)
     report = sum(len(entry["steps"]) for entry in result["report"]["vehicles"].values())
-    landscape = LANDSCAPE_POINTS**2 * min(LANDSCAPE_VEHICLES, config.training_samples) + 2
+    landscape = landscape_points(config) ** 2 * min(LANDSCAPE_VEHICLES, config.training_samples) + 2
     work = {"search": search, "search_tangents_per_evaluation": tangents, "start": flown, "summaries": summaries,
             "decision_report": report, "figures": landscape}
     return work | {"total": sum(value for key, value in work.items() if key != "search_tangents_per_evaluation")}
@@ -462,8 +469,9 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
     low = np.maximum(np.min(path, axis=0) / 2, config.box.lower)
     high = np.minimum(np.max(path, axis=0) * 2, config.box.upper)
     # Over the first two knobs; any others stay at their tuned values.
-    first = np.geomspace(low[0], high[0], LANDSCAPE_POINTS)
-    second = np.geomspace(low[1], high[1], LANDSCAPE_POINTS)
+    size = landscape_points(config)
+    first = np.geomspace(low[0], high[0], size)
+    second = np.geomspace(low[1], high[1], size)
     points = jnp.log(jnp.array([[a, b, *params[2:]] for b in second for a in first]))
     values = np.asarray(jax.jit(jax.vmap(small))(points))
     # The goals as in the search, on all the margin vehicles; in a computation of their own (no simulation).
@@ -474,7 +482,7 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
         # One point at a time: batched over the grid and the margin vehicles at once, XLA:CPU's
         # linear algebra was seen to deadlock (as jax.scipy.linalg.expm did, see remus_jax.linalg).
         violations = np.asarray(jax.jit(lambda p: jax.lax.map(check, p))(points))
-    shape = (LANDSCAPE_POINTS, LANDSCAPE_POINTS)
+    shape = (size, size)
     boundaries = {name: violations[:, i].reshape(shape) for i, name in enumerate(goals.active if goals else ())}
     figure = plots.landscape_figure(first, second, values.reshape(shape), path, problem.names[:2],
                                     boundaries=boundaries, vehicles=count)

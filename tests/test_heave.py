@@ -10,16 +10,16 @@ from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, spectra
 from remus_jax.linalg import zoh
 from remus_jax.controllers import h2_cascade
 from remus_jax.costs import is_stable, trajectory_costs
-from remus_jax.heave import h2_heave_cascade, heave_model, open_loop_poles, prestero_heave_model
+from remus_jax.heave import h2_heave_cascade, heave_fleet, heave_model, open_loop_poles, prestero_heave_model
 from remus_jax.margins import fleet_margins, fleet_plant_margins
 from remus_jax.nonlinear import NonlinearPlant, fly, rollout_jit
 from remus_jax.plant import REMUS_NOMINAL
 from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import vehicle_delay_line
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
-from tuning.start import stabilising_start
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles
+from tuning.start import REFINED_POINTS, stabilising_start
 from tuning.objective import Box
-from tuning.problem import H2HeaveProblem
+from tuning.problem import H2HeaveProblem, PDProblem
 
 DT = 0.05
 STEPS = 8  # tau = 0.4 s
@@ -120,3 +120,14 @@ def test_the_stabilising_sweep_finds_a_start_stable_on_every_model(nominal):
     start = stabilising_start(problem, plants, np.full(2, 0.4), DT, Box((0.1, 0.1, 0.2), (100.0, 100.0, 5.0)),
                               points=3)
     assert start.worst_radius < 1.0 and start.stable_points >= 1 and start.points == 27
+
+
+def test_a_sweep_with_no_stable_point_is_refined_once():
+    # Prestero's PD on the 4-state models of the uncertainty box's 16 corners: none of the coarse
+    # grid's 125 points is stable on all of them; the refined grid's 729 hold some.
+    plants = heave_fleet(fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL)))
+    box = Box((0.01, 0.01, 0.01), (10.0, 20.0, 10.0))
+    start = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box)
+    assert start.points == REFINED_POINTS**3 and start.stable_points >= 1 and start.worst_radius < 1.0
+    coarse = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box, points=REFINED_POINTS)
+    assert coarse.ranked == start.ranked

@@ -83,3 +83,19 @@ def test_gradient_modes_agree_with_central_differences():
     np.testing.assert_allclose(forward, central, rtol=1e-5)
     np.testing.assert_allclose(reverse, central, rtol=1e-5)
     np.testing.assert_allclose(reverse_checkpointed, forward, rtol=1e-10)
+
+
+def test_a_vehicle_that_settles_away_from_its_depth_is_penalised_like_one_that_does_not_settle():
+    from remus_jax.costs import SETTLE_OFFSET, RunningCosts, is_stable
+    from tuning.objective import instability
+
+    zeros = {name: jnp.zeros(2) for name in RunningCosts._fields}
+    # Both still (no spread); the first within the settle offset of its depth, the second 3 m short of it.
+    costs = RunningCosts(**zeros | {"tail_high": jnp.array([0.5, 3.0]), "tail_low": jnp.array([0.5, 3.0])})
+    assert np.asarray(is_stable(costs)).tolist() == [True, False]
+    near = jax.tree_util.tree_map(lambda leaf: leaf[:1], costs)
+    assert float(instability(near)) == 0.0
+    assert float(instability(costs)) == pytest.approx(np.log(3.0 / SETTLE_OFFSET) ** 2 / 2)
+    # Its gradient pulls the offset back towards the depth.
+    slope = jax.grad(lambda high: instability(costs._replace(tail_high=high, tail_low=high)))(costs.tail_high)
+    assert float(slope[1]) > 0 and float(slope[0]) == 0.0

@@ -16,7 +16,7 @@ from typing import Callable, Mapping
 import jax
 import jax.numpy as jnp
 
-from remus_jax.costs import DIVERGED_PITCH, SETTLE_TOLERANCE, RunningCosts, is_stable
+from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, RunningCosts, is_stable
 from remus_jax.validation import RemusValueError
 
 TERMS = ("ise", "iae", "itae", "fin_energy", "fin_excess", "fin_activity", "saturated_time", "pitch_ise")
@@ -119,18 +119,22 @@ def aggregate(values: jax.Array, stable: jax.Array, objective: Objective) -> jax
 
 
 def instability(costs: RunningCosts) -> jax.Array:
-    """Smooth measure of divergence: mean of log(peak pitch / bound)_+^2 plus
-    log(tail spread / settle tolerance)_+^2 over the fleet.
+    """Smooth measure of divergence: mean of log(peak pitch / bound)_+^2,
+    log(tail spread / settle tolerance)_+^2 and log(tail offset / settle offset)_+^2 over the fleet.
 
     Zero while every vehicle's pitch stays below a tenth of the divergence bound and
-    its depth error has settled (`remus_jax.costs.is_stable`); it grows smoothly as
-    vehicles approach and pass either bound, so a vehicle that stops settling is
-    pushed back rather than merely dropped from the aggregate.
+    its depth error has settled (`remus_jax.costs.is_stable`: a small spread, and near
+    zero); it grows smoothly as vehicles approach and pass any bound, so a vehicle that
+    stops settling, or settles too slowly to reach its depth, is pushed back rather
+    than merely dropped from the aggregate.
     """
     excess = jnp.log(jnp.maximum(costs.peak_pitch, 1e-12) / (0.1 * DIVERGED_PITCH))
     spread = jnp.where(jnp.isfinite(costs.tail_spread), costs.tail_spread, 0.0)
     unsettled = jnp.log(jnp.maximum(spread, 1e-12) / SETTLE_TOLERANCE)
-    return jnp.mean(jnp.maximum(excess, 0.0) ** 2 + jnp.maximum(unsettled, 0.0) ** 2)
+    offset = jnp.maximum(jnp.abs(costs.tail_high), jnp.abs(costs.tail_low))
+    offset = jnp.where(jnp.isfinite(offset), offset, 0.0)
+    away = jnp.log(jnp.maximum(offset, 1e-12) / SETTLE_OFFSET)
+    return jnp.mean(jnp.maximum(excess, 0.0) ** 2 + jnp.maximum(unsettled, 0.0) ** 2 + jnp.maximum(away, 0.0) ** 2)
 
 
 def fleet_objective(costs: RunningCosts, margins: Mapping[str, jax.Array] | None, objective: Objective, *,

@@ -5,7 +5,8 @@ from settling. Before tuning on the 6-DOF fleet, `stabilising_start` evaluates a
 log grid over the box (`POINTS_PER_KNOB` per knob) on the margin plants (the 4-state
 models of the margin vehicles at trim, `remus_jax.heave.heave_fleet`): at each point
 the closed loop's spectral radius (`remus_jax.closed_loop`) of every plant, and it
-ranks the points by their worst radius. That is cheap (no simulation) and exact for
+ranks the points by their worst radius; a grid with no stable point is refined once
+(`REFINED_POINTS`). That is cheap (no simulation) and exact for
 the linearised loop; a stable radius does not make a loop that settles under the
 fin limit, noise and the 6-DOF nonlinearity, so the caller then simulates the best
 few on the fleet (`experiments.tune.resolve_start`).
@@ -24,6 +25,9 @@ from remus_jax.delay import delay_steps
 from remus_jax.validation import RemusValueError
 
 POINTS_PER_KNOB = 5
+REFINED_POINTS = 9
+"""Where the coarse grid holds no point stable on every plant, the sweep is refined to this many
+per knob (Prestero's PD on the 6-DOF plant: none of 125 points, 17 of 729)."""
 
 
 class Start(NamedTuple):
@@ -62,17 +66,27 @@ def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points
     if len(steps) != 1:
         raise RemusValueError(f"the stabilising sweep needs one delay of whole steps; the fleet has {sorted(steps)}")
     (n,) = steps
+    for count in (points, REFINED_POINTS) if points < REFINED_POINTS else (points,):
+        ranked, total = _sweep(problem, plants, n, dt, box, count)
+        if any(radius < 1.0 for _, radius in ranked):
+            break
+    others = tuple((tuple(point), worst_radius(problem, plants, n, dt, np.log(point))) for point in extra)
+    return Start(ranked, sum(radius < 1.0 for _, radius in ranked), total, others)
+
+
+def _sweep(problem, plants: LinearPlant, steps: int, dt: float, box, points: int):
+    """(params, worst radius) of every designable point of a log grid with `points` per knob, smallest
+    radius first, and the number of grid points."""
     axes = [np.geomspace(low, high, points + 2)[1:-1] for low, high in zip(box.lower, box.upper)]
     ranked, total = [], 0
     for point in itertools.product(*axes):
         total += 1
         try:
-            radius = worst_radius(problem, plants, n, dt, np.log(point))
+            radius = worst_radius(problem, plants, steps, dt, np.log(point))
         except RemusValueError:
             continue  # a point the design refuses (e.g. an SAS gain that leaves the pitch model unstable)
         ranked.append((tuple(float(v) for v in point), radius))
     if not ranked:
         raise RemusValueError("no point of the stabilising sweep gives a controller that can be designed")
     ranked.sort(key=lambda entry: entry[1])
-    others = tuple((tuple(point), worst_radius(problem, plants, n, dt, np.log(point))) for point in extra)
-    return Start(ranked, sum(radius < 1.0 for _, radius in ranked), total, others)
+    return ranked, total

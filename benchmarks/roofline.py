@@ -1,0 +1,135 @@
+"""Benchmark: how close the fleet loops come to this machine's floating-point limit.
+
+Run:  python benchmarks/roofline.py [--samples 10000] [--out benchmarks/results/roofline.json]
+
+Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py`, and the
+6-DOF fleet of `benchmarks/nonlinear_throughput.py`), float32, one host device per core:
+
+- flops per vehicle-step, from XLA's own count of the compiled fleet function
+  (`cost_analysis`) at two horizons: the difference over the extra steps, so set-up
+  work and the loop's trip count do not enter;
+- vehicle-steps/s, best of three after compile;
+- the machine's achievable float32 rate under XLA: a fused multiply-add loop over
+  arrays that stay in cache, on every device at once (2 flops per element and pass).
+
+The fraction of the limit is flops per vehicle-step x vehicle-steps/s over that rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
+
+from remus_jax.controllers import h2_cascade  # noqa: E402
+from remus_jax.costs import cost_fold  # noqa: E402
+from remus_jax.fleet import evaluate_fleet, fleet_costs, fleet_delay_line, shard_fleet  # noqa: E402
+from remus_jax.nonlinear import fly  # noqa: E402
+from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
+from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "roofline.json"
+FMA_PASSES = 2000
+FMA_WIDTH = 4096
+"""Elements per device of the rate probe: 16 kB of float32, well inside a core's L1/L2 cache."""
+
+
+def achievable_rate() -> float:
+    """Float32 flops/s of a cache-resident fused multiply-add loop on every device at once."""
+    devices = jax.device_count()
+    sharding = NamedSharding(Mesh(np.array(jax.devices()), ("d",)), PartitionSpec("d"))
+    x = jax.device_put(jnp.ones((devices, FMA_WIDTH), jnp.float32), sharding)
+
+    @jax.jit
+    def probe(x):
+        # Eight independent chains per pass, so the FMA units are not waiting on one another.
+        chains = [x + i for i in range(8)]
+
+        def body(_, chains):
+            return [c * 0.999999 + 1e-7 for c in chains]
+
+        return sum(jax.lax.fori_loop(0, FMA_PASSES, body, chains))
+
+    jax.block_until_ready(probe(x))
+    best = min(_timed(lambda: jax.block_until_ready(probe(x))) for _ in range(5))
+    return 2.0 * 8 * FMA_PASSES * devices * FMA_WIDTH / best
+
+
+def _timed(call) -> float:
+    started = time.perf_counter()
+    call()
+    return time.perf_counter() - started
+
+
+def flops_per_vehicle_step(vehicles, cascade, scenario_of, horizons=(50.0, 100.0)) -> float:
+    """XLA's flop count of the fleet function, per vehicle and per extra step between two horizons."""
+    counts = []
+    for horizon in horizons:
+        scenario = scenario_of(horizon)
+        compiled = fleet_costs.lower(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario),
+                                     cost_fold(scenario)).compile()
+        analysis = compiled.cost_analysis()
+        analysis = analysis[0] if isinstance(analysis, list) else analysis
+        counts.append((scenario.num_steps, float(analysis["flops"])))
+    (steps_a, flops_a), (steps_b, flops_b) = counts
+    samples = int(np.shape(vehicles.tau)[0])
+    per_step = (flops_b - flops_a) / (steps_b - steps_a) / samples
+    if per_step <= 0:  # a count of the loop body once, whatever the trip count
+        per_step = flops_b / samples
+    return per_step
+
+
+def loop(name: str, vehicles, cascade, scenario_of, rate: float) -> dict:
+    vehicles = shard_fleet(vehicles)
+    flops = flops_per_vehicle_step(vehicles, cascade, scenario_of)
+    scenario = scenario_of(260.0)
+    samples = int(np.shape(vehicles.tau)[0])
+    evaluate_fleet(vehicles, cascade, scenario, chunk_size=samples)
+    best = min(_timed(lambda: evaluate_fleet(vehicles, cascade, scenario, chunk_size=samples)) for _ in range(3))
+    steps_per_s = samples * scenario.num_steps / best
+    achieved = flops * steps_per_s
+    print(f"{name}: {flops:.0f} flops per vehicle-step, {steps_per_s:.3g} vehicle-steps/s, {achieved:.3g} flop/s, "
+          f"{100 * achieved / rate:.1f}% of the {rate:.3g} flop/s limit", flush=True)
+    return {"flops_per_vehicle_step": flops, "vehicle_steps_per_s": steps_per_s, "achieved_flops_per_s": achieved,
+            "fraction_of_limit": achieved / rate, "samples": samples, "steps": scenario.num_steps}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=10_000)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    rate = achievable_rate()
+    print(f"achievable float32 rate under XLA: {rate:.3g} flop/s on {jax.device_count()} devices", flush=True)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), args.samples)
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.05)
+    result = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores", "jax": jax.__version__,
+        "devices": jax.device_count(), "achievable_flops_per_s": rate,
+        "linear_h2": loop("linear H2 fleet", vehicles, cascade, lambda horizon: Scenario(
+            dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
+            depth_disturbance_time=horizon * 9 / 13), rate),
+        "sixdof_h2": loop("6-DOF H2 fleet", fly(vehicles), cascade, lambda horizon: Scenario(
+            dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
+            depth_disturbance_time=horizon * 9 / 13, fin_limit=REMUS_FIN_LIMIT), rate),
+    }
+    args.out.parent.mkdir(exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
