@@ -9,7 +9,8 @@ cache off, so its wall time is a cold start):
 - `remus-jax tune --front` for H2 and PD into .../front-h2 and .../front-pd (held-out 2000 vehicles per level);
 with `--sixdof`, the heave-aware H2 tuned on the 6-DOF fleet (`benchmarks/sixdof_tune.toml`: 64 training and
 256 held-out vehicles, margin goals off, no measurement noise) into .../sixdof-h2_heave, the same with the noise
-(`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, then `benchmarks/sixdof_fleet.py` at the first's values;
+(`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, Prestero's PD (rate derivative) tuned on the same
+fleet into .../sixdof-pd, then `benchmarks/sixdof_fleet.py` at the first's and the PD's values;
 `remus-jax steps` (the 6-DOF tune's values as --heave, when it ran) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
 set no controller can hold at depth in the paper's scenario with the 13.6 deg fin. Checkpoint
 files and recordings are removed; result.json, report.md and the figures stay.
@@ -73,10 +74,13 @@ def main() -> None:
         timings["sixdof_h2_heave_noisy_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
                                                   str(SIXDOF_CONFIG.with_name("sixdof_tune_noisy.toml"))],
                                                  ROOT / "sixdof-h2_heave-noisy")
+        timings["sixdof_pd_s"] = run(["--plant", "nonlinear", "--controller", "pd", "--config", str(SIXDOF_CONFIG)],
+                                     ROOT / "sixdof-pd")
         result = json.loads((ROOT / "sixdof-h2_heave" / "result.json").read_text())
         heave = [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
-        subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")), "--heave", *heave],
-                       check=False)
+        pd = json.loads((ROOT / "sixdof-pd" / "result.json").read_text())
+        subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")), "--heave", *heave,
+                        "--pd", *(f"{pd[name]:.4g}" for name in ("Kp", "tau_d", "gamma"))], check=False)
     steps(ROOT.parent / "steps", heave)
     (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
     (ROOT / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")

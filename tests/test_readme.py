@@ -208,3 +208,17 @@ def test_the_benchmark_table_is_the_benchmark_files():
     assert f"+{rerun['overhead_pct']:.1f}%" in benchmark("rerun recording")[2]
     tuned = result("tuning/h2/result.json")
     assert f"{tuned['wall_time_s']:.1f} s" in benchmark("`remus-jax tune`, defaults")[2]
+
+
+def test_the_6dof_pd_tune_paragraph_is_its_result_file():
+    pd = result("tuning/sixdof-pd/result.json")
+    text = " ".join(README.split())
+    assert (f"after {pd['iterations']} iterations at Kp = {pd['Kp']:.4g}, tau_d = {pd['tau_d']:.4g}, "
+            f"gamma = {pd['gamma']:.4g}, where none of the {pd['held_out']['n']} held-out vehicles (and none of "
+            f"the {pd['train']['n']} training ones) settles") in text
+    assert pd["held_out"]["n_unstable"] == pd["held_out"]["n"] and pd["train"]["n_unstable"] == pd["train"]["n"]
+    assert f"holds {pd['start']['stable_points']} of {pd['start']['points']}" in text
+    assert f"Ms on the 4-state models is {pd['held_out']['margins']['ms']:.2f}" in text
+    assert f"phase margin is {pd['held_out']['margins']['phase_margin_deg']:.1f} deg" in text
+    step = pd["report"]["vehicles"]["nominal"]["steps"]["1 m"]
+    assert f"does settle, in {step['settling_time_s']:.1f} s" in text
