@@ -5,14 +5,17 @@ Run:  python benchmarks/roofline.py [--samples 10000] [--out benchmarks/results/
 Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py`, and the
 6-DOF fleet of `benchmarks/nonlinear_throughput.py`), float32, one host device per core:
 
-- flops per vehicle-step, from XLA's own count of the compiled fleet function
-  (`cost_analysis`) at two horizons: the difference over the extra steps, so set-up
-  work and the loop's trip count do not enter;
+- operations per vehicle-step, counted in the program itself (one vehicle's rollout
+  with its costs, as a jaxpr, before XLA fuses it; each arithmetic primitive one
+  operation per element) at two horizons, the difference over the extra steps, so
+  set-up work does not enter (XLA's `cost_analysis` counts a loop body once);
 - vehicle-steps/s, best of three after compile;
 - the machine's achievable float32 rate under XLA: a fused multiply-add loop over
   arrays that stay in cache, on every device at once (2 flops per element and pass).
 
-The fraction of the limit is flops per vehicle-step x vehicle-steps/s over that rate.
+The fraction of the limit is operations per vehicle-step x vehicle-steps/s over that
+rate. Comparisons and selects count as operations, so it is an upper estimate of the
+floating-point work.
 """
 
 from __future__ import annotations
@@ -35,11 +38,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 from remus_jax.controllers import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
-from remus_jax.fleet import evaluate_fleet, fleet_costs, fleet_delay_line, shard_fleet  # noqa: E402
+from remus_jax.fleet import evaluate_fleet, fleet_delay_line, shard_fleet, simulator  # noqa: E402
 from remus_jax.nonlinear import fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles  # noqa: E402
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "roofline.json"
 FMA_PASSES = 2000
@@ -74,22 +77,50 @@ def _timed(call) -> float:
     return time.perf_counter() - started
 
 
+ARITHMETIC = {"add", "sub", "mul", "div", "neg", "max", "min", "abs", "sign", "select_n", "integer_pow", "sqrt",
+              "rsqrt", "square", "exp", "log", "sin", "cos", "tan", "tanh", "logistic", "pow", "expm1", "log1p",
+              "atan2", "erf", "clamp", "rem", "floor", "ceil", "round", "dot_general", "reduce_sum", "reduce_max",
+              "reduce_min", "cumsum", "lt", "le", "gt", "ge", "eq", "ne", "and", "or", "not"}
+"""Primitives counted as one operation per output element (a dot_general as 2 x its contraction)."""
+
+
+def _operations(jaxpr) -> float:
+    """Floating-point operations of one pass through `jaxpr` (nested jaxprs included, a scan's body
+    times its length)."""
+    total = 0.0
+    for equation in jaxpr.eqns:
+        inner = [value for value in equation.params.values() if hasattr(value, "jaxpr") or hasattr(value, "eqns")]
+        if equation.primitive.name == "scan":
+            total += equation.params["length"] * _operations(equation.params["jaxpr"].jaxpr)
+            continue
+        if inner:
+            total += sum(_operations(getattr(value, "jaxpr", value)) for value in inner)
+            continue
+        name = equation.primitive.name
+        if name in ARITHMETIC:
+            size = sum(float(np.prod(var.aval.shape)) for var in equation.outvars)
+            if name == "dot_general":
+                (contract, _), _ = equation.params["dimension_numbers"]
+                size *= 2 * float(np.prod([equation.invars[0].aval.shape[d] for d in contract]))
+            total += size
+    return total
+
+
 def flops_per_vehicle_step(vehicles, cascade, scenario_of, horizons=(50.0, 100.0)) -> float:
-    """XLA's flop count of the fleet function, per vehicle and per extra step between two horizons."""
+    """Operations per vehicle and step of one vehicle's rollout with its costs folded in: the
+    program's own count (its jaxpr, before XLA fuses it), taken as the difference between two
+    horizons so that the set-up (sampling the plant, the delay line) does not enter. XLA's
+    `cost_analysis` counts a loop's body once, whatever its trip count, so it cannot give this."""
+    one = take(vehicles, 0)
+    simulate_one = simulator(vehicles)
     counts = []
     for horizon in horizons:
         scenario = scenario_of(horizon)
-        compiled = fleet_costs.lower(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario),
-                                     cost_fold(scenario)).compile()
-        analysis = compiled.cost_analysis()
-        analysis = analysis[0] if isinstance(analysis, list) else analysis
-        counts.append((scenario.num_steps, float(analysis["flops"])))
-    (steps_a, flops_a), (steps_b, flops_b) = counts
-    samples = int(np.shape(vehicles.tau)[0])
-    per_step = (flops_b - flops_a) / (steps_b - steps_a) / samples
-    if per_step <= 0:  # a count of the loop body once, whatever the trip count
-        per_step = flops_b / samples
-    return per_step
+        delay = fleet_delay_line(vehicles, scenario)
+        jaxpr = jax.make_jaxpr(lambda v: simulate_one(v, cascade, scenario, delay, cost_fold(scenario)))(one)
+        counts.append((scenario.num_steps, _operations(jaxpr.jaxpr)))
+    (steps_a, ops_a), (steps_b, ops_b) = counts
+    return (ops_b - ops_a) / (steps_b - steps_a)
 
 
 def loop(name: str, vehicles, cascade, scenario_of, rate: float) -> dict:

@@ -222,3 +222,16 @@ def test_the_6dof_pd_tune_paragraph_is_its_result_file():
     assert f"phase margin is {pd['held_out']['margins']['phase_margin_deg']:.1f} deg" in text
     step = pd["report"]["vehicles"]["nominal"]["steps"]["1 m"]
     assert f"does settle, in {step['settling_time_s']:.1f} s" in text
+
+
+def test_the_roofline_row_is_roofline_json():
+    roofline = result("roofline.json")
+    row = benchmark("fraction of the machine's limit")[2]
+    for key, name in (("linear_h2", "linear fleet"), ("sixdof_h2", "6-DOF fleet")):
+        entry = roofline[key]
+        assert (f"{name}: {entry['flops_per_vehicle_step']:.0f} operations per vehicle-step at "
+                f"{g(entry['vehicle_steps_per_s'], 3)} vehicle-steps/s, {100 * entry['fraction_of_limit']:.1f}%"
+                if key == "linear_h2" else
+                f"{name}: {entry['flops_per_vehicle_step']:.0f} at {g(entry['vehicle_steps_per_s'], 3)}, "
+                f"{100 * entry['fraction_of_limit']:.1f}%") in row
+    assert f"of {g(roofline['achievable_flops_per_s'], 3)} flop/s" in row
