@@ -1,5 +1,6 @@
 """Tests compare numbers tightly, so they run JAX in float64."""
 
+import gc
 import os
 
 import jax
@@ -17,3 +18,12 @@ def _float64_again():
     jax.config.update("jax_enable_x64", True)
     yield
     jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Each test module's compiled XLA programs are released when it ends: one process compiling
+    the whole suite's programs was seen to crash inside XLA's compiler late in the run."""
+    yield
+    jax.clear_caches()
+    gc.collect()
