@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -16,6 +17,14 @@ from tuning.goals import Goals
 from tuning.optimize import Settings
 
 # The deployment scenario, short and coarse: its limits, noise and goals, at a fraction of the cost.
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs():
+    """Every tune compiles a few dozen programs: release them after each test, not only after the
+    module (see conftest.py), which keeps the process far from the kernel's limit on mappings."""
+    yield
+    jax.clear_caches()
+
 TINY = TuneConfig(
     run=RunConfig(scenario=DEPLOYMENT.replace(dt=0.1, horizon=240.0, pitch_disturbance_time=60.0,
                                               depth_disturbance_time=120.0)),
