@@ -113,9 +113,14 @@ def check_spread(total: int) -> None:
 def process_block(total: int) -> tuple[int, int]:
     """This process's vehicles [start, stop) of a fleet of `total`: contiguous, in process order,
     ceil(total / processes) each (the last ones may hold fewer, or none)."""
-    size = -(-total // jax.process_count())
+    size = block_size(total)
     index = jax.process_index()
     return min(total, index * size), min(total, (index + 1) * size)
+
+
+def block_size(total: int) -> int:
+    """Vehicles each process's block holds, or is padded to: ceil(total / processes)."""
+    return -(-total // jax.process_count())
 
 
 def gather_blocks(block: dict[str, np.ndarray], total: int) -> dict[str, np.ndarray]:
@@ -168,7 +173,7 @@ def evaluate_fleet(
     devices = jax.local_device_count()
     first, last = process_block(total)
     # Every process runs a block of the same size: an empty or short one repeats the fleet's last vehicle.
-    block = -(-total // jax.process_count())
+    block = block_size(total)
     size = int(math.ceil(min(chunk_size, block) / devices) * devices)
     host = jax.tree_util.tree_map(np.asarray, vehicles)
     pieces = []
