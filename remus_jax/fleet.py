@@ -23,7 +23,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from remus_jax import nonlinear
+from remus_jax import native, nonlinear
 from remus_jax.controllers import Cascade
 from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
@@ -39,13 +39,28 @@ def simulator(vehicles):
     return nonlinear.rollout if isinstance(vehicles, nonlinear.FlyingVehicle) else rollout
 
 
-def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
+ENGINES = ("auto", "native", "scan")
+"""How a fleet is simulated: the native kernel where it applies ("auto"), the kernel or an error
+("native"), or `jax.vmap` of the `lax.scan` rollout ("scan", the reference; reverse mode needs it)."""
+
+
+def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold,
+           engine: str = "auto") -> RunningCosts:
+    if engine not in ENGINES:
+        raise RemusValueError(f"engine = {engine!r} is unknown; choose one of {', '.join(ENGINES)}")
+    if engine != "scan":
+        reason = native.why_not(vehicles, cascade, scenario, delay, fold)
+        if reason is None:
+            return native.fleet_costs(vehicles, cascade, scenario, delay, fold)
+        if engine == "native":
+            raise RemusValueError(f"engine = 'native' cannot run this fleet: {reason}")
     simulate_one = simulator(vehicles)
     return jax.vmap(lambda vehicle: simulate_one(vehicle, cascade, scenario, delay, fold))(vehicles)
 
 
-fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold"))
-"""RunningCosts of every vehicle in a batch, one shared cascade: (vehicles, cascade, scenario, delay, fold)."""
+fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold", "engine"))
+"""RunningCosts of every vehicle in a batch, one shared cascade: (vehicles, cascade, scenario, delay, fold,
+engine="auto"); see `ENGINES`. Forward mode works on every engine, reverse mode on "scan"."""
 
 
 def _grid(vehicles: Vehicle, cascades: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:

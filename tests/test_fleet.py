@@ -113,7 +113,7 @@ def test_unstable_vehicles_are_flagged_and_excluded():
 
     def masked_mean(lam):
         c = h2_cascade(REMUS_NOMINAL, lam, 15.8, SHORT.dt)
-        result = fleet_costs(vehicles, c, SHORT, fleet_delay_line(vehicles, SHORT), cost_fold(SHORT))
+        result = fleet_costs(vehicles, c, SHORT, fleet_delay_line(vehicles, SHORT), cost_fold(SHORT), "scan")
         stable = jax.lax.stop_gradient(is_stable(result))
         return jnp.sum(jnp.where(stable, result.ise, 0.0)) / jnp.sum(stable)
 

@@ -69,14 +69,18 @@ def test_gradient_modes_agree_with_central_differences():
     # The last disturbance 200 s before the end, so every vehicle settles (remus_jax.costs.is_stable).
     scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=50.0, depth_disturbance_time=100.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 6)
-    cost = fleet_cost_function(
-        H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
-        Objective(weights={"ise": 1.0, "fin_energy": 10.0, "itae": 0.01}), omega=jnp.logspace(-3, 1, 60),
-    )
+    def cost_function(engine):
+        return fleet_cost_function(
+            H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
+            Objective(weights={"ise": 1.0, "fin_energy": 10.0, "itae": 0.01}), omega=jnp.logspace(-3, 1, 60),
+            engine=engine)
+
+    # Forward mode on the default engine (the native kernel where it is built), reverse mode on the scan.
+    cost, scan_cost = cost_function("auto"), cost_function("scan")
     point = jnp.log(jnp.array([10.2, 15.8]))
     value, forward = value_and_forward_grad(cost, point)
-    reverse = jax.grad(cost)(point)
-    reverse_checkpointed = jax.grad(jax.checkpoint(cost))(point)
+    reverse = jax.grad(scan_cost)(point)
+    reverse_checkpointed = jax.grad(jax.checkpoint(scan_cost))(point)
     h = 1e-5
     central = np.array([(cost(point + h * e) - cost(point - h * e)) / (2 * h) for e in np.eye(2)])
     assert float(value) == pytest.approx(float(cost(point)), rel=1e-12)

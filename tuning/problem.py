@@ -101,6 +101,7 @@ def fleet_evaluation(
     margin_vehicles: Vehicle | MarginPlants | None = None,
     goals: Goals | None = None,
     include: jax.Array | None = None,
+    engine: str = "auto",
 ) -> Callable[[jax.Array], Evaluation]:
     """theta -> `Evaluation` on `vehicles` (pure; jit, jvp or grad it); (theta, vehicles) -> the same, with
     the same vehicles as an argument (e.g. laid over several processes, `remus_jax.fleet.spread_fleet`).
@@ -114,7 +115,8 @@ def fleet_evaluation(
     instead, the classical margins are those plants' and there are no robust margins
     (the paper's multiplicative uncertainty is of the depth-plane model). `include` (bool, one
     per simulated vehicle) leaves vehicles out of the objective, e.g. those no
-    controller can hold (`remus_jax.authority.holdable`).
+    controller can hold (`remus_jax.authority.holdable`). `engine` picks how the fleet is simulated
+    (`remus_jax.fleet.ENGINES`): reverse mode (`jax.grad`) needs "scan"; forward mode works on all.
     """
     margin_vehicles = vehicles if margin_vehicles is None else margin_vehicles
     fold = cost_fold(scenario)
@@ -124,7 +126,7 @@ def fleet_evaluation(
     def evaluate(log_params: jax.Array, simulated=vehicles) -> Evaluation:
         # `simulated` passed in is a traced argument: a fleet laid over several processes must be one.
         cascade = problem.cascade(log_params, scenario.dt)
-        costs = _fleet(simulated, cascade, scenario, delay, fold)
+        costs = _fleet(simulated, cascade, scenario, delay, fold, engine)
         robust, worst = _margins(problem, cascade, margin_vehicles, scenario.dt, omega, goals is not None)
         if goals is not None:
             robust = robust or {}

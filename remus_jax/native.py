@@ -1,0 +1,279 @@
+"""The linear fleet's costs from a native CPU kernel (XLA FFI), with forward tangents in the same pass.
+
+`remus_jax.simulate.rollout` under `vmap` runs time outer and vehicles inner, so on
+XLA:CPU every step streams the whole batch's state through memory. The kernel
+(`cascade_kernel.cc`, built by `pip install .` with the system's C++ compiler) runs
+the same recursion, folded into the same `RunningCosts`, with a group of vehicles'
+state held in SIMD registers for the whole run. It is called through `jax.ffi`:
+
+- `fleet_costs` is jit-able and vmap-able, and sharded over this process's devices
+  by `shard_map` along the vehicles;
+- it has a `jax.custom_jvp`: tangents of the cascade (the tuner's knobs enter only
+  there) are carried through the same pass as the primal, one kernel call for all
+  directions of a `vmap`ped jvp (`tuning.objective.value_and_forward_grad`). A tangent
+  of the vehicles themselves is delegated to the `lax.scan` reference.
+- reverse mode is not available through it; `engine="scan"` (`remus_jax.fleet`) is.
+
+The `lax.scan` simulator stays the reference and the path for accelerators, reverse
+mode, the 6-DOF plant and anything the kernel was not compiled for (`supported`).
+tests/test_native.py checks both paths agree, primal and tangents.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import importlib.util
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import SymbolicZero
+from jax.sharding import Mesh, PartitionSpec
+
+from remus_jax.controllers import Cascade
+from remus_jax.costs import RunningCosts
+from remus_jax.delay import DelayLine
+from remus_jax.plant import Vehicle, discretize
+from remus_jax.scenario import Scenario
+from remus_jax.simulate import measurement_noise, scenario_steps
+
+SHAPES = ((2, 3, 2), (2, 3, 0), (1, 0, 0), (0, 0, 0))
+"""(pitch, depth, IMC model) state sizes the kernel is compiled for: the H2 cascade with and without
+anti-windup, the PD on the error or filtered (one state) and the PD on the measured rate (none)."""
+MAX_TAPS = 3
+"""Delayed-command taps the kernel is compiled for (`remus_jax.delay.DelayLine.taps`)."""
+MAX_DIRECTIONS = 3
+"""Tangent directions per kernel pass; more are split into passes of this many."""
+ENGINE_VARIABLE = "REMUS_JAX_ENGINE"
+"""Set to "scan" to keep every fleet on the `lax.scan` path (read when a fleet function is traced)."""
+
+
+def _load() -> tuple[bool, str]:
+    """Register the kernel's two FFI targets; (loaded, why not)."""
+    spec = importlib.util.find_spec("remus_jax._cascade_kernel")
+    if spec is None or spec.origin is None:
+        return False, "the native kernel was not built (no C++ compiler when the package was installed?)"
+    try:
+        library = ctypes.CDLL(spec.origin)
+        for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents")):
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
+    except (OSError, AttributeError) as error:
+        return False, f"the native kernel at {spec.origin} could not be loaded: {error}"
+    return True, ""
+
+
+LOADED, UNAVAILABLE_REASON = _load()
+
+
+def available() -> bool:
+    """True when the kernel is built, loaded and not switched off by `ENGINE_VARIABLE`."""
+    return LOADED and os.environ.get(ENGINE_VARIABLE, "auto") != "scan"
+
+
+def shape_of(cascade: Cascade) -> tuple[int, int, int]:
+    """(pitch, depth, model) state sizes of a cascade."""
+    model = 0 if cascade.model is None else int(cascade.model.C.shape[-1])
+    return int(cascade.pitch.C.shape[-1]), int(cascade.depth.C.shape[-1]), model
+
+
+def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> str | None:
+    """None when `fleet_costs` can run this fleet, else the reason it cannot."""
+    if not available():
+        return UNAVAILABLE_REASON or f"{ENGINE_VARIABLE}=scan"
+    if jax.default_backend() != "cpu":
+        return f"the kernel runs on the CPU; the default backend is {jax.default_backend()}"
+    if jax.process_count() > 1:
+        return "the kernel is not laid over several processes"
+    if not isinstance(vehicles, Vehicle):
+        return "the kernel simulates the linear depth-plane plant only"
+    if shape_of(cascade) not in SHAPES or cascade.pitch.A.ndim != 2:
+        return f"no kernel for a cascade of state sizes {shape_of(cascade)}"
+    if not 1 <= delay.taps <= MAX_TAPS:
+        return f"no kernel for {delay.taps} delay taps (at most {MAX_TAPS})"
+    if jnp.result_type(vehicles.M_q) not in (jnp.float32, jnp.float64):
+        return f"no kernel for {jnp.result_type(vehicles.M_q)}"
+    if fold is None or fold.dt != scenario.dt:
+        return "the kernel folds the costs at the scenario's dt"
+    return None
+
+
+def _control_vector(cascade: Cascade, dtype) -> jax.Array:
+    """The cascade's coefficients in the kernel's order (rate columns of a controller that does not
+    read its rate are zero, as the simulator skips them)."""
+    parts = []
+    for controller in (cascade.pitch, cascade.depth):
+        B, D = controller.B, controller.D
+        if not controller.uses_rate:
+            B, D = B.at[:, 1].set(0.0), D.at[1].set(0.0)
+        parts += [controller.A.ravel(), B.ravel(), controller.C, D]
+    depth = cascade.depth
+    parts.append(jnp.zeros_like(depth.C) if depth.windup is None else depth.windup)
+    if cascade.model is not None:
+        parts += [cascade.model.Phi.ravel(), cascade.model.Gamma, cascade.model.C]
+    return jnp.concatenate([jnp.asarray(part, dtype).ravel() for part in parts])
+
+
+def _plant_matrix(vehicles: Vehicle, scenario: Scenario, delay: DelayLine) -> jax.Array:
+    """Every vehicle's sampled plant (Phi, Gamma, Gamma_d, U) as one row, (n, 13 + 3 taps)."""
+
+    def row(vehicle):
+        plant = discretize(vehicle, scenario.dt, delay, depth_from_pitch_output=scenario.depth_from_pitch_output)
+        return jnp.concatenate([plant.Phi.ravel(), plant.Gamma.ravel(), plant.Gamma_d,
+                                jnp.asarray(vehicle.U, plant.Phi.dtype)[None]])
+
+    return jax.vmap(row)(vehicles)
+
+
+def _noise(scenario: Scenario, dtype) -> jax.Array:
+    """The measurement noise of every step, (steps, 3): the simulator's own sequence."""
+    return jax.vmap(lambda k: measurement_noise(scenario, k, dtype))(jnp.arange(scenario.num_steps))
+
+
+@functools.lru_cache(maxsize=None)
+def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, int, int]) -> tuple:
+    """The kernel's static attributes, as (name, value) pairs."""
+    (ref, ref_index), (pitch, pitch_index), (depth, depth_index) = scenario_steps(scenario)
+    infinite = math.inf
+    values = {
+        "steps": scenario.num_steps, "delay": delay.steps,
+        "ref_amp": ref, "ref_index": ref_index, "pitch_amp": pitch, "pitch_index": pitch_index,
+        "depth_amp": depth, "depth_index": depth_index,
+        "fin_limit": infinite if scenario.fin_limit is None else scenario.fin_limit,
+        "rate_bound": infinite if scenario.fin_rate_limit is None else scenario.fin_rate_limit * scenario.dt,
+        "pitch_limit": infinite if scenario.pitch_command_limit is None else scenario.pitch_command_limit,
+        "coupling": 1.0 if scenario.depth_from_pitch_output else 0.0, "dt": scenario.dt,
+        "fold_limit": fold.fin_limit, "settle": fold.settle_from is not None,
+        "settle_from": 0.0 if fold.settle_from is None else fold.settle_from,
+        "np": shape[0], "nd": shape[1], "nm": shape[2], "taps": delay.taps,
+    }
+    kinds = {bool: np.bool_, int: np.int64, float: np.float64}
+    return tuple((name, kinds[type(value)](value)) for name, value in values.items())
+
+
+def _sharded(function, replicated: int):
+    """`function` over arrays whose first axis is the vehicles, laid over this process's devices
+    (the last `replicated` arguments are copied to each); unchanged on one device."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return function
+
+    def run(*arrays):
+        if arrays[0].shape[0] % len(devices):
+            return function(*arrays)
+        mesh = Mesh(np.array(devices), ("vehicles",))
+        specs = (PartitionSpec("vehicles"),) * (len(arrays) - replicated) + (PartitionSpec(),) * replicated
+        return jax.shard_map(function, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("vehicles"),
+                             check_vma=False)(*arrays)
+
+    return run
+
+
+def _primal(plant, control, noise, attributes):
+    def call(plant, control, noise):
+        result = jax.ShapeDtypeStruct(plant.shape[:-1] + (13,), plant.dtype)
+        return jax.ffi.ffi_call("remus_cascade", result, vmap_method="broadcast_all")(
+            plant, control, noise, **dict(attributes))
+
+    return _sharded(call, replicated=1)(plant, control, noise)
+
+
+def _with_tangents(plant, control, tangent, noise, attributes):
+    """Costs (n, 13) and their tangents (n, k, 13) for control tangents (n, k, Pc), in passes of at
+    most `MAX_DIRECTIONS` directions."""
+    def call(plant, control, tangent, noise):
+        n, directions = tangent.shape[0], tangent.shape[1]
+        results = (jax.ShapeDtypeStruct((n, 13), plant.dtype), jax.ShapeDtypeStruct((n, directions, 13), plant.dtype))
+        return jax.ffi.ffi_call("remus_cascade_tangents", results, vmap_method="broadcast_all")(
+            plant, control, tangent, noise, **dict(attributes))
+
+    costs, pieces = None, []
+    for start in range(0, tangent.shape[1], MAX_DIRECTIONS):
+        costs, dcosts = _sharded(call, replicated=1)(plant, control, tangent[:, start:start + MAX_DIRECTIONS], noise)
+        pieces.append(dcosts)
+    return costs, jnp.concatenate(pieces, axis=1)
+
+
+@functools.lru_cache(maxsize=None)
+def _tangent_function(attributes: tuple):
+    """(plant, control, control tangent, noise) -> (costs, tangent of the costs), whose `vmap` over
+    the tangent alone is one kernel pass for every direction (`jax.custom_batching.custom_vmap`)."""
+
+    @jax.custom_batching.custom_vmap
+    def tangents(plant, control, tangent, noise):
+        costs, dcosts = _with_tangents(plant, control, tangent[:, None], noise, attributes)
+        return costs, dcosts[:, 0]
+
+    @tangents.def_vmap
+    def batched(axis_size, in_batched, plant, control, tangent, noise):
+        plant_batched, control_batched, tangent_batched, noise_batched = in_batched
+        if noise_batched:
+            noise = noise[0]  # the noise depends on the static scenario only: every copy is the same
+        if not (plant_batched or control_batched):
+            directions = tangent if tangent_batched else jnp.broadcast_to(tangent, (axis_size,) + tangent.shape)
+            costs, dcosts = _with_tangents(plant, control, jnp.moveaxis(directions, 0, 1), noise, attributes)
+            return (costs, jnp.moveaxis(dcosts, 1, 0)), (False, True)
+        broadcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
+        plant, control, tangent = (broadcast(a, b) for a, b in zip((plant, control, tangent), in_batched[:3]))
+        n = plant.shape[1]
+        flat = lambda a: a.reshape((axis_size * n,) + a.shape[2:])  # noqa: E731
+        costs, dcosts = tangents(flat(plant), flat(control), flat(tangent), noise)
+        return (costs.reshape(axis_size, n, 13), dcosts.reshape(axis_size, n, 13)), (True, True)
+
+    return tangents
+
+
+def _arrays(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine):
+    plant = _plant_matrix(vehicles, scenario, delay)
+    control = _control_vector(cascade, plant.dtype)
+    return plant, jnp.broadcast_to(control, (plant.shape[0],) + control.shape), _noise(scenario, plant.dtype)
+
+
+def _costs(matrix: jax.Array) -> RunningCosts:
+    return RunningCosts(*(matrix[..., i] for i in range(len(RunningCosts._fields))))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3, 4))
+def fleet_costs(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> RunningCosts:
+    """`RunningCosts` of every vehicle (leading axis n) under one cascade, by the native kernel.
+
+    The same result as `jax.vmap` of `remus_jax.simulate.rollout` with `fold` (to rounding);
+    call only where `why_not` is None (`remus_jax.fleet` does the choosing).
+    """
+    plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
+    return _costs(_primal(plant, control, noise, _attributes(scenario, delay, fold, shape_of(cascade))))
+
+
+def _is_zero(tree) -> bool:
+    return all(isinstance(leaf, SymbolicZero) for leaf in
+               jax.tree_util.tree_leaves(tree, is_leaf=lambda leaf: isinstance(leaf, SymbolicZero)))
+
+
+def _instantiate(tree, like):
+    return jax.tree_util.tree_map(lambda t, p: jnp.zeros_like(p) if isinstance(t, SymbolicZero) else t, tree, like,
+                                  is_leaf=lambda leaf: isinstance(leaf, SymbolicZero))
+
+
+def _fleet_jvp(scenario, delay, fold, primals, tangents):
+    vehicles, cascade = primals
+    vehicle_tangent, cascade_tangent = tangents
+    if not _is_zero(vehicle_tangent):
+        # A tangent of the plant: the reference path carries it.
+        from remus_jax.fleet import _fleet  # the dispatching module, which imports this one
+
+        return jax.jvp(lambda v, c: _fleet(v, c, scenario, delay, fold, "scan"), primals,
+                       (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
+    plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
+    attributes = _attributes(scenario, delay, fold, shape_of(cascade))
+    if _is_zero(cascade_tangent):
+        costs = _costs(_primal(plant, control, noise, attributes))
+        return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
+    _, direction = jax.jvp(lambda c: _control_vector(c, plant.dtype), (cascade,),
+                           (_instantiate(cascade_tangent, cascade),))
+    costs, dcosts = _tangent_function(attributes)(plant, control, jnp.broadcast_to(direction, control.shape), noise)
+    return _costs(costs), _costs(dcosts)
+
+
+fleet_costs.defjvp(_fleet_jvp, symbolic_zeros=True)

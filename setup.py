@@ -1,0 +1,31 @@
+"""Builds the native fleet kernel (remus_jax/cascade_kernel.cc) with the system's C++ compiler.
+
+The extension is optional: without a compiler the package installs, and
+`remus_jax.native` reports the kernel as unavailable, so fleets run on the lax.scan path.
+The XLA FFI headers come from jaxlib (a build requirement in pyproject.toml).
+"""
+
+import importlib.util
+import os
+
+from setuptools import Extension, setup
+
+
+def ffi_include_dir() -> str:
+    spec = importlib.util.find_spec("jaxlib")
+    return os.path.join(os.path.dirname(spec.origin), "include") if spec and spec.origin else ""
+
+
+setup(
+    ext_modules=[
+        Extension(
+            "remus_jax._cascade_kernel",
+            sources=["remus_jax/cascade_kernel.cc"],
+            include_dirs=[ffi_include_dir()],
+            language="c++",
+            # Built on the machine it runs on (pip install .), so the host's vector units are used.
+            extra_compile_args=["-std=c++17", "-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-Wno-return-type"],
+            optional=True,
+        )
+    ]
+)
