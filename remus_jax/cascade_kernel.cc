@@ -390,6 +390,8 @@ bool dispatch_taps(int64_t taps, int64_t k, const Config& c, const T* plant, con
     case 1: return dispatch_k<T, NP, ND, NM, 1>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
     case 2: return dispatch_k<T, NP, ND, NM, 2>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
     case 3: return dispatch_k<T, NP, ND, NM, 3>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+    case 4: return dispatch_k<T, NP, ND, NM, 4>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+    case 5: return dispatch_k<T, NP, ND, NM, 5>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
     default: return false;
   }
 }

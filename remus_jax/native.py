@@ -43,8 +43,9 @@ from remus_jax.simulate import measurement_noise, scenario_steps
 SHAPES = ((2, 3, 2), (2, 3, 0), (1, 0, 0), (0, 0, 0))
 """(pitch, depth, IMC model) state sizes the kernel is compiled for: the H2 cascade with and without
 anti-windup, the PD on the error or filtered (one state) and the PD on the measured rate (none)."""
-MAX_TAPS = 3
-"""Delayed-command taps the kernel is compiled for (`remus_jax.delay.DelayLine.taps`)."""
+MAX_TAPS = 5
+"""Delayed-command taps the kernel is compiled for (`remus_jax.delay.DelayLine.taps`): a 0.4 s delay
+uncertain by up to +-15% at dt = 0.05 s."""
 MAX_DIRECTIONS = 3
 """Tangent directions per kernel pass; more are split into passes of this many."""
 ENGINE_VARIABLE = "REMUS_JAX_ENGINE"

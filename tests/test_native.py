@@ -1,0 +1,207 @@
+"""The native fleet kernel against the lax.scan reference: primal and tangents, on random cases.
+
+Tolerances: float64 to 1e-9 relative (the two paths differ only in rounding, which a stable loop
+does not amplify), float32 to 2e-3 relative; values below 1e-9 (in float32, 1e-4) of the largest
+of their field are compared absolutely at that size (a settled run's tail, a saturation time of
+1e-20 s).
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from remus_jax import native
+from remus_jax.controllers import h2_cascade, pd_cascade
+from remus_jax.costs import cost_fold, is_stable
+from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs
+from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, sample_vehicles
+from remus_jax.validation import RemusValueError
+
+needs_kernel = pytest.mark.skipif(not native.LOADED, reason=native.UNAVAILABLE_REASON)
+TAU_SPREAD = PAPER_UNCERTAINTY | {"tau": Spread(0.15)}
+"""The paper's set with tau uncertain too: the fleet's delay line then has fractional taps to spare."""
+
+
+def test_the_kernel_is_built_where_a_compiler_is():
+    if shutil.which("c++") is None and shutil.which("g++") is None:
+        pytest.skip("no C++ compiler on this machine: the scan path is the only one")
+    assert native.LOADED, native.UNAVAILABLE_REASON
+
+
+def random_case(rng: np.random.Generator):
+    """A random controller and scenario: delay whole, fractional or none, limits and noise on or off."""
+    dt = float(rng.choice([0.05, 0.1]))
+    options = {
+        "fin_limit": REMUS_FIN_LIMIT if rng.random() < 0.6 else None,
+        "fin_rate_limit": float(np.radians(rng.uniform(10, 40))) if rng.random() < 0.5 else None,
+        "pitch_command_limit": float(np.radians(rng.uniform(5, 30))) if rng.random() < 0.5 else None,
+        "depth_from_pitch_output": bool(rng.random() < 0.7),
+    }
+    if rng.random() < 0.3:
+        options |= {"noise_depth": 0.01, "noise_pitch": 0.002, "noise_rate": 0.004, "noise_seed": int(rng.integers(100))}
+    scenario = Scenario(dt=dt, horizon=300.0, reference_depth=float(rng.uniform(0.5, 5.0)),
+                        pitch_disturbance=float(np.radians(rng.uniform(-5, 5))), pitch_disturbance_time=60.0,
+                        depth_disturbance=float(rng.uniform(-0.5, 0.5)), depth_disturbance_time=100.0, **options)
+    kind = str(rng.choice(["h2", "h2-plain", "pd-error", "pd-rate", "pd-filtered"]))
+    if kind.startswith("h2"):
+        cascade = h2_cascade(REMUS_NOMINAL, float(rng.uniform(5, 12)), float(rng.uniform(8, 18)), dt,
+                             anti_windup=kind == "h2")
+    else:
+        cascade = pd_cascade(dt, float(rng.uniform(0.15, 0.3)), float(rng.uniform(1.5, 3.0)),
+                             float(-rng.uniform(0.2, 0.6)), derivative=kind.split("-")[1])
+    # The delay: the design's 0.4 s (whole steps), 0.37 s (a fractional tap), none, or uncertain.
+    tau = rng.choice([0.4, 0.37, 0.0, -1.0])
+    uncertainty = TAU_SPREAD if tau < 0 else PAPER_UNCERTAINTY
+    vehicles = sample_vehicles(uncertainty, REMUS_NOMINAL, jax.random.key(int(rng.integers(1000))), 19)
+    if tau >= 0:
+        vehicles = vehicles.replace(tau=jnp.full(19, float(tau)))
+    return kind, vehicles, cascade, scenario
+
+
+def assert_costs_close(native_costs, scan_costs, stable, rtol: float, floor: float):
+    for name, a, b in zip(native_costs._fields, native_costs, scan_costs):
+        a, b = np.asarray(a)[stable], np.asarray(b)[stable]
+        atol = floor * max(1.0, float(np.max(np.abs(b), initial=0.0)))
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=name)
+
+
+@needs_kernel
+@pytest.mark.parametrize("seed", range(8))
+def test_native_and_scan_agree_on_random_cases(seed):
+    kind, vehicles, cascade, scenario = random_case(np.random.default_rng(seed))
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    assert native.why_not(vehicles, cascade, scenario, delay, fold) is None
+    scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")
+    fast = fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
+    # A vehicle that rides a saturation limit cycle is chaotic: a last-bit difference grows to 1e-2
+    # in either path alone (perturbing a gain by 1e-15 does that to the scan itself), so only the
+    # settled ones are compared, and they must be the same vehicles.
+    stable = np.asarray(is_stable(scan))
+    np.testing.assert_array_equal(np.asarray(is_stable(fast)), stable)
+    assert stable.sum() >= 5, f"{kind}: only {stable.sum()} of 19 vehicles settle; the case compares too little"
+    assert_costs_close(fast, scan, stable, rtol=1e-9, floor=1e-9)
+
+
+@needs_kernel
+def test_float32_agrees_to_its_precision():
+    jax.config.update("jax_enable_x64", False)
+    scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0,
+                        fin_limit=REMUS_FIN_LIMIT, fin_rate_limit=float(np.radians(30.0)))
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 32)
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    fast = fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
+    scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")
+    assert fast.ise.dtype == jnp.float32
+    assert_costs_close(fast, scan, np.ones(32, bool), rtol=2e-3, floor=1e-4)
+
+
+def knob_jacobian(vehicles, scenario, engine: str, problem: str):
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+
+    def costs(log_params):
+        knobs = jnp.exp(log_params)
+        cascade = (h2_cascade(REMUS_NOMINAL, knobs[0], knobs[1], scenario.dt) if problem == "h2" else
+                   pd_cascade(scenario.dt, knobs[0], knobs[1], -knobs[2], derivative="rate"))
+        return jnp.stack(fleet_costs(vehicles, cascade, scenario, delay, fold, engine))
+
+    point = jnp.log(jnp.array([10.2, 15.8] if problem == "h2" else [0.3, 3.0, 0.3]))
+    basis = jnp.eye(point.shape[0])
+    # The tuner's own form: one jvp per knob, vmapped (tuning.objective.value_and_forward_grad).
+    return jax.jit(lambda p: jax.vmap(lambda e: jax.jvp(costs, (p,), (e,)), out_axes=(None, 0))(basis))(point)
+
+
+@needs_kernel
+@pytest.mark.parametrize("problem", ["h2", "pd"])
+def test_tangents_agree_with_the_scan_and_with_differences(problem):
+    scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0,
+                        fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=float(np.radians(20.0)))
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(1), 8)
+    value, tangents = knob_jacobian(vehicles, scenario, "native", problem)
+    scan_value, scan_tangents = knob_jacobian(vehicles, scenario, "scan", problem)
+    np.testing.assert_allclose(value, scan_value, rtol=1e-9, atol=1e-12)
+    scale = np.max(np.abs(np.asarray(scan_tangents)), axis=(0, 2), keepdims=True)
+    np.testing.assert_allclose(tangents, scan_tangents, rtol=1e-7, atol=1e-9 * float(np.max(scale)))
+
+
+@needs_kernel
+def test_a_tangent_of_the_vehicles_is_carried_by_the_scan():
+    scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=60.0, depth_disturbance_time=100.0)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(2), 4)
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+
+    def ise(M_q, engine):
+        return fleet_costs(vehicles.replace(M_q=M_q), cascade, scenario, delay, fold, engine).ise
+
+    primal, tangent = jax.jvp(lambda m: ise(m, "native"), (vehicles.M_q,), (jnp.ones(4),))
+    scan_primal, scan_tangent = jax.jvp(lambda m: ise(m, "scan"), (vehicles.M_q,), (jnp.ones(4),))
+    np.testing.assert_allclose(primal, scan_primal, rtol=1e-12)
+    np.testing.assert_allclose(tangent, scan_tangent, rtol=1e-12)
+
+
+@needs_kernel
+def test_a_grid_of_cascades_vmaps():
+    scenario = Scenario(dt=0.1, horizon=200.0, pitch_disturbance_time=60.0, depth_disturbance_time=100.0)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(4), 6)
+    cascades = jax.vmap(lambda lam, lb: h2_cascade(REMUS_NOMINAL, lam, lb, scenario.dt))(
+        jnp.array([6.0, 10.2, 14.0]), jnp.array([9.0, 15.8, 20.0]))
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    fast = grid_costs(vehicles, cascades, scenario, delay, fold)
+    scan = jax.jit(jax.vmap(lambda c: fleet_costs(vehicles, c, scenario, delay, fold, "scan")))(cascades)
+    assert fast.ise.shape == (3, 6)
+    np.testing.assert_allclose(fast.ise, scan.ise, rtol=1e-9)
+
+
+@needs_kernel
+def test_sharded_over_two_devices_it_matches_one(tmp_path):
+    script = (
+        "import jax, numpy as np\n"
+        "jax.config.update('jax_enable_x64', True)\n"
+        "from remus_jax.controllers import h2_cascade\n"
+        "from remus_jax.costs import cost_fold\n"
+        "from remus_jax.fleet import fleet_costs, fleet_delay_line, shard_fleet\n"
+        "from remus_jax.plant import REMUS_NOMINAL\n"
+        "from remus_jax.scenario import Scenario\n"
+        "from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles\n"
+        "assert jax.device_count() == 2\n"
+        "s = Scenario(dt=0.1, horizon=200.0, pitch_disturbance_time=60.0, depth_disturbance_time=100.0)\n"
+        "v = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(6), 34)\n"
+        "c = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, s.dt)\n"
+        "costs = fleet_costs(shard_fleet(v), c, s, fleet_delay_line(v, s), cost_fold(s), 'native')\n"
+        f"np.save({str(tmp_path / 'ise.npy')!r}, np.asarray(costs.ise))\n"
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, cwd=os.getcwd())
+    s = Scenario(dt=0.1, horizon=200.0, pitch_disturbance_time=60.0, depth_disturbance_time=100.0)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(6), 34)
+    one = fleet_costs(vehicles, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, s.dt), s, fleet_delay_line(vehicles, s),
+                      cost_fold(s), "scan")
+    np.testing.assert_allclose(np.load(tmp_path / "ise.npy"), one.ise, rtol=1e-9)
+
+
+def test_engine_choice_and_its_errors(monkeypatch):
+    scenario = Scenario(dt=0.1, horizon=100.0, pitch_disturbance_time=30.0, depth_disturbance_time=60.0)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 2)
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    with pytest.raises(RemusValueError, match="engine = 'fast' is unknown; choose one of auto, native, scan"):
+        fleet_costs(vehicles, cascade, scenario, delay, fold, "fast")
+    with pytest.raises(RemusValueError, match="engine = 'native' cannot run this fleet: the kernel folds"):
+        fleet_costs(vehicles, cascade, scenario, delay, fold.__class__(0.05, fold.fin_limit, fold.settle_from),
+                    "native")
+    monkeypatch.setenv(native.ENGINE_VARIABLE, "scan")
+    assert native.why_not(vehicles, cascade, scenario, delay, fold) is not None
+    with pytest.raises(RemusValueError, match="engine = 'native' cannot run this fleet"):
+        fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
+    # "auto" then falls back to the scan, with the same numbers.
+    np.testing.assert_allclose(fleet_costs(vehicles, cascade, scenario, delay, fold, "auto").ise,
+                               fleet_costs(vehicles, cascade, scenario, delay, fold, "scan").ise, rtol=1e-12)
