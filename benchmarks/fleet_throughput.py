@@ -1,19 +1,23 @@
-"""Benchmark: fleet throughput in vehicle-steps per second, three implementations.
+"""Benchmark: fleet throughput in vehicle-steps per second, four implementations.
 
 Run:  python benchmarks/fleet_throughput.py [--samples 10000] [--out benchmarks/results/fleet_throughput.json]
 
 The paper's H2 cascade (eqs. 37, 49 at lambda = 10.2, lambda-bar = 15.8) over the
 paper's uncertainty set, 1300 s at dt = 0.05 (26,000 steps), float32:
 
-- remus-jax: `remus_jax.fleet.evaluate_fleet` (vmap over vehicles, sharded over one
-  XLA host device per core), after compile;
+- remus-jax: `remus_jax.fleet.evaluate_fleet`, sharded over one XLA host device per
+  core, after compile, on its default engine: the native kernel (`remus_jax.native`)
+  where it is built;
+- remus-jax-scan: the same call on the `lax.scan` reference (vmap over vehicles),
+  `REMUS_JAX_ENGINE=scan`;
 - numpy: the same loop written with numpy arrays over vehicles and a Python loop over
   time (ZOH plant from scipy, Tustin controllers from scipy, ring-buffer delay);
 - python-control: one vehicle at a time, the discrete closed loop built with
   `control.interconnect` and run by `control.forced_response`, extrapolated from a few.
 
 Each implementation runs in its own process so that its peak memory (max RSS) is its own.
-Targets: remus-jax >= 1.5e8 vehicle-steps/s, >= 12x numpy, peak memory <= 1 GB at N = 10,000.
+Targets: remus-jax >= 4e8 vehicle-steps/s and >= 40x numpy in the same run, peak memory <= 1 GB
+at N = 10,000.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ def run_remus_jax(samples: int) -> dict:
     os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
     import jax
 
+    from remus_jax import native
     from remus_jax.controllers import h2_cascade
     from remus_jax.fleet import evaluate_fleet
     from remus_jax.plant import REMUS_NOMINAL
@@ -63,6 +68,7 @@ def run_remus_jax(samples: int) -> dict:
         "vehicle_steps_per_s": samples * scenario.num_steps / elapsed,
         "ise_mean": float(costs["ise"].mean()),
         "devices": f"{jax.device_count()} x {jax.devices()[0].device_kind}",
+        "engine": "native" if native.available() else "scan",
     }
 
 
@@ -171,11 +177,15 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=10_000)
     parser.add_argument("--numpy-samples", type=int, default=None, help="vehicles for the numpy loop (default --samples)")
     parser.add_argument("--control-vehicles", type=int, default=3)
-    parser.add_argument("--impl", choices=("remus-jax", "numpy", "python-control"), help=argparse.SUPPRESS)
+    parser.add_argument("--impl", choices=("remus-jax", "remus-jax-scan", "numpy", "python-control"),
+                        help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fleet_throughput.json"))
     args = parser.parse_args()
     if args.impl:
-        runner = {"remus-jax": lambda: run_remus_jax(args.samples), "numpy": lambda: run_numpy(args.samples),
+        if args.impl == "remus-jax-scan":
+            os.environ["REMUS_JAX_ENGINE"] = "scan"
+        runner = {"remus-jax": lambda: run_remus_jax(args.samples), "remus-jax-scan": lambda: run_remus_jax(args.samples),
+                  "numpy": lambda: run_numpy(args.samples),
                   "python-control": lambda: run_python_control(args.control_vehicles)}[args.impl]
         result = runner()
         result["peak_rss_mb"] = _peak_rss_mb()
@@ -186,14 +196,18 @@ def main() -> None:
         "samples": args.samples,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
     }
-    for impl, extra in (("remus-jax", []), ("numpy", ["--samples", str(args.numpy_samples or args.samples)]),
-                        ("python-control", [])):
+    for impl, extra in (("remus-jax", []), ("remus-jax-scan", []),
+                        ("numpy", ["--samples", str(args.numpy_samples or args.samples)]), ("python-control", [])):
         command = [sys.executable, __file__, "--impl", impl, "--samples", str(args.samples),
                    "--control-vehicles", str(args.control_vehicles)] + extra
         output = subprocess.run(command, check=True, capture_output=True, text=True).stdout
         results[impl] = json.loads(output.strip().splitlines()[-1])
         print(impl, results[impl], flush=True)
     results["speedup_vs_numpy"] = results["remus-jax"]["vehicle_steps_per_s"] / results["numpy"]["vehicle_steps_per_s"]
+    results["scan_speedup_vs_numpy"] = (results["remus-jax-scan"]["vehicle_steps_per_s"]
+                                        / results["numpy"]["vehicle_steps_per_s"])
+    results["native_over_scan"] = (results["remus-jax"]["vehicle_steps_per_s"]
+                                   / results["remus-jax-scan"]["vehicle_steps_per_s"])
     results["speedup_vs_python_control"] = (
         results["remus-jax"]["vehicle_steps_per_s"] / results["python-control"]["vehicle_steps_per_s"]
     )

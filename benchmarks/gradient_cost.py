@@ -5,8 +5,10 @@ Run:  python benchmarks/gradient_cost.py [--samples 1000] [--horizon 1300]
 The default objective over N vehicles, 1300 s at dt = 0.05 (26,000 steps), float32,
 robust-margin penalties included: time of the jitted cost, and of its value and
 gradient in (log lambda, log lambda-bar) by forward mode (the tuner's default),
-best of three after compile. Each mode runs in its own process for its peak RSS.
-Targets: gradient <= 3x the primal; memory <= 1 GB and not growing with the horizon.
+best of three after compile. Each mode runs in its own process for its peak RSS, on the
+default engine (the native kernel, `remus_jax.native`, where it is built) and, at the full
+horizon, on the `lax.scan` reference (`REMUS_JAX_ENGINE=scan`).
+Targets: gradient <= 2x the primal; memory <= 1 GB and not growing with the horizon.
 """
 
 from __future__ import annotations
@@ -55,20 +57,26 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--horizon", type=float, default=1300.0)
     parser.add_argument("--mode", choices=("primal", "forward"), help=argparse.SUPPRESS)
+    parser.add_argument("--engine", choices=("auto", "scan"), default="auto", help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/gradient_cost.json"))
     args = parser.parse_args()
     if args.mode:
+        if args.engine == "scan":
+            os.environ["REMUS_JAX_ENGINE"] = "scan"
         print(json.dumps(measure(args.mode, args.samples, args.horizon)))
         return
     results = {"samples": args.samples, "dt": 0.05}
-    for horizon in (args.horizon / 2, args.horizon):
+    for horizon, engine, key in ((args.horizon / 2, "auto", f"horizon_{args.horizon / 2:g}s"),
+                                 (args.horizon, "auto", f"horizon_{args.horizon:g}s"),
+                                 (args.horizon, "scan", f"scan_horizon_{args.horizon:g}s")):
         row = {}
         for mode in ("primal", "forward"):
-            command = [sys.executable, __file__, "--mode", mode, "--samples", str(args.samples), "--horizon", str(horizon)]
+            command = [sys.executable, __file__, "--mode", mode, "--samples", str(args.samples), "--horizon",
+                       str(horizon), "--engine", engine]
             row[mode] = json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
         row["gradient_over_primal"] = row["forward"]["seconds"] / row["primal"]["seconds"]
-        results[f"horizon_{horizon:g}s"] = row
-        print(horizon, row, flush=True)
+        results[key] = row
+        print(key, row, flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
 

@@ -2,8 +2,9 @@
 
 Run:  python benchmarks/roofline.py [--samples 10000] [--out benchmarks/results/roofline.json]
 
-Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py`, and the
-6-DOF fleet of `benchmarks/nonlinear_throughput.py`), float32, one host device per core:
+Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py` on the
+`lax.scan` path and on the native kernel, and the 6-DOF fleet of
+`benchmarks/nonlinear_throughput.py`), float32, one host device per core:
 
 - operations per vehicle-step, counted in the program itself (one vehicle's rollout
   with its costs, as a jaxpr, before XLA fuses it; each arithmetic primitive one
@@ -11,7 +12,10 @@ Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py`,
   set-up work does not enter (XLA's `cost_analysis` counts a loop body once);
 - vehicle-steps/s, best of three after compile;
 - the machine's achievable float32 rate under XLA: a fused multiply-add loop over
-  arrays that stay in cache, on every device at once (2 flops per element and pass).
+  arrays that stay in cache, on every device at once (2 flops per element and pass);
+  and its native rate: `fma_probe.cc`, independent FMA chains in SIMD registers,
+  compiled with the kernel's flags, one copy per core at once. The scan loops are
+  measured against the first, the native kernel against the second.
 
 The fraction of the limit is operations per vehicle-step x vehicle-steps/s over that
 rate. Comparisons and selects count as operations, so it is an upper estimate of the
@@ -24,7 +28,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,6 +42,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
+from remus_jax import native  # noqa: E402
 from remus_jax.controllers import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line, shard_fleet, simulator  # noqa: E402
@@ -69,6 +76,20 @@ def achievable_rate() -> float:
     jax.block_until_ready(probe(x))
     best = min(_timed(lambda: jax.block_until_ready(probe(x))) for _ in range(5))
     return 2.0 * 8 * FMA_PASSES * devices * FMA_WIDTH / best
+
+
+def native_rate() -> float | None:
+    """Float32 flops/s of `fma_probe.cc` on every core at once, or None without a C++ compiler."""
+    with tempfile.TemporaryDirectory() as folder:
+        binary = Path(folder) / "fma_probe"
+        try:
+            subprocess.run(["c++", "-O3", "-march=native", "-std=c++17", str(Path(__file__).with_name("fma_probe.cc")),
+                            "-o", str(binary)], check=True)
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        runs = [subprocess.Popen([str(binary), "200000000"], stdout=subprocess.PIPE, text=True)
+                for _ in range(os.cpu_count() or 1)]
+        return sum(float(run.communicate()[0].split()[0]) for run in runs)
 
 
 def _timed(call) -> float:
@@ -123,7 +144,11 @@ def flops_per_vehicle_step(vehicles, cascade, scenario_of, horizons=(50.0, 100.0
     return (ops_b - ops_a) / (steps_b - steps_a)
 
 
-def loop(name: str, vehicles, cascade, scenario_of, rate: float) -> dict:
+def loop(name: str, vehicles, cascade, scenario_of, rate: float, engine: str = "auto") -> dict:
+    """Operations per vehicle-step (of the scan's program: the kernel runs the same recursion), the
+    rate on `engine` ("scan": the `lax.scan` path, set by `REMUS_JAX_ENGINE`), and the fraction of `rate`."""
+    os.environ[native.ENGINE_VARIABLE] = engine
+    jax.clear_caches()
     vehicles = shard_fleet(vehicles)
     flops = flops_per_vehicle_step(vehicles, cascade, scenario_of)
     scenario = scenario_of(260.0)
@@ -135,7 +160,8 @@ def loop(name: str, vehicles, cascade, scenario_of, rate: float) -> dict:
     print(f"{name}: {flops:.0f} flops per vehicle-step, {steps_per_s:.3g} vehicle-steps/s, {achieved:.3g} flop/s, "
           f"{100 * achieved / rate:.1f}% of the {rate:.3g} flop/s limit", flush=True)
     return {"flops_per_vehicle_step": flops, "vehicle_steps_per_s": steps_per_s, "achieved_flops_per_s": achieved,
-            "fraction_of_limit": achieved / rate, "samples": samples, "steps": scenario.num_steps}
+            "fraction_of_limit": achieved / rate, "samples": samples, "steps": scenario.num_steps,
+            "engine": "native" if native.available() else "scan"}
 
 
 def main() -> None:
@@ -145,17 +171,25 @@ def main() -> None:
     args = parser.parse_args()
     rate = achievable_rate()
     print(f"achievable float32 rate under XLA: {rate:.3g} flop/s on {jax.device_count()} devices", flush=True)
+    peak = native_rate()
+    print(f"native float32 FMA rate: {peak:.3g} flop/s on {os.cpu_count()} cores" if peak else
+          "no C++ compiler: no native rate", flush=True)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), args.samples)
     cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.05)
+
+    def linear(horizon):
+        return Scenario(dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
+                        depth_disturbance_time=horizon * 9 / 13)
+
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores", "jax": jax.__version__,
-        "devices": jax.device_count(), "achievable_flops_per_s": rate,
-        "linear_h2": loop("linear H2 fleet", vehicles, cascade, lambda horizon: Scenario(
-            dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
-            depth_disturbance_time=horizon * 9 / 13), rate),
+        "devices": jax.device_count(), "achievable_flops_per_s": rate, "native_flops_per_s": peak,
+        "linear_h2": loop("linear H2 fleet, lax.scan", vehicles, cascade, linear, rate, "scan"),
+        "linear_h2_native": (loop("linear H2 fleet, native kernel", vehicles, cascade, linear, peak)
+                             if peak and native.available() else None),
         "sixdof_h2": loop("6-DOF H2 fleet", fly(vehicles), cascade, lambda horizon: Scenario(
             dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
-            depth_disturbance_time=horizon * 9 / 13, fin_limit=REMUS_FIN_LIMIT), rate),
+            depth_disturbance_time=horizon * 9 / 13, fin_limit=REMUS_FIN_LIMIT), rate, "scan"),
     }
     args.out.parent.mkdir(exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

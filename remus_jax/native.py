@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import importlib.metadata
 import importlib.util
 import math
 import os
@@ -52,17 +53,30 @@ ENGINE_VARIABLE = "REMUS_JAX_ENGINE"
 """Set to "scan" to keep every fleet on the `lax.scan` path (read when a fleet function is traced)."""
 
 
+def _library() -> str | None:
+    """The built kernel: beside this module (an editable install), or in the installed package when
+    this module is imported from a source tree (e.g. the tests run from a checkout)."""
+    spec = importlib.util.find_spec("remus_jax._cascade_kernel")
+    if spec is not None and spec.origin is not None:
+        return spec.origin
+    for distribution in importlib.metadata.distributions(name="remus-jax"):
+        for file in distribution.files or []:
+            if file.parent.name == "remus_jax" and file.name.startswith("_cascade_kernel."):
+                return str(file.locate())
+    return None
+
+
 def _load() -> tuple[bool, str]:
     """Register the kernel's two FFI targets; (loaded, why not)."""
-    spec = importlib.util.find_spec("remus_jax._cascade_kernel")
-    if spec is None or spec.origin is None:
+    path = _library()
+    if path is None:
         return False, "the native kernel was not built (no C++ compiler when the package was installed?)"
     try:
-        library = ctypes.CDLL(spec.origin)
+        library = ctypes.CDLL(path)
         for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents")):
             jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
     except (OSError, AttributeError) as error:
-        return False, f"the native kernel at {spec.origin} could not be loaded: {error}"
+        return False, f"the native kernel at {path} could not be loaded: {error}"
     return True, ""
 
 

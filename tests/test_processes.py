@@ -18,7 +18,10 @@ from experiments import cluster
 from remus_jax.fleet import gather_blocks, process_block
 from remus_jax.validation import RemusValueError
 
-ENVIRONMENT = dict(os.environ, REMUS_JAX_CACHE="", PYTHONUNBUFFERED="1")
+# Several processes run their fleets on the lax.scan path (remus_jax.native is one process's), so the
+# one-process runs they are compared with do too: the two engines agree only to rounding, which the
+# objective's chaotic, limit-cycling vehicles amplify.
+ENVIRONMENT = dict(os.environ, REMUS_JAX_CACHE="", PYTHONUNBUFFERED="1", REMUS_JAX_ENGINE="scan")
 TIMEOUT_S = 240
 """Every process started here is killed after this long, whatever it is doing."""
 TUNE_TOML = ("[scenario]\ndt = 0.1\nhorizon = 240.0\npitch_disturbance_time = 60.0\ndepth_disturbance_time = 120.0\n"
