@@ -185,8 +185,8 @@ def main() -> None:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores", "jax": jax.__version__,
         "devices": jax.device_count(), "achievable_flops_per_s": rate, "native_flops_per_s": peak,
         "linear_h2": loop("linear H2 fleet, lax.scan", vehicles, cascade, linear, rate, "scan"),
-        "linear_h2_native": (loop("linear H2 fleet, native kernel", vehicles, cascade, linear, peak)
-                             if peak and native.available() else None),
+        "linear_h2_native": (loop("linear H2 fleet, native kernel", vehicles, cascade, linear, peak, "auto")
+                             if peak and native.LOADED else None),
         "sixdof_h2": loop("6-DOF H2 fleet", fly(vehicles), cascade, lambda horizon: Scenario(
             dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
             depth_disturbance_time=horizon * 9 / 13, fin_limit=REMUS_FIN_LIMIT), rate, "scan"),

@@ -81,6 +81,10 @@ def main() -> None:
         pd = json.loads((ROOT / "sixdof-pd" / "result.json").read_text())
         subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")), "--heave", *heave,
                         "--pd", *(f"{pd[name]:.4g}" for name in ("Kp", "tau_d", "gamma"))], check=False)
+    if not heave and (ROOT / "sixdof-h2_heave" / "result.json").exists():
+        # The steps table includes the recorded heave-aware H2 even when it is not re-tuned here.
+        result = json.loads((ROOT / "sixdof-h2_heave" / "result.json").read_text())
+        heave = [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
     steps(ROOT.parent / "steps", heave)
     (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
     (ROOT / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")

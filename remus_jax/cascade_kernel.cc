@@ -424,8 +424,11 @@ ffi::Error run(const Config& c, int64_t np, int64_t nd, int64_t nm, int64_t taps
                ffi::AnyBuffer control, const ffi::AnyBuffer* tangent, ffi::AnyBuffer noise,
                ffi::Result<ffi::AnyBuffer> costs, ffi::Result<ffi::AnyBuffer>* dcosts) {
   const int64_t vehicles = vehicles_of(plant, 1);
-  if (vehicles_of(control, 1) != vehicles || vehicles_of(*costs, 1) != vehicles)
-    return ffi::Error::InvalidArgument("remus_cascade: plant, control and costs hold different numbers of vehicles");
+  if (vehicles_of(control, 1) != vehicles || vehicles_of(*costs, 1) != vehicles ||
+      (tangent && vehicles_of(*tangent, 2) != vehicles) || (dcosts && vehicles_of(**dcosts, 2) != vehicles))
+    return ffi::Error::InvalidArgument("remus_cascade: the buffers hold different numbers of vehicles");
+  if (static_cast<int64_t>(noise.element_count()) < 3 * c.steps)
+    return ffi::Error::InvalidArgument("remus_cascade: the noise holds fewer than 3 values per step");
   const auto type = plant.element_type();
   bool done = false;
   if (type == ffi::DataType::F32) {

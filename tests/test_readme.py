@@ -187,16 +187,22 @@ def test_the_benchmark_table_is_the_benchmark_files():
     assert shown(benchmark("one vehicle")[2], single["run_median_s"])
     assert shown(benchmark("compile of the same")[2], single["compile_s"])
     fleet = result("fleet_throughput.json")
+    assert fleet["remus-jax"]["engine"] == "native" and fleet["remus-jax-scan"]["engine"] == "scan"
     assert g(fleet["remus-jax"]["vehicle_steps_per_s"], 3) == benchmark("fleet, N = 10,000")[2]
+    scan_row = benchmark("the same on the `lax.scan` path")[2]
+    assert scan_row.startswith(g(fleet["remus-jax-scan"]["vehicle_steps_per_s"], 3))
+    assert f"{fleet['native_over_scan']:.1f}x faster" in scan_row
     numpy_row = benchmark("the same, numpy")[2]
     assert numpy_row.startswith(g(fleet["numpy"]["vehicle_steps_per_s"], 3))
-    assert f"{fleet['speedup_vs_numpy']:.1f}x" in numpy_row
+    assert f"remus-jax {fleet['speedup_vs_numpy']:.1f}x; the scan path {fleet['scan_speedup_vs_numpy']:.1f}x" in numpy_row
     assert f"{fleet['speedup_vs_python_control']:.0f}x" in benchmark("the same, python-control")[2]
     assert shown(benchmark("peak memory")[2], fleet["remus-jax"]["peak_rss_mb"])
     big = result("batch_1m.json")
     assert g(big["summary"]["vehicle_steps_per_s"], 3) in benchmark("fleet, N = 1,000,000")[2]
     gradient = result("gradient_cost.json")["horizon_1300s"]
-    assert benchmark("tuning gradient")[2].startswith(f"{gradient['gradient_over_primal']:.1f}x")
+    assert benchmark("tuning gradient")[2].startswith(f"{gradient['gradient_over_primal']:.1f}x on the native kernel")
+    scan_gradient = result("gradient_cost.json")["scan_horizon_1300s"]
+    assert f"in the same run {scan_gradient['gradient_over_primal']:.1f}x" in benchmark("tuning gradient")[2]
     per_tangent = (gradient["gradient_over_primal"] - 1) / 2
     assert f"a tangent costs about {per_tangent:.1f} primal" in " ".join(README.split())
     sixdof = result("nonlinear_throughput.json")
@@ -227,11 +233,12 @@ def test_the_6dof_pd_tune_paragraph_is_its_result_file():
 def test_the_roofline_row_is_roofline_json():
     roofline = result("roofline.json")
     row = benchmark("fraction of the machine's limit")[2]
-    for key, name in (("linear_h2", "linear fleet"), ("sixdof_h2", "6-DOF fleet")):
-        entry = roofline[key]
-        assert (f"{name}: {entry['flops_per_vehicle_step']:.0f} operations per vehicle-step at "
-                f"{g(entry['vehicle_steps_per_s'], 3)} vehicle-steps/s, {100 * entry['fraction_of_limit']:.1f}%"
-                if key == "linear_h2" else
-                f"{name}: {entry['flops_per_vehicle_step']:.0f} at {g(entry['vehicle_steps_per_s'], 3)}, "
-                f"{100 * entry['fraction_of_limit']:.1f}%") in row
-    assert f"of {g(roofline['achievable_flops_per_s'], 3)} flop/s" in row
+    linear, native, sixdof = roofline["linear_h2"], roofline["linear_h2_native"], roofline["sixdof_h2"]
+    assert (f"linear fleet: {linear['flops_per_vehicle_step']:.0f} operations per vehicle-step at "
+            f"{g(linear['vehicle_steps_per_s'], 3)} vehicle-steps/s, {100 * linear['fraction_of_limit']:.1f}% of "
+            f"{g(roofline['achievable_flops_per_s'], 3)} flop/s on the scan path") in row
+    assert (f"native kernel: the same {native['flops_per_vehicle_step']:.0f} at {g(native['vehicle_steps_per_s'], 3)}, "
+            f"{100 * native['fraction_of_limit']:.1f}% of {g(roofline['native_flops_per_s'], 3)} flop/s") in row
+    assert (f"6-DOF fleet: {sixdof['flops_per_vehicle_step']:.0f} at {g(sixdof['vehicle_steps_per_s'], 3)}, "
+            f"{100 * sixdof['fraction_of_limit']:.1f}%") in row
+    assert linear["engine"] == sixdof["engine"] == "scan" and native["engine"] == "native"
