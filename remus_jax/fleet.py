@@ -1,6 +1,8 @@
 """Batch evaluation: `vmap` of the single-vehicle rollout, in chunks, sharded over devices and processes.
 
-`fleet_costs` is the pure, jitted, differentiable batch (what the tuner calls);
+`fleet_costs` is the pure, jitted, differentiable batch (what the tuner calls), on the
+native kernel where it applies (`remus_jax.native`) and on `jax.vmap` of the `lax.scan`
+rollout otherwise (`ENGINES`);
 `evaluate_fleet` runs any number of vehicles in fixed-size chunks so that memory
 stays bounded, spreads each chunk over this process's devices, and reports progress
 through a callback (the core never draws a progress bar itself).
