@@ -16,7 +16,7 @@ from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
 from remus_jax.closed_loop import fleet_spectral_radii
 from remus_jax.delay import is_whole
-from remus_jax.fleet import evaluate_fleet, fleet_envelope, fleet_summary
+from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope, fleet_summary
 from remus_jax.heave import heave_fleet
 from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
 from remus_jax.nonlinear import FlyingVehicle
@@ -159,6 +159,7 @@ def evaluate(
     summary["plant"] = "linear" if config.plant is None else dataclasses.asdict(config.plant)
     summary["wall_time_s"] = time.perf_counter() - started
     summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
+    summary["engine"] = engine_of(simulated, cascade, scenario)
     # The bands are over stable vehicles: one that diverged to the state clamp would stretch them to +-1e6.
     stable = np.flatnonzero(np.asarray(costs["stable"], bool))
     chosen = stable[:ENVELOPE_SAMPLES] if stable.size else np.arange(min(samples, ENVELOPE_SAMPLES))

@@ -297,7 +297,8 @@ def _batch(args: argparse.Namespace) -> None:
           f"({summary['n_unstable']} unstable, left out of the statistics), "
           f"ISE mean {number('ise_mean', 1)} (p95 {number('ise_p95', 1)}, max {number('ise_max', 1)}), "
           f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
-          f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s")
+          f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s "
+          f"on the {summary['engine']} engine")
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
 
 

@@ -65,6 +65,12 @@ fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold", "eng
 engine="auto"); see `ENGINES`. Forward mode works on every engine, reverse mode on "scan"."""
 
 
+def engine_of(vehicles, cascade: Cascade, scenario: Scenario) -> str:
+    """What `evaluate_fleet` runs this fleet on: "native", or "scan" with the reason the kernel cannot."""
+    reason = native.why_not(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario))
+    return "native" if reason is None else f"scan ({reason})"
+
+
 def _grid(vehicles: Vehicle, cascades: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
     return jax.vmap(lambda cascade: _fleet(vehicles, cascade, scenario, delay, fold))(cascades)
 

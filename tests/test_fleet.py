@@ -198,6 +198,8 @@ def test_batch_cli(tmp_path, capsys):
                 "vehicle_steps_per_s"):
         assert key in summary
     assert summary["n"] == 40 and summary["stable_fraction"] == 1.0
+    from remus_jax import native
+    assert summary["engine"] == "native" if native.LOADED else summary["engine"].startswith("scan (")
     assert set(summary["robust"]) == {"pitch_max_T_Delta", "depth_max_T_Delta"}
     assert (tmp_path / "histogram.png").exists() and (tmp_path / "envelope.png").exists()
     with pytest.raises(SystemExit) as exit_:
