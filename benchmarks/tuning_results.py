@@ -11,7 +11,7 @@ with `--sixdof`, the heave-aware H2 tuned on the 6-DOF fleet (`benchmarks/sixdof
 256 held-out vehicles, margin goals off, no measurement noise) into .../sixdof-h2_heave, the same with the noise
 (`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, Prestero's PD (rate derivative) tuned on the same
 fleet into .../sixdof-pd, then `benchmarks/sixdof_fleet.py` at the first's and the PD's values;
-`remus-jax steps` (the 6-DOF tune's values as --heave, when it ran) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
+`remus-jax steps` (the recorded 6-DOF tune's values as --heave, where there is one) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
 set no controller can hold at depth in the paper's scenario with the 13.6 deg fin. Checkpoint
 files and recordings are removed; result.json, report.md and the figures stay.
 """
@@ -48,6 +48,16 @@ def steps(out: Path, heave: list[str]) -> None:
                     *(["--heave", *heave] if heave else [])], check=False)
 
 
+def heave_values() -> list[str]:
+    """The recorded 6-DOF heave-aware H2's (lam, lam_bar, k_q) as `remus-jax steps --heave` takes them;
+    empty when it has not been tuned."""
+    path = ROOT / "sixdof-h2_heave" / "result.json"
+    if not path.exists():
+        return []
+    result = json.loads(path.read_text())
+    return [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
+
+
 def paper_authority() -> dict:
     """The paper's scenario with the 13.6 deg fin, over its held-out fleet of 10,000 vehicles."""
     from experiments.tune import authority_report, sample_fleet
@@ -67,7 +77,7 @@ def main() -> None:
     if not args.skip_front:
         timings["front_h2_s"] = run(["--front", "--held-out", "2000"], ROOT / "front-h2")
         timings["front_pd_s"] = run(["--front", "--controller", "pd", "--held-out", "2000"], ROOT / "front-pd")
-    heave = []
+    heave: list[str] = []
     if args.sixdof:
         timings["sixdof_h2_heave_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
                                             str(SIXDOF_CONFIG)], ROOT / "sixdof-h2_heave")
@@ -76,16 +86,12 @@ def main() -> None:
                                                  ROOT / "sixdof-h2_heave-noisy")
         timings["sixdof_pd_s"] = run(["--plant", "nonlinear", "--controller", "pd", "--config", str(SIXDOF_CONFIG)],
                                      ROOT / "sixdof-pd")
-        result = json.loads((ROOT / "sixdof-h2_heave" / "result.json").read_text())
-        heave = [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
+        heave = heave_values()
         pd = json.loads((ROOT / "sixdof-pd" / "result.json").read_text())
         subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")), "--heave", *heave,
                         "--pd", *(f"{pd[name]:.4g}" for name in ("Kp", "tau_d", "gamma"))], check=False)
-    if not heave and (ROOT / "sixdof-h2_heave" / "result.json").exists():
-        # The steps table includes the recorded heave-aware H2 even when it is not re-tuned here.
-        result = json.loads((ROOT / "sixdof-h2_heave" / "result.json").read_text())
-        heave = [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
-    steps(ROOT.parent / "steps", heave)
+    # The steps table includes the recorded heave-aware H2 even when it is not re-tuned here.
+    steps(ROOT.parent / "steps", heave or heave_values())
     (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
     (ROOT / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
     print(json.dumps(timings, indent=2))

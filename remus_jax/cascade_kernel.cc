@@ -18,7 +18,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
-#include <cstring>
 #include <vector>
 
 #include <pmmintrin.h>
@@ -34,15 +33,21 @@ constexpr int kCosts = 13;
 constexpr double kStateBound = 1e6;
 constexpr double kSaturationBand = 0.01;
 
+// The static attributes of a call (remus_jax.native._attributes), decoded by XLA's FFI.
 struct Config {
   int64_t steps, delay;
-  double ref_amp, pitch_amp, depth_amp;
-  int64_t ref_index, pitch_index, depth_index;
+  double ref_amp;
+  int64_t ref_index;
+  double pitch_amp;
+  int64_t pitch_index;
+  double depth_amp;
+  int64_t depth_index;
   double fin_limit, rate_bound, pitch_limit;  // +inf: no limit
   double coupling, dt;
   double fold_limit;
   bool settle;
   double settle_from;
+  int64_t np, nd, nm, taps;  // the controllers' state sizes and the delay line's taps
 };
 
 // One 64-byte SIMD register of vehicles (GCC vector extensions): 16 in float32, 8 in float64.
@@ -420,7 +425,7 @@ int64_t vehicles_of(const ffi::AnyBuffer& buffer, int trailing) {
   return count;
 }
 
-ffi::Error run(const Config& c, int64_t np, int64_t nd, int64_t nm, int64_t taps, int64_t k, ffi::AnyBuffer plant,
+ffi::Error run(const Config& c, int64_t k, ffi::AnyBuffer plant,
                ffi::AnyBuffer control, const ffi::AnyBuffer* tangent, ffi::AnyBuffer noise,
                ffi::Result<ffi::AnyBuffer> costs, ffi::Result<ffi::AnyBuffer>* dcosts) {
   const int64_t vehicles = vehicles_of(plant, 1);
@@ -432,11 +437,11 @@ ffi::Error run(const Config& c, int64_t np, int64_t nd, int64_t nm, int64_t taps
   const auto type = plant.element_type();
   bool done = false;
   if (type == ffi::DataType::F32) {
-    done = dispatch<float>(np, nd, nm, taps, k, c, plant.typed_data<float>(), control.typed_data<float>(),
+    done = dispatch<float>(c.np, c.nd, c.nm, c.taps, k, c, plant.typed_data<float>(), control.typed_data<float>(),
                            tangent ? tangent->typed_data<float>() : nullptr, noise.typed_data<float>(), vehicles,
                            costs->typed_data<float>(), dcosts ? (*dcosts)->typed_data<float>() : nullptr);
   } else if (type == ffi::DataType::F64) {
-    done = dispatch<double>(np, nd, nm, taps, k, c, plant.typed_data<double>(), control.typed_data<double>(),
+    done = dispatch<double>(c.np, c.nd, c.nm, c.taps, k, c, plant.typed_data<double>(), control.typed_data<double>(),
                             tangent ? tangent->typed_data<double>() : nullptr, noise.typed_data<double>(), vehicles,
                             costs->typed_data<double>(), dcosts ? (*dcosts)->typed_data<double>() : nullptr);
   } else {
@@ -447,72 +452,46 @@ ffi::Error run(const Config& c, int64_t np, int64_t nd, int64_t nm, int64_t taps
   return ffi::Error::Success();
 }
 
-Config config(int64_t steps, int64_t delay, double ref_amp, int64_t ref_index, double pitch_amp, int64_t pitch_index,
-              double depth_amp, int64_t depth_index, double fin_limit, double rate_bound, double pitch_limit,
-              double coupling, double dt, double fold_limit, bool settle, double settle_from) {
-  return Config{steps, delay, ref_amp, pitch_amp, depth_amp, ref_index, pitch_index, depth_index, fin_limit,
-                rate_bound, pitch_limit, coupling, dt, fold_limit, settle, settle_from};
-}
-
-#define REMUS_ATTRS(binding)                                                                              \
-  binding.Attr<int64_t>("steps")                                                                           \
-      .Attr<int64_t>("delay")                                                                              \
-      .Attr<double>("ref_amp")                                                                             \
-      .Attr<int64_t>("ref_index")                                                                          \
-      .Attr<double>("pitch_amp")                                                                           \
-      .Attr<int64_t>("pitch_index")                                                                        \
-      .Attr<double>("depth_amp")                                                                           \
-      .Attr<int64_t>("depth_index")                                                                        \
-      .Attr<double>("fin_limit")                                                                           \
-      .Attr<double>("rate_bound")                                                                          \
-      .Attr<double>("pitch_limit")                                                                         \
-      .Attr<double>("coupling")                                                                            \
-      .Attr<double>("dt")                                                                                  \
-      .Attr<double>("fold_limit")                                                                          \
-      .Attr<bool>("settle")                                                                                \
-      .Attr<double>("settle_from")                                                                         \
-      .Attr<int64_t>("np")                                                                                 \
-      .Attr<int64_t>("nd")                                                                                 \
-      .Attr<int64_t>("nm")                                                                                 \
-      .Attr<int64_t>("taps")
-
 ffi::Error primal(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer noise,
-                  ffi::Result<ffi::AnyBuffer> costs, int64_t steps, int64_t delay, double ref_amp, int64_t ref_index,
-                  double pitch_amp, int64_t pitch_index, double depth_amp, int64_t depth_index, double fin_limit,
-                  double rate_bound, double pitch_limit, double coupling, double dt,
-                  double fold_limit, bool settle, double settle_from, int64_t np, int64_t nd, int64_t nm,
-                  int64_t taps) {
-  Config c = config(steps, delay, ref_amp, ref_index, pitch_amp, pitch_index, depth_amp, depth_index, fin_limit,
-                    rate_bound, pitch_limit, coupling, dt, fold_limit, settle, settle_from);
-  return run(c, np, nd, nm, taps, 0, plant, control, nullptr, noise, costs, nullptr);
+                  ffi::Result<ffi::AnyBuffer> costs, Config c) {
+  return run(c, 0, plant, control, nullptr, noise, costs, nullptr);
 }
 
 ffi::Error tangents(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer tangent, ffi::AnyBuffer noise,
-                    ffi::Result<ffi::AnyBuffer> costs, ffi::Result<ffi::AnyBuffer> dcosts, int64_t steps,
-                    int64_t delay, double ref_amp, int64_t ref_index, double pitch_amp, int64_t pitch_index,
-                    double depth_amp, int64_t depth_index, double fin_limit, double rate_bound, double pitch_limit, double coupling, double dt, double fold_limit, bool settle,
-                    double settle_from, int64_t np, int64_t nd, int64_t nm, int64_t taps) {
-  Config c = config(steps, delay, ref_amp, ref_index, pitch_amp, pitch_index, depth_amp, depth_index, fin_limit,
-                    rate_bound, pitch_limit, coupling, dt, fold_limit, settle, settle_from);
+                    ffi::Result<ffi::AnyBuffer> costs, ffi::Result<ffi::AnyBuffer> dcosts, Config c) {
   auto dims = tangent.dimensions();
   const int64_t k = dims.size() >= 2 ? dims[dims.size() - 2] : 0;
-  return run(c, np, nd, nm, taps, k, plant, control, &tangent, noise, costs, &dcosts);
+  return run(c, k, plant, control, &tangent, noise, costs, &dcosts);
 }
 
 }  // namespace
 
+XLA_FFI_REGISTER_STRUCT_ATTR_DECODING(
+    Config, xla::ffi::StructMember<int64_t>("steps"), xla::ffi::StructMember<int64_t>("delay"),
+    xla::ffi::StructMember<double>("ref_amp"), xla::ffi::StructMember<int64_t>("ref_index"),
+    xla::ffi::StructMember<double>("pitch_amp"), xla::ffi::StructMember<int64_t>("pitch_index"),
+    xla::ffi::StructMember<double>("depth_amp"), xla::ffi::StructMember<int64_t>("depth_index"),
+    xla::ffi::StructMember<double>("fin_limit"), xla::ffi::StructMember<double>("rate_bound"),
+    xla::ffi::StructMember<double>("pitch_limit"), xla::ffi::StructMember<double>("coupling"),
+    xla::ffi::StructMember<double>("dt"), xla::ffi::StructMember<double>("fold_limit"),
+    xla::ffi::StructMember<bool>("settle"), xla::ffi::StructMember<double>("settle_from"),
+    xla::ffi::StructMember<int64_t>("np"), xla::ffi::StructMember<int64_t>("nd"),
+    xla::ffi::StructMember<int64_t>("nm"), xla::ffi::StructMember<int64_t>("taps"));
+
 XLA_FFI_DEFINE_HANDLER_SYMBOL(RemusCascade, primal,
-                              REMUS_ATTRS(ffi::Ffi::Bind()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Ret<ffi::AnyBuffer>()));
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>()
+                                  .Attrs<Config>());
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(RemusCascadeTangents, tangents,
-                              REMUS_ATTRS(ffi::Ffi::Bind()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Arg<ffi::AnyBuffer>()
-                                              .Ret<ffi::AnyBuffer>()
-                                              .Ret<ffi::AnyBuffer>()));
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>()
+                                  .Attrs<Config>());

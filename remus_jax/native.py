@@ -15,7 +15,7 @@ state held in SIMD registers for the whole run. It is called through `jax.ffi`:
 - reverse mode is not available through it; `engine="scan"` (`remus_jax.fleet`) is.
 
 The `lax.scan` simulator stays the reference and the path for accelerators, reverse
-mode, the 6-DOF plant and anything the kernel was not compiled for (`supported`).
+mode, the 6-DOF plant and anything the kernel was not compiled for (`why_not`).
 tests/test_native.py checks both paths agree, primal and tangents.
 """
 
@@ -49,6 +49,8 @@ MAX_TAPS = 5
 uncertain by up to +-15% at dt = 0.05 s."""
 MAX_DIRECTIONS = 3
 """Tangent directions per kernel pass; more are split into passes of this many."""
+COSTS = len(RunningCosts._fields)
+"""Running costs per vehicle the kernel returns, in `RunningCosts` order."""
 ENGINE_VARIABLE = "REMUS_JAX_ENGINE"
 """Set to "scan" to keep every fleet on the `lax.scan` path (read when a fleet function is traced)."""
 
@@ -188,7 +190,7 @@ def _sharded(function, replicated: int):
 
 def _primal(plant, control, noise, attributes):
     def call(plant, control, noise):
-        result = jax.ShapeDtypeStruct(plant.shape[:-1] + (13,), plant.dtype)
+        result = jax.ShapeDtypeStruct(plant.shape[:-1] + (COSTS,), plant.dtype)
         return jax.ffi.ffi_call("remus_cascade", result, vmap_method="broadcast_all")(
             plant, control, noise, **dict(attributes))
 
@@ -196,11 +198,12 @@ def _primal(plant, control, noise, attributes):
 
 
 def _with_tangents(plant, control, tangent, noise, attributes):
-    """Costs (n, 13) and their tangents (n, k, 13) for control tangents (n, k, Pc), in passes of at
+    """Costs (n, COSTS) and their tangents (n, k, COSTS) for control tangents (n, k, Pc), in passes of at
     most `MAX_DIRECTIONS` directions."""
     def call(plant, control, tangent, noise):
         n, directions = tangent.shape[0], tangent.shape[1]
-        results = (jax.ShapeDtypeStruct((n, 13), plant.dtype), jax.ShapeDtypeStruct((n, directions, 13), plant.dtype))
+        results = (jax.ShapeDtypeStruct((n, COSTS), plant.dtype),
+                   jax.ShapeDtypeStruct((n, directions, COSTS), plant.dtype))
         return jax.ffi.ffi_call("remus_cascade_tangents", results, vmap_method="broadcast_all")(
             plant, control, tangent, noise, **dict(attributes))
 
@@ -235,7 +238,7 @@ def _tangent_function(attributes: tuple):
         n = plant.shape[1]
         flat = lambda a: a.reshape((axis_size * n,) + a.shape[2:])  # noqa: E731
         costs, dcosts = tangents(flat(plant), flat(control), flat(tangent), noise)
-        return (costs.reshape(axis_size, n, 13), dcosts.reshape(axis_size, n, 13)), (True, True)
+        return (costs.reshape(axis_size, n, COSTS), dcosts.reshape(axis_size, n, COSTS)), (True, True)
 
     return tangents
 
@@ -247,7 +250,7 @@ def _arrays(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: Dela
 
 
 def _costs(matrix: jax.Array) -> RunningCosts:
-    return RunningCosts(*(matrix[..., i] for i in range(len(RunningCosts._fields))))
+    return RunningCosts(*(matrix[..., i] for i in range(COSTS)))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3, 4))
