@@ -40,13 +40,13 @@ from remus_jax.validation import RemusValueError
 
 
 def _limit(text: str) -> float | None:
-    """A limit in degrees, or none/off for no limit."""
+    """A limit (in degrees) or a rate, or none/off for none."""
     if text.strip().lower() in ("none", "off"):
         return None
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of degrees or 'none'") from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number or 'none'") from None
 
 
 def _folder(text: str) -> Path:
@@ -86,6 +86,9 @@ def _limit_arguments(group, *, default: str) -> None:
                        help=f"stern-plane rate limit [deg/s], or none ({default})")
     group.add_argument("--pitch-limit-deg", type=_limit, default=argparse.SUPPRESS,
                        help=f"limit on the depth loop's pitch command theta_d [deg], or none ({default})")
+    group.add_argument("--reference-rate", type=_limit, default=argparse.SUPPRESS, metavar="M_S",
+                       help="ramp the depth command at this rate [m/s], or none for a step (default: a step, "
+                            "except `steps`, which ramps at remus_jax.scenario.GUIDANCE_RATE)")
 
 
 def _scenario_choice(group, *, default: str) -> None:
@@ -164,16 +167,18 @@ def _controller_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def limit_changes(args: argparse.Namespace) -> dict:
-    """Scenario changes for the limit flags that were given (in rad; None for 'none')."""
+    """Scenario changes for the limit and reference-rate flags that were given (angles in rad; None for
+    'none')."""
     changes = {}
     for flag, field in (("fin_limit_deg", "fin_limit"), ("fin_rate_limit_deg_s", "fin_rate_limit"),
-                        ("pitch_limit_deg", "pitch_command_limit")):
+                        ("pitch_limit_deg", "pitch_command_limit"), ("reference_rate", "reference_rate")):
         if hasattr(args, flag):
             value = getattr(args, flag)
             if value is not None and not value > 0:
                 raise RemusValueError(f"--{flag.replace('_', '-')} = {value:g} is not allowed; it must be > 0 "
-                                      f"(or none for no limit)")
-            changes[field] = None if value is None else math.radians(value)
+                                      f"(or none for {'a step' if field == 'reference_rate' else 'no limit'})")
+            degrees = field != "reference_rate"
+            changes[field] = None if value is None else math.radians(value) if degrees else value
     return changes
 
 
@@ -505,7 +510,7 @@ def parser() -> argparse.ArgumentParser:
                        help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
     steps.add_argument("--heave", type=float, nargs=3, metavar=("LAM", "LAM_BAR", "K_Q"),
                        help="the heave-aware H2 cascade's values (default 1 10 1.5)")
-    _scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 300.0))
+    _scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 400.0))
     _rerun_argument(steps)
     steps.set_defaults(run=_steps, default_precision=64)
 

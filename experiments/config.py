@@ -8,6 +8,7 @@ A configuration file has up to four tables; every key is optional:
     fin_limit_deg = 13.6            # false: no limit
     fin_rate_limit_deg_s = 30.0
     pitch_command_limit_deg = 30.0
+    reference_rate = 0.05           # m/s: the depth command ramps (false: a step)
     noise_depth = 0.02              # m; noise_pitch_deg, noise_rate_deg_s; noise_seed
 
     [vehicle]       # coefficients of the simulated vehicle (Table 1 by default)
@@ -200,6 +201,8 @@ def _scenario_settings(table: Mapping[str, Any]) -> dict[str, Any]:
             settings[key] = value
         elif key == "noise_seed":
             settings[key] = whole("scenario", key, value, 0, SEED_LIMIT)
+        elif key == "reference_rate" and value is False:
+            settings[key] = None
         elif key in _OPTIONAL_KEYS and value is False:
             settings[_DEGREE_KEYS[key]] = None
         elif key in _DEGREE_KEYS:

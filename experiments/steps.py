@@ -2,9 +2,10 @@
 
 For each controller (H2 at the paper's values, H2 at tuned values, Prestero's PD)
 and each step size (1, 5 and 10 m by default), one run of the trimmed 6-DOF
-vehicle and one of the paper's linear plant, in `STEP_SCENARIO` (the fin limited to
-13.6 deg and the pitch command to 30 deg, anti-windup on, no output disturbances,
-dt = 0.05 s, 300 s) with any [scenario] settings and flags on top of it.
+vehicle and one of the paper's linear plant, in `STEP_SCENARIO` (the depth command
+ramped at `GUIDANCE_RATE`, the fin limited to 13.6 deg and the pitch command to 30 deg,
+anti-windup on, no output disturbances, dt = 0.05 s, 400 s) with any [scenario]
+settings and flags on top of it (`--reference-rate none` gives the bare step).
 Writes steps.json, steps.png and the table.
 """
 
@@ -23,7 +24,7 @@ from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.heave import heave_model
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
-from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.scenario import GUIDANCE_RATE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 
 STEPS_M = (1.0, 5.0, 10.0)
@@ -64,9 +65,11 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
     return report
 
 
-STEP_SCENARIO = Scenario(dt=0.05, horizon=300.0, pitch_disturbance=0.0, depth_disturbance=0.0,
-                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT)
-"""The steps' scenario before the step size: no disturbances, the REMUS limits in the loop."""
+STEP_SCENARIO = Scenario(dt=0.05, horizon=400.0, pitch_disturbance=0.0, depth_disturbance=0.0,
+                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT,
+                         reference_rate=GUIDANCE_RATE)
+"""The steps' scenario before the step size: no disturbances, the REMUS limits in the loop, the
+depth change ramped at `GUIDANCE_RATE` (a 10 m change takes 200 s, so the run is 400 s)."""
 
 
 def step_scenario(step_m: float, base: Scenario = STEP_SCENARIO) -> Scenario:

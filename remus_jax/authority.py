@@ -36,3 +36,53 @@ def holdable(vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
     if scenario.fin_limit is None:
         return np.ones(fin.shape, dtype=bool)
     return np.abs(fin) < scenario.fin_limit
+
+
+GLIDE_RATE_STEP = 0.005
+"""Spacing [m/s] of the depth rates `glide_envelope` steps through."""
+GLIDE_RESIDUAL = 1e-6
+"""Largest residual (SI) at which a steady glide counts as found."""
+
+
+def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float = GLIDE_RATE_STEP
+                   ) -> dict[str, np.ndarray]:
+    """The steady straight descents and climbs a fin limit lets each trimmed 6-DOF vehicle hold.
+
+    The 6-DOF REMUS is about 7 N positively buoyant and runs at a constant thrust. Descending,
+    its thrust drives the buoyancy down the path, so it slows and its fins lose authority
+    (lift goes as u^2) while the moment to balance does not; climbing it speeds up. Each
+    vehicle's steady glides (`remus_jax.trim.steady_glides`) are traced from its level trim in
+    steps of `step` m/s up to `top`, each way. A rate counts as held when that glide and every
+    slower one exist and need fins within `fin_limit`.
+
+    Args:
+        vehicles: trimmed vehicles (`remus_jax.nonlinear.fly`), a batch or one.
+        fin_limit: |fin| bound [rad].
+
+    Returns:
+        "descent", "climb": the largest held rate of each [m/s] (0 where even the first step
+        is not held), per vehicle; "descent_fin": the stern plane [rad] of the fastest held
+        descent; "rates": the descent rates traced.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from remus_jax.trim import Trim, steady_glides
+
+    if np.ndim(vehicles.x0) == 1:
+        vehicles = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], vehicles)
+    rates = np.arange(1, int(round(top / step)) + 1) * step
+    level = Trim(vehicles.x0, vehicles.inputs0)
+    result = {"rates": rates}
+    for name, sign in (("descent", 1.0), ("climb", -1.0)):
+        glides = steady_glides(vehicles.params, level, sign * rates)
+        fins = np.max(np.abs(np.asarray(glides.inputs)), axis=-1)
+        residual = np.asarray(glides.residual)
+        held = np.cumprod((residual < GLIDE_RESIDUAL) & (fins <= fin_limit), axis=1).astype(bool)
+        count = held.sum(axis=1)
+        result[name] = count * step
+        if name == "descent":
+            stern = np.asarray(glides.inputs)[..., 0]
+            fastest = np.take_along_axis(stern, np.maximum(count - 1, 0)[:, None], axis=1)[:, 0]
+            result["descent_fin"] = np.where(count > 0, fastest, np.asarray(vehicles.inputs0)[:, 0])
+    return result

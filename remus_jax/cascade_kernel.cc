@@ -38,6 +38,7 @@ struct Config {
   int64_t steps, delay;
   double ref_amp;
   int64_t ref_index;
+  double ref_step;  // the ramp's move per step; 0: a step
   double pitch_amp;
   int64_t pitch_index;
   double depth_amp;
@@ -191,7 +192,10 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   const V U = P[12 + 3 * TAPS];
 
   for (int64_t k = 0; k < c.steps; ++k) {
-    const T z_d = k >= c.ref_index ? T(c.ref_amp) : T(0);
+    const T z_d = k < c.ref_index ? T(0)
+                  : c.ref_step > 0 ? std::copysign(std::min(T(std::fabs(c.ref_amp)),
+                                                            T(c.ref_step) * T(k - c.ref_index + 1)), T(c.ref_amp))
+                                   : T(c.ref_amp);
     const T d = k >= c.pitch_index ? T(c.pitch_amp) : T(0);
     const T d1 = k >= c.depth_index ? T(c.depth_amp) : T(0);
     const T n_z = noise[3 * k], n_theta = noise[3 * k + 1], n_q = noise[3 * k + 2];
@@ -469,7 +473,7 @@ ffi::Error tangents(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer
 XLA_FFI_REGISTER_STRUCT_ATTR_DECODING(
     Config, xla::ffi::StructMember<int64_t>("steps"), xla::ffi::StructMember<int64_t>("delay"),
     xla::ffi::StructMember<double>("ref_amp"), xla::ffi::StructMember<int64_t>("ref_index"),
-    xla::ffi::StructMember<double>("pitch_amp"), xla::ffi::StructMember<int64_t>("pitch_index"),
+    xla::ffi::StructMember<double>("ref_step"),    xla::ffi::StructMember<double>("pitch_amp"), xla::ffi::StructMember<int64_t>("pitch_index"),
     xla::ffi::StructMember<double>("depth_amp"), xla::ffi::StructMember<int64_t>("depth_index"),
     xla::ffi::StructMember<double>("fin_limit"), xla::ffi::StructMember<double>("rate_bound"),
     xla::ffi::StructMember<double>("pitch_limit"), xla::ffi::StructMember<double>("coupling"),

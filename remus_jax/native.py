@@ -156,7 +156,7 @@ def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, in
     infinite = math.inf
     values = {
         "steps": scenario.num_steps, "delay": delay.steps,
-        "ref_amp": ref, "ref_index": ref_index, "pitch_amp": pitch, "pitch_index": pitch_index,
+        "ref_amp": ref, "ref_index": ref_index, "ref_step": scenario.reference_step, "pitch_amp": pitch, "pitch_index": pitch_index,
         "depth_amp": depth, "depth_index": depth_index,
         "fin_limit": infinite if scenario.fin_limit is None else scenario.fin_limit,
         "rate_bound": infinite if scenario.fin_rate_limit is None else scenario.fin_rate_limit * scenario.dt,

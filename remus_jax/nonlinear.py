@@ -33,8 +33,8 @@ from remus_jax.delay import DelayLine
 from remus_jax.integrate import rk4
 from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import (STATE_BOUND, Fold, Sample, Trajectory, limit_fin, measurement_noise, scan_cascade,
-                                scenario_steps, step_signal)
+from remus_jax.simulate import (STATE_BOUND, Fold, Sample, Trajectory, limit_fin, measurement_noise, reference_signal,
+                                scan_cascade, scenario_steps, step_signal)
 from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
@@ -188,7 +188,7 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
                               f"(got a delay line with fractional={delay.fractional}, spread={delay.spread})")
     dt, plant = scenario.dt, vehicle.plant
     dtype = vehicle.x0.dtype
-    reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
+    _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     x0, (fin0, rudder0) = vehicle.x0, (vehicle.inputs0[0], vehicle.inputs0[1])
     speed = x0[0]
@@ -201,7 +201,7 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     def step(carry, delayed):
         x, controls, last_fin, tumbled, k, accumulator = carry
         z, theta, q = x[8] - x0[8], x[10] - x0[10], x[4]
-        z_d = step_signal(k, *reference)
+        z_d = reference_signal(k, scenario)
         d = step_signal(k, *pitch_disturbance)
         d1 = step_signal(k, *depth_disturbance)
         noise = measurement_noise(scenario, k, dtype)

@@ -18,6 +18,12 @@ PITCH_COMMAND_LIMIT = math.radians(30.0)
 autopilot saturates its pitch command at 30 deg (MSS / PythonVehicleSimulator), and
 the nonlinear plant's docstring notes the REMUS's own software stops the vehicle there."""
 
+GUIDANCE_RATE = 0.05
+"""The rate [m/s] at which `remus-jax steps` and the 6-DOF tunes ramp a depth change: inside the
+slowest steady descent that the 13.6 deg fin lets any vehicle of the paper's uncertainty set hold
+on the 6-DOF plant (`remus_jax.authority.glide_envelope`; the fleet's distribution is recorded in
+benchmarks/results/sixdof_fleet.json). A step asks every vehicle for more."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
@@ -32,6 +38,11 @@ class Scenario:
         dt: step [s], > 0.
         horizon: simulated time [s]; the run holds round(horizon / dt) steps.
         reference_depth: step in z_d [m]; reference_time: when [s].
+        reference_rate: None for a step; otherwise the depth command passes a rate
+            limiter and ramps to reference_depth at this rate [m/s], as an AUV's
+            guidance issues a depth change. A positively buoyant REMUS has a largest
+            steady descent rate inside its fin limit (`remus_jax.glide`), and a step
+            that asks for more can trap it in a dive it cannot pull out of.
         pitch_disturbance: step in d [rad]; pitch_disturbance_time: when [s].
         depth_disturbance: step in d1 [m]; depth_disturbance_time: when [s].
         fin_limit: |delta_s| bound [rad] (`REMUS_FIN_LIMIT` for the REMUS), or None.
@@ -51,6 +62,7 @@ class Scenario:
     horizon: float = 1300.0
     reference_depth: float = 1.0
     reference_time: float = 0.0
+    reference_rate: float | None = None
     pitch_disturbance: float = 1.0
     pitch_disturbance_time: float = 500.0
     depth_disturbance: float = 1.0
@@ -85,6 +97,8 @@ class Scenario:
                     f"{time} = {getattr(self, time):g} s is not inside the horizon of {self.horizon:g} s; "
                     f"lengthen the horizon, move the disturbance earlier or set {amplitude} = 0"
                 )
+        if self.reference_rate is not None:
+            require_positive("reference_rate", self.reference_rate)
         if self.fin_limit is not None:
             require_positive("fin_limit", self.fin_limit)
         if self.fin_rate_limit is not None:
@@ -106,6 +120,11 @@ class Scenario:
     def num_steps(self) -> int:
         """Steps in the run."""
         return int(round(self.horizon / self.dt))
+
+    @property
+    def reference_step(self) -> float:
+        """How far the depth command moves per step [m]: the ramp's rate times dt, or 0 for a step."""
+        return 0.0 if self.reference_rate is None else self.reference_rate * self.dt
 
     def step_index(self, time: float) -> int:
         """The step at which an event at `time` [s] takes effect."""

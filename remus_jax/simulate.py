@@ -15,6 +15,7 @@ Fleets are `jax.vmap` of `rollout`; see `remus_jax.fleet`.
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple, Protocol
 
 import jax
@@ -73,6 +74,16 @@ def step_signal(k: jax.Array, amplitude: float, index: int) -> jax.Array:
     return jnp.where(k >= index, amplitude, 0.0)
 
 
+def reference_signal(k: jax.Array, scenario: Scenario) -> jax.Array:
+    """The depth command z_d at step k: the scenario's step, or its ramp at `reference_rate`
+    (the step through a rate limiter: it moves `reference_step` per step from the step's index)."""
+    amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
+    if scenario.reference_rate is None:
+        return step_signal(k, amplitude, index)
+    ramp = jnp.minimum(abs(amplitude), scenario.reference_step * (k - index + 1))
+    return jnp.where(k >= index, math.copysign(1.0, amplitude) * ramp, 0.0)
+
+
 def measurement_noise(scenario: Scenario, k: jax.Array, dtype) -> jax.Array:
     """(n_z, n_theta, n_q) at step k: seeded white noise, the same for every vehicle (zeros without noise)."""
     if not scenario.noisy:
@@ -113,12 +124,12 @@ def rollout(
     plant = discretize(vehicle, dt, delay, depth_from_pitch_output=scenario.depth_from_pitch_output)
     dtype = plant.Phi.dtype
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
-    reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
+    _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
 
     def step(carry, delayed):
         x, controls, history, k, accumulator = carry
         q, z, theta = x[0], x[1], x[2]
-        z_d = step_signal(k, *reference)
+        z_d = reference_signal(k, scenario)
         d = step_signal(k, *pitch_disturbance)
         d1 = step_signal(k, *depth_disturbance)
         noise = measurement_noise(scenario, k, dtype)
@@ -170,10 +181,10 @@ def scan_cascade(step, carry, scenario: Scenario, delay: DelayLine, fold: Fold |
     if fold is not None:
         return carry[-1]
     k = jnp.arange(scenario.num_steps)
-    reference, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
+    _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     return Trajectory(
         t=(k * scenario.dt).astype(dtype),
-        z_d=step_signal(k, *reference).astype(dtype),
+        z_d=reference_signal(k, scenario).astype(dtype),
         d=step_signal(k, *pitch_disturbance).astype(dtype),
         d1=step_signal(k, *depth_disturbance).astype(dtype),
         **samples._asdict(),

@@ -4,6 +4,10 @@ Straight and level: p = q = r = 0, constant depth (z_n dot = 0), constant headin
 The unknowns are u, v, w, phi, theta, delta_s, delta_r; the equations are the six
 body accelerations and the depth rate, all zero. With Prestero's propeller torque
 K_prop the vehicle trims at a small roll angle (his measured -5.3 deg offset).
+
+`steady_glides` solves the same equations with the depth rate held at a given value
+instead of 0: the steady, straight descents (> 0) and climbs (< 0) of the vehicle at
+its constant thrust, and the stern plane each one needs.
 """
 
 from __future__ import annotations
@@ -41,11 +45,11 @@ def _unpack(unknowns: jax.Array) -> tuple[jax.Array, jax.Array]:
     return x, jnp.stack([delta_s, delta_r])
 
 
-def _residual(params: SixDofParams, unknowns: jax.Array) -> jax.Array:
+def _residual(params: SixDofParams, unknowns: jax.Array, depth_rate=0.0) -> jax.Array:
     x, inputs = _unpack(unknowns)
     rates = derivative(params, x, inputs)
     # Body accelerations and the depth rate; the Euler-angle rates vanish with p = q = r = 0.
-    return jnp.concatenate([rates[:6], rates[8:9]])
+    return jnp.concatenate([rates[:6], rates[8:9] - depth_rate])
 
 
 def trim(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
@@ -97,18 +101,58 @@ def trim_fleet(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
     return Trim(x, inputs)
 
 
+def _newton(params: SixDofParams, start: jax.Array, depth_rate=0.0):
+    """Newton's method on one vehicle's steady-flight equations: (unknowns, residual)."""
+    function = lambda z: _residual(params, z, depth_rate)  # noqa: E731
+
+    def iteration(_, z):
+        return z - jnp.linalg.solve(jax.jacfwd(function)(z), function(z))
+
+    solution = jax.lax.fori_loop(0, TRIM_ITERATIONS, iteration, start)
+    return solution, function(solution)
+
+
 @jax.jit
 def _newton_fleet(params: SixDofParams, guess: jax.Array):
-    def newton(one, start):
-        function = lambda z: _residual(one, z)  # noqa: E731
+    return jax.vmap(_newton)(params, guess)
 
-        def iteration(_, z):
-            return z - jnp.linalg.solve(jax.jacfwd(function)(z), function(z))
 
-        solution = jax.lax.fori_loop(0, TRIM_ITERATIONS, iteration, start)
-        return solution, function(solution)
+class Glides(NamedTuple):
+    """Steady straight flight at given depth rates, per vehicle and rate (leading axes n, m).
 
-    return jax.vmap(newton)(params, guess)
+    Attributes:
+        depth_rate: the rates [m/s], > 0 descending (m).
+        x, inputs: the 12-state equilibrium and the fins (n, m, 12) and (n, m, 2).
+        residual: the largest |acceleration| or depth-rate error Newton's method left (n, m);
+            past the largest steady rate the thrust can hold, no equilibrium exists and this is
+            large (or not finite).
+    """
+
+    depth_rate: jax.Array
+    x: jax.Array
+    inputs: jax.Array
+    residual: jax.Array
+
+
+@jax.jit
+def steady_glides(params: SixDofParams, level: Trim, depth_rates: jax.Array) -> Glides:
+    """The steady glides of a batch of vehicles at each of `depth_rates` (increasing away from 0, one
+    sign), by continuation: each rate's Newton solve starts from the previous rate's solution, the
+    first from the level `trim` (`trim_fleet`)."""
+
+    def one(params, x, inputs):
+        start = jnp.stack([x[0], x[1], x[2], x[9], x[10], inputs[0], inputs[1]])
+
+        def advance(z, rate):
+            solution, residual = _newton(params, z, rate)
+            return solution, (solution, jnp.max(jnp.abs(residual)))
+
+        _, (solutions, residuals) = jax.lax.scan(advance, start, depth_rates)
+        states, fins = jax.vmap(_unpack)(solutions)
+        return states, fins, residuals
+
+    x, inputs, residual = jax.vmap(one)(params, level.x, level.inputs)
+    return Glides(depth_rates, x, inputs, residual)
 
 
 class Linearisation(NamedTuple):

@@ -37,7 +37,8 @@ def test_the_kernel_is_built_where_a_compiler_is():
 
 
 def random_case(rng: np.random.Generator):
-    """A random controller and scenario: delay whole, fractional or none, limits and noise on or off."""
+    """A random controller and scenario: delay whole, fractional or none, limits and noise on or off,
+    the depth command a step or a ramp."""
     dt = float(rng.choice([0.05, 0.1]))
     options = {
         "fin_limit": REMUS_FIN_LIMIT if rng.random() < 0.6 else None,
@@ -63,6 +64,8 @@ def random_case(rng: np.random.Generator):
     vehicles = sample_vehicles(uncertainty, REMUS_NOMINAL, jax.random.key(int(rng.integers(1000))), 19)
     if tau >= 0:
         vehicles = vehicles.replace(tau=jnp.full(19, float(tau)))
+    if rng.random() < 0.5:
+        scenario = scenario.replace(reference_rate=float(rng.uniform(0.02, 0.5)))
     return kind, vehicles, cascade, scenario
 
 

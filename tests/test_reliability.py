@@ -121,6 +121,8 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     (b"[tuning]\nseed = 99999999999999999\n", "from 0 to 4294967295"),
     (b"[controller]\nlam = 3.0\n", "a [controller] table does not apply to tune"),
     (b"[scenario]\nfin_limit_deg = -5\n", "scenario.fin_limit_deg = -5 is not allowed"),
+    (b"[scenario]\nreference_rate = -0.1\n", "reference_rate = -0.1 is not allowed"),
+    (b"[scenario]\nreference_rate = true\n", "scenario.reference_rate = True"),
 ])
 def test_bad_configuration_files_are_one_line_errors(tmp_path, capsys, text, fragment):
     path = tmp_path / "run.toml"
@@ -160,6 +162,7 @@ def test_bad_flags_are_refused_by_the_parser(tmp_path, capsys, argv, fragment):
     (["steps", "--tau", "0.43"], "tau = 0.43 s is 8.6 steps of dt = 0.05 s; choose tau = 0.4 or 0.45 s"),
     (["steps", "--horizon", "0"], "horizon = 0 is not allowed"),
     (["steps", "--step", "0"], "--step 0 is not allowed"),
+    (["steps", "--reference-rate", "0"], "--reference-rate = 0 is not allowed; it must be > 0 (or none for a step)"),
     (["steps", "--tuned", "-1", "5"], "lam = -1 is not allowed"),
 ])
 def test_conflicting_or_meaningless_flags_are_one_line_errors_before_any_output(tmp_path, capsys, argv, fragment):

@@ -44,6 +44,26 @@ def test_matches_python_control_discrete_loop(vehicle):
     np.testing.assert_allclose(trajectory.delta_s_cmd, expected[2], atol=1e-5)
 
 
+@pytest.mark.parametrize("depth", [2.0, -0.7])
+def test_a_ramped_depth_command_matches_python_control_driven_by_the_ramp(depth):
+    """reference_rate: z_d moves rate * dt per step from the step's index until it reaches the step; the
+    loop is python-control's discrete loop driven by that sequence, built here from its definition."""
+    dt, rate = 0.05, 0.1
+    scenario = SHORT.replace(dt=dt, reference_depth=depth, reference_time=10.0, reference_rate=rate)
+    trajectory = simulate(REMUS_NOMINAL, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, dt), scenario)
+    k = np.arange(scenario.num_steps)
+    ramp = np.where(k >= 200, np.sign(depth) * np.minimum(abs(depth), rate * dt * (k - 199)), 0.0)
+    np.testing.assert_allclose(trajectory.z_d, ramp, rtol=0, atol=1e-12)
+    assert trajectory.z_d[200] == pytest.approx(np.sign(depth) * rate * dt) and trajectory.z_d[199] == 0.0
+    plant = ct.sample_system(plant_ss(U=REMUS_NOMINAL.U, **table(REMUS_NOMINAL)), dt, "zoh")
+    pitch = ct.sample_system(eq37(10.2, 0.4, **TABLE1), dt, "tustin")
+    loop = cascade(plant, discrete_delay(8, dt), pitch, ct.sample_system(eq49(10.2, 15.8, 0.4, 1.0), dt, "tustin"))
+    drive = inputs(scenario, k * dt)
+    drive[0] = ramp
+    expected = ct.forced_response(loop, k * dt, drive).outputs
+    np.testing.assert_allclose(trajectory.z, expected[0], atol=1e-5)
+
+
 @pytest.mark.parametrize("controller", ["h2", "pd_rate"])
 @pytest.mark.parametrize("vehicle", [REMUS_NOMINAL, OFF_NOMINAL], ids=["nominal", "off-nominal"])
 def test_converges_to_continuous_loop_with_pade_delay(controller, vehicle):
@@ -148,6 +168,8 @@ def test_delay_longer_than_horizon_blocks_and_zero_delay():
         ({"horizon": 400.0}, "pitch_disturbance_time = 500 s is not inside the horizon of 400 s"),
         ({"horizon": 800.0}, "depth_disturbance_time = 900 s is not inside the horizon of 800 s"),
         ({"fin_limit": 0.0}, "fin_limit = 0 is not allowed"),
+        ({"reference_rate": 0.0}, "reference_rate = 0 is not allowed; it must be > 0"),
+        ({"reference_rate": float("nan")}, "reference_rate"),
     ],
 )
 def test_bad_scenarios_are_named(changes, fragment):
