@@ -1,15 +1,21 @@
 """Validation on the truth model: depth steps over 1000 uncertain 6-DOF vehicles.
 
-For each controller (the heave-aware H2 cascade and Prestero's PD, at the values given
-below or on the command line) and each step (1, 5 and 10 m), the paper's uncertainty
-set is sampled (seed 0), every vehicle is trimmed and flown as Prestero's 6-DOF REMUS
-with tau = 0.4 s, the 13.6 deg fin and 30 deg pitch-command limits, anti-windup on and
-no disturbances (`experiments.steps.STEP_SCENARIO`, 300 s at dt = 0.05), and the fleet
-is summarised: stable fraction (`remus_jax.costs.is_stable`), vehicles that tumble, the
-peak-to-peak depth error over the last 60 s (p50, p95, max), ISE, the fin's time at its
-limit, and the worst vehicle (largest tail peak-to-peak, then largest ISE) with its own
-step report (settling time, overshoot, peak pitch). Beside it, the closed loop's spectral
-radius on the nominal vehicle's 4-state model and the largest delay it tolerates.
+For each controller (the heave-aware H2 cascade and a PD on the pitch rate, at the values
+given below or on the command line) and each depth change (1, 5 and 10 m), the paper's
+uncertainty set is sampled (seed 0), every vehicle is trimmed and flown as Prestero's
+6-DOF REMUS with tau = 0.4 s, the 13.6 deg fin and 30 deg pitch-command limits,
+anti-windup on and no disturbances (`experiments.steps.STEP_SCENARIO`, 400 s at
+dt = 0.05), and the fleet is summarised: stable fraction (`remus_jax.costs.is_stable`),
+vehicles that tumble, the peak-to-peak depth error over the last 60 s (p50, p95, max),
+ISE, the fin's time at its limit, and the worst vehicle (largest tail peak-to-peak, then
+largest ISE) with its own step report (settling time, overshoot, peak pitch). Beside it,
+the closed loop's spectral radius on the nominal vehicle's 4-state model and the largest
+delay it tolerates.
+
+Each change is flown twice: ramped at `GUIDANCE_RATE` (the steps' default, "guided") and
+as a bare step ("step", the paper's command). Before that, the steady descents each
+vehicle's fin can hold (`remus_jax.authority.glide_envelope`) are recorded for the fleet
+and the uncertainty box's 16 corners.
 
     python benchmarks/sixdof_fleet.py [--heave LAM LAM_BAR K_Q] [--pd KP TAU_D GAMMA] [--samples 1000] [--out FILE]
 
@@ -31,24 +37,48 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments import outputs  # noqa: E402
 from experiments.config import ControllerSpec, RunConfig  # noqa: E402
-from experiments.steps import HEAVE, STEP_SCENARIO, linearised_report, step_report, step_scenario  # noqa: E402
+from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, step_report, step_scenario  # noqa: E402
+from remus_jax.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take  # noqa: E402
+from remus_jax.scenario import GUIDANCE_RATE  # noqa: E402
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles, take  # noqa: E402
 
 RESULT = Path(__file__).resolve().parent / "results" / "sixdof_fleet.json"
-PD_FLOWN = (0.3, 3.0, -0.3)
-"""A rate-PD that flies the nominal 6-DOF vehicle (Kp, tau_d, gamma)."""
+COMMANDS = {"guided": STEP_SCENARIO, "step": STEP_SCENARIO.replace(reference_rate=None)}
+"""The depth change ramped at GUIDANCE_RATE, and the bare step."""
+
+
+def envelope_record(samples: int) -> dict:
+    """The steady descent rates the 13.6 deg fin lets the fleet and the box's corners hold."""
+    plant, limit = NonlinearPlant(), STEP_SCENARIO.fin_limit
+    fleet = glide_envelope(fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples), plant,
+                               fin_limit=limit), limit)["descent"]
+    corners = glide_envelope(fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), plant, fin_limit=limit),
+                             limit)["descent"]
+    nominal = float(glide_envelope(fly(REMUS_NOMINAL, plant, fin_limit=limit), limit)["descent"][0])
+    return {"guidance_rate_m_s": GUIDANCE_RATE, "nominal_descent_m_s": nominal,
+            "fleet_descent_m_s": {"min": float(fleet.min()), "p1": float(np.percentile(fleet, 1)),
+                                  "p5": float(np.percentile(fleet, 5)), "p50": float(np.median(fleet)),
+                                  "max": float(fleet.max())},
+            "fleet_below": {f"{rate:g}": int((fleet < rate).sum()) for rate in (GUIDANCE_RATE, 0.1, 0.2)},
+            "corner_descent_m_s": corners.tolist(),
+            "corners_below_guidance": int((corners < GUIDANCE_RATE).sum())}
 
 
 def fleet_steps(spec: ControllerSpec, samples: int, steps_m=(1.0, 5.0, 10.0)) -> dict:
     plant = NonlinearPlant()
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
     flying = fly(vehicles, plant, fin_limit=STEP_SCENARIO.fin_limit)
+    return {command: _fleet_steps(spec, vehicles, flying, plant, base, steps_m) for command, base in COMMANDS.items()}
+
+
+def _fleet_steps(spec, vehicles, flying, plant, base, steps_m) -> dict:
+    samples = int(np.asarray(vehicles.U).shape[0])
     results = {}
     for step in steps_m:
-        scenario = step_scenario(step)
+        scenario = step_scenario(step, base)
         cascade = spec.build(REMUS_NOMINAL, scenario.dt, plant)
         started = time.perf_counter()
         costs = evaluate_fleet(flying, cascade, scenario, chunk_size=samples)
@@ -71,8 +101,12 @@ def fleet_steps(spec: ControllerSpec, samples: int, steps_m=(1.0, 5.0, 10.0)) ->
                               **step_report(config.simulate(), scenario)},
             "seconds": elapsed,
         }
-    linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, plant)["nominal"]
-    return {"controller": dataclasses.asdict(spec), "steps": results,
+    return results
+
+
+def controller_record(spec: ControllerSpec, samples: int) -> dict:
+    linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, NonlinearPlant())["nominal"]
+    return {"controller": dataclasses.asdict(spec), **fleet_steps(spec, samples),
             "nominal_four_state_spectral_radius": linear["four_state_spectral_radius"],
             "nominal_four_state_largest_delay_s": linear["four_state_largest_delay_s"]}
 
@@ -80,22 +114,29 @@ def fleet_steps(spec: ControllerSpec, samples: int, steps_m=(1.0, 5.0, 10.0)) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--heave", type=float, nargs=3, default=HEAVE, metavar=("LAM", "LAM_BAR", "K_Q"))
-    parser.add_argument("--pd", type=float, nargs=3, default=PD_FLOWN, metavar=("KP", "TAU_D", "GAMMA"))
+    parser.add_argument("--pd", type=float, nargs=3, default=RATE_PD, metavar=("KP", "TAU_D", "GAMMA"))
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--out", type=Path, default=RESULT)
     args = parser.parse_args()
     jax.config.update("jax_enable_x64", True)
     specs = {"H2 heave": ControllerSpec("h2_heave", args.heave[0], args.heave[1], k_q=args.heave[2]),
              "PD (rate)": ControllerSpec("pd_rate", Kp=args.pd[0], tau_d=args.pd[1], gamma=args.pd[2])}
-    record = {name: fleet_steps(spec, args.samples) for name, spec in specs.items()}
-    outputs.write_json(args.out, record)
+    envelope = envelope_record(args.samples)
+    print(f"steady descent the 13.6 deg fin holds: {envelope['fleet_descent_m_s']['min']:.3g} to "
+          f"{envelope['fleet_descent_m_s']['max']:.3g} m/s over the fleet (median "
+          f"{envelope['fleet_descent_m_s']['p50']:.3g}); {envelope['corners_below_guidance']} of 16 corners below "
+          f"the guidance's {GUIDANCE_RATE:g} m/s")
+    record = {name: controller_record(spec, args.samples) for name, spec in specs.items()}
+    outputs.write_json(args.out, {"glide_envelope": envelope, **record})
     for name, entry in record.items():
-        for step, r in entry["steps"].items():
-            w = r["worst_vehicle"]
-            print(f"{name:>10} {step:>5}: stable {r['stable_fraction']:.3f} ({r['unstable']} unstable, "
-                  f"{r['tumbled']} tumbled), tail p2p p95 {r['tail_peak_to_peak_m']['p95']:.3g} m, max "
-                  f"{r['tail_peak_to_peak_m']['max']:.3g} m; worst vehicle settles in {w['settling_s']:.1f} s, "
-                  f"overshoot {w['overshoot_pct']:.1f}%")
+        for command in COMMANDS:
+            for step, r in entry[command].items():
+                w = r["worst_vehicle"]
+                settles = "never" if w["settling_s"] == float("inf") else f"{w['settling_s']:.1f} s"
+                print(f"{name:>10} {command:>6} {step:>5}: stable {r['stable_fraction']:.3f} ({r['unstable']} "
+                      f"unstable, {r['tumbled']} tumbled), tail p2p p95 {r['tail_peak_to_peak_m']['p95']:.3g} m, "
+                      f"max {r['tail_peak_to_peak_m']['max']:.3g} m; worst vehicle settles in {settles}, "
+                      f"overshoot {w['overshoot_pct']:.1f}%")
         print(f"{name:>10}: nominal 4-state spectral radius {entry['nominal_four_state_spectral_radius']:.5f}, "
               f"largest delay {entry['nominal_four_state_largest_delay_s']:.2f} s")
     print(f"wrote {args.out}")

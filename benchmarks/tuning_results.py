@@ -1,6 +1,6 @@
 """The tuning results README quotes: default H2 and PD tunes, their Ms fronts, the paper scenario's fin authority.
 
-    python benchmarks/tuning_results.py [--skip-front] [--sixdof]
+    python benchmarks/tuning_results.py [--skip-front] [--sixdof | --sixdof-only]
 
 Runs, each in a fresh process on the idle machine (the H2 tune with the compilation
 cache off, so its wall time is a cold start):
@@ -11,9 +11,11 @@ with `--sixdof`, the heave-aware H2 tuned on the 6-DOF fleet (`benchmarks/sixdof
 256 held-out vehicles, margin goals off, no measurement noise) into .../sixdof-h2_heave, the same with the noise
 (`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, Prestero's PD (rate derivative) tuned on the same
 fleet into .../sixdof-pd, then `benchmarks/sixdof_fleet.py` at the first's and the PD's values;
-`remus-jax steps` (the recorded 6-DOF tune's values as --heave, where there is one) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000 vehicles of the paper's uncertainty
-set no controller can hold at depth in the paper's scenario with the 13.6 deg fin. Checkpoint
-files and recordings are removed; result.json, report.md and the figures stay.
+`remus-jax steps` (the recorded 6-DOF tunes' values as --heave and --rate-pd, where there are
+some) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000
+vehicles of the paper's uncertainty set no controller can hold at depth in the paper's scenario
+with the 13.6 deg fin. `--sixdof-only` runs the 6-DOF part, the fleets and the steps alone.
+Checkpoint files and recordings are removed; result.json, report.md and the figures stay.
 """
 
 from __future__ import annotations
@@ -42,20 +44,22 @@ def run(arguments: list[str], out: Path, *, cache: bool = True) -> float:
     return time.perf_counter() - started
 
 
-def steps(out: Path, heave: list[str]) -> None:
-    """`remus-jax steps` with its defaults (the tuned H2 included; `heave`: the heave-aware values) into `out`."""
+def steps(out: Path) -> None:
+    """`remus-jax steps` with its defaults and the recorded 6-DOF tunes' values (`sixdof_values`) into `out`."""
+    heave, pd = sixdof_values("sixdof-h2_heave"), sixdof_values("sixdof-pd")
     subprocess.run([sys.executable, "-m", "experiments.cli", "steps", "--out", str(out), "--rerun", "off",
-                    *(["--heave", *heave] if heave else [])], check=False)
+                    *(["--heave", *heave] if heave else []), *(["--rate-pd", *pd] if pd else [])], check=False)
 
 
-def heave_values() -> list[str]:
-    """The recorded 6-DOF heave-aware H2's (lam, lam_bar, k_q) as `remus-jax steps --heave` takes them;
-    empty when it has not been tuned."""
-    path = ROOT / "sixdof-h2_heave" / "result.json"
+def sixdof_values(folder: str) -> list[str]:
+    """A recorded 6-DOF tune's knobs as the command line takes them: (lam, lam_bar, k_q) of
+    sixdof-h2_heave, (Kp, tau_d, gamma) of sixdof-pd; empty when it has not been tuned."""
+    path = ROOT / folder / "result.json"
     if not path.exists():
         return []
     result = json.loads(path.read_text())
-    return [f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
+    names = ("lam", "lam_bar", "k_q") if "k_q" in result else ("Kp", "tau_d", "gamma")
+    return [f"{result[name]:.4g}" for name in names]
 
 
 def paper_authority() -> dict:
@@ -71,14 +75,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-front", action="store_true", help="only the two point tunes and the authority count")
     parser.add_argument("--sixdof", action="store_true", help="also tune h2_heave on the 6-DOF fleet and validate it")
+    parser.add_argument("--sixdof-only", action="store_true", help="only the 6-DOF tunes, fleets and steps")
     args = parser.parse_args()
     ROOT.mkdir(parents=True, exist_ok=True)
-    timings = {"h2_cold_s": run([], ROOT / "h2", cache=False), "pd_s": run(["--controller", "pd"], ROOT / "pd")}
-    if not args.skip_front:
+    timings = {}
+    if not args.sixdof_only:
+        timings |= {"h2_cold_s": run([], ROOT / "h2", cache=False), "pd_s": run(["--controller", "pd"], ROOT / "pd")}
+    if not (args.skip_front or args.sixdof_only):
         timings["front_h2_s"] = run(["--front", "--held-out", "2000"], ROOT / "front-h2")
         timings["front_pd_s"] = run(["--front", "--controller", "pd", "--held-out", "2000"], ROOT / "front-pd")
-    heave: list[str] = []
-    if args.sixdof:
+    if args.sixdof or args.sixdof_only:
         timings["sixdof_h2_heave_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
                                             str(SIXDOF_CONFIG)], ROOT / "sixdof-h2_heave")
         timings["sixdof_h2_heave_noisy_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
@@ -86,13 +92,12 @@ def main() -> None:
                                                  ROOT / "sixdof-h2_heave-noisy")
         timings["sixdof_pd_s"] = run(["--plant", "nonlinear", "--controller", "pd", "--config", str(SIXDOF_CONFIG)],
                                      ROOT / "sixdof-pd")
-        heave = heave_values()
-        pd = json.loads((ROOT / "sixdof-pd" / "result.json").read_text())
-        subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")), "--heave", *heave,
-                        "--pd", *(f"{pd[name]:.4g}" for name in ("Kp", "tau_d", "gamma"))], check=False)
-    # The steps table includes the recorded heave-aware H2 even when it is not re-tuned here.
-    steps(ROOT.parent / "steps", heave or heave_values())
-    (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
+        subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")),
+                        "--heave", *sixdof_values("sixdof-h2_heave"), "--pd", *sixdof_values("sixdof-pd")], check=False)
+    # The steps table includes the recorded 6-DOF tunes even when they are not re-tuned here.
+    steps(ROOT.parent / "steps")
+    if not args.sixdof_only:
+        (ROOT / "paper_authority.json").write_text(json.dumps(paper_authority(), indent=2) + "\n")
     (ROOT / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
     print(json.dumps(timings, indent=2))
 

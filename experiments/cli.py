@@ -433,17 +433,17 @@ def summary_lines(config, result: dict) -> str:
 
 
 def _steps(args: argparse.Namespace) -> None:
-    from experiments.steps import HEAVE, STEP_SCENARIO, TUNED, check_steps, run_steps, steps_blueprint
+    from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, TUNED, check_steps, controllers, run_steps, \
+        steps_blueprint
 
     config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
-    tuned = tuple(args.tuned) if args.tuned else TUNED
-    heave = tuple(args.heave) if args.heave else HEAVE
-    steps_m = check_steps(args.step, tuned, config, heave)
+    specs = controllers(tuple(args.tuned or TUNED), tuple(args.heave or HEAVE), tuple(args.rate_pd or RATE_PD))
+    steps_m = check_steps(args.step, specs, config)
     plant = _plant(args, nonlinear=True)
     dataclasses.replace(config, plant=plant).check()
     out = outputs.ensure_dir(args.out)
-    with _recording(args, out, steps_blueprint(steps_m, tuned, heave)) as recording:
-        result = run_steps(out, config, steps_m=steps_m, tuned=tuned, heave=heave, plant=plant, recording=recording)
+    with _recording(args, out, steps_blueprint(steps_m, tuple(specs))) as recording:
+        result = run_steps(out, config, steps_m=steps_m, specs=specs, plant=plant, recording=recording)
     print(result["table"])
     print(f"wrote {out / 'steps.json'} and {out / 'steps.png'}")
 
@@ -510,6 +510,8 @@ def parser() -> argparse.ArgumentParser:
                        help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
     steps.add_argument("--heave", type=float, nargs=3, metavar=("LAM", "LAM_BAR", "K_Q"),
                        help="the heave-aware H2 cascade's values (default 1 10 1.5)")
+    steps.add_argument("--rate-pd", type=float, nargs=3, metavar=("KP", "TAU_D", "GAMMA"),
+                       help="the PD on the pitch rate (default 0.3 3 -0.3)")
     _scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 400.0))
     _rerun_argument(steps)
     steps.set_defaults(run=_steps, default_precision=64)

@@ -23,6 +23,7 @@ from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
 from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest_delay, spectral_radius
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.heave import heave_model
+from remus_jax.margins import controller_responses, margin_omega, plant_margins
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
 from remus_jax.scenario import GUIDANCE_RATE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
@@ -32,24 +33,32 @@ TUNED = (1.82, 6.52)
 """Where `remus-jax tune` with its defaults ends (README, "Tuning"); pass --tuned to use another result."""
 HEAVE = (1.0, 10.0, 1.5)
 """lambda, lambda-bar and k_q of the heave-aware H2 cascade (`remus_jax.heave`); pass --heave to use another."""
+RATE_PD = (0.3, 3.0, -0.3)
+"""Kp, tau_d and gamma of a PD on the measured pitch rate that flies the nominal 6-DOF vehicle; pass
+--rate-pd to use another (e.g. where `remus-jax tune --plant nonlinear --controller pd` ends)."""
 LINEAR_DELAY_LIMIT = 2.0
 """The largest delay searched for on the linearised loop [s]."""
 
 
-def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, float] = HEAVE
-                ) -> dict[str, ControllerSpec]:
+def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, float] = HEAVE,
+                rate_pd: tuple[float, float, float] = RATE_PD) -> dict[str, ControllerSpec]:
+    """The steps' controllers by name: the paper's H2, the H2 at tuned values, the heave-aware H2,
+    Prestero's PD (error derivative, his gains) and a PD on the pitch rate."""
     return {
         "H2 paper": ControllerSpec("h2", PAPER_LAM, PAPER_LAM_BAR),
         "H2 tuned": ControllerSpec("h2", *tuned),
         "H2 heave": ControllerSpec("h2_heave", heave[0], heave[1], k_q=heave[2]),
         "PD": ControllerSpec("pd"),
+        "PD rate": ControllerSpec("pd_rate", Kp=rate_pd[0], tau_d=rate_pd[1], gamma=rate_pd[2]),
     }
 
 
 def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: NonlinearPlant) -> dict:
     """Per controller, on the nominal 6-DOF vehicle's 4-state model at trim: the closed loop's
     spectral radius at the vehicle's delay and the largest delay it tolerates (`remus_jax.closed_loop`),
-    beside the same on the paper's 3-state model."""
+    beside the same on the paper's 3-state model, and the peak sensitivity Ms at the fin input of the
+    4-state loop (`remus_jax.margins`; with an open-loop unstable plant the gain and phase margins at a
+    crossover are no stability margins, Ms still bounds the input uncertainty the loop tolerates)."""
     dt, tau = base.scenario.dt, float(base.vehicle.tau)
     four = heave_model(fly(base.vehicle, plant, fin_limit=base.scenario.fin_limit))
     three = depth_plane_model(base.vehicle)
@@ -62,6 +71,8 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
             for model, linear in (("four_state", four), ("three_state", three))}
         report[name]["four_state_largest_delay_s"] = largest_delay(four, cascade, dt, LINEAR_DELAY_LIMIT)
         report[name]["three_state_largest_delay_s"] = largest_delay(three, cascade, dt, LINEAR_DELAY_LIMIT)
+        report[name]["four_state_ms"] = float(plant_margins(four, tau, controller_responses(
+            cascade, dt, margin_omega(dt))).ms)
     return report
 
 
@@ -76,13 +87,13 @@ def step_scenario(step_m: float, base: Scenario = STEP_SCENARIO) -> Scenario:
     return base.replace(reference_depth=step_m)
 
 
-def check_steps(steps_m, tuned, base: RunConfig, heave=HEAVE) -> tuple[float, ...]:
-    """The step sizes, each a finite depth change other than 0 [m]; raises, too, for tuned values
+def check_steps(steps_m, specs: dict[str, ControllerSpec], base: RunConfig) -> tuple[float, ...]:
+    """The step sizes, each a finite depth change other than 0 [m]; raises, too, for controller values
     that design no cascade."""
     for step in steps_m:
         if not (math.isfinite(step) and step != 0):
             raise RemusValueError(f"--step {step:g} is not allowed; a step is a finite depth change other than 0 m")
-    for spec in controllers(tuned, heave).values():
+    for spec in specs.values():
         spec.build(base.design, base.scenario.dt)
     return tuple(float(step) for step in steps_m)
 
@@ -112,15 +123,16 @@ def step_report(trajectory, scenario: Scenario) -> dict:
 
 
 def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARIO), *, steps_m=STEPS_M,
-              tuned=TUNED, heave=HEAVE, plant: NonlinearPlant = NonlinearPlant(),
+              specs: dict[str, ControllerSpec] | None = None, plant: NonlinearPlant = NonlinearPlant(),
               recording: viewer.Recording | None = None) -> dict:
-    """Every controller on every step, on the 6-DOF and the linear plant, in `base.scenario` with the
-    step as its reference; write steps.json and steps.png."""
+    """Every controller (`specs`, default `controllers()`) on every step, on the 6-DOF and the linear
+    plant, in `base.scenario` with the step as its reference; write steps.json and steps.png."""
+    specs = controllers() if specs is None else specs
     out = outputs.ensure_dir(out)
     results, runs = {}, {}
     for step_m in steps_m:
         scenario = step_scenario(step_m, base.scenario)
-        for name, spec in controllers(tuned, heave).items():
+        for name, spec in specs.items():
             for plant_name, chosen in (("nonlinear", plant), ("linear", None)):
                 config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)
                 trajectory = config.simulate()
@@ -129,11 +141,12 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
                 runs[(step_m, name, plant_name)] = trajectory
     fin_limit = base.scenario.fin_limit
     summary = {"tau_s": float(base.vehicle.tau), "dt": base.scenario.dt, "horizon_s": base.scenario.horizon,
-               "plant": dataclasses.asdict(plant), "tuned": list(tuned), "heave": list(heave),
-               "linearised": linearised_report(base, controllers(tuned, heave), plant),
+               "reference_rate_m_s": base.scenario.reference_rate, "plant": dataclasses.asdict(plant),
+               "controllers": {name: dataclasses.asdict(spec) for name, spec in specs.items()},
+               "linearised": linearised_report(base, specs, plant),
                "fin_limit_deg": None if fin_limit is None else math.degrees(fin_limit), "results": results}
     outputs.write_json(out / "steps.json", summary)
-    figure = plots.steps_figure(runs, steps_m, list(controllers(tuned, heave)))
+    figure = plots.steps_figure(runs, steps_m, list(specs))
     outputs.write_figure(out / "steps.png", figure)
     plots.close(figure)
     table = format_steps_table(results) + "\n\n" + format_linearised_table(summary["linearised"], summary["tau_s"])
@@ -145,20 +158,21 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     return summary | {"table": table}
 
 
-def steps_blueprint(steps_m=STEPS_M, tuned=TUNED, heave=HEAVE):
+def steps_blueprint(steps_m=STEPS_M, names=tuple(controllers())):
     sections = {f"{step_m:g} m": [f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant}/depth"
-                                  for name in controllers(tuned, heave) for plant in ("nonlinear", "linear")]
+                                  for name in names for plant in ("nonlinear", "linear")]
                 for step_m in steps_m}
     return viewer.blueprint(sections)
 
 
 def format_linearised_table(report: dict, tau: float) -> str:
-    header = (f"{'controller':>9}  {'rho 4-state':>11}  {'max delay 4-state':>17}  {'rho 3-state':>11}  "
-              f"{'max delay 3-state':>17}   (spectral radius at tau = {tau:g} s; < 1 is stable)")
+    header = (f"{'controller':>9}  {'rho 4-state':>11}  {'max delay 4-state':>17}  {'Ms 4-state':>10}  "
+              f"{'rho 3-state':>11}  {'max delay 3-state':>17}   (spectral radius at tau = {tau:g} s; < 1 is stable)")
     lines = [header, "-" * len(header)]
     for name, r in report.items():
         lines.append(f"{name:>9}  {r['four_state_spectral_radius']:11.5f}  {r['four_state_largest_delay_s']:15.2f} s"
-                     f"  {r['three_state_spectral_radius']:11.5f}  {r['three_state_largest_delay_s']:15.2f} s")
+                     f"  {r['four_state_ms']:10.3g}  {r['three_state_spectral_radius']:11.5f}  "
+                     f"{r['three_state_largest_delay_s']:15.2f} s")
     return "\n".join(lines)
 
 

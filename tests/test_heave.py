@@ -1,14 +1,17 @@
 """The heave-aware H2 cascade and the closed loop's spectral radius, against python-control and the 6-DOF vehicle."""
 
+import json
+from pathlib import Path
+
 import control as ct
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, spectral_radius
+from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest_delay, spectral_radius
 from remus_jax.linalg import zoh
-from remus_jax.controllers import h2_cascade
+from remus_jax.controllers import h2_cascade, pd_cascade
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.heave import h2_heave_cascade, heave_fleet, heave_model, open_loop_poles, prestero_heave_model
 from remus_jax.margins import fleet_margins, fleet_plant_margins
@@ -23,6 +26,7 @@ from tuning.problem import H2HeaveProblem, PDProblem
 
 DT = 0.05
 STEPS = 8  # tau = 0.4 s
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 FLOWN = (1.0, 10.0, 1.5)
 """lambda, lambda-bar, k_q of a heave-aware cascade that flies the nominal 6-DOF vehicle."""
 
@@ -65,6 +69,29 @@ def test_spectral_radius_matches_python_control_on_both_models(nominal):
     for plant, cascade in cases:
         ours = spectral_radius(closed_loop_matrix(plant, cascade, DT, STEPS))
         assert ours == pytest.approx(python_control_radius(plant, cascade, DT, STEPS), abs=1e-9)
+
+
+@pytest.mark.parametrize("folder", ["sixdof-h2_heave", "sixdof-pd"])
+def test_the_recorded_6dof_tunes_hold_the_4_state_model_as_python_control_finds(nominal, folder):
+    """The knobs `remus-jax tune --plant nonlinear` recorded (benchmarks/results/tuning): the closed loop on
+    the nominal vehicle's 4-state model is stable at tau = 0.4 s, by our matrix and by python-control's
+    interconnection alike, and stays stable up to the largest delay recorded in steps.json."""
+    _, four = nominal
+    result = json.loads((RESULTS / "tuning" / folder / "result.json").read_text())
+    if "k_q" in result:
+        cascade, name = h2_heave_cascade(four, REMUS_NOMINAL, result["lam"], result["lam_bar"], result["k_q"], DT), \
+            "H2 heave"
+    else:
+        cascade, name = pd_cascade(DT, result["Kp"], result["tau_d"], result["gamma"], derivative="rate"), "PD rate"
+    ours = spectral_radius(closed_loop_matrix(four, cascade, DT, STEPS))
+    assert ours < 1.0
+    assert ours == pytest.approx(python_control_radius(four, cascade, DT, STEPS), abs=1e-9)
+    recorded = json.loads((RESULTS / "steps" / "steps.json").read_text())
+    assert recorded["linearised"][name]["four_state_spectral_radius"] == pytest.approx(ours, abs=1e-6)
+    largest = largest_delay(four, cascade, DT, 2.0)
+    assert largest >= 0.4 and largest == pytest.approx(recorded["linearised"][name]["four_state_largest_delay_s"])
+    # One step more and python-control's loop is unstable too.
+    assert python_control_radius(four, cascade, DT, int(round(largest / DT)) + 1) >= 1.0
 
 
 def test_the_4_state_models_are_unstable_and_the_paper_cascade_cannot_hold_them(nominal):
@@ -131,3 +158,19 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
     assert start.points == REFINED_POINTS**3 and start.stable_points >= 1 and start.worst_radius < 1.0
     coarse = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box, points=REFINED_POINTS)
     assert coarse.ranked == start.ranked
+
+
+def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_4_state_model(tmp_path, nominal):
+    from experiments.config import RunConfig
+    from experiments.decision import decision_report
+    from remus_jax.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
+
+    _, four = nominal
+    cascade = h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT)
+    run = RunConfig(scenario=Scenario(dt=DT, fin_limit=REMUS_FIN_LIMIT, reference_rate=0.05), plant=NonlinearPlant())
+    report = decision_report(tmp_path, run, cascade, {"nominal": REMUS_NOMINAL}, title="6-DOF")
+    responses = controller_responses(cascade, DT, margin_omega(DT))
+    four_state, three_state = plant_margins(four, 0.4, responses).ms, vehicle_margins(REMUS_NOMINAL, responses).ms
+    assert report["vehicles"]["nominal"]["margins"]["ms"] == pytest.approx(float(four_state), rel=1e-6)
+    assert abs(float(four_state) - float(three_state)) > 1.0
+    assert report["vehicles"]["nominal"]["steps"]["1 m"]["settling_time_s"] is not None

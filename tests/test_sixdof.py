@@ -157,7 +157,7 @@ def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
     status = main(["steps", "--out", str(tmp_path), "--step", "1", "--horizon", "40", "--rerun", "off"])
     assert status == 0
     result = json.loads((tmp_path / "steps.json").read_text())["results"]["1 m"]
-    assert set(result) == {"H2 paper", "H2 tuned", "H2 heave", "PD"}
+    assert set(result) == {"H2 paper", "H2 tuned", "H2 heave", "PD", "PD rate"}
     for entry in result.values():
         assert set(entry) == {"nonlinear", "linear"}
         assert {"stable", "tail_peak_to_peak_m", "saturated_s", "overshoot_pct", "ise", "tumbled"} <= set(
