@@ -6,7 +6,8 @@ uncertainty set is sampled (seed 0), every vehicle is trimmed and flown as Prest
 6-DOF REMUS with tau = 0.4 s, the 13.6 deg fin and 30 deg pitch-command limits,
 anti-windup on and no disturbances (`experiments.steps.STEP_SCENARIO`, 400 s at
 dt = 0.05), and the fleet is summarised: stable fraction (`remus_jax.costs.is_stable`),
-vehicles that tumble, the peak-to-peak depth error over the last 60 s (p50, p95, max),
+vehicles that tumble (and the first 10 unstable ones: speed factor U and trim fin), the
+peak-to-peak depth error over the last 60 s (p50, p95, max),
 ISE, the fin's time at its limit, and the worst vehicle (largest tail peak-to-peak, then
 largest ISE) with its own step report (settling time, overshoot, peak pitch). Beside it,
 the closed loop's spectral radius on the nominal vehicle's 4-state model and the largest
@@ -94,6 +95,9 @@ def _fleet_steps(spec, vehicles, flying, plant, base, steps_m) -> dict:
             "tumbled": int(tumbled.sum()),
             "tail_peak_to_peak_m": {"p50": float(np.median(spread)), "p95": float(np.percentile(spread, 95)),
                                     "max": float(spread.max())},
+            "unstable_vehicles": [{"index": int(i), "U": float(np.asarray(vehicles.U)[i]),
+                                   "trim_fin_deg": float(np.degrees(np.asarray(flying.inputs0)[i, 0]))}
+                                  for i in np.flatnonzero(~stable)[:10]],
             "ise_mean": float(np.mean(costs["ise"])), "ise_max": float(np.max(costs["ise"])),
             "saturated_time_mean_s": float(np.mean(costs["saturated_time"])),
             "worst_vehicle": {"index": worst, **{name: float(np.asarray(getattr(vehicles, name))[worst])

@@ -87,7 +87,8 @@ def test_the_recorded_6dof_tunes_hold_the_4_state_model_as_python_control_finds(
     assert ours < 1.0
     assert ours == pytest.approx(python_control_radius(four, cascade, DT, STEPS), abs=1e-9)
     recorded = json.loads((RESULTS / "steps" / "steps.json").read_text())
-    assert recorded["linearised"][name]["four_state_spectral_radius"] == pytest.approx(ours, abs=1e-6)
+    # steps.json ran at the knobs to 4 digits (as `remus-jax steps` takes them from tuning_results.py).
+    assert recorded["linearised"][name]["four_state_spectral_radius"] == pytest.approx(ours, abs=1e-5)
     largest = largest_delay(four, cascade, DT, 2.0)
     assert largest >= 0.4 and largest == pytest.approx(recorded["linearised"][name]["four_state_largest_delay_s"])
     # One step more and python-control's loop is unstable too.

@@ -13,13 +13,15 @@ README = (ROOT / "README.md").read_text()
 STEPS = json.loads((ROOT / "benchmarks/results/steps/steps.json").read_text())
 FLEET = json.loads((ROOT / "benchmarks/results/sixdof_fleet.json").read_text())
 TUNED = json.loads((ROOT / "benchmarks/results/tuning/sixdof-h2_heave/result.json").read_text())
+TUNED_PD = json.loads((ROOT / "benchmarks/results/tuning/sixdof-pd/result.json").read_text())
 RESULTS = ROOT / "benchmarks/results"
 
 
 def result(path: str) -> dict:
     return json.loads((RESULTS / path).read_text())
 NAMES = {"H2 paper": "H2 paper", "H2 tuned (3-state)": "H2 tuned", "H2 tuned": "H2 tuned", "PD (Prestero)": "PD",
-         "PD": "PD", "H2 heave, tuned on the 6-DOF fleet": "H2 heave", "H2 heave": "H2 heave"}
+         "PD": "PD", "H2 heave, tuned on the 6-DOF fleet": "H2 heave", "H2 heave": "H2 heave",
+         "PD rate, tuned on the 6-DOF fleet": "PD rate", "PD rate": "PD rate"}
 
 
 def rows(header: str) -> list[list[str]]:
@@ -41,7 +43,7 @@ def number(cell: str) -> float:
 
 def test_the_6dof_steps_table_is_steps_json():
     table = rows("| step | controller | stable | overshoot %")
-    assert len(table) == 8
+    assert len(table) == 11
     for step, name, stable, overshoot, settling, p2p, pitch, saturated in table:
         entry = STEPS["results"][step][NAMES[name]]["nonlinear"]
         assert (stable.strip("*") == "yes") == entry["stable"]
@@ -50,23 +52,58 @@ def test_the_6dof_steps_table_is_steps_json():
         assert number(p2p) == pytest.approx(entry["tail_peak_to_peak_m"], rel=5e-3, abs=5e-4)
         if settling != "never":
             assert number(settling) == pytest.approx(entry["settling_s"], abs=0.051)
-    assert STEPS["heave"] == pytest.approx([TUNED["lam"], TUNED["lam_bar"], TUNED["k_q"]], rel=1e-3)
+    heave, pd = STEPS["controllers"]["H2 heave"], STEPS["controllers"]["PD rate"]
+    assert [heave["lam"], heave["lam_bar"], heave["k_q"]] == pytest.approx(
+        [TUNED["lam"], TUNED["lam_bar"], TUNED["k_q"]], rel=1e-3)
+    assert [pd["Kp"], pd["tau_d"], pd["gamma"]] == pytest.approx(
+        [TUNED_PD["Kp"], TUNED_PD["tau_d"], TUNED_PD["gamma"]], rel=1e-3)
+    assert STEPS["reference_rate_m_s"] == 0.05 and STEPS["horizon_s"] == 400.0
 
 
 def test_the_linearised_table_is_steps_json():
-    for name, rho4, _, rho3, _ in rows("| controller | 4-state radius"):
+    table = rows("| controller | 4-state radius")
+    assert len(table) == 5
+    for name, rho4, delay4, ms, rho3, delay3 in table:
         entry = STEPS["linearised"][NAMES[name]]
         assert number(rho4) == pytest.approx(entry["four_state_spectral_radius"], abs=5e-6)
         assert number(rho3) == pytest.approx(entry["three_state_spectral_radius"], abs=5e-6)
+        assert shown(delay3, entry["three_state_largest_delay_s"])
+        if entry["four_state_spectral_radius"] < 1:
+            assert shown(delay4, entry["four_state_largest_delay_s"]) and shown(ms, entry["four_state_ms"])
+        else:
+            assert delay4.startswith("none") and ms == "-"
 
 
 def test_the_fleet_table_is_sixdof_fleet_json():
-    for step, heave, heave_tumbled, pd, pd_tumbled in rows("| step | H2 heave tuned: stable"):
-        assert number(heave) == pytest.approx(FLEET["H2 heave"]["steps"][step]["stable_fraction"], abs=5e-4)
-        assert number(pd) == pytest.approx(FLEET["PD (rate)"]["steps"][step]["stable_fraction"], abs=5e-4)
-        assert int(heave_tumbled) == FLEET["H2 heave"]["steps"][step]["tumbled"]
-        assert int(pd_tumbled) == FLEET["PD (rate)"]["steps"][step]["tumbled"]
+    table = rows("| step | H2 heave: stable")
+    assert len(table) == 3
+    for step, heave, heave_tumbled, pd, pd_tumbled, heave_bare, pd_bare in table:
+        for cell, controller, command in ((heave, "H2 heave", "guided"), (pd, "PD (rate)", "guided"),
+                                          (heave_bare, "H2 heave", "step"), (pd_bare, "PD (rate)", "step")):
+            assert number(cell) == pytest.approx(FLEET[controller][command][step]["stable_fraction"], abs=5e-4)
+        assert int(heave_tumbled) == FLEET["H2 heave"]["guided"][step]["tumbled"]
+        assert int(pd_tumbled) == FLEET["PD (rate)"]["guided"][step]["tumbled"]
     assert FLEET["H2 heave"]["controller"]["k_q"] == pytest.approx(TUNED["k_q"], rel=1e-3)
+    assert FLEET["PD (rate)"]["controller"]["Kp"] == pytest.approx(TUNED_PD["Kp"], rel=1e-3)
+
+
+def test_the_glide_envelope_and_the_6dof_tunes_are_their_files():
+    envelope = FLEET["glide_envelope"]
+    nominal, fleet, corners = rows("| vehicles | largest steady descent")
+    assert number(nominal[1]) == envelope["nominal_descent_m_s"]
+    spread = envelope["fleet_descent_m_s"]
+    assert fleet[1].startswith(f"{spread['min']:.3g} to {spread['max']:.3g} m/s, median {spread['p50']:.3g}; "
+                               f"{envelope['fleet_below']['0.1']} below 0.1 m/s, {envelope['fleet_below']['0.2']} "
+                               f"below 0.2 m/s")
+    assert corners[1].startswith(f"{min(envelope['corner_descent_m_s']):.3g} to "
+                                 f"{max(envelope['corner_descent_m_s']):.3g} m/s")
+    assert envelope["fleet_below"]["0.05"] == 0 and envelope["corners_below_guidance"] == 2
+    for name, entry in (("H2 heave", TUNED), ("PD on the pitch rate", TUNED_PD)):
+        (row,) = [r for r in rows("| controller | tuned knobs") if r[0] == name]
+        assert int(row[2]) == entry["iterations"] and shown(row[3], entry["wall_time_s"])
+        held, train = entry["held_out"], entry["train"]
+        assert row[4] == (f"{round(held['stable_fraction'] * held['n'])} of {held['n']} "
+                          f"({round(train['stable_fraction'] * train['n'])} of {train['n']} training)")
 
 
 def shown(cell: str, value) -> bool:
@@ -216,18 +253,27 @@ def test_the_benchmark_table_is_the_benchmark_files():
     assert f"{tuned['wall_time_s']:.1f} s" in benchmark("`remus-jax tune`, defaults")[2]
 
 
-def test_the_6dof_pd_tune_paragraph_is_its_result_file():
-    pd = result("tuning/sixdof-pd/result.json")
+def test_the_6dof_tune_paragraphs_are_their_result_files():
+    heave, pd = result("tuning/sixdof-h2_heave/result.json"), result("tuning/sixdof-pd/result.json")
+    noisy = result("tuning/sixdof-h2_heave-noisy/result.json")
     text = " ".join(README.split())
-    assert (f"after {pd['iterations']} iterations at Kp = {pd['Kp']:.4g}, tau_d = {pd['tau_d']:.4g}, "
-            f"gamma = {pd['gamma']:.4g}, where none of the {pd['held_out']['n']} held-out vehicles (and none of "
-            f"the {pd['train']['n']} training ones) settles") in text
-    assert pd["held_out"]["n_unstable"] == pd["held_out"]["n"] and pd["train"]["n_unstable"] == pd["train"]["n"]
-    assert f"holds {pd['start']['stable_points']} of {pd['start']['points']}" in text
-    assert f"Ms on the 4-state models is {pd['held_out']['margins']['ms']:.2f}" in text
-    assert f"phase margin is {pd['held_out']['margins']['phase_margin_deg']:.1f} deg" in text
-    step = pd["report"]["vehicles"]["nominal"]["steps"]["1 m"]
-    assert f"does settle, in {step['settling_time_s']:.1f} s" in text
+    assert f"refined sweep ({pd['start']['stable_points']} of {pd['start']['points']} points stable" in text
+    (h2_row,) = [r for r in rows("| controller | tuned knobs") if r[0] == "H2 heave"]
+    (pd_row,) = [r for r in rows("| controller | tuned knobs") if r[0].startswith("PD")]
+    assert h2_row[1] == f"lambda = {heave['lam']:.4g}, lambda-bar = {heave['lam_bar']:.4g}, k_q = {heave['k_q']:.3f}"
+    assert pd_row[1] == f"Kp = {pd['Kp']:.4g}, tau_d = {pd['tau_d']:.4g}, gamma = {pd['gamma']:.3f}"
+    nominal = {name: entry["report"]["vehicles"]["nominal"]["margins"]["ms"] for name, entry in (("h2", heave), ("pd", pd))}
+    assert f"tuned loops have Ms = {nominal['h2']:.2f} (H2) and {nominal['pd']:.2f} (PD)" in text
+    assert (f"{heave['train']['margins']['ms']:.0f} training and {heave['held_out']['margins']['ms']:.0f} held-out "
+            f"for the H2, {pd['train']['margins']['ms']:.0f} and {pd['held_out']['margins']['ms']:.0f} for the PD") in text
+    held = noisy["held_out"]
+    assert (f"ends at ({noisy['lam']:.4g}, {noisy['lam_bar']:.4g}, {noisy['k_q']:.4g}) with "
+            f"{round(held['stable_fraction'] * held['n'])} of {held['n']} held-out vehicles settling") in text
+    unstable = FLEET["H2 heave"]["guided"]["1 m"]["unstable_vehicles"]
+    assert len(unstable) == FLEET["H2 heave"]["guided"]["1 m"]["unstable"] == 2
+    assert f"trimmed at {unstable[0]['trim_fin_deg']:.2f} and {unstable[1]['trim_fin_deg']:.2f} deg of fin" in text
+    tumbles = [FLEET["H2 heave"]["step"][step]["tumbled"] for step in ("1 m", "5 m", "10 m")]
+    assert f"As bare steps, {min(tumbles)} to {max(tumbles)} of the tuned H2's vehicles tumble" in text
 
 
 def test_the_roofline_row_is_roofline_json():
