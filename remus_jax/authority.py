@@ -40,8 +40,9 @@ def holdable(vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
 
 GLIDE_RATE_STEP = 0.005
 """Spacing [m/s] of the depth rates `glide_envelope` steps through."""
-GLIDE_RESIDUAL = 1e-6
-"""Largest residual (SI) at which a steady glide counts as found."""
+GLIDE_RESIDUAL = {"float64": 1e-6, "float32": 1e-4}
+"""Largest residual (SI) at which a steady glide counts as found, by precision (as the trim's:
+float32 resolves the accelerations of a 300 N weight to about 1e-6 m/s^2)."""
 
 
 def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float = GLIDE_RATE_STEP
@@ -78,7 +79,8 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
         glides = steady_glides(vehicles.params, level, sign * rates)
         fins = np.max(np.abs(np.asarray(glides.inputs)), axis=-1)
         residual = np.asarray(glides.residual)
-        held = np.cumprod((residual < GLIDE_RESIDUAL) & (fins <= fin_limit), axis=1).astype(bool)
+        tolerance = GLIDE_RESIDUAL[str(residual.dtype)]
+        held = np.cumprod((residual < tolerance) & (fins <= fin_limit), axis=1).astype(bool)
         count = held.sum(axis=1)
         result[name] = count * step
         if name == "descent":

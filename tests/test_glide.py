@@ -106,3 +106,12 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
     assert not stable and depth > 15.0 and fin == pytest.approx(-REMUS_FIN_LIMIT)
     stable, depth, fin = ends[0.02]
     assert stable and depth == pytest.approx(5.0, abs=0.01) and abs(fin) < REMUS_FIN_LIMIT
+
+
+def test_the_envelope_in_float32_is_the_float64_one():
+    """The default precision of fleets: the glide's residual tolerance follows the dtype, as the trim's."""
+    double = glide_envelope(fly(SLOW, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
+    jax.config.update("jax_enable_x64", False)
+    single = glide_envelope(fly(SLOW, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
+    assert single["descent"][0] == pytest.approx(double["descent"][0], abs=GLIDE_RATE_STEP)
+    assert single["climb"][0] == pytest.approx(double["climb"][0], abs=GLIDE_RATE_STEP)
