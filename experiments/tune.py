@@ -398,13 +398,25 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
     if outer is not None and len(history) > outer["inner_start"]:
         resume_inner = load_optimizer_state(out, config.settings)
     outcome = minimize_augmented(value_and_constraints, config.box, start, config.settings,
-                                 data=spread_fleet(train.simulated), max_outer=config.max_outer, state=outer, history=history,
+                                 data=search_fleet(config, train.simulated), max_outer=config.max_outer, state=outer,
+                                 history=history,
                                  resume_inner=resume_inner, on_iteration=checkpoint, on_outer=outer_done)
     # Each outer iteration ends with one evaluation of its point (value and constraints, no tangents).
     return {"params": outcome.params, "cost": outcome.cost, "converged": outcome.converged,
             "feasible": outcome.feasible, "violation": outcome.violation, "history": history,
             "outer": outcome.outer, "extra_evaluations": len(outcome.outer),
             "goals_train": goal_values(outcome.constraints, config.goals_in_use)}
+
+
+def search_fleet(config: TuneConfig, simulated):
+    """The training fleet as the gradient search takes it: laid over the devices (`spread_fleet`), except
+    for a 6-DOF fleet with classical goals in one process. That program (the sharded 6-DOF rollouts and
+    the margins of the 4-state models in one jit) deadlocks in XLA:CPU's all-reduce across host devices
+    (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4 vehicles), so it runs on one device.
+    """
+    if config.run.plant is not None and config.goals_in_use.active and jax.process_count() == 1:
+        return simulated
+    return spread_fleet(simulated)
 
 
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],

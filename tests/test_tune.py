@@ -191,3 +191,25 @@ def test_paper_grid_is_for_the_h2_knobs_only():
         tune_config_from_tables({"tuning": {"method": "newton"}})
     assert tune_config_from_tables({"tuning": {"method": "paper-grid"}}).method == "paper-grid"
     assert tune_config_from_tables({"tuning": {"method": "adam"}}).settings.method == "adam"
+
+
+def test_a_6dof_tune_with_goals_finishes_on_two_host_devices(tmp_path):
+    """The 6-DOF fleet with the Ms goal on: XLA:CPU deadlocks in its all-reduce when that search runs
+    sharded over host devices (every thread asleep, no error), so the search runs on one device
+    (`experiments.tune.search_fleet`). Four vehicles, one iteration: it must end, met or not."""
+    import os
+    import subprocess
+    import sys
+
+    config = tmp_path / "tiny.toml"
+    config.write_text("[scenario]\ndt = 0.1\nhorizon = 100.0\npitch_disturbance_time = 40.0\n"
+                      "depth_disturbance_time = 70.0\nreference_rate = 0.05\nnoise_depth = 0.0\n"
+                      "noise_pitch_deg = 0.0\nnoise_rate_deg_s = 0.0\n\n[tuning]\ntraining_samples = 4\n"
+                      "held_out_samples = 4\nmax_iterations = 1\nmax_outer = 1\nmargin_samples = 4\n")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", REMUS_JAX_CACHE="")
+    done = subprocess.run([sys.executable, "-m", "experiments.cli", "tune", "--plant", "nonlinear", "--controller",
+                           "h2_heave", "--config", str(config), "--out", str(tmp_path / "out"), "--rerun", "off"],
+                          env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode in (0, 3), done.stderr[-2000:]
+    result = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert result["constraints"]["goals"][0]["name"] == "ms"
