@@ -10,7 +10,8 @@ cache off, so its wall time is a cold start):
 with `--sixdof`, the heave-aware H2 tuned on the 6-DOF fleet (`benchmarks/sixdof_tune.toml`: 64 training and
 256 held-out vehicles, margin goals off, no measurement noise) into .../sixdof-h2_heave, the same with the noise
 (`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, Prestero's PD (rate derivative) tuned on the same
-fleet into .../sixdof-pd, then `benchmarks/sixdof_fleet.py` at the first's and the PD's values;
+fleet into .../sixdof-pd, the heave-aware H2 with the Ms goal on (`sixdof_tune_ms.toml`) into
+.../sixdof-h2_heave-ms, then `benchmarks/sixdof_fleet.py` at the first's and the PD's values;
 `remus-jax steps` (the recorded 6-DOF tunes' values as --heave and --rate-pd, where there are
 some) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000
 vehicles of the paper's uncertainty set no controller can hold at depth in the paper's scenario
@@ -92,6 +93,9 @@ def main() -> None:
                                                  ROOT / "sixdof-h2_heave-noisy")
         timings["sixdof_pd_s"] = run(["--plant", "nonlinear", "--controller", "pd", "--config", str(SIXDOF_CONFIG)],
                                      ROOT / "sixdof-pd")
+        timings["sixdof_h2_heave_ms_s"] = run(["--plant", "nonlinear", "--controller", "h2_heave", "--config",
+                                               str(SIXDOF_CONFIG.with_name("sixdof_tune_ms.toml"))],
+                                              ROOT / "sixdof-h2_heave-ms")
         subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")),
                         "--heave", *sixdof_values("sixdof-h2_heave"), "--pd", *sixdof_values("sixdof-pd")], check=False)
     # The steps table includes the recorded 6-DOF tunes even when they are not re-tuned here.

@@ -269,6 +269,12 @@ def test_the_6dof_tune_paragraphs_are_their_result_files():
     held = noisy["held_out"]
     assert (f"ends at ({noisy['lam']:.4g}, {noisy['lam_bar']:.4g}, {noisy['k_q']:.4g}) with "
             f"{round(held['stable_fraction'] * held['n'])} of {held['n']} held-out vehicles settling") in text
+    ms = result("tuning/sixdof-h2_heave-ms/result.json")
+    (goal,) = [g for g in ms["constraints"]["goals"] if g["name"] == "ms"]
+    assert not ms["feasible"] and ms["train"]["stable_fraction"] == 0
+    assert (f"ends after {ms['iterations']} iterations in {ms['wall_time_s']:.1f} s with no point that meets it: the "
+            f"least-violating point, ({ms['lam']:.4g}, {ms['lam_bar']:.4g}, {ms['k_q']:.4g}), has a worst training Ms of "
+            f"{goal['train']:.2f}, and none of the {ms['train']['n']} training vehicles settles") in text
     unstable = FLEET["H2 heave"]["guided"]["1 m"]["unstable_vehicles"]
     assert len(unstable) == FLEET["H2 heave"]["guided"]["1 m"]["unstable"] == 2
     assert f"trimmed at {unstable[0]['trim_fin_deg']:.2f} and {unstable[1]['trim_fin_deg']:.2f} deg of fin" in text
