@@ -29,6 +29,7 @@ import argparse
 import dataclasses
 import sys
 import time
+from typing import NamedTuple
 from pathlib import Path
 
 import jax
@@ -41,42 +42,48 @@ from experiments.config import ControllerSpec, RunConfig  # noqa: E402
 from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, step_report, step_scenario  # noqa: E402
 from remus_jax.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
-from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly  # noqa: E402
-from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
-from remus_jax.scenario import GUIDANCE_RATE  # noqa: E402
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles, take  # noqa: E402
+from remus_jax.nonlinear import TUMBLE_MARK, FlyingVehicle, NonlinearPlant, fly  # noqa: E402
+from remus_jax.plant import REMUS_NOMINAL, Vehicle  # noqa: E402
+from remus_jax.scenario import GUIDANCE_RATE, Scenario  # noqa: E402
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, batch_size, corner_vehicles, sample_vehicles, take  # noqa: E402
 
 RESULT = Path(__file__).resolve().parent / "results" / "sixdof_fleet.json"
 COMMANDS = {"guided": STEP_SCENARIO, "step": STEP_SCENARIO.replace(reference_rate=None)}
 """The depth change ramped at GUIDANCE_RATE, and the bare step."""
 
 
-def envelope_record(samples: int) -> dict:
+class Fleet(NamedTuple):
+    """The sampled vehicles (seed 0) and the same trimmed as 6-DOF vehicles, built once per run."""
+
+    vehicles: Vehicle
+    flying: FlyingVehicle
+
+
+def sample_fleet(samples: int) -> Fleet:
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
+    return Fleet(vehicles, fly(vehicles, NonlinearPlant(), fin_limit=STEP_SCENARIO.fin_limit))
+
+
+def envelope_record(fleet: Fleet) -> dict:
     """The steady descent rates the 13.6 deg fin lets the fleet and the box's corners hold."""
     plant, limit = NonlinearPlant(), STEP_SCENARIO.fin_limit
-    fleet = glide_envelope(fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples), plant,
-                               fin_limit=limit), limit)["descent"]
+    descents = glide_envelope(fleet.flying, limit)["descent"]
     corners = glide_envelope(fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), plant, fin_limit=limit),
                              limit)["descent"]
     nominal = float(glide_envelope(fly(REMUS_NOMINAL, plant, fin_limit=limit), limit)["descent"][0])
     return {"guidance_rate_m_s": GUIDANCE_RATE, "nominal_descent_m_s": nominal,
-            "fleet_descent_m_s": {"min": float(fleet.min()), "p1": float(np.percentile(fleet, 1)),
-                                  "p5": float(np.percentile(fleet, 5)), "p50": float(np.median(fleet)),
-                                  "max": float(fleet.max())},
-            "fleet_below": {f"{rate:g}": int((fleet < rate).sum()) for rate in (GUIDANCE_RATE, 0.1, 0.2)},
+            "fleet_descent_m_s": {"min": float(descents.min()), "p1": float(np.percentile(descents, 1)),
+                                  "p5": float(np.percentile(descents, 5)), "p50": float(np.median(descents)),
+                                  "max": float(descents.max())},
+            "fleet_below": {f"{rate:g}": int((descents < rate).sum()) for rate in (GUIDANCE_RATE, 0.1, 0.2)},
             "corner_descent_m_s": corners.tolist(),
             "corners_below_guidance": int((corners < GUIDANCE_RATE).sum())}
 
 
-def fleet_steps(spec: ControllerSpec, samples: int, steps_m=(1.0, 5.0, 10.0)) -> dict:
-    plant = NonlinearPlant()
-    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
-    flying = fly(vehicles, plant, fin_limit=STEP_SCENARIO.fin_limit)
-    return {command: _fleet_steps(spec, vehicles, flying, plant, base, steps_m) for command, base in COMMANDS.items()}
-
-
-def _fleet_steps(spec, vehicles, flying, plant, base, steps_m) -> dict:
-    samples = int(np.asarray(vehicles.U).shape[0])
+def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0, 5.0, 10.0)) -> dict:
+    """The fleet's summary per step size, each change flown in `base` (guided or a bare step)."""
+    plant, (vehicles, flying) = NonlinearPlant(), fleet
+    samples = batch_size(vehicles)
     results = {}
     for step in steps_m:
         scenario = step_scenario(step, base)
@@ -108,9 +115,10 @@ def _fleet_steps(spec, vehicles, flying, plant, base, steps_m) -> dict:
     return results
 
 
-def controller_record(spec: ControllerSpec, samples: int) -> dict:
+def controller_record(spec: ControllerSpec, fleet: Fleet) -> dict:
     linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, NonlinearPlant())["nominal"]
-    return {"controller": dataclasses.asdict(spec), **fleet_steps(spec, samples),
+    return {"controller": dataclasses.asdict(spec),
+            **{command: fleet_steps(spec, fleet, base) for command, base in COMMANDS.items()},
             "nominal_four_state_spectral_radius": linear["four_state_spectral_radius"],
             "nominal_four_state_largest_delay_s": linear["four_state_largest_delay_s"]}
 
@@ -125,12 +133,13 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
     specs = {"H2 heave": ControllerSpec("h2_heave", args.heave[0], args.heave[1], k_q=args.heave[2]),
              "PD (rate)": ControllerSpec("pd_rate", Kp=args.pd[0], tau_d=args.pd[1], gamma=args.pd[2])}
-    envelope = envelope_record(args.samples)
+    fleet = sample_fleet(args.samples)
+    envelope = envelope_record(fleet)
     print(f"steady descent the 13.6 deg fin holds: {envelope['fleet_descent_m_s']['min']:.3g} to "
           f"{envelope['fleet_descent_m_s']['max']:.3g} m/s over the fleet (median "
           f"{envelope['fleet_descent_m_s']['p50']:.3g}); {envelope['corners_below_guidance']} of 16 corners below "
           f"the guidance's {GUIDANCE_RATE:g} m/s")
-    record = {name: controller_record(spec, args.samples) for name, spec in specs.items()}
+    record = {name: controller_record(spec, fleet) for name, spec in specs.items()}
     outputs.write_json(args.out, {"glide_envelope": envelope, **record})
     for name, entry in record.items():
         for command in COMMANDS:

@@ -170,16 +170,21 @@ def limit_changes(args: argparse.Namespace) -> dict:
     """Scenario changes for the limit and reference-rate flags that were given (angles in rad; None for
     'none')."""
     changes = {}
-    for flag, field in (("fin_limit_deg", "fin_limit"), ("fin_rate_limit_deg_s", "fin_rate_limit"),
-                        ("pitch_limit_deg", "pitch_command_limit"), ("reference_rate", "reference_rate")):
+    for flag, field, unit, none in _SCENARIO_FLAGS:
         if hasattr(args, flag):
             value = getattr(args, flag)
             if value is not None and not value > 0:
                 raise RemusValueError(f"--{flag.replace('_', '-')} = {value:g} is not allowed; it must be > 0 "
-                                      f"(or none for {'a step' if field == 'reference_rate' else 'no limit'})")
-            degrees = field != "reference_rate"
-            changes[field] = None if value is None else math.radians(value) if degrees else value
+                                      f"(or none for {none})")
+            changes[field] = None if value is None else unit(value)
     return changes
+
+
+_SCENARIO_FLAGS = (("fin_limit_deg", "fin_limit", math.radians, "no limit"),
+                   ("fin_rate_limit_deg_s", "fin_rate_limit", math.radians, "no limit"),
+                   ("pitch_limit_deg", "pitch_command_limit", math.radians, "no limit"),
+                   ("reference_rate", "reference_rate", float, "a step"))
+"""(flag, Scenario field, conversion to SI, what 'none' means) of the flags `limit_changes` reads."""
 
 
 _KNOB_FLAGS = {"lam": "--lam", "lam_bar": "--lam-bar", "k_q": "--kq", "Kp": "--kp", "tau_d": "--tau-d",

@@ -17,10 +17,13 @@ needs no steady fin.
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.plant import Vehicle
 from remus_jax.scenario import Scenario
+from remus_jax.trim import Trim, residual_tolerance, steady_glides
 
 
 def steady_fin(vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
@@ -40,9 +43,6 @@ def holdable(vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
 
 GLIDE_RATE_STEP = 0.005
 """Spacing [m/s] of the depth rates `glide_envelope` steps through."""
-GLIDE_RESIDUAL = {"float64": 1e-6, "float32": 1e-4}
-"""Largest residual (SI) at which a steady glide counts as found, by precision (as the trim's:
-float32 resolves the accelerations of a 300 N weight to about 1e-6 m/s^2)."""
 
 
 def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float = GLIDE_RATE_STEP
@@ -54,7 +54,8 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
     (lift goes as u^2) while the moment to balance does not; climbing it speeds up. Each
     vehicle's steady glides (`remus_jax.trim.steady_glides`) are traced from its level trim in
     steps of `step` m/s up to `top`, each way. A rate counts as held when that glide and every
-    slower one exist and need fins within `fin_limit`.
+    slower one exist (a residual within `remus_jax.trim.residual_tolerance`, as the trim's) and
+    need fins within `fin_limit`.
 
     Args:
         vehicles: trimmed vehicles (`remus_jax.nonlinear.fly`), a batch or one.
@@ -65,11 +66,6 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
         is not held), per vehicle; "descent_fin": the stern plane [rad] of the fastest held
         descent; "rates": the descent rates traced.
     """
-    import jax
-    import jax.numpy as jnp
-
-    from remus_jax.trim import Trim, steady_glides
-
     if np.ndim(vehicles.x0) == 1:
         vehicles = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], vehicles)
     rates = np.arange(1, int(round(top / step)) + 1) * step
@@ -79,8 +75,7 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
         glides = steady_glides(vehicles.params, level, sign * rates)
         fins = np.max(np.abs(np.asarray(glides.inputs)), axis=-1)
         residual = np.asarray(glides.residual)
-        tolerance = GLIDE_RESIDUAL[str(residual.dtype)]
-        held = np.cumprod((residual < tolerance) & (fins <= fin_limit), axis=1).astype(bool)
+        held = np.cumprod((residual < residual_tolerance(residual.dtype)) & (fins <= fin_limit), axis=1).astype(bool)
         count = held.sum(axis=1)
         result[name] = count * step
         if name == "descent":

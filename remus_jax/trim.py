@@ -52,6 +52,12 @@ def _residual(params: SixDofParams, unknowns: jax.Array, depth_rate=0.0) -> jax.
     return jnp.concatenate([rates[:6], rates[8:9] - depth_rate])
 
 
+def residual_tolerance(dtype) -> float:
+    """Largest residual (SI) a Newton solve of steady flight may leave and count as solved, by
+    precision: float32 resolves the accelerations of the 300 N weight on 66 kg to about 1e-6 m/s^2."""
+    return TRIM_TOLERANCE * 1e3 if dtype == jnp.float64 else 1e-4
+
+
 def trim(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
     """One vehicle's trim: `trim_fleet` of a batch of one.
 
@@ -85,9 +91,7 @@ def trim_fleet(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
     guess = jnp.zeros((thrust.shape[0], 7)).at[:, 0].set(jnp.sqrt(thrust / -drag))
     unknowns, residual = _newton_fleet(params, guess)
     worst = np.max(np.abs(np.asarray(residual)), axis=1)
-    # float32 resolves accelerations of the 300 N weight on 66 kg to about 1e-6 m/s^2.
-    tolerance = TRIM_TOLERANCE * 1e3 if unknowns.dtype == jnp.float64 else 1e-4
-    failed = np.flatnonzero(~(worst < tolerance) | ~(np.asarray(unknowns[:, 0]) > 0))
+    failed = np.flatnonzero(~(worst < residual_tolerance(unknowns.dtype)) | ~(np.asarray(unknowns[:, 0]) > 0))
     if failed.size:
         raise fail(failed, f"cannot trim the vehicle in straight, level flight (Newton's method left a residual "
                            f"of {worst[failed[0]]:.3g} at u = {float(unknowns[failed[0], 0]):.3g} m/s)")
