@@ -81,17 +81,19 @@ inline V abs_value(V x) {
   return (V)((I)x & ~(I)negative_zero);
 }
 
-// Tangents as JAX gives them: max and min split a tie 1/2 each, |x|' = +1 at x = 0, and
-// clip(x, lo, hi) = min(hi, max(lo, x)).
+// Derivative weights as JAX gives them, computed once per step and shared by every tangent
+// direction: d max(a, b)/da is 1 where a > b, 0 where a < b and 1/2 at a tie (min alike),
+// clip(x, lo, hi) = min(hi, max(lo, x)), and d|x|/dx = +1 at x = 0.
 template <typename V>
-inline V max_tangent(V a, V b, V ta, V tb) { return a > b ? ta : (a < b ? tb : 0.5 * (ta + tb)); }
+inline V max_weight(V a, V b) { return a > b ? V{} + 1 : (a < b ? V{} : V{} + 0.5); }
 template <typename V>
-inline V min_tangent(V a, V b, V ta, V tb) { return a < b ? ta : (a > b ? tb : 0.5 * (ta + tb)); }
+inline V min_weight(V a, V b) { return a < b ? V{} + 1 : (a > b ? V{} : V{} + 0.5); }
 template <typename V>
-inline V abs_tangent(V x, V t) { return x >= V{} ? t : -t; }
-template <typename V>
-inline V clip_tangent(V x, V lo, V hi, V tx) {
-  return min_tangent(hi, max_value(lo, x), V{}, max_tangent(lo, x, V{}, tx));
+inline V sign_weight(V x) { return x >= V{} ? V{} + 1 : V{} - 1; }
+template <typename V, typename I>
+inline V clip_weight(V x, V bound) {  // of clip(x, -bound, bound): 1 inside, 1/2 on a bound, 0 outside
+  const V magnitude = abs_value<V, I>(x);
+  return magnitude < bound ? V{} + 1 : (magnitude == bound ? V{} + 0.5 : V{});
 }
 
 // exp by Cody-Waite reduction and a polynomial (Cephes' expf in float32, Taylor to r^13 in float64),
@@ -142,6 +144,11 @@ struct Layout {
   static constexpr int size = mC + NM;
 };
 
+// The control vector's three blocks, in order: the pitch controller, the depth controller with its
+// windup gains, and the IMC model. A tangent direction that is zero on a whole block (the pitch
+// controller's, for a change of the depth loop's knob alone) skips that block's forcing.
+enum Block { kPitch, kDepth, kModel, kBlocks };
+
 // y = A x (+ y0) for a static n x n block of coefficients starting at `at`.
 template <int N, typename V>
 inline V row_dot(const V* coefficients, int at, const V* x) {
@@ -168,6 +175,13 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     for (int j = 0; j < K; ++j)
       for (int i = 0; i < PC; ++i) dC[j][i][l] = tangent[(v * K + j) * PC + i];
   }
+  // Which blocks of each direction's tangent are nonzero in any lane (NaN counts as nonzero).
+  constexpr int starts[kBlocks + 1] = {Lay::pA, Lay::dA, Lay::mPhi, Lay::size};
+  bool active[KK][kBlocks] = {};
+  for (int j = 0; j < K; ++j)
+    for (int b = 0; b < kBlocks; ++b)
+      for (int i = starts[b]; i < starts[b + 1]; ++i)
+        for (int l = 0; l < W; ++l) active[j][b] = active[j][b] || !(dC[j][i][l] == T(0));
   const int64_t n = c.delay;
   // The pending commands (and their tangents) of the delay line, slot k mod n; without a delay the
   // one slot is scratch and the command is applied at once.
@@ -186,9 +200,11 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   const V pitch_limit = zero + T(c.pitch_limit), bound = zero + T(kStateBound);
   const T coupling = T(c.coupling), fold_limit = T(c.fold_limit);
   const T band_low = T(c.fold_limit - kSaturationBand * c.fold_limit);
-  const T band_width = T(0.25 * kSaturationBand * c.fold_limit);
+  const T inverse_band = T(1.0 / (0.25 * kSaturationBand * c.fold_limit));
+  const T inverse_dt = T(1.0 / c.dt);
   const T tail_from = T(c.settle_from - 0.5 * c.dt);
   const bool delayed = n > 0, rate_limited = c.rate_bound < INFINITY;
+  const bool fin_limited = c.fin_limit < INFINITY, pitch_limited = c.pitch_limit < INFINITY;
   const V U = P[12 + 3 * TAPS];
 
   for (int64_t k = 0; k < c.steps; ++k) {
@@ -246,86 +262,118 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     const V e_z = z_d - (z + d1);
     const V error = abs_value<V, I>(e_z), fin = abs_value<V, I>(command), magnitude = abs_value<V, I>(applied);
     const V excess = max_value(fin - fold_limit, zero);
-    const V at_limit = sigmoid((magnitude - band_low) / band_width);
-    const V fin_rate = (applied - last) / dt;
+    const V at_limit = sigmoid((magnitude - band_low) * inverse_band);
+    const V fin_rate = (applied - last) * inverse_dt;
     const V abs_theta = abs_value<V, I>(theta), abs_q = abs_value<V, I>(q);
     const V pitch_peak = max_value(abs_theta, abs_q);
 
-    // Tangents, one direction at a time: the same recursion, differentiated (the plant's tangents are zero).
-    for (int jt = 0; jt < K; ++jt) {
-      const V* dc_t = dC[jt];
-      const V tq = tx[jt][0], tz = tx[jt][1], ttheta = tx[jt][2];
-      const V t_depth_rate = -U * ttheta;
-      const V t_e = -tz;
-      V t_theta_d = row_dot<ND>(dc_t, Lay::dC, dc) + row_dot<ND>(C, Lay::dC, tdc[jt]) + dc_t[Lay::dD] * e_seen +
-                    C[Lay::dD] * t_e;
-      V tdnext[ND1];
-      for (int i = 0; i < ND; ++i)
-        tdnext[i] = row_dot<ND>(dc_t, Lay::dA + i * ND, dc) + row_dot<ND>(C, Lay::dA + i * ND, tdc[jt]) +
-                    dc_t[Lay::dB + 2 * i] * e_seen + C[Lay::dB + 2 * i] * t_e +
-                    dc_t[Lay::dB + 2 * i + 1] * depth_rate + C[Lay::dB + 2 * i + 1] * t_depth_rate;
-      t_theta_d = t_theta_d + dc_t[Lay::dD + 1] * depth_rate + C[Lay::dD + 1] * t_depth_rate;
-      const V t_limited = clip_tangent(theta_d_raw, -pitch_limit, pitch_limit, t_theta_d);
-      for (int i = 0; i < ND; ++i)
-        tdnext[i] = tdnext[i] + dc_t[Lay::dW + i] * (limited - theta_d_raw) + C[Lay::dW + i] * (t_limited - t_theta_d);
-      const V t_e_theta = t_limited - ttheta;
-      const V t_seen = NM > 0 ? t_e_theta + row_dot<NM>(dc_t, Lay::mC, m) + row_dot<NM>(C, Lay::mC, tm[jt])
-                              : t_e_theta;
-      const V t_command = row_dot<NP>(dc_t, Lay::pC, pc) + row_dot<NP>(C, Lay::pC, tpc[jt]) +
-                          dc_t[Lay::pD] * seen + C[Lay::pD] * t_seen + dc_t[Lay::pD + 1] * q_meas +
-                          C[Lay::pD + 1] * tq;
-      V tpnext[NP1];
-      for (int i = 0; i < NP; ++i)
-        tpnext[i] = row_dot<NP>(dc_t, Lay::pA + i * NP, pc) + row_dot<NP>(C, Lay::pA + i * NP, tpc[jt]) +
-                    dc_t[Lay::pB + 2 * i] * seen + C[Lay::pB + 2 * i] * t_seen +
-                    dc_t[Lay::pB + 2 * i + 1] * q_meas + C[Lay::pB + 2 * i + 1] * tq;
-      const V t_raw = delayed ? slot[1 + jt] : t_command;
-      const V t_saturated = clip_tangent(raw, -fin_limit, fin_limit, t_raw);
-      const V t_last = thist[jt][0];
-      const V t_applied =
-          rate_limited ? t_last + clip_tangent(change, -rate_bound, rate_bound, t_saturated - t_last) : t_saturated;
-      V tmnext[NM1];
-      for (int i = 0; i < NM; ++i)
-        tmnext[i] = row_dot<NM>(dc_t, Lay::mPhi + i * NM, m) + row_dot<NM>(C, Lay::mPhi + i * NM, tm[jt]) +
-                    dc_t[Lay::mG + i] * (applied - raw) + C[Lay::mG + i] * (t_applied - t_raw);
-      V txnext[3];
-      for (int i = 0; i < 3; ++i) {
-        V s = row_dot<3>(P, 3 * i, tx[jt]) + P[9 + i] * t_applied;
-        for (int tap = 1; tap < TAPS; ++tap) s = s + P[9 + 3 * tap + i] * thist[jt][tap - 1];
-        txnext[i] = clip_tangent(xraw[i], -bound, bound, s);
+    // Tangents, one direction at a time: the same recursion, differentiated (the plant's tangents are
+    // zero). The step's derivative weights and the fold's gradients are computed once, here, for all.
+    if constexpr (K > 0) {
+      const V one = zero + 1;
+      const V w_limited = pitch_limited ? clip_weight<V, I>(theta_d_raw, pitch_limit) : one;
+      const V w_saturated = fin_limited ? clip_weight<V, I>(raw, fin_limit) : one;
+      const V w_rate = rate_limited ? clip_weight<V, I>(change, rate_bound) : zero;
+      V w_state[3];
+      for (int i = 0; i < 3; ++i) w_state[i] = clip_weight<V, I>(xraw[i], bound);
+      const V s_error = sign_weight(e_z), s_command = sign_weight(command), s_applied = sign_weight(applied);
+      // d(fold)/d(signal) * dt for the integrals, and the peaks' weights.
+      const V g_ise = (2 * dt) * e_z, g_iae = dt * s_error, g_itae = (t * dt) * s_error;
+      const V g_energy = (2 * dt) * applied;
+      const V g_excess = (2 * dt) * excess * s_command;  // excess > 0 only where its max takes weight 1
+      const V g_rate = 2 * fin_rate;  // d(fin_rate^2 dt) = 2 fin_rate (t_applied - t_last) / dt * dt
+      const V g_saturated = at_limit * (1 - at_limit) * (dt * inverse_band) * s_applied;
+      const V g_pitch = (2 * dt) * e_theta;
+      // Weights of a max's two arguments sum to 1.
+      const V keep_fin = max_weight(acc[8], fin), g_peak_fin = (1 - keep_fin) * s_command;
+      const V keep_applied = max_weight(acc[9], magnitude), g_peak_applied = (1 - keep_applied) * s_applied;
+      const V keep_peak = max_weight(acc[10], pitch_peak), theta_peak = max_weight(abs_theta, abs_q);
+      const V g_peak_theta = (1 - keep_peak) * theta_peak * sign_weight(theta);
+      const V g_peak_q = (1 - keep_peak) * (1 - theta_peak) * sign_weight(q);
+      V keep_high = zero, keep_low = zero;
+      if (in_tail) keep_high = max_weight(acc[11], e_z), keep_low = min_weight(acc[12], e_z);
+      for (int jt = 0; jt < K; ++jt) {
+        const V* dc_t = dC[jt];
+        const bool* on = active[jt];
+        const V tq = tx[jt][0], tz = tx[jt][1], ttheta = tx[jt][2];
+        const V t_depth_rate = -U * ttheta;
+        const V t_e = -tz;
+        // Each signal's tangent: the loop's coefficients times the tangent state, plus the forcing by
+        // the coefficients' own tangents, added block by block where a direction has any.
+        V t_theta_d = row_dot<ND>(C, Lay::dC, tdc[jt]) + C[Lay::dD] * t_e + C[Lay::dD + 1] * t_depth_rate;
+        if (on[kDepth])
+          t_theta_d = t_theta_d + row_dot<ND>(dc_t, Lay::dC, dc) + dc_t[Lay::dD] * e_seen + dc_t[Lay::dD + 1] * depth_rate;
+        V tdnext[ND1];
+        for (int i = 0; i < ND; ++i)
+          tdnext[i] = row_dot<ND>(C, Lay::dA + i * ND, tdc[jt]) + C[Lay::dB + 2 * i] * t_e +
+                      C[Lay::dB + 2 * i + 1] * t_depth_rate;
+        if (on[kDepth])
+          for (int i = 0; i < ND; ++i)
+            tdnext[i] = tdnext[i] + row_dot<ND>(dc_t, Lay::dA + i * ND, dc) + dc_t[Lay::dB + 2 * i] * e_seen +
+                        dc_t[Lay::dB + 2 * i + 1] * depth_rate;
+        const V t_limited = w_limited * t_theta_d;
+        for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + C[Lay::dW + i] * (t_limited - t_theta_d);
+        if (on[kDepth])
+          for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + dc_t[Lay::dW + i] * (limited - theta_d_raw);
+        const V t_e_theta = t_limited - ttheta;
+        V t_seen = t_e_theta;
+        if constexpr (NM > 0) {
+          t_seen = t_seen + row_dot<NM>(C, Lay::mC, tm[jt]);
+          if (on[kModel]) t_seen = t_seen + row_dot<NM>(dc_t, Lay::mC, m);
+        }
+        V t_command = row_dot<NP>(C, Lay::pC, tpc[jt]) + C[Lay::pD] * t_seen + C[Lay::pD + 1] * tq;
+        if (on[kPitch])
+          t_command = t_command + row_dot<NP>(dc_t, Lay::pC, pc) + dc_t[Lay::pD] * seen + dc_t[Lay::pD + 1] * q_meas;
+        V tpnext[NP1];
+        for (int i = 0; i < NP; ++i)
+          tpnext[i] = row_dot<NP>(C, Lay::pA + i * NP, tpc[jt]) + C[Lay::pB + 2 * i] * t_seen +
+                      C[Lay::pB + 2 * i + 1] * tq;
+        if (on[kPitch])
+          for (int i = 0; i < NP; ++i)
+            tpnext[i] = tpnext[i] + row_dot<NP>(dc_t, Lay::pA + i * NP, pc) + dc_t[Lay::pB + 2 * i] * seen +
+                        dc_t[Lay::pB + 2 * i + 1] * q_meas;
+        const V t_raw = delayed ? slot[1 + jt] : t_command;
+        const V t_saturated = w_saturated * t_raw;
+        const V t_last = thist[jt][0];
+        const V t_applied = rate_limited ? t_last + w_rate * (t_saturated - t_last) : t_saturated;
+        V tmnext[NM1];
+        for (int i = 0; i < NM; ++i)
+          tmnext[i] = row_dot<NM>(C, Lay::mPhi + i * NM, tm[jt]) + C[Lay::mG + i] * (t_applied - t_raw);
+        if (on[kModel])
+          for (int i = 0; i < NM; ++i)
+            tmnext[i] = tmnext[i] + row_dot<NM>(dc_t, Lay::mPhi + i * NM, m) + dc_t[Lay::mG + i] * (applied - raw);
+        V txnext[3];
+        for (int i = 0; i < 3; ++i) {
+          V s = row_dot<3>(P, 3 * i, tx[jt]) + P[9 + i] * t_applied;
+          for (int tap = 1; tap < TAPS; ++tap) s = s + P[9 + 3 * tap + i] * thist[jt][tap - 1];
+          txnext[i] = w_state[i] * s;
+        }
+        // The fold's tangents (t_e_z = -tz).
+        V* ta = tacc[jt];
+        ta[0] -= g_ise * tz;
+        ta[1] -= g_iae * tz;
+        ta[2] -= g_itae * tz;
+        ta[3] += g_energy * t_applied;
+        ta[4] += g_excess * t_command;
+        ta[5] += g_rate * (t_applied - t_last);
+        ta[6] += g_saturated * t_applied;
+        ta[7] += g_pitch * t_e_theta;
+        ta[8] = keep_fin * ta[8] + g_peak_fin * t_command;
+        ta[9] = keep_applied * ta[9] + g_peak_applied * t_applied;
+        ta[10] = keep_peak * ta[10] + g_peak_theta * ttheta + g_peak_q * tq;
+        if (in_tail) {
+          ta[11] = keep_high * ta[11] - (1 - keep_high) * tz;
+          ta[12] = keep_low * ta[12] - (1 - keep_low) * tz;
+        }
+        // Advance this direction.
+        slot[1 + jt] = t_command;
+        for (int i = 0; i < 3; ++i) tx[jt][i] = txnext[i];
+        for (int i = 0; i < NP; ++i) tpc[jt][i] = tpnext[i];
+        for (int i = 0; i < ND; ++i) tdc[jt][i] = tdnext[i];
+        for (int i = 0; i < NM; ++i) tm[jt][i] = tmnext[i];
+        for (int i = H - 1; i > 0; --i) thist[jt][i] = thist[jt][i - 1];
+        thist[jt][0] = t_applied;
       }
-      // The fold's tangents.
-      const V t_e_z = -tz;
-      const V t_error = abs_tangent(e_z, t_e_z), t_fin = abs_tangent(command, t_command);
-      const V t_magnitude = abs_tangent(applied, t_applied);
-      const V t_excess = max_tangent(fin - fold_limit, zero, t_fin, zero);
-      const V t_at_limit = at_limit * (1.0 - at_limit) * (t_magnitude / band_width);
-      const V t_fin_rate = (t_applied - t_last) / dt;
-      const V t_pitch_peak = max_tangent(abs_theta, abs_q, abs_tangent(theta, ttheta), abs_tangent(q, tq));
-      V* ta = tacc[jt];
-      ta[0] += 2.0 * e_z * t_e_z * dt;
-      ta[1] += t_error * dt;
-      ta[2] += t * t_error * dt;
-      ta[3] += 2.0 * applied * t_applied * dt;
-      ta[4] += 2.0 * excess * t_excess * dt;
-      ta[5] += 2.0 * fin_rate * t_fin_rate * dt;
-      ta[6] += t_at_limit * dt;
-      ta[7] += 2.0 * e_theta * t_e_theta * dt;
-      ta[8] = max_tangent(acc[8], fin, ta[8], t_fin);
-      ta[9] = max_tangent(acc[9], magnitude, ta[9], t_magnitude);
-      ta[10] = max_tangent(acc[10], pitch_peak, ta[10], t_pitch_peak);
-      if (in_tail) {
-        ta[11] = max_tangent(acc[11], e_z, ta[11], t_e_z);
-        ta[12] = min_tangent(acc[12], e_z, ta[12], t_e_z);
-      }
-      // Advance this direction.
-      slot[1 + jt] = t_command;
-      for (int i = 0; i < 3; ++i) tx[jt][i] = txnext[i];
-      for (int i = 0; i < NP; ++i) tpc[jt][i] = tpnext[i];
-      for (int i = 0; i < ND; ++i) tdc[jt][i] = tdnext[i];
-      for (int i = 0; i < NM; ++i) tm[jt][i] = tmnext[i];
-      for (int i = H - 1; i > 0; --i) thist[jt][i] = thist[jt][i - 1];
-      thist[jt][0] = t_applied;
     }
 
     // Advance the primal.
