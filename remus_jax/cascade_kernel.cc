@@ -15,147 +15,16 @@
 //   costs    (..., 13)           RunningCosts, in its field order
 //   dcosts   (..., K, 13)        (jvp only)
 
-#include <algorithm>
-#include <cmath>
-#include <cstdint>
 #include <vector>
 
-#include <pmmintrin.h>
-#include <xmmintrin.h>
-
-#include "xla/ffi/api/ffi.h"
-
-namespace ffi = xla::ffi;
+#include "kernel_common.h"
 
 namespace {
-
-constexpr int kCosts = 13;
-constexpr double kStateBound = 1e6;
-constexpr double kSaturationBand = 0.01;
-
-// The static attributes of a call (remus_jax.native._attributes), decoded by XLA's FFI.
-struct Config {
-  int64_t steps, delay;
-  double ref_amp;
-  int64_t ref_index;
-  double ref_step;  // the ramp's move per step; 0: a step
-  double pitch_amp;
-  int64_t pitch_index;
-  double depth_amp;
-  int64_t depth_index;
-  double fin_limit, rate_bound, pitch_limit;  // +inf: no limit
-  double coupling, dt;
-  double fold_limit;
-  bool settle;
-  double settle_from;
-  int64_t np, nd, nm, taps;  // the controllers' state sizes and the delay line's taps
-};
-
-// One 64-byte SIMD register of vehicles (GCC vector extensions): 16 in float32, 8 in float64.
-template <typename T>
-struct Lanes;
-template <>
-struct Lanes<float> {
-  typedef float V __attribute__((vector_size(64)));
-  typedef int32_t I __attribute__((vector_size(64)));
-  static constexpr int exponent_bias = 127, mantissa_bits = 23;
-  static constexpr float magic = 12582912.0f;  // 1.5 2^23: adding and subtracting it rounds to an integer
-};
-template <>
-struct Lanes<double> {
-  typedef double V __attribute__((vector_size(64)));
-  typedef int64_t I __attribute__((vector_size(64)));
-  static constexpr int exponent_bias = 1023, mantissa_bits = 52;
-  static constexpr double magic = 6755399441055744.0;  // 1.5 2^52
-};
-
-template <typename V>
-inline V max_value(V a, V b) { return a < b ? b : a; }
-template <typename V>
-inline V min_value(V a, V b) { return b < a ? b : a; }
-template <typename V>
-inline V clip_value(V x, V lo, V hi) { return min_value(hi, max_value(lo, x)); }
-template <typename V, typename I>
-inline V abs_value(V x) {
-  const V negative_zero = -V{};  // only the sign bit set
-  return (V)((I)x & ~(I)negative_zero);
-}
-
-// Derivative weights as JAX gives them, computed once per step and shared by every tangent
-// direction: d max(a, b)/da is 1 where a > b, 0 where a < b and 1/2 at a tie (min alike),
-// clip(x, lo, hi) = min(hi, max(lo, x)), and d|x|/dx = +1 at x = 0.
-template <typename V>
-inline V max_weight(V a, V b) { return a > b ? V{} + 1 : (a < b ? V{} : V{} + 0.5); }
-template <typename V>
-inline V min_weight(V a, V b) { return a < b ? V{} + 1 : (a > b ? V{} : V{} + 0.5); }
-template <typename V>
-inline V sign_weight(V x) { return x >= V{} ? V{} + 1 : V{} - 1; }
-template <typename V, typename I>
-inline V clip_weight(V x, V bound) {  // of clip(x, -bound, bound): 1 inside, 1/2 on a bound, 0 outside
-  const V magnitude = abs_value<V, I>(x);
-  return magnitude < bound ? V{} + 1 : (magnitude == bound ? V{} + 0.5 : V{});
-}
-
-// exp by Cody-Waite reduction and a polynomial (Cephes' expf in float32, Taylor to r^13 in float64),
-// within an ulp or two of the libm value.
-inline Lanes<float>::V exp_lanes(Lanes<float>::V x) {
-  using L = Lanes<float>;
-  using V = L::V;
-  x = clip_value(x, V{} - 88.0f, V{} + 88.0f);
-  const V n = (x * 1.44269504088896341f + L::magic) - L::magic;
-  V r = x - n * 0.693359375f;
-  r = r + n * 2.12194440e-4f;
-  V p = V{} + 1.9875691500e-4f;
-  p = p * r + 1.3981999507e-3f;
-  p = p * r + 8.3334519073e-3f;
-  p = p * r + 4.1665795894e-2f;
-  p = p * r + 1.6666665459e-1f;
-  p = p * r + 5.0000001201e-1f;
-  p = p * r * r + r + 1.0f;
-  const L::I bits = (__builtin_convertvector(n, L::I) + L::exponent_bias) << L::mantissa_bits;
-  return p * (V)bits;
-}
-
-inline Lanes<double>::V exp_lanes(Lanes<double>::V x) {
-  using L = Lanes<double>;
-  using V = L::V;
-  x = clip_value(x, V{} - 708.0, V{} + 708.0);
-  const V n = (x * 1.4426950408889634 + L::magic) - L::magic;
-  V r = x - n * 6.93147180369123816490e-01;
-  r = r - n * 1.90821492927058770002e-10;
-  V p = V{} + 1.0 / 6227020800.0;
-  const double inverse_factorials[] = {1.0 / 479001600.0, 1.0 / 39916800.0, 1.0 / 3628800.0, 1.0 / 362880.0,
-                                       1.0 / 40320.0, 1.0 / 5040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0,
-                                       1.0 / 6.0, 0.5, 1.0, 1.0};
-  for (double c : inverse_factorials) p = p * r + c;
-  const L::I bits = (__builtin_convertvector(n, L::I) + L::exponent_bias) << L::mantissa_bits;
-  return p * (V)bits;
-}
-
-template <typename V>
-inline V sigmoid(V x) { return 1.0 / (1.0 + exp_lanes(-x)); }
-
-// Offsets of each block of the control vector, for pitch, depth and model sizes NP, ND, NM.
-template <int NP, int ND, int NM>
-struct Layout {
-  static constexpr int pA = 0, pB = pA + NP * NP, pC = pB + NP * 2, pD = pC + NP;
-  static constexpr int dA = pD + 2, dB = dA + ND * ND, dC = dB + ND * 2, dD = dC + ND, dW = dD + 2;
-  static constexpr int mPhi = dW + ND, mG = mPhi + NM * NM, mC = mG + NM;
-  static constexpr int size = mC + NM;
-};
 
 // The control vector's three blocks, in order: the pitch controller, the depth controller with its
 // windup gains, and the IMC model. A tangent direction that is zero on a whole block (the pitch
 // controller's, for a change of the depth loop's knob alone) skips that block's forcing.
 enum Block { kPitch, kDepth, kModel, kBlocks };
-
-// y = A x (+ y0) for a static n x n block of coefficients starting at `at`.
-template <int N, typename V>
-inline V row_dot(const V* coefficients, int at, const V* x) {
-  V s = V{};
-  for (int j = 0; j < N; ++j) s = s + coefficients[at + j] * x[j];
-  return s;
-}
 
 // One register of W vehicles through the whole run, with K tangent directions.
 template <typename T, int NP, int ND, int NM, int TAPS, int K>
@@ -168,13 +37,9 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   constexpr int PV = 13 + 3 * TAPS, PC = Lay::size, H = TAPS > 1 ? TAPS - 1 : 1;
   constexpr int KK = K > 0 ? K : 1, NP1 = NP > 0 ? NP : 1, ND1 = ND > 0 ? ND : 1, NM1 = NM > 0 ? NM : 1;
   V P[PV], C[PC], dC[KK][PC];
-  for (int l = 0; l < W; ++l) {
-    const int64_t v = first + std::min<int64_t>(l, count - 1);  // a short group repeats its last vehicle
-    for (int i = 0; i < PV; ++i) P[i][l] = plant[v * PV + i];
-    for (int i = 0; i < PC; ++i) C[i][l] = control[v * PC + i];
-    for (int j = 0; j < K; ++j)
-      for (int i = 0; i < PC; ++i) dC[j][i][l] = tangent[(v * K + j) * PC + i];
-  }
+  load_lanes(P, plant, PV, PV, first, count);
+  load_lanes(C, control, PC, PC, first, count);
+  for (int j = 0; j < K; ++j) load_lanes(dC[j], tangent + j * PC, PC, K * PC, first, count);
   // Which blocks of each direction's tangent are nonzero in any lane (NaN counts as nonzero).
   constexpr int starts[kBlocks + 1] = {Lay::pA, Lay::dA, Lay::mPhi, Lay::size};
   bool active[KK][kBlocks] = {};
@@ -187,69 +52,42 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   // one slot is scratch and the command is applied at once.
   std::vector<V> ring(std::max<int64_t>(n, 1) * (1 + K), V{});
 
-  V x[3] = {}, pc[NP1] = {}, dc[ND1] = {}, m[NM1] = {}, hist[H] = {}, acc[kCosts] = {};
+  V x[3] = {}, pc[NP1] = {}, dc[ND1] = {}, m[NM1] = {}, hist[H] = {}, acc[kCosts];
   V tx[KK][3] = {}, tpc[KK][NP1] = {}, tdc[KK][ND1] = {}, tm[KK][NM1] = {}, thist[KK][H] = {};
   V tacc[KK][kCosts] = {};
-  if (c.settle) {
-    acc[11] = V{} - INFINITY;
-    acc[12] = V{} + INFINITY;
-  }
+  fold_init(acc, c.settle);
   const V zero = V{};
-  const T dt = T(c.dt);
+  const FoldConstants<T> fold(c);
+  const T dt = fold.dt, inverse_band = fold.inverse_band;
   const V fin_limit = zero + T(c.fin_limit), rate_bound = zero + T(c.rate_bound);
   const V pitch_limit = zero + T(c.pitch_limit), bound = zero + T(kStateBound);
-  const T coupling = T(c.coupling), fold_limit = T(c.fold_limit);
-  const T band_low = T(c.fold_limit - kSaturationBand * c.fold_limit);
-  const T inverse_band = T(1.0 / (0.25 * kSaturationBand * c.fold_limit));
-  const T inverse_dt = T(1.0 / c.dt);
-  const T tail_from = T(c.settle_from - 0.5 * c.dt);
+  const T coupling = T(c.coupling);
   const bool delayed = n > 0, rate_limited = c.rate_bound < INFINITY;
   const bool fin_limited = c.fin_limit < INFINITY, pitch_limited = c.pitch_limit < INFINITY;
   const V U = P[12 + 3 * TAPS];
 
   for (int64_t k = 0; k < c.steps; ++k) {
-    const T z_d = k < c.ref_index ? T(0)
-                  : c.ref_step > 0 ? std::copysign(std::min(T(std::fabs(c.ref_amp)),
-                                                            T(c.ref_step) * T(k - c.ref_index + 1)), T(c.ref_amp))
-                                   : T(c.ref_amp);
-    const T d = k >= c.pitch_index ? T(c.pitch_amp) : T(0);
-    const T d1 = k >= c.depth_index ? T(c.depth_amp) : T(0);
-    const T n_z = noise[3 * k], n_theta = noise[3 * k + 1], n_q = noise[3 * k + 2];
-    const T t = T(k) * dt;
-    const bool in_tail = c.settle && t >= tail_from;
+    const Signals<T> sig = signals_at(c, noise, k);
+    const T z_d = sig.z_d, d = sig.d, d1 = sig.d1, t = sig.t;
+    const bool in_tail = sig.in_tail;
     V* slot = ring.data() + (delayed ? k % n : 0) * (1 + K);
 
     const V q = x[0], z = x[1], theta = x[2];
-    const V z_meas = z + d1 + n_z;
+    const V z_meas = z + d1 + sig.n_z;
     const V depth_rate = -U * (theta + coupling * d);
     const V e_seen = z_d - z_meas;
-    // Depth controller: theta_d = C x + D [e, r]; x' = A x + B [e, r], then the pitch command limit
-    // with its back-calculation (remus_jax.controllers.Cascade.command).
-    V theta_d = row_dot<ND>(C, Lay::dC, dc) + C[Lay::dD] * e_seen;
-    V dnext[ND1];
-    for (int i = 0; i < ND; ++i)
-      dnext[i] = row_dot<ND>(C, Lay::dA + i * ND, dc) + C[Lay::dB + 2 * i] * e_seen +
-                 C[Lay::dB + 2 * i + 1] * depth_rate;
-    theta_d = theta_d + C[Lay::dD + 1] * depth_rate;
-    const V theta_d_raw = theta_d;
-    const V limited = clip_value(theta_d, -pitch_limit, pitch_limit);
-    for (int i = 0; i < ND; ++i) dnext[i] = dnext[i] + C[Lay::dW + i] * (limited - theta_d_raw);
-    const V e_theta = limited - (theta + d + n_theta);
-    const V seen = NM > 0 ? e_theta + row_dot<NM>(C, Lay::mC, m) : e_theta;
-    const V q_meas = q + n_q;
-    // Pitch controller.
-    const V command = row_dot<NP>(C, Lay::pC, pc) + C[Lay::pD] * seen + C[Lay::pD + 1] * q_meas;
-    V pnext[NP1];
-    for (int i = 0; i < NP; ++i)
-      pnext[i] = row_dot<NP>(C, Lay::pA + i * NP, pc) + C[Lay::pB + 2 * i] * seen + C[Lay::pB + 2 * i + 1] * q_meas;
-    // The delay line and the actuator (remus_jax.simulate.limit_fin).
+    const V q_meas = q + sig.n_q;
+    const CascadeStep<V, NP, ND> cs =
+        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, theta + d + sig.n_theta, q_meas, pitch_limit);
+    const V theta_d_raw = cs.theta_d_raw, limited = cs.limited, e_theta = cs.e_theta, seen = cs.seen;
+    const V command = cs.command;
+    // The delay line and the actuator.
     const V raw = delayed ? slot[0] : command;
-    const V saturated = clip_value(raw, -fin_limit, fin_limit);
     const V last = hist[0];
-    const V change = saturated - last;
-    const V applied = rate_limited ? last + clip_value(change, -rate_bound, rate_bound) : saturated;
+    const Actuator<V> actuator = limit_fin(raw, last, fin_limit, rate_bound, rate_limited);
+    const V change = actuator.change, applied = actuator.applied;
     V mnext[NM1];
-    for (int i = 0; i < NM; ++i) mnext[i] = row_dot<NM>(C, Lay::mPhi + i * NM, m) + C[Lay::mG + i] * (applied - raw);
+    model_step<NP, ND, NM>(C, m, applied - raw, mnext);
     // The plant.
     V xraw[3], xnext[3];
     for (int i = 0; i < 3; ++i) {
@@ -258,14 +96,10 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
       xraw[i] = s;
       xnext[i] = clip_value(s, -bound, bound);
     }
-    // The cost fold (remus_jax.costs.CostFold.update).
-    const V e_z = z_d - (z + d1);
-    const V error = abs_value<V, I>(e_z), fin = abs_value<V, I>(command), magnitude = abs_value<V, I>(applied);
-    const V excess = max_value(fin - fold_limit, zero);
-    const V at_limit = sigmoid((magnitude - band_low) * inverse_band);
-    const V fin_rate = (applied - last) * inverse_dt;
-    const V abs_theta = abs_value<V, I>(theta), abs_q = abs_value<V, I>(q);
-    const V pitch_peak = max_value(abs_theta, abs_q);
+    const FoldTerms<V> terms = fold_terms<V, I>(fold, z_d - (z + d1), command, applied, last, e_theta, theta, q);
+    const V e_z = terms.e_z, fin = terms.fin, magnitude = terms.magnitude, excess = terms.excess;
+    const V at_limit = terms.at_limit, fin_rate = terms.fin_rate, abs_theta = terms.abs_theta, abs_q = terms.abs_q;
+    const V pitch_peak = terms.pitch_peak;
 
     // Tangents, one direction at a time: the same recursion, differentiated (the plant's tangents are
     // zero). The step's derivative weights and the fold's gradients are computed once, here, for all.
@@ -377,46 +211,20 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     }
 
     // Advance the primal.
-    acc[0] += e_z * e_z * dt;
-    acc[1] += error * dt;
-    acc[2] += t * error * dt;
-    acc[3] += applied * applied * dt;
-    acc[4] += excess * excess * dt;
-    acc[5] += fin_rate * fin_rate * dt;
-    acc[6] += at_limit * dt;
-    acc[7] += e_theta * e_theta * dt;
-    acc[8] = max_value(acc[8], fin);
-    acc[9] = max_value(acc[9], magnitude);
-    acc[10] = max_value(acc[10], pitch_peak);
-    if (in_tail) {
-      acc[11] = max_value(acc[11], e_z);
-      acc[12] = min_value(acc[12], e_z);
-    }
+    fold_accumulate(acc, terms, applied, t, dt, in_tail);
     slot[0] = command;
     for (int i = 0; i < 3; ++i) x[i] = xnext[i];
-    for (int i = 0; i < NP; ++i) pc[i] = pnext[i];
-    for (int i = 0; i < ND; ++i) dc[i] = dnext[i];
+    for (int i = 0; i < NP; ++i) pc[i] = cs.pnext[i];
+    for (int i = 0; i < ND; ++i) dc[i] = cs.dnext[i];
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
     for (int i = H - 1; i > 0; --i) hist[i] = hist[i - 1];
     hist[0] = applied;
   }
-  for (int64_t l = 0; l < count; ++l) {
-    for (int i = 0; i < kCosts; ++i) costs_out[(first + l) * kCosts + i] = acc[i][l];
+  store_costs(acc, costs_out, first, count);
+  for (int64_t l = 0; l < count; ++l)
     for (int j = 0; j < K; ++j)
       for (int i = 0; i < kCosts; ++i) dcosts_out[((first + l) * K + j) * kCosts + i] = tacc[j][i][l];
-  }
 }
-
-// Denormals flushed to zero, as XLA:CPU runs its own loops: a settled loop's errors and their
-// squares decay into the denormal range, where every operation is many times slower.
-class FlushDenormals {
- public:
-  FlushDenormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | _MM_FLUSH_ZERO_ON | _MM_DENORMALS_ZERO_ON); }
-  ~FlushDenormals() { _mm_setcsr(saved_); }
-
- private:
-  unsigned int saved_;
-};
 
 template <typename T, int NP, int ND, int NM, int TAPS, int K>
 void run_all(const Config& c, const T* plant, const T* control, const T* tangent, const T* noise, int64_t vehicles,
@@ -470,13 +278,6 @@ bool dispatch(int64_t np, int64_t nd, int64_t nm, int64_t taps, int64_t k, const
   return false;
 }
 
-int64_t vehicles_of(const ffi::AnyBuffer& buffer, int trailing) {
-  auto dims = buffer.dimensions();
-  int64_t count = 1;
-  for (size_t i = 0; i + trailing < dims.size(); ++i) count *= dims[i];
-  return count;
-}
-
 ffi::Error run(const Config& c, int64_t k, ffi::AnyBuffer plant,
                ffi::AnyBuffer control, const ffi::AnyBuffer* tangent, ffi::AnyBuffer noise,
                ffi::Result<ffi::AnyBuffer> costs, ffi::Result<ffi::AnyBuffer>* dcosts) {
@@ -517,18 +318,6 @@ ffi::Error tangents(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer
 }
 
 }  // namespace
-
-XLA_FFI_REGISTER_STRUCT_ATTR_DECODING(
-    Config, xla::ffi::StructMember<int64_t>("steps"), xla::ffi::StructMember<int64_t>("delay"),
-    xla::ffi::StructMember<double>("ref_amp"), xla::ffi::StructMember<int64_t>("ref_index"),
-    xla::ffi::StructMember<double>("ref_step"),    xla::ffi::StructMember<double>("pitch_amp"), xla::ffi::StructMember<int64_t>("pitch_index"),
-    xla::ffi::StructMember<double>("depth_amp"), xla::ffi::StructMember<int64_t>("depth_index"),
-    xla::ffi::StructMember<double>("fin_limit"), xla::ffi::StructMember<double>("rate_bound"),
-    xla::ffi::StructMember<double>("pitch_limit"), xla::ffi::StructMember<double>("coupling"),
-    xla::ffi::StructMember<double>("dt"), xla::ffi::StructMember<double>("fold_limit"),
-    xla::ffi::StructMember<bool>("settle"), xla::ffi::StructMember<double>("settle_from"),
-    xla::ffi::StructMember<int64_t>("np"), xla::ffi::StructMember<int64_t>("nd"),
-    xla::ffi::StructMember<int64_t>("nm"), xla::ffi::StructMember<int64_t>("taps"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(RemusCascade, primal,
                               ffi::Ffi::Bind()

@@ -1,27 +1,31 @@
-"""The linear fleet's costs from a native CPU kernel (XLA FFI), with forward tangents in the same pass.
+"""Fleet costs from native CPU kernels (XLA FFI): the linear cascade with forward tangents in the
+same pass, and the 6-DOF plant's primal.
 
 `remus_jax.simulate.rollout` under `vmap` runs time outer and vehicles inner, so on
-XLA:CPU every step streams the whole batch's state through memory. The kernel
-(`cascade_kernel.cc`, built by `pip install .` with the system's C++ compiler) runs
-the same recursion, folded into the same `RunningCosts`, with a group of vehicles'
-state held in SIMD registers for the whole run. It is called through `jax.ffi`:
+XLA:CPU every step streams the whole batch's state through memory. The kernels
+(`cascade_kernel.cc` for the linear depth-plane plant, `sixdof_kernel.cc` for Prestero's
+6-DOF vehicle, `kernel_common.h` what they share; built by `pip install .` with the system's
+C++ compiler) run the same recursions, folded into the same `RunningCosts`, with a group of
+vehicles' state held in SIMD registers for the whole run. They are called through `jax.ffi`:
 
 - `fleet_costs` is jit-able and vmap-able, and sharded over this process's devices
   by `shard_map` along the vehicles;
-- it has a `jax.custom_jvp`: tangents of the cascade (the tuner's knobs enter only
-  there) are carried through the same pass as the primal, one kernel call for all
+- it has a `jax.custom_jvp`: for the linear plant, tangents of the cascade (the tuner's knobs
+  enter only there) are carried through the same pass as the primal, one kernel call for all
   directions of a `vmap`ped jvp (`tuning.objective.value_and_forward_grad`). A tangent
-  of the vehicles themselves is delegated to the `lax.scan` reference.
+  of the vehicles themselves, and any tangent of a 6-DOF fleet, is delegated to the
+  `lax.scan` reference.
 - reverse mode is not available through it; `engine="scan"` (`remus_jax.fleet`) is.
 
 The `lax.scan` simulator stays the reference and the path for accelerators, reverse
-mode, the 6-DOF plant and anything the kernel was not compiled for (`why_not`).
-tests/test_native.py checks both paths agree, primal and tangents.
+mode, 6-DOF tangents and anything the kernels were not compiled for (`why_not`).
+tests/test_native.py checks both paths agree, primal and tangents, on both plants.
 """
 
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import functools
 import importlib.metadata
 import importlib.util
@@ -37,6 +41,8 @@ from jax.sharding import Mesh, PartitionSpec
 from remus_jax.controllers import Cascade
 from remus_jax.costs import RunningCosts
 from remus_jax.delay import DelayLine
+from remus_jax.nonlinear import TUMBLE_MARK, TUMBLE_PITCH, FlyingVehicle
+from remus_jax.sixdof import COEFFICIENT_NAMES, SixDofParams
 from remus_jax.plant import Vehicle, discretize
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import measurement_noise, scenario_steps
@@ -69,13 +75,14 @@ def _library() -> str | None:
 
 
 def _load() -> tuple[bool, str]:
-    """Register the kernel's two FFI targets; (loaded, why not)."""
+    """Register the kernels' FFI targets; (loaded, why not)."""
     path = _library()
     if path is None:
         return False, "the native kernel was not built (no C++ compiler when the package was installed?)"
     try:
         library = ctypes.CDLL(path)
-        for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents")):
+        for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents"),
+                             ("remus_sixdof", "RemusSixDof")):
             jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
     except (OSError, AttributeError) as error:
         return False, f"the native kernel at {path} could not be loaded: {error}"
@@ -104,14 +111,18 @@ def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fo
         return f"the kernel runs on the CPU; the default backend is {jax.default_backend()}"
     if jax.process_count() > 1:
         return "the kernel is not laid over several processes"
-    if not isinstance(vehicles, Vehicle):
-        return "the kernel simulates the linear depth-plane plant only"
+    flying = isinstance(vehicles, FlyingVehicle)
+    if not (flying or isinstance(vehicles, Vehicle)):
+        return f"no kernel for a plant of type {type(vehicles).__name__}"
     if shape_of(cascade) not in SHAPES or cascade.pitch.A.ndim != 2:
         return f"no kernel for a cascade of state sizes {shape_of(cascade)}"
-    if not 1 <= delay.taps <= MAX_TAPS:
+    if flying and (delay.fractional or delay.spread):
+        return "the 6-DOF kernel needs the delay to be one whole number of steps"
+    if not flying and not 1 <= delay.taps <= MAX_TAPS:
         return f"no kernel for {delay.taps} delay taps (at most {MAX_TAPS})"
-    if jnp.result_type(vehicles.M_q) not in (jnp.float32, jnp.float64):
-        return f"no kernel for {jnp.result_type(vehicles.M_q)}"
+    dtype = jnp.result_type(vehicles.x0 if flying else vehicles.M_q)
+    if dtype not in (jnp.float32, jnp.float64):
+        return f"no kernel for {dtype}"
     if fold is None or fold.dt != scenario.dt:
         return "the kernel folds the costs at the scenario's dt"
     return None
@@ -144,14 +155,26 @@ def _plant_matrix(vehicles: Vehicle, scenario: Scenario, delay: DelayLine) -> ja
     return jax.vmap(row)(vehicles)
 
 
+def _flight_matrix(vehicles: FlyingVehicle) -> jax.Array:
+    """Every 6-DOF vehicle as one row, (n, 108): its 44 coefficients (`COEFFICIENT_NAMES` order), its 14
+    rigid-body values (`SixDofParams`' field order), its inverse mass (row-major), trim state and fins."""
+    params, (n, dtype) = vehicles.params, (vehicles.x0.shape[0], vehicles.x0.dtype)
+    values = [params.coefficients[name] for name in COEFFICIENT_NAMES]
+    values += [getattr(params, field.name) for field in dataclasses.fields(SixDofParams) if field.name != "coefficients"]
+    columns = jnp.stack([jnp.broadcast_to(jnp.asarray(value, dtype), (n,)) for value in values], axis=1)
+    return jnp.concatenate([columns, vehicles.inverse_mass.reshape(n, 36).astype(dtype), vehicles.x0,
+                            vehicles.inputs0.astype(dtype)], axis=1)
+
+
 def _noise(scenario: Scenario, dtype) -> jax.Array:
     """The measurement noise of every step, (steps, 3): the simulator's own sequence."""
     return jax.vmap(lambda k: measurement_noise(scenario, k, dtype))(jnp.arange(scenario.num_steps))
 
 
 @functools.lru_cache(maxsize=None)
-def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, int, int]) -> tuple:
-    """The kernel's static attributes, as (name, value) pairs."""
+def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, int, int], flight=None) -> tuple:
+    """The kernel's static attributes, as (name, value) pairs; `flight` is the 6-DOF plant's
+    `remus_jax.nonlinear.NonlinearPlant` (None for the linear plant, which does not read them)."""
     (ref, ref_index), (pitch, pitch_index), (depth, depth_index) = scenario_steps(scenario)
     infinite = math.inf
     values = {
@@ -165,6 +188,9 @@ def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, in
         "fold_limit": fold.fin_limit, "settle": fold.settle_from is not None,
         "settle_from": 0.0 if fold.settle_from is None else fold.settle_from,
         "np": shape[0], "nd": shape[1], "nm": shape[2], "taps": delay.taps,
+        "substeps": 1 if flight is None else flight.substeps,
+        "heading_gain": math.nan if flight is None or flight.heading_gain is None else float(flight.heading_gain),
+        "tumble_pitch": TUMBLE_PITCH, "tumble_mark": TUMBLE_MARK,
     }
     kinds = {bool: np.bool_, int: np.int64, float: np.float64}
     return tuple((name, kinds[type(value)](value)) for name, value in values.items())
@@ -188,11 +214,10 @@ def _sharded(function, replicated: int):
     return run
 
 
-def _primal(plant, control, noise, attributes):
+def _primal(plant, control, noise, attributes, target: str = "remus_cascade"):
     def call(plant, control, noise):
         result = jax.ShapeDtypeStruct(plant.shape[:-1] + (COSTS,), plant.dtype)
-        return jax.ffi.ffi_call("remus_cascade", result, vmap_method="broadcast_all")(
-            plant, control, noise, **dict(attributes))
+        return jax.ffi.ffi_call(target, result, vmap_method="broadcast_all")(plant, control, noise, **dict(attributes))
 
     return _sharded(call, replicated=1)(plant, control, noise)
 
@@ -243,8 +268,9 @@ def _tangent_function(attributes: tuple):
     return tangents
 
 
-def _arrays(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine):
-    plant = _plant_matrix(vehicles, scenario, delay)
+def _arrays(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine):
+    flying = isinstance(vehicles, FlyingVehicle)
+    plant = _flight_matrix(vehicles) if flying else _plant_matrix(vehicles, scenario, delay)
     control = _control_vector(cascade, plant.dtype)
     return plant, jnp.broadcast_to(control, (plant.shape[0],) + control.shape), _noise(scenario, plant.dtype)
 
@@ -254,13 +280,18 @@ def _costs(matrix: jax.Array) -> RunningCosts:
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3, 4))
-def fleet_costs(vehicles: Vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> RunningCosts:
+def fleet_costs(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine,
+                fold) -> RunningCosts:
     """`RunningCosts` of every vehicle (leading axis n) under one cascade, by the native kernel.
 
-    The same result as `jax.vmap` of `remus_jax.simulate.rollout` with `fold` (to rounding);
-    call only where `why_not` is None (`remus_jax.fleet` does the choosing).
+    The same result as `jax.vmap` of `remus_jax.simulate.rollout` (or, for `FlyingVehicle`s, of
+    `remus_jax.nonlinear.rollout`) with `fold`, to rounding; call only where `why_not` is None
+    (`remus_jax.fleet` does the choosing).
     """
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
+    if isinstance(vehicles, FlyingVehicle):
+        attributes = _attributes(scenario, delay, fold, shape_of(cascade), vehicles.plant)
+        return _costs(_primal(plant, control, noise, attributes, "remus_sixdof"))
     return _costs(_primal(plant, control, noise, _attributes(scenario, delay, fold, shape_of(cascade))))
 
 
@@ -277,8 +308,11 @@ def _instantiate(tree, like):
 def _fleet_jvp(scenario, delay, fold, primals, tangents):
     vehicles, cascade = primals
     vehicle_tangent, cascade_tangent = tangents
-    if not _is_zero(vehicle_tangent):
-        # A tangent of the plant: the reference path carries it.
+    if isinstance(vehicles, FlyingVehicle) and _is_zero(vehicle_tangent) and _is_zero(cascade_tangent):
+        costs = fleet_costs(vehicles, cascade, scenario, delay, fold)
+        return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
+    if isinstance(vehicles, FlyingVehicle) or not _is_zero(vehicle_tangent):
+        # A tangent of the plant, or any of the 6-DOF plant (whose kernel has none): the reference path carries it.
         from remus_jax.fleet import _fleet  # the dispatching module, which imports this one
 
         return jax.jvp(lambda v, c: _fleet(v, c, scenario, delay, fold, "scan"), primals,

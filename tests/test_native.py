@@ -1,4 +1,5 @@
-"""The native fleet kernel against the lax.scan reference: primal and tangents, on random cases.
+"""The native fleet kernels against the lax.scan reference: primal and tangents, on random cases, for
+the linear plant and (primal; its tangents are the scan's) the 6-DOF one.
 
 Tolerances: float64 to 1e-9 relative (the two paths differ only in rounding, which a stable loop
 does not amplify), float32 to 2e-3 relative; values below 1e-9 (in float32, 1e-4) of the largest
@@ -6,6 +7,7 @@ of their field are compared absolutely at that size (a settled run's tail, a sat
 1e-20 s).
 """
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -20,6 +22,8 @@ from remus_jax import native
 from remus_jax.controllers import h2_cascade, pd_cascade
 from remus_jax.costs import cost_fold, is_stable
 from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs
+from remus_jax.heave import design_heave_model, h2_heave_cascade
+from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
 from remus_jax.plant import REMUS_NOMINAL
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, sample_vehicles
@@ -91,6 +95,99 @@ def test_native_and_scan_agree_on_random_cases(seed):
     np.testing.assert_array_equal(np.asarray(is_stable(fast)), stable)
     assert stable.sum() >= 5, f"{kind}: only {stable.sum()} of 19 vehicles settle; the case compares too little"
     assert_costs_close(fast, scan, stable, rtol=1e-9, floor=1e-9)
+
+
+def random_flight(rng: np.random.Generator):
+    """A random 6-DOF case: the tuned heave-aware H2 or rate-PD (which fly the vehicle) with the depth
+    change ramped, limits, noise, RK4 substeps and the heading hold on or off, the delay whole or none."""
+    dt = float(rng.choice([0.05, 0.1]))
+    options = {
+        "fin_rate_limit": float(np.radians(rng.uniform(10, 40))) if rng.random() < 0.5 else None,
+        "pitch_command_limit": float(np.radians(rng.uniform(5, 20))) if rng.random() < 0.5 else None,
+        "depth_from_pitch_output": bool(rng.random() < 0.7),
+    }
+    if rng.random() < 0.3:
+        options |= {"noise_depth": 0.005, "noise_pitch": 0.0005, "noise_rate": 0.0005,
+                    "noise_seed": int(rng.integers(100))}
+    scenario = Scenario(dt=dt, horizon=400.0, reference_depth=float(rng.uniform(-3.0, 3.0)),
+                        reference_rate=float(rng.uniform(0.03, 0.05)), fin_limit=REMUS_FIN_LIMIT,
+                        pitch_disturbance=float(np.radians(rng.uniform(-1, 1))), pitch_disturbance_time=150.0,
+                        depth_disturbance=float(rng.uniform(-0.3, 0.3)), depth_disturbance_time=200.0, **options)
+    plant = NonlinearPlant(substeps=int(rng.choice([1, 2])), heading_gain=1.0 if rng.random() < 0.7 else None)
+    if rng.random() < 0.5:
+        kind = "h2-heave"
+        cascade = h2_heave_cascade(design_heave_model(REMUS_NOMINAL, plant), REMUS_NOMINAL, 31.54, 3.389, 1.79, dt)
+    else:
+        kind = "pd-rate"
+        cascade = pd_cascade(dt, 0.08718, 11.81, -1.02, derivative="rate")
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(int(rng.integers(1000))), 12)
+    vehicles = vehicles.replace(tau=jnp.full(12, float(rng.choice([0.4, 0.0]))))
+    return kind, fly(vehicles, plant), cascade, scenario
+
+
+@needs_kernel
+@pytest.mark.parametrize("seed", range(4))
+def test_the_6dof_kernel_and_the_scan_agree_on_random_cases(seed):
+    kind, vehicles, cascade, scenario = random_flight(np.random.default_rng(seed))
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    assert native.why_not(vehicles, cascade, scenario, delay, fold) is None
+    scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")
+    fast = fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
+    stable = np.asarray(is_stable(scan))
+    np.testing.assert_array_equal(np.asarray(is_stable(fast)), stable)
+    assert stable.sum() >= 6, f"{kind}: only {stable.sum()} of 12 vehicles settle; the case compares too little"
+    assert_costs_close(fast, scan, stable, rtol=1e-9, floor=1e-9)
+
+
+@needs_kernel
+def test_the_6dof_kernel_freezes_and_marks_a_tumbling_vehicle_as_the_scan_does():
+    # The paper's H2 under a bare 10 m step: most of these vehicles pitch past 69 deg and tumble.
+    scenario = Scenario(dt=0.05, horizon=200.0, reference_depth=10.0, pitch_disturbance_time=100.0,
+                        depth_disturbance_time=150.0, fin_limit=REMUS_FIN_LIMIT)
+    vehicles = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 12))
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")
+    fast = fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
+    tumbled = np.asarray(scan.peak_pitch) == TUMBLE_MARK
+    assert tumbled.sum() >= 6
+    np.testing.assert_array_equal(np.asarray(fast.peak_pitch) == TUMBLE_MARK, tumbled)
+    # A frozen vehicle's run is not chaotic: every vehicle is compared.
+    assert_costs_close(fast, scan, np.ones(12, bool), rtol=1e-9, floor=1e-9)
+
+
+@needs_kernel
+def test_the_6dof_kernel_in_float32_and_its_tangents_from_the_scan():
+    jax.config.update("jax_enable_x64", False)
+    scenario = Scenario(dt=0.05, horizon=300.0, reference_rate=0.05, pitch_disturbance_time=100.0,
+                        depth_disturbance_time=200.0, fin_limit=REMUS_FIN_LIMIT)
+    vehicles = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 16))
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+
+    def ise(log_gains, engine):
+        cascade = pd_cascade(scenario.dt, *jnp.exp(log_gains[:2]), -jnp.exp(log_gains[2]), derivative="rate")
+        return fleet_costs(vehicles, cascade, scenario, delay, fold, engine).ise
+
+    point, direction = jnp.log(jnp.array([0.08718, 11.81, 1.02])), jnp.array([1.0, -0.5, 0.3])
+    fast, fast_tangent = jax.jvp(lambda p: ise(p, "native"), (point,), (direction,))
+    scan, scan_tangent = jax.jvp(lambda p: ise(p, "scan"), (point,), (direction,))
+    assert fast.dtype == jnp.float32
+    np.testing.assert_allclose(fast, scan, rtol=2e-3)
+    # The same scan carries both tangents, compiled in two programs: they differ in float32 rounding only.
+    np.testing.assert_allclose(fast_tangent, scan_tangent, rtol=1e-4)
+
+
+@needs_kernel
+def test_a_6dof_delay_of_fractional_steps_is_left_to_the_scan_and_its_error():
+    scenario = Scenario(dt=0.05, horizon=50.0, pitch_disturbance_time=20.0, depth_disturbance_time=30.0)
+    vehicles = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 2))
+    vehicles = dataclasses.replace(vehicles, tau=jnp.full(2, 0.37))
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
+    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
+    assert native.why_not(vehicles, cascade, scenario, delay, fold) == \
+        "the 6-DOF kernel needs the delay to be one whole number of steps"
+    with pytest.raises(RemusValueError, match="the nonlinear plant needs tau to be one whole number of steps"):
+        fleet_costs(vehicles, cascade, scenario, delay, fold, "auto")
 
 
 @needs_kernel
