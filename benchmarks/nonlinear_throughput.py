@@ -4,10 +4,12 @@ Run:  python benchmarks/nonlinear_throughput.py [--samples 10000] [--horizon 260
 
 N trimmed 6-DOF vehicles of the paper's uncertainty set, H2 at the paper's values,
 dt = 0.05 (one RK4 step per control step), fin limited to 13.6 deg, float32, all
-running costs folded in the scan, sharded over one host device per core. Best of
-three after compile, beside the same fleet with every 6-DOF value per vehicle (no shared
-constants, as before `remus_jax.nonlinear.share_constants`). Target: >= 1e7 vehicle-steps/s
-at N = 10,000.
+running costs folded in, sharded over one host device per core. Best of three after
+compile, on the default engine (the native 6-DOF kernel, `remus_jax.native`, where it is
+built) and, in the same run, on the `lax.scan` path, with the 6-DOF values every vehicle
+shares as compile-time constants and without them (every value per vehicle, as before
+`remus_jax.nonlinear.share_constants`). Target: >= 1e7 vehicle-steps/s at N = 10,000,
+aim 3e7.
 Writes benchmarks/results/nonlinear_throughput.json.
 """
 
@@ -27,14 +29,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
 
+from remus_jax import native  # noqa: E402
 from remus_jax.controllers import h2_cascade  # noqa: E402
-from remus_jax.fleet import evaluate_fleet  # noqa: E402
+from remus_jax.costs import cost_fold  # noqa: E402
+from remus_jax.fleet import evaluate_fleet, fleet_delay_line  # noqa: E402
 from remus_jax.nonlinear import fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "nonlinear_throughput.json"
+
+
+def measure(fleets: dict, cascade, scenario: Scenario, samples: int) -> dict:
+    """name -> {"first_s": compile and first run, "best_s": best of three} for each fleet, the runs
+    interleaved so that the machine's load falls on all alike."""
+    first = {}
+    for name, fleet in fleets.items():
+        started = time.perf_counter()
+        evaluate_fleet(fleet, cascade, scenario, chunk_size=samples)
+        first[name] = time.perf_counter() - started
+    timings = {name: [] for name in fleets}
+    for _ in range(3):
+        for name, fleet in fleets.items():
+            started = time.perf_counter()
+            evaluate_fleet(fleet, cascade, scenario, chunk_size=samples)
+            timings[name].append(time.perf_counter() - started)
+    return {name: {"first_s": first[name], "best_s": min(timings[name])} for name in fleets}
 
 
 def main() -> None:
@@ -49,27 +70,24 @@ def main() -> None:
     flying = fly(vehicles)
     trim_s = time.perf_counter() - started
     cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
-    # The same fleet without its shared data as constants: the loop as it was before them.
-    fleets = {"shared constants": flying, "every value per vehicle": dataclasses.replace(flying, shared=())}
-    first_s = {}
-    for name, fleet in fleets.items():
-        started = time.perf_counter()
-        evaluate_fleet(fleet, cascade, scenario, chunk_size=args.samples)
-        first_s[name] = time.perf_counter() - started
-    timings = {name: [] for name in fleets}
-    for _ in range(3):  # interleaved, so that the machine's load falls on both alike
-        for name, fleet in fleets.items():
-            started = time.perf_counter()
-            evaluate_fleet(fleet, cascade, scenario, chunk_size=args.samples)
-            timings[name].append(time.perf_counter() - started)
-    best = {name: min(values) for name, values in timings.items()}
-    rate = {name: args.samples * scenario.num_steps / value for name, value in best.items()}
+    default = measure({"default": flying}, cascade, scenario, args.samples)["default"]
+    engine = "native" if native.why_not(flying, cascade, scenario, fleet_delay_line(flying, scenario),
+                                        cost_fold(scenario)) is None else "scan"
+    # The same fleet on the scan path, without its shared data as constants too: the loop as it was before them.
+    os.environ[native.ENGINE_VARIABLE] = "scan"
+    jax.clear_caches()
+    scan = measure({"shared constants": flying, "every value per vehicle": dataclasses.replace(flying, shared=())},
+                   cascade, scenario, args.samples)
+    rate = lambda seconds: args.samples * scenario.num_steps / seconds  # noqa: E731
     result = {
         "samples": args.samples, "steps": scenario.num_steps, "dt": scenario.dt, "devices": jax.device_count(),
-        "trim_s": trim_s, "compile_and_first_run_s": first_s["shared constants"],
-        "run_s": best["shared constants"], "vehicle_steps_per_s": rate["shared constants"],
-        "without_shared_constants": {"run_s": best["every value per vehicle"],
-                                     "vehicle_steps_per_s": rate["every value per vehicle"]},
+        "trim_s": trim_s, "engine": engine, "compile_and_first_run_s": default["first_s"],
+        "run_s": default["best_s"], "vehicle_steps_per_s": rate(default["best_s"]),
+        "scan": {"run_s": scan["shared constants"]["best_s"],
+                 "vehicle_steps_per_s": rate(scan["shared constants"]["best_s"])},
+        "without_shared_constants": {"run_s": scan["every value per vehicle"]["best_s"],
+                                     "vehicle_steps_per_s": rate(scan["every value per vehicle"]["best_s"])},
+        "default_over_scan": scan["shared constants"]["best_s"] / default["best_s"],
         "shared": len(flying.shared),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }

@@ -2,9 +2,9 @@
 
 Run:  python benchmarks/roofline.py [--samples 10000] [--out benchmarks/results/roofline.json]
 
-Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py` on the
-`lax.scan` path and on the native kernel, and the 6-DOF fleet of
-`benchmarks/nonlinear_throughput.py`), float32, one host device per core:
+Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py` and the
+6-DOF fleet of `benchmarks/nonlinear_throughput.py`, each on the `lax.scan` path and on
+its native kernel), float32, one host device per core:
 
 - operations per vehicle-step, counted in the program itself (one vehicle's rollout
   with its costs, as a jaxpr, before XLA fuses it; each arithmetic primitive one
@@ -15,11 +15,12 @@ Three numbers per loop (the linear H2 fleet of `benchmarks/fleet_throughput.py` 
   arrays that stay in cache, on every device at once (2 flops per element and pass);
   and its native rate: `fma_probe.cc`, independent FMA chains in SIMD registers,
   compiled with the kernel's flags, one copy per core at once. The scan loops are
-  measured against the first, the native kernel against the second.
+  measured against the first, the native kernels against the second.
 
 The fraction of the limit is operations per vehicle-step x vehicle-steps/s over that
-rate. Comparisons and selects count as operations, so it is an upper estimate of the
-floating-point work.
+rate. Comparisons and selects count as operations, which overstates the floating-point
+work; a sine or cosine counts as one, which understates it (its polynomial is some twenty
+operations, 24 of them per 6-DOF step).
 """
 
 from __future__ import annotations
@@ -127,21 +128,27 @@ def _operations(jaxpr) -> float:
     return total
 
 
+def operations_per_step(program, horizons=(50.0, 100.0)) -> float:
+    """Operations per step of `program(horizon)` -> (steps, closed jaxpr), taken as the difference between
+    two horizons so that the set-up (sampling the plant, the delay line) does not enter. XLA's
+    `cost_analysis` counts a loop's body once, whatever its trip count, so it cannot give this."""
+    (steps_a, jaxpr_a), (steps_b, jaxpr_b) = (program(horizon) for horizon in horizons)
+    return (_operations(jaxpr_b.jaxpr) - _operations(jaxpr_a.jaxpr)) / (steps_b - steps_a)
+
+
 def flops_per_vehicle_step(vehicles, cascade, scenario_of, horizons=(50.0, 100.0)) -> float:
     """Operations per vehicle and step of one vehicle's rollout with its costs folded in: the
-    program's own count (its jaxpr, before XLA fuses it), taken as the difference between two
-    horizons so that the set-up (sampling the plant, the delay line) does not enter. XLA's
-    `cost_analysis` counts a loop's body once, whatever its trip count, so it cannot give this."""
+    program's own count (its jaxpr, before XLA fuses it; `operations_per_step`)."""
     one = take(vehicles, 0)
     simulate_one = simulator(vehicles)
-    counts = []
-    for horizon in horizons:
+
+    def program(horizon):
         scenario = scenario_of(horizon)
         delay = fleet_delay_line(vehicles, scenario)
-        jaxpr = jax.make_jaxpr(lambda v: simulate_one(v, cascade, scenario, delay, cost_fold(scenario)))(one)
-        counts.append((scenario.num_steps, _operations(jaxpr.jaxpr)))
-    (steps_a, ops_a), (steps_b, ops_b) = counts
-    return (ops_b - ops_a) / (steps_b - steps_a)
+        return scenario.num_steps, jax.make_jaxpr(
+            lambda v: simulate_one(v, cascade, scenario, delay, cost_fold(scenario)))(one)
+
+    return operations_per_step(program, horizons)
 
 
 def loop(name: str, vehicles, cascade, scenario_of, rate: float, engine: str = "auto") -> dict:
@@ -181,15 +188,21 @@ def main() -> None:
         return Scenario(dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
                         depth_disturbance_time=horizon * 9 / 13)
 
+    flying = fly(vehicles)
+
+    def sixdof(horizon):
+        return Scenario(dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
+                        depth_disturbance_time=horizon * 9 / 13, fin_limit=REMUS_FIN_LIMIT)
+
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores", "jax": jax.__version__,
         "devices": jax.device_count(), "achievable_flops_per_s": rate, "native_flops_per_s": peak,
         "linear_h2": loop("linear H2 fleet, lax.scan", vehicles, cascade, linear, rate, "scan"),
         "linear_h2_native": (loop("linear H2 fleet, native kernel", vehicles, cascade, linear, peak, "auto")
                              if peak and native.LOADED else None),
-        "sixdof_h2": loop("6-DOF H2 fleet", fly(vehicles), cascade, lambda horizon: Scenario(
-            dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 5 / 13,
-            depth_disturbance_time=horizon * 9 / 13, fin_limit=REMUS_FIN_LIMIT), rate, "scan"),
+        "sixdof_h2": loop("6-DOF H2 fleet, lax.scan", flying, cascade, sixdof, rate, "scan"),
+        "sixdof_h2_native": (loop("6-DOF H2 fleet, native kernel", flying, cascade, sixdof, peak, "auto")
+                             if peak and native.LOADED else None),
     }
     args.out.parent.mkdir(exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -338,7 +338,8 @@ def train_evaluation(config: TuneConfig, train: Fleet):
     goals = config.goals_in_use if config.goals_in_use.active else None
     return fleet_evaluation(config.problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario),
                             config.objective, omega=_omega(), margin_vehicles=train.margin_vehicles,
-                            goals=goals, include=jnp.asarray(train.include))
+                            goals=goals, include=jnp.asarray(train.include),
+                            engine="scan" if on_one_device(config) else "auto")
 
 
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
@@ -408,15 +409,18 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
             "goals_train": goal_values(outcome.constraints, config.goals_in_use)}
 
 
+def on_one_device(config: TuneConfig) -> bool:
+    """A 6-DOF fleet with classical goals in one process: that program (the sharded 6-DOF rollouts and
+    the margins of the 4-state models in one jit) deadlocks in XLA:CPU's all-reduce across host devices
+    (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4 vehicles), so its search runs on one
+    device, on the `lax.scan` path (the native kernel would lay its rollouts over every device again)."""
+    return config.run.plant is not None and config.goals_in_use.active and jax.process_count() == 1
+
+
 def search_fleet(config: TuneConfig, simulated):
     """The training fleet as the gradient search takes it: laid over the devices (`spread_fleet`), except
-    for a 6-DOF fleet with classical goals in one process. That program (the sharded 6-DOF rollouts and
-    the margins of the 4-state models in one jit) deadlocks in XLA:CPU's all-reduce across host devices
-    (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4 vehicles), so it runs on one device.
-    """
-    if config.run.plant is not None and config.goals_in_use.active and jax.process_count() == 1:
-        return simulated
-    return spread_fleet(simulated)
+    where the search runs on one device (`on_one_device`)."""
+    return simulated if on_one_device(config) else spread_fleet(simulated)
 
 
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
