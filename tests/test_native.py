@@ -83,7 +83,11 @@ def assert_costs_close(native_costs, scan_costs, stable, rtol: float, floor: flo
 @needs_kernel
 @pytest.mark.parametrize("seed", range(8))
 def test_native_and_scan_agree_on_random_cases(seed):
-    kind, vehicles, cascade, scenario = random_case(np.random.default_rng(seed))
+    assert_settled_vehicles_agree(*random_case(np.random.default_rng(seed)), at_least=5)
+
+
+def assert_settled_vehicles_agree(kind, vehicles, cascade, scenario, at_least: int):
+    """Both paths flag the same vehicles settled, and on those they agree to 1e-9 (float64)."""
     delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
     assert native.why_not(vehicles, cascade, scenario, delay, fold) is None
     scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")
@@ -93,7 +97,7 @@ def test_native_and_scan_agree_on_random_cases(seed):
     # settled ones are compared, and they must be the same vehicles.
     stable = np.asarray(is_stable(scan))
     np.testing.assert_array_equal(np.asarray(is_stable(fast)), stable)
-    assert stable.sum() >= 5, f"{kind}: only {stable.sum()} of 19 vehicles settle; the case compares too little"
+    assert stable.sum() >= at_least, f"{kind}: only {stable.sum()} vehicles settle; the case compares too little"
     assert_costs_close(fast, scan, stable, rtol=1e-9, floor=1e-9)
 
 
@@ -128,15 +132,7 @@ def random_flight(rng: np.random.Generator):
 @needs_kernel
 @pytest.mark.parametrize("seed", range(4))
 def test_the_6dof_kernel_and_the_scan_agree_on_random_cases(seed):
-    kind, vehicles, cascade, scenario = random_flight(np.random.default_rng(seed))
-    delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
-    assert native.why_not(vehicles, cascade, scenario, delay, fold) is None
-    scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")
-    fast = fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
-    stable = np.asarray(is_stable(scan))
-    np.testing.assert_array_equal(np.asarray(is_stable(fast)), stable)
-    assert stable.sum() >= 6, f"{kind}: only {stable.sum()} of 12 vehicles settle; the case compares too little"
-    assert_costs_close(fast, scan, stable, rtol=1e-9, floor=1e-9)
+    assert_settled_vehicles_agree(*random_flight(np.random.default_rng(seed)), at_least=6)
 
 
 @needs_kernel
