@@ -241,10 +241,21 @@ def test_the_benchmark_table_is_the_benchmark_files():
     scan_gradient = result("gradient_cost.json")["scan_horizon_1300s"]
     assert f"in the same run {scan_gradient['gradient_over_primal']:.1f}x" in benchmark("tuning gradient")[2]
     per_tangent = (gradient["gradient_over_primal"] - 1) / 2
-    assert f"a tangent costs about {per_tangent:.1f} primal" in " ".join(README.split())
+    text = " ".join(README.split())
+    assert f"a tangent costs about {per_tangent:.1f} primal" in text
+    assert f"the gradient of 2 knobs is {gradient['gradient_over_primal']:.1f}x" in text
+    alone = result("gradient_cost.json")["fleet_only_horizon_1300s"]
+    operations = result("gradient_cost.json")["operations_per_vehicle_step"]
+    assert (f"{alone['directions_1_over_primal']:.1f}x for one knob's tangent, "
+            f"{alone['directions_2_over_primal']:.1f}x for both") in benchmark("tuning gradient")[2]
+    assert (f"does {operations['directions_1']:.0f} and {operations['directions_2']:.0f} operations per vehicle-step "
+            f"for 1 and 2 knobs against the primal's {operations['directions_0']:.0f} "
+            f"({operations['two_directions_over_primal']:.1f}x)") in benchmark("tuning gradient")[2]
     sixdof = result("nonlinear_throughput.json")
     row = benchmark("nonlinear 6-DOF fleet")[2]
-    assert row.startswith(g(sixdof["vehicle_steps_per_s"], 3))
+    assert sixdof["engine"] == "native" and row.startswith(g(sixdof["vehicle_steps_per_s"], 3) + " on the native")
+    assert (f"the `lax.scan` path gives {g(sixdof['scan']['vehicle_steps_per_s'], 3)} (the kernel is "
+            f"{sixdof['default_over_scan']:.1f}x faster)") in row
     assert f"against {g(sixdof['without_shared_constants']['vehicle_steps_per_s'], 2)}" in row
     assert f"{sixdof['peak_rss_mb']:.0f} MB" in row and f"takes {sixdof['trim_s']:.1f} s" in row
     rerun = result("rerun_overhead.json")
@@ -293,4 +304,7 @@ def test_the_roofline_row_is_roofline_json():
             f"{100 * native['fraction_of_limit']:.1f}% of {g(roofline['native_flops_per_s'], 3)} flop/s") in row
     assert (f"6-DOF fleet: {sixdof['flops_per_vehicle_step']:.0f} at {g(sixdof['vehicle_steps_per_s'], 3)}, "
             f"{100 * sixdof['fraction_of_limit']:.1f}%") in row
-    assert linear["engine"] == sixdof["engine"] == "scan" and native["engine"] == "native"
+    sixdof_native = roofline["sixdof_h2_native"]
+    assert (f"its native kernel: the same {sixdof_native['flops_per_vehicle_step']:.0f} at "
+            f"{g(sixdof_native['vehicle_steps_per_s'], 3)}, {100 * sixdof_native['fraction_of_limit']:.1f}%") in row
+    assert linear["engine"] == sixdof["engine"] == "scan" and native["engine"] == sixdof_native["engine"] == "native"
