@@ -9,6 +9,7 @@ of their field are compared absolutely at that size (a settled run's tail, a sat
 
 import dataclasses
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -291,7 +292,9 @@ def test_engine_choice_and_its_errors(monkeypatch):
     delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
     with pytest.raises(RemusValueError, match="engine = 'fast' is unknown; choose one of auto, native, scan"):
         fleet_costs(vehicles, cascade, scenario, delay, fold, "fast")
-    with pytest.raises(RemusValueError, match="engine = 'native' cannot run this fleet: the kernel folds"):
+    # Without the kernel built, the reason given is that (the fold is checked only once the kernel is there).
+    reason = "the kernel folds" if native.LOADED else re.escape(native.UNAVAILABLE_REASON)
+    with pytest.raises(RemusValueError, match=f"engine = 'native' cannot run this fleet: {reason}"):
         fleet_costs(vehicles, cascade, scenario, delay, fold.__class__(0.05, fold.fin_limit, fold.settle_from),
                     "native")
     monkeypatch.setenv(native.ENGINE_VARIABLE, "scan")
