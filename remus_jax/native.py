@@ -308,7 +308,7 @@ def _instantiate(tree, like):
 def _fleet_jvp(scenario, delay, fold, primals, tangents):
     vehicles, cascade = primals
     vehicle_tangent, cascade_tangent = tangents
-    if isinstance(vehicles, FlyingVehicle) and _is_zero(vehicle_tangent) and _is_zero(cascade_tangent):
+    if _is_zero(vehicle_tangent) and _is_zero(cascade_tangent):
         costs = fleet_costs(vehicles, cascade, scenario, delay, fold)
         return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
     if isinstance(vehicles, FlyingVehicle) or not _is_zero(vehicle_tangent):
@@ -319,9 +319,6 @@ def _fleet_jvp(scenario, delay, fold, primals, tangents):
                        (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
     attributes = _attributes(scenario, delay, fold, shape_of(cascade))
-    if _is_zero(cascade_tangent):
-        costs = _costs(_primal(plant, control, noise, attributes))
-        return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
     _, direction = jax.jvp(lambda c: _control_vector(c, plant.dtype), (cascade,),
                            (_instantiate(cascade_tangent, cascade),))
     costs, dcosts = _tangent_function(attributes)(plant, control, jnp.broadcast_to(direction, control.shape), noise)
