@@ -24,8 +24,11 @@ setup(
             depends=["remus_jax/kernel_common.h"],
             include_dirs=[ffi_include_dir()],
             language="c++",
-            # Built on the machine it runs on (pip install .), so the host's vector units are used.
-            extra_compile_args=["-std=c++17", "-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-Wno-return-type"],
+            # Built on the machine it runs on (pip install .), so the host's vector units are used: the
+            # SIMD width follows the target (kernel_common.h), and remus_jax.native refuses a build whose
+            # instruction set this CPU lacks. No debug information: it only slows the build.
+            extra_compile_args=["-std=c++17", "-O3", "-g0", "-march=native", "-fno-math-errno", "-fno-trapping-math",
+                                "-Wno-return-type", "-Wno-sign-compare"],
             optional=True,
         )
     ]

@@ -26,18 +26,30 @@ namespace {
 // controller's, for a change of the depth loop's knob alone) skips that block's forcing.
 enum Block { kPitch, kDepth, kModel, kBlocks };
 
-// One register of W vehicles through the whole run, with K tangent directions.
-template <typename T, int NP, int ND, int NM, int TAPS, int K>
+// The most delayed-command taps a call may have (remus_jax.native.MAX_TAPS). The tap count is read at
+// run time: one compiled loop serves every delay, and a whole-step delay (one tap) skips the taps' loops.
+constexpr int kMaxTaps = 5;
+
+// One register of W vehicles through the whole run, with K tangent directions and `taps` taps.
+template <typename T, int NP, int ND, int NM, int K>
 void run_group(const Config& c, const T* plant, const T* control, const T* tangent, const T* noise, int64_t first,
                int64_t count, T* costs_out, T* dcosts_out) {
   using V = typename Lanes<T>::V;
   using I = typename Lanes<T>::I;
   constexpr int W = sizeof(V) / sizeof(T);
   using Lay = Layout<NP, ND, NM>;
-  constexpr int PV = 13 + 3 * TAPS, PC = Lay::size, H = TAPS > 1 ? TAPS - 1 : 1;
+  const int taps = int(c.taps), PV = 13 + 3 * taps;
+  constexpr int PC = Lay::size, H = kMaxTaps - 1;
   constexpr int KK = K > 0 ? K : 1, NP1 = NP > 0 ? NP : 1, ND1 = ND > 0 ? ND : 1, NM1 = NM > 0 ? NM : 1;
-  V P[PV], C[PC], dC[KK][PC];
+  V P[13 + 3 * kMaxTaps], C[PC], dC[KK][PC];
   load_lanes(P, plant, PV, PV, first, count);
+  // The plant's rows by name: Phi (3x3), the first tap's Gamma, the later taps', Gamma_d, U.
+  V Phi[9], G0[3], Gd[3], Gtap[H > 0 ? H : 1][3];
+  for (int i = 0; i < 9; ++i) Phi[i] = P[i];
+  for (int i = 0; i < 3; ++i) G0[i] = P[9 + i], Gd[i] = P[9 + 3 * taps + i];
+  for (int tap = 1; tap < taps; ++tap)
+    for (int i = 0; i < 3; ++i) Gtap[tap - 1][i] = P[9 + 3 * tap + i];
+  const int shifts = taps - 1;  // the applied fins the taps after the first still need
   load_lanes(C, control, PC, PC, first, count);
   for (int j = 0; j < K; ++j) load_lanes(dC[j], tangent + j * PC, PC, K * PC, first, count);
   // Which blocks of each direction's tangent are nonzero in any lane (NaN counts as nonzero).
@@ -64,7 +76,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   const T coupling = T(c.coupling);
   const bool delayed = n > 0, rate_limited = c.rate_bound < INFINITY;
   const bool fin_limited = c.fin_limit < INFINITY, pitch_limited = c.pitch_limit < INFINITY;
-  const V U = P[12 + 3 * TAPS];
+  const V U = P[12 + 3 * taps];
 
   for (int64_t k = 0; k < c.steps; ++k) {
     const Signals<T> sig = signals_at(c, noise, k);
@@ -91,8 +103,8 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     // The plant.
     V xraw[3], xnext[3];
     for (int i = 0; i < 3; ++i) {
-      V s = row_dot<3>(P, 3 * i, x) + P[9 + i] * applied + P[9 + 3 * TAPS + i] * d;
-      for (int tap = 1; tap < TAPS; ++tap) s = s + P[9 + 3 * tap + i] * hist[tap - 1];
+      V s = row_dot<3>(Phi, 3 * i, x) + G0[i] * applied + Gd[i] * d;
+      for (int tap = 1; tap < taps; ++tap) s = s + Gtap[tap - 1][i] * hist[tap - 1];
       xraw[i] = s;
       xnext[i] = clip_value(s, -bound, bound);
     }
@@ -178,8 +190,8 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
             tmnext[i] = tmnext[i] + row_dot<NM>(dc_t, Lay::mPhi + i * NM, m) + dc_t[Lay::mG + i] * (applied - raw);
         V txnext[3];
         for (int i = 0; i < 3; ++i) {
-          V s = row_dot<3>(P, 3 * i, tx[jt]) + P[9 + i] * t_applied;
-          for (int tap = 1; tap < TAPS; ++tap) s = s + P[9 + 3 * tap + i] * thist[jt][tap - 1];
+          V s = row_dot<3>(Phi, 3 * i, tx[jt]) + G0[i] * t_applied;
+          for (int tap = 1; tap < taps; ++tap) s = s + Gtap[tap - 1][i] * thist[jt][tap - 1];
           txnext[i] = w_state[i] * s;
         }
         // The fold's tangents (t_e_z = -tz).
@@ -205,7 +217,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
         for (int i = 0; i < NP; ++i) tpc[jt][i] = tpnext[i];
         for (int i = 0; i < ND; ++i) tdc[jt][i] = tdnext[i];
         for (int i = 0; i < NM; ++i) tm[jt][i] = tmnext[i];
-        for (int i = H - 1; i > 0; --i) thist[jt][i] = thist[jt][i - 1];
+        for (int i = shifts - 1; i > 0; --i) thist[jt][i] = thist[jt][i - 1];
         thist[jt][0] = t_applied;
       }
     }
@@ -217,7 +229,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     for (int i = 0; i < NP; ++i) pc[i] = cs.pnext[i];
     for (int i = 0; i < ND; ++i) dc[i] = cs.dnext[i];
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
-    for (int i = H - 1; i > 0; --i) hist[i] = hist[i - 1];
+    for (int i = shifts - 1; i > 0; --i) hist[i] = hist[i - 1];
     hist[0] = applied;
   }
   store_costs(acc, costs_out, first, count);
@@ -226,37 +238,25 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
       for (int i = 0; i < kCosts; ++i) dcosts_out[((first + l) * K + j) * kCosts + i] = tacc[j][i][l];
 }
 
-template <typename T, int NP, int ND, int NM, int TAPS, int K>
+template <typename T, int NP, int ND, int NM, int K>
 void run_all(const Config& c, const T* plant, const T* control, const T* tangent, const T* noise, int64_t vehicles,
              T* costs, T* dcosts) {
   constexpr int W = sizeof(typename Lanes<T>::V) / sizeof(T);
   FlushDenormals flush;
   for (int64_t first = 0; first < vehicles; first += W)
-    run_group<T, NP, ND, NM, TAPS, K>(c, plant, control, tangent, noise, first,
-                                         std::min<int64_t>(W, vehicles - first), costs, dcosts);
-}
-
-template <typename T, int NP, int ND, int NM, int TAPS>
-bool dispatch_k(int64_t k, const Config& c, const T* plant, const T* control, const T* tangent, const T* noise,
-                int64_t vehicles, T* costs, T* dcosts) {
-  switch (k) {
-    case 0: run_all<T, NP, ND, NM, TAPS, 0>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
-    case 1: run_all<T, NP, ND, NM, TAPS, 1>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
-    case 2: run_all<T, NP, ND, NM, TAPS, 2>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
-    case 3: run_all<T, NP, ND, NM, TAPS, 3>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
-    default: return false;
-  }
+    run_group<T, NP, ND, NM, K>(c, plant, control, tangent, noise, first, std::min<int64_t>(W, vehicles - first),
+                                costs, dcosts);
 }
 
 template <typename T, int NP, int ND, int NM>
-bool dispatch_taps(int64_t taps, int64_t k, const Config& c, const T* plant, const T* control, const T* tangent,
-                   const T* noise, int64_t vehicles, T* costs, T* dcosts) {
-  switch (taps) {
-    case 1: return dispatch_k<T, NP, ND, NM, 1>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
-    case 2: return dispatch_k<T, NP, ND, NM, 2>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
-    case 3: return dispatch_k<T, NP, ND, NM, 3>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
-    case 4: return dispatch_k<T, NP, ND, NM, 4>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
-    case 5: return dispatch_k<T, NP, ND, NM, 5>(k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+bool dispatch_k(int64_t taps, int64_t k, const Config& c, const T* plant, const T* control, const T* tangent,
+                const T* noise, int64_t vehicles, T* costs, T* dcosts) {
+  if (taps < 1 || taps > kMaxTaps) return false;
+  switch (k) {
+    case 0: run_all<T, NP, ND, NM, 0>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
+    case 1: run_all<T, NP, ND, NM, 1>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
+    case 2: run_all<T, NP, ND, NM, 2>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
+    case 3: run_all<T, NP, ND, NM, 3>(c, plant, control, tangent, noise, vehicles, costs, dcosts); return true;
     default: return false;
   }
 }
@@ -268,13 +268,13 @@ template <typename T>
 bool dispatch(int64_t np, int64_t nd, int64_t nm, int64_t taps, int64_t k, const Config& c, const T* plant,
               const T* control, const T* tangent, const T* noise, int64_t vehicles, T* costs, T* dcosts) {
   if (np == 2 && nd == 3 && nm == 2)
-    return dispatch_taps<T, 2, 3, 2>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+    return dispatch_k<T, 2, 3, 2>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   if (np == 2 && nd == 3 && nm == 0)
-    return dispatch_taps<T, 2, 3, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+    return dispatch_k<T, 2, 3, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   if (np == 1 && nd == 0 && nm == 0)
-    return dispatch_taps<T, 1, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+    return dispatch_k<T, 1, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   if (np == 0 && nd == 0 && nm == 0)
-    return dispatch_taps<T, 0, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+    return dispatch_k<T, 0, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   return false;
 }
 
@@ -336,3 +336,18 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(RemusCascadeTangents, tangents,
                                   .Ret<ffi::AnyBuffer>()
                                   .Ret<ffi::AnyBuffer>()
                                   .Attrs<Config>());
+
+// What the build assumed of the CPU, for remus_jax.native to check against the one it runs on: the SIMD
+// register width in bytes and the instruction set it needs (a flag of /proc/cpuinfo).
+extern "C" int remus_kernel_vector_bytes() { return kVectorBytes; }
+extern "C" const char* remus_kernel_isa() {
+#if defined(__AVX512F__)
+  return "avx512f";
+#elif defined(__AVX2__)
+  return "avx2";
+#elif defined(__AVX__)
+  return "avx";
+#else
+  return "sse2";
+#endif
+}

@@ -45,20 +45,32 @@ struct Config {
   double tumble_pitch, tumble_mark;
 };
 
-// One 64-byte SIMD register of vehicles (GCC vector extensions): 16 in float32, 8 in float64.
+// The width of one SIMD register of the target the kernels are compiled for (`-march=native` on the
+// machine that builds them): 64 bytes with AVX-512, 32 with AVX or AVX2, 16 otherwise (SSE2, the
+// x86-64 baseline). A vector wider than the target's registers would be split into several, and the
+// loop, which holds every signal of a group in registers, would then spill to the stack.
+#if defined(__AVX512F__)
+constexpr int kVectorBytes = 64;
+#elif defined(__AVX__)
+constexpr int kVectorBytes = 32;
+#else
+constexpr int kVectorBytes = 16;
+#endif
+
+// One SIMD register of vehicles (GCC vector extensions): kVectorBytes / sizeof(T) of them.
 template <typename T>
 struct Lanes;
 template <>
 struct Lanes<float> {
-  typedef float V __attribute__((vector_size(64)));
-  typedef int32_t I __attribute__((vector_size(64)));
+  typedef float V __attribute__((vector_size(kVectorBytes)));
+  typedef int32_t I __attribute__((vector_size(kVectorBytes)));
   static constexpr int exponent_bias = 127, mantissa_bits = 23;
   static constexpr float magic = 12582912.0f;  // 1.5 2^23: adding and subtracting it rounds to an integer
 };
 template <>
 struct Lanes<double> {
-  typedef double V __attribute__((vector_size(64)));
-  typedef int64_t I __attribute__((vector_size(64)));
+  typedef double V __attribute__((vector_size(kVectorBytes)));
+  typedef int64_t I __attribute__((vector_size(kVectorBytes)));
   static constexpr int exponent_bias = 1023, mantissa_bits = 52;
   static constexpr double magic = 6755399441055744.0;  // 1.5 2^52
 };

@@ -74,22 +74,48 @@ def _library() -> str | None:
     return None
 
 
-def _load() -> tuple[bool, str]:
-    """Register the kernels' FFI targets; (loaded, why not)."""
+def _cpu_flags() -> frozenset[str] | None:
+    """The instruction-set flags of this CPU (/proc/cpuinfo), or None where they cannot be read."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return None
+
+
+def _load() -> tuple[bool, str, str, int]:
+    """Register the kernels' FFI targets; (loaded, why not, the instruction set the build assumed, its
+    SIMD register width in bytes)."""
     path = _library()
     if path is None:
-        return False, "the native kernel was not built (no C++ compiler when the package was installed?)"
+        return False, "the native kernel was not built (no C++ compiler when the package was installed?)", "", 0
     try:
         library = ctypes.CDLL(path)
+        library.remus_kernel_isa.restype = ctypes.c_char_p
+        isa, width = library.remus_kernel_isa().decode(), int(library.remus_kernel_vector_bytes())
+    except (OSError, AttributeError) as error:
+        return False, f"the native kernel at {path} could not be loaded: {error}", "", 0
+    flags = _cpu_flags()
+    if flags is not None and isa != "sse2" and isa not in flags:
+        # Built with -march=native on another machine: its instructions would fault here.
+        return False, (f"the native kernel at {path} was built for {isa}, which this CPU lacks; "
+                       "reinstall the package on this machine (pip install .) to rebuild it"), isa, width
+    try:
         for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents"),
                              ("remus_sixdof", "RemusSixDof")):
             jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
-    except (OSError, AttributeError) as error:
-        return False, f"the native kernel at {path} could not be loaded: {error}"
-    return True, ""
+    except AttributeError as error:
+        return False, f"the native kernel at {path} could not be loaded: {error}", isa, width
+    return True, "", isa, width
 
 
-LOADED, UNAVAILABLE_REASON = _load()
+LOADED, UNAVAILABLE_REASON, KERNEL_ISA, VECTOR_BYTES = _load()
+"""Whether the kernels are loaded, why not, and what their build assumed of the CPU: the instruction set
+("avx512f", "avx2", "avx" or "sse2") and the SIMD register width in bytes (vehicles per register:
+VECTOR_BYTES / 4 in float32, / 8 in float64)."""
 
 
 def available() -> bool:
