@@ -79,6 +79,19 @@ def _count(text: str) -> int:
     return value
 
 
+def _landscape(text: str) -> int:
+    """landscape.png's grid points per knob: off (none), or a whole number >= 2."""
+    if text == "off":
+        return 0
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 2:
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; use off or a whole number of points >= 2")
+    return value
+
+
 def _limit_arguments(group, *, default: str) -> None:
     group.add_argument("--fin-limit-deg", type=_limit, default=argparse.SUPPRESS,
                        help=f"stern-plane saturation [deg], or none; REMUS: 13.6 ({default})")
@@ -327,6 +340,8 @@ def _tune_config(args: argparse.Namespace):
         settings.update(method)
     if args.controller is not None:
         changes["controller"] = args.controller
+    if args.landscape is not None:
+        changes["reporting"] = dataclasses.replace(config.reporting, landscape_points=args.landscape)
     scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
     scenario |= limit_changes(args)
     config = dataclasses.replace(
@@ -528,6 +543,9 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--resume", action="store_true", help="continue the run checkpointed in --out")
     tune_parser.add_argument("--samples", type=_count, help="training vehicles (default 1000)")
     tune_parser.add_argument("--held-out", type=_count, help="held-out vehicles (default 10000)")
+    tune_parser.add_argument("--landscape", type=_landscape, metavar="off|N",
+                             help="landscape.png: N grid points per knob, or off for none (default 25; 13 on the "
+                                  "6-DOF plant)")
     tune_parser.add_argument("--seed", type=_seed, help="training seed (default 0; held-out uses 1)")
     tune_parser.add_argument("--controller", choices=("h2", "pd", "h2_heave"),
                              help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade; "
@@ -552,14 +570,17 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _compilation_cache() -> None:
-    """Keep XLA's compiled programs between runs (a second `remus-jax tune` skips most of its compile time).
+    """Keep XLA's compiled programs between runs (a second `remus-jax tune` skips its compile time).
 
     The folder is $REMUS_JAX_CACHE, by default ~/.cache/remus-jax/xla; an empty value switches it off.
+    Every program is kept, the small ones too: a tune compiles a few hundred programs of under
+    0.1 s each, which together cost more than its largest one (a few MB in all).
     """
     folder = os.environ.get("REMUS_JAX_CACHE", str(Path.home() / ".cache" / "remus-jax" / "xla"))
     if folder:
         jax.config.update("jax_compilation_cache_dir", folder)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 INTERRUPT_GRACE_S = 3.0

@@ -57,8 +57,9 @@ def step_row(trajectory, scenario: Scenario) -> dict:
 
 
 def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Vehicle], *,
-                    title: str) -> dict:
-    """Steps and margins of `cascade` on each named vehicle; writes report.md and report.png to `out`.
+                    title: str, steps: tuple[float, ...] = REPORT_STEPS, horizon: float = REPORT_HORIZON) -> dict:
+    """Steps (of `steps` metres, `horizon` seconds each) and margins of `cascade` on each named vehicle;
+    writes report.md and report.png to `out`.
 
     Returns {"vehicles": {name: {"steps": {"1 m": row, ...}, "margins": {...}, "parameters": {...}}},
     "table": the printed table}.
@@ -67,19 +68,19 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
     responses = controller_responses(cascade, dt, margin_omega(dt))
     report, runs = {}, {}
     for name, vehicle in vehicles.items():
-        steps = {}
-        for step_m in REPORT_STEPS:
-            scenario = step_scenario(run.scenario, step_m)
+        rows = {}
+        for step_m in steps:
+            scenario = step_scenario(run.scenario, step_m, horizon)
             trajectory = RunConfig(scenario=scenario, vehicle=vehicle, design=run.design, plant=run.plant).simulate(
                 vehicle, cascade)
             runs[(name, step_m)] = trajectory
-            steps[f"{step_m:g} m"] = step_row(trajectory, scenario)
+            rows[f"{step_m:g} m"] = step_row(trajectory, scenario)
         if run.plant is None:
             margins = vehicle_margins(vehicle, responses)
         else:
             margins = plant_margins(heave_model(run.simulated(vehicle)), vehicle.tau, responses)
         report[name] = {
-            "steps": steps,
+            "steps": rows,
             "margins": {key: float(value) for key, value in margins._asdict().items()},
             "parameters": {key: float(np.asarray(value)) for key, value in vars(vehicle).items()},
         }
@@ -87,7 +88,7 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
     figure = plots.report_figure(runs, run.scenario.fin_limit, run.scenario.pitch_command_limit, title)
     outputs.write_figure(out / "report.png", figure)
     plots.close(figure)
-    outputs.write_bytes(out / "report.md", markdown(report, title, run.scenario).encode())
+    outputs.write_bytes(out / "report.md", markdown(report, title, run.scenario, steps, horizon).encode())
     return {"vehicles": report, "table": table}
 
 
@@ -116,7 +117,8 @@ def format_report(report: Mapping[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def markdown(report: Mapping[str, dict], title: str, scenario: Scenario) -> str:
+def markdown(report: Mapping[str, dict], title: str, scenario: Scenario, steps: tuple[float, ...] = REPORT_STEPS,
+             horizon: float = REPORT_HORIZON) -> str:
     """report.md: the steps and margins tables and the figure."""
     limits = []
     if scenario.fin_limit is not None:
@@ -126,7 +128,7 @@ def markdown(report: Mapping[str, dict], title: str, scenario: Scenario) -> str:
     if scenario.pitch_command_limit is not None:
         limits.append(f"pitch command limit {math.degrees(scenario.pitch_command_limit):g} deg")
     lines = [f"# Decision report: {title}", "",
-             f"Depth steps of {', '.join(f'{s:g}' for s in REPORT_STEPS)} m, {REPORT_HORIZON:g} s, "
+             f"Depth steps of {', '.join(f'{s:g}' for s in steps)} m, {horizon:g} s, "
              f"dt = {scenario.dt:g} s, {', '.join(limits) or 'no actuator limits'}; no disturbances, no noise. "
              "Margins of the loop broken at the fin input.", "",
              "| vehicle | step | settling (2%) s | overshoot % | peak pitch deg | peak fin deg | saturated s |",

@@ -30,6 +30,7 @@ import numpy as np
 from experiments import decision, outputs, plots, viewer
 from experiments.batch import classical_margins, fleet_report
 from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
+from experiments.stages import Stages
 from experiments.tune_config import TuneConfig
 from remus_jax.authority import holdable, steady_fin
 from remus_jax.controllers import (
@@ -64,12 +65,6 @@ START_CANDIDATES = 24
 (and the default start)..."""
 START_VEHICLES = 16
 """...flown on this many training vehicles."""
-LANDSCAPE_VEHICLES = 100
-"""landscape.png: the objective over this many training vehicles..."""
-LANDSCAPE_POINTS = 25
-"""...on a grid of this many points per knob (log-spaced), with each goal's boundary; on the
-6-DOF plant, whose rollout costs about 15 times the linear one's, `LANDSCAPE_POINTS_6DOF`."""
-LANDSCAPE_POINTS_6DOF = 13
 
 
 def _omega() -> jax.Array:
@@ -162,6 +157,11 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     nominal response at its point go to the rerun viewer as they happen; `on_stage` hears
     each long step after the search (the held-out evaluation, the report, the figures).
     """
+    with Stages() as stages:
+        return _tune(out, config, resume, on_iteration, on_stage, recording, stages)
+
+
+def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recording, stages: Stages) -> dict:
     started = time.perf_counter()
     previous = preflight(out, config, resume)
     stage = on_stage or (lambda text: None)
@@ -185,10 +185,13 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
 
         for record in previous["history"] if previous else []:
             _log_iteration(recording, config, _restored_iteration(config, record))
+    stages.lap("setup")
     start = resolve_start(config, train, stage)
+    stages.lap("start")
     search = _paper_grid_search if config.method == "paper-grid" else _gradient_search
     found = search(out, config, train, previous, wall, clock, on_iteration, start["params"])
     params, history = found["params"], found["history"]
+    stages.lap("search")
     # Each gradient evaluation carries one tangent per knob beside the primal: count them as simulations.
     evaluations = sum(record.evaluations for record in history) + found["extra_evaluations"]
     tangents = 0 if config.method == "paper-grid" else len(params)
@@ -228,15 +231,21 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
         "fingerprint": config.fingerprint(),
     }
     result["constraints"] = constraint_report(result, config, found["goals_train"])
-    stage("decision report: the nominal and the worst held-out vehicle on 1 and 5 m steps")
+    stages.lap("held_out_and_baselines")
+    steps_text = " and ".join(f"{step:g}" for step in config.reporting.report_steps)
+    stage(f"decision report: the nominal and the worst held-out vehicle on {steps_text} m steps")
     worst = _worst_margin_vehicle(config, held_out, tuned)
     result["report"] = decision.decision_report(out, config.run, tuned, {"nominal": config.run.vehicle,
                                                                          "worst held-out": worst},
-                                                title=f"{config.controller.upper()} tuned")
+                                                title=f"{config.controller.upper()} tuned",
+                                                steps=config.reporting.report_steps,
+                                                horizon=config.reporting.report_horizon)
+    stages.lap("report")
     stage("figures: convergence, landscape, nominal runs")
-    runs = _figures(out, config, train, history, params, start["params"])
+    runs = _figures(out, config, train, history, params, start["params"], stages)
     result["work"] = run_work(config, result, tangents)
     result["wall_time_s"] = clock()
+    result["stages"] = stages.table()
     outputs.write_json(out / "result.json", result)
     if recording is not None:
         for name, trajectory in runs.items():
@@ -248,8 +257,8 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
 
 
 def landscape_points(config: TuneConfig) -> int:
-    """Grid points per knob of landscape.png."""
-    return LANDSCAPE_POINTS if config.run.plant is None else LANDSCAPE_POINTS_6DOF
+    """Grid points per knob of landscape.png (0: none is drawn)."""
+    return config.reporting.landscape_size(config.run.plant is not None)
 
 
 def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
@@ -260,7 +269,7 @@ def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
     # The tuned point, the paper's values and the other baseline, on both fleets.
     summaries = 3 * (config.training_samples + config.held_out_samples)
     report = sum(len(entry["steps"]) for entry in result["report"]["vehicles"].values())
-    landscape = landscape_points(config) ** 2 * min(LANDSCAPE_VEHICLES, config.training_samples) + 2
+    landscape = landscape_points(config) ** 2 * min(config.reporting.landscape_vehicles, config.training_samples) + 2
     work = {"search": search, "search_tangents_per_evaluation": tangents, "start": flown, "summaries": summaries,
             "decision_report": report, "figures": landscape}
     return work | {"total": sum(value for key, value in work.items() if key != "search_tangents_per_evaluation")}
@@ -470,13 +479,34 @@ def _grid_iteration(step: GridStep) -> Iteration:
     return Iteration(step.iteration, step.objective, step.params, math.nan, 1)
 
 
-def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params, start) -> dict:
+def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params, start,
+             stages: Stages) -> dict:
     """Write the figures; return the nominal runs at the start and at the tuned knobs."""
     figure = plots.convergence_figure(history, config.problem.names)
     outputs.write_figure(out / "convergence.png", figure)
     plots.close(figure)
+    scenario, problem = config.run.scenario, config.problem
+    stages.lap("figures")
+    if landscape_points(config):
+        _landscape(out, config, train, history, params)
+    stages.lap("landscape")
+    runs = {
+        "start": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(start)), scenario.dt)),
+        "tuned": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)),
+    }
+    figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned",
+                                     scenario.fin_limit)
+    outputs.write_figure(out / "nominal.png", figure)
+    plots.close(figure)
+    stages.lap("figures")
+    return runs
+
+
+def _landscape(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params) -> None:
+    """landscape.png: the objective over the first knobs' grid around the search's path, with each goal's
+    boundary."""
     scenario = config.run.scenario
-    count = min(LANDSCAPE_VEHICLES, config.training_samples)
+    count = min(config.reporting.landscape_vehicles, config.training_samples)
     subset = take(train.simulated, np.arange(count))
     problem = config.problem
     small = fleet_cost_function(problem, subset, scenario, fleet_delay_line(subset, scenario), config.objective,
@@ -504,12 +534,3 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
                                     boundaries=boundaries, vehicles=count)
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)
-    runs = {
-        "start": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(start)), scenario.dt)),
-        "tuned": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)),
-    }
-    figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned",
-                                     scenario.fin_limit)
-    outputs.write_figure(out / "nominal.png", figure)
-    plots.close(figure)
-    return runs

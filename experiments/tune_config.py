@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -67,6 +68,52 @@ TUNABLE = tuple(DEFAULT_BOXES)
 
 
 @dataclasses.dataclass(frozen=True)
+class Reporting:
+    """What a tuning run writes after its search. None of it moves the tuned point, so it is not
+    part of the fingerprint that guards `--resume`.
+
+    landscape_points: grid points per knob of landscape.png; None: 25 on the linear plant, 13 on the
+        6-DOF one (whose rollout costs about 15 times more); 0: no landscape.
+    landscape_vehicles: the training vehicles (the first ones) the landscape averages over.
+    report_steps: the decision report's depth steps [m].
+    report_horizon: the length of each of its step runs [s].
+    """
+
+    landscape_points: int | None = None
+    landscape_vehicles: int = 100
+    report_steps: tuple[float, ...] = (1.0, 5.0)
+    report_horizon: float = 300.0
+
+    def __post_init__(self) -> None:
+        points = self.landscape_points
+        if points is not None and (isinstance(points, bool) or not isinstance(points, int) or points < 0
+                                   or points == 1):
+            raise RemusValueError(f"landscape_points = {points!r} is not allowed; it must be 0 (no landscape) or a "
+                                  "whole number >= 2")
+        if isinstance(self.landscape_vehicles, bool) or not isinstance(self.landscape_vehicles, int) \
+                or self.landscape_vehicles <= 0:
+            raise RemusValueError(f"landscape_vehicles = {self.landscape_vehicles!r} is not allowed; it must be a "
+                                  "whole number > 0")
+        if not self.report_steps or not all(math.isfinite(step) and step != 0 for step in self.report_steps):
+            raise RemusValueError(f"report_steps = {list(self.report_steps)!r} is not allowed; give one or more "
+                                  "finite, nonzero depth steps [m]")
+        if not (math.isfinite(self.report_horizon) and self.report_horizon > 0):
+            raise RemusValueError(f"report_horizon = {self.report_horizon!r} is not allowed; it must be > 0 s")
+
+    def landscape_size(self, six_dof: bool) -> int:
+        """Grid points per knob of landscape.png (0: none)."""
+        if self.landscape_points is not None:
+            return self.landscape_points
+        return LANDSCAPE_POINTS_6DOF if six_dof else LANDSCAPE_POINTS
+
+
+LANDSCAPE_POINTS = 25
+"""landscape.png's grid points per knob by default on the linear plant."""
+LANDSCAPE_POINTS_6DOF = 13
+"""The same on the 6-DOF plant."""
+
+
+@dataclasses.dataclass(frozen=True)
 class TuneConfig:
     """Everything a tuning run depends on (its fingerprint guards `--resume`)."""
 
@@ -86,6 +133,7 @@ class TuneConfig:
     lower: tuple[float, ...] | None = None
     upper: tuple[float, ...] | None = None
     start: tuple[float, ...] | None = None
+    reporting: Reporting = Reporting()
 
     def __post_init__(self) -> None:
         if self.controller not in DEFAULT_BOXES:
@@ -144,25 +192,29 @@ class TuneConfig:
         return tuple(self.start or DEFAULT_BOXES[self.controller][2])
 
     def fingerprint(self) -> str:
-        """A hash of every setting, as JSON."""
-        text = json.dumps(outputs.jsonable(dataclasses.asdict(self)), sort_keys=True, default=str)
+        """A hash of every setting that decides the search, as JSON (`reporting` does not)."""
+        settings = {key: value for key, value in dataclasses.asdict(self).items() if key != "reporting"}
+        text = json.dumps(outputs.jsonable(settings), sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 TUNING_KEYS = ("training_samples", "held_out_samples", "seed", "held_out_seed", "method", "max_iterations",
                "tolerance", "learning_rate", "weights", "aggregate", "alpha", "beta", "temperature",
                "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start", "controller",
-               "max_outer", "margin_samples")
+               "max_outer", "margin_samples") + tuple(field.name for field in dataclasses.fields(Reporting))
 GOAL_KEYS = GOAL_NAMES + ("slack",)
-_WHOLE_KEYS = ("training_samples", "held_out_samples", "max_iterations", "max_outer", "margin_samples")
+_WHOLE_KEYS = ("training_samples", "held_out_samples", "max_iterations", "max_outer", "margin_samples",
+               "landscape_vehicles")
 _TEXT_KEYS = ("method", "aggregate", "controller")
-_LIST_KEYS = ("lower", "upper", "start")
+_LIST_KEYS = ("lower", "upper", "start", "report_steps")
 
 
 def _tuning_value(key: str, value: Any) -> Any:
     """One [tuning] value, type-checked (ranges are checked by the objects it goes into)."""
     if key in _WHOLE_KEYS:
         return whole("tuning", key, value)
+    if key == "landscape_points":
+        return 0 if value is False else whole("tuning", key, value, 0)
     if key in ("seed", "held_out_seed"):
         return whole("tuning", key, value, 0, SEED_LIMIT)
     if key in _TEXT_KEYS:
@@ -225,7 +277,10 @@ def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneCo
                                                      if k in ("method", "max_iterations", "tolerance", "learning_rate")})
     objective = dataclasses.replace(base.objective, **{k: table.pop(k) for k in list(table) if k in (
         "weights", "aggregate", "alpha", "beta", "temperature", "instability_weight", "robust_bound", "robust_weight")})
-    return dataclasses.replace(base, run=run, settings=settings, objective=objective, goals=goals, **table)
+    reporting = dataclasses.replace(base.reporting, **{field.name: table.pop(field.name)
+                                                       for field in dataclasses.fields(Reporting) if field.name in table})
+    return dataclasses.replace(base, run=run, settings=settings, objective=objective, goals=goals,
+                               reporting=reporting, **table)
 
 
 def method_changes(method: str) -> dict[str, Any]:

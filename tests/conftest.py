@@ -1,15 +1,51 @@
-"""Tests compare numbers tightly, so they run JAX in float64."""
+"""Tests compare numbers tightly, so they run JAX in float64.
 
+The session shares one persistent compilation cache, in a temporary folder: the CLI calls, the
+tunes and the subprocesses the tests start load the programs another test already compiled
+instead of compiling them again (the user's own cache is never touched). Compiled programs
+stay in memory across tests and modules; they are released only when the process nears the
+kernel's limit on memory mappings (each XLA:CPU program holds about 15), where XLA's
+compiler was seen to crash.
+"""
+
+import atexit
 import gc
 import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import jax
 import pytest
 
-# CLI calls in the tests do not write to the user's compilation cache.
-os.environ["REMUS_JAX_CACHE"] = ""
+CACHE = tempfile.mkdtemp(prefix="remus-jax-test-xla-")
+atexit.register(shutil.rmtree, CACHE, ignore_errors=True)
+# Read by the CLI (experiments.cli) in this process and by every subprocess the tests start.
+os.environ["REMUS_JAX_CACHE"] = CACHE
+jax.config.update("jax_compilation_cache_dir", CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 jax.config.update("jax_enable_x64", True)
+
+
+def _mapping_limit() -> int:
+    try:
+        return int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return 65530
+
+
+MAPPINGS_RELEASE_AT = int(0.6 * _mapping_limit())
+"""Release the compiled programs once the process holds this many memory mappings."""
+
+
+def _mappings() -> int:
+    try:
+        with open("/proc/self/maps") as maps:
+            return sum(1 for _ in maps)
+    except OSError:
+        return 0
 
 
 @pytest.fixture(autouse=True)
@@ -20,10 +56,30 @@ def _float64_again():
     jax.config.update("jax_enable_x64", True)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _release_compiled_programs():
-    """Each test module's compiled XLA programs are released when it ends: one process compiling
-    the whole suite's programs was seen to crash inside XLA's compiler late in the run."""
+@pytest.fixture(autouse=True)
+def _release_compiled_programs_near_the_mapping_limit():
     yield
-    jax.clear_caches()
-    gc.collect()
+    if _mappings() > MAPPINGS_RELEASE_AT:
+        jax.clear_caches()
+        gc.collect()
+
+
+@pytest.fixture(scope="session")
+def tiny_tune(tmp_path_factory):
+    """`remus-jax tune` of `tiny.TINY_TOML` in float64, run once for all the tests that only read what it
+    wrote: (folder, result.json, what it printed)."""
+    import contextlib
+    import io
+    import json
+
+    from experiments.cli import main
+    from tiny import TINY_TOML
+
+    root = tmp_path_factory.mktemp("tiny-tune")
+    (root / "tiny.toml").write_text(TINY_TOML)
+    folder, printed = root / "run", io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        status = main(["tune", "--config", str(root / "tiny.toml"), "--precision", "64", "--out", str(folder)])
+    jax.config.update("jax_enable_x64", True)
+    assert status == 0, printed.getvalue()
+    return folder, json.loads((folder / "result.json").read_text()), printed.getvalue()

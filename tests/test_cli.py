@@ -7,6 +7,7 @@ import pytest
 
 from experiments.cli import main
 from experiments.config import load_config
+from tiny import TINY_TOML
 
 
 def run(argv, capsys):
@@ -112,13 +113,44 @@ def test_deployment_scenario_and_limits_from_the_command_line(tmp_path, capsys):
     assert status == 0 and record["fin_limit"] is None and record["pitch_command_limit"] is None
 
 
+@pytest.mark.slow
 def test_tune_exits_3_with_the_least_violating_point_when_no_point_meets_the_goals(tmp_path, capsys):
     config = tmp_path / "tiny.toml"
-    config.write_text("[scenario]\ndt = 0.1\nhorizon = 240.0\npitch_disturbance_time = 60.0\n"
-                      "depth_disturbance_time = 120.0\n[tuning]\ntraining_samples = 8\nheld_out_samples = 8\n"
-                      "max_iterations = 2\nmax_outer = 1\nmargin_samples = 4\n[goals]\nms = 1.01\n")
-    status, out, err = run(["tune", "--config", config, "--out", tmp_path / "run", "--rerun", "off"], capsys)
+    config.write_text(TINY_TOML + "[goals]\nms = 1.01\n")
+    status, out, err = run(["tune", "--config", config, "--out", tmp_path / "run", "--rerun", "off",
+                            "--max-iterations", 2, "--landscape", "off"], capsys)
     assert status == 3
     assert "no point in the box meets every hard goal" in err
     assert "ms" in out and " NO" in out
     assert json.loads((tmp_path / "run" / "result.json").read_text())["feasible"] is False
+
+
+def test_tune_prints_the_knobs_the_goals_and_the_report(tiny_tune):
+    folder, result, printed = tiny_tune
+    assert f"lam = {result['lam']:.4g}, lam_bar = {result['lam_bar']:.4g} after {result['iterations']} iterations" \
+        in printed
+    for row in result["constraints"]["goals"]:
+        assert row["name"] in printed
+    assert "hard goal" in printed and "worst held-out" in printed and f"wrote result.json" in printed
+
+
+def test_an_infeasible_tune_exits_3_and_says_by_how_much(tiny_tune, tmp_path, capsys, monkeypatch):
+    import experiments.tune
+
+    _, result, _ = tiny_tune
+    infeasible = result | {"feasible": False, "violation": 0.25}
+    monkeypatch.setattr(experiments.tune, "tune", lambda *args, **kwargs: infeasible)
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY_TOML)
+    status, out, err = run(["tune", "--config", config, "--out", tmp_path / "run", "--rerun", "off"], capsys)
+    assert status == 3
+    assert "no point in the box meets every hard goal" in err and "largest violation 25.0% of its bound" in err
+    assert "hard goal" in out
+
+
+@pytest.mark.parametrize("value, fragment", [("1", "'1' is not allowed; use off or a whole number of points >= 2"),
+                                             ("many", "'many' is not allowed")])
+def test_a_bad_landscape_flag_is_refused(tmp_path, capsys, value, fragment):
+    with pytest.raises(SystemExit) as exit_:
+        main(["tune", "--landscape", value, "--out", str(tmp_path / "run")])
+    assert exit_.value.code == 2 and fragment in capsys.readouterr().err

@@ -131,6 +131,7 @@ def test_grid_over_controller_settings():
         np.testing.assert_allclose(grid.ise[i], expected, rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_sharded_run_matches_unsharded(tmp_path):
     script = textwrap.dedent(
         f"""

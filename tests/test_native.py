@@ -82,7 +82,7 @@ def assert_costs_close(native_costs, scan_costs, stable, rtol: float, floor: flo
 
 
 @needs_kernel
-@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("seed", [0] + [pytest.param(seed, marks=pytest.mark.slow) for seed in range(1, 8)])
 def test_native_and_scan_agree_on_random_cases(seed):
     assert_settled_vehicles_agree(*random_case(np.random.default_rng(seed)), at_least=5)
 
@@ -131,7 +131,7 @@ def random_flight(rng: np.random.Generator):
 
 
 @needs_kernel
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", [0] + [pytest.param(seed, marks=pytest.mark.slow) for seed in range(1, 4)])
 def test_the_6dof_kernel_and_the_scan_agree_on_random_cases(seed):
     assert_settled_vehicles_agree(*random_flight(np.random.default_rng(seed)), at_least=6)
 
@@ -258,6 +258,7 @@ def test_a_grid_of_cascades_vmaps():
     np.testing.assert_allclose(fast.ise, scan.ise, rtol=1e-9)
 
 
+@pytest.mark.slow
 @needs_kernel
 def test_sharded_over_two_devices_it_matches_one(tmp_path):
     script = (

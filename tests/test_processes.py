@@ -21,7 +21,7 @@ from remus_jax.validation import RemusValueError
 # Several processes run their fleets on the lax.scan path (remus_jax.native is one process's), so the
 # one-process runs they are compared with do too: the two engines agree only to rounding, which the
 # objective's chaotic, limit-cycling vehicles amplify.
-ENVIRONMENT = dict(os.environ, REMUS_JAX_CACHE="", PYTHONUNBUFFERED="1", REMUS_JAX_ENGINE="scan")
+ENVIRONMENT = dict(os.environ, PYTHONUNBUFFERED="1", REMUS_JAX_ENGINE="scan")
 TIMEOUT_S = 240
 """Every process started here is killed after this long, whatever it is doing."""
 TUNE_TOML = ("[scenario]\ndt = 0.1\nhorizon = 240.0\npitch_disturbance_time = 60.0\ndepth_disturbance_time = 120.0\n"
@@ -94,6 +94,7 @@ def assert_same(one, two, path="") -> None:
         assert one == two, (path, one, two)
 
 
+@pytest.mark.slow
 def test_a_batch_and_two_tuning_iterations_on_two_processes_equal_one_process(tmp_path):
     run_both(["batch", "--samples", 10, "--dt", 0.1, "--precision", 64, "--set", "tau=0.4", "--rerun", "off",
               "--out", tmp_path / "batch"])
@@ -111,6 +112,7 @@ def test_a_batch_and_two_tuning_iterations_on_two_processes_equal_one_process(tm
         p.name for p in (tmp_path / "tune-one").iterdir())
 
 
+@pytest.mark.slow
 def test_a_process_that_never_joins_is_a_one_line_error_within_the_timeout(tmp_path):
     began = time.monotonic()
     [(status, _, err)] = finish([start(["batch", "--samples", 8, "--out", tmp_path / "out"], 2, 0, free_port(),
@@ -121,6 +123,7 @@ def test_a_process_that_never_joins_is_a_one_line_error_within_the_timeout(tmp_p
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_process_that_dies_ends_the_others_within_the_timeout(tmp_path):
     port = free_port()
     argv = ["batch", "--samples", 2_000_000, "--chunk-size", 20_000, "--rerun", "off", "--out", tmp_path / "out"]

@@ -89,9 +89,10 @@ def test_a_failed_recording_stays_partial_and_never_replaces_a_finished_one(tmp_
     assert (tmp_path / "run.rrd").read_bytes() != b"finished" and (tmp_path / "run.rrd").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp_path):
     before = finished_run(tmp_path / "done")
-    environment = dict(os.environ, REMUS_JAX_CACHE="", PYTHONUNBUFFERED="1")
+    environment = dict(os.environ, PYTHONUNBUFFERED="1")
     process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "200000",
                                 "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True, env=environment)
     time.sleep(8)

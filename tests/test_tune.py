@@ -1,49 +1,35 @@
-"""`remus-jax tune` end to end on a tiny problem: outputs, checkpoints, resume, bad input."""
+"""`remus-jax tune` on a tiny problem: the outputs of one run (the session's `tiny_tune`), bad input, and,
+in the slow suite, resume, the PD and paper-grid searches and the goals end to end."""
 
 import csv
 import dataclasses
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.config import RunConfig
-from experiments.tune import active_bounds, tune
-from experiments.tune_config import TuneConfig, scenario_base, tune_config_from_tables
-from remus_jax.scenario import DEPLOYMENT, Scenario
+from experiments.tune import active_bounds, authority_report, sample_fleet, tune
+from experiments.tune_config import Reporting, scenario_base, tune_config_from_tables
+from remus_jax.authority import steady_fin
+from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
+from tiny import TINY, quick
 from tuning.goals import Goals
-from tuning.optimize import Settings
-
-# The deployment scenario, short and coarse: its limits, noise and goals, at a fraction of the cost.
-
-@pytest.fixture(autouse=True)
-def _release_compiled_programs():
-    """Every tune compiles a few dozen programs: release them after each test, not only after the
-    module (see conftest.py), which keeps the process far from the kernel's limit on mappings."""
-    yield
-    jax.clear_caches()
-
-TINY = TuneConfig(
-    run=RunConfig(scenario=DEPLOYMENT.replace(dt=0.1, horizon=240.0, pitch_disturbance_time=60.0,
-                                              depth_disturbance_time=120.0)),
-    training_samples=12,
-    held_out_samples=24,
-    settings=Settings(max_iterations=4),
-    max_outer=2,
-    margin_samples=8,
-)
-
+from tuning.optimize import Iteration, Settings, initial_state
 
 class Killed(Exception):
     pass
 
 
-def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
-    full = tune(tmp_path / "full", TINY)
+def test_tune_writes_every_result(tiny_tune):
+    folder, full, _ = tiny_tune
     assert {"lam", "lam_bar", "objective", "converged", "feasible", "active_bounds", "iterations", "outer",
-            "wall_time_s", "train", "held_out", "paper_values", "baseline_pd", "authority", "report"} <= set(full)
+            "wall_time_s", "train", "held_out", "paper_values", "baseline_pd", "authority", "report",
+            "stages"} <= set(full)
     assert full["held_out"]["n"] == 24 and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
     rows = {row["name"]: row for row in full["constraints"]["goals"]}
     assert set(rows) == {"ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta",
@@ -56,24 +42,41 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
     work = full["work"]
     assert work["search"] == full["primal_equivalent_simulations"] and work["search_tangents_per_evaluation"] == 2
     assert work["summaries"] == 3 * (TINY.training_samples + TINY.held_out_samples) and work["decision_report"] == 4
+    # The 3 x 3 landscape over the first 4 training vehicles, and the two nominal runs.
+    assert work["figures"] == 3 * 3 * 4 + 2
     assert work["total"] == sum(work[key] for key in ("search", "start", "summaries", "decision_report", "figures"))
     report = full["report"]["vehicles"]
     assert set(report) == {"nominal", "worst held-out"} and set(report["nominal"]["steps"]) == {"1 m", "5 m"}
     for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png", "report.md",
                  "report.png"):
-        assert (tmp_path / "full" / name).exists()
-    rows = list(csv.DictReader(open(tmp_path / "full" / "history.csv")))
+        assert (folder / name).exists()
+    rows = list(csv.DictReader(open(folder / "history.csv")))
     assert list(rows[0]) == ["iteration", "loss", "lam", "lam_bar", "grad_norm", "wall_s"]
     assert len(rows) == full["iterations"]
+
+
+def test_the_stages_account_for_the_run_and_count_its_compilations(tiny_tune):
+    stages = tiny_tune[1]["stages"]
+    assert list(stages["seconds"]) == ["setup", "start", "search", "held_out_and_baselines", "report", "figures",
+                                       "landscape"]
+    assert sum(stages["seconds"].values()) == pytest.approx(tiny_tune[1]["wall_time_s"], rel=0.05, abs=0.5)
+    assert stages["xla_programs"] == stages["compiled"] + stages["loaded_from_cache"] > 0
+    assert 0 < stages["compile_and_load_s"] < tiny_tune[1]["wall_time_s"]
+
+
+@pytest.mark.slow
+def test_a_killed_tune_resumes_without_losing_iterations(tmp_path, tiny_tune):
+    folder, full, _ = tiny_tune
 
     def kill_after_two(record):
         if record.iteration == 2:
             raise Killed
 
+    # The landscape and the report do not move the tuned point: the resumed run skips them.
     with pytest.raises(Killed):
-        tune(tmp_path / "killed", TINY, on_iteration=kill_after_two)
+        tune(tmp_path / "killed", quick(), on_iteration=kill_after_two)
     assert len(json.loads((tmp_path / "killed" / "checkpoint.json").read_text())["history"]) == 2
-    resumed = tune(tmp_path / "killed", TINY, resume=True)
+    resumed = tune(tmp_path / "killed", quick(), resume=True)
     np.testing.assert_allclose([r["params"] for r in resumed["outer"]], [r["params"] for r in full["outer"]],
                                rtol=1e-5)
     rows = list(csv.DictReader(open(tmp_path / "killed" / "history.csv")))
@@ -81,14 +84,38 @@ def test_tune_writes_results_and_resumes_without_losing_iterations(tmp_path):
     assert resumed["iterations"] == full["iterations"]
     assert resumed["lam"] == pytest.approx(full["lam"], rel=1e-5)
     assert resumed["lam_bar"] == pytest.approx(full["lam_bar"], rel=1e-5)
+    assert not (tmp_path / "killed" / "landscape.png").exists()
 
+
+def test_a_finished_or_foreign_run_is_refused(tmp_path, tiny_tune):
+    folder, _, _ = tiny_tune
     with pytest.raises(RemusValueError, match="already holds a tuning run; pass --resume"):
-        tune(tmp_path / "full", TINY)
+        tune(folder, TINY)
     other = dataclasses.replace(TINY, seed=5)
     with pytest.raises(RemusValueError, match="used a different configuration"):
-        tune(tmp_path / "full", other, resume=True)
+        tune(folder, other, resume=True)
     with pytest.raises(RemusValueError, match="holds no checkpoint"):
         tune(tmp_path / "empty", TINY, resume=True)
+
+
+@pytest.mark.parametrize("changes, fragment", [
+    ({"landscape_points": 1}, "landscape_points = 1 is not allowed"),
+    ({"landscape_vehicles": 0}, "landscape_vehicles = 0 is not allowed"),
+    ({"report_steps": ()}, r"report_steps = \[\] is not allowed"),
+    ({"report_horizon": -1.0}, "report_horizon = -1.0 is not allowed"),
+])
+def test_bad_reporting_settings(changes, fragment):
+    with pytest.raises(RemusValueError, match=fragment):
+        Reporting(**changes)
+
+
+def test_reporting_settings_come_from_the_tuning_table_and_leave_the_fingerprint_alone():
+    config = tune_config_from_tables({"tuning": {"landscape_points": False, "report_steps": [2, 4],
+                                                 "landscape_vehicles": 7}})
+    assert config.reporting == Reporting(landscape_points=0, landscape_vehicles=7, report_steps=(2.0, 4.0))
+    assert config.fingerprint() == tune_config_from_tables({}).fingerprint()
+    assert config.reporting.landscape_size(six_dof=False) == 0
+    assert Reporting().landscape_size(six_dof=False) == 25 and Reporting().landscape_size(six_dof=True) == 13
 
 
 @pytest.mark.parametrize(
@@ -111,8 +138,9 @@ def test_bad_tuning_configuration(tables, fragment):
         tune_config_from_tables(tables)
 
 
+@pytest.mark.slow
 def test_tune_pd_gains(tmp_path):
-    config = dataclasses.replace(TINY, controller="pd", settings=Settings(max_iterations=2), max_outer=1)
+    config = quick(controller="pd", settings=Settings(max_iterations=2), max_outer=1)
     result = tune(tmp_path, config)
     assert result["controller"] == "pd" and result["gamma"] < 0 < result["Kp"] and result["tau_d"] > 0
     assert "baseline_h2" in result and result["paper_values"]["Kp"] == pytest.approx(0.21)
@@ -123,10 +151,11 @@ def test_tune_pd_gains(tmp_path):
         dataclasses.replace(TINY, controller="pd", start=(10.2, 15.8))
 
 
+@pytest.mark.slow
 def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
     # The paper's scenario (no limits), started just below the step where the depth loop becomes robustly
     # stable, so the test takes few steps.
-    config = dataclasses.replace(TINY, run=RunConfig(scenario=Scenario(
+    config = quick(run=RunConfig(scenario=Scenario(
         dt=0.1, horizon=400.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)),
         search="paper-grid", lower=(0.1, 0.33), start=(0.1, 0.33))
     full = tune(tmp_path / "full", config)
@@ -152,12 +181,13 @@ def test_paper_grid_steps_to_robust_stability_and_resumes(tmp_path):
         tune(tmp_path / "full", dataclasses.replace(config, search="gradient"), resume=True)
 
 
-def test_a_tighter_goal_is_met_on_the_returned_point(tmp_path):
+@pytest.mark.slow
+def test_a_tighter_goal_is_met_on_the_returned_point(tmp_path, tiny_tune):
     # An Ms goal 10% below where the default run ends: the returned point meets it on the training set.
     # (An impossible goal, and the exit status it gives, are tested through the CLI in test_cli.py.)
-    default = tune(tmp_path / "default", TINY)
+    default = tiny_tune[1]
     bound = 0.9 * {row["name"]: row for row in default["constraints"]["goals"]}["ms"]["train"]
-    tight = tune(tmp_path / "tight", dataclasses.replace(TINY, goals=Goals(ms=bound), max_outer=4))
+    tight = tune(tmp_path / "tight", quick(goals=Goals(ms=bound), max_outer=4))
     assert tight["feasible"] and tight["violation"] <= 0
     ms = {row["name"]: row for row in tight["constraints"]["goals"]}["ms"]
     assert ms["bound"] == pytest.approx(bound) and ms["train"] <= bound
@@ -171,9 +201,10 @@ def test_a_point_on_the_box_says_which_bound_is_active():
     assert active_bounds(TINY, (10.2, 15.8)) == []
 
 
+@pytest.mark.slow
 def test_paper_scenario_counts_and_excludes_the_vehicles_no_fin_can_hold(tmp_path):
     paper = scenario_base("paper")
-    config = dataclasses.replace(TINY, run=dataclasses.replace(paper.run, scenario=paper.run.scenario.replace(
+    config = quick(run=dataclasses.replace(paper.run, scenario=paper.run.scenario.replace(
         dt=0.1, horizon=400.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0)),
         training_samples=200, held_out_samples=200, scenario_name="paper", objective=paper.objective,
         settings=Settings(max_iterations=1), max_outer=1)
@@ -193,6 +224,7 @@ def test_paper_grid_is_for_the_h2_knobs_only():
     assert tune_config_from_tables({"tuning": {"method": "adam"}}).settings.method == "adam"
 
 
+@pytest.mark.slow
 def test_a_6dof_tune_with_goals_finishes_on_two_host_devices(tmp_path):
     """The 6-DOF fleet with the Ms goal on: XLA:CPU deadlocks in its all-reduce when that search runs
     sharded over host devices (every thread asleep, no error), so the search runs on one device
@@ -206,10 +238,42 @@ def test_a_6dof_tune_with_goals_finishes_on_two_host_devices(tmp_path):
                       "depth_disturbance_time = 70.0\nreference_rate = 0.05\nnoise_depth = 0.0\n"
                       "noise_pitch_deg = 0.0\nnoise_rate_deg_s = 0.0\n\n[tuning]\ntraining_samples = 4\n"
                       "held_out_samples = 4\nmax_iterations = 1\nmax_outer = 1\nmargin_samples = 4\n")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", REMUS_JAX_CACHE="")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     done = subprocess.run([sys.executable, "-m", "experiments.cli", "tune", "--plant", "nonlinear", "--controller",
                            "h2_heave", "--config", str(config), "--out", str(tmp_path / "out"), "--rerun", "off"],
                           env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode in (0, 3), done.stderr[-2000:]
     result = json.loads((tmp_path / "out" / "result.json").read_text())
     assert result["constraints"]["goals"][0]["name"] == "ms"
+
+
+def test_the_paper_scenario_counts_the_vehicles_no_fin_can_hold():
+    # The held-out fleet of the paper scenario's tune: a few of its vehicles need more than 13.6 deg of
+    # steady fin to hold depth, and are left out of the objective (`include`).
+    config = dataclasses.replace(scenario_base("paper"), training_samples=200, held_out_samples=200)
+    fleet = sample_fleet(config, config.held_out_seed, 200)
+    authority = authority_report(config, fleet)
+    assert authority["assessed"] and 0 < authority["unholdable"] < 20
+    assert authority["steady_fin_max_deg"] > 13.6 > 0 and authority["fin_limit_deg"] == pytest.approx(13.6)
+    fin = np.degrees(np.abs(steady_fin(fleet.vehicles, config.run.scenario)))
+    np.testing.assert_array_equal(~fleet.include, fin > 13.6)
+
+
+def test_a_checkpoint_round_trips_and_guards_its_configuration(tmp_path):
+    settings = TINY.settings
+    u = jnp.asarray([0.3, -0.2])
+    state = initial_state(settings, u)
+    history = [Iteration(1, 2.5, (1.0, 2.0), 0.1, 3), Iteration(2, 2.25, (1.5, 2.5), 0.05, 1)]
+    save_checkpoint(tmp_path, "abcd", history, [1.0, 2.0], u, state, outer={"round": 1})
+    record = load_checkpoint(tmp_path, "abcd")
+    assert [restored(Iteration, r) for r in record["history"]] == history
+    assert record["wall_s"] == [1.0, 2.0] and record["outer"] == {"round": 1}
+    u_back, state_back = load_optimizer_state(tmp_path, settings)
+    np.testing.assert_array_equal(u_back, u)
+    for a, b in zip(jax.tree_util.tree_leaves(state_back), jax.tree_util.tree_leaves(state)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(RemusValueError, match="used a different configuration"):
+        load_checkpoint(tmp_path, "ef01")
+    write_history(tmp_path, ("lam", "lam_bar"), history, [1.0, 2.0])
+    rows = list(csv.DictReader(open(tmp_path / "history.csv")))
+    assert [float(r["lam_bar"]) for r in rows] == [2.0, 2.5] and rows[1]["wall_s"] == "2.000"

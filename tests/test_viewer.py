@@ -12,6 +12,7 @@ import rerun as rr
 
 from experiments import viewer
 from experiments.cli import main
+from tiny import TINY
 
 SHORT = ["--dt", 0.5]
 # The paper's 1300 s at dt = 0.5: 2600 samples per signal; fleet bands keep every step while num_steps < 4000.
@@ -86,18 +87,18 @@ def test_batch_records_bands_worst_and_a_columnar_subsample(tmp_path, capsys):
     assert len(batch.column(scalars[0])[0]) == viewer.FLEET_SUBSAMPLE
 
 
-def test_tune_records_each_iteration_for_the_time_slider(tmp_path, capsys):
-    config = tmp_path / "tiny.toml"
-    config.write_text("[tuning]\ntraining_samples = 8\nheld_out_samples = 8\nmax_iterations = 2\n")
-    status, _, _ = run(["tune", "--config", config, "--out", tmp_path / "run", *SHORT], capsys)
-    assert status == 0
-    iterations = len(json.loads((tmp_path / "run" / "checkpoint.json").read_text())["history"])
-    rows, timelines, _ = read(tmp_path / "run" / "run.rrd")
+def test_tune_records_each_iteration_for_the_time_slider(tiny_tune):
+    folder, result, _ = tiny_tune
+    iterations = len(json.loads((folder / "checkpoint.json").read_text())["history"])
+    assert iterations == result["iterations"] > 1
+    rows, timelines, has_blueprint = read(folder / "run.rrd")
+    assert has_blueprint
     for name in ("loss", "lam", "lam_bar", "grad_norm", "nominal/depth"):
         assert rows[f"/tuning/{name}"] == iterations
         assert "iteration" in timelines[f"/tuning/{name}"]
-    # The tuner's deployment scenario lasts 600 s.
-    assert rows["/nominal/tuned/depth/z"] == 1200 and rows["/nominal/start/depth/z"] == 1200
+    # The nominal runs at the start and at the tuned point, every step of the tiny scenario.
+    steps = TINY.run.scenario.num_steps
+    assert rows["/nominal/tuned/depth/z"] == steps and rows["/nominal/start/depth/z"] == steps
 
 
 def test_unwritable_save_path_warns_and_the_run_still_writes(tmp_path, capsys):

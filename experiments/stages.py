@@ -1,0 +1,64 @@
+"""Where a run's wall time goes: seconds per named stage, and the XLA programs compiled meanwhile.
+
+A `Stages` is started at the top of a run; `lap(name)` closes the stage that ran since the
+last lap. While it is open it listens to JAX's monitoring events, so the table also says how
+many XLA programs were compiled, how many were loaded from the persistent compilation cache
+instead, and the seconds spent on both (inside the stages, not beside them).
+"""
+
+from __future__ import annotations
+
+import time
+
+from jax import monitoring
+
+BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
+"""One XLA program obtained, compiled or loaded from the cache (its seconds)."""
+CACHE_HIT = "/jax/compilation_cache/cache_hits"
+"""One of them was loaded from the persistent compilation cache."""
+
+
+class Stages:
+    """Wall seconds per stage and the compilations meanwhile; a context manager (listening while open)."""
+
+    def __init__(self, offset: float = 0.0) -> None:
+        self.seconds: dict[str, float] = {}
+        self.programs = 0
+        self.cache_hits = 0
+        self.compile_s = 0.0
+        self._offset = offset
+        self._started = self._mark = time.perf_counter()
+
+    def _duration(self, event: str, seconds: float, **_) -> None:
+        if event == BACKEND_COMPILE:
+            self.programs += 1
+            self.compile_s += seconds
+
+    def _event(self, event: str, **_) -> None:
+        if event == CACHE_HIT:
+            self.cache_hits += 1
+
+    def __enter__(self) -> "Stages":
+        monitoring.register_event_duration_secs_listener(self._duration)
+        monitoring.register_event_listener(self._event)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        monitoring.unregister_event_duration_listener(self._duration)
+        monitoring.unregister_event_listener(self._event)
+
+    def lap(self, name: str) -> None:
+        """Close the stage `name` (added to its earlier laps, if any)."""
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._mark
+        self._mark = now
+
+    def elapsed(self) -> float:
+        """Seconds since the start, plus the offset (a resumed run's earlier time)."""
+        return time.perf_counter() - self._started + self._offset
+
+    def table(self) -> dict:
+        """result.json's `stages`: seconds per stage, and the XLA programs compiled and loaded."""
+        return {"seconds": {name: round(value, 3) for name, value in self.seconds.items()},
+                "xla_programs": self.programs, "compiled": self.programs - self.cache_hits,
+                "loaded_from_cache": self.cache_hits, "compile_and_load_s": round(self.compile_s, 3)}
