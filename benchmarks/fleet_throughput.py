@@ -32,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from machine import cpu
+
 HORIZON, DT, LAM, LAM_BAR = 1300.0, 0.05, 10.2, 15.8
 
 
@@ -69,6 +71,7 @@ def run_remus_jax(samples: int) -> dict:
         "ise_mean": float(costs["ise"].mean()),
         "devices": f"{jax.device_count()} x {jax.devices()[0].device_kind}",
         "engine": "native" if native.available() else "scan",
+        "kernel_isa": native.KERNEL_ISA, "kernel_vector_bytes": native.VECTOR_BYTES,
     }
 
 
@@ -195,6 +198,7 @@ def main() -> None:
         "what": f"H2 cascade, paper uncertainty, {HORIZON:g} s at dt = {DT} ({int(HORIZON / DT)} steps), float32",
         "samples": args.samples,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "cpu": cpu(),
     }
     for impl, extra in (("remus-jax", []), ("remus-jax-scan", []),
                         ("numpy", ["--samples", str(args.numpy_samples or args.samples)]), ("python-control", [])):
