@@ -6,7 +6,7 @@ step of the simulated cascade is a linear map of the loop's state
     s = (plant x, pitch controller, depth controller, the n delayed commands),
 
 and the loop is stable exactly when that map's spectral radius is below 1. The
-map is `jax.jacfwd` of the step below, which follows `remus_jax.simulate.rollout`
+map is assembled from the undelayed loop's blocks (`loop_blocks`, `jax.jacfwd` of the step below), which follows `remus_jax.simulate.rollout`
 term by term (the IMC anti-windup model is driven only by the fin shortfall, which
 is zero without limits, so it is left out). The plant is any continuous (A, B),
 sampled by zero-order hold: the paper's 3-state depth-plane model
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -48,22 +49,54 @@ def depth_plane_model(vehicle: Vehicle) -> LinearPlant:
     return LinearPlant(model.A, model.B, 0, 1, 2, jnp.asarray(vehicle.U, dtype=float))
 
 
-def closed_loop_matrix(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
-    """The one-step map of the unlimited loop, for a delay of `delay_steps` whole steps."""
+class LoopBlocks(NamedTuple):
+    """The undelayed loop's pieces: core' = A core + b applied, command = c core, with core = (plant x,
+    pitch controller, depth controller). Every delay's one-step map is assembled from them."""
+
+    A: jax.Array
+    b: jax.Array
+    c: jax.Array
+
+
+def loop_blocks(plant: LinearPlant, cascade: Cascade, dt: float) -> LoopBlocks:
+    """`LoopBlocks` of the unlimited loop (`jax.jacfwd` of the simulated step, term by term)."""
     Phi, Gamma = zoh(jnp.asarray(plant.A), jnp.asarray(plant.B), dt)
     n_x, n_p, n_d = Phi.shape[0], cascade.pitch.C.shape[-1], cascade.depth.C.shape[-1]
-    sizes = np.cumsum([n_x, n_p, n_d])
+    sizes = np.cumsum([n_x, n_p])
 
-    def step(state):
-        x, pitch, depth, line = jnp.split(state, sizes)
+    def core(state, applied):
+        x, pitch, depth = jnp.split(state, sizes)
         depth, theta_d = cascade.depth.step(depth, -x[plant.z], -plant.U * x[plant.theta])
         pitch, command = cascade.pitch.step(pitch, theta_d - x[plant.theta], x[plant.q])
-        applied = line[-1] if delay_steps else command
-        line = jnp.concatenate([command[None], line[:-1]]) if delay_steps else line
-        return jnp.concatenate([Phi @ x + Gamma * applied, pitch, depth, line])
+        return jnp.concatenate([Phi @ x + Gamma * applied, pitch, depth]), command
 
-    size = int(sizes[-1]) + delay_steps
-    return jax.jacfwd(step)(jnp.zeros(size, dtype=Phi.dtype))
+    zero = jnp.zeros(n_x + n_p + n_d, dtype=Phi.dtype)
+    nothing = jnp.zeros((), Phi.dtype)
+    return LoopBlocks(jax.jacfwd(lambda s: core(s, nothing)[0])(zero),
+                      jax.jacfwd(lambda u: core(zero, u)[0])(nothing),
+                      jax.jacfwd(lambda s: core(s, nothing)[1])(zero))
+
+
+_blocks = jax.jit(loop_blocks, static_argnames=("dt",))
+"""`loop_blocks` compiled once per shape (called eagerly, its jacobians would compile op by op)."""
+
+
+def assemble(blocks: LoopBlocks, delay_steps: int, xp=jnp):
+    """The one-step map of the loop with a delay of `delay_steps` whole steps: the state is (core, the
+    pending commands, newest first); `xp` is jax.numpy (traceable) or numpy (no compile per size)."""
+    A, b, c = blocks
+    m, n = A.shape[0], delay_steps
+    if n == 0:
+        return A + xp.outer(b, c)
+    top = xp.concatenate([A, xp.zeros((m, n - 1), A.dtype), b[:, None]], axis=1)
+    newest = xp.concatenate([c, xp.zeros(n, A.dtype)])[None]
+    older = xp.concatenate([xp.zeros((n - 1, m), A.dtype), xp.eye(n - 1, n, dtype=A.dtype)], axis=1)
+    return xp.concatenate([top, newest, older])
+
+
+def closed_loop_matrix(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
+    """The one-step map of the unlimited loop, for a delay of `delay_steps` whole steps."""
+    return assemble(_blocks(plant, cascade, dt), delay_steps)
 
 
 def spectral_radius(matrix) -> float:
@@ -74,9 +107,10 @@ def spectral_radius(matrix) -> float:
 def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:
     """The largest input delay, in whole steps of dt up to `max_delay`, at which the loop is still
     stable (spectral radius < 1) at every delay from 0 up to it; 0.0 when even none is."""
+    blocks = LoopBlocks(*(np.asarray(block, float) for block in _blocks(plant, cascade, dt)))
     stable_up_to = None
     for steps in range(int(round(max_delay / dt)) + 1):
-        if spectral_radius(closed_loop_matrix(plant, cascade, dt, steps)) >= 1.0:
+        if spectral_radius(assemble(blocks, steps, np)) >= 1.0:
             break
         stable_up_to = steps * dt
     return 0.0 if stable_up_to is None else float(stable_up_to)
