@@ -48,6 +48,21 @@ def _mappings() -> int:
         return 0
 
 
+MAX_WORKERS = 4
+"""`-n auto` starts one pytest worker per core, at most this many (each holds its own JAX)."""
+
+
+def pytest_xdist_auto_num_workers(config):
+    return max(1, min(os.cpu_count() or 1, MAX_WORKERS))
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests that read the session's tiny tune run on one worker (`--dist loadgroup`), so it runs once."""
+    for item in items:
+        if "tiny_tune" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("tiny_tune"))
+
+
 @pytest.fixture(autouse=True)
 def _float64_again():
     """The CLI sets the precision globally; every test starts and ends in float64."""

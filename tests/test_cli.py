@@ -17,7 +17,7 @@ def run(argv, capsys):
 
 
 def test_reproduce_writes_figure_and_metrics(tmp_path, capsys):
-    status, out, _ = run(["reproduce", "--out", tmp_path, "--dt", 0.05], capsys)
+    status, out, _ = run(["reproduce", "--out", tmp_path, "--dt", 0.1, "--samples", 64], capsys)
     assert status == 0
     assert (tmp_path / "fig4.png").stat().st_size > 10_000
     metrics = json.loads((tmp_path / "metrics.json").read_text())

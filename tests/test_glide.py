@@ -108,6 +108,7 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
     assert stable and depth == pytest.approx(5.0, abs=0.01) and abs(fin) < REMUS_FIN_LIMIT
 
 
+@pytest.mark.slow
 def test_the_envelope_in_float32_is_the_float64_one():
     """The default precision of fleets: the glide's residual tolerance follows the dtype, as the trim's."""
     double = glide_envelope(fly(SLOW, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)

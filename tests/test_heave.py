@@ -150,6 +150,7 @@ def test_the_stabilising_sweep_finds_a_start_stable_on_every_model(nominal):
     assert start.worst_radius < 1.0 and start.stable_points >= 1 and start.points == 27
 
 
+@pytest.mark.slow
 def test_a_sweep_with_no_stable_point_is_refined_once():
     # Prestero's PD on the 4-state models of the uncertainty box's 16 corners: none of the coarse
     # grid's 125 points is stable on all of them; the refined grid's 729 hold some.

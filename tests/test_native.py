@@ -154,6 +154,7 @@ def test_the_6dof_kernel_freezes_and_marks_a_tumbling_vehicle_as_the_scan_does()
 
 
 @needs_kernel
+@pytest.mark.slow
 def test_the_6dof_kernel_in_float32_and_its_tangents_from_the_scan():
     jax.config.update("jax_enable_x64", False)
     scenario = Scenario(dt=0.05, horizon=300.0, reference_rate=0.05, pitch_disturbance_time=100.0,

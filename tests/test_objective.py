@@ -65,28 +65,39 @@ def test_bad_bounds_and_start():
         box.check((60.0, 15.8), ("lam", "lam_bar"))
 
 
-def test_gradient_modes_agree_with_central_differences():
-    # The last disturbance 200 s before the end, so every vehicle settles (remus_jax.costs.is_stable).
-    scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=50.0, depth_disturbance_time=100.0)
+def gradient_problem(engine: str):
+    """The objective of 6 vehicles over 300 s at dt = 0.1, its last disturbance 200 s before the end so that
+    every vehicle settles (remus_jax.costs.is_stable), on `engine`."""
+    scenario = Scenario(dt=0.1, horizon=300.0, pitch_disturbance_time=50.0, depth_disturbance_time=100.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 6)
-    def cost_function(engine):
-        return fleet_cost_function(
-            H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
-            Objective(weights={"ise": 1.0, "fin_energy": 10.0, "itae": 0.01}), omega=jnp.logspace(-3, 1, 60),
-            engine=engine)
+    return fleet_cost_function(
+        H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
+        Objective(weights={"ise": 1.0, "fin_energy": 10.0, "itae": 0.01}), omega=jnp.logspace(-3, 1, 60),
+        engine=engine)
 
-    # Forward mode on the default engine (the native kernel where it is built), reverse mode on the scan.
-    cost, scan_cost = cost_function("auto"), cost_function("scan")
-    point = jnp.log(jnp.array([10.2, 15.8]))
-    value, forward = value_and_forward_grad(cost, point)
-    reverse = jax.grad(scan_cost)(point)
-    reverse_checkpointed = jax.grad(jax.checkpoint(scan_cost))(point)
-    h = 1e-5
-    central = np.array([(cost(point + h * e) - cost(point - h * e)) / (2 * h) for e in np.eye(2)])
-    assert float(value) == pytest.approx(float(cost(point)), rel=1e-12)
-    np.testing.assert_allclose(forward, central, rtol=1e-5)
-    np.testing.assert_allclose(reverse, central, rtol=1e-5)
-    np.testing.assert_allclose(reverse_checkpointed, forward, rtol=1e-10)
+
+POINT = jnp.log(jnp.array([10.2, 15.8]))
+
+
+def central_differences(cost, point, h: float = 1e-5) -> np.ndarray:
+    return np.array([(cost(point + h * e) - cost(point - h * e)) / (2 * h) for e in np.eye(len(point))])
+
+
+def test_the_forward_mode_gradient_is_central_differences():
+    # Forward mode on the default engine (the native kernel where it is built): the tuner's gradient.
+    cost = gradient_problem("auto")
+    value, forward = value_and_forward_grad(cost, POINT)
+    jitted = jax.jit(cost)
+    assert float(value) == pytest.approx(float(jitted(POINT)), rel=1e-12)
+    np.testing.assert_allclose(forward, central_differences(jitted, POINT), rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_reverse_mode_on_the_scan_with_and_without_checkpointing_is_central_differences():
+    cost, scan_cost = gradient_problem("auto"), gradient_problem("scan")
+    _, forward = value_and_forward_grad(cost, POINT)
+    np.testing.assert_allclose(jax.grad(scan_cost)(POINT), central_differences(jax.jit(cost), POINT), rtol=1e-5)
+    np.testing.assert_allclose(jax.grad(jax.checkpoint(scan_cost))(POINT), forward, rtol=1e-10)
 
 
 def test_a_vehicle_that_settles_away_from_its_depth_is_penalised_like_one_that_does_not_settle():

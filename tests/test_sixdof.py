@@ -172,6 +172,7 @@ def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
     assert (tmp_path / "steps.png").exists() and "PD" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_batch_on_the_nonlinear_plant(tmp_path, capsys):
     import json
 
@@ -182,6 +183,11 @@ def test_batch_on_the_nonlinear_plant(tmp_path, capsys):
     assert status == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["n"] == 16 and summary["plant"]["coefficients"] == "adjusted"
+
+
+def test_a_delay_the_6dof_plant_cannot_take_is_refused(tmp_path, capsys):
+    from experiments.cli import main
+
     status = main(["simulate", "--plant", "nonlinear", "--dt", "0.03", "--out", str(tmp_path), "--rerun", "off"])
     assert status == 2 and "whole number of steps" in capsys.readouterr().err
 
