@@ -30,7 +30,7 @@ def test_tune_writes_every_result(tiny_tune):
     assert {"lam", "lam_bar", "objective", "converged", "feasible", "active_bounds", "iterations", "outer",
             "wall_time_s", "train", "held_out", "paper_values", "baseline_pd", "authority", "report",
             "stages"} <= set(full)
-    assert full["held_out"]["n"] == 24 and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
+    assert full["held_out"]["n"] == TINY.held_out_samples and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
     rows = {row["name"]: row for row in full["constraints"]["goals"]}
     assert set(rows) == {"ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta",
                          "holdable vehicles that do not settle"}

@@ -15,7 +15,7 @@ depth_disturbance_time = 120.0
 
 [tuning]
 training_samples = 12
-held_out_samples = 24
+held_out_samples = 12
 max_iterations = 4
 max_outer = 2
 margin_samples = 8
