@@ -7,8 +7,17 @@
 #include <cstdio>
 #include <cstdlib>
 
-typedef float V __attribute__((vector_size(64)));
-constexpr int kChains = 16;
+// The register width and count of the target, as remus_jax/kernel_common.h picks them: 32 zmm registers
+// of 64 bytes with AVX-512, 16 ymm of 32 with AVX, 16 xmm of 16 otherwise. The chains fill most of
+// them (two more hold the operands), enough to cover the FMA latency on both FMA ports.
+#if defined(__AVX512F__)
+constexpr int kVectorBytes = 64, kChains = 16;
+#elif defined(__AVX__)
+constexpr int kVectorBytes = 32, kChains = 12;
+#else
+constexpr int kVectorBytes = 16, kChains = 12;
+#endif
+typedef float V __attribute__((vector_size(kVectorBytes)));
 
 int main(int argc, char** argv) {
   const long passes = argc > 1 ? std::atol(argv[1]) : 100000000;
