@@ -29,7 +29,7 @@ def run_suite(marker: str | None) -> dict:
     """One suite in a fresh pytest process: its wall time, closing line and slowest tests."""
     command = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", f"--durations={SLOWEST}"]
     if marker is not None:
-        command += ["-m", marker]
+        command += ["-m", marker, "-n", "0"]  # one process: the slow suite's timing tests want the cores
     started = time.perf_counter()
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - started
@@ -37,7 +37,7 @@ def run_suite(marker: str | None) -> dict:
     closing = next((line.strip("= ") for line in reversed(lines) if re.search(r"\d+ (passed|failed)", line)), "")
     start = next((i for i, line in enumerate(lines) if "slowest" in line and "durations" in line), None)
     slowest = [line for line in lines[start + 1:] if re.match(r"\s*\d+\.\d+s ", line)] if start is not None else []
-    return {"command": " ".join(["python", "-m", "pytest"] + ([] if marker is None else ["-m", repr(marker)])),
+    return {"command": " ".join(["python", "-m", "pytest"] + ([] if marker is None else ["-m", marker, "-n", "0"])),
             "wall_s": wall, "status": done.returncode, "closing": closing, "slowest": slowest[:SLOWEST]}
 
 
