@@ -544,7 +544,7 @@ def parser() -> argparse.ArgumentParser:
     tune_parser.add_argument("--samples", type=_count, help="training vehicles (default 1000)")
     tune_parser.add_argument("--held-out", type=_count, help="held-out vehicles (default 10000)")
     tune_parser.add_argument("--landscape", type=_landscape, metavar="off|N",
-                             help="landscape.png: N grid points per knob, or off for none (default 25; 13 on the "
+                             help="landscape.png: N grid points per knob, or off for none (default 15; 9 on the "
                                   "6-DOF plant)")
     tune_parser.add_argument("--seed", type=_seed, help="training seed (default 0; held-out uses 1)")
     tune_parser.add_argument("--controller", choices=("h2", "pd", "h2_heave"),

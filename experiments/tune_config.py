@@ -72,7 +72,7 @@ class Reporting:
     """What a tuning run writes after its search. None of it moves the tuned point, so it is not
     part of the fingerprint that guards `--resume`.
 
-    landscape_points: grid points per knob of landscape.png; None: 25 on the linear plant, 13 on the
+    landscape_points: grid points per knob of landscape.png; None: 15 on the linear plant, 9 on the
         6-DOF one (whose rollout costs about 15 times more); 0: no landscape.
     landscape_vehicles: the training vehicles (the first ones) the landscape averages over.
     report_steps: the decision report's depth steps [m].
@@ -80,7 +80,7 @@ class Reporting:
     """
 
     landscape_points: int | None = None
-    landscape_vehicles: int = 100
+    landscape_vehicles: int = 50
     report_steps: tuple[float, ...] = (1.0, 5.0)
     report_horizon: float = 300.0
 
@@ -107,9 +107,9 @@ class Reporting:
         return LANDSCAPE_POINTS_6DOF if six_dof else LANDSCAPE_POINTS
 
 
-LANDSCAPE_POINTS = 25
+LANDSCAPE_POINTS = 15
 """landscape.png's grid points per knob by default on the linear plant."""
-LANDSCAPE_POINTS_6DOF = 13
+LANDSCAPE_POINTS_6DOF = 9
 """The same on the 6-DOF plant."""
 
 

@@ -115,7 +115,7 @@ def test_reporting_settings_come_from_the_tuning_table_and_leave_the_fingerprint
     assert config.reporting == Reporting(landscape_points=0, landscape_vehicles=7, report_steps=(2.0, 4.0))
     assert config.fingerprint() == tune_config_from_tables({}).fingerprint()
     assert config.reporting.landscape_size(six_dof=False) == 0
-    assert Reporting().landscape_size(six_dof=False) == 25 and Reporting().landscape_size(six_dof=True) == 13
+    assert Reporting().landscape_size(six_dof=False) == 15 and Reporting().landscape_size(six_dof=True) == 9
 
 
 @pytest.mark.parametrize(
