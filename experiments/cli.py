@@ -68,28 +68,25 @@ def _seed(text: str) -> int:
     return value
 
 
-def _count(text: str) -> int:
-    """A whole number >= 1 (vehicles, iterations, a chunk size)."""
+def _whole(text: str, low: int, allowed: str) -> int:
+    """`text` as a whole number >= `low`, or an argparse error naming it and `allowed`."""
     try:
         value = int(text)
     except ValueError:
         value = None
-    if value is None or value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; it must be a whole number >= 1")
+    if value is None or value < low:
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; {allowed}")
     return value
+
+
+def _count(text: str) -> int:
+    """A whole number >= 1 (vehicles, iterations, a chunk size)."""
+    return _whole(text, 1, "it must be a whole number >= 1")
 
 
 def _landscape(text: str) -> int:
-    """landscape.png's grid points per knob: off (none), or a whole number >= 2."""
-    if text == "off":
-        return 0
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
-    if value is None or value < 2:
-        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; use off or a whole number of points >= 2")
-    return value
+    """landscape.png's grid points per knob: off (none, 0), or a whole number >= 2."""
+    return 0 if text == "off" else _whole(text, 2, "use off or a whole number of points >= 2")
 
 
 def _limit_arguments(group, *, default: str) -> None:
