@@ -37,7 +37,9 @@ def run_suite(marker: str | None) -> dict:
     closing = next((line.strip("= ") for line in reversed(lines) if re.search(r"\d+ (passed|failed)", line)), "")
     start = next((i for i, line in enumerate(lines) if "slowest" in line and "durations" in line), None)
     slowest = [line for line in lines[start + 1:] if re.match(r"\s*\d+\.\d+s ", line)] if start is not None else []
+    failed = [line for line in lines if line.startswith(("FAILED ", "ERROR "))]
     return {"command": " ".join(["python", "-m", "pytest"] + ([] if marker is None else ["-m", marker, "-n", "0"])),
+            "failed": failed,
             "wall_s": wall, "status": done.returncode, "closing": closing, "slowest": slowest[:SLOWEST]}
 
 
@@ -46,7 +48,7 @@ def report(suites: dict[str, dict]) -> str:
     for name, suite in suites.items():
         lines += [f"## {name}: `{suite['command']}`", "",
                   f"wall time {suite['wall_s']:.1f} s ({suite['wall_s'] / 60:.2f} min), exit status {suite['status']}",
-                  f"{suite['closing']}", "", f"slowest {SLOWEST}:"] + suite["slowest"] + [""]
+                  f"{suite['closing']}", *suite["failed"], "", f"slowest {SLOWEST}:"] + suite["slowest"] + [""]
     return "\n".join(lines)
 
 

@@ -78,11 +78,12 @@ def run_both(argv) -> None:
 
 
 def assert_same(one, two, path="") -> None:
-    """Equal, numbers to 1e-12 (relative, or absolute below 1); wall times and rates excepted."""
+    """Equal, numbers to 1e-12 (relative, or absolute below 1); wall times, rates and the stages' timings
+    and compile counts excepted (each process compiles, or loads from the cache, on its own)."""
     if isinstance(one, dict):
         assert set(one) == set(two), path
         for key in one:
-            if key not in ("wall_time_s", "wall_s", "vehicle_steps_per_s"):
+            if key not in ("wall_time_s", "wall_s", "vehicle_steps_per_s", "stages"):
                 assert_same(one[key], two[key], f"{path}/{key}")
     elif isinstance(one, list):
         assert len(one) == len(two), path
