@@ -75,6 +75,7 @@ def test_the_envelope_ends_where_the_fin_runs_out_or_no_glide_exists(nominal):
     assert glide_envelope(nominal, np.radians(20.0))["descent"][0] == pytest.approx(fastest)
 
 
+@pytest.mark.slow
 def test_the_slowest_corner_descends_least_and_every_corner_is_held():
     jax.config.update("jax_enable_x64", True)
     corners = fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT)

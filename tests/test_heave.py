@@ -162,6 +162,7 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
     assert coarse.ranked == start.ranked
 
 
+@pytest.mark.slow
 def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_4_state_model(tmp_path, nominal):
     from experiments.config import RunConfig
     from experiments.decision import decision_report

@@ -137,6 +137,7 @@ def test_the_6dof_kernel_and_the_scan_agree_on_random_cases(seed):
 
 
 @needs_kernel
+@pytest.mark.slow
 def test_the_6dof_kernel_freezes_and_marks_a_tumbling_vehicle_as_the_scan_does():
     # The paper's H2 under a bare 10 m step: most of these vehicles pitch past 69 deg and tumble.
     scenario = Scenario(dt=0.05, horizon=200.0, reference_depth=10.0, pitch_disturbance_time=100.0,
@@ -247,6 +248,7 @@ def test_a_tangent_of_the_vehicles_is_carried_by_the_scan():
 
 
 @needs_kernel
+@pytest.mark.slow
 def test_a_grid_of_cascades_vmaps():
     scenario = Scenario(dt=0.1, horizon=200.0, pitch_disturbance_time=60.0, depth_disturbance_time=100.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(4), 6)
