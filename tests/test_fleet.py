@@ -188,6 +188,7 @@ def test_robust_margins_at_paper_values():
     assert float(jax.grad(margin)(10.2)) == pytest.approx(float(fd), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_batch_cli(tmp_path, capsys):
     from experiments.cli import main
 

@@ -219,7 +219,7 @@ def knob_jacobian(vehicles, scenario, engine: str, problem: str):
 
 
 @needs_kernel
-@pytest.mark.parametrize("problem", ["h2", "pd"])
+@pytest.mark.parametrize("problem", ["h2", pytest.param("pd", marks=pytest.mark.slow)])
 def test_tangents_agree_with_the_scan_and_with_differences(problem):
     scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0,
                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=float(np.radians(20.0)))

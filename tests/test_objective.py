@@ -83,6 +83,7 @@ def central_differences(cost, point, h: float = 1e-5) -> np.ndarray:
     return np.array([(cost(point + h * e) - cost(point - h * e)) / (2 * h) for e in np.eye(len(point))])
 
 
+@pytest.mark.slow
 def test_the_forward_mode_gradient_is_central_differences():
     # Forward mode on the default engine (the native kernel where it is built): the tuner's gradient.
     cost = gradient_problem("auto")
