@@ -21,13 +21,12 @@ CACHE_HIT = "/jax/compilation_cache/cache_hits"
 class Stages:
     """Wall seconds per stage and the compilations meanwhile; a context manager (listening while open)."""
 
-    def __init__(self, offset: float = 0.0) -> None:
+    def __init__(self) -> None:
         self.seconds: dict[str, float] = {}
         self.programs = 0
         self.cache_hits = 0
         self.compile_s = 0.0
-        self._offset = offset
-        self._started = self._mark = time.perf_counter()
+        self._mark = time.perf_counter()
 
     def _duration(self, event: str, seconds: float, **_) -> None:
         if event == BACKEND_COMPILE:
@@ -52,10 +51,6 @@ class Stages:
         now = time.perf_counter()
         self.seconds[name] = self.seconds.get(name, 0.0) + now - self._mark
         self._mark = now
-
-    def elapsed(self) -> float:
-        """Seconds since the start, plus the offset (a resumed run's earlier time)."""
-        return time.perf_counter() - self._started + self._offset
 
     def table(self) -> dict:
         """result.json's `stages`: seconds per stage, and the XLA programs compiled and loaded."""
