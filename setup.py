@@ -28,7 +28,8 @@ setup(
             # SIMD width follows the target (kernel_common.h), and remus_jax.native refuses a build whose
             # instruction set this CPU lacks. No debug information: it only slows the build.
             extra_compile_args=["-std=c++17", "-O3", "-g0", "-march=native", "-fno-math-errno", "-fno-trapping-math",
-                                "-Wno-return-type", "-Wno-sign-compare"],
+                                "-Wno-return-type", "-Wno-sign-compare", "-pthread"],
+            extra_link_args=["-pthread"],
             optional=True,
         )
     ]

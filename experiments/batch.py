@@ -21,7 +21,7 @@ from remus_jax.heave import heave_fleet
 from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
 from remus_jax.nonlinear import FlyingVehicle
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
-from remus_jax.scenario import REMUS_FIN_LIMIT
+from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 
@@ -41,10 +41,19 @@ BYTES_PER_CHUNK_VEHICLE = 1000.0
 """Working set per vehicle of one compiled chunk (measured about 600)."""
 
 
-def memory_estimate(samples: int, chunk_size: int) -> float:
-    """Bytes a fleet run of `samples` vehicles in chunks of `chunk_size` is expected to hold."""
+BYTES_PER_STEP = 24.0
+"""Bytes per simulated step of a run in float32, whatever the fleet: the measurement-noise sequence a kernel
+call reads (3 values) and its copy."""
+BYTES_PER_STORED_STEP = 170.0
+"""Bytes per step of each stored trajectory in float32: its 14 signals, with XLA's working copies (3x)."""
+
+
+def memory_estimate(samples: int, chunk_size: int, steps: int = 0, stored: int = 0) -> float:
+    """Bytes a run is expected to hold: `samples` vehicles in chunks of `chunk_size`, `steps` steps per run,
+    `stored` trajectories of that length kept whole (the envelope's, a single run's, the viewer's)."""
     scale = 2.0 if jax.config.jax_enable_x64 else 1.0
-    return BASE_MEMORY_BYTES + scale * (BYTES_PER_VEHICLE * samples + BYTES_PER_CHUNK_VEHICLE * chunk_size)
+    return BASE_MEMORY_BYTES + scale * (BYTES_PER_VEHICLE * samples + BYTES_PER_CHUNK_VEHICLE * chunk_size +
+                                        steps * (BYTES_PER_STEP + stored * BYTES_PER_STORED_STEP))
 
 
 def available_memory() -> float | None:
@@ -61,11 +70,22 @@ def available_memory() -> float | None:
         return None
 
 
-def check_memory(samples: int, chunk_size: int, flag: str = "--samples") -> None:
-    """Refuse, before anything runs, a fleet that would not fit in the memory available."""
-    need, have = memory_estimate(samples, chunk_size), available_memory()
+def check_memory(samples: int, chunk_size: int, flag: str = "--samples", *, scenario: Scenario | None = None,
+                 stored: int = 0) -> None:
+    """Refuse, before anything runs or any output is opened, a run that would not fit in the memory
+    available: a fleet too large, or (with its `scenario`) a horizon too long for its steps and the
+    `stored` trajectories."""
+    steps = 0 if scenario is None else scenario.num_steps
+    need, have = memory_estimate(samples, chunk_size, steps, stored), available_memory()
     if have is None or need <= have:
         return
+    fleet_only = memory_estimate(samples, chunk_size)
+    if fleet_only <= have:
+        per_step = memory_estimate(0, 0, 1, stored) - memory_estimate(0, 0)
+        fits = (have - fleet_only) / per_step * scenario.dt
+        raise RemusValueError(f"horizon = {scenario.horizon:g} s ({steps:.3g} steps of dt = {scenario.dt:g} s) needs "
+                              f"about {need / 1e9:.1f} GB of memory, and {have / 1e9:.1f} GB is available: at most "
+                              f"about {fits:.3g} s fit at this dt")
     per_vehicle = memory_estimate(1, 0) - memory_estimate(0, 0)
     fits = int(max(0.0, have - memory_estimate(0, chunk_size)) / per_vehicle)
     raise RemusValueError(f"{flag} {samples} needs about {need / 1e9:.1f} GB of memory ({per_vehicle:.0f} "

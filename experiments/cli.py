@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import jax
 
@@ -89,13 +89,15 @@ def _landscape(text: str) -> int:
     return 0 if text == "off" else _whole(text, 2, "use off or a whole number of points >= 2")
 
 
-def _limit_arguments(group, *, default: str) -> None:
+def _limit_arguments(group, *, defaults: tuple[str, str, str]) -> None:
+    """The actuator and pitch-command limits; `defaults`: the help's default of each, in that order."""
+    fin, rate, pitch = defaults
     group.add_argument("--fin-limit-deg", type=_limit, default=argparse.SUPPRESS,
-                       help=f"stern-plane saturation [deg], or none; REMUS: 13.6 ({default})")
+                       help=f"stern-plane saturation [deg], or none; REMUS: 13.6 (default: {fin})")
     group.add_argument("--fin-rate-limit-deg-s", type=_limit, default=argparse.SUPPRESS,
-                       help=f"stern-plane rate limit [deg/s], or none ({default})")
+                       help=f"stern-plane rate limit [deg/s], or none (default: {rate})")
     group.add_argument("--pitch-limit-deg", type=_limit, default=argparse.SUPPRESS,
-                       help=f"limit on the depth loop's pitch command theta_d [deg], or none ({default})")
+                       help=f"limit on the depth loop's pitch command theta_d [deg], or none (default: {pitch})")
     group.add_argument("--reference-rate", type=_limit, default=argparse.SUPPRESS, metavar="M_S",
                        help="ramp the depth command at this rate [m/s], or none for a step (default: a step, "
                             "except `steps`, which ramps at remus_jax.scenario.GUIDANCE_RATE)")
@@ -119,9 +121,10 @@ def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tr
     group.add_argument("--dt", type=float, help=f"step [s] (default {defaults[0]:g})")
     group.add_argument("--horizon", type=float, help=f"simulated time [s] (default {defaults[1]:g})")
     group.add_argument("--tau", type=float, help="input delay [s] of the vehicle and of the H2 design (default 0.4)")
-    _limit_arguments(group, default="default: off in the paper's scenario, the deployment scenario's otherwise"
-                     if plants != "nonlinear" else "default: the steps' 13.6 deg fin and 30 deg pitch command, "
-                                                   "no rate limit")
+    _limit_arguments(group, defaults=(
+        ("none in the paper's scenario, 13.6 in the deployment one", "none in the paper's scenario, 30 in the "
+         "deployment one", "none in the paper's scenario, 30 in the deployment one") if plants != "nonlinear" else
+        ("13.6", "none", "30")))
     group.add_argument("--no-anti-windup", action="store_true",
                        help="run the H2 controllers without their anti-windup (as eqs. 37 and 49 alone)")
     group.add_argument("--true-pitch-kinematics", action="store_true",
@@ -183,9 +186,9 @@ def limit_changes(args: argparse.Namespace) -> dict:
     for flag, field, unit, none in _SCENARIO_FLAGS:
         if hasattr(args, flag):
             value = getattr(args, flag)
-            if value is not None and not value > 0:
-                raise RemusValueError(f"--{flag.replace('_', '-')} = {value:g} is not allowed; it must be > 0 "
-                                      f"(or none for {none})")
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise RemusValueError(f"--{flag.replace('_', '-')} = {value:g} is not allowed; it must be a finite "
+                                      f"number > 0 (or none for {none})")
             changes[field] = None if value is None else unit(value)
     return changes
 
@@ -258,7 +261,10 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
 def _simulate(args: argparse.Namespace) -> None:
     from experiments.report import format_table, metrics_report
 
+    from experiments.batch import check_memory
+
     config = build_run_config(args)
+    check_memory(1, 1, scenario=config.scenario, stored=1)
     out = outputs.ensure_dir(args.out)
     trajectory = config.simulate()
     metrics = metrics_report(trajectory, config.scenario)
@@ -292,7 +298,8 @@ def _reproduce(args: argparse.Namespace) -> None:
     from experiments.reproduce import reproduce, reproduce_blueprint
 
     config = build_run_config(args)
-    check_memory(args.samples, min(args.samples, 10_000), "--samples")
+    # The envelope keeps about 2000 samples of each run; the nominal and the paper's runs are kept whole.
+    check_memory(args.samples, min(args.samples, 10_000), "--samples", scenario=config.scenario, stored=4)
     with _recording(args, outputs.ensure_dir(args.out), reproduce_blueprint()) as recording:
         reproduce(args.out, config, samples=args.samples, seed=args.seed, recording=recording,
                   on_stage=lambda text: print(text, flush=True))
@@ -304,7 +311,7 @@ def _batch(args: argparse.Namespace) -> None:
     from experiments.batch import batch_blueprint, check_memory, run_batch
 
     config = build_run_config(args)
-    check_memory(args.samples, min(args.chunk_size, args.samples), "--samples")
+    check_memory(args.samples, min(args.chunk_size, args.samples), "--samples", scenario=config.scenario, stored=2)
     out = outputs.ensure_dir(args.out)
     with _recording(args, out, batch_blueprint(config.controller.name)) as recording, \
             tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None if cluster.is_writer() else True) \
@@ -324,7 +331,8 @@ def _batch(args: argparse.Namespace) -> None:
 
 def _tune_config(args: argparse.Namespace):
     """The `TuneConfig` of the flags: the scenario's defaults, the TOML file, then the flags."""
-    from experiments.tune_config import load_tune_config, method_changes, scenario_base
+    from experiments.config import read_toml
+    from experiments.tune_config import load_tune_config, method_changes, scenario_base, with_plant_defaults
 
     base = scenario_base(args.scenario)
     config = load_tune_config(args.config, base) if args.config else base
@@ -349,7 +357,8 @@ def _tune_config(args: argparse.Namespace):
         **changes,
     )
     config.run.check()
-    return config
+    given = set(read_toml(args.config).get("tuning", {})) if args.config else set()
+    return with_plant_defaults(config, given | ({"training_samples"} if args.samples is not None else set()))
 
 
 def _tune(args: argparse.Namespace) -> int:
@@ -360,8 +369,9 @@ def _tune(args: argparse.Namespace) -> int:
 
     config = _tune_config(args)
     out = args.out
+    # The viewer's nominal replay of every iteration is one whole run.
     check_memory(max(config.training_samples, config.held_out_samples), min(config.training_samples, 10_000),
-                 "--samples/--held-out")
+                 "--samples/--held-out", scenario=config.run.scenario, stored=2)
     if args.front:
         from experiments.front import run_front
 
@@ -450,6 +460,7 @@ def summary_lines(config, result: dict) -> str:
 
 
 def _steps(args: argparse.Namespace) -> None:
+    from experiments.batch import check_memory
     from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, TUNED, check_steps, controllers, run_steps, \
         steps_blueprint
 
@@ -458,6 +469,8 @@ def _steps(args: argparse.Namespace) -> None:
     steps_m = check_steps(args.step, specs, config)
     plant = _plant(args, nonlinear=True)
     dataclasses.replace(config, plant=plant).check()
+    # Every controller's run on both plants, for each step, is kept whole.
+    check_memory(1, 1, scenario=config.scenario, stored=2 * len(specs) * len(steps_m))
     out = outputs.ensure_dir(args.out)
     with _recording(args, out, steps_blueprint(steps_m, tuple(specs))) as recording:
         result = run_steps(out, config, steps_m=steps_m, specs=specs, plant=plant, recording=recording)
@@ -556,7 +569,8 @@ def parser() -> argparse.ArgumentParser:
                              help="simulated time [s] (default: the scenario's, 600 deployment, 1300 paper)")
     tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
     _scenario_choice(tune_parser, default="deployment")
-    _limit_arguments(tune_parser, default="default: the scenario's; 13.6 deg for the fin in both")
+    _limit_arguments(tune_parser, defaults=("13.6 in both scenarios", "30 in the deployment scenario, none in the "
+                                            "paper's", "30 in the deployment scenario, none in the paper's"))
     tune_parser.add_argument("--front", action="store_true",
                              help="sweep the Ms goal (1.3 to 3) and tune at each level: front.csv, front.png")
     _plant_arguments(tune_parser)
@@ -588,16 +602,22 @@ before the process exits anyway (every file it has finished is already in place)
 _WAKEUP: list = []
 """The watcher's socket pair, once per process (the wakeup fd is process-wide)."""
 _INTERRUPT: list = []
-"""The message of the command now running, and whether it has been printed."""
+"""The message of the command now running (a function: it is written when the interrupt comes), and
+whether it has been printed."""
 
 
 def _interrupt_message(args: argparse.Namespace) -> str:
+    """What Ctrl-C prints, as things stand now: a tune with a checkpoint can be resumed; one without cannot."""
     if args.command == "tune" and not args.front:
-        return f"remus-jax: interrupted; resume with: remus-jax tune --resume --out {args.out} (and the same settings)"
+        if (args.out / "checkpoint.json").exists():
+            return (f"remus-jax: interrupted; resume with: remus-jax tune --resume --out {args.out} "
+                    "(and the same settings)")
+        return ("remus-jax: interrupted before the tune's first checkpoint; there is nothing to resume, "
+                "so run it again")
     return "remus-jax: interrupted; the run did not finish (its rerun recording, if any, is left as run.rrd.partial)"
 
 
-def _exit_promptly_on_interrupt(message: str, reported: threading.Event) -> None:
+def _exit_promptly_on_interrupt(message: Callable[[], str], reported: threading.Event) -> None:
     """Exit with status 130 within `INTERRUPT_GRACE_S` of Ctrl-C even while XLA runs.
 
     Python raises KeyboardInterrupt only between bytecodes, which a long compiled call
@@ -620,7 +640,7 @@ def _exit_promptly_on_interrupt(message: str, reported: threading.Event) -> None
                 time.sleep(INTERRUPT_GRACE_S)
                 latest, done = _INTERRUPT
                 if not done.is_set():
-                    print(latest, file=sys.stderr, flush=True)
+                    print(latest(), file=sys.stderr, flush=True)
                 os._exit(130)
 
     _WAKEUP[:] = [receiver, sender]  # the sockets live as long as the process
@@ -652,6 +672,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.command == "tune" and args.out is None:
         args.out = Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")
+    if args.out.exists() and not args.out.is_dir():
+        print(f"remus-jax: error: --out {str(args.out)!r} is a file; it must be a folder", file=sys.stderr)
+        return 2
     jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
     _compilation_cache()
     if processes is not None:
@@ -661,7 +684,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout = open(os.devnull, "w")
     created = not args.out.exists()
     reported = threading.Event()
-    _exit_promptly_on_interrupt(_interrupt_message(args), reported)
+    _exit_promptly_on_interrupt(lambda: _interrupt_message(args), reported)
     status, failure = 1, "an unexpected error (see its output)"
     try:
         status = args.run(args) or 0

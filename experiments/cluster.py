@@ -87,10 +87,16 @@ def requested(args: argparse.Namespace) -> Processes | None:
         coordinator = ""
     if args.process_timeout < 1:
         raise RemusValueError(f"--process-timeout {args.process_timeout} is not allowed; it must be >= 1 s")
-    if count is None or count < 1:
-        raise RemusValueError(f"the number of processes is {count!r}; give --num-processes N (N >= 1) with "
-                              f"--coordinator and --process-id")
-    if index is None or not 0 <= index < count:
+    if count is None:
+        given = "--process-id" if index is not None else "--coordinator"
+        raise RemusValueError(f"{given} needs --num-processes N (the number of processes, N >= 1), with "
+                              "--coordinator HOST:PORT and --process-id for each process")
+    if count < 1:
+        raise RemusValueError(f"--num-processes {count} is not allowed; it must be a whole number >= 1")
+    if index is None:
+        raise RemusValueError(f"--num-processes {count} needs --process-id I (this process's index, a whole number "
+                              f"from 0 to {count - 1})")
+    if not 0 <= index < count:
         raise RemusValueError(f"--process-id {index!r} is not allowed; it must be a whole number from 0 to "
                               f"{count - 1} (--num-processes {count})")
     if coordinator is None:
@@ -98,6 +104,9 @@ def requested(args: argparse.Namespace) -> Processes | None:
                               "--num-processes")
     if coordinator and (":" not in coordinator or not coordinator.rsplit(":", 1)[1].isdigit()):
         raise RemusValueError(f"--coordinator {coordinator!r} is not HOST:PORT, e.g. node001:23456")
+    if coordinator and not 1 <= int(coordinator.rsplit(":", 1)[1]) <= 65535:
+        raise RemusValueError(f"--coordinator {coordinator!r}: port {coordinator.rsplit(':', 1)[1]} is not "
+                              "allowed; a port is a whole number from 1 to 65535")
     if count == 1:
         return None
     return Processes(coordinator, count, index, args.process_timeout)

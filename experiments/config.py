@@ -134,6 +134,14 @@ class RunConfig:
         cascade's design, the delay line, and a delay the 6-DOF plant cannot take. Cheap: no
         simulation. Returns self."""
         self.vehicle.validate()
+        tau, dt = float(self.vehicle.tau), self.scenario.dt
+        bound = max(tau, DT_FLOOR)
+        if dt > bound:
+            reason = (f"longer than the vehicle's delay tau = {tau:g} s: the loop would be sampled more slowly than "
+                      "its delay acts" if tau >= DT_FLOOR else f"longer than {DT_FLOOR:g} s, the longest step for a "
+                      f"vehicle with less delay than that (tau = {tau:g} s)")
+            raise RemusValueError(f"dt = {dt:g} s is {reason}, so its stability, margins and settling could not be "
+                                  f"judged; choose dt <= {bound:g} s (the paper's runs use 0.05 s)")
         self.cascade()
         vehicle_delay_line(self.vehicle, self.scenario)
         if self.plant is not None and not is_whole(float(self.vehicle.tau), self.scenario.dt):
@@ -163,6 +171,13 @@ class RunConfig:
         vehicle.validate()
         return nonlinear.rollout_jit(self.simulated(vehicle), cascade, self.scenario,
                                      vehicle_delay_line(vehicle, self.scenario))
+
+
+DT_FLOOR = 0.1
+"""The longest step of a run is the vehicle's delay tau (at least one step of delay in the loop), or this
+[s] for a vehicle with less delay than that. A run sampled more coarsely is refused: its sampled loop is not
+the one the designs describe (e.g. `batch --dt 10` with tau = 0.4 s called 62 unsettled vehicles of 100
+robustly stable)."""
 
 
 def check_keys(where: str, given: Mapping[str, Any], valid: tuple[str, ...]) -> None:

@@ -58,7 +58,8 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
     spectral radius at the vehicle's delay and the largest delay it tolerates (`remus_jax.closed_loop`),
     beside the same on the paper's 3-state model, and the peak sensitivity Ms at the fin input of the
     4-state loop (`remus_jax.margins`; with an open-loop unstable plant the gain and phase margins at a
-    crossover are no stability margins, Ms still bounds the input uncertainty the loop tolerates)."""
+    crossover are no stability margins, Ms still bounds the input uncertainty the loop tolerates). A loop
+    whose radius is 1 or more has no Ms: it is None, printed "unstable"."""
     dt, tau = base.scenario.dt, float(base.vehicle.tau)
     four = heave_model(fly(base.vehicle, plant, fin_limit=base.scenario.fin_limit))
     three = depth_plane_model(base.vehicle)
@@ -71,8 +72,10 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
             for model, linear in (("four_state", four), ("three_state", three))}
         report[name]["four_state_largest_delay_s"] = largest_delay(four, cascade, dt, LINEAR_DELAY_LIMIT)
         report[name]["three_state_largest_delay_s"] = largest_delay(three, cascade, dt, LINEAR_DELAY_LIMIT)
+        # Ms bounds the input uncertainty a stable loop tolerates; an unstable loop has no margin to report.
+        stable = report[name]["four_state_spectral_radius"] < 1.0
         report[name]["four_state_ms"] = float(plant_margins(four, tau, controller_responses(
-            cascade, dt, margin_omega(dt))).ms)
+            cascade, dt, margin_omega(dt))).ms) if stable else None
     return report
 
 
@@ -165,13 +168,18 @@ def steps_blueprint(steps_m=STEPS_M, names=tuple(controllers())):
     return viewer.blueprint(sections)
 
 
+def _ms_text(ms: float | None) -> str:
+    """Ms, or "unstable" for a loop that has none (`linearised_report`)."""
+    return "unstable" if ms is None else f"{ms:.3g}"
+
+
 def format_linearised_table(report: dict, tau: float) -> str:
     header = (f"{'controller':>9}  {'rho 4-state':>11}  {'max delay 4-state':>17}  {'Ms 4-state':>10}  "
               f"{'rho 3-state':>11}  {'max delay 3-state':>17}   (spectral radius at tau = {tau:g} s; < 1 is stable)")
     lines = [header, "-" * len(header)]
     for name, r in report.items():
         lines.append(f"{name:>9}  {r['four_state_spectral_radius']:11.5f}  {r['four_state_largest_delay_s']:15.2f} s"
-                     f"  {r['four_state_ms']:10.3g}  {r['three_state_spectral_radius']:11.5f}  "
+                     f"  {_ms_text(r['four_state_ms']):>10}  {r['three_state_spectral_radius']:11.5f}  "
                      f"{r['three_state_largest_delay_s']:15.2f} s")
     return "\n".join(lines)
 

@@ -42,8 +42,9 @@ from remus_jax.controllers import (
     h2_cascade,
     pd_cascade,
 )
-from remus_jax.costs import RunningCosts, is_stable
-from remus_jax.fleet import check_spread, fleet_delay_line, spread_fleet
+from remus_jax import native
+from remus_jax.costs import RunningCosts, cost_fold, is_stable
+from remus_jax.fleet import check_spread, fleet_delay_line, lay_out
 from remus_jax.heave import heave_fleet
 from remus_jax.plant import Vehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles, take
@@ -348,7 +349,7 @@ def train_evaluation(config: TuneConfig, train: Fleet):
     return fleet_evaluation(config.problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario),
                             config.objective, omega=_omega(), margin_vehicles=train.margin_vehicles,
                             goals=goals, include=jnp.asarray(train.include),
-                            engine="scan" if on_one_device(config) else "auto")
+                            engine="scan" if on_one_device(config, train.simulated) else "auto")
 
 
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
@@ -418,18 +419,28 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
             "goals_train": goal_values(outcome.constraints, config.goals_in_use)}
 
 
-def on_one_device(config: TuneConfig) -> bool:
-    """A 6-DOF fleet with classical goals in one process: that program (the sharded 6-DOF rollouts and
-    the margins of the 4-state models in one jit) deadlocks in XLA:CPU's all-reduce across host devices
-    (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4 vehicles), so its search runs on one
-    device, on the `lax.scan` path (the native kernel would lay its rollouts over every device again)."""
-    return config.run.plant is not None and config.goals_in_use.active and jax.process_count() == 1
+def _start_cascade(config: TuneConfig):
+    return config.problem.cascade(jnp.log(jnp.asarray(config.initial)), config.run.scenario.dt)
+
+
+def on_one_device(config: TuneConfig, simulated) -> bool:
+    """A 6-DOF fleet with classical goals in one process, on the `lax.scan` path: that program (the
+    sharded 6-DOF rollouts and the margins of the 4-state models in one jit) deadlocks in XLA:CPU's
+    all-reduce across host devices (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4
+    vehicles, on the scan and on the kernel laid over the devices alike), so that search runs on one
+    device. Where the native kernel runs the fleet, it is on one device anyway (`lay_out`)."""
+    return (config.run.plant is not None and config.goals_in_use.active and jax.process_count() == 1
+            and native.why_not(simulated, _start_cascade(config), config.run.scenario,
+                               fleet_delay_line(simulated, config.run.scenario),
+                               cost_fold(config.run.scenario)) is not None)
 
 
 def search_fleet(config: TuneConfig, simulated):
-    """The training fleet as the gradient search takes it: laid over the devices (`spread_fleet`), except
+    """The training fleet as the gradient search takes it: where the engine wants it (`lay_out`), except
     where the search runs on one device (`on_one_device`)."""
-    return simulated if on_one_device(config) else spread_fleet(simulated)
+    if on_one_device(config, simulated):
+        return simulated
+    return lay_out(simulated, _start_cascade(config), config.run.scenario)
 
 
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],
@@ -439,7 +450,7 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
     train_evaluate = train_evaluation(config, train)
     bound = config.objective.robust_bound
     include = jnp.asarray(train.include)
-    simulated = spread_fleet(train.simulated)
+    simulated = search_fleet(config, train.simulated)
 
     @jax.jit
     def evaluate(log_params, simulated):

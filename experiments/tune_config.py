@@ -290,6 +290,21 @@ def method_changes(method: str) -> dict[str, Any]:
     return {"search": "paper-grid"} if method == "paper-grid" else {"search": "gradient", "method": method}
 
 
+SIXDOF_TRAINING_SAMPLES = 256
+"""The training fleet of a 6-DOF tune unless one is given (--samples, [tuning] training_samples): a 6-DOF
+vehicle-step costs about 7 times a depth-plane one on the kernel, and its tangents, by differences in
+float64, about 14 primal runs; 256 vehicles keep a default 6-DOF search to a few minutes on two cores.
+The goals are checked on as many margin vehicles either way (`MARGIN_SAMPLES` plus the corners), and the
+held-out fleet stays 10,000."""
+
+
+def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
+    """`config` with the 6-DOF plant's own defaults for what the user did not give (names in `given`)."""
+    if config.run.plant is None or "training_samples" in given:
+        return config
+    return dataclasses.replace(config, training_samples=SIXDOF_TRAINING_SAMPLES)
+
+
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:
     """Read a TOML file with optional [scenario], [vehicle], [design], [tuning] and [goals] tables."""
     return tune_config_from_tables(read_toml(path), base)

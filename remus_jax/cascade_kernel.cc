@@ -15,8 +15,6 @@
 //   costs    (..., 13)           RunningCosts, in its field order
 //   dcosts   (..., K, 13)        (jvp only)
 
-#include <vector>
-
 #include "kernel_common.h"
 
 namespace {
@@ -242,10 +240,9 @@ template <typename T, int NP, int ND, int NM, int K>
 void run_all(const Config& c, const T* plant, const T* control, const T* tangent, const T* noise, int64_t vehicles,
              T* costs, T* dcosts) {
   constexpr int W = sizeof(typename Lanes<T>::V) / sizeof(T);
-  FlushDenormals flush;
-  for (int64_t first = 0; first < vehicles; first += W)
-    run_group<T, NP, ND, NM, K>(c, plant, control, tangent, noise, first, std::min<int64_t>(W, vehicles - first),
-                                costs, dcosts);
+  for_each_group(vehicles, W, c.threads, [&](int64_t first, int64_t count) {
+    run_group<T, NP, ND, NM, K>(c, plant, control, tangent, noise, first, count, costs, dcosts);
+  });
 }
 
 template <typename T, int NP, int ND, int NM>

@@ -123,6 +123,14 @@ def spread_fleet(vehicles: Vehicle) -> Vehicle:
                                                             np.shape(leaf)), vehicles)
 
 
+def lay_out(vehicles, cascade: Cascade, scenario: Scenario):
+    """`vehicles` where a jitted fleet function of `cascade` should take them: on one device where the
+    native kernel runs them (it spreads them over every core itself, `remus_jax.native.THREADS`),
+    otherwise laid over every device (`spread_fleet`) for the `lax.scan` path."""
+    reason = native.why_not(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario))
+    return vehicles if reason is None else spread_fleet(vehicles)
+
+
 def check_spread(total: int) -> None:
     """Raise unless a fleet of `total` can be laid evenly over every process's devices (`spread_fleet`)."""
     devices = jax.device_count()
@@ -199,11 +207,13 @@ def evaluate_fleet(
     block = block_size(total)
     size = int(math.ceil(min(chunk_size, block) / devices) * devices)
     host = jax.tree_util.tree_map(np.asarray, vehicles)
+    # The kernel spreads a chunk over the cores itself; the scan is laid over the devices.
+    spread = devices if native.why_not(vehicles, cascade, scenario, delay, fold) is not None else 1
     pieces = []
     for start in range(first, first + block, size):
         stop = min(start + size, first + block)
         index = np.minimum(np.arange(start, start + size), total - 1)
-        chunk = _shard(take(host, index), devices)
+        chunk = _shard(take(host, index), spread)
         costs = fleet_costs(chunk, cascade, scenario, delay, fold)
         costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
         pieces.append(costs._asdict() | {"stable": np.asarray(is_stable(RunningCosts(**costs._asdict())))})

@@ -10,6 +10,9 @@
 #include <cmath>
 #include <cstdint>
 
+#include <thread>
+#include <vector>
+
 #include <pmmintrin.h>
 #include <xmmintrin.h>
 
@@ -43,6 +46,7 @@ struct Config {
   int64_t substeps;
   double heading_gain;  // NaN: the rudder held at its trim
   double tumble_pitch, tumble_mark;
+  int64_t threads;  // CPU threads the call's vehicle groups are spread over (remus_jax.native.THREADS)
 };
 
 // The width of one SIMD register of the target the kernels are compiled for (`-march=native` on the
@@ -158,13 +162,14 @@ inline V row_dot(const V* coefficients, int at, const V* x) {
   return s;
 }
 
-// lanes[i][l] = values[(first + l) * stride + i] for a group of `count` vehicles from `first`; a short
-// group repeats its last vehicle.
+// lanes[i][l] = values[((first + l) / repeat) * stride + i] for a group of `count` vehicles from `first`
+// (`repeat` consecutive vehicles sharing one row); a short group repeats its last vehicle.
 template <typename V, typename T>
-inline void load_lanes(V* lanes, const T* values, int size, int64_t stride, int64_t first, int64_t count) {
+inline void load_lanes(V* lanes, const T* values, int size, int64_t stride, int64_t first, int64_t count,
+                       int64_t repeat = 1) {
   constexpr int W = sizeof(V) / sizeof(T);
   for (int l = 0; l < W; ++l) {
-    const int64_t v = first + std::min<int64_t>(l, count - 1);
+    const int64_t v = (first + std::min<int64_t>(l, count - 1)) / repeat;
     for (int i = 0; i < size; ++i) lanes[i][l] = values[v * stride + i];
   }
 }
@@ -321,6 +326,24 @@ class FlushDenormals {
   unsigned int saved_;
 };
 
+// run(first, count) for every group of W vehicles out of `vehicles`, the groups dealt in turn to
+// `threads` threads, each with denormals flushed (the flag is per thread). Groups are independent
+// and write disjoint outputs.
+template <typename F>
+void for_each_group(int64_t vehicles, int W, int64_t threads, F run) {
+  const int64_t groups = (vehicles + W - 1) / W;
+  const int64_t count = std::max<int64_t>(1, std::min(threads, groups));
+  auto work = [&](int64_t thread) {
+    FlushDenormals flush;
+    for (int64_t g = thread; g < groups; g += count) run(g * W, std::min<int64_t>(W, vehicles - g * W));
+  };
+  if (count == 1) return work(0);
+  std::vector<std::thread> pool;
+  for (int64_t t = 1; t < count; ++t) pool.emplace_back(work, t);
+  work(0);
+  for (std::thread& thread : pool) thread.join();
+}
+
 int64_t vehicles_of(const ffi::AnyBuffer& buffer, int trailing) {
   auto dims = buffer.dimensions();
   int64_t count = 1;
@@ -344,6 +367,6 @@ XLA_FFI_REGISTER_STRUCT_ATTR_DECODING(
     xla::ffi::StructMember<int64_t>("nd"), xla::ffi::StructMember<int64_t>("nm"),
     xla::ffi::StructMember<int64_t>("taps"), xla::ffi::StructMember<int64_t>("substeps"),
     xla::ffi::StructMember<double>("heading_gain"), xla::ffi::StructMember<double>("tumble_pitch"),
-    xla::ffi::StructMember<double>("tumble_mark"));
+    xla::ffi::StructMember<double>("tumble_mark"), xla::ffi::StructMember<int64_t>("threads"));
 
 #endif  // REMUS_JAX_KERNEL_COMMON_H_

@@ -1,5 +1,5 @@
-"""Fleet costs from native CPU kernels (XLA FFI): the linear cascade with forward tangents in the
-same pass, and the 6-DOF plant's primal.
+"""Fleet costs from native CPU kernels (XLA FFI): the linear cascade and Prestero's 6-DOF plant, each
+with forward tangents of the cascade.
 
 `remus_jax.simulate.rollout` under `vmap` runs time outer and vehicles inner, so on
 XLA:CPU every step streams the whole batch's state through memory. The kernels
@@ -8,17 +8,17 @@ XLA:CPU every step streams the whole batch's state through memory. The kernels
 C++ compiler) run the same recursions, folded into the same `RunningCosts`, with a group of
 vehicles' state held in SIMD registers for the whole run. They are called through `jax.ffi`:
 
-- `fleet_costs` is jit-able and vmap-able, and sharded over this process's devices
-  by `shard_map` along the vehicles;
-- it has a `jax.custom_jvp`: for the linear plant, tangents of the cascade (the tuner's knobs
-  enter only there) are carried through the same pass as the primal, one kernel call for all
-  directions of a `vmap`ped jvp (`tuning.objective.value_and_forward_grad`). A tangent
-  of the vehicles themselves, and any tangent of a 6-DOF fleet, is delegated to the
-  `lax.scan` reference.
+- `fleet_costs` is jit-able and vmap-able; one call runs on one device and spreads its vehicles
+  over every core (`THREADS`);
+- it has a `jax.custom_jvp`: tangents of the cascade (the tuner's knobs enter only there) cost one
+  kernel call for all directions of a `vmap`ped jvp (`tuning.objective.value_and_forward_grad`).
+  The linear kernel carries them through the same pass as the primal; the 6-DOF kernel takes
+  central differences of its own recursion in float64 (`TANGENT_TARGETS`). A tangent of the
+  vehicles themselves is delegated to the `lax.scan` reference.
 - reverse mode is not available through it; `engine="scan"` (`remus_jax.fleet`) is.
 
 The `lax.scan` simulator stays the reference and the path for accelerators, reverse
-mode, 6-DOF tangents and anything the kernels were not compiled for (`why_not`).
+mode and anything the kernels were not compiled for (`why_not`).
 tests/test_native.py checks both paths agree, primal and tangents, on both plants.
 """
 
@@ -36,7 +36,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
-from jax.sharding import Mesh, PartitionSpec
 
 from remus_jax.controllers import Cascade
 from remus_jax.costs import RunningCosts
@@ -105,7 +104,7 @@ def _load() -> tuple[bool, str, str, int]:
                        "reinstall the package on this machine (pip install .) to rebuild it"), isa, width
     try:
         for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents"),
-                             ("remus_sixdof", "RemusSixDof")):
+                             ("remus_sixdof", "RemusSixDof"), ("remus_sixdof_tangents", "RemusSixDofTangents")):
             jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
     except AttributeError as error:
         return False, f"the native kernel at {path} could not be loaded: {error}", isa, width
@@ -116,6 +115,12 @@ LOADED, UNAVAILABLE_REASON, KERNEL_ISA, VECTOR_BYTES = _load()
 """Whether the kernels are loaded, why not, and what their build assumed of the CPU: the instruction set
 ("avx512f", "avx2", "avx" or "sse2") and the SIMD register width in bytes (vehicles per register:
 VECTOR_BYTES / 4 in float32, / 8 in float64)."""
+
+
+THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+"""CPU threads a kernel call spreads its vehicles over: every core this process may run on. A call runs
+on one device; fleets are laid over several host devices only for the `lax.scan` path
+(`remus_jax.fleet`), so the kernel never shares the cores with a copy of itself."""
 
 
 def available() -> bool:
@@ -216,28 +221,10 @@ def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, in
         "np": shape[0], "nd": shape[1], "nm": shape[2], "taps": delay.taps,
         "substeps": 1 if flight is None else flight.substeps,
         "heading_gain": math.nan if flight is None or flight.heading_gain is None else float(flight.heading_gain),
-        "tumble_pitch": TUMBLE_PITCH, "tumble_mark": TUMBLE_MARK,
+        "tumble_pitch": TUMBLE_PITCH, "tumble_mark": TUMBLE_MARK, "threads": THREADS,
     }
     kinds = {bool: np.bool_, int: np.int64, float: np.float64}
     return tuple((name, kinds[type(value)](value)) for name, value in values.items())
-
-
-def _sharded(function, replicated: int):
-    """`function` over arrays whose first axis is the vehicles, laid over this process's devices
-    (the last `replicated` arguments are copied to each); unchanged on one device."""
-    devices = jax.local_devices()
-    if len(devices) == 1:
-        return function
-
-    def run(*arrays):
-        if arrays[0].shape[0] % len(devices):
-            return function(*arrays)
-        mesh = Mesh(np.array(devices), ("vehicles",))
-        specs = (PartitionSpec("vehicles"),) * (len(arrays) - replicated) + (PartitionSpec(),) * replicated
-        return jax.shard_map(function, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("vehicles"),
-                             check_vma=False)(*arrays)
-
-    return run
 
 
 def _primal(plant, control, noise, attributes, target: str = "remus_cascade"):
@@ -245,34 +232,42 @@ def _primal(plant, control, noise, attributes, target: str = "remus_cascade"):
         result = jax.ShapeDtypeStruct(plant.shape[:-1] + (COSTS,), plant.dtype)
         return jax.ffi.ffi_call(target, result, vmap_method="broadcast_all")(plant, control, noise, **dict(attributes))
 
-    return _sharded(call, replicated=1)(plant, control, noise)
+    return call(plant, control, noise)
 
 
-def _with_tangents(plant, control, tangent, noise, attributes):
+TANGENT_TARGETS = {False: ("remus_cascade_tangents", MAX_DIRECTIONS), True: ("remus_sixdof_tangents", None)}
+"""Per plant (6-DOF or not): the kernel that carries control tangents, and the most directions of one pass
+(None: any number). The linear kernel carries them through its recursion; the 6-DOF one takes central
+differences of its own recursion in float64 (`sixdof_kernel.cc`, `difference_tangents`)."""
+
+
+def _with_tangents(plant, control, tangent, noise, attributes, flying: bool):
     """Costs (n, COSTS) and their tangents (n, k, COSTS) for control tangents (n, k, Pc), in passes of at
-    most `MAX_DIRECTIONS` directions."""
+    most the kernel's directions (`TANGENT_TARGETS`)."""
+    target, most = TANGENT_TARGETS[flying]
+
     def call(plant, control, tangent, noise):
         n, directions = tangent.shape[0], tangent.shape[1]
         results = (jax.ShapeDtypeStruct((n, COSTS), plant.dtype),
                    jax.ShapeDtypeStruct((n, directions, COSTS), plant.dtype))
-        return jax.ffi.ffi_call("remus_cascade_tangents", results, vmap_method="broadcast_all")(
+        return jax.ffi.ffi_call(target, results, vmap_method="broadcast_all")(
             plant, control, tangent, noise, **dict(attributes))
 
     costs, pieces = None, []
-    for start in range(0, tangent.shape[1], MAX_DIRECTIONS):
-        costs, dcosts = _sharded(call, replicated=1)(plant, control, tangent[:, start:start + MAX_DIRECTIONS], noise)
+    for start in range(0, tangent.shape[1], most or max(tangent.shape[1], 1)):
+        costs, dcosts = call(plant, control, tangent[:, start:start + (most or tangent.shape[1])], noise)
         pieces.append(dcosts)
     return costs, jnp.concatenate(pieces, axis=1)
 
 
 @functools.lru_cache(maxsize=None)
-def _tangent_function(attributes: tuple):
+def _tangent_function(attributes: tuple, flying: bool):
     """(plant, control, control tangent, noise) -> (costs, tangent of the costs), whose `vmap` over
     the tangent alone is one kernel pass for every direction (`jax.custom_batching.custom_vmap`)."""
 
     @jax.custom_batching.custom_vmap
     def tangents(plant, control, tangent, noise):
-        costs, dcosts = _with_tangents(plant, control, tangent[:, None], noise, attributes)
+        costs, dcosts = _with_tangents(plant, control, tangent[:, None], noise, attributes, flying)
         return costs, dcosts[:, 0]
 
     @tangents.def_vmap
@@ -282,7 +277,7 @@ def _tangent_function(attributes: tuple):
             noise = noise[0]  # the noise depends on the static scenario only: every copy is the same
         if not (plant_batched or control_batched):
             directions = tangent if tangent_batched else jnp.broadcast_to(tangent, (axis_size,) + tangent.shape)
-            costs, dcosts = _with_tangents(plant, control, jnp.moveaxis(directions, 0, 1), noise, attributes)
+            costs, dcosts = _with_tangents(plant, control, jnp.moveaxis(directions, 0, 1), noise, attributes, flying)
             return (costs, jnp.moveaxis(dcosts, 1, 0)), (False, True)
         broadcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
         plant, control, tangent = (broadcast(a, b) for a, b in zip((plant, control, tangent), in_batched[:3]))
@@ -337,17 +332,19 @@ def _fleet_jvp(scenario, delay, fold, primals, tangents):
     if _is_zero(vehicle_tangent) and _is_zero(cascade_tangent):
         costs = fleet_costs(vehicles, cascade, scenario, delay, fold)
         return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
-    if isinstance(vehicles, FlyingVehicle) or not _is_zero(vehicle_tangent):
-        # A tangent of the plant, or any of the 6-DOF plant (whose kernel has none): the reference path carries it.
+    if not _is_zero(vehicle_tangent):
+        # A tangent of the plant: the reference path carries it.
         from remus_jax.fleet import _fleet  # the dispatching module, which imports this one
 
         return jax.jvp(lambda v, c: _fleet(v, c, scenario, delay, fold, "scan"), primals,
                        (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
+    flying = isinstance(vehicles, FlyingVehicle)
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
-    attributes = _attributes(scenario, delay, fold, shape_of(cascade))
+    attributes = _attributes(scenario, delay, fold, shape_of(cascade), vehicles.plant if flying else None)
     _, direction = jax.jvp(lambda c: _control_vector(c, plant.dtype), (cascade,),
                            (_instantiate(cascade_tangent, cascade),))
-    costs, dcosts = _tangent_function(attributes)(plant, control, jnp.broadcast_to(direction, control.shape), noise)
+    costs, dcosts = _tangent_function(attributes, flying)(plant, control, jnp.broadcast_to(direction, control.shape),
+                                                          noise)
     return _costs(costs), _costs(dcosts)
 
 

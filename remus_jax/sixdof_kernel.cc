@@ -1,6 +1,6 @@
 // The delayed cascade flying Prestero's nonlinear 6-DOF REMUS (remus_jax.nonlinear.rollout), folded
-// into its running costs, as an XLA FFI kernel for the CPU (the primal only: tangents are the
-// lax.scan reference's).
+// into its running costs, as an XLA FFI kernel for the CPU, with forward tangents of the control
+// vector by central differences of the same recursion in float64 (`difference_tangents`).
 //
 // Same recursion as the lax.scan reference, step for step, in the same order of operations
 // (remus_jax.sixdof.forces, kinematics, remus_jax.integrate.rk4); as in cascade_kernel.cc, a
@@ -13,9 +13,9 @@
 //                        (6x6, row-major), the trim state (12) and fins (2)
 //   control  (..., Pc)   as cascade_kernel.cc
 //   noise    (steps, 3)  n_z, n_theta, n_q (zeros without noise)
+//   tangent  (..., K, Pc) (remus_sixdof_tangents only) tangents of `control`
 //   costs    (..., 13)   RunningCosts, in its field order
-
-#include <vector>
+//   dcosts   (..., K, 13) (remus_sixdof_tangents only)
 
 #include "kernel_common.h"
 
@@ -147,14 +147,14 @@ inline void rk4_step(const V* P, V* x, V delta_s, V delta_r, T h) {
 
 // One register of W vehicles through the whole run (remus_jax.nonlinear.rollout's step).
 template <typename T, int NP, int ND, int NM>
-void fly_group(const Config& c, const T* plant, const T* control, const T* noise, int64_t first, int64_t count,
-               T* costs_out) {
+void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control, const T* noise, int64_t first,
+               int64_t count, T* costs_out) {
   using V = typename Lanes<T>::V;
   using I = typename Lanes<T>::I;
   using Lay = Layout<NP, ND, NM>;
   constexpr int PC = Lay::size, NP1 = NP > 0 ? NP : 1, ND1 = ND > 0 ? ND : 1, NM1 = NM > 0 ? NM : 1;
   V P[PLANT_SIZE], C[PC];
-  load_lanes(P, plant, PLANT_SIZE, PLANT_SIZE, first, count);
+  load_lanes(P, plant, PLANT_SIZE, PLANT_SIZE, first, count, repeat);
   load_lanes(C, control, PC, PC, first, count);
   const int64_t n = c.delay;
   std::vector<V> ring(std::max<int64_t>(n, 1), V{});  // the pending commands, slot k mod n
@@ -213,43 +213,135 @@ void fly_group(const Config& c, const T* plant, const T* control, const T* noise
   store_costs(acc, costs_out, first, count);
 }
 
+// Every vehicle; vehicle v flies plant row v / repeat with control row v.
 template <typename T, int NP, int ND, int NM>
-void fly_all(const Config& c, const T* plant, const T* control, const T* noise, int64_t vehicles, T* costs) {
+void fly_all(const Config& c, const T* plant, int64_t repeat, const T* control, const T* noise, int64_t vehicles,
+             T* costs) {
   constexpr int W = sizeof(typename Lanes<T>::V) / sizeof(T);
-  FlushDenormals flush;
-  for (int64_t first = 0; first < vehicles; first += W)
-    fly_group<T, NP, ND, NM>(c, plant, control, noise, first, std::min<int64_t>(W, vehicles - first), costs);
+  for_each_group(vehicles, W, c.threads, [&](int64_t first, int64_t count) {
+    fly_group<T, NP, ND, NM>(c, plant, repeat, control, noise, first, count, costs);
+  });
 }
 
 // The controller shapes of remus_jax.native.SHAPES, as in cascade_kernel.cc.
 template <typename T>
-bool dispatch(const Config& c, const T* plant, const T* control, const T* noise, int64_t vehicles, T* costs) {
-  if (c.np == 2 && c.nd == 3 && c.nm == 2) return fly_all<T, 2, 3, 2>(c, plant, control, noise, vehicles, costs), true;
-  if (c.np == 2 && c.nd == 3 && c.nm == 0) return fly_all<T, 2, 3, 0>(c, plant, control, noise, vehicles, costs), true;
-  if (c.np == 1 && c.nd == 0 && c.nm == 0) return fly_all<T, 1, 0, 0>(c, plant, control, noise, vehicles, costs), true;
-  if (c.np == 0 && c.nd == 0 && c.nm == 0) return fly_all<T, 0, 0, 0>(c, plant, control, noise, vehicles, costs), true;
+bool dispatch(const Config& c, const T* plant, int64_t repeat, const T* control, const T* noise, int64_t vehicles,
+              T* costs) {
+  if (c.np == 2 && c.nd == 3 && c.nm == 2)
+    return fly_all<T, 2, 3, 2>(c, plant, repeat, control, noise, vehicles, costs), true;
+  if (c.np == 2 && c.nd == 3 && c.nm == 0)
+    return fly_all<T, 2, 3, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
+  if (c.np == 1 && c.nd == 0 && c.nm == 0)
+    return fly_all<T, 1, 0, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
+  if (c.np == 0 && c.nd == 0 && c.nm == 0)
+    return fly_all<T, 0, 0, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
   return false;
 }
 
-ffi::Error fly(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer noise, ffi::Result<ffi::AnyBuffer> costs,
-               Config c) {
+// Forward tangents of the costs for tangents of the control vector, by central differences of this
+// kernel's own recursion in float64 whatever the buffers' type: each direction moves the control
+// vector by +-h d, h chosen so that the largest relative change of a coefficient is kDifferenceStep.
+// With float64's rounding (about 1e-16 of a cost summed over the run) the difference is exact to
+// about 1e-9 relative; the truncation, h^2 times the third derivative, is smaller still.
+// A cost equal in both runs (an unset tail: +-inf) has tangent 0, and so has every cost of a vehicle
+// that tumbles in one run and not the other (a derivative that does not exist).
+constexpr double kDifferenceStep = 1e-5;
+constexpr int kPeakPitch = 10;  // RunningCosts.peak_pitch, which a tumbled vehicle reports as the mark
+
+template <typename T>
+bool difference_tangents(const Config& c, const T* plant, const T* control, const T* tangent, const T* noise,
+                         int64_t vehicles, int64_t k, int64_t pc, T* dcosts) {
+  const int64_t runs = 2 * k;
+  std::vector<double> plant64(plant, plant + vehicles * PLANT_SIZE), noise64(noise, noise + 3 * c.steps);
+  std::vector<double> controls(vehicles * runs * pc), steps(vehicles * k, 0.0), out(vehicles * runs * kCosts);
+  for (int64_t v = 0; v < vehicles; ++v) {
+    const T* base = control + v * pc;
+    double largest = 0.0;
+    for (int64_t i = 0; i < pc; ++i) largest = std::max(largest, std::fabs(double(base[i])));
+    const double floor = std::max(largest * 1e-3, 1e-300);
+    for (int64_t j = 0; j < k; ++j) {
+      const T* d = tangent + (v * k + j) * pc;
+      double relative = 0.0;
+      for (int64_t i = 0; i < pc; ++i) relative = std::max(relative, std::fabs(double(d[i])) / std::max(std::fabs(double(base[i])), floor));
+      const double h = relative > 0 && std::isfinite(relative) ? kDifferenceStep / relative : 0.0;
+      steps[v * k + j] = h;
+      double* plus = controls.data() + ((v * k + j) * 2) * pc;
+      double* minus = plus + pc;
+      for (int64_t i = 0; i < pc; ++i) {
+        plus[i] = double(base[i]) + h * double(d[i]);
+        minus[i] = double(base[i]) - h * double(d[i]);
+      }
+    }
+  }
+  if (!dispatch<double>(c, plant64.data(), runs, controls.data(), noise64.data(), vehicles * runs, out.data()))
+    return false;
+  for (int64_t v = 0; v < vehicles; ++v)
+    for (int64_t j = 0; j < k; ++j) {
+      const double h = steps[v * k + j];
+      const double* plus = out.data() + ((v * k + j) * 2) * kCosts;
+      const double* minus = plus + kCosts;
+      const bool straddles = (plus[kPeakPitch] == c.tumble_mark) != (minus[kPeakPitch] == c.tumble_mark);
+      for (int i = 0; i < kCosts; ++i)
+        dcosts[(v * k + j) * kCosts + i] =
+            h == 0.0 || straddles || plus[i] == minus[i] ? T(0) : T((plus[i] - minus[i]) / (2.0 * h));
+    }
+  return true;
+}
+
+ffi::Error check(const ffi::AnyBuffer& plant, const ffi::AnyBuffer& control, const ffi::AnyBuffer& noise,
+                 const ffi::AnyBuffer& costs, const Config& c) {
   const int64_t vehicles = vehicles_of(plant, 1);
   if (plant.dimensions()[plant.dimensions().size() - 1] != PLANT_SIZE)
     return ffi::Error::InvalidArgument("remus_sixdof: each vehicle's plant row must hold 108 values");
-  if (vehicles_of(control, 1) != vehicles || vehicles_of(*costs, 1) != vehicles)
+  if (vehicles_of(control, 1) != vehicles || vehicles_of(costs, 1) != vehicles)
     return ffi::Error::InvalidArgument("remus_sixdof: the buffers hold different numbers of vehicles");
   if (static_cast<int64_t>(noise.element_count()) < 3 * c.steps)
     return ffi::Error::InvalidArgument("remus_sixdof: the noise holds fewer than 3 values per step");
   if (c.substeps < 1) return ffi::Error::InvalidArgument("remus_sixdof: substeps must be >= 1");
-  bool done = false;
-  if (plant.element_type() == ffi::DataType::F32) {
-    done = dispatch<float>(c, plant.typed_data<float>(), control.typed_data<float>(), noise.typed_data<float>(),
-                           vehicles, costs->typed_data<float>());
-  } else if (plant.element_type() == ffi::DataType::F64) {
-    done = dispatch<double>(c, plant.typed_data<double>(), control.typed_data<double>(), noise.typed_data<double>(),
-                            vehicles, costs->typed_data<double>());
-  } else {
+  if (plant.element_type() != ffi::DataType::F32 && plant.element_type() != ffi::DataType::F64)
     return ffi::Error::InvalidArgument("remus_sixdof: only float32 and float64 are supported");
+  return ffi::Error::Success();
+}
+
+template <typename T>
+bool primal_costs(const Config& c, const ffi::AnyBuffer& plant, const ffi::AnyBuffer& control,
+                  const ffi::AnyBuffer& noise, ffi::AnyBuffer& costs) {
+  return dispatch<T>(c, plant.typed_data<T>(), 1, control.typed_data<T>(), noise.typed_data<T>(),
+                     vehicles_of(plant, 1), costs.typed_data<T>());
+}
+
+ffi::Error fly(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer noise, ffi::Result<ffi::AnyBuffer> costs,
+               Config c) {
+  ffi::Error error = check(plant, control, noise, *costs, c);
+  if (!error.success()) return error;
+  const bool done = plant.element_type() == ffi::DataType::F32 ? primal_costs<float>(c, plant, control, noise, *costs)
+                                                               : primal_costs<double>(c, plant, control, noise, *costs);
+  if (!done) return ffi::Error::InvalidArgument("remus_sixdof: this controller shape has no compiled kernel");
+  return ffi::Error::Success();
+}
+
+// The costs, and their tangents (..., K, 13) for control tangents (..., K, Pc) by `difference_tangents`.
+ffi::Error fly_tangents(ffi::AnyBuffer plant, ffi::AnyBuffer control, ffi::AnyBuffer tangent, ffi::AnyBuffer noise,
+                        ffi::Result<ffi::AnyBuffer> costs, ffi::Result<ffi::AnyBuffer> dcosts, Config c) {
+  ffi::Error error = check(plant, control, noise, *costs, c);
+  if (!error.success()) return error;
+  const int64_t vehicles = vehicles_of(plant, 1);
+  auto dims = tangent.dimensions();
+  const int64_t k = dims.size() >= 2 ? dims[dims.size() - 2] : 0, pc = dims.size() >= 1 ? dims[dims.size() - 1] : 0;
+  if (vehicles_of(tangent, 2) != vehicles || vehicles_of(*dcosts, 2) != vehicles ||
+      pc != control.dimensions()[control.dimensions().size() - 1])
+    return ffi::Error::InvalidArgument("remus_sixdof_tangents: the tangents do not match the controls");
+  bool done;
+  if (plant.element_type() == ffi::DataType::F32) {
+    done = primal_costs<float>(c, plant, control, noise, *costs) &&
+           difference_tangents<float>(c, plant.typed_data<float>(), control.typed_data<float>(),
+                                      tangent.typed_data<float>(), noise.typed_data<float>(), vehicles, k, pc,
+                                      dcosts->typed_data<float>());
+  } else {
+    done = primal_costs<double>(c, plant, control, noise, *costs) &&
+           difference_tangents<double>(c, plant.typed_data<double>(), control.typed_data<double>(),
+                                       tangent.typed_data<double>(), noise.typed_data<double>(), vehicles, k, pc,
+                                       dcosts->typed_data<double>());
   }
   if (!done) return ffi::Error::InvalidArgument("remus_sixdof: this controller shape has no compiled kernel");
   return ffi::Error::Success();
@@ -262,5 +354,15 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(RemusSixDof, fly,
                                   .Arg<ffi::AnyBuffer>()
                                   .Arg<ffi::AnyBuffer>()
                                   .Arg<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>()
+                                  .Attrs<Config>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(RemusSixDofTangents, fly_tangents,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Arg<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>()
                                   .Ret<ffi::AnyBuffer>()
                                   .Attrs<Config>());

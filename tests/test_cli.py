@@ -67,7 +67,7 @@ def test_tau_flag_sets_vehicle_and_design(tmp_path, capsys):
         (["--set", "tau=-0.1"], "tau = -0.1 is not allowed; it must be >= 0"),
         (["--horizon", "600"], "depth_disturbance_time = 900 s is not inside the horizon of 600 s"),
         (["--tau", "0.405", "--exact-delay"], "tau = 0.405 s is not a whole multiple of dt = 0.01 s"),
-        (["--fin-limit-deg", "-5"], "--fin-limit-deg = -5 is not allowed; it must be > 0 (or none for no limit)"),
+        (["--fin-limit-deg", "-5"], "--fin-limit-deg = -5 is not allowed; it must be a finite number > 0 (or none for no limit)"),
         (["--pitch-limit-deg", "0"], "--pitch-limit-deg = 0 is not allowed"),
     ],
 )

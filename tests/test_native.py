@@ -1,5 +1,5 @@
 """The native fleet kernels against the lax.scan reference: primal and tangents, on random cases, for
-the linear plant and (primal; its tangents are the scan's) the 6-DOF one.
+the linear plant and the 6-DOF one.
 
 Tolerances: float64 to 1e-9 relative (the two paths differ only in rounding, which a stable loop
 does not amplify), float32 to 2e-3 relative; values below 1e-9 (in float32, 1e-4) of the largest
@@ -21,7 +21,7 @@ import pytest
 
 from remus_jax import native
 from remus_jax.controllers import h2_cascade, pd_cascade
-from remus_jax.costs import cost_fold, is_stable
+from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs
 from remus_jax.heave import design_heave_model, h2_heave_cascade
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
@@ -154,26 +154,53 @@ def test_the_6dof_kernel_freezes_and_marks_a_tumbling_vehicle_as_the_scan_does()
     assert_costs_close(fast, scan, np.ones(12, bool), rtol=1e-9, floor=1e-9)
 
 
-@needs_kernel
-@pytest.mark.slow
-def test_the_6dof_kernel_in_float32_and_its_tangents_from_the_scan():
-    jax.config.update("jax_enable_x64", False)
-    scenario = Scenario(dt=0.05, horizon=300.0, reference_rate=0.05, pitch_disturbance_time=100.0,
-                        depth_disturbance_time=200.0, fin_limit=REMUS_FIN_LIMIT)
-    vehicles = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 16))
+def sixdof_knob_jacobian(engine: str, samples: int = 8, seed: int = 5):
+    """(costs, their tangents for each of the rate-PD's three log knobs) of a ramped, fin- and rate-limited,
+    noisy 6-DOF fleet: the tuner's own form, one jvp per knob, vmapped."""
+    scenario = Scenario(dt=0.05, horizon=200.0, reference_rate=0.05, pitch_disturbance=float(np.radians(2.0)),
+                        pitch_disturbance_time=80.0, depth_disturbance=0.3, depth_disturbance_time=140.0,
+                        fin_limit=REMUS_FIN_LIMIT, fin_rate_limit=float(np.radians(30.0)), noise_depth=0.01,
+                        noise_pitch=0.001, noise_rate=0.001)
+    vehicles = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(seed), samples))
     delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
 
-    def ise(log_gains, engine):
+    def costs(log_gains):
         cascade = pd_cascade(scenario.dt, *jnp.exp(log_gains[:2]), -jnp.exp(log_gains[2]), derivative="rate")
-        return fleet_costs(vehicles, cascade, scenario, delay, fold, engine).ise
+        return jnp.stack(fleet_costs(vehicles, cascade, scenario, delay, fold, engine))
 
-    point, direction = jnp.log(jnp.array([0.08718, 11.81, 1.02])), jnp.array([1.0, -0.5, 0.3])
-    fast, fast_tangent = jax.jvp(lambda p: ise(p, "native"), (point,), (direction,))
-    scan, scan_tangent = jax.jvp(lambda p: ise(p, "scan"), (point,), (direction,))
-    assert fast.dtype == jnp.float32
-    np.testing.assert_allclose(fast, scan, rtol=2e-3)
-    # The same scan carries both tangents, compiled in two programs: they differ in float32 rounding only.
-    np.testing.assert_allclose(fast_tangent, scan_tangent, rtol=1e-4)
+    point, basis = jnp.log(jnp.array([0.08718, 11.81, 1.02])), jnp.eye(3)
+    return jax.jit(lambda p: jax.vmap(lambda e: jax.jvp(costs, (p,), (e,)), out_axes=(None, 0))(basis))(point)
+
+
+@needs_kernel
+def test_the_6dof_kernels_tangents_agree_with_the_scans_forward_mode():
+    # Central differences of the kernel's recursion in float64 against forward-mode AD of the scan. The
+    # truncation, h^2 times the third derivative over 6 with h = 1e-5, stays below 1e-7 of a field's
+    # largest tangent, except for the saturation time, whose sigmoid is steep (a quarter band is 0.25%
+    # of the limit): 1e-5 there.
+    value, tangents = sixdof_knob_jacobian("native")
+    scan_value, scan_tangents = sixdof_knob_jacobian("scan")
+    np.testing.assert_allclose(value, scan_value, rtol=1e-9, atol=1e-12)
+    for field, name in enumerate(RunningCosts._fields):
+        scale = float(np.max(np.abs(np.asarray(scan_tangents[:, field]))))
+        tolerance = 1e-5 if name == "saturated_time" else 1e-7
+        np.testing.assert_allclose(tangents[:, field], scan_tangents[:, field], rtol=0,
+                                   atol=tolerance * scale + 1e-14, err_msg=name)
+
+
+@needs_kernel
+@pytest.mark.slow
+def test_the_6dof_kernel_in_float32_with_its_tangents():
+    # The costs in float32, the differences in float64 inside the kernel: the tangents match the float64
+    # scan's to the float32 rounding of the vehicles and the cascade.
+    jax.config.update("jax_enable_x64", False)
+    value, tangents = sixdof_knob_jacobian("native")
+    assert value.dtype == jnp.float32 and tangents.dtype == jnp.float32
+    jax.config.update("jax_enable_x64", True)
+    scan_value, scan_tangents = sixdof_knob_jacobian("scan")
+    np.testing.assert_allclose(value, scan_value, rtol=2e-3, atol=1e-4 * float(np.max(np.abs(scan_value))))
+    scale = np.max(np.abs(np.asarray(scan_tangents)), axis=(0, 2), keepdims=True)
+    np.testing.assert_allclose(tangents, scan_tangents, rtol=0, atol=1e-3 * float(np.max(scale)))
 
 
 @needs_kernel
@@ -263,7 +290,8 @@ def test_a_grid_of_cascades_vmaps():
 
 @pytest.mark.slow
 @needs_kernel
-def test_sharded_over_two_devices_it_matches_one(tmp_path):
+def test_a_fleet_laid_over_two_devices_gives_what_one_does(tmp_path):
+    # The kernel runs a call on one device (XLA gathers a fleet laid over several, as a user may pass it).
     script = (
         "import jax, numpy as np\n"
         "jax.config.update('jax_enable_x64', True)\n"

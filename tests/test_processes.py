@@ -180,8 +180,12 @@ def test_a_slurm_step_of_several_tasks_is_found_and_one_task_is_not(clean_enviro
 
 @pytest.mark.parametrize("values, fragment", [
     ({"num_processes": 2, "process_id": 0}, "--coordinator HOST:PORT"),
-    ({"coordinator": "h:1", "process_id": 0}, "give --num-processes N"),
-    ({"coordinator": "h:1", "num_processes": 2}, "--process-id None is not allowed"),
+    ({"coordinator": "h:1", "process_id": 0}, "--process-id needs --num-processes N"),
+    ({"process_id": 1}, "--process-id needs --num-processes N"),
+    ({"coordinator": "h:1"}, "--coordinator needs --num-processes N"),
+    ({"coordinator": "h:1", "num_processes": 2}, "--num-processes 2 needs --process-id I"),
+    ({"coordinator": "127.0.0.1:99999", "num_processes": 2, "process_id": 0}, "port 99999 is not allowed"),
+    ({"coordinator": "h:0", "num_processes": 2, "process_id": 0}, "port 0 is not allowed"),
     ({"coordinator": "h:1", "num_processes": 2, "process_id": 2}, "from 0 to 1"),
     ({"coordinator": "nohost", "num_processes": 2, "process_id": 0}, "is not HOST:PORT"),
     ({"coordinator": "h:1", "num_processes": 2, "process_id": 0, "process_timeout": 0}, "--process-timeout 0"),

@@ -163,8 +163,13 @@ def test_bad_flags_are_refused_by_the_parser(tmp_path, capsys, argv, fragment):
     (["steps", "--tau", "0.43"], "tau = 0.43 s is 8.6 steps of dt = 0.05 s; choose tau = 0.4 or 0.45 s"),
     (["steps", "--horizon", "0"], "horizon = 0 is not allowed"),
     (["steps", "--step", "0"], "--step 0 is not allowed"),
-    (["steps", "--reference-rate", "0"], "--reference-rate = 0 is not allowed; it must be > 0 (or none for a step)"),
+    (["steps", "--reference-rate", "0"], "--reference-rate = 0 is not allowed; it must be a finite number > 0 (or "
+                                          "none for a step)"),
+    (["simulate", "--reference-rate", "nan"], "--reference-rate = nan is not allowed; it must be a finite number > 0"),
+    (["simulate", "--reference-rate", "inf"], "--reference-rate = inf is not allowed; it must be a finite number > 0"),
     (["steps", "--tuned", "-1", "5"], "lam = -1 is not allowed"),
+    (["batch", "--samples", "100", "--dt", "10"], "dt = 10 s is longer than the vehicle's delay tau = 0.4 s"),
+    (["simulate", "--tau", "0.05", "--dt", "0.2"], "dt = 0.2 s is longer than 0.1 s, the longest step"),
 ])
 def test_conflicting_or_meaningless_flags_are_one_line_errors_before_any_output(tmp_path, capsys, argv, fragment):
     status, _, err = run([*argv, "--out", tmp_path / "out"], capsys)
@@ -201,7 +206,7 @@ def test_the_memory_estimate_refuses_what_cannot_fit_and_says_what_would(monkeyp
 
 
 def test_an_unstable_single_run_is_flagged_on_the_console_and_in_its_metrics(tmp_path, capsys):
-    status, out, err = run(["simulate", "--controller", "pd", "--kp", "-1", "--dt", "0.5", "--rerun", "off",
+    status, out, err = run(["simulate", "--controller", "pd", "--kp", "-1", "--dt", "0.4", "--rerun", "off",
                             "--out", tmp_path], capsys)
     record = json.loads((tmp_path / "metrics.json").read_text())["metrics"]
     assert status == 0 and not record["stable"] and record["settling_time_s"] is None
@@ -247,3 +252,20 @@ def test_the_tune_progress_total_is_an_estimate_not_the_cap():
     config = TuneConfig()
     assert expected_iterations(config) == 15 + 5 * 5
     assert expected_iterations(TuneConfig(search="paper-grid")) is None
+
+
+@pytest.mark.parametrize("command", ["simulate", "batch", "tune", "steps"])
+def test_an_out_that_is_a_file_gets_one_message_from_every_command(tmp_path, capsys, command):
+    target = tmp_path / "a-file"
+    target.write_text("keep me")
+    status, _, err = run([command, "--out", target], capsys)
+    assert status == 2 and err == f"remus-jax: error: --out {str(target)!r} is a file; it must be a folder\n"
+    assert target.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("argv", [["simulate"], ["batch", "--samples", "100"], ["steps"], ["reproduce"],
+                                  ["tune", "--samples", "8", "--held-out", "8"]])
+def test_a_horizon_too_long_for_memory_is_refused_before_any_output(tmp_path, capsys, argv):
+    status, _, err = run([*argv, "--horizon", "1e9", "--out", tmp_path / "out"], capsys)
+    assert status == 2 and "horizon = 1e+09 s" in err and "at most about" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()

@@ -166,10 +166,15 @@ def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
     # The paper's structure cannot hold the 4-state vehicle at tau = 0.4 s; the heave-aware one can.
     assert linearised["H2 paper"]["four_state_spectral_radius"] > 1 > linearised["H2 heave"]["four_state_spectral_radius"]
     assert linearised["H2 heave"]["four_state_largest_delay_s"] >= 0.4
+    # An unstable loop has no Ms to print (an Ms near 1 would read as the most robust loop).
+    assert linearised["H2 paper"]["four_state_ms"] is None and linearised["H2 heave"]["four_state_ms"] > 1
+    printed = capsys.readouterr().out
+    row = next(line for line in printed.splitlines() if line.strip().startswith("H2 paper") and "unstable" in line)
+    assert row.split()[2] == f"{linearised['H2 paper']['four_state_spectral_radius']:.5f}"
     # The linear plant never saturates the PD for long on a 1 m step; the 6-DOF vehicle, trimmed at
     # -9.3 deg of fin against its 7 N of buoyancy, has 4.3 deg left before 13.6 deg.
     assert result["PD"]["nonlinear"]["saturated_s"] > result["PD"]["linear"]["saturated_s"]
-    assert (tmp_path / "steps.png").exists() and "PD" in capsys.readouterr().out
+    assert (tmp_path / "steps.png").exists() and "PD" in printed
 
 
 @pytest.mark.slow

@@ -14,9 +14,10 @@ from experiments import viewer
 from experiments.cli import main
 from tiny import TINY
 
-SHORT = ["--dt", 0.5]
-# The paper's 1300 s at dt = 0.5: 2600 samples per signal; fleet bands keep every step while num_steps < 4000.
-STEPS = 2600
+SHORT = ["--dt", 0.4]
+# The paper's 1300 s at dt = 0.4 (the longest step a 0.4 s delay allows): 3250 samples per signal; fleet
+# bands keep every step while num_steps < 4000.
+STEPS = 3250
 
 
 def run(argv, capsys):
