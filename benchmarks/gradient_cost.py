@@ -93,7 +93,7 @@ def operation_counts() -> dict:
     from roofline import operations_per_step
 
     from remus_jax.costs import cost_fold
-    from remus_jax.fleet import simulator
+    from remus_jax.nonlinear import simulator
     from remus_jax.uncertainty import take
 
     counts = {}

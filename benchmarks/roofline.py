@@ -46,7 +46,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 from remus_jax import native  # noqa: E402
 from remus_jax.controllers import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
-from remus_jax.fleet import evaluate_fleet, fleet_delay_line, shard_fleet, simulator  # noqa: E402
+from remus_jax.fleet import evaluate_fleet, fleet_delay_line, shard_fleet  # noqa: E402
+from remus_jax.nonlinear import simulator  # noqa: E402
 from remus_jax.nonlinear import fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402

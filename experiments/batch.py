@@ -22,7 +22,7 @@ from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
 from remus_jax.nonlinear import FlyingVehicle
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, UncertaintySet, batch_size, sample_vehicles, take
+from remus_jax.uncertainty import batch_size, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 
 ROBUST_SAMPLES = 10_000
@@ -151,13 +151,13 @@ def evaluate(
     samples: int,
     seed: int,
     *,
-    uncertainty: UncertaintySet = PAPER_UNCERTAINTY,
     chunk_size: int = 10_000,
     on_chunk: Callable[[int, int], None] | None = None,
 ) -> dict:
-    """Sample the fleet, evaluate it, and return summary, robust margins and plot data."""
+    """Sample the fleet from the configured uncertainty set, evaluate it, and return summary, robust margins
+    and plot data."""
     started = time.perf_counter()
-    vehicles = sample_vehicles(uncertainty, config.vehicle, jax.random.key(seed), samples)
+    vehicles = sample_vehicles(config.uncertainty_set, config.vehicle, jax.random.key(seed), samples)
     cascade = config.cascade()
     scenario = config.scenario
     simulated = config.simulated(vehicles)
@@ -177,6 +177,7 @@ def evaluate(
     )
     simulation_s = finished[-1] - simulation_started
     summary["plant"] = "linear" if config.plant is None else dataclasses.asdict(config.plant)
+    summary["uncertainty"] = uncertainty_record(config)
     summary["wall_time_s"] = time.perf_counter() - started
     summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
     summary["engine"] = engine_of(simulated, cascade, scenario)
@@ -191,6 +192,11 @@ def evaluate(
     worst = config.simulate(take(vehicles, worst_index), cascade)
     return {"summary": summary, "costs": costs, "envelope": envelope, "nominal": nominal, "worst": worst,
             "responses": responses, "vehicles": vehicles}
+
+
+def uncertainty_record(config: RunConfig) -> dict:
+    """The fleet's uncertainty set, for result files: per parameter its spread, distribution and truncation."""
+    return {name: dataclasses.asdict(spread) for name, spread in config.uncertainty}
 
 
 def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,

@@ -33,6 +33,7 @@ from experiments.config import (
     controller_knobs,
     load_config,
     parse_assignment,
+    parse_uncertain,
 )
 from remus_jax.plant import with_overrides
 from remus_jax.scenario import DEPLOYMENT
@@ -255,7 +256,25 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
         controller=dataclasses.replace(config.controller, **_controller_changes(args, config),
                                        **({"anti_windup": False} if args.no_anti_windup else {})),
         plant=_plant(args),
+        uncertainty=uncertainty_changes(args) or config.uncertainty,
     ).check()
+
+
+def _uncertain_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--uncertain", action="append", metavar="NAME=SPREAD[:DIST]",
+                        help="a parameter of the fleet's uncertainty set, e.g. M_q=0.25 (+-25%%, uniform) or "
+                             "U=0.05:truncated_normal; repeat for each; given, it replaces the paper's set "
+                             "(M_ds 0.2, M_q 0.25, M_theta 0.25, U 0.1); also [uncertainty] in --config")
+
+
+def uncertainty_changes(args: argparse.Namespace) -> tuple | None:
+    """The `--uncertain` set, or None where none is given; a parameter given twice is an error."""
+    entries = [parse_uncertain(text) for text in getattr(args, "uncertain", None) or ()]
+    names = [name for name, _ in entries]
+    for name in names:
+        if names.count(name) > 1:
+            raise RemusValueError(f"--uncertain gives {name} {names.count(name)} times; give each parameter once")
+    return tuple(entries) or None
 
 
 def _simulate(args: argparse.Namespace) -> None:
@@ -352,7 +371,8 @@ def _tune_config(args: argparse.Namespace):
     config = dataclasses.replace(
         config,
         run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
-                                plant=_plant(args) or config.run.plant),
+                                plant=_plant(args) or config.run.plant,
+                                uncertainty=uncertainty_changes(args) or config.run.uncertainty),
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
     )
@@ -528,6 +548,7 @@ def parser() -> argparse.ArgumentParser:
     batch.add_argument("--out", type=_folder, default=Path("runs/batch"), help="output folder")
     _scenario_arguments(batch)
     _controller_arguments(batch)
+    _uncertain_argument(batch)
     _rerun_argument(batch)
     cluster.add_arguments(batch)
     batch.set_defaults(run=_batch, default_precision=32)
@@ -571,6 +592,7 @@ def parser() -> argparse.ArgumentParser:
     _scenario_choice(tune_parser, default="deployment")
     _limit_arguments(tune_parser, defaults=("13.6 in both scenarios", "30 in the deployment scenario, none in the "
                                             "paper's", "30 in the deployment scenario, none in the paper's"))
+    _uncertain_argument(tune_parser)
     tune_parser.add_argument("--front", action="store_true",
                              help="sweep the Ms goal (1.3 to 3) and tune at each level: front.csv, front.png")
     _plant_arguments(tune_parser)

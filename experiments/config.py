@@ -1,6 +1,6 @@
 """Experiment configuration: TOML files and command-line overrides, validated on load.
 
-A configuration file has up to four tables; every key is optional:
+A configuration file has up to five tables; every key is optional:
 
     [scenario]      # Scenario settings in SI units, angles in degrees
     dt = 0.01
@@ -22,6 +22,11 @@ A configuration file has up to four tables; every key is optional:
     lam = 10.2
     lam_bar = 15.8
     anti_windup = true
+
+    [uncertainty]   # the fleets' uncertainty set (batch, tune): it replaces the paper's section 4.2
+    M_q = 0.25                      # +-25% about the vehicle's value, uniform
+    U = { spread = 0.05, distribution = "truncated_normal", truncation = 2.0 }
+    tau = 0.15                      # the delay too
 
 An unknown table or key is an error that lists the valid ones.
 """
@@ -52,6 +57,7 @@ from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
 from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
+from remus_jax.uncertainty import DISTRIBUTIONS, PAPER_UNCERTAINTY, Spread, validate_uncertainty
 from remus_jax.validation import RemusValueError
 
 CONTROLLER_NAMES = ("h2", "h2_printed", "h2_heave", "pd", "pd_rate", "pd_filtered")
@@ -115,7 +121,10 @@ SECTIONS = {
     "vehicle": VEHICLE_PARAMETERS,
     "design": VEHICLE_PARAMETERS,
     "controller": CONTROLLER_KEYS,
+    "uncertainty": VEHICLE_PARAMETERS,
 }
+SPREAD_KEYS = ("spread", "distribution", "truncation")
+"""The keys of one parameter's entry in [uncertainty] when it is a table (`remus_jax.uncertainty.Spread`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,12 +137,21 @@ class RunConfig:
     controller: ControllerSpec = ControllerSpec()
     plant: NonlinearPlant | None = None
     """None: the paper's linear plant; a `NonlinearPlant`: Prestero's 6-DOF vehicle."""
+    uncertainty: tuple[tuple[str, Spread], ...] = tuple(PAPER_UNCERTAINTY.items())
+    """The fleets' uncertainty set, as (parameter, spread) pairs: which parameters vary about `vehicle`, how
+    far and how (the paper's section 4.2 by default; [uncertainty] in a TOML file, `--uncertain`)."""
+
+    @property
+    def uncertainty_set(self) -> dict[str, Spread]:
+        """`uncertainty` as the mapping `remus_jax.uncertainty.sample_vehicles` takes."""
+        return dict(self.uncertainty)
 
     def check(self) -> "RunConfig":
         """Raise `RemusValueError` for anything the run would refuse later: the vehicles, the
         cascade's design, the delay line, and a delay the 6-DOF plant cannot take. Cheap: no
         simulation. Returns self."""
         self.vehicle.validate()
+        validate_uncertainty(self.uncertainty_set, self.vehicle)
         tau, dt = float(self.vehicle.tau), self.scenario.dt
         bound = max(tau, DT_FLOOR)
         if dt > bound:
@@ -231,6 +249,42 @@ def _scenario_settings(table: Mapping[str, Any]) -> dict[str, Any]:
     return settings
 
 
+def uncertainty_entry(name: str, value: Any, where: str = "uncertainty") -> tuple[str, Spread]:
+    """One [uncertainty] entry: a spread (a fraction of the nominal value, uniform: 0.25 for +-25%) or a table
+    of `SPREAD_KEYS`; a `RemusValueError` naming the bad value and what is allowed."""
+    if name not in VEHICLE_PARAMETERS:
+        raise RemusValueError(f"unknown uncertain parameter {name!r}; valid names are {', '.join(VEHICLE_PARAMETERS)}")
+    options: dict[str, Any] = {}
+    if isinstance(value, Mapping):
+        check_keys(f"[{where}.{name}]", value, SPREAD_KEYS)
+        if "spread" not in value:
+            raise RemusValueError(f"{where}.{name} needs a spread (a fraction of the nominal value, 0.25 for +-25%)")
+        distribution = value.get("distribution", "uniform")
+        if distribution not in DISTRIBUTIONS:
+            raise RemusValueError(f"{where}.{name}.distribution = {distribution!r} is unknown; choose one of "
+                                  f"{', '.join(DISTRIBUTIONS)}")
+        options["distribution"] = distribution
+        if "truncation" in value:
+            options["truncation"] = number(where, f"{name}.truncation", value["truncation"])
+            if options["truncation"] <= 0:
+                raise RemusValueError(f"{where}.{name}.truncation = {options['truncation']:g} is not allowed; it "
+                                      "must be > 0 (standard deviations)")
+        spread = number(where, f"{name}.spread", value["spread"])
+    else:
+        spread = number(where, name, value)
+    if spread <= 0:
+        raise RemusValueError(f"{where}.{name} spread = {spread:g} is not allowed; it must be > 0, a fraction of the "
+                              f"nominal value (0.25 for +-25%); leave {name} out to hold it at its nominal value")
+    return name, Spread(spread, **options)
+
+
+def _uncertainty(table: Mapping[str, Any]) -> tuple[tuple[str, Spread], ...]:
+    if not table:
+        raise RemusValueError("[uncertainty] is empty, which would make every vehicle the nominal one; name at "
+                              "least one parameter with its spread, e.g. M_q = 0.25")
+    return tuple(uncertainty_entry(name, value) for name, value in table.items())
+
+
 def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunConfig()) -> RunConfig:
     """Apply validated tables (as from a TOML file) on top of `base`."""
     check_keys("the configuration", tables, tuple(SECTIONS))
@@ -262,6 +316,7 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
         vehicle=with_overrides(base.vehicle, vehicle_table),
         design=with_overrides(base.design, design_table),
         controller=dataclasses.replace(base.controller, **controller_table),
+        uncertainty=_uncertainty(tables["uncertainty"]) if "uncertainty" in tables else base.uncertainty,
     )
 
 
@@ -286,6 +341,20 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 def load_config(path: str | Path, base: RunConfig = RunConfig()) -> RunConfig:
     """Read and validate a TOML configuration file."""
     return build_config(read_toml(path), base)
+
+
+def parse_uncertain(text: str) -> tuple[str, Spread]:
+    """One `--uncertain NAME=SPREAD[:DISTRIBUTION]` (e.g. M_q=0.25, U=0.05:truncated_normal)."""
+    name, sep, value = text.partition("=")
+    spread, _, distribution = value.partition(":")
+    if not sep or not name or not spread:
+        raise RemusValueError(f"--uncertain {text!r} is not NAME=SPREAD[:DISTRIBUTION], e.g. M_q=0.25")
+    try:
+        number = float(spread)
+    except ValueError:
+        raise RemusValueError(f"--uncertain {text!r}: {spread!r} is not a number") from None
+    entry = {"spread": number} | ({"distribution": distribution} if distribution else {})
+    return uncertainty_entry(name.strip(), entry, where="--uncertain")
 
 
 def parse_assignment(text: str) -> tuple[str, float]:

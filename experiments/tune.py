@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import decision, outputs, plots, viewer
-from experiments.batch import classical_margins, fleet_report
+from experiments.batch import classical_margins, fleet_report, uncertainty_record
 from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.stages import Stages
 from experiments.tune_config import TuneConfig
@@ -47,7 +47,7 @@ from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import check_spread, fleet_delay_line, lay_out
 from remus_jax.heave import heave_fleet
 from remus_jax.plant import Vehicle
-from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles, take
+from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 from tuning.augmented import minimize_augmented
 from tuning.goals import goal_table, goal_values
@@ -84,11 +84,12 @@ class Fleet(NamedTuple):
 
 
 def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
-    """The fleet of `count` vehicles drawn with `seed` from the paper's uncertainty set."""
-    vehicles = sample_vehicles(PAPER_UNCERTAINTY, config.run.vehicle, jax.random.key(seed), count)
+    """The fleet of `count` vehicles drawn with `seed` from the run's uncertainty set (the paper's by default)."""
+    uncertainty = config.run.uncertainty_set
+    vehicles = sample_vehicles(uncertainty, config.run.vehicle, jax.random.key(seed), count)
     include = holdable(vehicles, config.run.scenario) if config.run.plant is None else np.ones(count, bool)
     subset = take(vehicles, np.arange(min(config.margin_samples, count)))
-    corners = corner_vehicles(PAPER_UNCERTAINTY, config.run.vehicle)
+    corners = corner_vehicles(uncertainty, config.run.vehicle)
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
     if config.run.plant is not None:
         # The 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
@@ -229,6 +230,7 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
             "held_out": _summaries(config, held_out, paper),
         },
         other_name: {"train": _summaries(config, train, other), "held_out": _summaries(config, held_out, other)},
+        "uncertainty": uncertainty_record(config.run),
         "fingerprint": config.fingerprint(),
     }
     result["constraints"] = constraint_report(result, config, found["goals_train"])

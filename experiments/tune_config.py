@@ -52,7 +52,8 @@ the loop; its default objective is ISE + 1000 x the fin demand beyond 13.6 deg. 
 deployment objective is ISE + 10 x fin activity (the applied fin rate squared, which
 measurement noise drives) + 10 x the time the fin spends at its limit."""
 MARGIN_SAMPLES = 256
-"""The goals are checked on this many training vehicles plus the uncertainty box's 16 corners."""
+"""The goals are checked on this many training vehicles plus the corners of the uncertainty box (16 for the
+paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plant.VEHICLE_PARAMETERS`)."""
 
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),

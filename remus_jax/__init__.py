@@ -1,0 +1,40 @@
+"""remus-jax: a differentiable JAX simulator of the REMUS 100 depth autopilot (the delayed cascade of
+"Robust H2 optimal depth control of an AUV with output disturbances and time delay").
+
+The names a user needs, from the modules that hold them:
+
+    from remus_jax import REMUS_NOMINAL, Scenario, h2_cascade, simulate
+    trajectory = simulate(REMUS_NOMINAL, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.01), Scenario())
+
+- vehicles: `Vehicle`, `REMUS_NOMINAL` (the depth-plane model, Table 1), `fly` and `NonlinearPlant`
+  (Prestero's 6-DOF vehicle, trimmed: `FlyingVehicle`);
+- the run: `Scenario`, `DEPLOYMENT`, `REMUS_FIN_LIMIT`;
+- controllers: `h2_cascade` (eqs. 37 and 49), `pd_cascade` (Prestero's baseline), `h2_heave_cascade`,
+  `Cascade`;
+- simulation: `simulate` (one vehicle, checked), `rollout` (pure, jit-able), `fleet_costs` (a batch,
+  jitted and differentiable), `evaluate_fleet` (any number, in chunks);
+- uncertainty: `sample_vehicles`, `corner_vehicles`, `PAPER_UNCERTAINTY`, `Spread`;
+- analysis: `fleet_margins`, `vehicle_margins`, `controller_responses`, `margin_omega`,
+  `robust_margins`, `uncertainty_responses`;
+- errors: `RemusValueError`, the one exception bad input raises.
+"""
+
+from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
+from remus_jax.fleet import evaluate_fleet, fleet_costs
+from remus_jax.heave import h2_heave_cascade
+from remus_jax.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins
+from remus_jax.nonlinear import FlyingVehicle, NonlinearPlant, fly
+from remus_jax.plant import REMUS_NOMINAL, Vehicle
+from remus_jax.robust import robust_margins, uncertainty_responses
+from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.simulate import rollout, simulate
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, corner_vehicles, sample_vehicles
+from remus_jax.validation import RemusValueError
+
+__all__ = [
+    "Cascade", "DEPLOYMENT", "FlyingVehicle", "NonlinearPlant", "PAPER_UNCERTAINTY", "REMUS_FIN_LIMIT",
+    "REMUS_NOMINAL", "RemusValueError", "Scenario", "Spread", "Vehicle", "controller_responses",
+    "corner_vehicles", "evaluate_fleet", "fleet_costs", "fleet_margins", "fly", "h2_cascade", "h2_heave_cascade",
+    "margin_omega", "pd_cascade", "robust_margins", "rollout", "sample_vehicles", "simulate",
+    "uncertainty_responses", "vehicle_margins",
+]

@@ -25,20 +25,15 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from remus_jax import native, nonlinear
+from remus_jax import native
+from remus_jax.nonlinear import simulator
 from remus_jax.controllers import Cascade
 from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
 from remus_jax.plant import Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import rollout
 from remus_jax.uncertainty import batch_size, take
 from remus_jax.validation import RemusValueError
-
-
-def simulator(vehicles):
-    """The rollout for this kind of vehicle: the linear plant for `Vehicle`, the 6-DOF one for `FlyingVehicle`."""
-    return nonlinear.rollout if isinstance(vehicles, nonlinear.FlyingVehicle) else rollout
 
 
 ENGINES = ("auto", "native", "scan")
@@ -56,8 +51,7 @@ def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fol
             return native.fleet_costs(vehicles, cascade, scenario, delay, fold)
         if engine == "native":
             raise RemusValueError(f"engine = 'native' cannot run this fleet: {reason}")
-    simulate_one = simulator(vehicles)
-    return jax.vmap(lambda vehicle: simulate_one(vehicle, cascade, scenario, delay, fold))(vehicles)
+    return native.reference_costs(vehicles, cascade, scenario, delay, fold)
 
 
 fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold", "engine"))

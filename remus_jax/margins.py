@@ -125,6 +125,34 @@ def margins_from_loop(L: jax.Array, omega: jax.Array) -> tuple[jax.Array, ...]:
     return gm, reduction, jnp.degrees(pm), dm, ms
 
 
+def resolvent_rows(A: jax.Array, B: jax.Array, rows: tuple[int, ...], s: jax.Array) -> tuple[jax.Array, ...]:
+    """Rows of (sI - A)^-1 B at every s, by the adjugate: Faddeev-LeVerrier gives the characteristic
+    polynomial det(sI - A) = sum_k c_k s^k and adj(sI - A) = sum_k s^(n-1-k) M_k once per plant, then each
+    row is two polynomials evaluated by Horner's rule. n matrix products instead of an LU solve per
+    frequency (1500 of them per vehicle on the margins' grid); tests/test_margins.py checks it against
+    `jnp.linalg.solve` and python-control."""
+    n = A.shape[-1]
+    identity = jnp.eye(n, dtype=A.dtype)
+    M, numerators, coefficients = identity, [], [jnp.ones((), A.dtype)]
+    for k in range(1, n + 1):
+        numerators.append(M @ B)
+        product = A @ M
+        c = -jnp.trace(product) / k
+        coefficients.append(c)
+        M = product + c * identity
+    # det(sI - A) = s^n + c_1 s^(n-1) + ... + c_n; adj(sI - A) B = sum_k s^(n-1-k) numerators[k].
+    denominator = jnp.zeros_like(s)
+    for c in coefficients:
+        denominator = denominator * s + c
+    result = []
+    for row in rows:
+        numerator = jnp.zeros_like(s)
+        for vector in numerators:
+            numerator = numerator * s + vector[row]
+        result.append(numerator / denominator)
+    return tuple(result)
+
+
 def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> jax.Array:
     """L(jw) at the fin input for any linear plant (e.g. the 4-state heave model), with input delay tau:
 
@@ -134,10 +162,7 @@ def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> 
     P_z = -U P_theta / (jw), which is `loop_gain`.
     """
     s = 1j * responses.omega
-    n = plant.A.shape[-1]
-    resolvent = s[:, None, None] * jnp.eye(n) - plant.A
-    X = jnp.linalg.solve(resolvent, jnp.broadcast_to(plant.B.astype(resolvent.dtype), (s.shape[0], n))[..., None])
-    P_theta, P_z = X[:, plant.theta, 0], X[:, plant.z, 0]
+    P_theta, P_z = resolvent_rows(plant.A, plant.B, (plant.theta, plant.z), s)
     controller = responses.pitch_error * (P_theta + responses.depth * P_z) - s * responses.pitch_rate * P_theta
     return responses.hold * jnp.exp(-s * tau) * controller
 

@@ -40,7 +40,7 @@ from jax.custom_derivatives import SymbolicZero
 from remus_jax.controllers import Cascade
 from remus_jax.costs import RunningCosts
 from remus_jax.delay import DelayLine
-from remus_jax.nonlinear import TUMBLE_MARK, TUMBLE_PITCH, FlyingVehicle
+from remus_jax.nonlinear import TUMBLE_MARK, TUMBLE_PITCH, FlyingVehicle, simulator
 from remus_jax.sixdof import COEFFICIENT_NAMES, SixDofParams
 from remus_jax.plant import Vehicle, discretize
 from remus_jax.scenario import Scenario
@@ -296,6 +296,13 @@ def _arrays(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scena
     return plant, jnp.broadcast_to(control, (plant.shape[0],) + control.shape), _noise(scenario, plant.dtype)
 
 
+def reference_costs(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> RunningCosts:
+    """What `fleet_costs` computes, by `jax.vmap` of the `lax.scan` rollout of the vehicles' plant (the
+    reference; `remus_jax.fleet`'s "scan" engine)."""
+    rollout = simulator(vehicles)
+    return jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold))(vehicles)
+
+
 def _costs(matrix: jax.Array) -> RunningCosts:
     return RunningCosts(*(matrix[..., i] for i in range(COSTS)))
 
@@ -333,10 +340,8 @@ def _fleet_jvp(scenario, delay, fold, primals, tangents):
         costs = fleet_costs(vehicles, cascade, scenario, delay, fold)
         return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
     if not _is_zero(vehicle_tangent):
-        # A tangent of the plant: the reference path carries it.
-        from remus_jax.fleet import _fleet  # the dispatching module, which imports this one
-
-        return jax.jvp(lambda v, c: _fleet(v, c, scenario, delay, fold, "scan"), primals,
+        # A tangent of the plant: the lax.scan reference carries it.
+        return jax.jvp(lambda v, c: reference_costs(v, c, scenario, delay, fold), primals,
                        (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
     flying = isinstance(vehicles, FlyingVehicle)
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)

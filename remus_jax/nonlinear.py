@@ -35,6 +35,7 @@ from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import (STATE_BOUND, Fold, Sample, Trajectory, limit_fin, measurement_noise, reference_signal,
                                 scan_cascade, scenario_steps, step_signal)
+from remus_jax.simulate import rollout as linear_rollout
 from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
@@ -240,3 +241,9 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
 
 
 rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold"))
+
+
+def simulator(vehicles):
+    """The rollout for this kind of vehicle: the linear plant's (`remus_jax.simulate.rollout`) for `Vehicle`,
+    this module's for `FlyingVehicle`."""
+    return rollout if isinstance(vehicles, FlyingVehicle) else linear_rollout

@@ -72,7 +72,7 @@ def validate_uncertainty(uncertainty: UncertaintySet, nominal: Vehicle) -> None:
         if not isinstance(spec, Spread):
             raise RemusValueError(f"uncertainty for {name} must be a Spread, got {spec!r}")
         if spec.spread * spec.extent >= 1.0:
-            low = float(getattr(nominal, name)) * (1.0 - spec.spread * spec.extent)
+            low = float(getattr(nominal, name)) * (1.0 - spec.spread * spec.extent) + 0.0  # no "-0"
             raise RemusValueError(
                 f"{name} +-{100 * spec.spread * spec.extent:g}% ({spec.distribution}) reaches {low:g}, changing "
                 f"the parameter's sign; keep spread * extent below 1 (extent: 1 uniform, truncation for "

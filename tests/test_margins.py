@@ -87,3 +87,23 @@ def test_worst_margins_are_over_the_fleet_and_differentiable():
                    for e in np.eye(2)]
         # Central differences against the interpolated crossings: 1e-3 relative.
         np.testing.assert_allclose(np.asarray(gradient), numeric, rtol=1e-3, atol=1e-6, err_msg=name)
+
+
+def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
+    # The 6-DOF vehicles' 4-state models (open-loop unstable: the Munk moment) over the margins' grid.
+    from remus_jax.heave import heave_fleet
+    from remus_jax.margins import resolvent_rows
+    from remus_jax.nonlinear import fly
+
+    plants = heave_fleet(fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 4)))
+    s = 1j * margin_omega(0.05)
+    for i in range(4):
+        A, B = plants.A[i], plants.B[i]
+        theta, z = resolvent_rows(A, B, (plants.theta, plants.z), s)
+        solved = jnp.linalg.solve(s[:, None, None] * jnp.eye(A.shape[0]) - A,
+                                  jnp.broadcast_to(B.astype(s.dtype), (s.shape[0], A.shape[0]))[..., None])[..., 0]
+        np.testing.assert_allclose(theta, solved[:, plants.theta], rtol=1e-9)
+        np.testing.assert_allclose(z, solved[:, plants.z], rtol=1e-9)
+        system = ct.ss(np.asarray(A), np.asarray(B)[:, None], np.eye(A.shape[0])[[plants.theta]], 0.0)
+        reference = np.asarray(system(np.asarray(s))).ravel()
+        np.testing.assert_allclose(theta, reference, rtol=1e-9)

@@ -19,6 +19,7 @@ from experiments.steps import STEP_SCENARIO
 from experiments.tune import expected_iterations, tune_blueprint
 from experiments.tune_config import TuneConfig
 from remus_jax.costs import RunningCosts, is_stable
+from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
 
 FINISHED = {"run.rrd": b"a finished recording " * 1000, "result.json": b'{"finished": true}\n',
             "checkpoint.json": b'{"fingerprint": "0000000000000000", "history": [], "wall_s": [], "outer": null}\n',
@@ -124,6 +125,17 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     (b"[scenario]\nfin_limit_deg = -5\n", "scenario.fin_limit_deg = -5 is not allowed"),
     (b"[scenario]\nreference_rate = -0.1\n", "reference_rate = -0.1 is not allowed"),
     (b"[scenario]\nreference_rate = true\n", "scenario.reference_rate = True"),
+    (b"[uncertainty]\nM_qq = 0.2\n", "unknown key 'M_qq' in [uncertainty]; valid keys are"),
+    (b"[uncertainty]\nM_q = -0.2\n", "uncertainty.M_q spread = -0.2 is not allowed; it must be > 0"),
+    (b"[uncertainty]\nM_q = 1.0\n", "M_q +-100% (uniform) reaches 0, changing the parameter's sign"),
+    (b"[uncertainty]\nM_q = 0.6\nU = { spread = 0.5, distribution = 'truncated_normal' }\n",
+     "U +-100% (truncated_normal) reaches 0"),
+    (b"[uncertainty]\nM_q = { spread = 0.2, distribution = 'lognormal' }\n",
+     "uncertainty.M_q.distribution = 'lognormal' is unknown; choose one of uniform, normal, truncated_normal"),
+    (b"[uncertainty]\nM_q = { distribution = 'uniform' }\n", "uncertainty.M_q needs a spread"),
+    (b"[uncertainty]\nM_q = { spread = 0.2, width = 3 }\n", "unknown key 'width' in [uncertainty.M_q]"),
+    (b"[uncertainty]\n", "[uncertainty] is empty"),
+    (b"[uncertainty]\nM_q = 'wide'\n", "uncertainty.M_q = 'wide' must be a number"),
 ])
 def test_bad_configuration_files_are_one_line_errors(tmp_path, capsys, text, fragment):
     path = tmp_path / "run.toml"
@@ -170,6 +182,11 @@ def test_bad_flags_are_refused_by_the_parser(tmp_path, capsys, argv, fragment):
     (["steps", "--tuned", "-1", "5"], "lam = -1 is not allowed"),
     (["batch", "--samples", "100", "--dt", "10"], "dt = 10 s is longer than the vehicle's delay tau = 0.4 s"),
     (["simulate", "--tau", "0.05", "--dt", "0.2"], "dt = 0.2 s is longer than 0.1 s, the longest step"),
+    (["batch", "--uncertain", "M_q"], "--uncertain 'M_q' is not NAME=SPREAD[:DISTRIBUTION]"),
+    (["batch", "--uncertain", "X=0.2"], "unknown uncertain parameter 'X'; valid names are"),
+    (["batch", "--uncertain", "M_q=1.5"], "M_q +-150% (uniform) reaches"),
+    (["batch", "--uncertain", "M_q=0.2:cauchy"], "--uncertain.M_q.distribution = 'cauchy' is unknown"),
+    (["batch", "--uncertain", "M_q=0.2", "--uncertain", "M_q=0.3"], "--uncertain gives M_q 2 times"),
 ])
 def test_conflicting_or_meaningless_flags_are_one_line_errors_before_any_output(tmp_path, capsys, argv, fragment):
     status, _, err = run([*argv, "--out", tmp_path / "out"], capsys)
@@ -269,3 +286,30 @@ def test_a_horizon_too_long_for_memory_is_refused_before_any_output(tmp_path, ca
     status, _, err = run([*argv, "--horizon", "1e9", "--out", tmp_path / "out"], capsys)
     assert status == 2 and "horizon = 1e+09 s" in err and "at most about" in err and err.count("\n") == 1, err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_fleet_of_99_percent_spreads_keeps_honest_statistics(tmp_path, capsys):
+    # Near the sign change every parameter may take: many vehicles fail; they are counted and left out,
+    # the statistics stay finite, and summary.json records the set the fleet was drawn from.
+    status, out, _ = run(["batch", "--samples", "64", "--dt", "0.1", "--uncertain", "M_q=0.99", "--uncertain",
+                          "M_theta=0.99", "--uncertain", "M_ds=0.99", "--uncertain", "U=0.3:truncated_normal",
+                          "--rerun", "off", "--out", tmp_path], capsys)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert status == 0 and summary["uncertainty"] == {
+        "M_q": {"spread": 0.99, "distribution": "uniform", "truncation": 2.0},
+        "M_theta": {"spread": 0.99, "distribution": "uniform", "truncation": 2.0},
+        "M_ds": {"spread": 0.99, "distribution": "uniform", "truncation": 2.0},
+        "U": {"spread": 0.3, "distribution": "truncated_normal", "truncation": 2.0}}
+    assert 0 < summary["n_unstable"] < 64 and f"({summary['n_unstable']} unstable, left out" in out
+    assert all(np.isfinite(summary[key]) for key in ("ise_mean", "ise_p95", "ise_max"))
+    assert summary["robust"]["pitch_max_T_Delta"] > 1  # no "robustly stable" for such a set
+
+
+def test_the_uncertainty_table_replaces_the_papers_set(tmp_path):
+    from experiments.config import load_config
+
+    path = tmp_path / "run.toml"
+    path.write_text("[uncertainty]\nM_q = 0.3\ntau = { spread = 0.1, distribution = 'truncated_normal' }\n")
+    config = load_config(path)
+    assert config.uncertainty_set == {"M_q": Spread(0.3), "tau": Spread(0.1, "truncated_normal")}
+    assert RunConfig().uncertainty_set == dict(PAPER_UNCERTAINTY)

@@ -1,0 +1,71 @@
+"""How long a user waits for `remus-jax tune` with its defaults: cold (an empty compile cache) and warm
+(the same command again), on the depth-plane plant and on the 6-DOF one.
+
+    python benchmarks/tune_time.py            # all four runs, a few minutes each on 2 cores
+    python benchmarks/tune_time.py --linear   # the depth-plane tune only
+
+Each run is the CLI in a fresh process (`python -m experiments.cli tune ...`, exactly what the README's
+command runs), with `REMUS_JAX_CACHE` set to a new empty folder for the cold run and to the same folder for
+the warm one. Writes benchmarks/results/tune_time.json: per run its CPU, the process's wall seconds,
+result.json's `stages` table (seconds per stage, XLA programs compiled and loaded) and what was tuned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import cpu  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULT = ROOT / "benchmarks" / "results" / "tune_time.json"
+PLANTS = {"linear": [], "nonlinear": ["--plant", "nonlinear", "--controller", "pd"]}
+"""The README's main job, and the default 6-DOF tune."""
+
+
+def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
+    environment = dict(os.environ, REMUS_JAX_CACHE=str(cache))
+    started = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "experiments.cli", "tune", *flags, "--out", str(out),
+                           "--rerun", "off"], cwd=ROOT, env=environment, capture_output=True, text=True)
+    wall = time.perf_counter() - started
+    if done.returncode not in (0, 3):
+        raise SystemExit(f"tune {' '.join(flags)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    result = json.loads((out / "result.json").read_text())
+    knobs = {name: result[name] for name in ("lam", "lam_bar", "Kp", "tau_d", "gamma") if name in result}
+    return {"command": "remus-jax tune " + " ".join(flags), "cpu": cpu(), "process_wall_s": round(wall, 1),
+            "exit_status": done.returncode, "stages": result["stages"], "iterations": result["iterations"],
+            "fleet_evaluations": result["fleet_evaluations"], "knobs": knobs,
+            "training_samples": result["train"]["n"], "held_out_samples": result["held_out"]["n"],
+            "goals_met": result["constraints"]["met"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--linear", action="store_true", help="the depth-plane tune only")
+    args = parser.parse_args()
+    runs = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for plant, flags in PLANTS.items():
+            if args.linear and plant != "linear":
+                continue
+            cache = Path(scratch) / f"cache-{plant}"
+            for state in ("cold", "warm"):
+                runs[f"{plant} {state}"] = record = timed_tune(flags, cache, Path(scratch) / f"{plant}-{state}")
+                print(f"{plant} {state}: {record['process_wall_s']} s, stages {record['stages']['seconds']}",
+                      flush=True)
+    previous = json.loads(RESULT.read_text())["runs"] if RESULT.exists() else {}
+    # Each run names its CPU: a run kept from an earlier call may come from another machine.
+    RESULT.write_text(json.dumps({"runs": previous | runs}, indent=2) + "\n")
+    print(f"wrote {RESULT}")
+
+
+if __name__ == "__main__":
+    main()
