@@ -5,7 +5,7 @@
     python benchmarks/tune_time.py --linear   # the depth-plane tune only
 
 Each run is the CLI in a fresh process (`python -m experiments.cli tune ...`, exactly what the README's
-command runs), with `REMUS_JAX_CACHE` set to a new empty folder for the cold run and to the same folder for
+command runs, the rerun recording included), with `REMUS_JAX_CACHE` set to a new empty folder for the cold run and to the same folder for
 the warm one. Writes benchmarks/results/tune_time.json: per run its CPU, the process's wall seconds,
 result.json's `stages` table (seconds per stage, XLA programs compiled and loaded) and what was tuned.
 """
@@ -33,8 +33,8 @@ PLANTS = {"linear": [], "nonlinear": ["--plant", "nonlinear", "--controller", "p
 def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
     environment = dict(os.environ, REMUS_JAX_CACHE=str(cache))
     started = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "experiments.cli", "tune", *flags, "--out", str(out),
-                           "--rerun", "off"], cwd=ROOT, env=environment, capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "experiments.cli", "tune", *flags, "--out", str(out)], cwd=ROOT,
+                          env=environment, capture_output=True, text=True)
     wall = time.perf_counter() - started
     if done.returncode not in (0, 3):
         raise SystemExit(f"tune {' '.join(flags)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
@@ -44,7 +44,7 @@ def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
             "exit_status": done.returncode, "stages": result["stages"], "iterations": result["iterations"],
             "fleet_evaluations": result["fleet_evaluations"], "knobs": knobs,
             "training_samples": result["train"]["n"], "held_out_samples": result["held_out"]["n"],
-            "goals_met": result["constraints"]["met"]}
+            "goals_met": result["constraints"]["met"], "goals": result["constraints"]["goals"]}
 
 
 def main() -> None:

@@ -485,10 +485,11 @@ def _steps(args: argparse.Namespace) -> None:
         steps_blueprint
 
     config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
+    # The cheap checks first: the knobs' bounds (in the specs), the steps and the delay; then the designs.
     specs = controllers(tuple(args.tuned or TUNED), tuple(args.heave or HEAVE), tuple(args.rate_pd or RATE_PD))
-    steps_m = check_steps(args.step, specs, config)
     plant = _plant(args, nonlinear=True)
     dataclasses.replace(config, plant=plant).check()
+    steps_m = check_steps(args.step, specs, config)
     # Every controller's run on both plants, for each step, is kept whole.
     check_memory(1, 1, scenario=config.scenario, stored=2 * len(specs) * len(steps_m))
     out = outputs.ensure_dir(args.out)

@@ -58,7 +58,7 @@ from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_ove
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
 from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
 from remus_jax.uncertainty import DISTRIBUTIONS, PAPER_UNCERTAINTY, Spread, validate_uncertainty
-from remus_jax.validation import RemusValueError
+from remus_jax.validation import RemusValueError, require_finite, require_positive
 
 CONTROLLER_NAMES = ("h2", "h2_printed", "h2_heave", "pd", "pd_rate", "pd_filtered")
 """h2: eqs. (37) and (49); h2_printed: eq. (53)'s gain -1/0.602; h2_heave: a pitch-rate
@@ -101,6 +101,15 @@ class ControllerSpec:
     def __post_init__(self) -> None:
         if self.name not in CONTROLLER_NAMES:
             raise RemusValueError(f"controller {self.name!r} is unknown; choose one of {', '.join(CONTROLLER_NAMES)}")
+        # The knobs' own bounds, before any design is computed (an h2_heave design trims a 6-DOF vehicle).
+        for knob in controller_knobs(self.name):
+            require_finite(knob, getattr(self, knob))
+        if self.name.startswith("h2"):
+            require_positive("lam", self.lam)
+            require_positive("lam_bar", self.lam_bar)
+        else:
+            require_positive("tau_d", self.tau_d, allow_zero=True)
+            require_positive("N", self.N)
 
     def build(self, design: Vehicle, dt: float, plant: NonlinearPlant | None = None) -> Cascade:
         """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on
@@ -147,9 +156,9 @@ class RunConfig:
         return dict(self.uncertainty)
 
     def check(self) -> "RunConfig":
-        """Raise `RemusValueError` for anything the run would refuse later: the vehicles, the
-        cascade's design, the delay line, and a delay the 6-DOF plant cannot take. Cheap: no
-        simulation. Returns self."""
+        """Raise `RemusValueError` for anything the run would refuse later: the vehicles, the uncertainty
+        set, the step, a delay the 6-DOF plant cannot take, the delay line, and the cascade's design
+        (in that order, the cheap ones first). No simulation. Returns self."""
         self.vehicle.validate()
         validate_uncertainty(self.uncertainty_set, self.vehicle)
         tau, dt = float(self.vehicle.tau), self.scenario.dt
@@ -160,14 +169,15 @@ class RunConfig:
                       f"vehicle with less delay than that (tau = {tau:g} s)")
             raise RemusValueError(f"dt = {dt:g} s is {reason}, so its stability, margins and settling could not be "
                                   f"judged; choose dt <= {bound:g} s (the paper's runs use 0.05 s)")
-        self.cascade()
-        vehicle_delay_line(self.vehicle, self.scenario)
         if self.plant is not None and not is_whole(float(self.vehicle.tau), self.scenario.dt):
             tau, dt = float(self.vehicle.tau), self.scenario.dt
             below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
             raise RemusValueError(f"the 6-DOF plant needs the delay to be a whole number of steps: tau = {tau:g} s "
                                   f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
                                   f"or a dt that divides tau")
+        vehicle_delay_line(self.vehicle, self.scenario)
+        # Last: designing the cascade is the one check that computes (the 6-DOF ones trim a vehicle).
+        self.cascade()
         return self
 
     def cascade(self) -> Cascade:

@@ -177,16 +177,18 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
     def clock() -> float:
         return time.perf_counter() - started + offset
 
-    if recording is not None:
+    if recording is not None and recording.active:
         show = on_iteration
+        # Compiled once: the iterations' nominal replays then cost one simulation each.
+        cascade_of = jax.jit(lambda log_params: config.problem.cascade(log_params, scenario.dt))
 
         def on_iteration(record: Iteration) -> None:
-            _log_iteration(recording, config, record)
+            _log_iteration(recording, config, record, cascade_of)
             if show is not None:
                 show(record)
 
         for record in previous["history"] if previous else []:
-            _log_iteration(recording, config, _restored_iteration(config, record))
+            _log_iteration(recording, config, _restored_iteration(config, record), cascade_of)
     stages.lap("setup")
     start = resolve_start(config, train, stage)
     stages.lap("start")
@@ -323,10 +325,11 @@ def tune_blueprint(config: TuneConfig):
     return viewer.blueprint(sections, iteration_views=names, curve_views=["tuning/nominal"])
 
 
-def _log_iteration(recording: viewer.Recording, config: TuneConfig, record: Iteration) -> None:
-    """The iteration's loss, knobs and gradient norm, and the nominal depth response at its knobs."""
+def _log_iteration(recording: viewer.Recording, config: TuneConfig, record: Iteration, cascade_of) -> None:
+    """The iteration's loss, knobs and gradient norm, and the nominal depth response at its knobs
+    (`cascade_of`: log knobs -> the cascade)."""
     scenario = config.run.scenario
-    cascade = config.problem.cascade(jnp.log(jnp.asarray(record.params)), scenario.dt)
+    cascade = cascade_of(jnp.log(jnp.asarray(record.params)))
     nominal = config.run.simulate(cascade=cascade)
     values = {"tuning/loss": record.loss, "tuning/grad_norm": record.grad_norm}
     values |= {f"tuning/{name}": value for name, value in zip(config.problem.names, record.params)}

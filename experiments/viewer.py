@@ -128,6 +128,12 @@ class Recording:
         print(f"rerun recording: {self.path} (open it with: rerun {self.path})")
         return self.path
 
+    @property
+    def active(self) -> bool:
+        """False when nothing is recorded (`--rerun off`, or not the writing process): logging is then a no-op,
+        and what is computed only to be logged can be skipped."""
+        return self.stream is not None
+
     def __enter__(self) -> "Recording":
         return self
 

@@ -1,5 +1,5 @@
-"""README's tables against the result files they quote, so that they cannot drift: each cell must be the
-recorded value rounded to the digits it shows."""
+"""README's and docs/'s tables against the result files they quote, so that they cannot drift: each cell
+must be the recorded value rounded to the digits it shows. README.md and docs/*.md are read as one text."""
 
 import json
 import math
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text()
+README = "\n".join(path.read_text() for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
 STEPS = json.loads((ROOT / "benchmarks/results/steps/steps.json").read_text())
 FLEET = json.loads((ROOT / "benchmarks/results/sixdof_fleet.json").read_text())
 TUNED = json.loads((ROOT / "benchmarks/results/tuning/sixdof-h2_heave/result.json").read_text())
@@ -308,3 +308,14 @@ def test_the_roofline_row_is_roofline_json():
     assert (f"its native kernel: the same {sixdof_native['flops_per_vehicle_step']:.0f} at "
             f"{g(sixdof_native['vehicle_steps_per_s'], 3)}, {100 * sixdof_native['fraction_of_limit']:.1f}%") in row
     assert linear["engine"] == sixdof["engine"] == "scan" and native["engine"] == sixdof_native["engine"] == "native"
+
+
+def test_the_tune_times_are_tune_time_json():
+    runs = result("tune_time.json")["runs"]
+    text = " ".join(README.split())
+    for plant, name in (("linear", "the default tune"), ("nonlinear", "the default 6-DOF tune")):
+        cold, warm = runs[f"{plant} cold"], runs[f"{plant} warm"]
+        assert cold["cpu"]["model"] == warm["cpu"]["model"]
+        expected = (f"{name} took {cold['process_wall_s']:.0f} s cold and {warm['process_wall_s']:.0f} s warm "
+                    f"({cold['cpu']['model']}, {cold['cpu']['cores']} cores, {cold['cpu']['widest_simd']})")
+        assert expected in text, expected
