@@ -260,8 +260,16 @@ def test_the_benchmark_table_is_the_benchmark_files():
     assert f"{sixdof['peak_rss_mb']:.0f} MB" in row and f"takes {sixdof['trim_s']:.1f} s" in row
     rerun = result("rerun_overhead.json")
     assert f"+{rerun['overhead_pct']:.1f}%" in benchmark("rerun recording")[2]
-    tuned = result("tuning/h2/result.json")
-    assert f"{tuned['wall_time_s']:.1f} s" in benchmark("`remus-jax tune`, defaults")[2]
+    times = result("tune_time.json")["runs"]
+    row = benchmark("`remus-jax tune`, defaults")[2]
+    cold, warm = times["linear cold"], times["linear warm"]
+    assert (f"cold {cold['process_wall_s']:.1f} s ({cold['stages']['compiled']} of {cold['stages']['xla_programs']} XLA "
+            f"programs compiled), warm {warm['process_wall_s']:.1f} s") in row
+    assert ("**not met**" in row) == (cold["process_wall_s"] > 60 or warm["process_wall_s"] > 30)
+    cold, warm = times["nonlinear cold"], times["nonlinear warm"]
+    row = benchmark("`remus-jax tune --plant nonlinear --controller pd`, defaults")[2]
+    assert f"cold {cold['process_wall_s']:.0f} s, warm {warm['process_wall_s']:.0f} s" in row
+    assert row.endswith("met") and cold["process_wall_s"] <= 300
 
 
 def test_the_6dof_tune_paragraphs_are_their_result_files():
