@@ -113,16 +113,18 @@ class Recording:
         self.stream = rr.RecordingStream(APPLICATION_ID)
         self.stream.set_sinks(*sinks, default_blueprint=blueprint)
 
-    def close(self, finished: bool = True) -> Path | None:
+    def close(self, finished: bool = True, quiet: bool = False) -> Path | None:
         """Flush and close; a `finished` run's file moves into place. Returns the file written
-        (PATH, or PATH.partial for an unfinished run; None when nothing was written)."""
+        (PATH, or PATH.partial for an unfinished run, named on stderr unless `quiet`; None when
+        nothing was written)."""
         if self.stream is None:
             return None
         self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S if finished else 2.0)
         self.stream.disconnect()
         self.stream = None
         if not finished:
-            print(f"rerun recording of the unfinished run: {self._partial}", file=sys.stderr)
+            if not quiet:
+                print(f"rerun recording of the unfinished run: {self._partial}", file=sys.stderr)
             return self._partial
         os.replace(self._partial, self.path)
         print(f"rerun recording: {self.path} (open it with: rerun {self.path})")
@@ -138,7 +140,8 @@ class Recording:
         return self
 
     def __exit__(self, kind, *exc) -> None:
-        self.close(finished=kind is None)
+        # After Ctrl-C the command line's one line says where the partial recording is.
+        self.close(finished=kind is None, quiet=kind is not None and issubclass(kind, KeyboardInterrupt))
 
     def text(self, entity: str, markdown: str) -> None:
         if self.stream is not None:

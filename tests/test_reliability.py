@@ -94,7 +94,8 @@ def test_a_failed_recording_stays_partial_and_never_replaces_a_finished_one(tmp_
 def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp_path):
     before = finished_run(tmp_path / "done")
     environment = dict(os.environ, PYTHONUNBUFFERED="1")
-    process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "200000",
+    # Two million vehicles: the run is still going at 8 s (200,000 took under 8 s on the kernel).
+    process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "2000000",
                                 "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True, env=environment)
     time.sleep(8)
     assert process.poll() is None, process.stderr.read()
@@ -105,6 +106,8 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     err = process.stderr.read()
     assert status == 130, err
     assert "interrupted" in err and "Traceback" not in err
+    # One line, which names the partial recording.
+    assert err.count("\n") == 1 and "run.rrd.partial" in err, err
     # The grace period (3 s) plus the time to stop.
     assert waited < 10
     after = snapshot(tmp_path / "done")
@@ -313,3 +316,24 @@ def test_the_uncertainty_table_replaces_the_papers_set(tmp_path):
     config = load_config(path)
     assert config.uncertainty_set == {"M_q": Spread(0.3), "tau": Spread(0.1, "truncated_normal")}
     assert RunConfig().uncertainty_set == dict(PAPER_UNCERTAINTY)
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["steps", "--heave", "-1", "10", "1.5"], "lam = -1 is not allowed"),
+    (["steps", "--rate-pd", "0.3", "-3", "-0.3"], "tau_d = -3 is not allowed"),
+    (["steps", "--tau", "0.43"], "tau = 0.43 s is 8.6 steps"),
+    (["steps", "--step", "0"], "--step 0 is not allowed"),
+    (["simulate", "--plant", "nonlinear", "--tau", "0.43", "--dt", "0.05"], "tau = 0.43 s is 8.6 steps"),
+])
+def test_refusals_come_before_any_design_or_trim(tmp_path, capsys, monkeypatch, argv, fragment):
+    # Designing the heave-aware cascade trims a 6-DOF vehicle, and flying trims every one: a refusal
+    # must not wait for either.
+    import experiments.config as config
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a design or trim ran before the input was checked")
+
+    monkeypatch.setattr(config, "design_heave_model", forbidden)
+    monkeypatch.setattr(config.nonlinear, "fly", forbidden)
+    status, _, err = run([*argv, "--out", tmp_path / "out"], capsys)
+    assert status == 2 and fragment in err, err
