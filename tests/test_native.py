@@ -154,14 +154,17 @@ def test_the_6dof_kernel_freezes_and_marks_a_tumbling_vehicle_as_the_scan_does()
     assert_costs_close(fast, scan, np.ones(12, bool), rtol=1e-9, floor=1e-9)
 
 
-def sixdof_knob_jacobian(engine: str, samples: int = 8, seed: int = 5):
+def sixdof_knob_jacobian(engine: str, samples: int = 8, seed: int = 5, drawn=None, noise: float = 1.0):
     """(costs, their tangents for each of the rate-PD's three log knobs) of a ramped, fin- and rate-limited,
-    noisy 6-DOF fleet: the tuner's own form, one jvp per knob, vmapped."""
+    noisy 6-DOF fleet (`drawn`: the depth-plane vehicles, else drawn with `seed`; `noise` scales the sensor
+    noise): the tuner's own form, one jvp per knob, vmapped."""
     scenario = Scenario(dt=0.05, horizon=200.0, reference_rate=0.05, pitch_disturbance=float(np.radians(2.0)),
                         pitch_disturbance_time=80.0, depth_disturbance=0.3, depth_disturbance_time=140.0,
-                        fin_limit=REMUS_FIN_LIMIT, fin_rate_limit=float(np.radians(30.0)), noise_depth=0.01,
-                        noise_pitch=0.001, noise_rate=0.001)
-    vehicles = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(seed), samples))
+                        fin_limit=REMUS_FIN_LIMIT, fin_rate_limit=float(np.radians(30.0)), noise_depth=0.01 * noise,
+                        noise_pitch=0.001 * noise, noise_rate=0.001 * noise)
+    if drawn is None:
+        drawn = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(seed), samples)
+    vehicles = fly(jax.tree_util.tree_map(jnp.asarray, drawn))
     delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
 
     def costs(log_gains):
@@ -192,12 +195,15 @@ def test_the_6dof_kernels_tangents_agree_with_the_scans_forward_mode():
 @pytest.mark.slow
 def test_the_6dof_kernel_in_float32_with_its_tangents():
     # The costs in float32, the differences in float64 inside the kernel: the tangents match the float64
-    # scan's to the float32 rounding of the vehicles and the cascade.
+    # scan's to the float32 rounding of the vehicles and the cascade. The same vehicles in both precisions
+    # (float32 draws other numbers from the same key), without sensor noise: a noisy run through the fin's
+    # limits moves by a percent between float32 and float64 on its own.
+    drawn = jax.tree_util.tree_map(np.asarray, sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 8))
     jax.config.update("jax_enable_x64", False)
-    value, tangents = sixdof_knob_jacobian("native")
+    value, tangents = sixdof_knob_jacobian("native", drawn=drawn, noise=0.0)
     assert value.dtype == jnp.float32 and tangents.dtype == jnp.float32
     jax.config.update("jax_enable_x64", True)
-    scan_value, scan_tangents = sixdof_knob_jacobian("scan")
+    scan_value, scan_tangents = sixdof_knob_jacobian("scan", drawn=drawn, noise=0.0)
     np.testing.assert_allclose(value, scan_value, rtol=2e-3, atol=1e-4 * float(np.max(np.abs(scan_value))))
     scale = np.max(np.abs(np.asarray(scan_tangents)), axis=(0, 2), keepdims=True)
     np.testing.assert_allclose(tangents, scan_tangents, rtol=0, atol=1e-3 * float(np.max(scale)))
