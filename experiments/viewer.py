@@ -273,8 +273,11 @@ def _series_view(origin: str, timeline: str, name: str | None = None) -> rrb.Tim
     """A time-series view of the whole run; a view with its own `name` (which says how its series
     are drawn) hides its legend."""
     legend = None if name is None else rrb.PlotLegend(visible=False)
+    # Both the data shown (time_ranges) and the x axis's initial view (axis_x) span the whole run: with
+    # the data range alone, a fleet's views were seen to open on a window at the run's end.
+    whole = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
     return rrb.TimeSeriesView(origin=origin, name=name or origin, time_ranges=[_whole_run(timeline)],
-                              plot_legend=legend)
+                              axis_x=rrb.TimeAxis(view_range=whole), plot_legend=legend)
 
 
 def blueprint(sections: Mapping[str, Sequence[str]], *, iteration_views: Sequence[str] = (),

@@ -337,3 +337,16 @@ def test_refusals_come_before_any_design_or_trim(tmp_path, capsys, monkeypatch, 
     monkeypatch.setattr(config.nonlinear, "fly", forbidden)
     status, _, err = run([*argv, "--out", tmp_path / "out"], capsys)
     assert status == 2 and fragment in err, err
+
+
+def test_the_fleet_views_open_on_the_whole_run():
+    # Both what each view shows and where its x axis starts: the whole timeline, not a window at its end.
+    from experiments.batch import batch_blueprint
+
+    tabs = batch_blueprint("h2").root_container
+    views = [view for tab in tabs.contents for view in getattr(tab, "contents", [])
+             if hasattr(view, "properties") and "TimeAxis" in view.properties]
+    assert len(views) == 3 + 4  # the fleet's three signals (depth, pitch, fin) and the nominal run's four
+    for view in views:
+        assert "VisibleTimeRanges" in view.properties
+        assert "view_range=[{'end': None, 'start': None}]" in repr(view.properties["TimeAxis"])
