@@ -156,3 +156,22 @@ def test_connect_streams_to_a_listening_viewer(tmp_path, capsys):
 def test_off_writes_no_recording(tmp_path, capsys):
     status, _, _ = run(["simulate", "--out", tmp_path, *SHORT, "--rerun", "off"], capsys)
     assert status == 0 and not (tmp_path / "run.rrd").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("shutil").which("chromium") is None, reason="no chromium on PATH: the web viewer's "
+                    "first view can only be looked at in a browser (Debian: apt-get install chromium)")
+def test_the_web_viewer_draws_the_batch_and_tune_recordings(tmp_path):
+    # benchmarks/viewer_screenshots.py: the recordings opened in rerun's web viewer in headless chromium.
+    import subprocess
+    import sys
+
+    import matplotlib.image
+
+    done = subprocess.run([sys.executable, "benchmarks/viewer_screenshots.py", "--out", str(tmp_path), "--wait", "45"],
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for name in ("batch", "tune"):
+        pixels = matplotlib.image.imread(tmp_path / f"{name}.png")
+        # Drawn, not the loading page (pixel std 0.02): the plots' lines and labels (0.07 and 0.12 when recorded).
+        assert pixels.shape[0] >= 800 and pixels.shape[1] >= 1500 and float(pixels.std()) > 0.04
