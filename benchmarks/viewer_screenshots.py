@@ -17,6 +17,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -109,7 +110,7 @@ def screenshot(recording: Path, image: Path, wait_s: float, chromium: str) -> No
     web, grpc, devtools = free_port(), free_port(), free_port()
     server = subprocess.Popen([shutil.which("rerun") or "rerun", "--serve-web", "--web-viewer-port", str(web),
                                "--port", str(grpc), str(recording)], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+                              stderr=subprocess.DEVNULL, start_new_session=True)
     url = f"http://127.0.0.1:{web}?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A{grpc}%2Fproxy"
     profile = tempfile.TemporaryDirectory()
     browser_process = None
@@ -118,7 +119,7 @@ def screenshot(recording: Path, image: Path, wait_s: float, chromium: str) -> No
         browser_process = subprocess.Popen(
             [chromium, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
              f"--user-data-dir={profile.name}", "--window-size=1600,1000", f"--remote-debugging-port={devtools}", url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         pages = None
         for _ in range(60):
             try:
@@ -141,9 +142,14 @@ def screenshot(recording: Path, image: Path, wait_s: float, chromium: str) -> No
         connection.close()
         image.write_bytes(base64.b64decode(reply["result"]["data"]))
     finally:
+        # Each in a session of its own: `rerun` is a launcher whose viewer server is its child, and chromium
+        # starts helpers; ending the whole group leaves none of them running.
         for process in (browser_process, server):
             if process is not None:
-                process.terminate()
+                try:
+                    os.killpg(process.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
                 process.wait(timeout=20)
         profile.cleanup()
 

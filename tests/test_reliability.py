@@ -350,3 +350,21 @@ def test_the_fleet_views_open_on_the_whole_run():
     for view in views:
         assert "VisibleTimeRanges" in view.properties
         assert "view_range=[{'end': None, 'start': None}]" in repr(view.properties["TimeAxis"])
+
+
+def test_the_interrupt_message_offers_resume_only_with_a_checkpoint(tmp_path):
+    from experiments.cli import _interrupt_message
+
+    args = parser().parse_args(["tune", "--out", str(tmp_path)])
+    assert "nothing to resume" in _interrupt_message(args) and "--resume" not in _interrupt_message(args)
+    (tmp_path / "checkpoint.json").write_text("{}")
+    assert f"resume with: remus-jax tune --resume --out {tmp_path}" in _interrupt_message(args)
+
+
+def test_each_limit_flag_has_its_own_help(capsys):
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "rate limit [deg/s], or none (default: 30 in the deployment scenario, none in the paper's)" in text
+    assert "theta_d [deg], or none (default: 30 in the deployment scenario, none in the paper's)" in text
+    assert "saturation [deg], or none; REMUS: 13.6 (default: 13.6 in both scenarios)" in text
