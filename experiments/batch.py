@@ -104,7 +104,7 @@ def classical_margins(vehicles, simulated, cascade, dt: float):
     return fleet_margins(vehicles, cascade, dt)
 
 
-def linear_divergence(vehicles, simulated, cascade, scenario) -> np.ndarray | None:
+def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
     """Per vehicle, whether the unlimited linear loop grows (spectral radius above 1,
     `remus_jax.closed_loop`): exact for the depth-plane plant, whose equilibrium a limit
     cannot then make stable. None where it does not apply: the 6-DOF plant, or a delay
@@ -115,7 +115,7 @@ def linear_divergence(vehicles, simulated, cascade, scenario) -> np.ndarray | No
     if taus.size != 1 or not is_whole(float(taus[0]), scenario.dt):
         return None
     steps = int(round(float(taus[0]) / scenario.dt))
-    return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps) > 1.0 + RADIUS_TOLERANCE
+    return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size) > 1.0 + RADIUS_TOLERANCE
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
@@ -127,7 +127,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     `options` go to `evaluate_fleet`.
     """
     costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
-    growing = linear_divergence(vehicles, simulated, cascade, scenario)
+    growing = linear_divergence(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000))
     if growing is not None:
         # A loop whose linearisation grows does not settle, however small its last 60 s look.
         costs["stable"] = costs["stable"] & ~growing
@@ -136,12 +136,18 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     summary["linear_divergence"] = None if growing is None else {
         "checked": int(growing.size), "growing": int(growing.sum())}
     count = min(batch_size(vehicles), ROBUST_SAMPLES)
-    responses = uncertainty_responses(design, take(vehicles, np.arange(count)), cascade, scenario.dt, omega)
+    # In chunks of the fleet's chunk size: a held-out fleet then reuses the training fleet's programs.
+    size = min(options.get("chunk_size", count), count)
+    pieces = [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
+    parts = [uncertainty_responses(design, take(vehicles, piece), cascade, scenario.dt, omega) for piece in pieces]
+    # The bounds are the largest over the vehicles, exactly the same in pieces.
+    responses = parts[0]._replace(Delta_m=np.max([part.Delta_m for part in parts], axis=0),
+                                  Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
-    subset = np.arange(count)
-    classical = worst_margins(classical_margins(take(vehicles, subset), None if simulated is None else
-                                                take(simulated, subset), cascade, scenario.dt))
+    each = [classical_margins(take(vehicles, piece), None if simulated is None else take(simulated, piece), cascade,
+                              scenario.dt) for piece in pieces]
+    classical = worst_margins(jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each))
     summary["margins"] = {name: float(value) for name, value in classical.items()}
     return costs, summary, margins, responses
 

@@ -108,6 +108,12 @@ def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
             "assessed": config.run.plant is None}
 
 
+_objective = jax.jit(lambda costs, penalties, objective, include: fleet_objective(costs, penalties, objective,
+                                                                                include=include),
+                     static_argnames=("objective",))
+"""`fleet_objective` as one program (the summaries run it outside any trace)."""
+
+
 def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     """Fleet summary, robust and classical margins, and the tuning objective of `cascade` on `fleet`."""
     # Chunks of the training fleet's size: the held-out fleet then reuses the training fleet's compilation.
@@ -117,7 +123,7 @@ def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     include = jnp.asarray(fleet.include)
     penalties = None if config.goals_in_use.active else margins
-    summary["objective"] = float(fleet_objective(running, penalties, config.objective, include=include))
+    summary["objective"] = float(_objective(running, penalties, config.objective, include))
     stable = np.asarray(costs["stable"], bool)
     summary["holdable_stable_fraction"] = float(stable[fleet.include].mean()) if fleet.include.any() else None
     summary["holdable_unstable"] = int(np.sum(~stable & fleet.include))

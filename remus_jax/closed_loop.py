@@ -127,11 +127,14 @@ def spectral_radii(plants: LinearPlant, cascade: Cascade, dt: float, delay_steps
     return np.max(np.abs(np.linalg.eigvals(matrices)), axis=-1)
 
 
+_plant_models = jax.jit(jax.vmap(depth_plane_model))
+
+
 def fleet_spectral_radii(vehicles: Vehicle, cascade: Cascade, dt: float, delay_steps: int,
                          chunk_size: int = 10_000) -> np.ndarray:
     """`spectral_radii` of every depth-plane vehicle of a batch (`depth_plane_model`), in chunks, (n,)."""
     host = jax.tree_util.tree_map(np.asarray, vehicles)
     total = int(np.shape(host.tau)[0])
-    chunks = [jax.vmap(depth_plane_model)(jax.tree_util.tree_map(lambda leaf: leaf[start:start + chunk_size], host))
+    chunks = [_plant_models(jax.tree_util.tree_map(lambda leaf: leaf[start:start + chunk_size], host))
               for start in range(0, total, chunk_size)]
     return np.concatenate([spectral_radii(plants, cascade, dt, delay_steps) for plants in chunks])

@@ -296,17 +296,37 @@ def h2_cascade(design: Vehicle, lam, lam_bar, dt: float, *, pitch_gain=None, ant
     With `anti_windup` (the default) the pitch loop runs in IMC form and the depth
     loop back-calculates a limited theta_d (see the module notes); without limits
     acting, both are exactly eqs. (37) and (49).
+
+    Called with concrete knobs it runs as one compiled program per design, dt and options
+    (`_compiled_h2`), the same computation a traced call inlines, instead of some forty
+    single-operation programs.
     """
+    require_positive("lam", lam)
+    require_positive("lam_bar", lam_bar)
+    design.validate_design()
+    if not (is_concrete(lam) and is_concrete(lam_bar)):
+        return _h2_cascade(design, lam, lam_bar, dt, pitch_gain, anti_windup)
+    knobs = f"lam = {lam:g} and lam_bar = {lam_bar:g}"
+    try:
+        build = _compiled_h2(design, dt, pitch_gain, anti_windup)
+    except TypeError:  # a design of arrays is not hashable: build it operation by operation
+        return _require_finite_coefficients(_h2_cascade(design, lam, lam_bar, dt, pitch_gain, anti_windup), knobs)
+    return _require_finite_coefficients(build(jnp.asarray(lam, float), jnp.asarray(lam_bar, float)), knobs)
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_h2(design: Vehicle, dt: float, pitch_gain, anti_windup: bool):
+    """`_h2_cascade` as a jitted function of the two knobs, the design's numbers constants as in a traced call."""
+    return jax.jit(lambda lam, lam_bar: _h2_cascade(design, lam, lam_bar, dt, pitch_gain, anti_windup))
+
+
+def _h2_cascade(design: Vehicle, lam, lam_bar, dt: float, pitch_gain, anti_windup: bool) -> Cascade:
     depth = h2_depth(design, lam, lam_bar, dt)
-    knobs = f"lam = {lam:g} and lam_bar = {lam_bar:g}" if is_concrete(lam) and is_concrete(lam_bar) else ""
     if not anti_windup:
-        return _require_finite_coefficients(Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth),
-                                            knobs)
+        return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth)
     # Hanus conditioning: the error that would have produced the limited output.
     depth = dataclasses.replace(depth, windup=depth.B[:, 0] / depth.D[0])
-    return _require_finite_coefficients(
-        Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt)),
-        knobs)
+    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt))
 
 
 def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0) -> LinearController:

@@ -74,6 +74,7 @@ class ControllerResponses(NamedTuple):
     hold: jax.Array
 
 
+@functools.partial(jax.jit, static_argnames=("dt",))
 def controller_responses(cascade: Cascade, dt: float, omega: jax.Array) -> ControllerResponses:
     """The cascade's controller responses and the zero-order hold on `omega`."""
     effective = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
@@ -175,11 +176,13 @@ def _margins(L: jax.Array, responses: ControllerResponses) -> Margins:
     return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise)
 
 
+@jax.jit
 def vehicle_margins(vehicle: Vehicle, responses: ControllerResponses) -> Margins:
     """Every margin of the module notes for one vehicle (vmap it over a fleet)."""
     return _margins(loop_gain(vehicle, responses), responses)
 
 
+@jax.jit
 def plant_margins(plant: LinearPlant, tau, responses: ControllerResponses) -> Margins:
     """Every margin of the module notes for one linear plant with input delay tau."""
     return _margins(plant_loop_gain(plant, tau, responses), responses)
@@ -208,6 +211,7 @@ def _fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float,
     return jax.vmap(lambda plant, tau: plant_margins(plant, tau, responses))(plants, taus)
 
 
+@jax.jit
 def worst_margins(margins: Margins) -> dict[str, jax.Array]:
     """The fleet's worst case of each margin: the smallest gain, phase and delay margins,
     the largest gain-reduction margin, Ms and noise gains."""

@@ -119,6 +119,7 @@ def uncertainty_responses(
     return LoopResponses(omega=omega, T=T, T1=T1, Delta_m=pitch_bounds.max(0), Delta_1m=depth_bounds.max(0))
 
 
+@jax.jit
 def robust_margins(responses: LoopResponses) -> dict[str, jax.Array]:
     """max_w |T Delta_m| and max_w |T1 Delta_1m|; below 1 means robustly stable (eqs. 50-51)."""
     return {

@@ -141,5 +141,8 @@ def batch_size(vehicles) -> int:
 
 
 def take(vehicles: Vehicle, index) -> Vehicle:
-    """The vehicle(s) at `index` of a batch."""
-    return jax.tree_util.tree_map(lambda leaf: leaf[index], vehicles)
+    """The vehicle(s) at `index` of a batch; a concrete batch is indexed on the host (numpy), without a
+    compiled gather per leaf shape."""
+    return jax.tree_util.tree_map(
+        lambda leaf: leaf[index] if isinstance(leaf, jax.core.Tracer) else jnp.asarray(np.asarray(leaf)[index]),
+        vehicles)
