@@ -17,7 +17,7 @@ from experiments.config import RunConfig
 from remus_jax.closed_loop import fleet_spectral_radii
 from remus_jax.delay import is_whole
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope, fleet_summary
-from remus_jax.heave import heave_fleet
+from remus_jax.flight_model import flight_fleet
 from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
 from remus_jax.nonlinear import FlyingVehicle
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
@@ -93,14 +93,24 @@ def check_memory(samples: int, chunk_size: int, flag: str = "--samples", *, scen
                           f"vehicles fit; run the fleet in several runs with different --seed")
 
 
-def classical_margins(vehicles, simulated, cascade, dt: float):
+def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int | None = None):
     """Per-vehicle classical margins at the fin input (`remus_jax.margins`): of the depth-plane
-    `vehicles`, or, when `simulated` are their 6-DOF trims, of those vehicles' 4-state models
-    (`remus_jax.heave`), which keep the heave the depth-plane model drops."""
+    `vehicles`, or, when `simulated` are their 6-DOF trims, of those vehicles' full linearisations at
+    trim (`remus_jax.flight_model`), which keep the surge, heave and roll the depth-plane model drops.
+
+    In pieces of `chunk_size` vehicles (default: all at once), so that fleets of several sizes share
+    one compiled program; the margins are per vehicle, the same in pieces."""
+    count = batch_size(vehicles)
+    size = count if chunk_size is None else min(chunk_size, count)
+    if size < count:
+        pieces = [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
+        each = [classical_margins(take(vehicles, piece), None if simulated is None else take(simulated, piece),
+                                  cascade, dt) for piece in pieces]
+        return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each)
     if isinstance(simulated, FlyingVehicle):
         # On the host: a fleet sharded over the CPU devices would need cross-device reductions here.
         simulated = jax.tree_util.tree_map(np.asarray, simulated)
-        return fleet_plant_margins(heave_fleet(simulated), simulated.tau, cascade, dt)
+        return fleet_plant_margins(flight_fleet(simulated), simulated.tau, cascade, dt)
     return fleet_margins(vehicles, cascade, dt)
 
 
@@ -145,9 +155,8 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
                                   Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
-    each = [classical_margins(take(vehicles, piece), None if simulated is None else take(simulated, piece), cascade,
-                              scenario.dt) for piece in pieces]
-    classical = worst_margins(jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each))
+    classical = worst_margins(classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
+                                                take(simulated, np.arange(count)), cascade, scenario.dt, size))
     summary["margins"] = {name: float(value) for name, value in classical.items()}
     return costs, summary, margins, responses
 

@@ -5,7 +5,7 @@ depth steps with the scenario's actuator limits in the loop (fin, rate and pitch
 command; no disturbances and no noise, so the step response itself is measured),
 and the classical margins of the loop broken at the fin input
 (`remus_jax.margins`): on the depth-plane model for the linear plant, on the vehicle's
-4-state model at trim (`remus_jax.heave.heave_model`) for the 6-DOF plant. Written to
+full linearisation at trim (`remus_jax.flight_model`) for the 6-DOF plant. Written to
 result.json (`report`), report.md and report.png.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from experiments import outputs, plots
 from experiments.config import RunConfig
 from remus_jax.controllers import Cascade
-from remus_jax.heave import heave_model
+from remus_jax.flight_model import flight_model
 from remus_jax.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
 from remus_jax.metrics import overshoot_pct, settling_time
 from remus_jax.plant import Vehicle
@@ -78,7 +78,7 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
         if run.plant is None:
             margins = vehicle_margins(vehicle, responses)
         else:
-            margins = plant_margins(heave_model(run.simulated(vehicle)), vehicle.tau, responses)
+            margins = plant_margins(flight_model(run.simulated(vehicle)), vehicle.tau, responses)
         report[name] = {
             "steps": rows,
             "margins": {key: float(value) for key, value in margins._asdict().items()},

@@ -22,6 +22,7 @@ from experiments.config import ControllerSpec, RunConfig
 from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
 from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest_delay, spectral_radius
 from remus_jax.costs import is_stable, trajectory_costs
+from remus_jax.flight_model import flight_model
 from remus_jax.heave import heave_model
 from remus_jax.margins import controller_responses, margin_omega, plant_margins
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
@@ -54,14 +55,16 @@ def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, f
 
 
 def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: NonlinearPlant) -> dict:
-    """Per controller, on the nominal 6-DOF vehicle's 4-state model at trim: the closed loop's
-    spectral radius at the vehicle's delay and the largest delay it tolerates (`remus_jax.closed_loop`),
-    beside the same on the paper's 3-state model, and the peak sensitivity Ms at the fin input of the
-    4-state loop (`remus_jax.margins`; with an open-loop unstable plant the gain and phase margins at a
-    crossover are no stability margins, Ms still bounds the input uncertainty the loop tolerates). A loop
-    whose radius is 1 or more has no Ms: it is None, printed "unstable"."""
+    """Per controller, on the nominal 6-DOF vehicle's full linearisation at trim (`remus_jax.flight_model`,
+    the model the tuner's goals and the decision report use) and on its 4-state (w, q, z, theta) model: the
+    closed loop's spectral radius at the vehicle's delay and the largest delay it tolerates
+    (`remus_jax.closed_loop`), beside the same on the paper's 3-state model, and the peak sensitivity Ms
+    at the fin input (`remus_jax.margins`; with an open-loop unstable plant the gain and phase margins at
+    a crossover are no stability margins, Ms still bounds the input uncertainty the loop tolerates). A
+    loop whose radius is 1 or more has no Ms: it is None, printed "unstable"."""
     dt, tau = base.scenario.dt, float(base.vehicle.tau)
-    four = heave_model(fly(base.vehicle, plant, fin_limit=base.scenario.fin_limit))
+    flying = fly(base.vehicle, plant, fin_limit=base.scenario.fin_limit)
+    full, four = flight_model(flying), heave_model(flying)
     three = depth_plane_model(base.vehicle)
     steps = int(round(tau / dt))
     report = {}
@@ -69,13 +72,14 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
         cascade = spec.build(base.design, dt, plant)
         report[name] = {
             f"{model}_spectral_radius": spectral_radius(closed_loop_matrix(linear, cascade, dt, steps))
-            for model, linear in (("four_state", four), ("three_state", three))}
-        report[name]["four_state_largest_delay_s"] = largest_delay(four, cascade, dt, LINEAR_DELAY_LIMIT)
-        report[name]["three_state_largest_delay_s"] = largest_delay(three, cascade, dt, LINEAR_DELAY_LIMIT)
+            for model, linear in (("full", full), ("four_state", four), ("three_state", three))}
+        responses = controller_responses(cascade, dt, margin_omega(dt))
+        for model, linear in (("full", full), ("four_state", four), ("three_state", three)):
+            report[name][f"{model}_largest_delay_s"] = largest_delay(linear, cascade, dt, LINEAR_DELAY_LIMIT)
         # Ms bounds the input uncertainty a stable loop tolerates; an unstable loop has no margin to report.
-        stable = report[name]["four_state_spectral_radius"] < 1.0
-        report[name]["four_state_ms"] = float(plant_margins(four, tau, controller_responses(
-            cascade, dt, margin_omega(dt))).ms) if stable else None
+        for model, linear in (("full", full), ("four_state", four)):
+            stable = report[name][f"{model}_spectral_radius"] < 1.0
+            report[name][f"{model}_ms"] = float(plant_margins(linear, tau, responses).ms) if stable else None
     return report
 
 
@@ -174,13 +178,24 @@ def _ms_text(ms: float | None) -> str:
 
 
 def format_linearised_table(report: dict, tau: float) -> str:
-    header = (f"{'controller':>9}  {'rho 4-state':>11}  {'max delay 4-state':>17}  {'Ms 4-state':>10}  "
-              f"{'rho 3-state':>11}  {'max delay 3-state':>17}   (spectral radius at tau = {tau:g} s; < 1 is stable)")
+    models = (("full", "full"), ("four_state", "4-state"), ("three_state", "3-state"))
+    columns = []
+    for key, label in models:
+        columns += [(f"{key}_spectral_radius", f"rho {label}", "11.5f"),
+                    (f"{key}_largest_delay_s", f"max delay {label}", "15.2f")]
+        if key != "three_state":
+            columns.append((f"{key}_ms", f"Ms {label}", None))
+    header = (f"{'controller':>9}  " + "  ".join(f"{label:>{max(len(label), 11)}}" for _, label, _ in columns)
+              + f"   (spectral radius at tau = {tau:g} s; < 1 is stable)")
     lines = [header, "-" * len(header)]
     for name, r in report.items():
-        lines.append(f"{name:>9}  {r['four_state_spectral_radius']:11.5f}  {r['four_state_largest_delay_s']:15.2f} s"
-                     f"  {_ms_text(r['four_state_ms']):>10}  {r['three_state_spectral_radius']:11.5f}  "
-                     f"{r['three_state_largest_delay_s']:15.2f} s")
+        cells = []
+        for key, label, spec in columns:
+            width = max(len(label), 11)
+            text = _ms_text(r[key]) if spec is None else (f"{r[key]:{spec}} s" if key.endswith("_s") else
+                                                           f"{r[key]:{spec}}")
+            cells.append(f"{text:>{width}}")
+        lines.append(f"{name:>9}  " + "  ".join(cells))
     return "\n".join(lines)
 
 

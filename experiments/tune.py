@@ -45,7 +45,7 @@ from remus_jax.controllers import (
 from remus_jax import native
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import check_spread, fleet_delay_line, lay_out
-from remus_jax.heave import heave_fleet
+from remus_jax.flight_model import flight_fleet
 from remus_jax.plant import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
 from remus_jax.validation import RemusValueError
@@ -75,7 +75,7 @@ def _omega() -> jax.Array:
 class Fleet(NamedTuple):
     """A sampled fleet: depth-plane vehicles, what is simulated (themselves or their 6-DOF trims),
     which vehicles the objective includes (those that can be held), and the vehicles the goals are
-    checked on (on the 6-DOF plant, their 4-state models)."""
+    checked on (on the 6-DOF plant, their full linearisations at trim)."""
 
     vehicles: Vehicle
     simulated: Any
@@ -93,7 +93,7 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
     if config.run.plant is not None:
         # The 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
-        margin_vehicles = MarginPlants(heave_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau)
+        margin_vehicles = MarginPlants(flight_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau)
     return Fleet(vehicles, config.run.simulated(vehicles), include, margin_vehicles)
 
 
@@ -114,12 +114,17 @@ _objective = jax.jit(lambda costs, penalties, objective, include: fleet_objectiv
 """`fleet_objective` as one program (the summaries run it outside any trace)."""
 
 
+def _chunk_size(config: TuneConfig) -> int:
+    """Vehicles per compiled piece of a fleet report: the training fleet's size, so that the held-out
+    fleet reuses the training fleet's programs."""
+    return min(config.training_samples, 10_000)
+
+
 def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     """Fleet summary, robust and classical margins, and the tuning objective of `cascade` on `fleet`."""
-    # Chunks of the training fleet's size: the held-out fleet then reuses the training fleet's compilation.
     costs, summary, margins, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
                                               _omega(), simulated=fleet.simulated,
-                                              chunk_size=min(config.training_samples, 10_000))
+                                              chunk_size=_chunk_size(config))
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     include = jnp.asarray(fleet.include)
     penalties = None if config.goals_in_use.active else margins
@@ -318,7 +323,8 @@ def _worst(summary: Mapping) -> dict:
 
 def _worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
     """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability)."""
-    margins = classical_margins(fleet.vehicles, fleet.simulated, cascade, config.run.scenario.dt)
+    margins = classical_margins(fleet.vehicles, fleet.simulated, cascade, config.run.scenario.dt,
+                                _chunk_size(config))
     ms = np.where(fleet.include, np.asarray(margins.ms), -np.inf)
     return take(fleet.vehicles, int(np.argmax(ms)))
 

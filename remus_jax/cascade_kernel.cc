@@ -28,6 +28,15 @@ enum Block { kPitch, kDepth, kModel, kBlocks };
 // run time: one compiled loop serves every delay, and a whole-step delay (one tap) skips the taps' loops.
 constexpr int kMaxTaps = 5;
 
+// history[1 .. shifts - 1] = history[0 .. shifts - 2], for a run-time `shifts` of at most H: a loop of
+// fixed length, which the compiler unrolls, where a run-time one became a call to memmove every step
+// (and, the vector registers being the caller's to save, spilled them all).
+template <int H, typename V>
+inline void shift_history(V* history, int shifts) {
+  for (int i = H - 1; i > 0; --i)
+    if (i < shifts) history[i] = history[i - 1];
+}
+
 // One register of W vehicles through the whole run, with K tangent directions and `taps` taps.
 template <typename T, int NP, int ND, int NM, int K>
 void run_group(const Config& c, const T* plant, const T* control, const T* tangent, const T* noise, int64_t first,
@@ -76,11 +85,12 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   const bool fin_limited = c.fin_limit < INFINITY, pitch_limited = c.pitch_limit < INFINITY;
   const V U = P[12 + 3 * taps];
 
-  for (int64_t k = 0; k < c.steps; ++k) {
+  int64_t position = 0;  // k mod n, counted rather than divided
+  for (int64_t k = 0; k < c.steps; ++k, position = position + 1 < n ? position + 1 : 0) {
     const Signals<T> sig = signals_at(c, noise, k);
     const T z_d = sig.z_d, d = sig.d, d1 = sig.d1, t = sig.t;
     const bool in_tail = sig.in_tail;
-    V* slot = ring.data() + (delayed ? k % n : 0) * (1 + K);
+    V* slot = ring.data() + position * (1 + K);
 
     const V q = x[0], z = x[1], theta = x[2];
     const V z_meas = z + d1 + sig.n_z;
@@ -215,7 +225,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
         for (int i = 0; i < NP; ++i) tpc[jt][i] = tpnext[i];
         for (int i = 0; i < ND; ++i) tdc[jt][i] = tdnext[i];
         for (int i = 0; i < NM; ++i) tm[jt][i] = tmnext[i];
-        for (int i = shifts - 1; i > 0; --i) thist[jt][i] = thist[jt][i - 1];
+        shift_history<H>(thist[jt], shifts);
         thist[jt][0] = t_applied;
       }
     }
@@ -227,7 +237,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     for (int i = 0; i < NP; ++i) pc[i] = cs.pnext[i];
     for (int i = 0; i < ND; ++i) dc[i] = cs.dnext[i];
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
-    for (int i = shifts - 1; i > 0; --i) hist[i] = hist[i - 1];
+    shift_history<H>(hist, shifts);
     hist[0] = applied;
   }
   store_costs(acc, costs_out, first, count);

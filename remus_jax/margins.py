@@ -155,17 +155,35 @@ def resolvent_rows(A: jax.Array, B: jax.Array, rows: tuple[int, ...], s: jax.Arr
 
 
 def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> jax.Array:
-    """L(jw) at the fin input for any linear plant (e.g. the 4-state heave model), with input delay tau:
+    """L(jw) at the fin input for any linear plant (e.g. the 6-DOF vehicle's linearisation at trim,
+    `remus_jax.flight_model`), with input delay tau:
 
-        L = H e^{-jw tau} [C_e (P_theta + C1 P_z) - jw C_r P_theta],
+        L = H e^{-jw tau} [C_e (P_theta + C1 P_z) - C_r P_q],
 
-    P_theta, P_z the plant's responses from the fin to theta and z. The 3-state model has
-    P_z = -U P_theta / (jw), which is `loop_gain`.
+    P_theta, P_z, P_q the plant's responses from the fin to theta, z and the measured rate q. The
+    3-state model has P_q = jw P_theta and P_z = -U P_theta / (jw), which is `loop_gain`; a rolled
+    vehicle's q is not theta' (see `remus_jax.flight_model`).
     """
     s = 1j * responses.omega
-    P_theta, P_z = resolvent_rows(plant.A, plant.B, (plant.theta, plant.z), s)
-    controller = responses.pitch_error * (P_theta + responses.depth * P_z) - s * responses.pitch_rate * P_theta
+    P_theta, P_z, P_q = plant_response(plant, s)
+    controller = responses.pitch_error * (P_theta + responses.depth * P_z) - responses.pitch_rate * P_q
     return responses.hold * jnp.exp(-s * tau) * controller
+
+
+ADJUGATE_STATES = 4
+"""Plants of up to this many states have their responses by the adjugate (`resolvent_rows`); larger
+ones by a solve per frequency, whose accuracy does not fall with the characteristic polynomial's
+conditioning (a 10-state vehicle's coefficients span many decades, beyond float32)."""
+
+
+def plant_response(plant: LinearPlant, s: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(P_theta, P_z, P_q) of `plant` at every s: its responses from the fin to theta, z and q."""
+    rows = (plant.theta, plant.z, plant.q)
+    if plant.A.shape[-1] <= ADJUGATE_STATES:
+        return resolvent_rows(plant.A, plant.B, rows, s)
+    identity = jnp.eye(plant.A.shape[-1], dtype=s.dtype)
+    solved = jax.vmap(lambda sk: jnp.linalg.solve(sk * identity - plant.A, plant.B.astype(s.dtype)))(s)
+    return tuple(solved[:, row] for row in rows)
 
 
 def _margins(L: jax.Array, responses: ControllerResponses) -> Margins:

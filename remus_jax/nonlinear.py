@@ -240,7 +240,8 @@ def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay:
     return scan_cascade(step, carry, scenario, delay, fold, dtype)
 
 
-rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold"))
+rollout_jit = jax.jit(rollout, static_argnames=("delay", "fold"))
+"""`rollout`, compiled once per scenario shape (its values are traced), delay line and fold."""
 
 
 def simulator(vehicles):

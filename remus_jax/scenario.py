@@ -1,13 +1,19 @@
 """The experiment a cascade is run through: steps, disturbances, actuator limits.
 
-A `Scenario` is static configuration: it is hashable, passed to `jit` as a static
-argument, and changing it recompiles. Vehicle and controller values are traced.
+A `Scenario` has a shape and values. Its shape (dt, horizon, event times, the noise seed,
+which limits exist, whether there is noise) decides the program; its values (the step and
+disturbance amplitudes, the ramp rate, the limit values, the noise scales) may be traced.
+It is a pytree whose leaves are those values, so one compiled rollout serves every step size
+and disturbance of one shape. It is also hashable, and the fleet programs take it as a static
+argument (their native kernels take the values as constants).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+
+import jax
 
 from remus_jax.validation import RemusValueError, require_finite, require_positive
 
@@ -113,7 +119,9 @@ class Scenario:
 
     @property
     def noisy(self) -> bool:
-        """True when any measurement carries noise."""
+        """True when any measurement carries noise (part of the shape: known under a trace too)."""
+        if "_noisy" in self.__dict__:
+            return self.__dict__["_noisy"]
         return bool(self.noise_depth or self.noise_pitch or self.noise_rate)
 
     @property
@@ -133,6 +141,28 @@ class Scenario:
     def replace(self, **changes) -> "Scenario":
         """A validated copy with some settings changed."""
         return dataclasses.replace(self, **changes)
+
+
+SCENARIO_VALUES = ("reference_depth", "reference_rate", "pitch_disturbance", "depth_disturbance", "fin_limit",
+                   "fin_rate_limit", "pitch_command_limit", "noise_depth", "noise_pitch", "noise_rate")
+"""The settings a rollout may trace (the pytree's leaves; a limit that is None stays None, part of the shape)."""
+_SCENARIO_SHAPE = tuple(field.name for field in dataclasses.fields(Scenario) if field.name not in SCENARIO_VALUES)
+
+
+def _flatten(scenario: Scenario):
+    shape = tuple(getattr(scenario, name) for name in _SCENARIO_SHAPE) + (scenario.noisy,)
+    return tuple(getattr(scenario, name) for name in SCENARIO_VALUES), shape
+
+
+def _unflatten(shape, values) -> Scenario:
+    # Without __post_init__: the values may be tracers, and they were checked when the scenario was made.
+    scenario = object.__new__(Scenario)
+    for name, value in zip(_SCENARIO_SHAPE + SCENARIO_VALUES + ("_noisy",), shape[:-1] + tuple(values) + shape[-1:]):
+        object.__setattr__(scenario, name, value)
+    return scenario
+
+
+jax.tree_util.register_pytree_node(Scenario, _flatten, _unflatten)
 
 
 DEPLOYMENT = Scenario(

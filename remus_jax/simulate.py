@@ -15,7 +15,6 @@ Fleets are `jax.vmap` of `rollout`; see `remus_jax.fleet`.
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple, Protocol
 
 import jax
@@ -80,8 +79,8 @@ def reference_signal(k: jax.Array, scenario: Scenario) -> jax.Array:
     amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
     if scenario.reference_rate is None:
         return step_signal(k, amplitude, index)
-    ramp = jnp.minimum(abs(amplitude), scenario.reference_step * (k - index + 1))
-    return jnp.where(k >= index, math.copysign(1.0, amplitude) * ramp, 0.0)
+    ramp = jnp.minimum(jnp.abs(amplitude), scenario.reference_step * (k - index + 1))
+    return jnp.where(k >= index, jnp.where(amplitude < 0, -1.0, 1.0) * ramp, 0.0)
 
 
 def measurement_noise(scenario: Scenario, k: jax.Array, dtype) -> jax.Array:
@@ -191,8 +190,8 @@ def scan_cascade(step, carry, scenario: Scenario, delay: DelayLine, fold: Fold |
     )
 
 
-rollout_jit = jax.jit(rollout, static_argnames=("scenario", "delay", "fold"))
-"""`rollout`, compiled once per scenario, delay line and fold."""
+rollout_jit = jax.jit(rollout, static_argnames=("delay", "fold"))
+"""`rollout`, compiled once per scenario shape (its values are traced), delay line and fold."""
 
 
 def vehicle_delay_line(vehicle: Vehicle, scenario: Scenario) -> DelayLine:
@@ -215,4 +214,8 @@ def simulate(vehicle: Vehicle, cascade: Cascade, scenario: Scenario = Scenario()
         The `Trajectory`.
     """
     vehicle.validate()
+    # Python numbers as arrays of the default float type: a vehicle of numbers and one of arrays
+    # (e.g. one taken from a fleet) then share one compiled rollout.
+    vehicle = jax.tree_util.tree_map(
+        lambda value: jnp.asarray(value, jnp.result_type(float)) if isinstance(value, int | float) else value, vehicle)
     return rollout_jit(vehicle, cascade, scenario, vehicle_delay_line(vehicle, scenario))

@@ -175,9 +175,10 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
   const T heading_gain = T(c.heading_gain);
   const bool delayed = n > 0, rate_limited = c.rate_bound < INFINITY, heading_hold = !std::isnan(c.heading_gain);
 
-  for (int64_t k = 0; k < c.steps; ++k) {
+  int64_t position = 0;  // k mod n, counted rather than divided
+  for (int64_t k = 0; k < c.steps; ++k, position = position + 1 < n ? position + 1 : 0) {
     const Signals<T> sig = signals_at(c, noise, k);
-    V* slot = ring.data() + (delayed ? k % n : 0);
+    V* slot = ring.data() + position;
     const V z = x[8] - x0[8], theta = x[10] - x0[10], q = x[4];
     const V z_meas = z + sig.d1 + sig.n_z;
     const CascadeStep<V, NP, ND> cs =

@@ -107,3 +107,45 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
         system = ct.ss(np.asarray(A), np.asarray(B)[:, None], np.eye(A.shape[0])[[plants.theta]], 0.0)
         reference = np.asarray(system(np.asarray(s))).ravel()
         np.testing.assert_allclose(theta, reference, rtol=1e-9)
+
+
+def test_margins_on_the_6dof_linearisation_agree_with_python_control():
+    """The full model at trim (`remus_jax.flight_model`) against an independent one: central differences
+    of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,
+    and the loop's margins by python-control from the state-space responses of theta, z and q."""
+    from remus_jax.flight_model import flight_model
+    from remus_jax.margins import plant_margins
+    from remus_jax.nonlinear import fly
+    from remus_jax.sixdof import derivative
+
+    vehicle = fly(REMUS_NOMINAL)
+    # A rate-PD that flies the 6-DOF vehicle (Kp, tau_d, gamma).
+    cascade = pd_cascade(DT, 0.08718, 11.81, -1.020, derivative="rate")
+    x0, inputs0 = np.asarray(vehicle.x0, float), np.asarray(vehicle.inputs0, float)
+    params = vehicle.constants()
+
+    def rates(x, fin):
+        rudder = inputs0[1] + vehicle.plant.heading_gain * ((x[11] - x0[11]) + x[5])
+        return np.asarray(derivative(params, jnp.asarray(x), jnp.asarray([fin, rudder])))
+
+    step = 1e-6
+    A = np.stack([(rates(x0 + step * e, inputs0[0]) - rates(x0 - step * e, inputs0[0])) / (2 * step)
+                  for e in np.eye(12)], axis=1)
+    B = (rates(x0, inputs0[0] + step) - rates(x0, inputs0[0] - step)) / (2 * step)
+    omega = np.logspace(-3, np.log10(0.9 * np.pi / DT), 20_000)
+    s = 1j * omega
+    outputs = ct.ss(A, B[:, None], np.eye(12)[[10, 8, 4]], np.zeros((3, 1)))
+    P_theta, P_z, P_q = np.asarray(outputs(s))[:, 0, :]
+    z = np.exp(s * DT)
+    error, rate = sampled_tf(cascade.pitch, DT)(z), sampled_tf(cascade.pitch, DT, rate_input=True)(z)
+    depth = sampled_tf(cascade.depth, DT)(z)
+    hold = (1 - np.exp(-s * DT)) / (s * DT)
+    L = hold * np.exp(-s * float(vehicle.tau)) * (error * (P_theta + depth * P_z) - rate * P_q)
+    gm, pm, sm, _, wc, _ = ct.stability_margins(ct.frd(L, omega), returnall=True)
+    ours = plant_margins(flight_model(vehicle), vehicle.tau, controller_responses(cascade, DT, margin_omega(DT)))
+    # The heave-pitch-surge loop of this point: Ms about 2.3, where the 4-state model says 3.8.
+    assert 2.0 < float(ours.ms) < 2.6
+    np.testing.assert_allclose(float(ours.ms), 1.0 / np.min(sm), rtol=5e-3)
+    np.testing.assert_allclose(float(ours.phase_margin_deg), np.min(pm), atol=0.3)
+    np.testing.assert_allclose(float(ours.delay_margin_s), np.min(np.radians(pm) / wc), rtol=5e-3)
+    np.testing.assert_allclose(float(ours.gain_margin), np.min(gm[gm > 1]), rtol=5e-3)

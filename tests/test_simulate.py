@@ -150,6 +150,29 @@ def test_no_recompile_for_new_values():
     assert rollout_jit._cache_size() == before
 
 
+def test_one_program_serves_every_value_of_a_scenario_shape():
+    """Amplitudes, limit values and noise scales are traced: one program per shape, and the
+    values still act (the unlimited loop is linear in its inputs; a tighter fin limit bites)."""
+    base = Scenario(dt=0.05, horizon=60.0, pitch_disturbance_time=20.0, depth_disturbance_time=40.0,
+                    fin_limit=10.0, noise_depth=0.01)
+    cascade_ = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.05)
+    first = simulate(REMUS_NOMINAL, cascade_, base)
+    before = rollout_jit._cache_size()
+    scaled = simulate(REMUS_NOMINAL, cascade_, base.replace(reference_depth=5.0, pitch_disturbance=5.0,
+                                                            depth_disturbance=5.0, noise_depth=0.05))
+    tight = simulate(REMUS_NOMINAL, cascade_, base.replace(reference_depth=5.0, fin_limit=0.01))
+    as_arrays = jax.tree_util.tree_map(lambda value: jnp.asarray(value, jnp.result_type(float)), REMUS_NOMINAL)
+    again = simulate(as_arrays, cascade_, base)
+    assert rollout_jit._cache_size() == before
+    # The 10 rad limit never acts: five times every input is five times the run.
+    assert float(np.max(np.abs(scaled.delta_s))) < 10.0
+    np.testing.assert_allclose(np.asarray(scaled.z), 5.0 * np.asarray(first.z), rtol=1e-4, atol=1e-5)
+    assert float(np.max(np.abs(tight.delta_s))) == pytest.approx(0.01, rel=1e-6)
+    np.testing.assert_array_equal(np.asarray(again.z), np.asarray(first.z))
+    simulate(REMUS_NOMINAL, cascade_, base.replace(fin_limit=None))
+    assert rollout_jit._cache_size() == before + 1
+
+
 def test_delay_longer_than_horizon_blocks_and_zero_delay():
     scenario = Scenario(dt=0.1, horizon=50.0, pitch_disturbance_time=20.0, depth_disturbance_time=30.0)
     for tau in (0.0, 0.05, 0.4, 0.45):

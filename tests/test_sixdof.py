@@ -168,9 +168,14 @@ def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
     assert linearised["H2 heave"]["four_state_largest_delay_s"] >= 0.4
     # An unstable loop has no Ms to print (an Ms near 1 would read as the most robust loop).
     assert linearised["H2 paper"]["four_state_ms"] is None and linearised["H2 heave"]["four_state_ms"] > 1
+    # The same on the full linearisation at trim, the model the tuner's goals use, first in the table.
+    for name, entry in linearised.items():
+        assert (entry["full_ms"] is None) == (entry["full_spectral_radius"] >= 1), name
+    assert linearised["H2 paper"]["full_spectral_radius"] > 1
     printed = capsys.readouterr().out
     row = next(line for line in printed.splitlines() if line.strip().startswith("H2 paper") and "unstable" in line)
-    assert row.split()[2] == f"{linearised['H2 paper']['four_state_spectral_radius']:.5f}"
+    assert row.split()[2] == f"{linearised['H2 paper']['full_spectral_radius']:.5f}"
+    assert f"{linearised['H2 paper']['four_state_spectral_radius']:.5f}" in row.split()
     # The linear plant never saturates the PD for long on a 1 m step; the 6-DOF vehicle, trimmed at
     # -9.3 deg of fin against its 7 N of buoyancy, has 4.3 deg left before 13.6 deg.
     assert result["PD"]["nonlinear"]["saturated_s"] > result["PD"]["linear"]["saturated_s"]

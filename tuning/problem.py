@@ -64,8 +64,9 @@ class H2HeaveProblem:
 
 
 class MarginPlants(NamedTuple):
-    """Linear plants the goals are checked on, with their delays: the 6-DOF vehicles' 4-state
-    models (`remus_jax.heave.heave_fleet`), where the depth-plane model does not describe them."""
+    """Linear plants the goals are checked on, with their delays: the 6-DOF vehicles' full
+    linearisations at trim (`remus_jax.flight_model.flight_fleet`), where the depth-plane model does
+    not describe them."""
 
     plants: LinearPlant
     taus: jax.Array

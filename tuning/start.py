@@ -2,8 +2,8 @@
 
 A gradient search on a fleet that does not settle only learns how far each point is
 from settling. Before tuning on the 6-DOF fleet, `stabilising_start` evaluates a
-log grid over the box (`POINTS_PER_KNOB` per knob) on the margin plants (the 4-state
-models of the margin vehicles at trim, `remus_jax.heave.heave_fleet`): at each point
+log grid over the box (`POINTS_PER_KNOB` per knob) on the margin plants (the full
+linearisations of the margin vehicles at trim, `remus_jax.flight_model.flight_fleet`): at each point
 the closed loop's spectral radius (`remus_jax.closed_loop`) of every plant, and it
 ranks the points by their worst radius; a grid with no stable point is refined once
 (`REFINED_POINTS`). That is cheap (no simulation) and exact for
