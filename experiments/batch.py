@@ -14,7 +14,7 @@ import numpy as np
 
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
-from remus_jax.closed_loop import fleet_spectral_radii
+from remus_jax.closed_loop import fleet_spectral_radii, spectral_radii
 from remus_jax.delay import is_whole
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope, fleet_summary
 from remus_jax.flight_model import flight_fleet
@@ -114,18 +114,34 @@ def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int |
     return fleet_margins(vehicles, cascade, dt)
 
 
-def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
-    """Per vehicle, whether the unlimited linear loop grows (spectral radius above 1,
-    `remus_jax.closed_loop`): exact for the depth-plane plant, whose equilibrium a limit
-    cannot then make stable. None where it does not apply: the 6-DOF plant, or a delay
-    that is not one whole number of steps for every vehicle."""
-    if isinstance(simulated, FlyingVehicle):
-        return None
-    taus = np.unique(np.asarray(vehicles.tau, dtype=float))
+def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
+    """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.closed_loop`): of the
+    depth-plane `vehicles`, or, when `simulated` are their 6-DOF trims, of those trims' full
+    linearisations (`remus_jax.flight_model`). None where a delay is not one whole number of steps for
+    every vehicle."""
+    flying = isinstance(simulated, FlyingVehicle)
+    taus = np.unique(np.asarray(simulated.tau if flying else vehicles.tau, dtype=float))
     if taus.size != 1 or not is_whole(float(taus[0]), scenario.dt):
         return None
     steps = int(round(float(taus[0]) / scenario.dt))
-    return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size) > 1.0 + RADIUS_TOLERANCE
+    if not flying:
+        return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size)
+    host = jax.tree_util.tree_map(np.asarray, simulated)
+    count = batch_size(host)
+    return np.concatenate([spectral_radii(_flight_fleet(take(host, np.arange(start, min(start + chunk_size, count)))),
+                                          cascade, scenario.dt, steps) for start in range(0, count, chunk_size)])
+
+
+_flight_fleet = jax.jit(flight_fleet)
+
+
+def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
+    """Per vehicle, whether the unlimited linear loop grows (`linear_radii` above 1): exact for the
+    depth-plane plant, whose equilibrium a limit cannot then make stable; on the 6-DOF plant the trim
+    is then an unstable equilibrium of the loop (Lyapunov's indirect method), which the vehicle leaves,
+    at best for a limit cycle. None where `linear_radii` is."""
+    radii = linear_radii(vehicles, simulated, cascade, scenario, chunk_size)
+    return None if radii is None else radii > 1.0 + RADIUS_TOLERANCE
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
@@ -137,7 +153,8 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     `options` go to `evaluate_fleet`.
     """
     costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
-    growing = linear_divergence(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000))
+    radii = linear_radii(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000))
+    growing = None if radii is None else radii > 1.0 + RADIUS_TOLERANCE
     if growing is not None:
         # A loop whose linearisation grows does not settle, however small its last 60 s look.
         costs["stable"] = costs["stable"] & ~growing
@@ -158,6 +175,9 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     classical = worst_margins(classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
                                                 take(simulated, np.arange(count)), cascade, scenario.dt, size))
     summary["margins"] = {name: float(value) for name, value in classical.items()}
+    if radii is not None:
+        # The slowest decay over the fleet [1/s] (< 0: some loop grows), the decay-rate goal's measure.
+        summary["margins"]["decay_rate_per_s"] = float(-np.log(np.max(radii)) / scenario.dt)
     return costs, summary, margins, responses
 
 

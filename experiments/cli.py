@@ -377,8 +377,11 @@ def _tune_config(args: argparse.Namespace):
         **changes,
     )
     config.run.check()
-    given = set(read_toml(args.config).get("tuning", {})) if args.config else set()
-    return with_plant_defaults(config, given | ({"training_samples"} if args.samples is not None else set()))
+    tables = read_toml(args.config) if args.config else {}
+    given = set(tables.get("tuning", {})) | set(tables.get("scenario", {})) | set(tables.get("goals", {}))
+    given |= {"training_samples"} if args.samples is not None else set()
+    given |= {"reference_rate"} if hasattr(args, "reference_rate") else set()
+    return with_plant_defaults(config, given)
 
 
 def _tune(args: argparse.Namespace) -> int:

@@ -371,12 +371,13 @@ def train_evaluation(config: TuneConfig, train: Fleet):
 
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
     """Where the search starts: the given start, the default one on the depth-plane plant, and on
-    the 6-DOF plant the stabilising sweep's point (`tuning.start`) on the margin vehicles' 4-state models."""
+    the 6-DOF plant the stabilising sweep's point (`tuning.start`) on the margin vehicles' full
+    linearisations at trim."""
     if config.start is not None or config.run.plant is None or config.method == "paper-grid":
         return {"params": config.initial, "how": "given" if config.start is not None else "default"}
     plants = train.margin_vehicles
     stage(f"stabilising sweep: {len(config.problem.names)} knobs on a coarse grid, closed-loop spectral radius of "
-          f"{np.shape(plants.taus)[0]} vehicles' 4-state models")
+          f"{np.shape(plants.taus)[0]} vehicles' full linearisations at trim")
     found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box,
                               extra=(config.initial,))
     stable = [entry for entry in found.ranked if entry[1] < 1.0][:START_CANDIDATES] or found.ranked[:1]
@@ -442,7 +443,7 @@ def _start_cascade(config: TuneConfig):
 
 def on_one_device(config: TuneConfig, simulated) -> bool:
     """A 6-DOF fleet with classical goals in one process, on the `lax.scan` path: that program (the
-    sharded 6-DOF rollouts and the margins of the 4-state models in one jit) deadlocks in XLA:CPU's
+    sharded 6-DOF rollouts and the margins of the linearised vehicles in one jit) deadlocks in XLA:CPU's
     all-reduce across host devices (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4
     vehicles, on the scan and on the kernel laid over the devices alike), so that search runs on one
     device. Where the native kernel runs the fleet, it is on one device anyway (`lay_out`)."""

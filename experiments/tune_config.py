@@ -13,6 +13,7 @@ A TOML file for `remus-jax tune` holds the tables of `experiments.config` ([scen
     ms = 2.0
     phase_margin_deg = 30.0
     delay_margin_s = 0.2
+    decay_rate_per_s = 0.015  # the slowest mode's decay rate [1/s], on the 6-DOF plant
 
 An unknown key is an error that lists the valid ones.
 """
@@ -29,7 +30,7 @@ from typing import Any, Mapping
 from experiments import outputs
 from experiments.config import SEED_LIMIT, RunConfig, build_config, check_keys, number, read_toml, whole
 from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D
-from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
 from tuning.objective import Box, Objective
@@ -144,6 +145,10 @@ class TuneConfig:
                                   "fleet; use --plant nonlinear")
         if self.scenario_name not in SCENARIOS:
             raise RemusValueError(f"unknown scenario {self.scenario_name!r}; choose one of {', '.join(SCENARIOS)}")
+        if self.goals.decay_rate_per_s is not None and self.run.plant is None:
+            raise RemusValueError(f"goal decay_rate_per_s = {self.goals.decay_rate_per_s:g} needs the 6-DOF plant "
+                                  "(--plant nonlinear); on the depth-plane plant every vehicle's loop is checked for "
+                                  "growth instead; set it to false")
         for name in ("training_samples", "held_out_samples", "max_outer", "margin_samples"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
@@ -172,15 +177,16 @@ class TuneConfig:
 
     @property
     def goals_in_use(self) -> Goals:
-        """The goals as enforced. On the 6-DOF plant the margins are those of the vehicles' 4-state
-        models, which are open-loop unstable (the Munk moment): there the phase and delay margin
-        taken as the smallest over the gain crossovers are no stability margins (a stable loop
-        must encircle -1), so only the Ms goal stays, beside the closed loop's own stability in
-        the objective; the paper's robust tests, of the depth-plane model, are off too."""
+        """The goals as enforced. On the depth-plane plant every goal given (the decay-rate floor is
+        refused there: each vehicle's own loop is checked for growth, `experiments.batch.linear_divergence`,
+        and a fleet whose delays spread over fractions of a step has no one-step map). On the 6-DOF plant the
+        classical margins (Ms, phase and delay margin) and the decay-rate floor are those of the
+        vehicles' full linearisations at trim (`remus_jax.flight_model`), in the form for a stable
+        loop around an open-loop unstable plant (`remus_jax.margins.plant_margins`), the floor
+        holding the loop stable; the paper's robust tests, of the depth-plane model, are off."""
         if self.run.plant is None:
             return self.goals
-        return self.goals.replace(phase_margin_deg=None, delay_margin_s=None, pitch_max_T_Delta=None,
-                                  depth_max_T_Delta=None)
+        return self.goals.replace(pitch_max_T_Delta=None, depth_max_T_Delta=None)
 
     @property
     def box(self) -> Box:
@@ -299,11 +305,29 @@ The goals are checked on as many margin vehicles either way (`MARGIN_SAMPLES` pl
 held-out fleet stays 10,000."""
 
 
+SIXDOF_DECAY_RATE = 0.015
+"""The decay-rate floor [1/s] of a 6-DOF tune unless [goals] gives one: every mode of the linearised loop
+decays with a time constant under 67 s, so a loop tuned for its margins still settles a depth change in
+minutes. It stays below the vehicle's own surge mode, which decays at about 0.024 1/s whatever the fin
+does (the nominal vehicle's full linearisation, `remus_jax.flight_model`)."""
+
+
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
-    """`config` with the 6-DOF plant's own defaults for what the user did not give (names in `given`)."""
-    if config.run.plant is None or "training_samples" in given:
+    """`config` with the 6-DOF plant's own defaults for what the user did not give (names in `given`):
+    `SIXDOF_TRAINING_SAMPLES` training vehicles, the decay-rate floor `SIXDOF_DECAY_RATE` among the goals,
+    and the depth change ramped at `GUIDANCE_RATE`, as a
+    vehicle's guidance issues it (a bare 5 m step asks some vehicles of the fleet for a descent past
+    their glide envelope, `remus_jax.authority`, which traps them in a dive whatever the controller)."""
+    if config.run.plant is None:
         return config
-    return dataclasses.replace(config, training_samples=SIXDOF_TRAINING_SAMPLES)
+    if "training_samples" not in given:
+        config = dataclasses.replace(config, training_samples=SIXDOF_TRAINING_SAMPLES)
+    if "decay_rate_per_s" not in given:
+        config = dataclasses.replace(config, goals=config.goals.replace(decay_rate_per_s=SIXDOF_DECAY_RATE))
+    if "reference_rate" not in given:
+        scenario = config.run.scenario.replace(reference_rate=GUIDANCE_RATE)
+        config = dataclasses.replace(config, run=dataclasses.replace(config.run, scenario=scenario))
+    return config
 
 
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:

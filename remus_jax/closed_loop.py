@@ -10,8 +10,10 @@ map is assembled from the undelayed loop's blocks (`loop_blocks`, `jax.jacfwd` o
 term by term (the IMC anti-windup model is driven only by the fin shortfall, which
 is zero without limits, so it is left out). The plant is any continuous (A, B),
 sampled by zero-order hold: the paper's 3-state depth-plane model
-(`depth_plane_model`) or the 4-state heave-and-pitch model of the 6-DOF vehicle
-linearised at trim (`remus_jax.heave.heave_model`).
+(`depth_plane_model`), the 4-state heave-and-pitch model of the 6-DOF vehicle
+linearised at trim (`remus_jax.heave.heave_model`) or its full linearisation
+(`remus_jax.flight_model`). `decay_rate` is the same test as a differentiable
+number, for a tuning goal.
 """
 
 from __future__ import annotations
@@ -102,6 +104,13 @@ def closed_loop_matrix(plant: LinearPlant, cascade: Cascade, dt: float, delay_st
 def spectral_radius(matrix) -> float:
     """max |eigenvalue| (< 1: the loop is stable)."""
     return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
+
+
+def decay_rate(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
+    """The loop's slowest decay rate [1/s], -ln(spectral radius) / dt: > 0 stable, and e.g. >= 0.015
+    keeps every mode's time constant under 67 s (pure and differentiable; the eigenvalues' own jvp)."""
+    matrix = closed_loop_matrix(plant, cascade, dt, delay_steps)
+    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(matrix)))) / dt
 
 
 def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:

@@ -4,11 +4,12 @@ Break the loop where the stern-plane command enters the actuator. With the
 references and disturbances at zero, a fin angle delta entering the vehicle returns
 as -L delta, with
 
-    L(jw) = H(jw) G(jw) [C_e (1 + C1 G1) - jw C_r],   G1 = -U / (jw),
+    L(jw) = H(jw) G(jw) [C_e (1 + C1 G1 + U C1_r) - jw C_r],   G1 = -U / (jw),
 
 where G is the vehicle's pitch plant with its delay (eq. 12), C_e and C_r are the
-sampled pitch controller's error and rate paths at z = e^{jw dt}, C1 is the depth
-controller, and H(jw) = (1 - e^{-jw dt}) / (jw dt) is the zero-order hold (half a
+sampled pitch controller's error and rate paths at z = e^{jw dt}, C1 and C1_r are the
+depth controller's error path and its path from the depth-rate estimate -U theta (zero for
+the paper's and Prestero's depth loops), and H(jw) = (1 - e^{-jw dt}) / (jw dt) is the zero-order hold (half a
 sample of delay). On a log frequency grid this gives, per vehicle:
 
 - `gain_margin`: the factor by which the loop gain may grow, the smallest 1/|L| > 1 at
@@ -65,13 +66,16 @@ def margin_omega(dt: float, points: int = 1500) -> jax.Array:
 
 
 class ControllerResponses(NamedTuple):
-    """C_e, C_r and C1 on a frequency grid: they do not depend on the vehicle, so compute them once."""
+    """C_e, C_r and C1 on a frequency grid: they do not depend on the vehicle, so compute them once.
+    `depth_rate` is the depth controller's response to its rate input, the depth-rate estimate -U theta
+    (None for a depth loop that does not read it)."""
 
     omega: jax.Array
     pitch_error: jax.Array
     pitch_rate: jax.Array
     depth: jax.Array
     hold: jax.Array
+    depth_rate: jax.Array | None = None
 
 
 @functools.partial(jax.jit, static_argnames=("dt",))
@@ -82,8 +86,11 @@ def controller_responses(cascade: Cascade, dt: float, omega: jax.Array) -> Contr
     # controller_response returns C_e - jw C_r for rate_gain = -1.
     rate = (error - effective) / (1j * omega)
     s_dt = 1j * omega * dt
-    return ControllerResponses(omega, error, rate, controller_response(cascade.depth, omega, dt),
-                               (1.0 - jnp.exp(-s_dt)) / s_dt)
+    depth = controller_response(cascade.depth, omega, dt)
+    depth_rate = None
+    if cascade.depth.uses_rate:
+        depth_rate = (controller_response(cascade.depth, omega, dt, rate_gain=1.0) - depth) / (1j * omega)
+    return ControllerResponses(omega, error, rate, depth, (1.0 - jnp.exp(-s_dt)) / s_dt, depth_rate)
 
 
 def loop_gain(vehicle: Vehicle, responses: ControllerResponses) -> jax.Array:
@@ -91,7 +98,10 @@ def loop_gain(vehicle: Vehicle, responses: ControllerResponses) -> jax.Array:
     omega = responses.omega
     G = pitch_plant_response(vehicle, omega)
     G1 = -vehicle.U / (1j * omega)
-    controller = responses.pitch_error * (1.0 + responses.depth * G1) - 1j * omega * responses.pitch_rate
+    depth = 1.0 + responses.depth * G1
+    if responses.depth_rate is not None:
+        depth = depth + vehicle.U * responses.depth_rate
+    controller = responses.pitch_error * depth - 1j * omega * responses.pitch_rate
     return responses.hold * G * controller
 
 
@@ -99,8 +109,17 @@ def _wrap(angle: jax.Array) -> jax.Array:
     return jnp.angle(jnp.exp(1j * angle))
 
 
-def margins_from_loop(L: jax.Array, omega: jax.Array) -> tuple[jax.Array, ...]:
-    """(gain margin, gain-reduction margin, phase margin [deg], delay margin [s], Ms) of a loop gain on `omega`."""
+def margins_from_loop(L: jax.Array, omega: jax.Array, *, stable_loop: bool = False) -> tuple[jax.Array, ...]:
+    """(gain margin, gain-reduction margin, phase margin [deg], delay margin [s], Ms) of a loop gain on `omega`.
+
+    By default the phase margin is the smallest 180 deg + arg L over the gain crossovers, and a negative
+    one (a delay margin < 0) marks an unstable loop, as it does around an open-loop stable plant. With
+    `stable_loop`, the closed loop is taken as stable (the caller checks it, e.g. by the spectral radius,
+    `remus_jax.closed_loop`), as it must be around an open-loop unstable plant, whose stable loop
+    encircles -1 and can cross |L| = 1 with 180 deg + arg L < 0: the phase margin is then the smallest
+    |180 deg + arg L| (the phase either way that brings L to -1) and the delay margin the smallest extra
+    delay that does, (180 deg + arg L mod 360 deg) / w over the crossovers. Where every crossover has
+    0 < 180 deg + arg L < 180 deg, both forms agree."""
     log_omega = jnp.log(omega)
     # Gain crossovers: log|L| changes sign between neighbours.
     level = jnp.log(jnp.abs(L))
@@ -110,9 +129,13 @@ def margins_from_loop(L: jax.Array, omega: jax.Array) -> tuple[jax.Array, ...]:
     phase = jnp.angle(-L)  # phase margin at a point where |L| = 1, in (-pi, pi]
     crossing_phase = phase[:-1] + t * _wrap(phase[1:] - phase[:-1])
     crossing_omega = jnp.exp(log_omega[:-1] + t * (log_omega[1:] - log_omega[:-1]))
-    pm = jnp.min(jnp.where(gain_cross, crossing_phase, jnp.radians(NO_CROSSING)))
-    # A crossing with negative phase margin gives a negative delay margin: the loop is unstable there.
-    dm = jnp.min(jnp.where(gain_cross, crossing_phase / crossing_omega, NO_CROSSING))
+    if stable_loop:
+        pm = jnp.min(jnp.where(gain_cross, jnp.abs(crossing_phase), jnp.radians(NO_CROSSING)))
+        dm = jnp.min(jnp.where(gain_cross, jnp.mod(crossing_phase, 2 * jnp.pi) / crossing_omega, NO_CROSSING))
+    else:
+        pm = jnp.min(jnp.where(gain_cross, crossing_phase, jnp.radians(NO_CROSSING)))
+        # A crossing with negative phase margin gives a negative delay margin: the loop is unstable there.
+        dm = jnp.min(jnp.where(gain_cross, crossing_phase / crossing_omega, NO_CROSSING))
     # Phase crossovers: Im L changes sign where Re L < 0.
     im, re = L.imag, L.real
     phase_cross = (im[:-1] * im[1:] <= 0) & (im[:-1] != im[1:])
@@ -158,7 +181,7 @@ def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> 
     """L(jw) at the fin input for any linear plant (e.g. the 6-DOF vehicle's linearisation at trim,
     `remus_jax.flight_model`), with input delay tau:
 
-        L = H e^{-jw tau} [C_e (P_theta + C1 P_z) - C_r P_q],
+        L = H e^{-jw tau} [C_e (P_theta + C1 P_z + U C1_r P_theta) - C_r P_q],
 
     P_theta, P_z, P_q the plant's responses from the fin to theta, z and the measured rate q. The
     3-state model has P_q = jw P_theta and P_z = -U P_theta / (jw), which is `loop_gain`; a rolled
@@ -166,7 +189,10 @@ def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> 
     """
     s = 1j * responses.omega
     P_theta, P_z, P_q = plant_response(plant, s)
-    controller = responses.pitch_error * (P_theta + responses.depth * P_z) - responses.pitch_rate * P_q
+    pitch_reference = P_theta + responses.depth * P_z
+    if responses.depth_rate is not None:
+        pitch_reference = pitch_reference + plant.U * responses.depth_rate * P_theta
+    controller = responses.pitch_error * pitch_reference - responses.pitch_rate * P_q
     return responses.hold * jnp.exp(-s * tau) * controller
 
 
@@ -186,8 +212,8 @@ def plant_response(plant: LinearPlant, s: jax.Array) -> tuple[jax.Array, jax.Arr
     return tuple(solved[:, row] for row in rows)
 
 
-def _margins(L: jax.Array, responses: ControllerResponses) -> Margins:
-    gm, reduction, pm, dm, ms = margins_from_loop(L, responses.omega)
+def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = False) -> Margins:
+    gm, reduction, pm, dm, ms = margins_from_loop(L, responses.omega, stable_loop=stable_loop)
     sensitivity = 1.0 / (1.0 + L)
     pitch_noise = jnp.max(jnp.abs(responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
@@ -202,8 +228,11 @@ def vehicle_margins(vehicle: Vehicle, responses: ControllerResponses) -> Margins
 
 @jax.jit
 def plant_margins(plant: LinearPlant, tau, responses: ControllerResponses) -> Margins:
-    """Every margin of the module notes for one linear plant with input delay tau."""
-    return _margins(plant_loop_gain(plant, tau, responses), responses)
+    """Every margin of the module notes for one linear plant with input delay tau, in the form for a
+    stable closed loop (`margins_from_loop`'s `stable_loop`): the plants here are the 6-DOF vehicle's
+    linearisations, open-loop unstable in heave and pitch (the Munk moment), so the margins hold only
+    beside the loop's own stability, which the spectral radius gives (`remus_jax.closed_loop`)."""
+    return _margins(plant_loop_gain(plant, tau, responses), responses, stable_loop=True)
 
 
 def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array | None = None) -> Margins:

@@ -113,6 +113,7 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control():
     """The full model at trim (`remus_jax.flight_model`) against an independent one: central differences
     of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,
     and the loop's margins by python-control from the state-space responses of theta, z and q."""
+    from remus_jax.closed_loop import closed_loop_matrix, decay_rate, spectral_radius
     from remus_jax.flight_model import flight_model
     from remus_jax.margins import plant_margins
     from remus_jax.nonlinear import fly
@@ -142,10 +143,30 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control():
     hold = (1 - np.exp(-s * DT)) / (s * DT)
     L = hold * np.exp(-s * float(vehicle.tau)) * (error * (P_theta + depth * P_z) - rate * P_q)
     gm, pm, sm, _, wc, _ = ct.stability_margins(ct.frd(L, omega), returnall=True)
-    ours = plant_margins(flight_model(vehicle), vehicle.tau, controller_responses(cascade, DT, margin_omega(DT)))
+    model = flight_model(vehicle)
+    ours = plant_margins(model, vehicle.tau, controller_responses(cascade, DT, margin_omega(DT)))
+    # The margins are of a stable loop (its spectral radius), and the decay rate is its logarithm.
+    radius = spectral_radius(closed_loop_matrix(model, cascade, DT, 8))
+    assert radius < 1
+    assert float(decay_rate(model, cascade, DT, 8)) == pytest.approx(-np.log(radius) / DT, rel=1e-6)
     # The heave-pitch-surge loop of this point: Ms about 2.3, where the 4-state model says 3.8.
     assert 2.0 < float(ours.ms) < 2.6
     np.testing.assert_allclose(float(ours.ms), 1.0 / np.min(sm), rtol=5e-3)
-    np.testing.assert_allclose(float(ours.phase_margin_deg), np.min(pm), atol=0.3)
-    np.testing.assert_allclose(float(ours.delay_margin_s), np.min(np.radians(pm) / wc), rtol=5e-3)
+    # The plant is open-loop unstable: the stable loop's margins are the phase either way to -1 and the
+    # smallest extra delay that brings L there, from python-control's crossings.
+    np.testing.assert_allclose(float(ours.phase_margin_deg), np.min(np.abs(pm)), atol=0.3)
+    np.testing.assert_allclose(float(ours.delay_margin_s), np.min(np.radians(np.mod(pm, 360.0)) / wc), rtol=5e-3)
     np.testing.assert_allclose(float(ours.gain_margin), np.min(gm[gm > 1]), rtol=5e-3)
+
+
+def test_the_decay_rate_goal_is_differentiable_in_the_knobs():
+    """Its forward-mode derivative (the eigenvalues' jvp, as the tuner takes it) against central differences."""
+    from remus_jax.closed_loop import decay_rate
+    from remus_jax.flight_model import flight_model
+    from remus_jax.nonlinear import fly
+
+    model = flight_model(fly(REMUS_NOMINAL))
+    rate = lambda k_q: decay_rate(model, pd_cascade(DT, 0.2, k_q / 0.2, -0.4, derivative="rate"), DT, 8)  # noqa: E731
+    _, slope = jax.jvp(rate, (2.0,), (1.0,))
+    step = 1e-4
+    assert float(slope) == pytest.approx(float((rate(2.0 + step) - rate(2.0 - step)) / (2 * step)), rel=1e-4)

@@ -219,3 +219,52 @@ def test_data_every_vehicle_shares_are_constants_and_change_no_result():
     constant = evaluate_fleet(fleet, cascade, scenario)
     for name in ("ise", "iae", "peak_pitch", "fin_activity"):
         np.testing.assert_allclose(constant[name], plain[name], rtol=1e-12, atol=1e-15)
+
+
+def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
+    """The trim of a loop whose full linearisation grows is an unstable equilibrium: however small its
+    last 60 s look (a limit cycle inside the band), the fleet report counts it as not settling, and its
+    decay rate, the decay-rate goal's measure, is negative."""
+    import jax
+
+    from experiments import batch
+    from remus_jax.controllers import pd_cascade
+    from remus_jax.margins import margin_omega
+    from remus_jax.scenario import DEPLOYMENT
+    from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
+
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(1), 4)
+    flying = nonlinear.fly(vehicles, fin_limit=DEPLOYMENT.fin_limit)
+    scenario = DEPLOYMENT.replace(horizon=80.0, pitch_disturbance_time=40.0, depth_disturbance_time=60.0,
+                                  reference_rate=0.05)
+    growing = pd_cascade(0.05, 0.2364, 1.111, -0.0887, derivative="rate")  # a rate-PD that limit-cycles
+    settling = pd_cascade(0.05, 0.08718, 11.81, -1.020, derivative="rate")
+    assert batch.linear_divergence(vehicles, flying, growing, scenario).all()
+    assert not batch.linear_divergence(vehicles, flying, settling, scenario).any()
+    costs, summary, _, _ = batch.fleet_report(REMUS_NOMINAL, vehicles, growing, scenario, margin_omega(0.05),
+                                              simulated=flying)
+    assert not costs["stable"].any() and summary["linear_divergence"] == {"checked": 4, "growing": 4}
+    radii = batch.linear_radii(vehicles, flying, growing, scenario)
+    assert summary["margins"]["decay_rate_per_s"] == pytest.approx(-np.log(radii.max()) / 0.05, rel=1e-6)
+    assert summary["margins"]["decay_rate_per_s"] < 0
+
+
+def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_told_otherwise(tmp_path):
+    from experiments.cli import _tune_config, parser
+    from experiments.tune_config import SIXDOF_DECAY_RATE, TuneConfig
+    from remus_jax.scenario import GUIDANCE_RATE
+    from remus_jax.validation import RemusValueError
+
+    config = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--controller", "pd"]))
+    assert config.run.scenario.reference_rate == GUIDANCE_RATE
+    assert config.goals_in_use.decay_rate_per_s == SIXDOF_DECAY_RATE
+    assert config.goals_in_use.phase_margin_deg == 30.0 and config.goals_in_use.delay_margin_s == 0.2
+    assert config.goals_in_use.pitch_max_T_Delta is None
+    toml = tmp_path / "t.toml"
+    toml.write_text("[scenario]\nreference_rate = 0.1\n[goals]\ndecay_rate_per_s = false\n")
+    config = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--config", str(toml)]))
+    assert config.run.scenario.reference_rate == 0.1 and config.goals_in_use.decay_rate_per_s is None
+    config = _tune_config(parser().parse_args(["tune"]))
+    assert config.run.scenario.reference_rate is None and config.goals.decay_rate_per_s is None
+    with pytest.raises(RemusValueError, match="decay_rate_per_s = 0.02 needs the 6-DOF plant"):
+        TuneConfig(goals=TuneConfig().goals.replace(decay_rate_per_s=0.02))

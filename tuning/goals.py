@@ -25,10 +25,11 @@ import jax.numpy as jnp
 
 from remus_jax.validation import RemusValueError
 
-GOAL_NAMES = ("ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta")
+GOAL_NAMES = ("ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta",
+              "decay_rate_per_s")
 """The hard goals, in the order of the constraint vector."""
 UPPER = {"ms": True, "phase_margin_deg": False, "delay_margin_s": False, "pitch_max_T_Delta": True,
-         "depth_max_T_Delta": True}
+         "depth_max_T_Delta": True, "decay_rate_per_s": False}
 """True: the worst value must stay at or below the bound; False: at or above."""
 
 
@@ -42,6 +43,10 @@ class Goals:
         phase_margin_deg: smallest phase margin [deg].
         delay_margin_s: smallest delay margin beyond the known delay [s].
         pitch_max_T_Delta, depth_max_T_Delta: the robust-stability tests of eqs. (50)-(51).
+        decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
+            (`remus_jax.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
+            modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
+            off by default, on at 0.015 in a 6-DOF tune (`experiments.tune_config`).
         slack: the constraints are enforced this fraction inside their bounds.
     """
 
@@ -50,6 +55,7 @@ class Goals:
     delay_margin_s: float | None = 0.2
     pitch_max_T_Delta: float | None = 1.0
     depth_max_T_Delta: float | None = 1.0
+    decay_rate_per_s: float | None = None
     slack: float = 0.01
 
     def __post_init__(self) -> None:

@@ -7,8 +7,9 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from remus_jax.closed_loop import LinearPlant
+from remus_jax.closed_loop import LinearPlant, decay_rate
 from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
@@ -148,10 +149,22 @@ def _margins(problem, cascade: Cascade, margin_vehicles, dt: float, omega, class
     robust = worst = None
     if omega is not None and not linear:
         robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, dt, omega))
-    if classical:
-        worst = worst_margins(fleet_plant_margins(*margin_vehicles, cascade, dt) if linear else
-                              fleet_margins(margin_vehicles, cascade, dt))
+    if classical and linear:
+        plants, taus = margin_vehicles
+        worst = worst_margins(fleet_plant_margins(plants, taus, cascade, dt))
+        steps = whole_steps(taus, dt)
+        worst["decay_rate_per_s"] = jnp.min(jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants))
+    elif classical:
+        worst = worst_margins(fleet_margins(margin_vehicles, cascade, dt))
     return robust, worst
+
+
+def whole_steps(taus, dt: float) -> int:
+    """The one delay of the margin plants in whole steps of dt (the 6-DOF rollout's own delay line)."""
+    values = np.unique(np.round(np.asarray(taus, dtype=float) / dt))
+    if values.size != 1:
+        raise RemusValueError(f"the margin plants have delays of {values.tolist()} steps; they need one")
+    return int(values[0])
 
 
 def goal_function(problem, margin_vehicles: Vehicle | MarginPlants, dt: float, goals: Goals,
