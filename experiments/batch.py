@@ -26,7 +26,12 @@ from remus_jax.uncertainty import batch_size, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 
 ROBUST_SAMPLES = 10_000
-"""The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples."""
+"""The multiplicative bounds Delta_m, Delta_1m, and the classical margins of depth-plane vehicles, use at
+most this many of the samples."""
+FLIGHT_MARGIN_SAMPLES = 2000
+"""The classical margins of 6-DOF vehicles use at most this many of the samples: each takes a linear
+solve of its 10-state linearisation at every frequency of the grid (about 2.7 s per 1000 vehicles here,
+`remus_jax.margins.plant_response`). Every vehicle's loop is still checked for growth (`linear_radii`)."""
 ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the stable samples."""
 RADIUS_TOLERANCE = 1e-9
@@ -114,6 +119,13 @@ def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int |
     return fleet_margins(vehicles, cascade, dt)
 
 
+def margin_count(vehicles, simulated=None) -> int:
+    """How many of a fleet's first vehicles its classical margins are taken over (`ROBUST_SAMPLES`, or
+    `FLIGHT_MARGIN_SAMPLES` when `simulated` are 6-DOF trims)."""
+    cap = FLIGHT_MARGIN_SAMPLES if isinstance(simulated, FlyingVehicle) else ROBUST_SAMPLES
+    return min(batch_size(vehicles), cap)
+
+
 def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
     """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.closed_loop`): of the
     depth-plane `vehicles`, or, when `simulated` are their 6-DOF trims, of those trims' full
@@ -147,12 +159,21 @@ def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
     """Costs, fleet summary with robust and classical margins, margins and responses of one cascade on a fleet.
 
-    `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts); the
+    `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts). Whether each settles
+    is decided without the scenario's measurement noise, and not where its linearised loop grows; the
+    costs are those of the scenario as given. The
     margins (`summary["robust"]`, and the worst classical ones at the fin input in
     `summary["margins"]`, see `classical_margins`) are of at most `ROBUST_SAMPLES` vehicles;
     `options` go to `evaluate_fleet`.
     """
-    costs = evaluate_fleet(vehicles if simulated is None else simulated, cascade, scenario, **options)
+    flown = vehicles if simulated is None else simulated
+    costs = evaluate_fleet(flown, cascade, scenario, **options)
+    if scenario.noisy:
+        # Whether a loop settles is decided on the loop, not on a noisy signal: measurement noise keeps the
+        # fin and the depth moving, and the band that calls a run settled is for the loop's own motion. The
+        # costs stay those of the noisy runs.
+        quiet = scenario.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
+        costs["stable"] = evaluate_fleet(flown, cascade, quiet, **options)["stable"]
     radii = linear_radii(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000))
     growing = None if radii is None else radii > 1.0 + RADIUS_TOLERANCE
     if growing is not None:
@@ -172,8 +193,11 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
                                   Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
+    count = margin_count(vehicles, simulated)
     classical = worst_margins(classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
-                                                take(simulated, np.arange(count)), cascade, scenario.dt, size))
+                                                take(simulated, np.arange(count)), cascade, scenario.dt,
+                                                min(size, count)))
+    summary["margins_of"] = count
     summary["margins"] = {name: float(value) for name, value in classical.items()}
     if radii is not None:
         # The slowest decay over the fleet [1/s] (< 0: some loop grows), the decay-rate goal's measure.

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import decision, outputs, plots, viewer
-from experiments.batch import classical_margins, fleet_report, uncertainty_record
+from experiments.batch import classical_margins, fleet_report, margin_count, uncertainty_record
 from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.stages import Stages
 from experiments.tune_config import TuneConfig
@@ -54,7 +54,7 @@ from tuning.goals import goal_table, goal_values
 from tuning.objective import fleet_objective
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation, goal_function
+from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation, goal_function, margin_plants
 from tuning.start import stabilising_start
 
 GRID_STEP_FRACTION = 0.01
@@ -93,7 +93,8 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
     if config.run.plant is not None:
         # The 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
-        margin_vehicles = MarginPlants(flight_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau)
+        margin_vehicles = margin_plants(flight_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau,
+                                        config.run.scenario.dt)
     return Fleet(vehicles, config.run.simulated(vehicles), include, margin_vehicles)
 
 
@@ -322,10 +323,13 @@ def _worst(summary: Mapping) -> dict:
 
 
 def _worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
-    """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability)."""
-    margins = classical_margins(fleet.vehicles, fleet.simulated, cascade, config.run.scenario.dt,
-                                _chunk_size(config))
-    ms = np.where(fleet.include, np.asarray(margins.ms), -np.inf)
+    """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability), among
+    those the fleet report takes margins over (`experiments.batch.margin_count`)."""
+    count = margin_count(fleet.vehicles, fleet.simulated)
+    chosen = np.arange(count)
+    margins = classical_margins(take(fleet.vehicles, chosen), take(fleet.simulated, chosen),
+                                cascade, config.run.scenario.dt, min(_chunk_size(config), count))
+    ms = np.where(fleet.include[:count], np.asarray(margins.ms), -np.inf)
     return take(fleet.vehicles, int(np.argmax(ms)))
 
 

@@ -305,6 +305,11 @@ The goals are checked on as many margin vehicles either way (`MARGIN_SAMPLES` pl
 held-out fleet stays 10,000."""
 
 
+SIXDOF_MAX_OUTER = 3
+"""Outer (multiplier) iterations of a 6-DOF tune unless [tuning] gives a number: where the goals cannot
+all be met, each further one only raises the penalty on the same least-violating point (measured: six
+took the default 6-DOF tune to 61 iterations and 9 minutes, against a 5-minute target), so three keep it
+to a few minutes and still return that point."""
 SIXDOF_DECAY_RATE = 0.015
 """The decay-rate floor [1/s] of a 6-DOF tune unless [goals] gives one: every mode of the linearised loop
 decays with a time constant under 67 s, so a loop tuned for its margins still settles a depth change in
@@ -314,14 +319,16 @@ does (the nominal vehicle's full linearisation, `remus_jax.flight_model`)."""
 
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
     """`config` with the 6-DOF plant's own defaults for what the user did not give (names in `given`):
-    `SIXDOF_TRAINING_SAMPLES` training vehicles, the decay-rate floor `SIXDOF_DECAY_RATE` among the goals,
-    and the depth change ramped at `GUIDANCE_RATE`, as a
+    `SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
+    `SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a
     vehicle's guidance issues it (a bare 5 m step asks some vehicles of the fleet for a descent past
     their glide envelope, `remus_jax.authority`, which traps them in a dive whatever the controller)."""
     if config.run.plant is None:
         return config
     if "training_samples" not in given:
         config = dataclasses.replace(config, training_samples=SIXDOF_TRAINING_SAMPLES)
+    if "max_outer" not in given:
+        config = dataclasses.replace(config, max_outer=SIXDOF_MAX_OUTER)
     if "decay_rate_per_s" not in given:
         config = dataclasses.replace(config, goals=config.goals.replace(decay_rate_per_s=SIXDOF_DECAY_RATE))
     if "reference_rate" not in given:

@@ -187,13 +187,35 @@ def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> 
     3-state model has P_q = jw P_theta and P_z = -U P_theta / (jw), which is `loop_gain`; a rolled
     vehicle's q is not theta' (see `remus_jax.flight_model`).
     """
-    s = 1j * responses.omega
+    return response_loop_gain(plant_response_on(plant, tau, responses.omega), responses)
+
+
+class PlantResponse(NamedTuple):
+    """A linear plant's side of the loop gain on a frequency grid: its responses from the fin to theta,
+    z and q, its input delay e^{-jw tau} (each (W,)) and its speed U. None of it depends on the
+    controller, so a tuning run computes it once per margin plant (`fleet_plant_responses`)."""
+
+    theta: jax.Array
+    z: jax.Array
+    q: jax.Array
+    delay: jax.Array
+    U: jax.Array
+
+
+def plant_response_on(plant: LinearPlant, tau, omega: jax.Array) -> PlantResponse:
+    """`PlantResponse` of `plant` with input delay `tau` on `omega`."""
+    s = 1j * omega
     P_theta, P_z, P_q = plant_response(plant, s)
-    pitch_reference = P_theta + responses.depth * P_z
+    return PlantResponse(P_theta, P_z, P_q, jnp.exp(-s * tau), plant.U)
+
+
+def response_loop_gain(response: PlantResponse, responses: ControllerResponses) -> jax.Array:
+    """`plant_loop_gain` from the plant's `PlantResponse` on the controllers' grid."""
+    pitch_reference = response.theta + responses.depth * response.z
     if responses.depth_rate is not None:
-        pitch_reference = pitch_reference + plant.U * responses.depth_rate * P_theta
-    controller = responses.pitch_error * pitch_reference - responses.pitch_rate * P_q
-    return responses.hold * jnp.exp(-s * tau) * controller
+        pitch_reference = pitch_reference + response.U * responses.depth_rate * response.theta
+    controller = responses.pitch_error * pitch_reference - responses.pitch_rate * response.q
+    return responses.hold * response.delay * controller
 
 
 ADJUGATE_STATES = 4
@@ -232,7 +254,13 @@ def plant_margins(plant: LinearPlant, tau, responses: ControllerResponses) -> Ma
     stable closed loop (`margins_from_loop`'s `stable_loop`): the plants here are the 6-DOF vehicle's
     linearisations, open-loop unstable in heave and pitch (the Munk moment), so the margins hold only
     beside the loop's own stability, which the spectral radius gives (`remus_jax.closed_loop`)."""
-    return _margins(plant_loop_gain(plant, tau, responses), responses, stable_loop=True)
+    return response_margins(plant_response_on(plant, tau, responses.omega), responses)
+
+
+@jax.jit
+def response_margins(response: PlantResponse, responses: ControllerResponses) -> Margins:
+    """`plant_margins` from the plant's `PlantResponse` on the controllers' grid."""
+    return _margins(response_loop_gain(response, responses), responses, stable_loop=True)
 
 
 def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array | None = None) -> Margins:
@@ -256,6 +284,20 @@ def fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float,
 def _fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float, omega: jax.Array) -> Margins:
     responses = controller_responses(cascade, dt, omega)
     return jax.vmap(lambda plant, tau: plant_margins(plant, tau, responses))(plants, taus)
+
+
+@jax.jit
+def fleet_plant_responses(plants: LinearPlant, taus, omega: jax.Array) -> PlantResponse:
+    """`plant_response_on` of a batch of linear plants, (n, W) each."""
+    return jax.vmap(lambda plant, tau: plant_response_on(plant, tau, omega))(plants, jnp.asarray(taus))
+
+
+def fleet_response_margins(responses_of_plants: PlantResponse, cascade: Cascade, dt: float,
+                           omega: jax.Array) -> Margins:
+    """`fleet_plant_margins` from the plants' `fleet_plant_responses` on `omega`: the same numbers,
+    with no linear solve per frequency (what a tuning run evaluates at every point)."""
+    responses = controller_responses(cascade, dt, omega)
+    return jax.vmap(lambda response: response_margins(response, responses))(responses_of_plants)
 
 
 @jax.jit

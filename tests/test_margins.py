@@ -170,3 +170,19 @@ def test_the_decay_rate_goal_is_differentiable_in_the_knobs():
     _, slope = jax.jvp(rate, (2.0,), (1.0,))
     step = 1e-4
     assert float(slope) == pytest.approx(float((rate(2.0 + step) - rate(2.0 - step)) / (2 * step)), rel=1e-4)
+
+
+def test_margins_from_responses_computed_once_are_the_margins():
+    """A tuning run takes the margin plants' frequency responses once and reuses them at every point."""
+    from remus_jax.flight_model import flight_fleet
+    from remus_jax.margins import fleet_plant_margins, fleet_plant_responses, fleet_response_margins
+    from remus_jax.nonlinear import fly
+
+    flying = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 3))
+    plants = flight_fleet(flying)
+    cascade = pd_cascade(DT, 0.3, 3.0, -0.3, derivative="rate")
+    direct = fleet_plant_margins(plants, flying.tau, cascade, DT)
+    reused = fleet_response_margins(fleet_plant_responses(plants, flying.tau, margin_omega(DT)), cascade, DT,
+                                    margin_omega(DT))
+    for name in direct._fields:
+        np.testing.assert_allclose(getattr(reused, name), getattr(direct, name), rtol=1e-12, err_msg=name)

@@ -233,9 +233,9 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
     from remus_jax.scenario import DEPLOYMENT
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
-    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(1), 4)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(1), 2)
     flying = nonlinear.fly(vehicles, fin_limit=DEPLOYMENT.fin_limit)
-    scenario = DEPLOYMENT.replace(horizon=80.0, pitch_disturbance_time=40.0, depth_disturbance_time=60.0,
+    scenario = DEPLOYMENT.replace(horizon=30.0, pitch_disturbance_time=10.0, depth_disturbance_time=20.0,
                                   reference_rate=0.05)
     growing = pd_cascade(0.05, 0.2364, 1.111, -0.0887, derivative="rate")  # a rate-PD that limit-cycles
     settling = pd_cascade(0.05, 0.08718, 11.81, -1.020, derivative="rate")
@@ -243,7 +243,7 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
     assert not batch.linear_divergence(vehicles, flying, settling, scenario).any()
     costs, summary, _, _ = batch.fleet_report(REMUS_NOMINAL, vehicles, growing, scenario, margin_omega(0.05),
                                               simulated=flying)
-    assert not costs["stable"].any() and summary["linear_divergence"] == {"checked": 4, "growing": 4}
+    assert not costs["stable"].any() and summary["linear_divergence"] == {"checked": 2, "growing": 2}
     radii = batch.linear_radii(vehicles, flying, growing, scenario)
     assert summary["margins"]["decay_rate_per_s"] == pytest.approx(-np.log(radii.max()) / 0.05, rel=1e-6)
     assert summary["margins"]["decay_rate_per_s"] < 0

@@ -16,7 +16,8 @@ from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
 from remus_jax.heave import h2_heave_cascade
 from remus_jax.plant import Vehicle
-from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
+from remus_jax.margins import (PlantResponse, fleet_margins, fleet_plant_margins, fleet_plant_responses,
+                               fleet_response_margins, margin_omega, worst_margins)
 from remus_jax.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
@@ -67,10 +68,17 @@ class H2HeaveProblem:
 class MarginPlants(NamedTuple):
     """Linear plants the goals are checked on, with their delays: the 6-DOF vehicles' full
     linearisations at trim (`remus_jax.flight_model.flight_fleet`), where the depth-plane model does
-    not describe them."""
+    not describe them. `responses`: their `remus_jax.margins.fleet_plant_responses` on
+    `margin_omega(dt)`, computed once (`margin_plants`), or None to compute them at every point."""
 
     plants: LinearPlant
     taus: jax.Array
+    responses: PlantResponse | None = None
+
+
+def margin_plants(plants: LinearPlant, taus, dt: float) -> MarginPlants:
+    """`MarginPlants` with their frequency responses on the margins' grid computed once."""
+    return MarginPlants(plants, taus, fleet_plant_responses(plants, taus, margin_omega(dt)))
 
 
 class Evaluation(NamedTuple):
@@ -150,8 +158,9 @@ def _margins(problem, cascade: Cascade, margin_vehicles, dt: float, omega, class
     if omega is not None and not linear:
         robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, dt, omega))
     if classical and linear:
-        plants, taus = margin_vehicles
-        worst = worst_margins(fleet_plant_margins(plants, taus, cascade, dt))
+        plants, taus = margin_vehicles.plants, margin_vehicles.taus
+        worst = worst_margins(fleet_plant_margins(plants, taus, cascade, dt) if margin_vehicles.responses is None else
+                              fleet_response_margins(margin_vehicles.responses, cascade, dt, margin_omega(dt)))
         steps = whole_steps(taus, dt)
         worst["decay_rate_per_s"] = jnp.min(jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants))
     elif classical:
