@@ -61,17 +61,21 @@ def test_the_6dof_steps_table_is_steps_json():
 
 
 def test_the_linearised_table_is_steps_json():
-    table = rows("| controller | 4-state radius")
+    table = rows("| controller | full radius")
     assert len(table) == 5
-    for name, rho4, delay4, ms, rho3, delay3 in table:
+    for name, rho_full, delay_full, ms_full, rho4, delay4, ms4, rho3, delay3 in table:
         entry = STEPS["linearised"][NAMES[name]]
-        assert number(rho4) == pytest.approx(entry["four_state_spectral_radius"], abs=5e-6)
         assert number(rho3) == pytest.approx(entry["three_state_spectral_radius"], abs=5e-6)
         assert shown(delay3, entry["three_state_largest_delay_s"])
-        if entry["four_state_spectral_radius"] < 1:
-            assert shown(delay4, entry["four_state_largest_delay_s"]) and shown(ms, entry["four_state_ms"])
-        else:
-            assert delay4.startswith("none") and ms == "-"
+        for model, rho, delay, ms in (("full", rho_full, delay_full, ms_full), ("four_state", rho4, delay4, ms4)):
+            assert number(rho) == pytest.approx(entry[f"{model}_spectral_radius"], abs=5e-6)
+            if entry[f"{model}_spectral_radius"] < 1:
+                assert shown(delay, entry[f"{model}_largest_delay_s"]) and shown(ms, entry[f"{model}_ms"])
+            else:
+                assert delay.startswith("none") and ms == "-"
+    rate = STEPS["linearised"]["PD rate"]
+    text = " ".join(README.split())
+    assert f"Ms is {rate['full_ms']:.2f} on the full model against {rate['four_state_ms']:.2f} on the 4-state one" in text
 
 
 def test_the_fleet_table_is_sixdof_fleet_json():
