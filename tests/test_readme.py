@@ -331,3 +331,13 @@ def test_the_tune_times_are_tune_time_json():
         expected = (f"{name} took {cold['process_wall_s']:.0f} s cold and {warm['process_wall_s']:.0f} s warm "
                     f"({cold['cpu']['model']}, {cold['cpu']['cores']} cores, {cold['cpu']['widest_simd']})")
         assert expected in text, expected
+
+
+def test_the_6dof_shortfall_row_is_the_default_6dof_tune():
+    run = result("tune_time.json")["runs"]["nonlinear cold"]
+    goals = {goal["name"]: goal for goal in run["goals"]}
+    (row,) = [r for r in rows("| question | answer") if r[0] == "What does the 6-DOF tune not achieve?"]
+    assert not run["goals_met"] and not goals["ms"]["met"]
+    assert (f"worst held-out Ms of {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg and DM "
+            f"{goals['delay_margin_s']['held_out']:.2f} s, and {goals['holdable vehicles that do not settle']['held_out']} of "
+            f"{run['held_out_samples']} held-out vehicles do not settle") in row[1]
