@@ -163,17 +163,20 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
 
 
 @pytest.mark.slow
-def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_4_state_model(tmp_path, nominal):
+def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linearisation(tmp_path, nominal):
     from experiments.config import RunConfig
     from experiments.decision import decision_report
+    from remus_jax.flight_model import flight_model
     from remus_jax.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
+    from remus_jax.nonlinear import fly
 
     _, four = nominal
     cascade = h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT)
     run = RunConfig(scenario=Scenario(dt=DT, fin_limit=REMUS_FIN_LIMIT, reference_rate=0.05), plant=NonlinearPlant())
     report = decision_report(tmp_path, run, cascade, {"nominal": REMUS_NOMINAL}, title="6-DOF")
     responses = controller_responses(cascade, DT, margin_omega(DT))
-    four_state, three_state = plant_margins(four, 0.4, responses).ms, vehicle_margins(REMUS_NOMINAL, responses).ms
-    assert report["vehicles"]["nominal"]["margins"]["ms"] == pytest.approx(float(four_state), rel=1e-6)
-    assert abs(float(four_state) - float(three_state)) > 1.0
+    full = plant_margins(flight_model(fly(REMUS_NOMINAL, fin_limit=REMUS_FIN_LIMIT)), 0.4, responses).ms
+    three_state = vehicle_margins(REMUS_NOMINAL, responses).ms
+    assert report["vehicles"]["nominal"]["margins"]["ms"] == pytest.approx(float(full), rel=1e-6)
+    assert abs(float(full) - float(three_state)) > 1.0
     assert report["vehicles"]["nominal"]["steps"]["1 m"]["settling_time_s"] is not None
