@@ -341,3 +341,14 @@ def test_the_6dof_shortfall_row_is_the_default_6dof_tune():
     assert (f"worst held-out Ms of {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg and DM "
             f"{goals['delay_margin_s']['held_out']:.2f} s, and {goals['holdable vehicles that do not settle']['held_out']} of "
             f"{run['held_out_samples']} held-out vehicles do not settle") in row[1]
+
+
+def test_the_structure_probe_paragraph_is_its_result_file():
+    probe = result("sixdof_structure_probe.json")
+    nominal, fleet = probe["nominal"], probe["fleet"]
+    best, worst = nominal["best"][0], fleet["best"][0]
+    text = " ".join(README.split())
+    assert (f"Ms {best['ms']:.2f}, PM {best['phase_margin_deg']:.1f} deg and DM {best['delay_margin_s']:.2f} s at "
+            f"k_theta = {best['k_theta']:.2f}; over {fleet['vehicles']} vehicles of the fleet the best worst-case Ms is "
+            f"{worst['ms']:.2f}, at k_theta = {worst['k_theta']:.2f}") in text
+    assert f"{nominal['meeting_goals']} and {fleet['meeting_goals']} grid points meet all four goals" in text
