@@ -221,6 +221,7 @@ def test_data_every_vehicle_shares_are_constants_and_change_no_result():
         np.testing.assert_allclose(constant[name], plain[name], rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
     """The trim of a loop whose full linearisation grows is an unstable equilibrium: however small its
     last 60 s look (a limit cycle inside the band), the fleet report counts it as not settling, and its
