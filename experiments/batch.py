@@ -140,11 +140,8 @@ def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_00
         return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size)
     host = jax.tree_util.tree_map(np.asarray, simulated)
     count = batch_size(host)
-    return np.concatenate([spectral_radii(_flight_fleet(take(host, np.arange(start, min(start + chunk_size, count)))),
+    return np.concatenate([spectral_radii(flight_fleet(take(host, np.arange(start, min(start + chunk_size, count)))),
                                           cascade, scenario.dt, steps) for start in range(0, count, chunk_size)])
-
-
-_flight_fleet = jax.jit(flight_fleet)
 
 
 def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:

@@ -32,9 +32,11 @@ Q, Z, THETA, PSI, R = 4, 8, 10, 11, 5
 """Indices of q, z_n, theta, psi and r in the 6-DOF state."""
 
 
+@jax.jit
 def flight_model(vehicle) -> LinearPlant:
     """The linearisation at trim of a trimmed 6-DOF vehicle (`remus_jax.nonlinear.fly`), with its
-    heading hold closed and the horizontal position dropped: 10 states, the fin as its input."""
+    heading hold closed and the horizontal position dropped: 10 states, the fin as its input
+    (compiled: `jax.jacfwd` of the 6-DOF equations op by op takes seconds)."""
     linear = linearise(vehicle.constants(), Trim(vehicle.x0, vehicle.inputs0))
     A, B = linear.A, linear.B
     gain = vehicle.plant.heading_gain
@@ -46,6 +48,7 @@ def flight_model(vehicle) -> LinearPlant:
     return LinearPlant(A[index][:, index], B[index, 0], kept[Q], kept[Z], kept[THETA], vehicle.x0[..., 0])
 
 
+@jax.jit
 def flight_fleet(vehicles) -> LinearPlant:
     """`flight_model` of every vehicle of a batch of trimmed 6-DOF vehicles (leading axis n)."""
     return jax.vmap(flight_model)(vehicles)
