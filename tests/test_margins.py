@@ -172,6 +172,7 @@ def test_the_decay_rate_goal_is_differentiable_in_the_knobs():
     assert float(slope) == pytest.approx(float((rate(2.0 + step) - rate(2.0 - step)) / (2 * step)), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_margins_from_responses_computed_once_are_the_margins():
     """A tuning run takes the margin plants' frequency responses once and reuses them at every point."""
     from remus_jax.flight_model import flight_fleet

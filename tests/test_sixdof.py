@@ -149,6 +149,7 @@ def test_a_thrust_that_cannot_trim():
     assert len(COEFFICIENT_NAMES) == len(set(COEFFICIENT_NAMES)) == len(ADJUSTED)
 
 
+@pytest.mark.slow
 def test_steps_command_reports_each_controller_on_both_plants(tmp_path, capsys):
     import json
 
