@@ -108,9 +108,8 @@ def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int |
     count = batch_size(vehicles)
     size = count if chunk_size is None else min(chunk_size, count)
     if size < count:
-        pieces = [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
         each = [classical_margins(take(vehicles, piece), None if simulated is None else take(simulated, piece),
-                                  cascade, dt) for piece in pieces]
+                                  cascade, dt) for piece in pieces(count, size)]
         return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each)
     if isinstance(simulated, FlyingVehicle):
         # On the host: a fleet sharded over the CPU devices would need cross-device reductions here.
@@ -140,8 +139,8 @@ def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_00
         return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size)
     host = jax.tree_util.tree_map(np.asarray, simulated)
     count = batch_size(host)
-    return np.concatenate([spectral_radii(flight_fleet(take(host, np.arange(start, min(start + chunk_size, count)))),
-                                          cascade, scenario.dt, steps) for start in range(0, count, chunk_size)])
+    return np.concatenate([spectral_radii(flight_fleet(take(host, piece)), cascade, scenario.dt, steps)
+                           for piece in pieces(count, chunk_size)])
 
 
 def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
@@ -149,8 +148,17 @@ def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 
     depth-plane plant, whose equilibrium a limit cannot then make stable; on the 6-DOF plant the trim
     is then an unstable equilibrium of the loop (Lyapunov's indirect method), which the vehicle leaves,
     at best for a limit cycle. None where `linear_radii` is."""
-    radii = linear_radii(vehicles, simulated, cascade, scenario, chunk_size)
+    return growing_loops(linear_radii(vehicles, simulated, cascade, scenario, chunk_size))
+
+
+def growing_loops(radii: np.ndarray | None) -> np.ndarray | None:
+    """Which loops of `linear_radii` grow (None where there are no radii)."""
     return None if radii is None else radii > 1.0 + RADIUS_TOLERANCE
+
+
+def pieces(count: int, size: int) -> list[np.ndarray]:
+    """The indices 0 .. count - 1 in consecutive pieces of at most `size`."""
+    return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
@@ -172,7 +180,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
         quiet = scenario.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
         costs["stable"] = evaluate_fleet(flown, cascade, quiet, **options)["stable"]
     radii = linear_radii(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000))
-    growing = None if radii is None else radii > 1.0 + RADIUS_TOLERANCE
+    growing = growing_loops(radii)
     if growing is not None:
         # A loop whose linearisation grows does not settle, however small its last 60 s look.
         costs["stable"] = costs["stable"] & ~growing
@@ -183,8 +191,8 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     count = min(batch_size(vehicles), ROBUST_SAMPLES)
     # In chunks of the fleet's chunk size: a held-out fleet then reuses the training fleet's programs.
     size = min(options.get("chunk_size", count), count)
-    pieces = [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
-    parts = [uncertainty_responses(design, take(vehicles, piece), cascade, scenario.dt, omega) for piece in pieces]
+    parts = [uncertainty_responses(design, take(vehicles, piece), cascade, scenario.dt, omega)
+             for piece in pieces(count, size)]
     # The bounds are the largest over the vehicles, exactly the same in pieces.
     responses = parts[0]._replace(Delta_m=np.max([part.Delta_m for part in parts], axis=0),
                                   Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
