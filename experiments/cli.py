@@ -450,8 +450,11 @@ def _shown(value, spec: str) -> str:
 def summary_lines(config, result: dict) -> str:
     """The console summary of a tuning run: knobs, authority, goals table, decision report."""
     held, paper = result["held_out"], result["paper_values"]["held_out"]
-    names = [name.replace("minus_gamma", "gamma") for name in config.problem.names]
-    knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in names)
+    knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in config.problem.names)
+    if result.get("as_pd"):
+        knobs += " (as Prestero's PD: " + ", ".join(f"{name} = {value:.4g}" for name, value in result["as_pd"].items()) + ")"
+    elif "as_pd" in result:
+        knobs += " (no (Kp, tau_d, gamma) form: k_theta <= 0)"
     lines = [f"{knobs} after {result['iterations']} iterations in {len(result['outer'])} outer iterations "
              f"(converged: {result['converged']}, every goal met on training: {result['feasible']}), "
              f"{result['primal_equivalent_simulations']} vehicle trajectories in the search (tangents included; "
@@ -583,7 +586,8 @@ def parser() -> argparse.ArgumentParser:
                                   "6-DOF plant)")
     tune_parser.add_argument("--seed", type=_seed, help="training seed (default 0; held-out uses 1)")
     tune_parser.add_argument("--controller", choices=("h2", "pd", "h2_heave"),
-                             help="h2: lambda, lambda-bar (default); pd: Kp, tau_d, gamma of Prestero's cascade; "
+                             help="h2: lambda, lambda-bar (default); pd: the rate-PD inside a P depth loop by its "
+                                  "loop gains k_theta, k_q, k_z (reported also as Prestero's Kp, tau_d, gamma); "
                                   "h2_heave (with --plant nonlinear): lambda, lambda-bar and the pitch-rate SAS k_q")
     tune_parser.add_argument("--method", choices=("lbfgs", "adam", "paper-grid"),
                              help="optimiser (default lbfgs), or paper-grid: the paper's manual 0.01 tau stepping")

@@ -68,7 +68,7 @@ def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recordin
               on_level: Callable[[dict], None] | None = None) -> dict:
     """Tune at every Ms level and once unconstrained; write front.csv, front.json and front.png."""
     out = outputs.ensure_dir(out)
-    names = [name.replace("minus_gamma", "gamma") for name in config.problem.names]
+    names = list(config.problem.names)
     rows, start = [], config.start
     result = None
     for index, bound in enumerate(levels):
@@ -77,7 +77,7 @@ def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recordin
         row = _row(bound, result, names)
         rows.append(row)
         if result["feasible"]:
-            start = tuple(result[name] if name != "minus_gamma" else -result["gamma"] for name in config.problem.names)
+            start = tuple(result[name] for name in config.problem.names)
         if recording is not None:
             recording.at_iteration(index + 1, {f"front/{key}": row[key] for key in COLUMNS[3:]}, {})
         if on_level is not None:

@@ -193,7 +193,8 @@ def convergence_figure(history, names=("lambda", "lambda-bar")):
 
 
 def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", "lambda-bar [s]"), *,
-                     boundaries: Mapping[str, np.ndarray] | None = None, vehicles: int | None = None):
+                     boundaries: Mapping[str, np.ndarray] | None = None, vehicles: int | None = None,
+                     log_scaled: tuple[bool, bool] = (True, True)):
     """Filled contours of log10 of the objective over a grid of the first two knobs, the optimiser's path,
     and each hard goal's boundary (where its normalised value g crosses 0), hatched on the side that fails it."""
     figure, axis = plt.subplots(figsize=(7.5, 5.8))
@@ -216,8 +217,8 @@ def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", 
     axis.plot(path[:, 0], path[:, 1], color="w", marker="o", ms=3, lw=1)
     axis.plot(path[-1, 0], path[-1, 1], color="r", marker="*", ms=12, ls="", label="tuned")
     axis.plot(path[0, 0], path[0, 1], color="w", marker="s", ms=7, ls="", label="start")
-    axis.set_xscale("log")
-    axis.set_yscale("log")
+    axis.set_xscale("log" if log_scaled[0] else "linear")
+    axis.set_yscale("log" if log_scaled[1] else "linear")
     axis.set_xlabel(names[0])
     axis.set_ylabel(names[1])
     axis.legend(handles=axis.get_legend_handles_labels()[0] + handles, fontsize=8, loc="best")

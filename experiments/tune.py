@@ -34,6 +34,8 @@ from experiments.stages import Stages
 from experiments.tune_config import TuneConfig
 from remus_jax.authority import holdable, steady_fin
 from remus_jax.controllers import (
+    gains_of_pd,
+    pd_of_gains,
     PAPER_LAM,
     PAPER_LAM_BAR,
     PRESTERO_GAMMA,
@@ -192,7 +194,7 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
     if recording is not None and recording.active:
         show = on_iteration
         # Compiled once: the iterations' nominal replays then cost one simulation each.
-        cascade_of = jax.jit(lambda log_params: config.problem.cascade(log_params, scenario.dt))
+        cascade_of = jax.jit(lambda theta: config.problem.cascade(theta, scenario.dt))
 
         def on_iteration(record: Iteration) -> None:
             _log_iteration(recording, config, record, cascade_of)
@@ -215,7 +217,7 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
     stage(f"evaluating the tuned, the paper's and the baseline cascades on {config.training_samples} training and "
           f"{config.held_out_samples} held-out vehicles")
     held_out = sample_fleet(config, config.held_out_seed, config.held_out_samples)
-    tuned = problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)
+    tuned = problem.cascade(problem.encode(params), scenario.dt)
     h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
     pd_paper = pd_cascade(scenario.dt)
     # h2_heave is compared with the paper's own cascade, which has no SAS (k_q = 0).
@@ -224,9 +226,12 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
         pd_cascade(scenario.dt, derivative=problem.derivative), h2_paper, "baseline_h2")
     natural = dict(zip(problem.names, params))
     if config.controller == "pd":
-        natural["gamma"] = -natural.pop("minus_gamma")
+        # The same fin law as Prestero's (Kp, tau_d, gamma), where there is one (k_theta > 0).
+        as_pd = pd_of_gains(*params)
+        natural["as_pd"] = None if as_pd is None else dict(zip(("Kp", "tau_d", "gamma"), as_pd))
     paper_settings = {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR} if h2_family else {
-        "Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA, "derivative": problem.derivative}
+        "Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA, "derivative": problem.derivative,
+        **dict(zip(problem.names, gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)))}
     result = {
         "controller": config.controller, "method": config.method, "scenario": config.scenario_name, **natural,
         "objective": found["cost"], "converged": found["converged"], "feasible": found["feasible"],
@@ -293,15 +298,17 @@ def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
 
 
 def active_bounds(config: TuneConfig, params) -> list[str]:
-    """The knobs within 0.1% (in log) of a box bound, e.g. ["lam_bar at its upper bound 100"]."""
+    """The knobs within 0.1% of a box bound on their search scale (log or linear), e.g.
+    ["lam_bar at its upper bound 100"]."""
     box, names = config.box, config.problem.names
+    low, high, value = (np.asarray(box.encode(point)) for point in (box.lower, box.upper, params))
     active = []
-    for name, value, low, high in zip(names, params, box.lower, box.upper):
-        span = math.log(high / low)
-        if math.log(value / low) <= 1e-3 * span:
-            active.append(f"{name} at its lower bound {low:g}")
-        elif math.log(high / value) <= 1e-3 * span:
-            active.append(f"{name} at its upper bound {high:g}")
+    for index, name in enumerate(names):
+        span = high[index] - low[index]
+        if value[index] - low[index] <= 1e-3 * span:
+            active.append(f"{name} at its lower bound {box.lower[index]:g}")
+        elif high[index] - value[index] <= 1e-3 * span:
+            active.append(f"{name} at its upper bound {box.upper[index]:g}")
     return active
 
 
@@ -343,9 +350,9 @@ def tune_blueprint(config: TuneConfig):
 
 def _log_iteration(recording: viewer.Recording, config: TuneConfig, record: Iteration, cascade_of) -> None:
     """The iteration's loss, knobs and gradient norm, and the nominal depth response at its knobs
-    (`cascade_of`: log knobs -> the cascade)."""
+    (`cascade_of`: theta, the problem's coordinates -> the cascade)."""
     scenario = config.run.scenario
-    cascade = cascade_of(jnp.log(jnp.asarray(record.params)))
+    cascade = cascade_of(config.problem.encode(record.params))
     nominal = config.run.simulate(cascade=cascade)
     values = {"tuning/loss": record.loss, "tuning/grad_norm": record.grad_norm}
     values |= {f"tuning/{name}": value for name, value in zip(config.problem.names, record.params)}
@@ -393,7 +400,7 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     scenario = config.run.scenario
     cost = jax.jit(fleet_cost_function(config.problem, subset, scenario, fleet_delay_line(subset, scenario),
                                        config.objective, include=jnp.asarray(train.include[:count])))
-    tried = [(params, radius, float(cost(jnp.log(jnp.asarray(params))))) for params, radius in stable]
+    tried = [(params, radius, float(cost(config.problem.encode(params)))) for params, radius in stable]
     params, radius, objective = min(tried, key=lambda entry: entry[2])
     stage(f"start {dict(zip(config.problem.names, np.round(params, 4)))}: worst spectral radius {radius:.5f} "
           f"({found.stable_points} of {found.points} grid points stable on every model), objective {objective:.4g} "
@@ -442,7 +449,7 @@ def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None
 
 
 def _start_cascade(config: TuneConfig):
-    return config.problem.cascade(jnp.log(jnp.asarray(config.initial)), config.run.scenario.dt)
+    return config.problem.cascade(config.problem.encode(config.initial), config.run.scenario.dt)
 
 
 def on_one_device(config: TuneConfig, simulated) -> bool:
@@ -482,7 +489,7 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
         return evaluation.objective, stable, evaluation.robust, evaluation.violations
 
     def check(lam: float, lam_bar: float) -> GridCheck:
-        objective, stable, robust, _ = evaluate(jnp.log(jnp.asarray([lam, lam_bar])), simulated)
+        objective, stable, robust, _ = evaluate(config.problem.encode([lam, lam_bar]), simulated)
         return GridCheck(float(objective), float(robust["pitch_max_T_Delta"]) < bound,
                          bool(stable) and float(robust["depth_max_T_Delta"]) < bound)
 
@@ -500,7 +507,7 @@ def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | No
 
     params, _, met = paper_grid(check, config.box.lower, GRID_STEP_FRACTION * config.run.design.tau,
                                 config.box.upper, history=list(steps), on_step=checkpoint)
-    violations = np.asarray(evaluate(jnp.log(jnp.asarray(params)), simulated)[3])
+    violations = np.asarray(evaluate(config.problem.encode(params), simulated)[3])
     violation = float(np.max(violations, initial=-np.inf))
     return {"params": params, "cost": steps[-1].objective, "converged": met, "feasible": violation <= 0,
             "violation": violation, "history": history, "outer": [], "extra_evaluations": 0,
@@ -524,8 +531,8 @@ def _figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteratio
         _landscape(out, config, train, history, params)
     stages.lap("landscape")
     runs = {
-        "start": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(start)), scenario.dt)),
-        "tuned": config.run.simulate(cascade=problem.cascade(jnp.log(jnp.asarray(params)), scenario.dt)),
+        "start": config.run.simulate(cascade=problem.cascade(problem.encode(start), scenario.dt)),
+        "tuned": config.run.simulate(cascade=problem.cascade(problem.encode(params), scenario.dt)),
     }
     figure = plots.comparison_figure(runs, f"Nominal vehicle: {config.controller.upper()} at the start and tuned",
                                      scenario.fin_limit)
@@ -545,13 +552,11 @@ def _landscape(out: Path, config: TuneConfig, train: Fleet, history: list[Iterat
     small = fleet_cost_function(problem, subset, scenario, fleet_delay_line(subset, scenario), config.objective,
                                 include=jnp.asarray(train.include[:count]))
     path = np.array([record.params for record in history] + [params])
-    low = np.maximum(np.min(path, axis=0) / 2, config.box.lower)
-    high = np.minimum(np.max(path, axis=0) * 2, config.box.upper)
-    # Over the first two knobs; any others stay at their tuned values.
+    # Over the first two knobs, twice the path's span on each one's search scale; any others stay at
+    # their tuned values.
     size = landscape_points(config)
-    first = np.geomspace(low[0], high[0], size)
-    second = np.geomspace(low[1], high[1], size)
-    points = jnp.log(jnp.array([[a, b, *params[2:]] for b in second for a in first]))
+    first, second = (_landscape_axis(config.box, index, path[:, index], size) for index in (0, 1))
+    points = problem.encode(np.array([[a, b, *params[2:]] for b in second for a in first]).T).T
     values = np.asarray(jax.jit(jax.vmap(small))(points))
     # The goals as in the search, on all the margin vehicles; in a computation of their own (no simulation).
     goals = config.goals_in_use if config.goals_in_use.active else None
@@ -564,6 +569,16 @@ def _landscape(out: Path, config: TuneConfig, train: Fleet, history: list[Iterat
     shape = (size, size)
     boundaries = {name: violations[:, i].reshape(shape) for i, name in enumerate(goals.active if goals else ())}
     figure = plots.landscape_figure(first, second, values.reshape(shape), path, problem.names[:2],
-                                    boundaries=boundaries, vehicles=count)
+                                    boundaries=boundaries, vehicles=count, log_scaled=problem.log_scaled[:2])
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)
+
+
+def _landscape_axis(box, index: int, path: np.ndarray, size: int) -> np.ndarray:
+    """`size` points of knob `index` over its path widened by 2x (log) or by its span each way (linear),
+    inside the box."""
+    lower, upper = box.lower[index], box.upper[index]
+    if box.scales[index]:
+        return np.geomspace(max(path.min() / 2, lower), min(path.max() * 2, upper), size)
+    span = max(path.max() - path.min(), 0.1 * (upper - lower))
+    return np.linspace(max(path.min() - span, lower), min(path.max() + span, upper), size)

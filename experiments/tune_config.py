@@ -29,7 +29,7 @@ from typing import Any, Mapping
 
 from experiments import outputs
 from experiments.config import SEED_LIMIT, RunConfig, build_config, check_keys, number, read_toml, whole
-from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D
+from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D, gains_of_pd
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
@@ -58,10 +58,12 @@ paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plant.VE
 
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
-    "pd": ((0.01, 0.01, 0.01), (10.0, 20.0, 10.0), (PRESTERO_KP, PRESTERO_TAU_D, -PRESTERO_GAMMA)),
+    "pd": ((-0.2, 0.01, 0.001), (3.0, 30.0, 10.0), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)),
     "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q)),
 }
-"""Per controller: lower bounds, upper bounds and start (PD's third knob is |gamma|; h2_heave's k_q
+"""Per controller: lower bounds, upper bounds and start. PD's knobs are its loop gains (k_theta, k_q, k_z),
+from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3); k_theta is searched on a linear scale down to -0.2,
+through 0, where no (Kp, tau_d, gamma) exists (`remus_jax.controllers.gains_cascade`). h2_heave's k_q
 starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not
 damped, `remus_jax.heave`). On the
 6-DOF plant a tune without a given start begins at a stabilising sweep's point instead
@@ -170,7 +172,7 @@ class TuneConfig:
 
     @property
     def problem(self) -> H2Problem | PDProblem | H2HeaveProblem:
-        """The knobs: (lam, lam_bar) for H2, (Kp, tau_d, |gamma|) for PD, (lam, lam_bar, k_q) for h2_heave."""
+        """The knobs: (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar, k_q) for h2_heave."""
         if self.controller == "h2_heave":
             return H2HeaveProblem(self.run.design, design_heave_model(self.run.design, self.run.plant))
         return H2Problem(self.run.design) if self.controller == "h2" else PDProblem(self.run.design)
@@ -191,11 +193,11 @@ class TuneConfig:
     @property
     def box(self) -> Box:
         lower, upper, _ = DEFAULT_BOXES[self.controller]
-        return Box(tuple(self.lower or lower), tuple(self.upper or upper))
+        return Box(tuple(self.lower or lower), tuple(self.upper or upper), self.problem.log_scaled)
 
     @property
     def initial(self) -> tuple[float, ...]:
-        """The given start, in the box's positive form (PD: |gamma|), or the default one."""
+        """The given start, or the default one."""
         return tuple(self.start or DEFAULT_BOXES[self.controller][2])
 
     def fingerprint(self) -> str:

@@ -97,8 +97,9 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     const V depth_rate = -U * (theta + coupling * d);
     const V e_seen = z_d - z_meas;
     const V q_meas = q + sig.n_q;
+    const V pitch_output = theta + d + sig.n_theta;
     const CascadeStep<V, NP, ND> cs =
-        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, theta + d + sig.n_theta, q_meas, pitch_limit);
+        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, pitch_output, q_meas, pitch_limit);
     const V theta_d_raw = cs.theta_d_raw, limited = cs.limited, e_theta = cs.e_theta, seen = cs.seen;
     const V command = cs.command;
     // The delay line and the actuator.
@@ -169,7 +170,8 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
         for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + C[Lay::dW + i] * (t_limited - t_theta_d);
         if (on[kDepth])
           for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + dc_t[Lay::dW + i] * (limited - theta_d_raw);
-        const V t_e_theta = t_limited - ttheta;
+        V t_e_theta = t_limited - C[Lay::pW] * ttheta;
+        if (on[kPitch]) t_e_theta = t_e_theta - dc_t[Lay::pW] * pitch_output;
         V t_seen = t_e_theta;
         if constexpr (NM > 0) {
           t_seen = t_seen + row_dot<NM>(C, Lay::mC, tm[jt]);

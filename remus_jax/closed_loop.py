@@ -69,7 +69,7 @@ def loop_blocks(plant: LinearPlant, cascade: Cascade, dt: float) -> LoopBlocks:
     def core(state, applied):
         x, pitch, depth = jnp.split(state, sizes)
         depth, theta_d = cascade.depth.step(depth, -x[plant.z], -plant.U * x[plant.theta])
-        pitch, command = cascade.pitch.step(pitch, theta_d - x[plant.theta], x[plant.q])
+        pitch, command = cascade.pitch.step(pitch, theta_d - cascade.weighted(x[plant.theta]), x[plant.q])
         return jnp.concatenate([Phi @ x + Gamma * applied, pitch, depth]), command
 
     zero = jnp.zeros(n_x + n_p + n_d, dtype=Phi.dtype)

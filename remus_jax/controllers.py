@@ -147,11 +147,19 @@ class Cascade:
     Attributes:
         pitch, depth: the two controllers.
         model: the IMC anti-windup model of the pitch loop, or None (no anti-windup).
+        pitch_weight: w in the pitch error e_theta = theta_d - w (theta + d), or None for 1. The
+            loop-gain form (`gains_cascade`) sets it to k_theta, so its depth loop's output is a
+            fin demand and the pitch feedback may go to zero without a gain growing without bound.
     """
 
     pitch: LinearController
     depth: LinearController
     model: InternalModel | None = None
+    pitch_weight: jax.Array | None = None
+
+    def weighted(self, pitch_output):
+        """w (theta + d): what the pitch error subtracts from theta_d."""
+        return pitch_output if self.pitch_weight is None else self.pitch_weight * pitch_output
 
     def init(self, dtype) -> CascadeState:
         """Every loop at rest."""
@@ -173,7 +181,7 @@ class Cascade:
             if self.depth.windup is not None:
                 depth_state = depth_state + self.depth.windup * (limited - theta_d)
             theta_d = limited
-        e_theta = theta_d - pitch_output
+        e_theta = theta_d - self.weighted(pitch_output)
         seen = e_theta if self.model is None else e_theta + dot(self.model.C, state.model)
         pitch_state, command = self.pitch.step(state.pitch, seen, q)
         return CascadeState(pitch_state, depth_state, state.model), theta_d, e_theta, command
@@ -407,3 +415,33 @@ def pd_cascade(
 ) -> Cascade:
     """Prestero's cascade: PD pitch loop inside a proportional depth loop."""
     return Cascade(pitch=pd_pitch(Kp, tau_d, dt, derivative=derivative, N=N), depth=p_depth(gamma))
+
+
+def gains_cascade(k_theta, k_q, k_z) -> Cascade:
+    """The rate-PD inside a P depth loop written as its three loop gains,
+
+        delta_s = k_theta (theta + d) + k_q q + k_z e_z,
+
+    regular where the pitch feedback k_theta goes to zero or below (the (Kp, tau_d, gamma) form has
+    k_theta = Kp, k_q = Kp tau_d, k_z = -Kp gamma, so gamma grows as 1/Kp there). It is the cascade
+    with a unit pitch loop on theta_d - k_theta (theta + d), rate gain k_q, and a depth loop
+    theta_d = -k_z e_z whose output is a fin demand [rad] (k_z > 0 with gamma < 0): a pitch command limit bounds that demand.
+    """
+    for name, value in (("k_theta", k_theta), ("k_q", k_q), ("k_z", k_z)):
+        require_finite(name, value)
+    k_theta, k_q, k_z = (jnp.asarray(value, dtype=float) for value in (k_theta, k_q, k_z))
+    empty = (jnp.zeros((0, 0), k_q.dtype), jnp.zeros((0, 2), k_q.dtype), jnp.zeros((0,), k_q.dtype))
+    pitch = LinearController(*empty, D=jnp.stack([-jnp.ones_like(k_q), k_q]), uses_rate=True)
+    return Cascade(pitch=pitch, depth=p_depth(-k_z), pitch_weight=k_theta)
+
+
+def gains_of_pd(Kp, tau_d, gamma) -> tuple[float, float, float]:
+    """(k_theta, k_q, k_z) of the rate-PD cascade (Kp, tau_d, gamma): the same fin law."""
+    return Kp, Kp * tau_d, -Kp * gamma
+
+
+def pd_of_gains(k_theta, k_q, k_z) -> tuple[float, float, float] | None:
+    """(Kp, tau_d, gamma) of the loop gains, or None where k_theta <= 0 (no such PD)."""
+    if not k_theta > 0:
+        return None
+    return k_theta, k_q / k_theta, -k_z / k_theta

@@ -148,8 +148,8 @@ inline V sigmoid(V x) { return 1.0 / (1.0 + exp_lanes(-x)); }
 // Offsets of each block of the control vector, for pitch, depth and model sizes NP, ND, NM.
 template <int NP, int ND, int NM>
 struct Layout {
-  static constexpr int pA = 0, pB = pA + NP * NP, pC = pB + NP * 2, pD = pC + NP;
-  static constexpr int dA = pD + 2, dB = dA + ND * ND, dC = dB + ND * 2, dD = dC + ND, dW = dD + 2;
+  static constexpr int pA = 0, pB = pA + NP * NP, pC = pB + NP * 2, pD = pC + NP, pW = pD + 2;
+  static constexpr int dA = pW + 1, dB = dA + ND * ND, dC = dB + ND * 2, dD = dC + ND, dW = dD + 2;
   static constexpr int mPhi = dW + ND, mG = mPhi + NM * NM, mC = mG + NM;
   static constexpr int size = mC + NM;
 };
@@ -219,7 +219,7 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
   s.theta_d_raw = theta_d;
   s.limited = clip_value(theta_d, -pitch_limit, pitch_limit);
   for (int i = 0; i < ND; ++i) s.dnext[i] = s.dnext[i] + C[Lay::dW + i] * (s.limited - s.theta_d_raw);
-  s.e_theta = s.limited - pitch_output;
+  s.e_theta = s.limited - C[Lay::pW] * pitch_output;  // the pitch weight, 1 but for the loop-gain form
   s.seen = NM > 0 ? s.e_theta + row_dot<NM>(C, Lay::mC, m) : s.e_theta;
   s.command = row_dot<NP>(C, Lay::pC, pc) + C[Lay::pD] * s.seen + C[Lay::pD + 1] * q_meas;
   for (int i = 0; i < NP; ++i)

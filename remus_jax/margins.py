@@ -68,7 +68,8 @@ def margin_omega(dt: float, points: int = 1500) -> jax.Array:
 class ControllerResponses(NamedTuple):
     """C_e, C_r and C1 on a frequency grid: they do not depend on the vehicle, so compute them once.
     `depth_rate` is the depth controller's response to its rate input, the depth-rate estimate -U theta
-    (None for a depth loop that does not read it)."""
+    (None for a depth loop that does not read it); `pitch_weight` the cascade's weight on the pitch it
+    feeds back (`remus_jax.controllers.Cascade.pitch_weight`, 1 unless set)."""
 
     omega: jax.Array
     pitch_error: jax.Array
@@ -76,6 +77,7 @@ class ControllerResponses(NamedTuple):
     depth: jax.Array
     hold: jax.Array
     depth_rate: jax.Array | None = None
+    pitch_weight: jax.Array | float = 1.0
 
 
 @functools.partial(jax.jit, static_argnames=("dt",))
@@ -90,7 +92,8 @@ def controller_responses(cascade: Cascade, dt: float, omega: jax.Array) -> Contr
     depth_rate = None
     if cascade.depth.uses_rate:
         depth_rate = (controller_response(cascade.depth, omega, dt, rate_gain=1.0) - depth) / (1j * omega)
-    return ControllerResponses(omega, error, rate, depth, (1.0 - jnp.exp(-s_dt)) / s_dt, depth_rate)
+    weight = 1.0 if cascade.pitch_weight is None else cascade.pitch_weight
+    return ControllerResponses(omega, error, rate, depth, (1.0 - jnp.exp(-s_dt)) / s_dt, depth_rate, weight)
 
 
 def loop_gain(vehicle: Vehicle, responses: ControllerResponses) -> jax.Array:
@@ -98,7 +101,7 @@ def loop_gain(vehicle: Vehicle, responses: ControllerResponses) -> jax.Array:
     omega = responses.omega
     G = pitch_plant_response(vehicle, omega)
     G1 = -vehicle.U / (1j * omega)
-    depth = 1.0 + responses.depth * G1
+    depth = responses.pitch_weight + responses.depth * G1
     if responses.depth_rate is not None:
         depth = depth + vehicle.U * responses.depth_rate
     controller = responses.pitch_error * depth - 1j * omega * responses.pitch_rate
@@ -181,9 +184,10 @@ def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> 
     """L(jw) at the fin input for any linear plant (e.g. the 6-DOF vehicle's linearisation at trim,
     `remus_jax.flight_model`), with input delay tau:
 
-        L = H e^{-jw tau} [C_e (P_theta + C1 P_z + U C1_r P_theta) - C_r P_q],
+        L = H e^{-jw tau} [C_e (w P_theta + C1 P_z + U C1_r P_theta) - C_r P_q],
 
-    P_theta, P_z, P_q the plant's responses from the fin to theta, z and the measured rate q. The
+    P_theta, P_z, P_q the plant's responses from the fin to theta, z and the measured rate q, w the
+    cascade's pitch weight (1 but for the loop-gain form, `remus_jax.controllers.gains_cascade`). The
     3-state model has P_q = jw P_theta and P_z = -U P_theta / (jw), which is `loop_gain`; a rolled
     vehicle's q is not theta' (see `remus_jax.flight_model`).
     """
@@ -211,7 +215,7 @@ def plant_response_on(plant: LinearPlant, tau, omega: jax.Array) -> PlantRespons
 
 def response_loop_gain(response: PlantResponse, responses: ControllerResponses) -> jax.Array:
     """`plant_loop_gain` from the plant's `PlantResponse` on the controllers' grid."""
-    pitch_reference = response.theta + responses.depth * response.z
+    pitch_reference = responses.pitch_weight * response.theta + responses.depth * response.z
     if responses.depth_rate is not None:
         pitch_reference = pitch_reference + response.U * responses.depth_rate * response.theta
     controller = responses.pitch_error * pitch_reference - responses.pitch_rate * response.q

@@ -162,12 +162,15 @@ def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fo
 def _control_vector(cascade: Cascade, dtype) -> jax.Array:
     """The cascade's coefficients in the kernel's order (rate columns of a controller that does not
     read its rate are zero, as the simulator skips them)."""
-    parts = []
-    for controller in (cascade.pitch, cascade.depth):
+
+    def coefficients(controller):
         B, D = controller.B, controller.D
         if not controller.uses_rate:
             B, D = B.at[:, 1].set(0.0), D.at[1].set(0.0)
-        parts += [controller.A.ravel(), B.ravel(), controller.C, D]
+        return [controller.A.ravel(), B.ravel(), controller.C, D]
+
+    weight = jnp.ones(()) if cascade.pitch_weight is None else cascade.pitch_weight
+    parts = coefficients(cascade.pitch) + [weight] + coefficients(cascade.depth)
     depth = cascade.depth
     parts.append(jnp.zeros_like(depth.C) if depth.windup is None else depth.windup)
     if cascade.model is not None:

@@ -87,19 +87,34 @@ class LoopResponses(NamedTuple):
     Delta_1m: jax.Array
 
 
-def _nominal_loops(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array):
-    """C, G, T, G2 and T1 of the nominal loop."""
+def _pitch_controllers(cascade: Cascade, omega: jax.Array, dt: float):
+    """C, the pitch loop's controller on the fed-back pitch (its rate path folded in), and its
+    controller from theta_d, None where that is C_e and the pitch weight is 1."""
     C = controller_response(cascade.pitch, omega, dt, rate_gain=-1.0)
+    if cascade.pitch_weight is None:
+        return C, None
+    error = controller_response(cascade.pitch, omega, dt)
+    return C + (cascade.pitch_weight - 1.0) * error, error
+
+
+def _pitch_tracking(G: jax.Array, C: jax.Array, reference: jax.Array | None) -> jax.Array:
+    """theta / theta_d of a pitch loop: T = G C / (1 + G C), or G C_e / (1 + G C) for a weighted one."""
+    return complementary(G * C) if reference is None else G * reference / (1.0 + G * C)
+
+
+def _nominal_loops(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array):
+    """C, the reference path, G, T, G2 and T1 of the nominal loop."""
+    C, reference = _pitch_controllers(cascade, omega, dt)
     C1 = controller_response(cascade.depth, omega, dt)
     G = pitch_plant_response(nominal, omega)
     T = complementary(G * C)
-    G2 = -nominal.U / (1j * omega) * T
-    return C, G, T, G2, complementary(G2 * C1)
+    G2 = -nominal.U / (1j * omega) * _pitch_tracking(G, C, reference)
+    return C, reference, G, T, G2, complementary(G2 * C1)
 
 
 def loop_responses(nominal: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> tuple[jax.Array, jax.Array]:
     """T and T1 of `cascade` on one vehicle."""
-    _, _, T, _, T1 = _nominal_loops(nominal, cascade, dt, omega)
+    _, _, _, T, _, T1 = _nominal_loops(nominal, cascade, dt, omega)
     return T, T1
 
 
@@ -108,11 +123,11 @@ def uncertainty_responses(
     nominal: Vehicle, vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array
 ) -> LoopResponses:
     """T, T1 of the nominal loop and the bounds Delta_m, Delta_1m over `vehicles` (batched; jitted)."""
-    C, G, T, G2, T1 = _nominal_loops(nominal, cascade, dt, omega)
+    C, reference, G, T, G2, T1 = _nominal_loops(nominal, cascade, dt, omega)
 
     def bounds(vehicle):
         G_tilde = pitch_plant_response(vehicle, omega)
-        G2_tilde = -vehicle.U / (1j * omega) * complementary(G_tilde * C)
+        G2_tilde = -vehicle.U / (1j * omega) * _pitch_tracking(G_tilde, C, reference)
         return jnp.abs(G_tilde / G - 1.0), jnp.abs(G2_tilde / G2 - 1.0)
 
     pitch_bounds, depth_bounds = jax.vmap(bounds)(vehicles)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax.controllers import h2_cascade, pd_cascade
+from remus_jax.controllers import gains_cascade, h2_cascade, pd_cascade
 from remus_jax.export import sampled_tf
 from remus_jax.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins, worst_margins
 from remus_jax.plant import REMUS_NOMINAL
@@ -109,10 +109,18 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
         np.testing.assert_allclose(theta, reference, rtol=1e-9)
 
 
-def test_margins_on_the_6dof_linearisation_agree_with_python_control():
+@pytest.mark.parametrize("cascade, weight, ms_range", [
+    # A rate-PD that flies the 6-DOF vehicle (Kp, tau_d, gamma) = (0.08718, 11.81, -1.020): on the
+    # heave-pitch-surge loop Ms is about 2.3, where the 4-state model says 3.8.
+    (pd_cascade(DT, 0.08718, 11.81, -1.020, derivative="rate"), 1.0, (2.0, 2.6)),
+    # The loop-gain form with no pitch feedback (k_theta = 0), which no (Kp, tau_d, gamma) reaches.
+    (gains_cascade(0.0, 0.97, 0.053), 0.0, (1.8, 2.2)),
+], ids=["pd-rate", "gains-k_theta-0"])
+def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
     """The full model at trim (`remus_jax.flight_model`) against an independent one: central differences
     of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,
-    and the loop's margins by python-control from the state-space responses of theta, z and q."""
+    and the loop's margins by python-control from the state-space responses of theta, z and q, with the
+    pitch feedback weighted by hand (`weight`)."""
     from remus_jax.closed_loop import closed_loop_matrix, decay_rate, spectral_radius
     from remus_jax.flight_model import flight_model
     from remus_jax.margins import plant_margins
@@ -120,8 +128,6 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control():
     from remus_jax.sixdof import derivative
 
     vehicle = fly(REMUS_NOMINAL)
-    # A rate-PD that flies the 6-DOF vehicle (Kp, tau_d, gamma).
-    cascade = pd_cascade(DT, 0.08718, 11.81, -1.020, derivative="rate")
     x0, inputs0 = np.asarray(vehicle.x0, float), np.asarray(vehicle.inputs0, float)
     params = vehicle.constants()
 
@@ -141,7 +147,7 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control():
     error, rate = sampled_tf(cascade.pitch, DT)(z), sampled_tf(cascade.pitch, DT, rate_input=True)(z)
     depth = sampled_tf(cascade.depth, DT)(z)
     hold = (1 - np.exp(-s * DT)) / (s * DT)
-    L = hold * np.exp(-s * float(vehicle.tau)) * (error * (P_theta + depth * P_z) - rate * P_q)
+    L = hold * np.exp(-s * float(vehicle.tau)) * (error * (weight * P_theta + depth * P_z) - rate * P_q)
     gm, pm, sm, _, wc, _ = ct.stability_margins(ct.frd(L, omega), returnall=True)
     model = flight_model(vehicle)
     ours = plant_margins(model, vehicle.tau, controller_responses(cascade, DT, margin_omega(DT)))
@@ -149,8 +155,7 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control():
     radius = spectral_radius(closed_loop_matrix(model, cascade, DT, 8))
     assert radius < 1
     assert float(decay_rate(model, cascade, DT, 8)) == pytest.approx(-np.log(radius) / DT, rel=1e-6)
-    # The heave-pitch-surge loop of this point: Ms about 2.3, where the 4-state model says 3.8.
-    assert 2.0 < float(ours.ms) < 2.6
+    assert ms_range[0] < float(ours.ms) < ms_range[1]
     np.testing.assert_allclose(float(ours.ms), 1.0 / np.min(sm), rtol=5e-3)
     # The plant is open-loop unstable: the stable loop's margins are the phase either way to -1 and the
     # smallest extra delay that brings L there, from python-control's crossings.

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from remus_jax import native
-from remus_jax.controllers import h2_cascade, pd_cascade
+from remus_jax.controllers import gains_cascade, h2_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs
 from remus_jax.heave import design_heave_model, h2_heave_cascade
@@ -56,10 +56,12 @@ def random_case(rng: np.random.Generator):
     scenario = Scenario(dt=dt, horizon=300.0, reference_depth=float(rng.uniform(0.5, 5.0)),
                         pitch_disturbance=float(np.radians(rng.uniform(-5, 5))), pitch_disturbance_time=60.0,
                         depth_disturbance=float(rng.uniform(-0.5, 0.5)), depth_disturbance_time=100.0, **options)
-    kind = str(rng.choice(["h2", "h2-plain", "pd-error", "pd-rate", "pd-filtered"]))
+    kind = str(rng.choice(["h2", "h2-plain", "pd-error", "pd-rate", "pd-filtered", "gains"]))
     if kind.startswith("h2"):
         cascade = h2_cascade(REMUS_NOMINAL, float(rng.uniform(5, 12)), float(rng.uniform(8, 18)), dt,
                              anti_windup=kind == "h2")
+    elif kind == "gains":
+        cascade = gains_cascade(float(rng.uniform(-0.02, 0.3)), float(rng.uniform(0.3, 0.9)), float(rng.uniform(0.03, 0.2)))
     else:
         cascade = pd_cascade(dt, float(rng.uniform(0.15, 0.3)), float(rng.uniform(1.5, 3.0)),
                              float(-rng.uniform(0.2, 0.6)), derivative=kind.split("-")[1])
@@ -119,9 +121,13 @@ def random_flight(rng: np.random.Generator):
                         pitch_disturbance=float(np.radians(rng.uniform(-1, 1))), pitch_disturbance_time=150.0,
                         depth_disturbance=float(rng.uniform(-0.3, 0.3)), depth_disturbance_time=200.0, **options)
     plant = NonlinearPlant(substeps=int(rng.choice([1, 2])), heading_gain=1.0 if rng.random() < 0.7 else None)
-    if rng.random() < 0.5:
+    choice = rng.random()
+    if choice < 0.4:
         kind = "h2-heave"
         cascade = h2_heave_cascade(design_heave_model(REMUS_NOMINAL, plant), REMUS_NOMINAL, 31.54, 3.389, 1.79, dt)
+    elif choice < 0.7:
+        kind = "gains"
+        cascade = gains_cascade(float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.9, 1.2)), float(rng.uniform(0.04, 0.08)))
     else:
         kind = "pd-rate"
         cascade = pd_cascade(dt, 0.08718, 11.81, -1.02, derivative="rate")
@@ -241,18 +247,23 @@ def knob_jacobian(vehicles, scenario, engine: str, problem: str):
 
     def costs(log_params):
         knobs = jnp.exp(log_params)
-        cascade = (h2_cascade(REMUS_NOMINAL, knobs[0], knobs[1], scenario.dt) if problem == "h2" else
-                   pd_cascade(scenario.dt, knobs[0], knobs[1], -knobs[2], derivative="rate"))
+        if problem == "gains":  # k_theta as it is (it may be 0 or below), the others in log
+            cascade = gains_cascade(log_params[0], knobs[1], knobs[2])
+        elif problem == "h2":
+            cascade = h2_cascade(REMUS_NOMINAL, knobs[0], knobs[1], scenario.dt)
+        else:
+            cascade = pd_cascade(scenario.dt, knobs[0], knobs[1], -knobs[2], derivative="rate")
         return jnp.stack(fleet_costs(vehicles, cascade, scenario, delay, fold, engine))
 
-    point = jnp.log(jnp.array([10.2, 15.8] if problem == "h2" else [0.3, 3.0, 0.3]))
+    point = {"h2": jnp.log(jnp.array([10.2, 15.8])), "pd": jnp.log(jnp.array([0.3, 3.0, 0.3])),
+             "gains": jnp.array([0.05, np.log(0.9), np.log(0.09)])}[problem]
     basis = jnp.eye(point.shape[0])
     # The tuner's own form: one jvp per knob, vmapped (tuning.objective.value_and_forward_grad).
     return jax.jit(lambda p: jax.vmap(lambda e: jax.jvp(costs, (p,), (e,)), out_axes=(None, 0))(basis))(point)
 
 
 @needs_kernel
-@pytest.mark.parametrize("problem", ["h2", pytest.param("pd", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("problem", ["h2", "gains", pytest.param("pd", marks=pytest.mark.slow)])
 def test_tangents_agree_with_the_scan_and_with_differences(problem):
     scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0,
                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=float(np.radians(20.0)))

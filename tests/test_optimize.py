@@ -6,7 +6,7 @@ import pytest
 
 from remus_jax.validation import RemusValueError
 from tuning.objective import Box
-from tuning.optimize import Settings, forward_mode, minimize, to_log_params, to_unconstrained
+from tuning.optimize import Settings, forward_mode, minimize, to_theta, to_unconstrained
 
 BOX = Box((0.5, 0.5), (50.0, 50.0))
 
@@ -18,7 +18,11 @@ def bowl(log_params):
 
 def test_box_round_trip():
     u = to_unconstrained(BOX, (10.2, 15.8))
-    np.testing.assert_allclose(jnp.exp(to_log_params(BOX, u)), [10.2, 15.8], rtol=1e-5)
+    np.testing.assert_allclose(jnp.exp(to_theta(BOX, u)), [10.2, 15.8], rtol=1e-5)
+    mixed = Box((-0.2, 0.5), (2.0, 50.0), log_scaled=(False, True))
+    u = to_unconstrained(mixed, (0.0, 15.8))
+    np.testing.assert_allclose(mixed.decode(to_theta(mixed, u)), [0.0, 15.8], atol=1e-6)
+    np.testing.assert_allclose(to_theta(mixed, u), [0.0, np.log(15.8)], atol=1e-6)
 
 
 def test_forward_mode_wrapper_gives_the_reverse_gradient():

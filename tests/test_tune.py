@@ -142,12 +142,20 @@ def test_bad_tuning_configuration(tables, fragment):
 def test_tune_pd_gains(tmp_path):
     config = quick(controller="pd", settings=Settings(max_iterations=2), max_outer=1)
     result = tune(tmp_path, config)
-    assert result["controller"] == "pd" and result["gamma"] < 0 < result["Kp"] and result["tau_d"] > 0
+    assert result["controller"] == "pd" and result["k_q"] > 0 and result["k_z"] > 0
+    # Both forms: the loop gains, and Prestero's (Kp, tau_d, gamma) of the same fin law where k_theta > 0.
+    if result["k_theta"] > 0:
+        as_pd = result["as_pd"]
+        assert (as_pd["Kp"], as_pd["Kp"] * as_pd["tau_d"], -as_pd["Kp"] * as_pd["gamma"]) == pytest.approx(
+            (result["k_theta"], result["k_q"], result["k_z"]))
+    else:
+        assert result["as_pd"] is None
     assert "baseline_h2" in result and result["paper_values"]["Kp"] == pytest.approx(0.21)
+    assert result["paper_values"]["k_z"] == pytest.approx(0.21 * 1.3)
     assert result["paper_values"]["derivative"] == "rate"
     header = open(tmp_path / "history.csv").readline().strip()
-    assert header == "iteration,loss,Kp,tau_d,minus_gamma,grad_norm,wall_s"
-    with pytest.raises(RemusValueError, match="pd tunes Kp, tau_d, minus_gamma; lower, upper and start need 3 entries"):
+    assert header == "iteration,loss,k_theta,k_q,k_z,grad_norm,wall_s"
+    with pytest.raises(RemusValueError, match="pd tunes k_theta, k_q, k_z; lower, upper and start need 3 entries"):
         dataclasses.replace(TINY, controller="pd", start=(10.2, 15.8))
 
 

@@ -85,14 +85,14 @@ def minimize_augmented(
     if data is None:
         evaluate, data = _with_data(evaluate), ()
     if state is None:
-        constraints = jax.eval_shape(evaluate, jnp.log(jnp.asarray(start, dtype=float)), data)[1].shape[0]
+        constraints = jax.eval_shape(evaluate, box.encode(start), data)[1].shape[0]
         state = fresh_state(constraints)
     history = [] if history is None else history
     point = tuple(state["records"][-1]["params"]) if state["records"] else tuple(start)
     converged = bool(state["records"]) and state["records"][-1].get("done", False)
     evaluate_jit = jax.jit(evaluate)
     if state["scale"] is None:
-        state["scale"] = max(abs(float(evaluate_jit(jnp.log(jnp.asarray(point)), data)[0])), 1e-12)
+        state["scale"] = max(abs(float(evaluate_jit(box.encode(point), data)[0])), 1e-12)
 
     def inner_cost(log_params, args):
         # The multipliers, penalty and scale are traced arguments: new values reuse the compiled search.
@@ -115,7 +115,7 @@ def minimize_augmented(
         args = (multipliers, jnp.asarray(penalty, multipliers.dtype), jnp.asarray(scale, multipliers.dtype), data)
         point, _, inner_iterations, inner_converged, _ = minimize(
             inner_cost, box, point, settings, args=args, on_iteration=record, resume=resume, final_value=False)
-        f, g, g_true = (np.asarray(v) for v in evaluate_jit(jnp.log(jnp.asarray(point)), data))
+        f, g, g_true = (np.asarray(v) for v in evaluate_jit(box.encode(point), data))
         violation = float(np.max(g_true, initial=-np.inf))
         previous = state["records"][-1] if state["records"] else None
         state["multipliers"] = [float(v) for v in update_multipliers(g, multipliers, penalty)]

@@ -158,23 +158,56 @@ def fleet_objective(costs: RunningCosts, margins: Mapping[str, jax.Array] | None
 
 @dataclasses.dataclass(frozen=True)
 class Box:
-    """Bounds on the natural (not log) parameters, lower < upper, both > 0."""
+    """Bounds on the natural parameters, lower < upper, finite, and how each knob is searched.
+
+    log_scaled: per knob, True for a log scale (then lower > 0), False for a linear one (a knob that
+        may reach zero or change sign, e.g. the pitch feedback k_theta); None: every knob on a log scale.
+    """
 
     lower: tuple[float, ...]
     upper: tuple[float, ...]
+    log_scaled: tuple[bool, ...] | None = None
 
     def __post_init__(self) -> None:
-        if len(self.lower) != len(self.upper):
+        if len(self.lower) != len(self.upper) or len(self.scales) != len(self.lower):
             raise RemusValueError(f"bounds {self.lower} and {self.upper} have different lengths")
-        for low, high in zip(self.lower, self.upper):
-            if not (0 < low < high and math.isfinite(high)):
-                raise RemusValueError(f"bounds [{low:g}, {high:g}] are not allowed; need 0 < lower < upper < inf")
+        for low, high, log in zip(self.lower, self.upper, self.scales):
+            if log and not (0 < low < high and math.isfinite(high)):
+                raise RemusValueError(f"bounds [{low:g}, {high:g}] are not allowed on a log scale; need "
+                                      "0 < lower < upper < inf")
+            if not (low < high and math.isfinite(low) and math.isfinite(high)):
+                raise RemusValueError(f"bounds [{low:g}, {high:g}] are not allowed; need finite lower < upper")
+
+    @property
+    def scales(self) -> tuple[bool, ...]:
+        """Per knob: True where it is searched on a log scale."""
+        return (True,) * len(self.lower) if self.log_scaled is None else tuple(self.log_scaled)
+
+    def encode(self, point) -> jax.Array:
+        """theta, the search's coordinates, of natural parameters: log where log-scaled."""
+        return encode(self.scales, point)
+
+    def decode(self, theta) -> jax.Array:
+        """The natural parameters of theta."""
+        return decode(self.scales, theta)
 
     def check(self, point: tuple[float, ...], names: tuple[str, ...]) -> None:
         """Raise unless `point` lies inside the box."""
         for name, value, low, high in zip(names, point, self.lower, self.upper):
             if not low <= value <= high:
                 raise RemusValueError(f"start {name} = {value:g} is outside its bounds [{low:g}, {high:g}]")
+
+
+def encode(scales: tuple[bool, ...], point) -> jax.Array:
+    """theta of natural parameters `point`: log(knob) for a log-scaled knob, the knob itself otherwise."""
+    values = jnp.asarray(point, dtype=float)
+    return jnp.stack([jnp.log(values[i]) if log else values[i] for i, log in enumerate(scales)])
+
+
+def decode(scales: tuple[bool, ...], theta) -> jax.Array:
+    """The natural parameters of theta (`encode`'s inverse)."""
+    theta = jnp.asarray(theta)
+    return jnp.stack([jnp.exp(theta[i]) if log else theta[i] for i, log in enumerate(scales)])
 
 
 def value_and_forward_grad(function: Callable[[jax.Array], jax.Array], point: jax.Array):

@@ -1,7 +1,8 @@
 """Minimise a fleet cost over a few controller knobs with optax.
 
 The knobs live in a box; the optimiser works on unconstrained u with
-log(knob) = log(lower) + (log(upper) - log(lower)) sigmoid(u), so every iterate is
+theta = theta(lower) + (theta(upper) - theta(lower)) sigmoid(u), theta = log(knob) for a log-scaled
+knob and the knob itself for a linear one (`tuning.objective.Box`), so every iterate is
 inside the box and L-BFGS sees a smooth problem. Gradients come from forward mode
 (`forward_mode`), and `optax.apply_if_finite` drops any update whose gradient is
 not finite, so a NaN never reaches the parameters.
@@ -86,15 +87,15 @@ class Settings:
 
 def to_unconstrained(box: Box, point) -> jax.Array:
     """u for natural parameters `point` strictly inside `box`."""
-    low, high = jnp.log(jnp.asarray(box.lower)), jnp.log(jnp.asarray(box.upper))
-    fraction = (jnp.log(jnp.asarray(point, dtype=float)) - low) / (high - low)
+    low, high = box.encode(box.lower), box.encode(box.upper)
+    fraction = (box.encode(point) - low) / (high - low)
     fraction = jnp.clip(fraction, 1e-6, 1 - 1e-6)
     return jnp.log(fraction) - jnp.log1p(-fraction)
 
 
-def to_log_params(box: Box, u: jax.Array) -> jax.Array:
-    """log(natural parameters) for unconstrained `u`."""
-    low, high = jnp.log(jnp.asarray(box.lower)), jnp.log(jnp.asarray(box.upper))
+def to_theta(box: Box, u: jax.Array) -> jax.Array:
+    """theta (`Box.encode`: log for a log-scaled knob) for unconstrained `u`."""
+    low, high = box.encode(box.lower), box.encode(box.upper)
     return low + (high - low) * jax.nn.sigmoid(u)
 
 
@@ -122,7 +123,7 @@ def _transformation(settings: Settings) -> optax.GradientTransformation:
 @functools.lru_cache(maxsize=16)
 def _stepper(cost: Callable, box: Box, settings: Settings):
     """The jitted iteration of `minimize`, built once per cost, box and settings (no recompiles)."""
-    objective = forward_mode(lambda u, args: cost(to_log_params(box, u), args))
+    objective = forward_mode(lambda u, args: cost(to_theta(box, u), args))
     transformation = _transformation(settings)
     # L-BFGS keeps the line search's last value and gradient in its state; reuse them.
     value_and_grad = (
@@ -188,7 +189,7 @@ def minimize(
         history = list(history)
     converged = _converged(history, settings)
     while not converged and len(history) < settings.max_iterations:
-        params = tuple(float(v) for v in jnp.exp(to_log_params(box, u)))
+        params = tuple(float(v) for v in box.decode(to_theta(box, u)))
         u, state, value, grad_norm, evaluations = step(u, state, args)
         # The loss and gradient norm belong to `params`, the point this iteration started from.
         record = Iteration(len(history) + 1, float(value), params, float(grad_norm), int(evaluations))
@@ -196,8 +197,8 @@ def minimize(
         if on_iteration is not None:
             on_iteration(record, u, state)
         converged = _converged(history, settings)
-    final = jnp.exp(to_log_params(box, u))
-    value = _jitted(cost)(to_log_params(box, u), args) if final_value else math.nan
+    final = box.decode(to_theta(box, u))
+    value = _jitted(cost)(to_theta(box, u), args) if final_value else math.nan
     return tuple(float(v) for v in final), float(value), len(history), converged, history
 
 

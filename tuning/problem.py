@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.closed_loop import LinearPlant, decay_rate
-from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
+from remus_jax.controllers import Cascade, gains_cascade, h2_cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
@@ -22,36 +22,56 @@ from remus_jax.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import Goals, constraint_vector
-from tuning.objective import Objective, fleet_objective
+from tuning.objective import Objective, decode, encode, fleet_objective
+
+
+class Knobs:
+    """What every tuning problem shares: its knobs' names and scales, and the map between natural
+    parameters and theta, the coordinates its `cascade` takes (log for a log-scaled knob,
+    `tuning.objective.encode`)."""
+
+    names: tuple[str, ...]
+    log_scaled: tuple[bool, ...]
+
+    def encode(self, params) -> jax.Array:
+        """theta of natural parameters."""
+        return encode(self.log_scaled, params)
+
+    def decode(self, theta) -> jax.Array:
+        """The natural parameters of theta."""
+        return decode(self.log_scaled, theta)
 
 
 @dataclasses.dataclass(frozen=True)
-class H2Problem:
+class H2Problem(Knobs):
     """Tune the paper's two knobs, theta = (log lambda, log lambda-bar), on `design`."""
 
     design: Vehicle
     names: tuple[str, ...] = ("lam", "lam_bar")
+    log_scaled: tuple[bool, ...] = (True, True)
 
-    def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
-        lam, lam_bar = jnp.exp(log_params[0]), jnp.exp(log_params[1])
+    def cascade(self, theta: jax.Array, dt: float) -> Cascade:
+        lam, lam_bar = self.decode(theta)
         return h2_cascade(self.design, lam, lam_bar, dt)
 
 
 @dataclasses.dataclass(frozen=True)
-class PDProblem:
-    """Tune Prestero's gains, theta = (log Kp, log tau_d, log(-gamma)); gamma stays negative."""
+class PDProblem(Knobs):
+    """Tune the rate-PD inside a P depth loop by its three loop gains (`remus_jax.controllers.gains_cascade`),
+    theta = (k_theta, log k_q, log k_z): the pitch feedback on a linear scale, so the search may take it
+    to zero or below, where the (Kp, tau_d, gamma) form is singular; the rate and depth gains stay > 0."""
 
     design: Vehicle
+    names: tuple[str, ...] = ("k_theta", "k_q", "k_z")
+    log_scaled: tuple[bool, ...] = (False, True, True)
     derivative: str = "rate"
-    names: tuple[str, ...] = ("Kp", "tau_d", "minus_gamma")
 
-    def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
-        Kp, tau_d, gamma = jnp.exp(log_params[0]), jnp.exp(log_params[1]), -jnp.exp(log_params[2])
-        return pd_cascade(dt, Kp, tau_d, gamma, derivative=self.derivative)
+    def cascade(self, theta: jax.Array, dt: float) -> Cascade:
+        return gains_cascade(*self.decode(theta))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class H2HeaveProblem:
+class H2HeaveProblem(Knobs):
     """Tune the heave-aware H2 cascade (`remus_jax.heave`), theta = (log lambda, log lambda-bar, log k_q):
     the SAS gain k_q and the paper's two knobs, designed on `heave`, the 4-state model of `design`
     flown as a 6-DOF vehicle."""
@@ -59,9 +79,10 @@ class H2HeaveProblem:
     design: Vehicle
     heave: LinearPlant
     names: tuple[str, ...] = ("lam", "lam_bar", "k_q")
+    log_scaled: tuple[bool, ...] = (True, True, True)
 
-    def cascade(self, log_params: jax.Array, dt: float) -> Cascade:
-        lam, lam_bar, k_q = jnp.exp(log_params[0]), jnp.exp(log_params[1]), jnp.exp(log_params[2])
+    def cascade(self, theta: jax.Array, dt: float) -> Cascade:
+        lam, lam_bar, k_q = self.decode(theta)
         return h2_heave_cascade(self.heave, self.design, lam, lam_bar, k_q, dt)
 
 

@@ -2,7 +2,7 @@
 
 A gradient search on a fleet that does not settle only learns how far each point is
 from settling. Before tuning on the 6-DOF fleet, `stabilising_start` evaluates a
-log grid over the box (`POINTS_PER_KNOB` per knob) on the margin plants (the full
+grid over the box (`POINTS_PER_KNOB` per knob, log or linear as the box searches each) on the margin plants (the full
 linearisations of the margin vehicles at trim, `remus_jax.flight_model.flight_fleet`): at each point
 the closed loop's spectral radius (`remus_jax.closed_loop`) of every plant, and it
 ranks the points by their worst radius; a grid with no stable point is refined once
@@ -49,9 +49,9 @@ class Start(NamedTuple):
         return self.ranked[0][1]
 
 
-def worst_radius(problem, plants: LinearPlant, steps: int, dt: float, log_params) -> float:
-    """The largest closed-loop spectral radius over `plants` at one point (log knobs)."""
-    return float(np.max(spectral_radii(plants, problem.cascade(jnp.asarray(log_params), dt), dt, steps)))
+def worst_radius(problem, plants: LinearPlant, steps: int, dt: float, theta) -> float:
+    """The largest closed-loop spectral radius over `plants` at one point (theta, the problem's coordinates)."""
+    return float(np.max(spectral_radii(plants, problem.cascade(jnp.asarray(theta), dt), dt, steps)))
 
 
 def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points: int = POINTS_PER_KNOB,
@@ -70,19 +70,20 @@ def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points
         ranked, total = _sweep(problem, plants, n, dt, box, count)
         if any(radius < 1.0 for _, radius in ranked):
             break
-    others = tuple((tuple(point), worst_radius(problem, plants, n, dt, np.log(point))) for point in extra)
+    others = tuple((tuple(point), worst_radius(problem, plants, n, dt, problem.encode(point))) for point in extra)
     return Start(ranked, sum(radius < 1.0 for _, radius in ranked), total, others)
 
 
 def _sweep(problem, plants: LinearPlant, steps: int, dt: float, box, points: int):
-    """(params, worst radius) of every designable point of a log grid with `points` per knob, smallest
-    radius first, and the number of grid points."""
-    axes = [np.geomspace(low, high, points + 2)[1:-1] for low, high in zip(box.lower, box.upper)]
+    """(params, worst radius) of every designable point of a grid with `points` per knob (log or linear, as
+    the box searches each knob), smallest radius first, and the number of grid points."""
+    axes = [(np.geomspace if log else np.linspace)(low, high, points + 2)[1:-1]
+            for low, high, log in zip(box.lower, box.upper, box.scales)]
     ranked, total = [], 0
     for point in itertools.product(*axes):
         total += 1
         try:
-            radius = worst_radius(problem, plants, steps, dt, np.log(point))
+            radius = worst_radius(problem, plants, steps, dt, problem.encode(point))
         except RemusValueError:
             continue  # a point the design refuses (e.g. an SAS gain that leaves the pitch model unstable)
         ranked.append((tuple(float(v) for v in point), radius))
