@@ -71,7 +71,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   // one slot is scratch and the command is applied at once.
   std::vector<V> ring(std::max<int64_t>(n, 1) * (1 + K), V{});
 
-  V x[3] = {}, pc[NP1] = {}, dc[ND1] = {}, m[NM1] = {}, hist[H] = {}, acc[kCosts];
+  V x[3] = {}, pc[NP1] = {}, dc[ND1] = {}, m[NM1] = {}, hist[H] = {}, acc[kCosts], saturated = {};
   V tx[KK][3] = {}, tpc[KK][NP1] = {}, tdc[KK][ND1] = {}, tm[KK][NM1] = {}, thist[KK][H] = {};
   V tacc[KK][kCosts] = {};
   fold_init(acc, c.settle);
@@ -99,7 +99,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     const V q_meas = q + sig.n_q;
     const V pitch_output = theta + d + sig.n_theta;
     const CascadeStep<V, NP, ND> cs =
-        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, pitch_output, q_meas, pitch_limit);
+        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, pitch_output, q_meas, pitch_limit, saturated);
     const V theta_d_raw = cs.theta_d_raw, limited = cs.limited, e_theta = cs.e_theta, seen = cs.seen;
     const V command = cs.command;
     // The delay line and the actuator.
@@ -170,6 +170,8 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
         for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + C[Lay::dW + i] * (t_limited - t_theta_d);
         if (on[kDepth])
           for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + dc_t[Lay::dW + i] * (limited - theta_d_raw);
+        // A held state keeps its tangent too (the hold's 0/1 switch has none).
+        for (int i = 0; i < ND; ++i) tdnext[i] = C[Lay::dH + i] * saturated > zero ? tdc[jt][i] : tdnext[i];
         V t_e_theta = t_limited - C[Lay::pW] * ttheta;
         if (on[kPitch]) t_e_theta = t_e_theta - dc_t[Lay::pW] * pitch_output;
         V t_seen = t_e_theta;
@@ -241,6 +243,8 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
     shift_history<H>(hist, shifts);
     hist[0] = applied;
+    const I short_of_command = applied != raw;
+    saturated = short_of_command ? zero + 1 : zero;
   }
   store_costs(acc, costs_out, first, count);
   for (int64_t l = 0; l < count; ++l)

@@ -31,6 +31,13 @@ Anti-windup (`Cascade.command` and `Cascade.applied`):
   state the controller would have had if its error had produced the limited output.
   That needs the controller's zeros inside the unit circle (eq. 49's are at -1/lam,
   -1/tau and -1/(3 lam_bar + 2 tau), all stable).
+- The depth loop's integrator is held while the fin is saturated (conditional
+  integration, e.g. Astrom and Hagglund, "Advanced PID Control", 2006, sec. 3.5):
+  the IMC form keeps the pitch loop from winding up on the fin's limit, but the
+  depth error still grows while the pitch cannot follow, and eq. (49)'s integrator
+  would store it and overshoot when the fin comes back. The step after a fin that
+  was not delivered as commanded (saturated or rate-limited) leaves that state
+  where it was; unsaturated nothing changes.
 - Prestero's PD/P cascade holds no integrator, so it has nothing to wind up: the
   limits act on it as they are, and its `windup` is empty.
 """
@@ -64,7 +71,7 @@ DERIVATIVES = ("error", "rate", "filtered")
 """How the PD pitch loop forms d(e_theta)/dt."""
 
 
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D", "windup"],
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D", "windup", "hold"],
                    meta_fields=["uses_rate"])
 @dataclasses.dataclass(frozen=True)
 class LinearController:
@@ -77,6 +84,8 @@ class LinearController:
         D: (2,) feedthrough for the error and the measured rate.
         windup: (n,) back-calculation gain, or None: when the output u is limited to
             u_lim, the next state gains windup * (u_lim - u) (see the module notes).
+        hold: (n,) 1 for each state held where it is while the fin is saturated (an integrator:
+            conditional integration, see the module notes), 0 elsewhere; None: none is held.
         uses_rate: static; False when the rate column of B and D is zero by
             construction, so the simulator skips it (values stay traced).
     """
@@ -86,6 +95,7 @@ class LinearController:
     C: jax.Array
     D: jax.Array
     windup: jax.Array | None = None
+    hold: jax.Array | None = None
     uses_rate: bool = False
 
     def init(self) -> jax.Array:
@@ -132,11 +142,13 @@ def internal_model(design: Vehicle, dt: float) -> InternalModel:
 
 
 class CascadeState(NamedTuple):
-    """The controllers' states: pitch, depth, and the IMC model's (empty without one)."""
+    """The controllers' states: pitch, depth, the IMC model's (empty without one), and 1 where the
+    last step's fin was not delivered as commanded (saturated or rate-limited), else 0."""
 
     pitch: jax.Array
     depth: jax.Array
     model: jax.Array
+    saturated: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -164,7 +176,8 @@ class Cascade:
     def init(self, dtype) -> CascadeState:
         """Every loop at rest."""
         model = jnp.zeros((0,), dtype) if self.model is None else self.model.init().astype(dtype)
-        return CascadeState(self.pitch.init().astype(dtype), self.depth.init().astype(dtype), model)
+        return CascadeState(self.pitch.init().astype(dtype), self.depth.init().astype(dtype), model,
+                            jnp.zeros((), dtype))
 
     def command(self, state: CascadeState, e_z, depth_rate, pitch_output, q, pitch_limit: float | None):
         """One controller step: (state, theta_d, e_theta, fin command).
@@ -181,13 +194,19 @@ class Cascade:
             if self.depth.windup is not None:
                 depth_state = depth_state + self.depth.windup * (limited - theta_d)
             theta_d = limited
+        if self.depth.hold is not None:
+            # Conditional integration: the held states stay put while the last fin was saturated.
+            depth_state = jnp.where(self.depth.hold * state.saturated > 0, state.depth, depth_state)
         e_theta = theta_d - self.weighted(pitch_output)
         seen = e_theta if self.model is None else e_theta + dot(self.model.C, state.model)
         pitch_state, command = self.pitch.step(state.pitch, seen, q)
-        return CascadeState(pitch_state, depth_state, state.model), theta_d, e_theta, command
+        return CascadeState(pitch_state, depth_state, state.model, state.saturated), theta_d, e_theta, command
 
     def applied(self, state: CascadeState, shortfall: jax.Array) -> CascadeState:
-        """Tell the IMC model the fin shortfall (applied minus commanded) of this step."""
+        """Tell the IMC model the fin shortfall (applied minus commanded) of this step, and the depth
+        loop's held states whether the fin was saturated."""
+        if self.depth.hold is not None:
+            state = state._replace(saturated=jnp.where(shortfall != 0, 1.0, 0.0).astype(state.saturated.dtype))
         if self.model is None:
             return state
         return state._replace(model=self.model.step(state.model, shortfall))
@@ -332,8 +351,10 @@ def _h2_cascade(design: Vehicle, lam, lam_bar, dt: float, pitch_gain, anti_windu
     depth = h2_depth(design, lam, lam_bar, dt)
     if not anti_windup:
         return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth)
-    # Hanus conditioning: the error that would have produced the limited output.
-    depth = dataclasses.replace(depth, windup=depth.B[:, 0] / depth.D[0])
+    # Hanus conditioning: the error that would have produced the limited output; the integrator
+    # (state 0 of eq. 49's realisation, which Tustin keeps apart) held while the fin is saturated.
+    hold = jnp.zeros_like(depth.C).at[0].set(1.0)
+    depth = dataclasses.replace(depth, windup=depth.B[:, 0] / depth.D[0], hold=hold)
     return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt))
 
 

@@ -150,7 +150,7 @@ template <int NP, int ND, int NM>
 struct Layout {
   static constexpr int pA = 0, pB = pA + NP * NP, pC = pB + NP * 2, pD = pC + NP, pW = pD + 2;
   static constexpr int dA = pW + 1, dB = dA + ND * ND, dC = dB + ND * 2, dD = dC + ND, dW = dD + 2;
-  static constexpr int mPhi = dW + ND, mG = mPhi + NM * NM, mC = mG + NM;
+  static constexpr int dH = dW + ND, mPhi = dH + ND, mG = mPhi + NM * NM, mC = mG + NM;
   static constexpr int size = mC + NM;
 };
 
@@ -199,7 +199,8 @@ inline Signals<T> signals_at(const Config& c, const T* noise, int64_t k) {
 
 // One step of the cascade's controllers (remus_jax.controllers.Cascade.command): the depth loop,
 // theta_d = C x + D [e, r] and x' = A x + B [e, r], the pitch command limit with its
-// back-calculation, and the pitch loop on the error its IMC model corrects.
+// back-calculation, the depth states held while the last fin was saturated (`saturated`: 1 or 0),
+// and the pitch loop on the error its IMC model corrects.
 template <typename V, int NP, int ND>
 struct CascadeStep {
   V theta_d_raw, limited, e_theta, seen, command;
@@ -208,7 +209,7 @@ struct CascadeStep {
 
 template <int NP, int ND, int NM, typename V>
 inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc, const V* m, V e_seen, V depth_rate,
-                                           V pitch_output, V q_meas, V pitch_limit) {
+                                           V pitch_output, V q_meas, V pitch_limit, V saturated) {
   using Lay = Layout<NP, ND, NM>;
   CascadeStep<V, NP, ND> s;
   V theta_d = row_dot<ND>(C, Lay::dC, dc) + C[Lay::dD] * e_seen;
@@ -219,6 +220,7 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
   s.theta_d_raw = theta_d;
   s.limited = clip_value(theta_d, -pitch_limit, pitch_limit);
   for (int i = 0; i < ND; ++i) s.dnext[i] = s.dnext[i] + C[Lay::dW + i] * (s.limited - s.theta_d_raw);
+  for (int i = 0; i < ND; ++i) s.dnext[i] = C[Lay::dH + i] * saturated > V{} ? dc[i] : s.dnext[i];
   s.e_theta = s.limited - C[Lay::pW] * pitch_output;  // the pitch weight, 1 but for the loop-gain form
   s.seen = NM > 0 ? s.e_theta + row_dot<NM>(C, Lay::mC, m) : s.e_theta;
   s.command = row_dot<NP>(C, Lay::pC, pc) + C[Lay::pD] * s.seen + C[Lay::pD + 1] * q_meas;

@@ -173,6 +173,7 @@ def _control_vector(cascade: Cascade, dtype) -> jax.Array:
     parts = coefficients(cascade.pitch) + [weight] + coefficients(cascade.depth)
     depth = cascade.depth
     parts.append(jnp.zeros_like(depth.C) if depth.windup is None else depth.windup)
+    parts.append(jnp.zeros_like(depth.C) if depth.hold is None else depth.hold)
     if cascade.model is not None:
         parts += [cascade.model.Phi.ravel(), cascade.model.Gamma, cascade.model.C]
     return jnp.concatenate([jnp.asarray(part, dtype).ravel() for part in parts])

@@ -163,7 +163,7 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
   const V fin0 = P[TRIM_INPUTS], rudder0 = P[TRIM_INPUTS + 1], speed = x0[0];
   V x[12], pc[NP1] = {}, dc[ND1] = {}, m[NM1] = {}, acc[kCosts];
   for (int i = 0; i < 12; ++i) x[i] = x0[i];
-  V last = fin0;
+  V last = fin0, saturated = V{};
   I tumbled = I{};
   fold_init(acc, c.settle);
   const V zero = V{};
@@ -183,7 +183,7 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     const V z_meas = z + sig.d1 + sig.n_z;
     const CascadeStep<V, NP, ND> cs =
         cascade_step<NP, ND, NM>(C, pc, dc, m, sig.z_d - z_meas, -speed * (theta + coupling * sig.d),
-                                 theta + sig.d + sig.n_theta, q + sig.n_q, pitch_limit);
+                                 theta + sig.d + sig.n_theta, q + sig.n_q, pitch_limit, saturated);
     const V raw = fin0 + (delayed ? slot[0] : cs.command);
     const V fin = limit_fin(raw, last, fin_limit, rate_bound, rate_limited).applied;
     V mnext[NM1];
@@ -210,6 +210,8 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     for (int i = 0; i < ND; ++i) dc[i] = cs.dnext[i];
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
     last = fin;
+    const I short_of_command = fin != raw;
+    saturated = short_of_command ? zero + 1 : zero;
   }
   store_costs(acc, costs_out, first, count);
 }

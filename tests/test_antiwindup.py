@@ -133,3 +133,30 @@ def test_deployment_scenario_is_inside_the_fins_authority():
     noisy = simulate(REMUS_NOMINAL, h2_cascade(REMUS_NOMINAL, 3.0, 6.0, DEPLOYMENT.dt), quiet)
     assert np.std(np.asarray(noisy.delta_s)) > 0
     assert np.asarray(noisy.e_z).std() < 0.05
+
+
+def test_the_depth_integrator_is_held_while_the_fin_is_saturated():
+    # Cascade-level conditional integration: the step after a fin that was not delivered as commanded
+    # leaves eq. (49)'s integrator (state 0) where it was and moves the other depth states; a fin
+    # delivered in full lets it integrate again.
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    cascade = h2_cascade(REMUS_NOMINAL, 3.0, 6.0, DT)
+    np.testing.assert_array_equal(np.asarray(cascade.depth.hold), [1.0, 0.0, 0.0])
+    state = cascade.init(jnp.float64)._replace(depth=jnp.array([0.1, 0.2, -0.3]))
+    free, *_ = cascade.command(state, 0.5, 0.0, 0.01, 0.0, None)
+    held, *_ = cascade.command(cascade.applied(state, jnp.asarray(-0.02)), 0.5, 0.0, 0.01, 0.0, None)
+    assert float(held.depth[0]) == 0.1 and float(free.depth[0]) != 0.1
+    np.testing.assert_array_equal(np.asarray(held.depth[1:]), np.asarray(free.depth[1:]))
+    again = cascade.applied(cascade.applied(state, jnp.asarray(-0.02)), jnp.asarray(0.0))
+    assert float(again.saturated) == 0.0
+    # The aggressive H2 on a bare 10 m step with no pitch command limit holds the fin on its limit for
+    # about 6 s: unheld, the integrator stores the error the saturated loop could not remove and the
+    # vehicle overshoots by 6.2 m; held, by 1.4 m.
+    aggressive = h2_cascade(REMUS_NOMINAL, *AGGRESSIVE, DT)
+    unheld = dataclasses.replace(aggressive, depth=dataclasses.replace(aggressive.depth, hold=None))
+    overshoot = {name: -float(np.min(np.asarray(simulate(REMUS_NOMINAL, c, step(10.0, fin_limit=REMUS_FIN_LIMIT)).e_z)))
+                 for name, c in (("held", aggressive), ("unheld", unheld))}
+    assert overshoot["held"] < 2.0 < 5.0 < overshoot["unheld"]
