@@ -56,8 +56,9 @@ from tuning.goals import goal_table, goal_values
 from tuning.objective import fleet_objective
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from tuning.problem import MarginPlants, fleet_cost_function, fleet_evaluation, goal_function, margin_plants
-from tuning.start import stabilising_start
+from tuning.problem import (MarginPlants, fleet_cost_function, fleet_evaluation, goal_function, margin_plants,
+                            whole_steps)
+from tuning.start import stabilising_start, toward_the_goals, worst_radius
 
 GRID_STEP_FRACTION = 0.01
 """`--method paper-grid` raises a failing loop's knob by this fraction of tau per step (the paper: 0.01 tau)."""
@@ -383,7 +384,8 @@ def train_evaluation(config: TuneConfig, train: Fleet):
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
     """Where the search starts: the given start, the default one on the depth-plane plant, and on
     the 6-DOF plant the stabilising sweep's point (`tuning.start`) on the margin vehicles' full
-    linearisations at trim."""
+    linearisations at trim: of its best few, flown on part of the training fleet, the one nearest to
+    meeting the goals, then the cheapest."""
     if config.start is not None or config.run.plant is None or config.method == "paper-grid":
         return {"params": config.initial, "how": "given" if config.start is not None else "default"}
     plants = train.margin_vehicles
@@ -391,23 +393,52 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
           f"{np.shape(plants.taus)[0]} vehicles' full linearisations at trim")
     found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box,
                               extra=(config.initial,))
-    stable = [entry for entry in found.ranked if entry[1] < 1.0][:START_CANDIDATES] or found.ranked[:1]
+    scenario = config.run.scenario
+    # The goals are hard: every stable grid point is ranked by its largest normalised goal violation on the
+    # margin plants (none counting below 0; no simulation), the spectral radius breaking ties.
+    goals = config.goals_in_use
+    violation = (jax.jit(goal_function(config.problem, plants, scenario.dt, goals, _omega())) if goals.active
+                 else lambda theta: jnp.zeros((0,)))
+
+    def worst_violation(params) -> float:
+        return max(float(jnp.max(violation(config.problem.encode(params)), initial=0.0)), 0.0)
+
+    stable = [entry for entry in found.ranked if entry[1] < 1.0] or found.ranked[:1]
+    stable = sorted(((params, radius, worst_violation(params)) for params, radius in stable),
+                    key=lambda entry: (entry[2], entry[1]))[:START_CANDIDATES]
     # The default start is always tried too.
-    stable += [entry for entry in found.extra if entry[0] not in [params for params, _ in stable]]
-    # The linear test is necessary, not sufficient: fly the best few on part of the training fleet.
+    stable += [(params, radius, worst_violation(params)) for params, radius in found.extra
+               if params not in [entry[0] for entry in stable]]
+    # The linear test is necessary, not sufficient: fly the best few on part of the training fleet, and take
+    # the one nearest to meeting the goals, the objective breaking ties.
     count = min(START_VEHICLES, config.training_samples)
     subset = take(train.simulated, np.arange(count))
-    scenario = config.run.scenario
     cost = jax.jit(fleet_cost_function(config.problem, subset, scenario, fleet_delay_line(subset, scenario),
                                        config.objective, include=jnp.asarray(train.include[:count])))
-    tried = [(params, radius, float(cost(config.problem.encode(params)))) for params, radius in stable]
-    params, radius, objective = min(tried, key=lambda entry: entry[2])
+    tried = [(params, radius, float(cost(config.problem.encode(params))), worst)
+             for params, radius, worst in stable]
+    params, radius, objective, worst = min(tried, key=lambda entry: (entry[3], entry[2]))
+    refined = {}
+    if goals.active and worst > 0:
+        # Phase one: toward the goals on the linear models, kept if the loop stays stable on every one.
+        point, point_worst = toward_the_goals(violation, config.box, params)
+        point_radius = worst_radius(config.problem, plants.plants, whole_steps(plants.taus, scenario.dt),
+                                    scenario.dt, config.problem.encode(point))
+        refined = {"from": list(params), "goal_violation_before": worst, "kept": bool(
+            point_radius < 1.0 and point_worst < worst)}
+        if refined["kept"]:
+            params, radius, worst = point, point_radius, point_worst
+            objective = float(cost(config.problem.encode(params)))
+    if refined:
+        stage(f"toward the goals on the linear models: largest violation {refined['goal_violation_before']:.3g} -> "
+              f"{worst:.3g} ({'kept' if refined['kept'] else 'not kept'})")
     stage(f"start {dict(zip(config.problem.names, np.round(params, 4)))}: worst spectral radius {radius:.5f} "
-          f"({found.stable_points} of {found.points} grid points stable on every model), objective {objective:.4g} "
-          f"on {count} 6-DOF vehicles, the best of {len(tried)} flown")
-    return {"params": params, "how": "stabilising sweep", "worst_spectral_radius": radius,
-            "stable_points": found.stable_points, "points": found.points,
-            "flown": [{"params": list(p), "worst_spectral_radius": r, "objective": o} for p, r, o in tried]}
+          f"({found.stable_points} of {found.points} grid points stable on every model), largest goal violation "
+          f"{worst:.3g}, objective {objective:.4g} on {count} 6-DOF vehicles, the best of {len(tried)} flown")
+    return {"params": params, "how": "stabilising sweep", "worst_spectral_radius": radius, "goal_violation": worst,
+            "toward_the_goals": refined, "stable_points": found.stable_points, "points": found.points,
+            "flown": [{"params": list(p), "worst_spectral_radius": r, "objective": o, "goal_violation": v}
+                      for p, r, o, v in tried]}
 
 
 def _gradient_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],

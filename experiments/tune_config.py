@@ -58,7 +58,7 @@ paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plant.VE
 
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
-    "pd": ((-0.2, 0.01, 0.001), (3.0, 30.0, 10.0), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)),
+    "pd": ((-0.2, 0.01, 0.001), (1.5, 30.0, 10.0), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)),
     "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q)),
 }
 """Per controller: lower bounds, upper bounds and start. PD's knobs are its loop gains (k_theta, k_q, k_z),

@@ -23,6 +23,7 @@ import numpy as np
 from remus_jax.closed_loop import LinearPlant, spectral_radii
 from remus_jax.delay import delay_steps
 from remus_jax.validation import RemusValueError
+from tuning.optimize import Settings, minimize
 
 POINTS_PER_KNOB = 5
 REFINED_POINTS = 9
@@ -91,3 +92,20 @@ def _sweep(problem, plants: LinearPlant, steps: int, dt: float, box, points: int
         raise RemusValueError("no point of the stabilising sweep gives a controller that can be designed")
     ranked.sort(key=lambda entry: entry[1])
     return ranked, total
+
+
+PHASE_ONE_ITERATIONS = 20
+"""L-BFGS iterations of `toward_the_goals` at most."""
+
+
+def toward_the_goals(violations, box, start: tuple[float, ...],
+                     max_iterations: int = PHASE_ONE_ITERATIONS) -> tuple[tuple[float, ...], float]:
+    """A phase-one step before the search: from `start`, minimise sum(max(g, 0)^2) of the goals'
+    normalised values g = `violations(theta)` (`tuning.problem.goal_function`: margins of linear models,
+    no simulation) over the box, so the search begins nearer the goals than a coarse grid point. Returns
+    the point and its largest violation (0 where every goal is met)."""
+    def shortfall(theta):
+        return jnp.sum(jnp.maximum(violations(theta), 0.0) ** 2)
+
+    point, *_ = minimize(shortfall, box, start, Settings(max_iterations=max_iterations))
+    return point, max(float(jnp.max(violations(box.encode(point)), initial=0.0)), 0.0)
