@@ -39,7 +39,7 @@ def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
     if done.returncode not in (0, 3):
         raise SystemExit(f"tune {' '.join(flags)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
     result = json.loads((out / "result.json").read_text())
-    knobs = {name: result[name] for name in ("lam", "lam_bar", "Kp", "tau_d", "gamma") if name in result}
+    knobs = {name: result[name] for name in ("lam", "lam_bar", "k_theta", "k_q", "k_z", "as_pd") if name in result}
     return {"command": "remus-jax tune " + " ".join(flags), "cpu": cpu(), "process_wall_s": round(wall, 1),
             "exit_status": done.returncode, "stages": result["stages"], "iterations": result["iterations"],
             "fleet_evaluations": result["fleet_evaluations"], "knobs": knobs,

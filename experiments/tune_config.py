@@ -58,12 +58,15 @@ paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plant.VE
 
 DEFAULT_BOXES = {
     "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
-    "pd": ((-0.2, 0.01, 0.001), (1.5, 30.0, 10.0), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)),
+    "pd": ((0.01, 0.01, 0.001), (1.0, 30.0, 10.0), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)),
     "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q)),
 }
 """Per controller: lower bounds, upper bounds and start. PD's knobs are its loop gains (k_theta, k_q, k_z),
-from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3); k_theta is searched on a linear scale down to -0.2,
-through 0, where no (Kp, tau_d, gamma) exists (`remus_jax.controllers.gains_cascade`). h2_heave's k_q
+from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3). k_theta is searched on a linear scale, where the
+(Kp, tau_d, gamma) form grows gamma as 1/Kp; the box stops at 0.01, not 0, because the pitch command
+limit bounds the depth loop's demand at k_theta times the limit (`remus_jax.controllers.gains_cascade`):
+with no pitch feedback the limit would leave no depth authority. Without a pitch command limit a box
+through 0 is allowed ([tuning] lower). h2_heave's k_q
 starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not
 damped, `remus_jax.heave`). On the
 6-DOF plant a tune without a given start begins at a stabilising sweep's point instead

@@ -84,6 +84,9 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
   const bool delayed = n > 0, rate_limited = c.rate_bound < INFINITY;
   const bool fin_limited = c.fin_limit < INFINITY, pitch_limited = c.pitch_limit < INFINITY;
   const V U = P[12 + 3 * taps];
+  // The pitch command limit as a bound on theta_d: times |w| for a weighted pitch loop (Cascade.pitch_weight).
+  const V weight_sign = sign_weight(C[Lay::pW]);
+  const V demand_limit = pitch_limited ? pitch_limit * abs_value<V, I>(C[Lay::pW]) : pitch_limit;
 
   int64_t position = 0;  // k mod n, counted rather than divided
   for (int64_t k = 0; k < c.steps; ++k, position = position + 1 < n ? position + 1 : 0) {
@@ -99,7 +102,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     const V q_meas = q + sig.n_q;
     const V pitch_output = theta + d + sig.n_theta;
     const CascadeStep<V, NP, ND> cs =
-        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, pitch_output, q_meas, pitch_limit, saturated);
+        cascade_step<NP, ND, NM>(C, pc, dc, m, e_seen, depth_rate, pitch_output, q_meas, demand_limit, saturated);
     const V theta_d_raw = cs.theta_d_raw, limited = cs.limited, e_theta = cs.e_theta, seen = cs.seen;
     const V command = cs.command;
     // The delay line and the actuator.
@@ -126,7 +129,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     // zero). The step's derivative weights and the fold's gradients are computed once, here, for all.
     if constexpr (K > 0) {
       const V one = zero + 1;
-      const V w_limited = pitch_limited ? clip_weight<V, I>(theta_d_raw, pitch_limit) : one;
+      const V w_limited = pitch_limited ? clip_weight<V, I>(theta_d_raw, demand_limit) : one;
       const V w_saturated = fin_limited ? clip_weight<V, I>(raw, fin_limit) : one;
       const V w_rate = rate_limited ? clip_weight<V, I>(change, rate_bound) : zero;
       V w_state[3];
@@ -166,7 +169,10 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
           for (int i = 0; i < ND; ++i)
             tdnext[i] = tdnext[i] + row_dot<ND>(dc_t, Lay::dA + i * ND, dc) + dc_t[Lay::dB + 2 * i] * e_seen +
                         dc_t[Lay::dB + 2 * i + 1] * depth_rate;
-        const V t_limited = w_limited * t_theta_d;
+        V t_limited = w_limited * t_theta_d;
+        // On the bound, the bound's own tangent: pitch_limit sign(w) times the weight's.
+        if (pitch_limited && on[kPitch])
+          t_limited = t_limited + (one - w_limited) * sign_weight(theta_d_raw) * pitch_limit * weight_sign * dc_t[Lay::pW];
         for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + C[Lay::dW + i] * (t_limited - t_theta_d);
         if (on[kDepth])
           for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + dc_t[Lay::dW + i] * (limited - theta_d_raw);

@@ -161,7 +161,8 @@ class Cascade:
         model: the IMC anti-windup model of the pitch loop, or None (no anti-windup).
         pitch_weight: w in the pitch error e_theta = theta_d - w (theta + d), or None for 1. The
             loop-gain form (`gains_cascade`) sets it to k_theta, so its depth loop's output is a
-            fin demand and the pitch feedback may go to zero without a gain growing without bound.
+            fin demand and the pitch feedback may go to zero without a gain growing without bound;
+            a pitch command limit then bounds theta_d at |w| times the limit.
     """
 
     pitch: LinearController
@@ -190,7 +191,9 @@ class Cascade:
         """
         depth_state, theta_d = self.depth.step(state.depth, e_z, depth_rate)
         if pitch_limit is not None:
-            limited = jnp.clip(theta_d, -pitch_limit, pitch_limit)
+            # A weighted pitch loop's theta_d is w times a pitch command: its bound is |w| times the limit.
+            bound = pitch_limit if self.pitch_weight is None else pitch_limit * jnp.abs(self.pitch_weight)
+            limited = jnp.clip(theta_d, -bound, bound)
             if self.depth.windup is not None:
                 depth_state = depth_state + self.depth.windup * (limited - theta_d)
             theta_d = limited
@@ -446,7 +449,10 @@ def gains_cascade(k_theta, k_q, k_z) -> Cascade:
     regular where the pitch feedback k_theta goes to zero or below (the (Kp, tau_d, gamma) form has
     k_theta = Kp, k_q = Kp tau_d, k_z = -Kp gamma, so gamma grows as 1/Kp there). It is the cascade
     with a unit pitch loop on theta_d - k_theta (theta + d), rate gain k_q, and a depth loop
-    theta_d = -k_z e_z whose output is a fin demand [rad] (k_z > 0 with gamma < 0): a pitch command limit bounds that demand.
+    theta_d = -k_z e_z whose output is a fin demand [rad] (k_z > 0 with gamma < 0). A pitch command limit L
+    bounds that demand at |k_theta| L (`Cascade.command`), which is the PD form's |theta_d| <= L: the fin
+    law, limit included, is Prestero's cascade's wherever k_theta > 0. With no pitch feedback nothing
+    holds the pitch, and a pitch command limit leaves the depth loop no authority at k_theta = 0.
     """
     for name, value in (("k_theta", k_theta), ("k_q", k_q), ("k_z", k_z)):
         require_finite(name, value)

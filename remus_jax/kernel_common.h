@@ -218,7 +218,7 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
                  C[Lay::dB + 2 * i + 1] * depth_rate;
   theta_d = theta_d + C[Lay::dD + 1] * depth_rate;
   s.theta_d_raw = theta_d;
-  s.limited = clip_value(theta_d, -pitch_limit, pitch_limit);
+  s.limited = clip_value(theta_d, -pitch_limit, pitch_limit);  // pitch_limit: already times |pitch weight|
   for (int i = 0; i < ND; ++i) s.dnext[i] = s.dnext[i] + C[Lay::dW + i] * (s.limited - s.theta_d_raw);
   for (int i = 0; i < ND; ++i) s.dnext[i] = C[Lay::dH + i] * saturated > V{} ? dc[i] : s.dnext[i];
   s.e_theta = s.limited - C[Lay::pW] * pitch_output;  // the pitch weight, 1 but for the loop-gain form

@@ -174,6 +174,8 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
   const T coupling = T(c.coupling), h = T(c.dt / c.substeps);
   const T heading_gain = T(c.heading_gain);
   const bool delayed = n > 0, rate_limited = c.rate_bound < INFINITY, heading_hold = !std::isnan(c.heading_gain);
+  // The pitch command limit as a bound on theta_d: times |w| for a weighted pitch loop (Cascade.pitch_weight).
+  const V demand_limit = c.pitch_limit < INFINITY ? pitch_limit * abs_value<V, I>(C[Lay::pW]) : pitch_limit;
 
   int64_t position = 0;  // k mod n, counted rather than divided
   for (int64_t k = 0; k < c.steps; ++k, position = position + 1 < n ? position + 1 : 0) {
@@ -183,7 +185,7 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     const V z_meas = z + sig.d1 + sig.n_z;
     const CascadeStep<V, NP, ND> cs =
         cascade_step<NP, ND, NM>(C, pc, dc, m, sig.z_d - z_meas, -speed * (theta + coupling * sig.d),
-                                 theta + sig.d + sig.n_theta, q + sig.n_q, pitch_limit, saturated);
+                                 theta + sig.d + sig.n_theta, q + sig.n_q, demand_limit, saturated);
     const V raw = fin0 + (delayed ? slot[0] : cs.command);
     const V fin = limit_fin(raw, last, fin_limit, rate_bound, rate_limited).applied;
     V mnext[NM1];

@@ -137,20 +137,23 @@ def test_nonpositive_performance_degrees_are_refused(lam, lam_bar, fragment):
 
 
 def test_the_loop_gain_form_is_the_rate_pd_and_stays_regular_at_no_pitch_feedback():
-    """gains_cascade(Kp, Kp tau_d, -Kp gamma) runs the rate-PD cascade's fin law: the same run to
-    rounding (theta_d differs: here a fin demand, there a pitch command, so no pitch command limit).
-    Towards k_theta = 0 the run moves continuously, where the (Kp, tau_d, gamma) form's gamma diverges."""
+    """gains_cascade(Kp, Kp tau_d, -Kp gamma) runs the rate-PD cascade's fin law, its pitch command limit
+    included (here it binds: 10 deg against gamma e_z of 23 deg at the 1 m step): the same run to rounding.
+    Without a pitch command limit, the run moves continuously through k_theta = 0, where the
+    (Kp, tau_d, gamma) form's gamma diverges."""
     from remus_jax.controllers import gains_cascade, gains_of_pd, pd_cascade, pd_of_gains
     from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
     from remus_jax.simulate import simulate
 
     scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=80.0, depth_disturbance_time=140.0,
                         fin_limit=REMUS_FIN_LIMIT, noise_pitch=1e-3, noise_rate=1e-3)
-    pd = simulate(REMUS_NOMINAL, pd_cascade(scenario.dt, 0.3, 3.0, -0.4, derivative="rate"), scenario)
+    limited = scenario.replace(pitch_command_limit=float(np.radians(10.0)))
+    pd = simulate(REMUS_NOMINAL, pd_cascade(scenario.dt, 0.3, 3.0, -0.4, derivative="rate"), limited)
+    assert np.max(np.abs(np.asarray(pd.theta_d))) == pytest.approx(np.radians(10.0))
     gains = gains_of_pd(0.3, 3.0, -0.4)
     assert pd_of_gains(*gains) == pytest.approx((0.3, 3.0, -0.4))
     assert pd_of_gains(0.0, 1.0, 0.1) is None
-    same = simulate(REMUS_NOMINAL, gains_cascade(*gains), scenario)
+    same = simulate(REMUS_NOMINAL, gains_cascade(*gains), limited)
     for name in ("z", "theta", "delta_s_cmd", "delta_s"):
         np.testing.assert_allclose(getattr(same, name), getattr(pd, name), rtol=1e-9, atol=1e-12, err_msg=name)
     runs = [simulate(REMUS_NOMINAL, gains_cascade(k, 0.9, 0.12), scenario).z for k in (1e-4, 0.0, -1e-4)]

@@ -155,7 +155,7 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
     # The rate-PD's loop gains over their default box on the 4-state models of the uncertainty box's 16
     # corners: none of the coarse grid's 125 points is stable on all of them; the refined grid's 729 hold some.
     plants = heave_fleet(fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL)))
-    box = Box((-0.2, 0.01, 0.001), (1.5, 30.0, 10.0), PDProblem(REMUS_NOMINAL).log_scaled)
+    box = Box((0.01, 0.01, 0.001), (1.0, 30.0, 10.0), PDProblem(REMUS_NOMINAL).log_scaled)
     start = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box)
     assert start.points == REFINED_POINTS**3 and start.stable_points >= 1 and start.worst_radius < 1.0
     coarse = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box, points=REFINED_POINTS)

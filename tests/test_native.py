@@ -61,7 +61,7 @@ def random_case(rng: np.random.Generator):
         cascade = h2_cascade(REMUS_NOMINAL, float(rng.uniform(5, 12)), float(rng.uniform(8, 18)), dt,
                              anti_windup=kind == "h2")
     elif kind == "gains":
-        cascade = gains_cascade(float(rng.uniform(-0.02, 0.3)), float(rng.uniform(0.3, 0.9)), float(rng.uniform(0.03, 0.2)))
+        cascade = gains_cascade(float(rng.uniform(0.05, 0.3)), float(rng.uniform(0.3, 0.9)), float(rng.uniform(0.03, 0.2)))
     else:
         cascade = pd_cascade(dt, float(rng.uniform(0.15, 0.3)), float(rng.uniform(1.5, 3.0)),
                              float(-rng.uniform(0.2, 0.6)), derivative=kind.split("-")[1])
@@ -127,7 +127,7 @@ def random_flight(rng: np.random.Generator):
         cascade = h2_heave_cascade(design_heave_model(REMUS_NOMINAL, plant), REMUS_NOMINAL, 31.54, 3.389, 1.79, dt)
     elif choice < 0.7:
         kind = "gains"
-        cascade = gains_cascade(float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.9, 1.2)), float(rng.uniform(0.04, 0.08)))
+        cascade = gains_cascade(float(rng.uniform(0.08, 0.15)), float(rng.uniform(0.9, 1.2)), float(rng.uniform(0.04, 0.08)))
     else:
         kind = "pd-rate"
         cascade = pd_cascade(dt, 0.08718, 11.81, -1.02, derivative="rate")
