@@ -176,8 +176,8 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
         for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + C[Lay::dW + i] * (t_limited - t_theta_d);
         if (on[kDepth])
           for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + dc_t[Lay::dW + i] * (limited - theta_d_raw);
-        // A held state keeps its tangent too (the hold's 0/1 switch has none).
-        for (int i = 0; i < ND; ++i) tdnext[i] = C[Lay::dH + i] * saturated > zero ? tdc[jt][i] : tdnext[i];
+        // A held state keeps its tangent too (the hold's weight is a constant to the gradient).
+        for (int i = 0; i < ND; ++i) tdnext[i] = tdnext[i] + C[Lay::dH + i] * saturated * (tdc[jt][i] - tdnext[i]);
         V t_e_theta = t_limited - C[Lay::pW] * ttheta;
         if (on[kPitch]) t_e_theta = t_e_theta - dc_t[Lay::pW] * pitch_output;
         V t_seen = t_e_theta;
@@ -249,8 +249,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
     shift_history<H>(hist, shifts);
     hist[0] = applied;
-    const I short_of_command = applied != raw;
-    saturated = short_of_command ? zero + 1 : zero;
+    saturated = hold_weight<T, V, I>(applied, raw);
   }
   store_costs(acc, costs_out, first, count);
   for (int64_t l = 0; l < count; ++l)

@@ -37,7 +37,8 @@ Anti-windup (`Cascade.command` and `Cascade.applied`):
   depth error still grows while the pitch cannot follow, and eq. (49)'s integrator
   would store it and overshoot when the fin comes back. The step after a fin that
   was not delivered as commanded (saturated or rate-limited) leaves that state
-  where it was; unsaturated nothing changes.
+  where it was (in proportion to the shortfall below `HOLD_BAND`, so the cost stays
+  continuous in the knobs); unsaturated nothing changes.
 - Prestero's PD/P cascade holds no integrator, so it has nothing to wind up: the
   limits act on it as they are, and its `windup` is empty.
 """
@@ -141,9 +142,14 @@ def internal_model(design: Vehicle, dt: float) -> InternalModel:
     return InternalModel(Phi=Phi, Gamma=Gamma, C=jnp.array([0.0, 1.0], dtype=float))
 
 
+HOLD_BAND = 1e-3
+"""The fin shortfall [rad] (applied minus commanded) from which a held depth state is held in full;
+below it the hold is proportional (`Cascade.applied`). 0.06 deg, under 0.5% of the fin limit."""
+
+
 class CascadeState(NamedTuple):
-    """The controllers' states: pitch, depth, the IMC model's (empty without one), and 1 where the
-    last step's fin was not delivered as commanded (saturated or rate-limited), else 0."""
+    """The controllers' states: pitch, depth, the IMC model's (empty without one), and how far the
+    last step's fin fell short of its command (saturated or rate-limited), from 0 to 1 (`HOLD_BAND`)."""
 
     pitch: jax.Array
     depth: jax.Array
@@ -199,7 +205,7 @@ class Cascade:
             theta_d = limited
         if self.depth.hold is not None:
             # Conditional integration: the held states stay put while the last fin was saturated.
-            depth_state = jnp.where(self.depth.hold * state.saturated > 0, state.depth, depth_state)
+            depth_state = depth_state + self.depth.hold * state.saturated * (state.depth - depth_state)
         e_theta = theta_d - self.weighted(pitch_output)
         seen = e_theta if self.model is None else e_theta + dot(self.model.C, state.model)
         pitch_state, command = self.pitch.step(state.pitch, seen, q)
@@ -209,7 +215,11 @@ class Cascade:
         """Tell the IMC model the fin shortfall (applied minus commanded) of this step, and the depth
         loop's held states whether the fin was saturated."""
         if self.depth.hold is not None:
-            state = state._replace(saturated=jnp.where(shortfall != 0, 1.0, 0.0).astype(state.saturated.dtype))
+            # How far the fin fell short, as a weight from 0 to 1 over HOLD_BAND: continuous in the knobs
+            # (a 0/1 switch makes the cost jump wherever a step starts or stops saturating), and a constant
+            # to the gradient, as the saturation's own switch is.
+            weight = jnp.minimum(jnp.abs(shortfall) / HOLD_BAND, 1.0)
+            state = state._replace(saturated=jax.lax.stop_gradient(weight).astype(state.saturated.dtype))
         if self.model is None:
             return state
         return state._replace(model=self.model.step(state.model, shortfall))

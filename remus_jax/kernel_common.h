@@ -220,13 +220,21 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
   s.theta_d_raw = theta_d;
   s.limited = clip_value(theta_d, -pitch_limit, pitch_limit);  // pitch_limit: already times |pitch weight|
   for (int i = 0; i < ND; ++i) s.dnext[i] = s.dnext[i] + C[Lay::dW + i] * (s.limited - s.theta_d_raw);
-  for (int i = 0; i < ND; ++i) s.dnext[i] = C[Lay::dH + i] * saturated > V{} ? dc[i] : s.dnext[i];
+  for (int i = 0; i < ND; ++i) s.dnext[i] = s.dnext[i] + C[Lay::dH + i] * saturated * (dc[i] - s.dnext[i]);
   s.e_theta = s.limited - C[Lay::pW] * pitch_output;  // the pitch weight, 1 but for the loop-gain form
   s.seen = NM > 0 ? s.e_theta + row_dot<NM>(C, Lay::mC, m) : s.e_theta;
   s.command = row_dot<NP>(C, Lay::pC, pc) + C[Lay::pD] * s.seen + C[Lay::pD + 1] * q_meas;
   for (int i = 0; i < NP; ++i)
     s.pnext[i] = row_dot<NP>(C, Lay::pA + i * NP, pc) + C[Lay::pB + 2 * i] * s.seen + C[Lay::pB + 2 * i + 1] * q_meas;
   return s;
+}
+
+// How far the fin fell short of its command, as the held depth states' weight from 0 to 1
+// (remus_jax.controllers.Cascade.applied, HOLD_BAND).
+constexpr double kHoldBand = 1e-3;
+template <typename T, typename V, typename I>
+inline V hold_weight(V applied, V raw) {
+  return min_value(abs_value<V, I>(applied - raw) / (V{} + T(kHoldBand)), V{} + T(1));
 }
 
 // The IMC model told the fin shortfall (applied minus commanded) of this step (Cascade.applied).

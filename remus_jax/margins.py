@@ -21,7 +21,8 @@ sample of delay). On a log frequency grid this gives, per vehicle:
 - `delay_margin_s`: the extra input delay the loop tolerates beyond the vehicle's own,
   min over gain crossovers of phase margin / crossover frequency;
 - `ms`: the peak sensitivity max |1 / (1 + L)| (1/ms is the distance of L from -1);
-- `noise_to_fin_pitch`: max |C_e / (1 + L)| [rad/rad], pitch-measurement noise to fin;
+- `noise_to_fin_pitch`: max |w C_e / (1 + L)| [rad/rad], pitch-measurement noise to fin (w the pitch
+  weight, 1 but for the loop-gain form);
 - `noise_to_fin_depth`: max |C_e C1 / (1 + L)| [rad/m], depth-measurement noise to fin.
 
 Crossings are found between grid points and placed by linear interpolation, so the
@@ -241,7 +242,7 @@ def plant_response(plant: LinearPlant, s: jax.Array) -> tuple[jax.Array, jax.Arr
 def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = False) -> Margins:
     gm, reduction, pm, dm, ms = margins_from_loop(L, responses.omega, stable_loop=stable_loop)
     sensitivity = 1.0 / (1.0 + L)
-    pitch_noise = jnp.max(jnp.abs(responses.pitch_error * sensitivity))
+    pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
     return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise)
 

@@ -212,8 +212,7 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     for (int i = 0; i < ND; ++i) dc[i] = cs.dnext[i];
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
     last = fin;
-    const I short_of_command = fin != raw;
-    saturated = short_of_command ? zero + 1 : zero;
+    saturated = hold_weight<T, V, I>(fin, raw);
   }
   store_costs(acc, costs_out, first, count);
 }

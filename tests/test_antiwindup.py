@@ -148,8 +148,12 @@ def test_the_depth_integrator_is_held_while_the_fin_is_saturated():
     state = cascade.init(jnp.float64)._replace(depth=jnp.array([0.1, 0.2, -0.3]))
     free, *_ = cascade.command(state, 0.5, 0.0, 0.01, 0.0, None)
     held, *_ = cascade.command(cascade.applied(state, jnp.asarray(-0.02)), 0.5, 0.0, 0.01, 0.0, None)
-    assert float(held.depth[0]) == 0.1 and float(free.depth[0]) != 0.1
+    assert float(held.depth[0]) == pytest.approx(0.1, abs=1e-15) and abs(float(free.depth[0]) - 0.1) > 1e-6
     np.testing.assert_array_equal(np.asarray(held.depth[1:]), np.asarray(free.depth[1:]))
+    # Below HOLD_BAND of shortfall the hold is in proportion (the cost stays continuous in the knobs).
+    from remus_jax.controllers import HOLD_BAND
+    half, *_ = cascade.command(cascade.applied(state, jnp.asarray(0.5 * HOLD_BAND)), 0.5, 0.0, 0.01, 0.0, None)
+    assert float(half.depth[0]) == pytest.approx(0.5 * (0.1 + float(free.depth[0])), rel=1e-12)
     again = cascade.applied(cascade.applied(state, jnp.asarray(-0.02)), jnp.asarray(0.0))
     assert float(again.saturated) == 0.0
     # The aggressive H2 on a bare 10 m step with no pitch command limit holds the fin on its limit for

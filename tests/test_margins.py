@@ -192,3 +192,14 @@ def test_margins_from_responses_computed_once_are_the_margins():
                                     margin_omega(DT))
     for name in direct._fields:
         np.testing.assert_allclose(getattr(reused, name), getattr(direct, name), rtol=1e-12, err_msg=name)
+
+
+def test_the_loop_gain_form_has_the_rate_pds_margins():
+    # The same fin law, so the same loop at the fin input, noise gains included (the pitch noise enters
+    # through k_theta, not through the unit pitch loop).
+    vehicle = REMUS_NOMINAL.replace(M_q=-5.5, M_ds=-30.0)
+    omega = margin_omega(DT)
+    pd = vehicle_margins(vehicle, controller_responses(pd_cascade(DT, 0.25, 0.72, -0.34, derivative="rate"), DT, omega))
+    gains = vehicle_margins(vehicle, controller_responses(gains_cascade(0.25, 0.25 * 0.72, 0.25 * 0.34), DT, omega))
+    for name, a, b in zip(pd._fields, pd, gains):
+        np.testing.assert_allclose(float(b), float(a), rtol=1e-9, err_msg=name)

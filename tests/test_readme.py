@@ -148,7 +148,8 @@ def test_the_tuning_table_is_the_h2_and_pd_result_files():
     h2, pd = result("tuning/h2/result.json"), result("tuning/pd/result.json")
     sources = {"H2 tuned": (h2["held_out"], [h2["lam"], h2["lam_bar"]]),
                "H2 at the paper's": (h2["paper_values"]["held_out"], []),
-               "PD tuned": (pd["held_out"], [pd["Kp"], pd["tau_d"], pd["gamma"]]),
+               "PD tuned": (pd["held_out"], [pd["k_theta"], pd["k_q"], pd["k_z"], pd["as_pd"]["Kp"],
+                                             pd["as_pd"]["tau_d"], pd["as_pd"]["gamma"]]),
                "PD at Prestero's gains, rate": (pd["paper_values"]["held_out"], []),
                "PD at Prestero's gains, error": (h2["baseline_pd"]["held_out"], [])}
     table = rows("| held-out, 10,000 vehicles | objective")
