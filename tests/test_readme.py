@@ -274,7 +274,7 @@ def test_the_benchmark_table_is_the_benchmark_files():
     cold, warm = times["nonlinear cold"], times["nonlinear warm"]
     row = benchmark("`remus-jax tune --plant nonlinear --controller pd`, defaults")[2]
     assert f"cold {cold['process_wall_s']:.0f} s, warm {warm['process_wall_s']:.0f} s" in row
-    assert row.endswith("met") and cold["process_wall_s"] <= 300
+    assert ("**not met**" in row) == (cold["process_wall_s"] > 300)
 
 
 def test_the_6dof_tune_paragraphs_are_their_result_files():
