@@ -11,7 +11,8 @@ with `--sixdof`, the heave-aware H2 tuned on the 6-DOF fleet (`benchmarks/sixdof
 256 held-out vehicles, margin goals off, no measurement noise) into .../sixdof-h2_heave, the same with the noise
 (`sixdof_tune_noisy.toml`) into .../sixdof-h2_heave-noisy, Prestero's PD (rate derivative) tuned on the same
 fleet into .../sixdof-pd, the heave-aware H2 with the Ms goal on (`sixdof_tune_ms.toml`) into
-.../sixdof-h2_heave-ms, then `benchmarks/sixdof_fleet.py` at the first's and the PD's values;
+.../sixdof-h2_heave-ms, then `benchmarks/sixdof_fleet.py` at the first's values and the default 6-DOF tune's PD
+(`tune_time.json`);
 `remus-jax steps` (the recorded 6-DOF tunes' values as --heave and --rate-pd, where there are
 some) into benchmarks/results/steps; and writes .../paper_authority.json: how many of 10,000
 vehicles of the paper's uncertainty set no controller can hold at depth in the paper's scenario
@@ -54,13 +55,27 @@ def steps(out: Path) -> None:
 
 def sixdof_values(folder: str) -> list[str]:
     """A recorded 6-DOF tune's knobs as the command line takes them: (lam, lam_bar, k_q) of
-    sixdof-h2_heave, (Kp, tau_d, gamma) of sixdof-pd; empty when it has not been tuned."""
+    sixdof-h2_heave, (Kp, tau_d, gamma) of sixdof-pd (a PD tuned by its loop gains gives its
+    `as_pd` form); empty when it has not been tuned."""
     path = ROOT / folder / "result.json"
     if not path.exists():
         return []
     result = json.loads(path.read_text())
-    names = ("lam", "lam_bar", "k_q") if "k_q" in result else ("Kp", "tau_d", "gamma")
-    return [f"{result[name]:.4g}" for name in names]
+    return pd_values(result.get("as_pd") or result) if "lam" not in result else [
+        f"{result[name]:.4g}" for name in ("lam", "lam_bar", "k_q")]
+
+
+def pd_values(knobs: dict) -> list[str]:
+    """(Kp, tau_d, gamma) as the command line takes them."""
+    return [f"{knobs[name]:.4g}" for name in ("Kp", "tau_d", "gamma")]
+
+
+def default_sixdof_pd() -> list[str]:
+    """Where the default 6-DOF tune ends (`benchmarks/results/tune_time.json`), in Prestero's form: the PD
+    the 1000-vehicle fleet flies; the recorded sixdof-pd tune's where that file has none."""
+    path = ROOT.parent / "tune_time.json"
+    knobs = json.loads(path.read_text())["runs"].get("nonlinear cold", {}).get("knobs", {}) if path.exists() else {}
+    return pd_values(knobs["as_pd"]) if knobs.get("as_pd") else sixdof_values("sixdof-pd")
 
 
 def paper_authority() -> dict:
@@ -97,7 +112,7 @@ def main() -> None:
                                                str(SIXDOF_CONFIG.with_name("sixdof_tune_ms.toml"))],
                                               ROOT / "sixdof-h2_heave-ms")
         subprocess.run([sys.executable, str(Path(__file__).with_name("sixdof_fleet.py")),
-                        "--heave", *sixdof_values("sixdof-h2_heave"), "--pd", *sixdof_values("sixdof-pd")], check=False)
+                        "--heave", *sixdof_values("sixdof-h2_heave"), "--pd", *default_sixdof_pd()], check=False)
     # The steps table includes the recorded 6-DOF tunes even when they are not re-tuned here.
     steps(ROOT.parent / "steps")
     if not args.sixdof_only:

@@ -88,7 +88,11 @@ def test_the_fleet_table_is_sixdof_fleet_json():
         assert int(heave_tumbled) == FLEET["H2 heave"]["guided"][step]["tumbled"]
         assert int(pd_tumbled) == FLEET["PD (rate)"]["guided"][step]["tumbled"]
     assert FLEET["H2 heave"]["controller"]["k_q"] == pytest.approx(TUNED["k_q"], rel=1e-3)
-    assert FLEET["PD (rate)"]["controller"]["Kp"] == pytest.approx(TUNED_PD["Kp"], rel=1e-3)
+    # The PD flown is where the default 6-DOF tune ends, in Prestero's form.
+    default = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]["as_pd"]
+    pd = FLEET["PD (rate)"]["controller"]
+    assert [pd["Kp"], pd["tau_d"], pd["gamma"]] == pytest.approx([default["Kp"], default["tau_d"], default["gamma"]],
+                                                                 rel=1e-3)
 
 
 def test_the_glide_envelope_and_the_6dof_tunes_are_their_files():
