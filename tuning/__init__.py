@@ -3,8 +3,8 @@ optax searches.
 
     from tuning import H2Problem, Objective, Settings, fleet_cost_function, minimize
 
-- problems (the knobs, in log form, and the cascade they build): `H2Problem` (lambda, lambda-bar),
-  `PDProblem` (Kp, tau_d, |gamma|), `H2HeaveProblem`;
+- problems (the knobs, their scales, and the cascade they build): `H2Problem` (lambda, lambda-bar, log),
+  `PDProblem` (the rate-PD's loop gains k_theta, linear, and k_q, k_z, log), `H2HeaveProblem`;
 - what is minimised: `Objective` (weights of the running costs, the fleet aggregate), `fleet_objective`,
   `fleet_cost_function`, `fleet_evaluation`;
 - hard goals on the worst vehicle: `Goals`;
