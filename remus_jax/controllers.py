@@ -145,6 +145,8 @@ def internal_model(design: Vehicle, dt: float) -> InternalModel:
 HOLD_BAND = 1e-3
 """The fin shortfall [rad] (applied minus commanded) from which a held depth state is held in full;
 below it the hold is proportional (`Cascade.applied`). 0.06 deg, under 0.5% of the fin limit."""
+HOLD_GAIN = 1000.0
+"""1 / HOLD_BAND, exactly: the kernels multiply by it, as the scan does."""
 
 
 class CascadeState(NamedTuple):
@@ -218,7 +220,7 @@ class Cascade:
             # How far the fin fell short, as a weight from 0 to 1 over HOLD_BAND: continuous in the knobs
             # (a 0/1 switch makes the cost jump wherever a step starts or stops saturating), and a constant
             # to the gradient, as the saturation's own switch is.
-            weight = jnp.minimum(jnp.abs(shortfall) / HOLD_BAND, 1.0)
+            weight = jnp.minimum(jnp.abs(shortfall) * HOLD_GAIN, 1.0)
             state = state._replace(saturated=jax.lax.stop_gradient(weight).astype(state.saturated.dtype))
         if self.model is None:
             return state

@@ -231,10 +231,10 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
 
 // How far the fin fell short of its command, as the held depth states' weight from 0 to 1
 // (remus_jax.controllers.Cascade.applied, HOLD_BAND).
-constexpr double kHoldBand = 1e-3;
+constexpr double kHoldGain = 1000.0;  // 1 / HOLD_BAND, a multiply: a divide here lengthens every step
 template <typename T, typename V, typename I>
 inline V hold_weight(V applied, V raw) {
-  return min_value(abs_value<V, I>(applied - raw) / (V{} + T(kHoldBand)), V{} + T(1));
+  return min_value(abs_value<V, I>(applied - raw) * T(kHoldGain), V{} + T(1));
 }
 
 // The IMC model told the fin shortfall (applied minus commanded) of this step (Cascade.applied).
