@@ -93,17 +93,17 @@ def operation_counts() -> dict:
     from roofline import operations_per_step
 
     from remus_jax.costs import cost_fold
-    from remus_jax.nonlinear import simulator
+    from remus_jax.simulate import rollout
     from remus_jax.uncertainty import take
 
     counts = {}
     for directions in (0, 1, 2):
         def program(horizon, directions=directions):
             problem, vehicles, scenario, delay, point = _problem(4, horizon)
-            one, simulate_one = take(vehicles, 0), simulator(vehicles)
+            one = take(vehicles, 0)
 
             def costs(log_params):
-                return jnp.stack(simulate_one(one, problem.cascade(log_params, scenario.dt), scenario, delay,
+                return jnp.stack(rollout(one, problem.cascade(log_params, scenario.dt), scenario, delay,
                                               cost_fold(scenario)))
 
             traced = costs if directions == 0 else (lambda p: jax.vmap(

@@ -47,7 +47,7 @@ from remus_jax import native  # noqa: E402
 from remus_jax.controllers import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line, shard_fleet  # noqa: E402
-from remus_jax.nonlinear import simulator  # noqa: E402
+from remus_jax.simulate import rollout  # noqa: E402
 from remus_jax.nonlinear import fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402
@@ -141,13 +141,12 @@ def flops_per_vehicle_step(vehicles, cascade, scenario_of, horizons=(50.0, 100.0
     """Operations per vehicle and step of one vehicle's rollout with its costs folded in: the
     program's own count (its jaxpr, before XLA fuses it; `operations_per_step`)."""
     one = take(vehicles, 0)
-    simulate_one = simulator(vehicles)
 
     def program(horizon):
         scenario = scenario_of(horizon)
         delay = fleet_delay_line(vehicles, scenario)
         return scenario.num_steps, jax.make_jaxpr(
-            lambda v: simulate_one(v, cascade, scenario, delay, cost_fold(scenario)))(one)
+            lambda v: rollout(v, cascade, scenario, delay, cost_fold(scenario)))(one)
 
     return operations_per_step(program, horizons)
 

@@ -56,7 +56,7 @@ from remus_jax.heave import HEAVE_K_Q, design_heave_model, h2_heave_cascade
 from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
-from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
+from remus_jax.simulate import Trajectory, rollout_jit, simulate, vehicle_delay_line
 from remus_jax.uncertainty import DISTRIBUTIONS, PAPER_UNCERTAINTY, Spread, validate_uncertainty
 from remus_jax.validation import RemusValueError, require_finite, require_positive
 
@@ -197,7 +197,7 @@ class RunConfig:
         if self.plant is None:
             return simulate(vehicle, cascade, self.scenario)
         vehicle.validate()
-        return nonlinear.rollout_jit(self.simulated(vehicle), cascade, self.scenario,
+        return rollout_jit(self.simulated(vehicle), cascade, self.scenario,
                                      vehicle_delay_line(vehicle, self.scenario))
 
 

@@ -6,9 +6,9 @@ step of the simulated cascade is a linear map of the loop's state
     s = (plant x, pitch controller, depth controller, the n delayed commands),
 
 and the loop is stable exactly when that map's spectral radius is below 1. The
-map is assembled from the undelayed loop's blocks (`loop_blocks`, `jax.jacfwd` of the step below), which follows `remus_jax.simulate.rollout`
-term by term (the IMC anti-windup model is driven only by the fin shortfall, which
-is zero without limits, so it is left out). The plant is any continuous (A, B),
+map is assembled from the undelayed loop's blocks (`loop_blocks`: `jax.jacfwd` of the simulator's
+own step, `remus_jax.loop.loop_step`, with every limit statically off; the IMC anti-windup model
+is driven only by the fin shortfall, which is zero without limits, so it is left out). The plant is any continuous (A, B),
 sampled by zero-order hold: the paper's 3-state depth-plane model
 (`depth_plane_model`), the 4-state heave-and-pitch model of the 6-DOF vehicle
 linearised at trim (`remus_jax.heave.heave_model`) or its full linearisation
@@ -26,9 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.controllers import Cascade
+from remus_jax.controllers import Cascade, CascadeState
+from remus_jax.delay import DelayLine
 from remus_jax.linalg import zoh
+from remus_jax.loop import loop_step, quiet
 from remus_jax.plant import Vehicle, state_space
+from remus_jax.validation import RemusValueError
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "U"], meta_fields=["q", "z", "theta"])
@@ -43,6 +46,49 @@ class LinearPlant:
     z: int
     theta: int
     U: jax.Array
+
+    def loop_plant(self, scenario, delay: DelayLine) -> "SampledLinearPlant":
+        """This plant sampled by zero-order hold for a run of the cascade (`remus_jax.loop.LoopPlant`); the
+        delay must be whole steps of one tau. The pitch-loop disturbance d enters the measured pitch only."""
+        if delay.taps != 1:
+            raise RemusValueError(f"a LinearPlant is simulated with one whole-step delay (got {delay.taps} taps)")
+        Phi, Gamma = zoh(jnp.asarray(self.A), jnp.asarray(self.B), scenario.dt)
+        return SampledLinearPlant(self, Phi, Gamma)
+
+
+@dataclasses.dataclass(frozen=True)
+class SampledLinearPlant:
+    """A `LinearPlant` sampled at the loop's dt (`remus_jax.loop.LoopPlant`); its state is x."""
+
+    plant: LinearPlant
+    Phi: jax.Array
+    Gamma: jax.Array
+
+    @property
+    def dtype(self):
+        return self.Phi.dtype
+
+    @property
+    def speed(self):
+        return self.plant.U
+
+    def init(self):
+        return jnp.zeros(self.Phi.shape[0], self.dtype)
+
+    def outputs(self, x):
+        return x[self.plant.z], x[self.plant.theta], x[self.plant.q]
+
+    def fin(self, command):
+        return command
+
+    def initial_fin(self):
+        return jnp.zeros((), self.dtype)
+
+    def advance(self, x, fin, d):
+        return self.Phi @ x + self.Gamma * fin
+
+    def pitch_sample(self, theta, x):
+        return theta
 
 
 def depth_plane_model(vehicle: Vehicle) -> LinearPlant:
@@ -61,19 +107,24 @@ class LoopBlocks(NamedTuple):
 
 
 def loop_blocks(plant: LinearPlant, cascade: Cascade, dt: float) -> LoopBlocks:
-    """`LoopBlocks` of the unlimited loop (`jax.jacfwd` of the simulated step, term by term)."""
-    Phi, Gamma = zoh(jnp.asarray(plant.A), jnp.asarray(plant.B), dt)
-    n_x, n_p, n_d = Phi.shape[0], cascade.pitch.C.shape[-1], cascade.depth.C.shape[-1]
+    """`LoopBlocks` of the unlimited loop: `jax.jacfwd` of the simulator's step (`remus_jax.loop.loop_step`)
+    with no reference, disturbance, noise or limit."""
+    scenario = quiet(dt)
+    sampled = plant.loop_plant(scenario, DelayLine(0, fractional=False))
+    dtype = sampled.dtype
+    n_x, n_p, n_d = sampled.Phi.shape[0], cascade.pitch.C.shape[-1], cascade.depth.C.shape[-1]
     sizes = np.cumsum([n_x, n_p])
+    rest = cascade.init(dtype)
+    k, last = jnp.zeros((), jnp.int32), jnp.zeros((), dtype)
 
     def core(state, applied):
         x, pitch, depth = jnp.split(state, sizes)
-        depth, theta_d = cascade.depth.step(depth, -x[plant.z], -plant.U * x[plant.theta])
-        pitch, command = cascade.pitch.step(pitch, theta_d - cascade.weighted(x[plant.theta]), x[plant.q])
-        return jnp.concatenate([Phi @ x + Gamma * applied, pitch, depth]), command
+        controls = CascadeState(pitch, depth, rest.model, rest.saturated)
+        x, controls, _, command, _ = loop_step(sampled, cascade, scenario, x, controls, last, k, applied)
+        return jnp.concatenate([x, controls.pitch, controls.depth]), command
 
-    zero = jnp.zeros(n_x + n_p + n_d, dtype=Phi.dtype)
-    nothing = jnp.zeros((), Phi.dtype)
+    zero = jnp.zeros(n_x + n_p + n_d, dtype=dtype)
+    nothing = jnp.zeros((), dtype)
     return LoopBlocks(jax.jacfwd(lambda s: core(s, nothing)[0])(zero),
                       jax.jacfwd(lambda u: core(zero, u)[0])(nothing),
                       jax.jacfwd(lambda s: core(s, nothing)[1])(zero))

@@ -13,7 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.scenario import REMUS_FIN_LIMIT
-from remus_jax.simulate import Sample, Trajectory
+from remus_jax.loop import Sample
+from remus_jax.simulate import Trajectory
 
 DIVERGED_PITCH = 100.0
 """A vehicle whose |theta| or |q| ever exceeds this [rad, rad/s] is flagged unstable."""
@@ -23,7 +24,7 @@ SETTLE_TOLERANCE = 0.05
 """Settled: the depth error's peak-to-peak over `SETTLE_WINDOW` is at most this [m]."""
 SETTLE_OFFSET = 1.0
 """Settled also means |e_z| stays within this over `SETTLE_WINDOW` [m]: a run stuck at the
-state clamp (`remus_jax.simulate.STATE_BOUND`) has no spread but has not settled."""
+state clamp (`remus_jax.loop.STATE_BOUND`) has no spread but has not settled."""
 SATURATION_BAND = 0.01
 """Width of the smooth saturation indicator, as a fraction of the fin limit."""
 

@@ -26,12 +26,12 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from remus_jax import native
-from remus_jax.nonlinear import simulator
 from remus_jax.controllers import Cascade
 from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
 from remus_jax.plant import Vehicle
 from remus_jax.scenario import Scenario
+from remus_jax.simulate import rollout
 from remus_jax.uncertainty import batch_size, take
 from remus_jax.validation import RemusValueError
 
@@ -275,10 +275,8 @@ ENVELOPE_FIELDS = ("z", "theta", "delta_s_cmd")
 
 
 def _decimated(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, stride: int):
-    simulate_one = simulator(vehicles)
-
     def one(vehicle):
-        trajectory = simulate_one(vehicle, cascade, scenario, delay)
+        trajectory = rollout(vehicle, cascade, scenario, delay)
         return {name: getattr(trajectory, name)[::stride] for name in ENVELOPE_FIELDS}
 
     return jax.vmap(one)(vehicles)

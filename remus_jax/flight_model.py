@@ -9,7 +9,7 @@ feel:
 
 - all six body velocities (u, v, w, p, q, r), the depth z_n and the three Euler angles;
 - the heading hold when the plant has one: delta_r = delta_r0 + k (psi - psi0 + r), closed into A
-  as the rollout closes it (undelayed, `remus_jax.nonlinear.rollout`);
+  as the rollout closes it (undelayed, `remus_jax.simulate.rollout` of a `FlyingVehicle`);
 - not the horizontal position (x_n, y_n): no force or moment depends on it (its columns of the
   Jacobian are zero), so dropping it changes no response from the fin to q, z or theta.
 

@@ -40,11 +40,12 @@ from jax.custom_derivatives import SymbolicZero
 from remus_jax.controllers import Cascade
 from remus_jax.costs import RunningCosts
 from remus_jax.delay import DelayLine
-from remus_jax.nonlinear import TUMBLE_MARK, TUMBLE_PITCH, FlyingVehicle, simulator
+from remus_jax.nonlinear import TUMBLE_MARK, TUMBLE_PITCH, FlyingVehicle
 from remus_jax.sixdof import COEFFICIENT_NAMES, SixDofParams
 from remus_jax.plant import Vehicle, discretize
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import measurement_noise, scenario_steps
+from remus_jax.loop import measurement_noise, scenario_steps
+from remus_jax.simulate import rollout
 
 SHAPES = ((2, 3, 2), (2, 3, 0), (1, 0, 0), (0, 0, 0))
 """(pitch, depth, IMC model) state sizes the kernel is compiled for: the H2 cascade with and without
@@ -303,7 +304,6 @@ def _arrays(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scena
 def reference_costs(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> RunningCosts:
     """What `fleet_costs` computes, by `jax.vmap` of the `lax.scan` rollout of the vehicles' plant (the
     reference; `remus_jax.fleet`'s "scan" engine)."""
-    rollout = simulator(vehicles)
     return jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold))(vehicles)
 
 
@@ -316,8 +316,7 @@ def fleet_costs(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: S
                 fold) -> RunningCosts:
     """`RunningCosts` of every vehicle (leading axis n) under one cascade, by the native kernel.
 
-    The same result as `jax.vmap` of `remus_jax.simulate.rollout` (or, for `FlyingVehicle`s, of
-    `remus_jax.nonlinear.rollout`) with `fold`, to rounding; call only where `why_not` is None
+    The same result as `jax.vmap` of `remus_jax.simulate.rollout` with `fold`, to rounding; call only where `why_not` is None
     (`remus_jax.fleet` does the choosing).
     """
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)

@@ -1,8 +1,9 @@
 """The depth cascade flying Prestero's nonlinear 6-DOF REMUS (`remus_jax.sixdof`).
 
-The same controllers, delay line, scenario, samples and folds as the linear
-rollout (`remus_jax.simulate`); only the plant differs. Each control step holds
-the fin for dt and integrates the 12 states with RK4 (`remus_jax.integrate`).
+`FlyingVehicle` is a plant of the one loop (`remus_jax.loop.LoopPlant`, through `SixDofLoop`):
+`remus_jax.simulate.rollout` flies it with the same controllers, delay line, scenario, samples
+and folds as the depth-plane vehicle. Each control step holds the fin for dt and integrates the
+12 states with RK4 (`remus_jax.integrate`).
 
 What the controllers see and do, against the trim (straight, level flight):
 
@@ -27,15 +28,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.controllers import Cascade
 from remus_jax.costs import DIVERGED_PITCH
 from remus_jax.delay import DelayLine
 from remus_jax.integrate import rk4
 from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import (STATE_BOUND, Fold, Sample, Trajectory, limit_fin, measurement_noise, reference_signal,
-                                scan_cascade, scenario_steps, step_signal)
-from remus_jax.simulate import rollout as linear_rollout
+from remus_jax.loop import STATE_BOUND
 from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
@@ -101,6 +99,14 @@ class FlyingVehicle:
     tau: jax.Array
     plant: NonlinearPlant = NonlinearPlant()
     shared: tuple = ()
+
+    def loop_plant(self, scenario: Scenario, delay: DelayLine) -> "SixDofLoop":
+        """This vehicle as the cascade's loop drives it (`remus_jax.loop.LoopPlant`); `delay` must have
+        whole steps only and no spread (one tau)."""
+        if delay.fractional or delay.spread:
+            raise RemusValueError("the nonlinear plant needs tau to be one whole number of steps of dt "
+                                  f"(got a delay line with fractional={delay.fractional}, spread={delay.spread})")
+        return SixDofLoop(self, self.constants(), scenario.dt)
 
     def validate(self) -> "FlyingVehicle":
         """Raise `RemusValueError` for a tau the simulator cannot use; the rest was checked by `fly`."""
@@ -177,74 +183,55 @@ def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limi
     return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else share_constants(result)
 
 
-def rollout(vehicle: FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine,
-            fold: Fold | None = None) -> Trajectory:
-    """Simulate one trimmed 6-DOF vehicle through the delayed cascade (pure, jit-able, differentiable).
+@dataclasses.dataclass(frozen=True)
+class SixDofLoop:
+    """A trimmed 6-DOF vehicle as the cascade's loop drives it (`remus_jax.loop.LoopPlant`).
 
-    Same arguments and result as `remus_jax.simulate.rollout`; `delay` must have
-    whole steps only and no spread (one tau).
+    Its state is the 12 states and whether it has tumbled. Each step holds the fin for dt and
+    integrates with RK4 (`NonlinearPlant.substeps` steps); the rudder is held at its trim or
+    holds the heading.
     """
-    if delay.fractional or delay.spread:
-        raise RemusValueError("the nonlinear plant needs tau to be one whole number of steps of dt "
-                              f"(got a delay line with fractional={delay.fractional}, spread={delay.spread})")
-    dt, plant = scenario.dt, vehicle.plant
-    dtype = vehicle.x0.dtype
-    _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
-    coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
-    x0, (fin0, rudder0) = vehicle.x0, (vehicle.inputs0[0], vehicle.inputs0[1])
-    speed = x0[0]
 
-    params = vehicle.constants()
+    vehicle: FlyingVehicle
+    params: SixDofParams
+    dt: float
 
-    def model(params, x, inputs):
-        return derivative(params, x, inputs, vehicle.inverse_mass)
+    @property
+    def dtype(self):
+        return self.vehicle.x0.dtype
 
-    def step(carry, delayed):
-        x, controls, last_fin, tumbled, k, accumulator = carry
-        z, theta, q = x[8] - x0[8], x[10] - x0[10], x[4]
-        z_d = reference_signal(k, scenario)
-        d = step_signal(k, *pitch_disturbance)
-        d1 = step_signal(k, *depth_disturbance)
-        noise = measurement_noise(scenario, k, dtype)
-        z_meas = z + d1 + noise[0]
-        controls, theta_d, e_theta, command = cascade.command(
-            controls, z_d - z_meas, -speed * (theta + coupling * d), theta + d + noise[1], q + noise[2],
-            scenario.pitch_command_limit)
-        raw = fin0 + (command if delayed is None else delayed)
-        fin = limit_fin(scenario, raw, last_fin)
-        controls = cascade.applied(controls, fin - raw)
-        rudder = rudder0
+    @property
+    def speed(self):
+        return self.vehicle.x0[0]
+
+    def init(self):
+        return self.vehicle.x0, jnp.zeros((), bool)
+
+    def outputs(self, state):
+        x, x0 = state[0], self.vehicle.x0
+        return x[8] - x0[8], x[10] - x0[10], x[4]
+
+    def fin(self, command):
+        return self.vehicle.inputs0[0] + command
+
+    def initial_fin(self):
+        return self.vehicle.inputs0[0]
+
+    def advance(self, state, fin, d):
+        x, tumbled = state
+        vehicle, plant = self.vehicle, self.vehicle.plant
+        x0, rudder = vehicle.x0, vehicle.inputs0[1]
         if plant.heading_gain is not None:
             # A positive rudder gives a negative yaw moment (N_uu-delta_r < 0), so it turns a heading error back.
-            rudder = rudder0 + plant.heading_gain * ((x[11] - x0[11]) + x[5])
-        x_next = rk4(model, params, x, jnp.stack([fin, rudder]), dt, plant.substeps)
+            rudder = rudder + plant.heading_gain * ((x[11] - x0[11]) + x[5])
+
+        def model(params, x, inputs):
+            return derivative(params, x, inputs, vehicle.inverse_mass)
+
+        x_next = rk4(model, self.params, x, jnp.stack([fin, rudder]), self.dt, plant.substeps)
         x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
         tumbled = tumbled | (jnp.abs(x_next[10]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
-        x_next = jnp.where(tumbled, x, x_next)
-        reported = jnp.where(tumbled, TUMBLE_MARK, theta)
-        sample = Sample(z, z_meas, reported, q, theta_d, z_d - (z + d1), e_theta, fin0 + command, fin,
-                        (fin - last_fin) / dt)
-        if fold is not None:
-            accumulator = fold.update(accumulator, sample, k * dt)
-            sample = None
-        return (x_next, controls, fin, tumbled, k + 1, accumulator), command, sample
+        return jnp.where(tumbled, x, x_next), tumbled
 
-    carry = (
-        x0,
-        cascade.init(dtype),
-        fin0,
-        jnp.zeros((), bool),
-        jnp.zeros((), jnp.int32),
-        None if fold is None else fold.init(dtype),
-    )
-    return scan_cascade(step, carry, scenario, delay, fold, dtype)
-
-
-rollout_jit = jax.jit(rollout, static_argnames=("delay", "fold"))
-"""`rollout`, compiled once per scenario shape (its values are traced), delay line and fold."""
-
-
-def simulator(vehicles):
-    """The rollout for this kind of vehicle: the linear plant's (`remus_jax.simulate.rollout`) for `Vehicle`,
-    this module's for `FlyingVehicle`."""
-    return rollout if isinstance(vehicles, FlyingVehicle) else linear_rollout
+    def pitch_sample(self, theta, state):
+        return jnp.where(state[1], TUMBLE_MARK, theta)

@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.delay import DelayLine
-from remus_jax.linalg import zoh
+from remus_jax.linalg import matvec, zoh
+from remus_jax.loop import STATE_BOUND
 from remus_jax.validation import (
     RemusValueError,
     require_finite,
@@ -58,6 +59,11 @@ class Vehicle:
         require_positive("U", self.U)
         require_positive("tau", self.tau, allow_zero=True)
         return self
+
+    def loop_plant(self, scenario, delay: DelayLine) -> "DepthPlaneLoop":
+        """This vehicle sampled for a run of the cascade (`remus_jax.loop.LoopPlant`)."""
+        plant = discretize(self, scenario.dt, delay, depth_from_pitch_output=scenario.depth_from_pitch_output)
+        return DepthPlaneLoop(plant, self.U, delay.taps)
 
     def validate_design(self) -> "Vehicle":
         """Raise unless eq. (10) and eq. (23) are defined (a design model needs them)."""
@@ -219,3 +225,46 @@ def discretize(
         Gamma=Gamma,
         Gamma_d=Gamma_d_late + Phi_late @ Gamma_d_early,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthPlaneLoop:
+    """Eq. (8) sampled at the scenario's dt, as the cascade's loop drives it (`remus_jax.loop.LoopPlant`).
+
+    Its state is x = (q, z, theta) and the fins applied on the `taps - 1` steps before (the older taps of
+    a fractional or uncertain delay, `discretize`).
+    """
+
+    sampled: DiscretePlant
+    speed: jax.Array
+    taps: int
+
+    @property
+    def dtype(self):
+        return self.sampled.Phi.dtype
+
+    def init(self):
+        return jnp.zeros(3, self.dtype), jnp.zeros((self.taps - 1,), self.dtype)
+
+    def outputs(self, state):
+        x = state[0]
+        return x[1], x[2], x[0]
+
+    def fin(self, command):
+        return command
+
+    def initial_fin(self):
+        return jnp.zeros((), self.dtype)
+
+    def advance(self, state, fin, d):
+        x, older = state
+        plant = self.sampled
+        x_next = matvec(plant.Phi, x) + plant.Gamma[0] * fin + plant.Gamma_d * d
+        for tap in range(1, self.taps):
+            x_next = x_next + plant.Gamma[tap] * older[tap - 1]
+        if self.taps > 1:
+            older = jnp.concatenate([fin[None], older[:-1]])
+        return jnp.clip(x_next, -STATE_BOUND, STATE_BOUND), older
+
+    def pitch_sample(self, theta, state):
+        return theta

@@ -13,7 +13,7 @@ from remus_jax.fleet import evaluate_fleet
 from remus_jax.plant import REMUS_NOMINAL, discretize
 from remus_jax.delay import DelayLine
 from remus_jax.scenario import DEPLOYMENT, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
-from remus_jax.simulate import simulate
+from remus_jax.simulate import rollout_jit, simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
 DT = 0.05
@@ -102,7 +102,7 @@ def test_nonlinear_plant_unlimited_is_unchanged_by_anti_windup():
     scenario = Scenario(dt=DT, horizon=60.0, reference_depth=0.05, pitch_disturbance=0.0, depth_disturbance=0.0)
     flying = nonlinear.fly(REMUS_NOMINAL)
     delay = DelayLine(8, fractional=False)
-    runs = [nonlinear.rollout_jit(flying, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT, anti_windup=aw), scenario, delay)
+    runs = [rollout_jit(flying, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT, anti_windup=aw), scenario, delay)
             for aw in (False, True)]
     np.testing.assert_array_equal(np.asarray(runs[0].z), np.asarray(runs[1].z))
 

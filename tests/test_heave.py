@@ -15,10 +15,10 @@ from remus_jax.controllers import h2_cascade, pd_cascade
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.heave import h2_heave_cascade, heave_fleet, heave_model, open_loop_poles, prestero_heave_model
 from remus_jax.margins import fleet_margins, fleet_plant_margins
-from remus_jax.nonlinear import NonlinearPlant, fly, rollout_jit
+from remus_jax.nonlinear import NonlinearPlant, fly
 from remus_jax.plant import REMUS_NOMINAL
 from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
-from remus_jax.simulate import vehicle_delay_line
+from remus_jax.simulate import rollout_jit, vehicle_delay_line
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles
 from tuning.start import REFINED_POINTS, stabilising_start
 from tuning.objective import Box

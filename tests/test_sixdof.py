@@ -13,6 +13,7 @@ from remus_jax.delay import delay_line
 from remus_jax.integrate import rk4_step
 from remus_jax.plant import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
+from remus_jax.simulate import rollout_jit
 from remus_jax.sixdof import ADJUSTED, COEFFICIENT_NAMES, coefficient_set, derivative, prestero
 from remus_jax.trim import PRESTERO_TABLE_9_3, Trim, depth_plane_coefficients, linearise, trim
 from remus_jax.validation import RemusValueError
@@ -99,7 +100,7 @@ def depth_steps(step_m):
     flying = nonlinear.fly(REMUS_NOMINAL.replace(tau=0.05), plant)
     scenario = Scenario(dt=0.05, horizon=60.0, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0)
     cascade = pd_cascade(scenario.dt, 2.0, 1.0, -0.3)
-    z_nonlinear = np.asarray(nonlinear.rollout_jit(flying, cascade, scenario, delay_line(0.05, 0.05, 0.05)).z)
+    z_nonlinear = np.asarray(rollout_jit(flying, cascade, scenario, delay_line(0.05, 0.05, 0.05)).z)
     point = trim(plant.base())
     A, B = map(np.asarray, linearise(plant.base(), point))
     linear = lambda _, x, u: A @ x + B @ u  # noqa: E731
