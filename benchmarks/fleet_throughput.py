@@ -9,7 +9,7 @@ paper's uncertainty set, 1300 s at dt = 0.05 (26,000 steps), float32:
   core, after compile, on its default engine: the native kernel (`remus_jax.native`)
   where it is built;
 - remus-jax-scan: the same call on the `lax.scan` reference (vmap over vehicles),
-  `REMUS_JAX_ENGINE=scan`;
+  `engine="scan"`;
 - numpy: the same loop written with numpy arrays over vehicles and a Python loop over
   time (ZOH plant from scipy, Tustin controllers from scipy, ring-buffer delay);
 - python-control: one vehicle at a time, the discrete closed loop built with
@@ -41,13 +41,13 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_remus_jax(samples: int) -> dict:
+def run_remus_jax(samples: int, engine: str = "auto") -> dict:
     os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
     import jax
 
     from remus_jax import native
     from remus_jax.controllers import h2_cascade
-    from remus_jax.fleet import evaluate_fleet
+    from remus_jax.fleet import engine_of, evaluate_fleet
     from remus_jax.plant import REMUS_NOMINAL
     from remus_jax.scenario import Scenario
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take
@@ -56,12 +56,12 @@ def run_remus_jax(samples: int) -> dict:
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
     cascade = h2_cascade(REMUS_NOMINAL, LAM, LAM_BAR, DT)
     start = time.perf_counter()
-    evaluate_fleet(take(vehicles, jax.numpy.arange(min(samples, 10_000))), cascade, scenario)
+    evaluate_fleet(take(vehicles, jax.numpy.arange(min(samples, 10_000))), cascade, scenario, engine=engine)
     compile_and_first = time.perf_counter() - start
     timings = []
     for _ in range(3):  # best of three: the machine's other load makes single timings noisy
         start = time.perf_counter()
-        costs = evaluate_fleet(vehicles, cascade, scenario)
+        costs = evaluate_fleet(vehicles, cascade, scenario, engine=engine)
         timings.append(time.perf_counter() - start)
     elapsed = min(timings)
     return {
@@ -70,7 +70,7 @@ def run_remus_jax(samples: int) -> dict:
         "vehicle_steps_per_s": samples * scenario.num_steps / elapsed,
         "ise_mean": float(costs["ise"].mean()),
         "devices": f"{jax.device_count()} x {jax.devices()[0].device_kind}",
-        "engine": "native" if native.available() else "scan",
+        "engine": engine_of(vehicles, cascade, scenario, engine).split(" ")[0],
         "kernel_isa": native.KERNEL_ISA, "kernel_vector_bytes": native.VECTOR_BYTES,
     }
 
@@ -185,9 +185,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fleet_throughput.json"))
     args = parser.parse_args()
     if args.impl:
-        if args.impl == "remus-jax-scan":
-            os.environ["REMUS_JAX_ENGINE"] = "scan"
-        runner = {"remus-jax": lambda: run_remus_jax(args.samples), "remus-jax-scan": lambda: run_remus_jax(args.samples),
+        runner = {"remus-jax": lambda: run_remus_jax(args.samples),
+                  "remus-jax-scan": lambda: run_remus_jax(args.samples, engine="scan"),
                   "numpy": lambda: run_numpy(args.samples),
                   "python-control": lambda: run_python_control(args.control_vehicles)}[args.impl]
         result = runner()

@@ -7,7 +7,7 @@ robust-margin penalties included: time of the jitted cost, and of its value and
 gradient in (log lambda, log lambda-bar) by forward mode (the tuner's default),
 best of three after compile. Each mode runs in its own process for its peak RSS, on the
 default engine (the native kernel, `remus_jax.native`, where it is built) and, at the full
-horizon, on the `lax.scan` reference (`REMUS_JAX_ENGINE=scan`).
+horizon, on the `lax.scan` reference (engine "scan").
 
 Two breakdowns go with it:
 - the fleet simulation alone (its running costs, no margins or objective) and its jvp
@@ -41,17 +41,17 @@ def _problem(samples: int, horizon: float):
     from remus_jax.plant import REMUS_NOMINAL
     from remus_jax.scenario import Scenario
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
-    from tuning.problem import H2Problem
+    from tuning.problem import tuning_problem
 
     scenario = Scenario(dt=0.05, horizon=horizon, pitch_disturbance_time=horizon * 500 / 1300,
                         depth_disturbance_time=horizon * 900 / 1300)
     # Spread over one host device per core, as the tuner does.
     vehicles = shard_fleet(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples))
-    return (H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
+    return (tuning_problem("h2", REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
             jnp.log(jnp.array([10.2, 15.8])))
 
 
-def measure(mode: str, samples: int, horizon: float) -> dict:
+def measure(mode: str, samples: int, horizon: float, engine: str = "auto") -> dict:
     os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
     import jax
     import jax.numpy as jnp
@@ -63,13 +63,14 @@ def measure(mode: str, samples: int, horizon: float) -> dict:
 
     problem, vehicles, scenario, delay, point = _problem(samples, horizon)
     if mode in ("primal", "forward"):
-        cost = fleet_cost_function(problem, vehicles, scenario, delay, Objective(), omega=jnp.logspace(-4, 1.5, 200))
+        cost = fleet_cost_function(problem, vehicles, scenario, delay, Objective(), omega=jnp.logspace(-4, 1.5, 200),
+                                   engine=engine)
         function = jax.jit(cost) if mode == "primal" else jax.jit(lambda p: value_and_forward_grad(cost, p))
     else:
         fold = cost_fold(scenario)
 
         def costs(log_params):
-            return jnp.stack(_fleet(vehicles, problem.cascade(log_params, scenario.dt), scenario, delay, fold, "auto"))
+            return jnp.stack(_fleet(vehicles, problem.cascade(log_params, scenario.dt), scenario, delay, fold, engine))
 
         directions = int(mode[-1])
         function = jax.jit(costs) if directions == 0 else jax.jit(lambda p: jax.vmap(
@@ -125,9 +126,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/gradient_cost.json"))
     args = parser.parse_args()
     if args.mode:
-        if args.engine == "scan":
-            os.environ["REMUS_JAX_ENGINE"] = "scan"
-        print(json.dumps(measure(args.mode, args.samples, args.horizon)))
+        print(json.dumps(measure(args.mode, args.samples, args.horizon, args.engine)))
         return
 
     def run(mode: str, horizon: float, engine: str) -> dict:

@@ -41,19 +41,19 @@ from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles  # noqa: E4
 RESULTS = Path(__file__).parent / "results" / "nonlinear_throughput.json"
 
 
-def measure(fleets: dict, cascade, scenario: Scenario, samples: int) -> dict:
+def measure(fleets: dict, cascade, scenario: Scenario, samples: int, engine: str = "auto") -> dict:
     """name -> {"first_s": compile and first run, "best_s": best of three} for each fleet, the runs
     interleaved so that the machine's load falls on all alike."""
     first = {}
     for name, fleet in fleets.items():
         started = time.perf_counter()
-        evaluate_fleet(fleet, cascade, scenario, chunk_size=samples)
+        evaluate_fleet(fleet, cascade, scenario, chunk_size=samples, engine=engine)
         first[name] = time.perf_counter() - started
     timings = {name: [] for name in fleets}
     for _ in range(3):
         for name, fleet in fleets.items():
             started = time.perf_counter()
-            evaluate_fleet(fleet, cascade, scenario, chunk_size=samples)
+            evaluate_fleet(fleet, cascade, scenario, chunk_size=samples, engine=engine)
             timings[name].append(time.perf_counter() - started)
     return {name: {"first_s": first[name], "best_s": min(timings[name])} for name in fleets}
 
@@ -74,10 +74,8 @@ def main() -> None:
     engine = "native" if native.why_not(flying, cascade, scenario, fleet_delay_line(flying, scenario),
                                         cost_fold(scenario)) is None else "scan"
     # The same fleet on the scan path, without its shared data as constants too: the loop as it was before them.
-    os.environ[native.ENGINE_VARIABLE] = "scan"
-    jax.clear_caches()
     scan = measure({"shared constants": flying, "every value per vehicle": dataclasses.replace(flying, shared=())},
-                   cascade, scenario, args.samples)
+                   cascade, scenario, args.samples, engine="scan")
     rate = lambda seconds: args.samples * scenario.num_steps / seconds  # noqa: E731
     result = {
         "samples": args.samples, "steps": scenario.num_steps, "dt": scenario.dt, "devices": jax.device_count(),

@@ -46,7 +46,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 from remus_jax import native  # noqa: E402
 from remus_jax.controllers import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
-from remus_jax.fleet import evaluate_fleet, fleet_delay_line, shard_fleet  # noqa: E402
+from remus_jax.fleet import engine_of, evaluate_fleet, fleet_delay_line, shard_fleet  # noqa: E402
 from remus_jax.simulate import rollout  # noqa: E402
 from remus_jax.nonlinear import fly  # noqa: E402
 from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
@@ -153,22 +153,21 @@ def flops_per_vehicle_step(vehicles, cascade, scenario_of, horizons=(50.0, 100.0
 
 def loop(name: str, vehicles, cascade, scenario_of, rate: float, engine: str = "auto") -> dict:
     """Operations per vehicle-step (of the scan's program: the kernel runs the same recursion), the
-    rate on `engine` ("scan": the `lax.scan` path, set by `REMUS_JAX_ENGINE`), and the fraction of `rate`."""
-    os.environ[native.ENGINE_VARIABLE] = engine
-    jax.clear_caches()
+    rate on `engine` ("scan": the `lax.scan` path), and the fraction of `rate`."""
     vehicles = shard_fleet(vehicles)
     flops = flops_per_vehicle_step(vehicles, cascade, scenario_of)
     scenario = scenario_of(260.0)
     samples = int(np.shape(vehicles.tau)[0])
-    evaluate_fleet(vehicles, cascade, scenario, chunk_size=samples)
-    best = min(_timed(lambda: evaluate_fleet(vehicles, cascade, scenario, chunk_size=samples)) for _ in range(3))
+    evaluate_fleet(vehicles, cascade, scenario, chunk_size=samples, engine=engine)
+    best = min(_timed(lambda: evaluate_fleet(vehicles, cascade, scenario, chunk_size=samples, engine=engine))
+               for _ in range(3))
     steps_per_s = samples * scenario.num_steps / best
     achieved = flops * steps_per_s
     print(f"{name}: {flops:.0f} flops per vehicle-step, {steps_per_s:.3g} vehicle-steps/s, {achieved:.3g} flop/s, "
           f"{100 * achieved / rate:.1f}% of the {rate:.3g} flop/s limit", flush=True)
     return {"flops_per_vehicle_step": flops, "vehicle_steps_per_s": steps_per_s, "achieved_flops_per_s": achieved,
             "fraction_of_limit": achieved / rate, "samples": samples, "steps": scenario.num_steps,
-            "engine": "native" if native.available() else "scan"}
+            "engine": engine_of(vehicles, cascade, scenario, engine).split(" ")[0]}
 
 
 def main() -> None:

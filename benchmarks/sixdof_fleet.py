@@ -131,8 +131,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULT)
     args = parser.parse_args()
     jax.config.update("jax_enable_x64", True)
-    specs = {"H2 heave": ControllerSpec("h2_heave", args.heave[0], args.heave[1], k_q=args.heave[2]),
-             "PD (rate)": ControllerSpec("pd_rate", Kp=args.pd[0], tau_d=args.pd[1], gamma=args.pd[2])}
+    specs = {"H2 heave": ControllerSpec.of("h2_heave", lam=args.heave[0], lam_bar=args.heave[1], k_q=args.heave[2]),
+             "PD (rate)": ControllerSpec.of("pd_rate", Kp=args.pd[0], tau_d=args.pd[1], gamma=args.pd[2])}
     fleet = sample_fleet(args.samples)
     envelope = envelope_record(fleet)
     print(f"steady descent the 13.6 deg fin holds: {envelope['fleet_descent_m_s']['min']:.3g} to "

@@ -17,21 +17,16 @@ from experiments.config import RunConfig
 from remus_jax.closed_loop import fleet_spectral_radii, spectral_radii
 from remus_jax.delay import is_whole
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope, fleet_summary
-from remus_jax.flight_model import flight_fleet
 from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
-from remus_jax.nonlinear import FlyingVehicle
+from remus_jax.plants import DEPTH_PLANE, RunPlant
 from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import batch_size, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 
 ROBUST_SAMPLES = 10_000
-"""The multiplicative bounds Delta_m, Delta_1m, and the classical margins of depth-plane vehicles, use at
-most this many of the samples."""
-FLIGHT_MARGIN_SAMPLES = 2000
-"""The classical margins of 6-DOF vehicles use at most this many of the samples: each takes a linear
-solve of its 10-state linearisation at every frequency of the grid (about 2.7 s per 1000 vehicles here,
-`remus_jax.margins.plant_response`). Every vehicle's loop is still checked for growth (`linear_radii`)."""
+"""The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples (the classical margins,
+the plant's `margin_samples`, `remus_jax.plants`)."""
 ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the stable samples."""
 RADIUS_TOLERANCE = 1e-9
@@ -98,10 +93,12 @@ def check_memory(samples: int, chunk_size: int, flag: str = "--samples", *, scen
                           f"vehicles fit; run the fleet in several runs with different --seed")
 
 
-def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int | None = None):
-    """Per-vehicle classical margins at the fin input (`remus_jax.margins`): of the depth-plane
-    `vehicles`, or, when `simulated` are their 6-DOF trims, of those vehicles' full linearisations at
-    trim (`remus_jax.flight_model`), which keep the surge, heave and roll the depth-plane model drops.
+def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int | None = None,
+                      plant: RunPlant = DEPTH_PLANE):
+    """Per-vehicle classical margins at the fin input (`remus_jax.margins`) on the model `plant` judges
+    them on (`RunPlant.margin_plants`): the depth-plane `vehicles` themselves, or, for their 6-DOF trims
+    `simulated`, those vehicles' full linearisations at trim (`remus_jax.flight_model`), which keep the
+    surge, heave and roll the depth-plane model drops.
 
     In pieces of `chunk_size` vehicles (default: all at once), so that fleets of several sizes share
     one compiled program; the margins are per vehicle, the same in pieces."""
@@ -109,46 +106,45 @@ def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int |
     size = count if chunk_size is None else min(chunk_size, count)
     if size < count:
         each = [classical_margins(take(vehicles, piece), None if simulated is None else take(simulated, piece),
-                                  cascade, dt) for piece in pieces(count, size)]
+                                  cascade, dt, plant=plant) for piece in pieces(count, size)]
         return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each)
-    if isinstance(simulated, FlyingVehicle):
-        # On the host: a fleet sharded over the CPU devices would need cross-device reductions here.
-        simulated = jax.tree_util.tree_map(np.asarray, simulated)
-        return fleet_plant_margins(flight_fleet(simulated), simulated.tau, cascade, dt)
-    return fleet_margins(vehicles, cascade, dt)
+    if not plant.linearised:
+        return fleet_margins(vehicles, cascade, dt)
+    # On the host: a fleet sharded over the CPU devices would need cross-device reductions here.
+    host = jax.tree_util.tree_map(np.asarray, simulated)
+    return fleet_plant_margins(plant.margin_plants(host), host.tau, cascade, dt)
 
 
-def margin_count(vehicles, simulated=None) -> int:
-    """How many of a fleet's first vehicles its classical margins are taken over (`ROBUST_SAMPLES`, or
-    `FLIGHT_MARGIN_SAMPLES` when `simulated` are 6-DOF trims)."""
-    cap = FLIGHT_MARGIN_SAMPLES if isinstance(simulated, FlyingVehicle) else ROBUST_SAMPLES
-    return min(batch_size(vehicles), cap)
+def margin_count(vehicles, plant: RunPlant = DEPTH_PLANE) -> int:
+    """How many of a fleet's first vehicles its classical margins are taken over (`RunPlant.margin_samples`)."""
+    return min(batch_size(vehicles), plant.margin_samples)
 
 
-def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
-    """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.closed_loop`): of the
-    depth-plane `vehicles`, or, when `simulated` are their 6-DOF trims, of those trims' full
-    linearisations (`remus_jax.flight_model`). None where a delay is not one whole number of steps for
-    every vehicle."""
-    flying = isinstance(simulated, FlyingVehicle)
-    taus = np.unique(np.asarray(simulated.tau if flying else vehicles.tau, dtype=float))
+def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000,
+                 plant: RunPlant = DEPTH_PLANE) -> np.ndarray | None:
+    """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.closed_loop`) on the model
+    `plant` judges it on: of the depth-plane `vehicles`, or, for their 6-DOF trims `simulated`, of those
+    trims' full linearisations (`remus_jax.flight_model`). None where a delay is not one whole number of
+    steps for every vehicle."""
+    flown = vehicles if simulated is None else simulated
+    taus = np.unique(np.asarray(flown.tau, dtype=float))
     if taus.size != 1 or not is_whole(float(taus[0]), scenario.dt):
         return None
     steps = int(round(float(taus[0]) / scenario.dt))
-    if not flying:
+    if not plant.linearised:
         return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size)
-    host = jax.tree_util.tree_map(np.asarray, simulated)
-    count = batch_size(host)
-    return np.concatenate([spectral_radii(flight_fleet(take(host, piece)), cascade, scenario.dt, steps)
-                           for piece in pieces(count, chunk_size)])
+    host = jax.tree_util.tree_map(np.asarray, flown)
+    return np.concatenate([spectral_radii(plant.margin_plants(take(host, piece)), cascade, scenario.dt, steps)
+                           for piece in pieces(batch_size(host), chunk_size)])
 
 
-def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000) -> np.ndarray | None:
+def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000,
+                      plant: RunPlant = DEPTH_PLANE) -> np.ndarray | None:
     """Per vehicle, whether the unlimited linear loop grows (`linear_radii` above 1): exact for the
     depth-plane plant, whose equilibrium a limit cannot then make stable; on the 6-DOF plant the trim
     is then an unstable equilibrium of the loop (Lyapunov's indirect method), which the vehicle leaves,
     at best for a limit cycle. None where `linear_radii` is."""
-    return growing_loops(linear_radii(vehicles, simulated, cascade, scenario, chunk_size))
+    return growing_loops(linear_radii(vehicles, simulated, cascade, scenario, chunk_size, plant))
 
 
 def growing_loops(radii: np.ndarray | None) -> np.ndarray | None:
@@ -161,10 +157,11 @@ def pieces(count: int, size: int) -> list[np.ndarray]:
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
-def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, **options):
+def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, plant: RunPlant = DEPTH_PLANE,
+                 **options):
     """Costs, fleet summary with robust and classical margins, margins and responses of one cascade on a fleet.
 
-    `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts). Whether each settles
+    `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts on `plant`). Whether each settles
     is decided without the scenario's measurement noise, and not where its linearised loop grows; the
     costs are those of the scenario as given. The
     margins (`summary["robust"]`, and the worst classical ones at the fin input in
@@ -179,7 +176,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
         # costs stay those of the noisy runs.
         quiet = scenario.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
         costs["stable"] = evaluate_fleet(flown, cascade, quiet, **options)["stable"]
-    radii = linear_radii(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000))
+    radii = linear_radii(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000), plant)
     growing = growing_loops(radii)
     if growing is not None:
         # A loop whose linearisation grows does not settle, however small its last 60 s look.
@@ -198,10 +195,10 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
                                   Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
-    count = margin_count(vehicles, simulated)
+    count = margin_count(vehicles, plant)
     classical = worst_margins(classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
                                                 take(simulated, np.arange(count)), cascade, scenario.dt,
-                                                min(size, count)))
+                                                min(size, count), plant))
     summary["margins_of"] = count
     summary["margins"] = {name: float(value) for name, value in classical.items()}
     if radii is not None:
@@ -226,7 +223,8 @@ def evaluate(
     scenario = config.scenario
     simulated = config.simulated(vehicles)
     # Compile (and run one chunk) first, so the throughput below is simulation only.
-    evaluate_fleet(take(simulated, np.arange(min(chunk_size, samples))), cascade, scenario, chunk_size=chunk_size)
+    evaluate_fleet(take(simulated, np.arange(min(chunk_size, samples))), cascade, scenario, chunk_size=chunk_size,
+                   engine=config.engine)
     finished = []
 
     def chunk_done(done: int, total: int) -> None:
@@ -236,15 +234,15 @@ def evaluate(
 
     simulation_started = time.perf_counter()
     costs, summary, _, responses = fleet_report(
-        config.design, vehicles, cascade, scenario, default_omega(scenario.dt), simulated=simulated,
-        chunk_size=chunk_size, on_chunk=chunk_done,
+        config.design, vehicles, cascade, scenario, default_omega(scenario.dt), simulated=simulated, plant=config.plant,
+        chunk_size=chunk_size, on_chunk=chunk_done, engine=config.engine,
     )
     simulation_s = finished[-1] - simulation_started
-    summary["plant"] = "linear" if config.plant is None else dataclasses.asdict(config.plant)
+    summary["plant"] = config.plant.describe()
     summary["uncertainty"] = uncertainty_record(config)
     summary["wall_time_s"] = time.perf_counter() - started
     summary["vehicle_steps_per_s"] = samples * scenario.num_steps / simulation_s
-    summary["engine"] = engine_of(simulated, cascade, scenario)
+    summary["engine"] = engine_of(simulated, cascade, scenario, config.engine)
     # The bands are over stable vehicles: one that diverged to the state clamp would stretch them to +-1e6.
     stable = np.flatnonzero(np.asarray(costs["stable"], bool))
     chosen = stable[:ENVELOPE_SAMPLES] if stable.size else np.arange(min(samples, ENVELOPE_SAMPLES))

@@ -27,18 +27,23 @@ import jax
 
 from experiments import cluster, outputs, viewer
 from experiments.config import (
-    CONTROLLER_NAMES,
     SEED_LIMIT,
     RunConfig,
-    controller_knobs,
     load_config,
     parse_assignment,
     parse_uncertain,
 )
+from remus_jax.families import FAMILIES, KNOBS, TUNABLE, family
+from remus_jax.fleet import check_engine
 from remus_jax.plant import with_overrides
+from remus_jax.plants import DEPTH_PLANE, PLANTS
 from remus_jax.scenario import DEPLOYMENT
 from remus_jax.validation import RemusValueError
 
+
+ENGINE_VARIABLE = "REMUS_JAX_ENGINE"
+"""Set to "scan" to keep every fleet of a command on the `lax.scan` path, or "native" to insist on the kernel
+(`remus_jax.fleet.ENGINES`; default "auto"). Read once, when the command starts."""
 
 def _limit(text: str) -> float | None:
     """A limit (in degrees) or a rate, or none/off for none."""
@@ -144,7 +149,7 @@ def _scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tr
 
 def _plant_arguments(group, *, choice: bool = True) -> None:
     if choice:
-        group.add_argument("--plant", choices=("linear", "nonlinear"), default="linear",
+        group.add_argument("--plant", choices=tuple(PLANTS), default="linear",
                            help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
     group.add_argument("--coefficients", choices=("adjusted", "unadjusted"),
                        help="Prestero's coefficient set of the 6-DOF plant (default adjusted, Appendix B)")
@@ -153,14 +158,15 @@ def _plant_arguments(group, *, choice: bool = True) -> None:
 
 
 def _plant(args: argparse.Namespace, *, nonlinear: bool = False):
-    """The `NonlinearPlant` the flags ask for (always, with `nonlinear`), or None for the linear plant."""
+    """The plant the flags ask for (`remus_jax.plants`): the 6-DOF `NonlinearPlant` with its flags (always,
+    with `nonlinear`), or the depth-plane one."""
     from remus_jax.nonlinear import NonlinearPlant
 
     if getattr(args, "plant", "linear") == "linear" and not nonlinear:
         for flag in ("coefficients", "heading_gain"):
             if getattr(args, flag, None) is not None:
                 raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; it needs --plant nonlinear")
-        return None
+        return DEPTH_PLANE
     gain = 1.0 if args.heading_gain is None else args.heading_gain
     if not (math.isfinite(gain) and gain >= 0):
         raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "
@@ -170,14 +176,10 @@ def _plant(args: argparse.Namespace, *, nonlinear: bool = False):
 
 def _controller_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("controller")
-    group.add_argument("--controller", choices=CONTROLLER_NAMES, help="cascade to simulate (default h2)")
-    group.add_argument("--lam", type=float, help="H2 pitch performance degree lambda [s] (default 10.2)")
-    group.add_argument("--lam-bar", type=float, help="H2 depth performance degree lambda-bar [s] (default 15.8)")
-    group.add_argument("--kq", type=float, help="h2_heave pitch-rate SAS gain k_q [rad per rad/s] (default 1)")
-    group.add_argument("--kp", type=float, help="PD proportional gain Kp (default 0.21)")
-    group.add_argument("--tau-d", type=float, help="PD derivative time [s] (default 2)")
-    group.add_argument("--gamma", type=float, help="depth-loop gain gamma [rad/m] (default -1.3)")
-    group.add_argument("--filter-n", type=float, help="PD derivative filter N for pd_filtered (default 20)")
+    group.add_argument("--controller", choices=tuple(FAMILIES), help="cascade to simulate (default h2): " + "; ".join(
+        f"{name}: {found.doc}" for name, found in FAMILIES.items()))
+    for knob in KNOBS.values():
+        group.add_argument(knob.flag, type=float, dest=f"knob_{knob.name}", help=knob.help)
 
 
 def limit_changes(args: argparse.Namespace) -> dict:
@@ -201,23 +203,19 @@ _SCENARIO_FLAGS = (("fin_limit_deg", "fin_limit", math.radians, "no limit"),
 """(flag, Scenario field, conversion to SI, what 'none' means) of the flags `limit_changes` reads."""
 
 
-_KNOB_FLAGS = {"lam": "--lam", "lam_bar": "--lam-bar", "k_q": "--kq", "Kp": "--kp", "tau_d": "--tau-d",
-               "gamma": "--gamma", "N": "--filter-n"}
-
-
 def _controller_changes(args: argparse.Namespace, config: RunConfig) -> dict:
     """The controller flags given, refusing a knob the chosen cascade does not have."""
     name = getattr(args, "controller", None) or config.controller.name
     changes = {"name": name} if getattr(args, "controller", None) else {}
-    knobs = controller_knobs(name)
-    for field, flag in _KNOB_FLAGS.items():
-        value = getattr(args, flag[2:].replace("-", "_"), None)
+    knobs = family(name).knob_names
+    for knob in KNOBS.values():
+        value = getattr(args, f"knob_{knob.name}", None)
         if value is None:
             continue
-        if field not in knobs:
-            raise RemusValueError(f"{flag} is not a knob of controller {name!r}, whose knobs are "
-                                  f"{', '.join(_KNOB_FLAGS[knob] for knob in knobs)}")
-        changes[field] = value
+        if knob.name not in knobs:
+            raise RemusValueError(f"{knob.flag} is not a knob of controller {name!r}, whose knobs are "
+                                  f"{', '.join(KNOBS[other].flag for other in knobs)}")
+        changes[knob.name] = value
     return changes
 
 
@@ -253,10 +251,11 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
         scenario=config.scenario.replace(**scenario_changes),
         vehicle=with_overrides(config.vehicle, vehicle_changes),
         design=with_overrides(config.design, design_changes),
-        controller=dataclasses.replace(config.controller, **_controller_changes(args, config),
-                                       **({"anti_windup": False} if args.no_anti_windup else {})),
+        controller=config.controller.changed(**_controller_changes(args, config),
+                                             **({"anti_windup": False} if args.no_anti_windup else {})),
         plant=_plant(args),
         uncertainty=uncertainty_changes(args) or config.uncertainty,
+        engine=getattr(args, "engine", "auto"),
     ).check()
 
 
@@ -291,11 +290,11 @@ def _simulate(args: argparse.Namespace) -> None:
     outputs.write_json(
         out / "metrics.json",
         {
-            "controller": dataclasses.asdict(config.controller),
+            "controller": config.controller.describe(),
             "vehicle": dataclasses.asdict(config.vehicle),
             "design": dataclasses.asdict(config.design),
             "scenario": dataclasses.asdict(config.scenario),
-            "plant": "linear" if config.plant is None else dataclasses.asdict(config.plant),
+            "plant": config.plant.describe(),
             "metrics": metrics,
         },
     )
@@ -371,7 +370,7 @@ def _tune_config(args: argparse.Namespace):
     config = dataclasses.replace(
         config,
         run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
-                                plant=_plant(args) or config.run.plant,
+                                plant=_plant(args), engine=getattr(args, "engine", "auto"),
                                 uncertainty=uncertainty_changes(args) or config.run.uncertainty),
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
@@ -585,7 +584,7 @@ def parser() -> argparse.ArgumentParser:
                              help="landscape.png: N grid points per knob, or off for none (default 15; 9 on the "
                                   "6-DOF plant)")
     tune_parser.add_argument("--seed", type=_seed, help="training seed (default 0; held-out uses 1)")
-    tune_parser.add_argument("--controller", choices=("h2", "pd", "h2_heave"),
+    tune_parser.add_argument("--controller", choices=TUNABLE,
                              help="h2: lambda, lambda-bar (default); pd: the rate-PD inside a P depth loop by its "
                                   "loop gains k_theta, k_q, k_z (reported also as Prestero's Kp, tau_d, gamma); "
                                   "h2_heave (with --plant nonlinear): lambda, lambda-bar and the pitch-rate SAS k_q")
@@ -690,7 +689,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     Everything is checked before any output is opened; an output folder this run created
     and left empty is removed."""
     args = parser().parse_args(argv)
+    # The one place the environment picks the engine; everything below takes it as an argument.
+    args.engine = os.environ.get(ENGINE_VARIABLE, "auto")
     try:
+        check_engine(args.engine)
         processes = cluster.requested(args) if hasattr(args, "process_timeout") else None
     except RemusValueError as error:
         print(f"remus-jax: error: {error}", file=sys.stderr)

@@ -18,7 +18,7 @@ A configuration file has up to five tables; every key is optional:
     M_ds = -30.0
 
     [controller]
-    name = "h2"     # h2 | h2_printed | pd | pd_rate | pd_filtered
+    name = "h2"     # a family of remus_jax.families: h2 | h2_printed | h2_heave | pd | pd_rate | pd_filtered
     lam = 10.2
     lam_bar = 15.8
     anti_windup = true
@@ -39,43 +39,17 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
-from remus_jax.controllers import (
-    PAPER_LAM,
-    PAPER_LAM_BAR,
-    PRESTERO_GAMMA,
-    PRESTERO_KP,
-    PRESTERO_TAU_D,
-    PRINTED_PITCH_GAIN,
-    Cascade,
-    h2_cascade,
-    pd_cascade,
-)
-from remus_jax import nonlinear
-from remus_jax.delay import is_whole
-from remus_jax.heave import HEAVE_K_Q, design_heave_model, h2_heave_cascade
+from remus_jax.controllers import Cascade
+from remus_jax.families import KNOBS, family
+from remus_jax.fleet import check_engine
 from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
+from remus_jax.plants import DEPTH_PLANE, RunPlant
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
-from remus_jax.simulate import Trajectory, rollout_jit, simulate, vehicle_delay_line
+from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
 from remus_jax.uncertainty import DISTRIBUTIONS, PAPER_UNCERTAINTY, Spread, validate_uncertainty
-from remus_jax.validation import RemusValueError, require_finite, require_positive
+from remus_jax.validation import RemusValueError
 
-CONTROLLER_NAMES = ("h2", "h2_printed", "h2_heave", "pd", "pd_rate", "pd_filtered")
-"""h2: eqs. (37) and (49); h2_printed: eq. (53)'s gain -1/0.602; h2_heave: a pitch-rate
-SAS k_q and eqs. (37)/(49) designed on the augmented heave-and-pitch model
-(`remus_jax.heave`); pd*: Prestero's cascade with the derivative on the error, on the
-measured rate q, or filtered."""
-
-def controller_knobs(name: str) -> tuple[str, ...]:
-    """The `ControllerSpec` fields that controller `name` uses."""
-    if name in ("h2", "h2_printed"):
-        return ("lam", "lam_bar")
-    if name == "h2_heave":
-        return ("lam", "lam_bar", "k_q")
-    return ("Kp", "tau_d", "gamma") + (("N",) if name == "pd_filtered" else ())
-
-
-_PD_DERIVATIVE = {"pd": "error", "pd_rate": "rate", "pd_filtered": "filtered"}
 _DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit",
                 "pitch_command_limit_deg": "pitch_command_limit", "noise_pitch_deg": "noise_pitch",
                 "noise_rate_deg_s": "noise_rate"}
@@ -86,45 +60,52 @@ SCENARIO_KEYS = tuple(name for name in SCENARIO_FIELDS if name not in _DEGREE_KE
 
 @dataclasses.dataclass(frozen=True)
 class ControllerSpec:
-    """Which cascade to build, with its knobs (H2: lam, lam_bar; PD: Kp, tau_d, gamma, N)."""
+    """Which cascade to build (a family of `remus_jax.families.FAMILIES`) and the knobs given for it, as
+    (name, value) pairs; the family's defaults stand for the others (`ControllerSpec.of` takes keywords)."""
 
     name: str = "h2"
-    lam: float = PAPER_LAM
-    lam_bar: float = PAPER_LAM_BAR
-    Kp: float = PRESTERO_KP
-    tau_d: float = PRESTERO_TAU_D
-    gamma: float = PRESTERO_GAMMA
-    N: float = 20.0
-    k_q: float = HEAVE_K_Q
+    knobs: tuple[tuple[str, float], ...] = ()
     anti_windup: bool = True
 
     def __post_init__(self) -> None:
-        if self.name not in CONTROLLER_NAMES:
-            raise RemusValueError(f"controller {self.name!r} is unknown; choose one of {', '.join(CONTROLLER_NAMES)}")
+        found = family(self.name)
+        for key, _ in self.knobs:
+            if key not in found.knob_names:
+                raise RemusValueError(f"controller.{key} is not a knob of controller {self.name!r}, whose knobs are "
+                                      f"{', '.join(found.knob_names)}")
         # The knobs' own bounds, before any design is computed (an h2_heave design trims a 6-DOF vehicle).
-        for knob in controller_knobs(self.name):
-            require_finite(knob, getattr(self, knob))
-        if self.name.startswith("h2"):
-            require_positive("lam", self.lam)
-            require_positive("lam_bar", self.lam_bar)
-        else:
-            require_positive("tau_d", self.tau_d, allow_zero=True)
-            require_positive("N", self.N)
+        values = self.values
+        for knob in found.knobs:
+            knob.check(values[knob.name])
+
+    @classmethod
+    def of(cls, name: str, anti_windup: bool = True, **knobs: float) -> "ControllerSpec":
+        return cls(name, tuple(knobs.items()), anti_windup)
+
+    @property
+    def values(self) -> dict[str, float]:
+        """Every knob of the family: the given ones, and the defaults."""
+        return family(self.name).defaults() | dict(self.knobs)
+
+    def changed(self, name: str | None = None, anti_windup: bool | None = None, **knobs: float) -> "ControllerSpec":
+        """A copy with another family or more knobs; the knobs given before that the new family also has stay."""
+        name = self.name if name is None else name
+        kept = {key: value for key, value in self.knobs if key in family(name).knob_names}
+        return ControllerSpec(name, tuple((kept | knobs).items()),
+                              self.anti_windup if anti_windup is None else anti_windup)
+
+    def describe(self) -> dict[str, Any]:
+        """The family, every knob's value and the anti-windup, as a result file records them."""
+        return {"name": self.name, **self.values, "anti_windup": self.anti_windup}
 
     def build(self, design: Vehicle, dt: float, plant: NonlinearPlant | None = None) -> Cascade:
         """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on
         the 4-state model of `design` flown as a 6-DOF vehicle (`plant`'s coefficients, default
         adjusted)."""
-        if self.name == "h2_heave":
-            return h2_heave_cascade(design_heave_model(design, plant or NonlinearPlant()), design, self.lam,
-                                    self.lam_bar, self.k_q, dt, anti_windup=self.anti_windup)
-        if self.name in ("h2", "h2_printed"):
-            gain = PRINTED_PITCH_GAIN if self.name == "h2_printed" else None
-            return h2_cascade(design, self.lam, self.lam_bar, dt, pitch_gain=gain, anti_windup=self.anti_windup)
-        return pd_cascade(dt, self.Kp, self.tau_d, self.gamma, derivative=_PD_DERIVATIVE[self.name], N=self.N)
+        return family(self.name).build(self.values, design, dt, plant, self.anti_windup)
 
 
-CONTROLLER_KEYS = tuple(field.name for field in dataclasses.fields(ControllerSpec))
+CONTROLLER_KEYS = ("name", "anti_windup") + tuple(KNOBS)
 SECTIONS = {
     "scenario": SCENARIO_KEYS,
     "vehicle": VEHICLE_PARAMETERS,
@@ -144,11 +125,14 @@ class RunConfig:
     vehicle: Vehicle = REMUS_NOMINAL
     design: Vehicle = REMUS_NOMINAL
     controller: ControllerSpec = ControllerSpec()
-    plant: NonlinearPlant | None = None
-    """None: the paper's linear plant; a `NonlinearPlant`: Prestero's 6-DOF vehicle."""
+    plant: RunPlant = DEPTH_PLANE
+    """The plant flown (`remus_jax.plants`): the paper's depth-plane model, or Prestero's 6-DOF vehicle
+    (a `NonlinearPlant`)."""
     uncertainty: tuple[tuple[str, Spread], ...] = tuple(PAPER_UNCERTAINTY.items())
     """The fleets' uncertainty set, as (parameter, spread) pairs: which parameters vary about `vehicle`, how
     far and how (the paper's section 4.2 by default; [uncertainty] in a TOML file, `--uncertain`)."""
+    engine: str = "auto"
+    """How fleets are simulated (`remus_jax.fleet.ENGINES`); the command line reads it from `REMUS_JAX_ENGINE`."""
 
     @property
     def uncertainty_set(self) -> dict[str, Spread]:
@@ -159,6 +143,7 @@ class RunConfig:
         """Raise `RemusValueError` for anything the run would refuse later: the vehicles, the uncertainty
         set, the step, a delay the 6-DOF plant cannot take, the delay line, and the cascade's design
         (in that order, the cheap ones first). No simulation. Returns self."""
+        check_engine(self.engine)
         self.vehicle.validate()
         validate_uncertainty(self.uncertainty_set, self.vehicle)
         tau, dt = float(self.vehicle.tau), self.scenario.dt
@@ -169,12 +154,7 @@ class RunConfig:
                       f"vehicle with less delay than that (tau = {tau:g} s)")
             raise RemusValueError(f"dt = {dt:g} s is {reason}, so its stability, margins and settling could not be "
                                   f"judged; choose dt <= {bound:g} s (the paper's runs use 0.05 s)")
-        if self.plant is not None and not is_whole(float(self.vehicle.tau), self.scenario.dt):
-            tau, dt = float(self.vehicle.tau), self.scenario.dt
-            below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
-            raise RemusValueError(f"the 6-DOF plant needs the delay to be a whole number of steps: tau = {tau:g} s "
-                                  f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
-                                  f"or a dt that divides tau")
+        self.plant.check_delay(tau, dt)
         vehicle_delay_line(self.vehicle, self.scenario)
         # Last: designing the cascade is the one check that computes (the 6-DOF ones trim a vehicle).
         self.cascade()
@@ -182,23 +162,18 @@ class RunConfig:
 
     def cascade(self) -> Cascade:
         """The configured controllers, designed on `design`."""
-        return self.controller.build(self.design, self.scenario.dt, self.plant)
+        return self.controller.build(self.design, self.scenario.dt, self.plant.flight_plant)
 
     def simulated(self, vehicles: Vehicle):
         """What the fleet simulator runs: `vehicles` themselves, or them trimmed as 6-DOF vehicles."""
-        if self.plant is None:
-            return vehicles
-        return nonlinear.fly(vehicles, self.plant, fin_limit=self.scenario.fin_limit)
+        return self.plant.fly(vehicles, fin_limit=self.scenario.fin_limit)
 
     def simulate(self, vehicle: Vehicle | None = None, cascade: Cascade | None = None) -> Trajectory:
         """One run of `vehicle` (default: the configured one) on the configured plant."""
         vehicle = self.vehicle if vehicle is None else vehicle
         cascade = self.cascade() if cascade is None else cascade
-        if self.plant is None:
-            return simulate(vehicle, cascade, self.scenario)
         vehicle.validate()
-        return rollout_jit(self.simulated(vehicle), cascade, self.scenario,
-                                     vehicle_delay_line(vehicle, self.scenario))
+        return simulate(self.simulated(vehicle), cascade, self.scenario)
 
 
 DT_FLOOR = 0.1
@@ -306,27 +281,20 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
     vehicle_table = {k: number("vehicle", k, v) for k, v in tables.get("vehicle", {}).items()}
     design_table = {k: number("design", k, v) for k, v in tables.get("design", {}).items()}
     controller_table = dict(tables.get("controller", {}))
-    for key, value in controller_table.items():
-        if key == "name":
-            if not isinstance(value, str):
-                raise RemusValueError(f"controller.name = {value!r} must be a string")
-        elif key == "anti_windup":
-            if not isinstance(value, bool):
-                raise RemusValueError(f"controller.anti_windup = {value!r} must be true or false")
-        else:
-            controller_table[key] = number("controller", key, value)
-    name = controller_table.get("name", base.controller.name)
-    if name in CONTROLLER_NAMES:
-        for key in controller_table:
-            if key not in ("name", "anti_windup") + controller_knobs(name):
-                raise RemusValueError(f"controller.{key} is not a knob of controller {name!r}, whose knobs are "
-                                      f"{', '.join(controller_knobs(name))}")
+    name, anti_windup = controller_table.pop("name", None), controller_table.pop("anti_windup", None)
+    if name is not None and not isinstance(name, str):
+        raise RemusValueError(f"controller.name = {name!r} must be a string")
+    if anti_windup is not None and not isinstance(anti_windup, bool):
+        raise RemusValueError(f"controller.anti_windup = {anti_windup!r} must be true or false")
+    knobs = {key: number("controller", key, value) for key, value in controller_table.items()}
+    controller = base.controller.changed(name, anti_windup, **knobs)
     return RunConfig(
         scenario=base.scenario.replace(**_scenario_settings(tables.get("scenario", {}))),
         vehicle=with_overrides(base.vehicle, vehicle_table),
         design=with_overrides(base.design, design_table),
-        controller=dataclasses.replace(base.controller, **controller_table),
+        controller=controller,
         uncertainty=_uncertainty(tables["uncertainty"]) if "uncertainty" in tables else base.uncertainty,
+        engine=base.engine,
     )
 
 

@@ -20,7 +20,6 @@ import numpy as np
 from experiments import outputs, plots
 from experiments.config import RunConfig
 from remus_jax.controllers import Cascade
-from remus_jax.flight_model import flight_model
 from remus_jax.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
 from remus_jax.metrics import overshoot_pct, settling_time
 from remus_jax.plant import Vehicle
@@ -75,10 +74,10 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
                 vehicle, cascade)
             runs[(name, step_m)] = trajectory
             rows[f"{step_m:g} m"] = step_row(trajectory, scenario)
-        if run.plant is None:
-            margins = vehicle_margins(vehicle, responses)
+        if run.plant.linearised:
+            margins = plant_margins(run.plant.margin_plants(run.simulated(vehicle)), vehicle.tau, responses)
         else:
-            margins = plant_margins(flight_model(run.simulated(vehicle)), vehicle.tau, responses)
+            margins = vehicle_margins(vehicle, responses)
         report[name] = {
             "steps": rows,
             "margins": {key: float(value) for key, value in margins._asdict().items()},

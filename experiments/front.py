@@ -84,10 +84,11 @@ def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recordin
             on_level(row)
     free = dataclasses.replace(config, goals=config.goals.replace(**{name: None for name in GOAL_NAMES}))
     unconstrained = tune(out / "levels" / "unconstrained", free)
-    other = "baseline_pd" if config.controller == "h2" else "baseline_h2"
+    search = config.problem.search
+    other = f"baseline_{search.baseline}"
     references = [
         _reference(unconstrained["held_out"], "unconstrained optimum"),
-        _reference(result["paper_values"]["held_out"], "paper's values" if config.controller == "h2" else
+        _reference(result["paper_values"]["held_out"], "paper's values" if search.compared_with == "h2" else
                    "Prestero's gains"),
         _reference(result[other]["held_out"], "Prestero PD (paper gains)" if other == "baseline_pd" else
                    "H2 at the paper's values"),

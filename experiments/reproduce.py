@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Callable
 
 from experiments import batch, outputs, plots, viewer
-from experiments.config import ControllerSpec, RunConfig
+from experiments.config import RunConfig
 from experiments.report import format_fleet_table, format_table, metrics_report
 from remus_jax.simulate import Trajectory, simulate
 
@@ -22,7 +22,7 @@ def nominal_runs(config: RunConfig = RunConfig()) -> dict[str, Trajectory]:
     """H2 (eq. 37), H2 with the printed gain and Prestero PD on the configured vehicle."""
     runs = {}
     for name in NOMINAL_CONTROLLERS:
-        spec = ControllerSpec(name=name, lam=config.controller.lam, lam_bar=config.controller.lam_bar)
+        spec = config.controller.changed(name)
         cascade = spec.build(config.design, config.scenario.dt)
         runs[name] = simulate(config.vehicle, cascade, config.scenario)
     return runs
@@ -35,8 +35,8 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     With a `recording`, the nominal runs and the fleets also go to the rerun viewer;
     `on_stage` hears what is being computed, before each long part.
     """
-    if config.plant is not None:
-        raise ValueError("reproduce runs the paper's linear plant; config.plant must be None")
+    if config.plant.name != "linear":
+        raise ValueError(f"reproduce runs the paper's linear plant; config.plant is the {config.plant.name} one")
     stage = on_stage or (lambda text: None)
     out = outputs.ensure_dir(out)
     stage(f"[1/3] nominal runs of {', '.join(NOMINAL_CONTROLLERS)} ({config.scenario.num_steps} steps each)")
@@ -45,14 +45,14 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     figure = plots.nominal_figure(runs, fin_limit=config.scenario.fin_limit)
     outputs.write_figure(out / "fig4.png", figure)
     plots.close(figure)
-    print(f"Nominal vehicle, dt = {config.scenario.dt:g} s, lam = {config.controller.lam:g}, "
-          f"lam_bar = {config.controller.lam_bar:g}")
+    values = config.controller.changed("h2").values
+    print(f"Nominal vehicle, dt = {config.scenario.dt:g} s, lam = {values['lam']:g}, lam_bar = {values['lam_bar']:g}")
     print(format_table(nominal))
 
     uncertain = {}
     for index, name in enumerate(NOMINAL_CONTROLLERS):
         stage(f"[2/3] fleet {index + 1} of {len(NOMINAL_CONTROLLERS)}: {samples} uncertain vehicles on {name}")
-        spec = dataclasses.replace(config.controller, name=name)
+        spec = config.controller.changed(name)
         uncertain[name] = batch.evaluate(dataclasses.replace(config, controller=spec), samples, seed)
     figure = plots.envelope_figure({name: uncertain[name] for name in ("h2", "pd")}, fin_limit=config.scenario.fin_limit)
     outputs.write_figure(out / "fig5.png", figure)

@@ -25,6 +25,7 @@ from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.flight_model import flight_model
 from remus_jax.heave import heave_model
 from remus_jax.margins import controller_responses, margin_omega, plant_margins
+from remus_jax.plants import DEPTH_PLANE
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
 from remus_jax.scenario import GUIDANCE_RATE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
@@ -46,11 +47,11 @@ def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, f
     """The steps' controllers by name: the paper's H2, the H2 at tuned values, the heave-aware H2,
     Prestero's PD (error derivative, his gains) and a PD on the pitch rate."""
     return {
-        "H2 paper": ControllerSpec("h2", PAPER_LAM, PAPER_LAM_BAR),
-        "H2 tuned": ControllerSpec("h2", *tuned),
-        "H2 heave": ControllerSpec("h2_heave", heave[0], heave[1], k_q=heave[2]),
+        "H2 paper": ControllerSpec.of("h2", lam=PAPER_LAM, lam_bar=PAPER_LAM_BAR),
+        "H2 tuned": ControllerSpec.of("h2", lam=tuned[0], lam_bar=tuned[1]),
+        "H2 heave": ControllerSpec.of("h2_heave", lam=heave[0], lam_bar=heave[1], k_q=heave[2]),
         "PD": ControllerSpec("pd"),
-        "PD rate": ControllerSpec("pd_rate", Kp=rate_pd[0], tau_d=rate_pd[1], gamma=rate_pd[2]),
+        "PD rate": ControllerSpec.of("pd_rate", Kp=rate_pd[0], tau_d=rate_pd[1], gamma=rate_pd[2]),
     }
 
 
@@ -140,7 +141,7 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     for step_m in steps_m:
         scenario = step_scenario(step_m, base.scenario)
         for name, spec in specs.items():
-            for plant_name, chosen in (("nonlinear", plant), ("linear", None)):
+            for plant_name, chosen in (("nonlinear", plant), ("linear", DEPTH_PLANE)):
                 config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)
                 trajectory = config.simulate()
                 results.setdefault(f"{step_m:g} m", {}).setdefault(name, {})[plant_name] = step_report(trajectory,

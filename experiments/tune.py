@@ -32,22 +32,10 @@ from experiments.batch import classical_margins, fleet_report, margin_count, unc
 from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.stages import Stages
 from experiments.tune_config import TuneConfig
-from remus_jax.authority import holdable, steady_fin
-from remus_jax.controllers import (
-    gains_of_pd,
-    pd_of_gains,
-    PAPER_LAM,
-    PAPER_LAM_BAR,
-    PRESTERO_GAMMA,
-    PRESTERO_KP,
-    PRESTERO_TAU_D,
-    h2_cascade,
-    pd_cascade,
-)
-from remus_jax import native
+from remus_jax.authority import steady_fin
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
-from remus_jax.fleet import check_spread, fleet_delay_line, lay_out
-from remus_jax.flight_model import flight_fleet
+from remus_jax.families import FAMILIES
+from remus_jax.fleet import check_spread, fleet_delay_line, lay_out, scan_reason
 from remus_jax.plant import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
 from remus_jax.validation import RemusValueError
@@ -77,28 +65,31 @@ def _omega() -> jax.Array:
 
 class Fleet(NamedTuple):
     """A sampled fleet: depth-plane vehicles, what is simulated (themselves or their 6-DOF trims),
-    which vehicles the objective includes (those that can be held), and the vehicles the goals are
-    checked on (on the 6-DOF plant, their full linearisations at trim)."""
+    which vehicles the objective includes (those that can be held), the vehicles the goals are
+    checked on (on the 6-DOF plant, their full linearisations at trim), and whether the plant assessed which
+    can be held (`remus_jax.plants.RunPlant.holdable`; where not, every vehicle is included)."""
 
     vehicles: Vehicle
     simulated: Any
     include: np.ndarray
     margin_vehicles: Vehicle | MarginPlants
+    assessed: bool
 
 
 def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     """The fleet of `count` vehicles drawn with `seed` from the run's uncertainty set (the paper's by default)."""
     uncertainty = config.run.uncertainty_set
     vehicles = sample_vehicles(uncertainty, config.run.vehicle, jax.random.key(seed), count)
-    include = holdable(vehicles, config.run.scenario) if config.run.plant is None else np.ones(count, bool)
+    holds = config.run.plant.holdable(vehicles, config.run.scenario)
     subset = take(vehicles, np.arange(min(config.margin_samples, count)))
     corners = corner_vehicles(uncertainty, config.run.vehicle)
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
-    if config.run.plant is not None:
-        # The 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
-        margin_vehicles = margin_plants(flight_fleet(config.run.simulated(margin_vehicles)), margin_vehicles.tau,
-                                        config.run.scenario.dt)
-    return Fleet(vehicles, config.run.simulated(vehicles), include, margin_vehicles)
+    if config.run.plant.linearised:
+        # E.g. the 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
+        margin_vehicles = margin_plants(config.run.plant.margin_plants(config.run.simulated(margin_vehicles)),
+                                        margin_vehicles.tau, config.run.scenario.dt)
+    return Fleet(vehicles, config.run.simulated(vehicles), np.ones(count, bool) if holds is None else holds,
+                 margin_vehicles, holds is not None)
 
 
 def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
@@ -109,7 +100,7 @@ def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
             "steady_fin_max_deg": float(np.degrees(fin.max())),
             "fin_limit_deg": None if config.run.scenario.fin_limit is None else math.degrees(
                 config.run.scenario.fin_limit),
-            "assessed": config.run.plant is None}
+            "assessed": fleet.assessed}
 
 
 _objective = jax.jit(lambda costs, penalties, objective, include: fleet_objective(costs, penalties, objective,
@@ -127,8 +118,8 @@ def _chunk_size(config: TuneConfig) -> int:
 def _summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     """Fleet summary, robust and classical margins, and the tuning objective of `cascade` on `fleet`."""
     costs, summary, margins, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
-                                              _omega(), simulated=fleet.simulated,
-                                              chunk_size=_chunk_size(config))
+                                              _omega(), simulated=fleet.simulated, plant=config.run.plant,
+                                              chunk_size=_chunk_size(config), engine=config.run.engine)
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     include = jnp.asarray(fleet.include)
     penalties = None if config.goals_in_use.active else margins
@@ -219,20 +210,16 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
           f"{config.held_out_samples} held-out vehicles")
     held_out = sample_fleet(config, config.held_out_seed, config.held_out_samples)
     tuned = problem.cascade(problem.encode(params), scenario.dt)
-    h2_paper = h2_cascade(design, PAPER_LAM, PAPER_LAM_BAR, scenario.dt)
-    pd_paper = pd_cascade(scenario.dt)
-    # h2_heave is compared with the paper's own cascade, which has no SAS (k_q = 0).
-    h2_family = config.controller in ("h2", "h2_heave")
-    paper, other, other_name = (h2_paper, pd_paper, "baseline_pd") if h2_family else (
-        pd_cascade(scenario.dt, derivative=problem.derivative), h2_paper, "baseline_h2")
+    # The published design of the family (h2_heave's is the paper's own cascade, which has no SAS, k_q = 0), and
+    # the other published one.
+    search = problem.search
+    paper, other = (FAMILIES[name].build(FAMILIES[name].defaults(), design, scenario.dt, config.run.plant, True)
+                    for name in (search.compared_with, search.baseline))
+    other_name = f"baseline_{search.baseline}"
     natural = dict(zip(problem.names, params))
-    if config.controller == "pd":
-        # The same fin law as Prestero's (Kp, tau_d, gamma), where there is one (k_theta > 0).
-        as_pd = pd_of_gains(*params)
-        natural["as_pd"] = None if as_pd is None else dict(zip(("Kp", "tau_d", "gamma"), as_pd))
-    paper_settings = {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR} if h2_family else {
-        "Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA, "derivative": problem.derivative,
-        **dict(zip(problem.names, gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)))}
+    if search.other_forms is not None:
+        natural |= search.other_forms(tuple(params))
+    paper_settings = dict(search.paper_values)
     result = {
         "controller": config.controller, "method": config.method, "scenario": config.scenario_name, **natural,
         "objective": found["cost"], "converged": found["converged"], "feasible": found["feasible"],
@@ -281,7 +268,7 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
 
 def landscape_points(config: TuneConfig) -> int:
     """Grid points per knob of landscape.png (0: none is drawn)."""
-    return config.reporting.landscape_size(config.run.plant is not None)
+    return config.reporting.landscape_size(config.run.plant.linearised)
 
 
 def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
@@ -333,10 +320,10 @@ def _worst(summary: Mapping) -> dict:
 def _worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
     """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability), among
     those the fleet report takes margins over (`experiments.batch.margin_count`)."""
-    count = margin_count(fleet.vehicles, fleet.simulated)
+    count = margin_count(fleet.vehicles, config.run.plant)
     chosen = np.arange(count)
     margins = classical_margins(take(fleet.vehicles, chosen), take(fleet.simulated, chosen),
-                                cascade, config.run.scenario.dt, min(_chunk_size(config), count))
+                                cascade, config.run.scenario.dt, min(_chunk_size(config), count), config.run.plant)
     ms = np.where(fleet.include[:count], np.asarray(margins.ms), -np.inf)
     return take(fleet.vehicles, int(np.argmax(ms)))
 
@@ -378,7 +365,7 @@ def train_evaluation(config: TuneConfig, train: Fleet):
     return fleet_evaluation(config.problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario),
                             config.objective, omega=_omega(), margin_vehicles=train.margin_vehicles,
                             goals=goals, include=jnp.asarray(train.include),
-                            engine="scan" if on_one_device(config, train.simulated) else "auto")
+                            engine="scan" if on_one_device(config, train.simulated) else config.run.engine)
 
 
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
@@ -386,7 +373,7 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     the 6-DOF plant the stabilising sweep's point (`tuning.start`) on the margin vehicles' full
     linearisations at trim: of its best few, flown on part of the training fleet, the one nearest to
     meeting the goals, then the cheapest."""
-    if config.start is not None or config.run.plant is None or config.method == "paper-grid":
+    if config.start is not None or not config.run.plant.linearised or config.method == "paper-grid":
         return {"params": config.initial, "how": "given" if config.start is not None else "default"}
     plants = train.margin_vehicles
     stage(f"stabilising sweep: {len(config.problem.names)} knobs on a coarse grid, closed-loop spectral radius of "
@@ -489,10 +476,10 @@ def on_one_device(config: TuneConfig, simulated) -> bool:
     all-reduce across host devices (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4
     vehicles, on the scan and on the kernel laid over the devices alike), so that search runs on one
     device. Where the native kernel runs the fleet, it is on one device anyway (`lay_out`)."""
-    return (config.run.plant is not None and config.goals_in_use.active and jax.process_count() == 1
-            and native.why_not(simulated, _start_cascade(config), config.run.scenario,
-                               fleet_delay_line(simulated, config.run.scenario),
-                               cost_fold(config.run.scenario)) is not None)
+    return (config.run.plant.linearised and config.goals_in_use.active and jax.process_count() == 1
+            and scan_reason(simulated, _start_cascade(config), config.run.scenario,
+                            fleet_delay_line(simulated, config.run.scenario), cost_fold(config.run.scenario),
+                            config.run.engine) is not None)
 
 
 def search_fleet(config: TuneConfig, simulated):
@@ -500,7 +487,7 @@ def search_fleet(config: TuneConfig, simulated):
     where the search runs on one device (`on_one_device`)."""
     if on_one_device(config, simulated):
         return simulated
-    return lay_out(simulated, _start_cascade(config), config.run.scenario)
+    return lay_out(simulated, _start_cascade(config), config.run.scenario, config.run.engine)
 
 
 def _paper_grid_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],

@@ -29,14 +29,13 @@ from typing import Any, Mapping
 
 from experiments import outputs
 from experiments.config import SEED_LIMIT, RunConfig, build_config, check_keys, number, read_toml, whole
-from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D, gains_of_pd
+from remus_jax.families import searched
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
 from tuning.objective import Box, Objective
 from tuning.optimize import Settings
-from remus_jax.heave import HEAVE_K_Q, design_heave_model
-from tuning.problem import H2HeaveProblem, H2Problem, PDProblem
+from tuning.problem import Problem, tuning_problem
 
 SEARCHES = ("gradient", "paper-grid")
 """How the knobs are chosen: an optax optimiser on the gradient, or the paper's manual stepping."""
@@ -55,24 +54,6 @@ measurement noise drives) + 10 x the time the fin spends at its limit."""
 MARGIN_SAMPLES = 256
 """The goals are checked on this many training vehicles plus the corners of the uncertainty box (16 for the
 paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plant.VEHICLE_PARAMETERS`)."""
-
-DEFAULT_BOXES = {
-    "h2": ((0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR)),
-    "pd": ((0.01, 0.01, 0.001), (1.0, 30.0, 10.0), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)),
-    "h2_heave": ((0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q)),
-}
-"""Per controller: lower bounds, upper bounds and start. PD's knobs are its loop gains (k_theta, k_q, k_z),
-from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3). k_theta is searched on a linear scale, where the
-(Kp, tau_d, gamma) form grows gamma as 1/Kp; the box stops at 0.01, not 0, because the pitch command
-limit bounds the depth loop's demand at k_theta times the limit (`remus_jax.controllers.gains_cascade`):
-with no pitch feedback the limit would leave no depth authority. Without a pitch command limit a box
-through 0 is allowed ([tuning] lower). h2_heave's k_q
-starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not
-damped, `remus_jax.heave`). On the
-6-DOF plant a tune without a given start begins at a stabilising sweep's point instead
-(`tuning.start`)."""
-TUNABLE = tuple(DEFAULT_BOXES)
-
 
 @dataclasses.dataclass(frozen=True)
 class Reporting:
@@ -143,15 +124,14 @@ class TuneConfig:
     reporting: Reporting = Reporting()
 
     def __post_init__(self) -> None:
-        if self.controller not in DEFAULT_BOXES:
-            raise RemusValueError(f"controller {self.controller!r} cannot be tuned; choose one of {', '.join(TUNABLE)}")
-        if self.controller == "h2_heave" and self.run.plant is None:
-            raise RemusValueError("h2_heave is designed on the 6-DOF vehicle's 4-state model and tuned on the 6-DOF "
-                                  "fleet; use --plant nonlinear")
+        plants = searched(self.controller).search.plants
+        if plants is not None and self.run.plant.name not in plants:
+            raise RemusValueError(f"{self.controller} is designed on the 6-DOF vehicle's 4-state model and tuned on "
+                                  f"the 6-DOF fleet; use --plant {' or '.join(plants)}")
         if self.scenario_name not in SCENARIOS:
             raise RemusValueError(f"unknown scenario {self.scenario_name!r}; choose one of {', '.join(SCENARIOS)}")
-        if self.goals.decay_rate_per_s is not None and self.run.plant is None:
-            raise RemusValueError(f"goal decay_rate_per_s = {self.goals.decay_rate_per_s:g} needs the 6-DOF plant "
+        for name in () if self.run.plant.linearised else self.goals.measured_by("decay"):
+            raise RemusValueError(f"goal {name} = {getattr(self.goals, name):g} needs the 6-DOF plant "
                                   "(--plant nonlinear); on the depth-plane plant every vehicle's loop is checked for "
                                   "growth instead; set it to false")
         for name in ("training_samples", "held_out_samples", "max_outer", "margin_samples"):
@@ -174,11 +154,10 @@ class TuneConfig:
         return "paper-grid" if self.search == "paper-grid" else self.settings.method
 
     @property
-    def problem(self) -> H2Problem | PDProblem | H2HeaveProblem:
-        """The knobs: (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar, k_q) for h2_heave."""
-        if self.controller == "h2_heave":
-            return H2HeaveProblem(self.run.design, design_heave_model(self.run.design, self.run.plant))
-        return H2Problem(self.run.design) if self.controller == "h2" else PDProblem(self.run.design)
+    def problem(self) -> Problem:
+        """The knobs (`remus_jax.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
+        k_q) for h2_heave."""
+        return tuning_problem(self.controller, self.run.design, self.run.plant.flight_plant)
 
     @property
     def goals_in_use(self) -> Goals:
@@ -189,19 +168,17 @@ class TuneConfig:
         vehicles' full linearisations at trim (`remus_jax.flight_model`), in the form for a stable
         loop around an open-loop unstable plant (`remus_jax.margins.plant_margins`), the floor
         holding the loop stable; the paper's robust tests, of the depth-plane model, are off."""
-        if self.run.plant is None:
-            return self.goals
-        return self.goals.replace(pitch_max_T_Delta=None, depth_max_T_Delta=None)
+        return self.goals.without("robust") if self.run.plant.linearised else self.goals
 
     @property
     def box(self) -> Box:
-        lower, upper, _ = DEFAULT_BOXES[self.controller]
-        return Box(tuple(self.lower or lower), tuple(self.upper or upper), self.problem.log_scaled)
+        search = searched(self.controller).search
+        return Box(tuple(self.lower or search.lower), tuple(self.upper or search.upper), search.log_scaled)
 
     @property
     def initial(self) -> tuple[float, ...]:
         """The given start, or the default one."""
-        return tuple(self.start or DEFAULT_BOXES[self.controller][2])
+        return tuple(self.start or searched(self.controller).search.start)
 
     def fingerprint(self) -> str:
         """A hash of every setting that decides the search, as JSON (`reporting` does not)."""
@@ -328,7 +305,7 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
     `SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a
     vehicle's guidance issues it (a bare 5 m step asks some vehicles of the fleet for a descent past
     their glide envelope, `remus_jax.authority`, which traps them in a dive whatever the controller)."""
-    if config.run.plant is None:
+    if not config.run.plant.linearised:
         return config
     if "training_samples" not in given:
         config = dataclasses.replace(config, training_samples=SIXDOF_TRAINING_SAMPLES)

@@ -41,16 +41,28 @@ ENGINES = ("auto", "native", "scan")
 ("native"), or `jax.vmap` of the `lax.scan` rollout ("scan", the reference; reverse mode needs it)."""
 
 
-def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold,
-           engine: str = "auto") -> RunningCosts:
+def check_engine(engine: str) -> str:
+    """`engine`, or a `RemusValueError` naming it and `ENGINES`."""
     if engine not in ENGINES:
         raise RemusValueError(f"engine = {engine!r} is unknown; choose one of {', '.join(ENGINES)}")
-    if engine != "scan":
-        reason = native.why_not(vehicles, cascade, scenario, delay, fold)
-        if reason is None:
-            return native.fleet_costs(vehicles, cascade, scenario, delay, fold)
-        if engine == "native":
-            raise RemusValueError(f"engine = 'native' cannot run this fleet: {reason}")
+    return engine
+
+
+def scan_reason(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold,
+                engine: str = "auto") -> str | None:
+    """None where `engine` runs this fleet on the native kernel, else why the `lax.scan` path runs it."""
+    if check_engine(engine) == "scan":
+        return "engine = 'scan'"
+    return native.why_not(vehicles, cascade, scenario, delay, fold)
+
+
+def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold,
+           engine: str = "auto") -> RunningCosts:
+    reason = scan_reason(vehicles, cascade, scenario, delay, fold, engine)
+    if reason is None:
+        return native.fleet_costs(vehicles, cascade, scenario, delay, fold)
+    if engine == "native":
+        raise RemusValueError(f"engine = 'native' cannot run this fleet: {reason}")
     return native.reference_costs(vehicles, cascade, scenario, delay, fold)
 
 
@@ -59,9 +71,10 @@ fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold", "eng
 engine="auto"); see `ENGINES`. Forward mode works on every engine, reverse mode on "scan"."""
 
 
-def engine_of(vehicles, cascade: Cascade, scenario: Scenario) -> str:
-    """What `evaluate_fleet` runs this fleet on: "native", or "scan" with the reason the kernel cannot."""
-    reason = native.why_not(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario))
+def engine_of(vehicles, cascade: Cascade, scenario: Scenario, engine: str = "auto") -> str:
+    """What `evaluate_fleet` runs this fleet on: "native", or "scan" with the reason the kernel does not."""
+    reason = scan_reason(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario),
+                         engine)
     return "native" if reason is None else f"scan ({reason})"
 
 
@@ -117,11 +130,12 @@ def spread_fleet(vehicles: Vehicle) -> Vehicle:
                                                             np.shape(leaf)), vehicles)
 
 
-def lay_out(vehicles, cascade: Cascade, scenario: Scenario):
-    """`vehicles` where a jitted fleet function of `cascade` should take them: on one device where the
-    native kernel runs them (it spreads them over every core itself, `remus_jax.native.THREADS`),
+def lay_out(vehicles, cascade: Cascade, scenario: Scenario, engine: str = "auto"):
+    """`vehicles` where a jitted fleet function of `cascade` on `engine` should take them: on one device where
+    the native kernel runs them (it spreads them over every core itself, `remus_jax.native.THREADS`),
     otherwise laid over every device (`spread_fleet`) for the `lax.scan` path."""
-    reason = native.why_not(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario))
+    reason = scan_reason(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario),
+                         engine)
     return vehicles if reason is None else spread_fleet(vehicles)
 
 
@@ -168,6 +182,7 @@ def evaluate_fleet(
     chunk_size: int = 10_000,
     fold: CostFold | None = None,
     on_chunk: Callable[[int, int], None] | None = None,
+    engine: str = "auto",
 ) -> dict[str, np.ndarray]:
     """RunningCosts and stability of every vehicle, as numpy arrays of shape (n,).
 
@@ -183,6 +198,7 @@ def evaluate_fleet(
             process's device count.
         fold: cost settings; `cost_fold(scenario)` by default.
         on_chunk: called as on_chunk(vehicles_done, total) of this process's block after each chunk.
+        engine: how the chunks are simulated (`ENGINES`).
 
     Returns:
         One array per `RunningCosts` field, plus "stable" (bool).
@@ -202,13 +218,13 @@ def evaluate_fleet(
     size = int(math.ceil(min(chunk_size, block) / devices) * devices)
     host = jax.tree_util.tree_map(np.asarray, vehicles)
     # The kernel spreads a chunk over the cores itself; the scan is laid over the devices.
-    spread = devices if native.why_not(vehicles, cascade, scenario, delay, fold) is not None else 1
+    spread = devices if scan_reason(vehicles, cascade, scenario, delay, fold, engine) is not None else 1
     pieces = []
     for start in range(first, first + block, size):
         stop = min(start + size, first + block)
         index = np.minimum(np.arange(start, start + size), total - 1)
         chunk = _shard(take(host, index), spread)
-        costs = fleet_costs(chunk, cascade, scenario, delay, fold)
+        costs = fleet_costs(chunk, cascade, scenario, delay, fold, engine)
         costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
         pieces.append(costs._asdict() | {"stable": np.asarray(is_stable(RunningCosts(**costs._asdict())))})
         if on_chunk is not None:

@@ -13,7 +13,7 @@ vehicles' state held in SIMD registers for the whole run. They are called throug
 - it has a `jax.custom_jvp`: tangents of the cascade (the tuner's knobs enter only there) cost one
   kernel call for all directions of a `vmap`ped jvp (`tuning.objective.value_and_forward_grad`).
   The linear kernel carries them through the same pass as the primal; the 6-DOF kernel takes
-  central differences of its own recursion in float64 (`TANGENT_TARGETS`). A tangent of the
+  central differences of its own recursion in float64 (`Kernel.directions`). A tangent of the
   vehicles themselves is delegated to the `lax.scan` reference.
 - reverse mode is not available through it; `engine="scan"` (`remus_jax.fleet`) is.
 
@@ -31,6 +31,7 @@ import importlib.metadata
 import importlib.util
 import math
 import os
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -57,8 +58,6 @@ MAX_DIRECTIONS = 3
 """Tangent directions per kernel pass; more are split into passes of this many."""
 COSTS = len(RunningCosts._fields)
 """Running costs per vehicle the kernel returns, in `RunningCosts` order."""
-ENGINE_VARIABLE = "REMUS_JAX_ENGINE"
-"""Set to "scan" to keep every fleet on the `lax.scan` path (read when a fleet function is traced)."""
 
 
 def _library() -> str | None:
@@ -124,11 +123,6 @@ on one device; fleets are laid over several host devices only for the `lax.scan`
 (`remus_jax.fleet`), so the kernel never shares the cores with a copy of itself."""
 
 
-def available() -> bool:
-    """True when the kernel is built, loaded and not switched off by `ENGINE_VARIABLE`."""
-    return LOADED and os.environ.get(ENGINE_VARIABLE, "auto") != "scan"
-
-
 def shape_of(cascade: Cascade) -> tuple[int, int, int]:
     """(pitch, depth, model) state sizes of a cascade."""
     model = 0 if cascade.model is None else int(cascade.model.C.shape[-1])
@@ -137,22 +131,21 @@ def shape_of(cascade: Cascade) -> tuple[int, int, int]:
 
 def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> str | None:
     """None when `fleet_costs` can run this fleet, else the reason it cannot."""
-    if not available():
-        return UNAVAILABLE_REASON or f"{ENGINE_VARIABLE}=scan"
+    if not LOADED:
+        return UNAVAILABLE_REASON
     if jax.default_backend() != "cpu":
         return f"the kernel runs on the CPU; the default backend is {jax.default_backend()}"
     if jax.process_count() > 1:
         return "the kernel is not laid over several processes"
-    flying = isinstance(vehicles, FlyingVehicle)
-    if not (flying or isinstance(vehicles, Vehicle)):
+    kernel = KERNELS.get(type(vehicles))
+    if kernel is None:
         return f"no kernel for a plant of type {type(vehicles).__name__}"
     if shape_of(cascade) not in SHAPES or cascade.pitch.A.ndim != 2:
         return f"no kernel for a cascade of state sizes {shape_of(cascade)}"
-    if flying and (delay.fractional or delay.spread):
-        return "the 6-DOF kernel needs the delay to be one whole number of steps"
-    if not flying and not 1 <= delay.taps <= MAX_TAPS:
-        return f"no kernel for {delay.taps} delay taps (at most {MAX_TAPS})"
-    dtype = jnp.result_type(vehicles.x0 if flying else vehicles.M_q)
+    reason = kernel.refuses(delay)
+    if reason is not None:
+        return reason
+    dtype = jnp.result_type(kernel.leaf(vehicles))
     if dtype not in (jnp.float32, jnp.float64):
         return f"no kernel for {dtype}"
     if fold is None or fold.dt != scenario.dt:
@@ -232,7 +225,7 @@ def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, in
     return tuple((name, kinds[type(value)](value)) for name, value in values.items())
 
 
-def _primal(plant, control, noise, attributes, target: str = "remus_cascade"):
+def _primal(plant, control, noise, attributes, target: str):
     def call(plant, control, noise):
         result = jax.ShapeDtypeStruct(plant.shape[:-1] + (COSTS,), plant.dtype)
         return jax.ffi.ffi_call(target, result, vmap_method="broadcast_all")(plant, control, noise, **dict(attributes))
@@ -240,16 +233,10 @@ def _primal(plant, control, noise, attributes, target: str = "remus_cascade"):
     return call(plant, control, noise)
 
 
-TANGENT_TARGETS = {False: ("remus_cascade_tangents", MAX_DIRECTIONS), True: ("remus_sixdof_tangents", None)}
-"""Per plant (6-DOF or not): the kernel that carries control tangents, and the most directions of one pass
-(None: any number). The linear kernel carries them through its recursion; the 6-DOF one takes central
-differences of its own recursion in float64 (`sixdof_kernel.cc`, `difference_tangents`)."""
-
-
-def _with_tangents(plant, control, tangent, noise, attributes, flying: bool):
+def _with_tangents(plant, control, tangent, noise, attributes, kernel: "Kernel"):
     """Costs (n, COSTS) and their tangents (n, k, COSTS) for control tangents (n, k, Pc), in passes of at
-    most the kernel's directions (`TANGENT_TARGETS`)."""
-    target, most = TANGENT_TARGETS[flying]
+    most the kernel's directions (`Kernel.directions`)."""
+    target, most = kernel.tangents, kernel.directions
 
     def call(plant, control, tangent, noise):
         n, directions = tangent.shape[0], tangent.shape[1]
@@ -266,13 +253,13 @@ def _with_tangents(plant, control, tangent, noise, attributes, flying: bool):
 
 
 @functools.lru_cache(maxsize=None)
-def _tangent_function(attributes: tuple, flying: bool):
+def _tangent_function(attributes: tuple, kernel: "Kernel"):
     """(plant, control, control tangent, noise) -> (costs, tangent of the costs), whose `vmap` over
     the tangent alone is one kernel pass for every direction (`jax.custom_batching.custom_vmap`)."""
 
     @jax.custom_batching.custom_vmap
     def tangents(plant, control, tangent, noise):
-        costs, dcosts = _with_tangents(plant, control, tangent[:, None], noise, attributes, flying)
+        costs, dcosts = _with_tangents(plant, control, tangent[:, None], noise, attributes, kernel)
         return costs, dcosts[:, 0]
 
     @tangents.def_vmap
@@ -282,7 +269,7 @@ def _tangent_function(attributes: tuple, flying: bool):
             noise = noise[0]  # the noise depends on the static scenario only: every copy is the same
         if not (plant_batched or control_batched):
             directions = tangent if tangent_batched else jnp.broadcast_to(tangent, (axis_size,) + tangent.shape)
-            costs, dcosts = _with_tangents(plant, control, jnp.moveaxis(directions, 0, 1), noise, attributes, flying)
+            costs, dcosts = _with_tangents(plant, control, jnp.moveaxis(directions, 0, 1), noise, attributes, kernel)
             return (costs, jnp.moveaxis(dcosts, 1, 0)), (False, True)
         broadcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
         plant, control, tangent = (broadcast(a, b) for a, b in zip((plant, control, tangent), in_batched[:3]))
@@ -295,10 +282,48 @@ def _tangent_function(attributes: tuple, flying: bool):
 
 
 def _arrays(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine):
-    flying = isinstance(vehicles, FlyingVehicle)
-    plant = _flight_matrix(vehicles) if flying else _plant_matrix(vehicles, scenario, delay)
+    plant = KERNELS[type(vehicles)].rows(vehicles, scenario, delay)
     control = _control_vector(cascade, plant.dtype)
     return plant, jnp.broadcast_to(control, (plant.shape[0],) + control.shape), _noise(scenario, plant.dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class Kernel:
+    """One plant's kernel: its FFI targets, how its vehicles become rows, and what it cannot run.
+
+    Attributes:
+        primal, tangents: the FFI targets of the costs and of the costs with control tangents.
+        directions: the most tangent directions of one pass (None: any number). The linear kernel carries
+            them through its recursion; the 6-DOF one takes central differences of its own recursion in
+            float64 (`sixdof_kernel.cc`, `difference_tangents`).
+        rows: (vehicles, scenario, delay) -> one row per vehicle.
+        leaf: a leaf of the vehicles whose dtype the kernel runs in.
+        refuses: the reason a delay line cannot run on it, or None.
+        flight: the static 6-DOF settings its attributes read (None for a plant that has none).
+    """
+
+    primal: str
+    tangents: str
+    directions: int | None
+    rows: Callable
+    leaf: Callable
+    refuses: Callable[[DelayLine], str | None]
+    flight: Callable
+
+
+KERNELS = {
+    Vehicle: Kernel("remus_cascade", "remus_cascade_tangents", MAX_DIRECTIONS, _plant_matrix,
+                    lambda vehicles: vehicles.M_q,
+                    lambda delay: None if 1 <= delay.taps <= MAX_TAPS else
+                    f"no kernel for {delay.taps} delay taps (at most {MAX_TAPS})",
+                    lambda vehicles: None),
+    FlyingVehicle: Kernel("remus_sixdof", "remus_sixdof_tangents", None,
+                          lambda vehicles, scenario, delay: _flight_matrix(vehicles), lambda vehicles: vehicles.x0,
+                          lambda delay: "the 6-DOF kernel needs the delay to be one whole number of steps"
+                          if delay.fractional or delay.spread else None,
+                          lambda vehicles: vehicles.plant),
+}
+"""The kernel of each plant's vehicles, by their type."""
 
 
 def reference_costs(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> RunningCosts:
@@ -319,11 +344,10 @@ def fleet_costs(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: S
     The same result as `jax.vmap` of `remus_jax.simulate.rollout` with `fold`, to rounding; call only where `why_not` is None
     (`remus_jax.fleet` does the choosing).
     """
+    kernel = KERNELS[type(vehicles)]
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
-    if isinstance(vehicles, FlyingVehicle):
-        attributes = _attributes(scenario, delay, fold, shape_of(cascade), vehicles.plant)
-        return _costs(_primal(plant, control, noise, attributes, "remus_sixdof"))
-    return _costs(_primal(plant, control, noise, _attributes(scenario, delay, fold, shape_of(cascade))))
+    attributes = _attributes(scenario, delay, fold, shape_of(cascade), kernel.flight(vehicles))
+    return _costs(_primal(plant, control, noise, attributes, kernel.primal))
 
 
 def _is_zero(tree) -> bool:
@@ -346,12 +370,12 @@ def _fleet_jvp(scenario, delay, fold, primals, tangents):
         # A tangent of the plant: the lax.scan reference carries it.
         return jax.jvp(lambda v, c: reference_costs(v, c, scenario, delay, fold), primals,
                        (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
-    flying = isinstance(vehicles, FlyingVehicle)
+    kernel = KERNELS[type(vehicles)]
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
-    attributes = _attributes(scenario, delay, fold, shape_of(cascade), vehicles.plant if flying else None)
+    attributes = _attributes(scenario, delay, fold, shape_of(cascade), kernel.flight(vehicles))
     _, direction = jax.jvp(lambda c: _control_vector(c, plant.dtype), (cascade,),
                            (_instantiate(cascade_tangent, cascade),))
-    costs, dcosts = _tangent_function(attributes, flying)(plant, control, jnp.broadcast_to(direction, control.shape),
+    costs, dcosts = _tangent_function(attributes, kernel)(plant, control, jnp.broadcast_to(direction, control.shape),
                                                           noise)
     return _costs(costs), _costs(dcosts)
 

@@ -23,13 +23,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.costs import DIVERGED_PITCH
-from remus_jax.delay import DelayLine
+from remus_jax.closed_loop import LinearPlant
+from remus_jax.delay import DelayLine, is_whole
+from remus_jax.flight_model import flight_fleet, flight_model
 from remus_jax.integrate import rk4
 from remus_jax.plant import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
@@ -71,9 +75,45 @@ class NonlinearPlant:
         if self.heading_gain is not None and not self.heading_gain > 0:
             raise RemusValueError(f"heading_gain = {self.heading_gain!r} is not allowed; it must be > 0 or None")
 
+    name: ClassVar[str] = "nonlinear"
+    linearised: ClassVar[bool] = True
+    margin_samples: ClassVar[int] = 2000
+    """The classical margins of 6-DOF vehicles use at most this many of a fleet: each takes a linear solve of
+    its 10-state linearisation at every frequency of the grid (about 2.7 s per 1000 vehicles here,
+    `remus_jax.margins.plant_response`). Every vehicle's loop is still checked for growth."""
+
     def base(self) -> SixDofParams:
         """Prestero's vehicle with this plant's coefficient set and roll torque."""
         return prestero(self.coefficients, **({} if self.roll_torque else {"K_prop": 0.0}))
+
+    # The run-plant interface (`remus_jax.plants.RunPlant`).
+    def fly(self, vehicles: Vehicle, *, fin_limit: float | None = None) -> "FlyingVehicle":
+        """The vehicles trimmed on this plant (`fly`)."""
+        return fly(vehicles, self, fin_limit=fin_limit)
+
+    def describe(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def check_delay(self, tau: float, dt: float) -> None:
+        """The rollout holds the fin for whole steps: tau must be a whole number of them."""
+        if not is_whole(tau, dt):
+            below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
+            raise RemusValueError(f"the 6-DOF plant needs the delay to be a whole number of steps: tau = {tau:g} s "
+                                  f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
+                                  f"or a dt that divides tau")
+
+    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> None:
+        """Not assessed: the depth-plane balance of `remus_jax.authority.holdable` does not describe the 6-DOF
+        vehicle, whose glide envelope does (`remus_jax.authority.glide_envelope`)."""
+        return None
+
+    def margin_plants(self, simulated: "FlyingVehicle") -> LinearPlant:
+        """Each vehicle's full linearisation at trim (`remus_jax.flight_model`), of a batch or of one."""
+        return flight_fleet(simulated) if np.ndim(simulated.tau) else flight_model(simulated)
+
+    @property
+    def flight_plant(self) -> "NonlinearPlant":
+        return self
 
 
 @functools.partial(jax.tree_util.register_dataclass,

@@ -95,7 +95,7 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
     out of, and it sinks with the fin at its nose-up limit. Ramped at 0.02 m/s, inside its envelope, the
     same cascade brings it to 5 m."""
     jax.config.update("jax_enable_x64", True)
-    spec = ControllerSpec("h2_heave", 1.0, 10.0, k_q=1.5)
+    spec = ControllerSpec.of("h2_heave", lam=1.0, lam_bar=10.0, k_q=1.5)
     ends = {}
     for rate in (None, 0.02):
         scenario = STEP_SCENARIO.replace(reference_depth=5.0, reference_rate=rate)

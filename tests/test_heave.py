@@ -22,7 +22,8 @@ from remus_jax.simulate import rollout_jit, vehicle_delay_line
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles
 from tuning.start import REFINED_POINTS, stabilising_start
 from tuning.objective import Box
-from tuning.problem import H2HeaveProblem, PDProblem
+from remus_jax.families import FAMILIES
+from tuning.problem import Problem, tuning_problem
 
 DT = 0.05
 STEPS = 8  # tau = 0.4 s
@@ -143,7 +144,7 @@ def test_the_heave_aware_cascade_flies_the_6dof_vehicle_with_the_fin_limit(nomin
 
 def test_the_stabilising_sweep_finds_a_start_stable_on_every_model(nominal):
     vehicle, four = nominal
-    problem = H2HeaveProblem(REMUS_NOMINAL, four)
+    problem = Problem(FAMILIES["h2_heave"], REMUS_NOMINAL, four)
     plants = jax.tree_util.tree_map(lambda leaf: np.stack([np.asarray(leaf)] * 2), four)
     start = stabilising_start(problem, plants, np.full(2, 0.4), DT, Box((0.1, 0.1, 0.2), (100.0, 100.0, 5.0)),
                               points=3)
@@ -155,10 +156,10 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
     # The rate-PD's loop gains over their default box on the 4-state models of the uncertainty box's 16
     # corners: none of the coarse grid's 125 points is stable on all of them; the refined grid's 729 hold some.
     plants = heave_fleet(fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL)))
-    box = Box((0.01, 0.01, 0.001), (1.0, 30.0, 10.0), PDProblem(REMUS_NOMINAL).log_scaled)
-    start = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box)
+    box = Box((0.01, 0.01, 0.001), (1.0, 30.0, 10.0), tuning_problem("pd", REMUS_NOMINAL).log_scaled)
+    start = stabilising_start(tuning_problem("pd", REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box)
     assert start.points == REFINED_POINTS**3 and start.stable_points >= 1 and start.worst_radius < 1.0
-    coarse = stabilising_start(PDProblem(REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box, points=REFINED_POINTS)
+    coarse = stabilising_start(tuning_problem("pd", REMUS_NOMINAL), plants, np.full(16, 0.4), DT, box, points=REFINED_POINTS)
     assert coarse.ranked == start.ranked
 
 

@@ -22,7 +22,7 @@ import pytest
 from remus_jax import native
 from remus_jax.controllers import gains_cascade, h2_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
-from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs
+from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs, scan_reason
 from remus_jax.heave import design_heave_model, h2_heave_cascade
 from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
 from remus_jax.plant import REMUS_NOMINAL
@@ -334,7 +334,7 @@ def test_a_fleet_laid_over_two_devices_gives_what_one_does(tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "ise.npy"), one.ise, rtol=1e-9)
 
 
-def test_engine_choice_and_its_errors(monkeypatch):
+def test_engine_choice_and_its_errors(monkeypatch, tmp_path):
     scenario = Scenario(dt=0.1, horizon=100.0, pitch_disturbance_time=30.0, depth_disturbance_time=60.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 2)
     cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
@@ -346,10 +346,15 @@ def test_engine_choice_and_its_errors(monkeypatch):
     with pytest.raises(RemusValueError, match=f"engine = 'native' cannot run this fleet: {reason}"):
         fleet_costs(vehicles, cascade, scenario, delay, fold.__class__(0.05, fold.fin_limit, fold.settle_from),
                     "native")
-    monkeypatch.setenv(native.ENGINE_VARIABLE, "scan")
-    assert native.why_not(vehicles, cascade, scenario, delay, fold) is not None
-    with pytest.raises(RemusValueError, match="engine = 'native' cannot run this fleet"):
-        fleet_costs(vehicles, cascade, scenario, delay, fold, "native")
-    # "auto" then falls back to the scan, with the same numbers.
-    np.testing.assert_allclose(fleet_costs(vehicles, cascade, scenario, delay, fold, "auto").ise,
-                               fleet_costs(vehicles, cascade, scenario, delay, fold, "scan").ise, rtol=1e-12)
+    # The engine is an argument: "scan" says so, "auto" takes the kernel where it is built, with the same numbers.
+    assert scan_reason(vehicles, cascade, scenario, delay, fold, "scan") == "engine = 'scan'"
+    assert (scan_reason(vehicles, cascade, scenario, delay, fold) is None) == native.LOADED
+    np.testing.assert_array_equal(fleet_costs(vehicles, cascade, scenario, delay, fold, "auto").ise,
+                                  fleet_costs(vehicles, cascade, scenario, delay, fold,
+                                              "native" if native.LOADED else "scan").ise)
+    # The command line reads REMUS_JAX_ENGINE once, at its start, and refuses a value it does not know.
+    from experiments.cli import main
+
+    monkeypatch.setenv("REMUS_JAX_ENGINE", "fast")
+    assert main(["simulate", "--horizon", "10", "--out", str(tmp_path / "out")]) == 2
+    assert not (tmp_path / "out").exists()

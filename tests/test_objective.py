@@ -11,7 +11,7 @@ from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 from remus_jax.validation import RemusValueError
 from tuning.objective import Box, Objective, aggregate, value_and_forward_grad
-from tuning.problem import H2Problem, fleet_cost_function
+from tuning.problem import fleet_cost_function, tuning_problem
 
 
 def test_aggregates_match_numpy_over_stable_vehicles():
@@ -71,7 +71,7 @@ def gradient_problem(engine: str):
     scenario = Scenario(dt=0.1, horizon=300.0, pitch_disturbance_time=50.0, depth_disturbance_time=100.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 6)
     return fleet_cost_function(
-        H2Problem(REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
+        tuning_problem("h2", REMUS_NOMINAL), vehicles, scenario, fleet_delay_line(vehicles, scenario),
         Objective(weights={"ise": 1.0, "fin_energy": 10.0, "itae": 0.01}), omega=jnp.logspace(-3, 1, 60),
         engine=engine)
 

@@ -242,12 +242,12 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
                                   reference_rate=0.05)
     growing = pd_cascade(0.05, 0.2364, 1.111, -0.0887, derivative="rate")  # a rate-PD that limit-cycles
     settling = pd_cascade(0.05, 0.08718, 11.81, -1.020, derivative="rate")
-    assert batch.linear_divergence(vehicles, flying, growing, scenario).all()
-    assert not batch.linear_divergence(vehicles, flying, settling, scenario).any()
+    assert batch.linear_divergence(vehicles, flying, growing, scenario, plant=flying.plant).all()
+    assert not batch.linear_divergence(vehicles, flying, settling, scenario, plant=flying.plant).any()
     costs, summary, _, _ = batch.fleet_report(REMUS_NOMINAL, vehicles, growing, scenario, margin_omega(0.05),
-                                              simulated=flying)
+                                              simulated=flying, plant=flying.plant)
     assert not costs["stable"].any() and summary["linear_divergence"] == {"checked": 2, "growing": 2}
-    radii = batch.linear_radii(vehicles, flying, growing, scenario)
+    radii = batch.linear_radii(vehicles, flying, growing, scenario, plant=flying.plant)
     assert summary["margins"]["decay_rate_per_s"] == pytest.approx(-np.log(radii.max()) / 0.05, rel=1e-6)
     assert summary["margins"]["decay_rate_per_s"] < 0
 

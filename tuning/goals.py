@@ -18,24 +18,29 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from remus_jax.validation import RemusValueError
 
-GOAL_NAMES = ("ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta",
-              "decay_rate_per_s")
-"""The hard goals, in the order of the constraint vector."""
-UPPER = {"ms": True, "phase_margin_deg": False, "delay_margin_s": False, "pitch_max_T_Delta": True,
-         "depth_max_T_Delta": True, "decay_rate_per_s": False}
-"""True: the worst value must stay at or below the bound; False: at or above."""
+MEASURES = ("classical", "robust", "decay")
+"""What measures a goal's worst value: the classical margins (`remus_jax.margins.worst_margins`), the paper's
+robust-stability tests (`remus_jax.robust.robust_margins`), or the closed loop's slowest decay rate
+(`remus_jax.closed_loop.decay_rate`)."""
+
+
+def _goal(default: float | None, sense: str, measure: str):
+    """A `Goals` field that is a goal: its default bound, its sense ("<=": the worst value must stay at or
+    below the bound; ">=": at or above) and what measures it (`MEASURES`)."""
+    return dataclasses.field(default=default, metadata={"sense": sense, "measure": measure})
 
 
 @dataclasses.dataclass(frozen=True)
 class Goals:
-    """Bounds on the training fleet's worst case; None switches a goal off.
+    """Bounds on the training fleet's worst case; None switches a goal off. Each goal is declared once, here,
+    with its sense and measure (`GOALS` reads them).
 
     Attributes:
         ms: largest peak sensitivity max |1/(1 + L)| (2 keeps L outside a circle of
@@ -50,12 +55,12 @@ class Goals:
         slack: the constraints are enforced this fraction inside their bounds.
     """
 
-    ms: float | None = 2.0
-    phase_margin_deg: float | None = 30.0
-    delay_margin_s: float | None = 0.2
-    pitch_max_T_Delta: float | None = 1.0
-    depth_max_T_Delta: float | None = 1.0
-    decay_rate_per_s: float | None = None
+    ms: float | None = _goal(2.0, "<=", "classical")
+    phase_margin_deg: float | None = _goal(30.0, ">=", "classical")
+    delay_margin_s: float | None = _goal(0.2, ">=", "classical")
+    pitch_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
+    depth_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
+    decay_rate_per_s: float | None = _goal(None, ">=", "decay")
     slack: float = 0.01
 
     def __post_init__(self) -> None:
@@ -72,8 +77,36 @@ class Goals:
         """The goals that are on."""
         return tuple(name for name in GOAL_NAMES if getattr(self, name) is not None)
 
+    def measured_by(self, measure: str) -> tuple[str, ...]:
+        """The goals on that `measure` measures."""
+        return tuple(name for name in self.active if GOAL[name].measure == measure)
+
+    def without(self, measure: str) -> "Goals":
+        """These goals with every one that `measure` measures off."""
+        return self.replace(**{goal.name: None for goal in GOALS if goal.measure == measure})
+
     def replace(self, **changes) -> "Goals":
         return dataclasses.replace(self, **changes)
+
+
+class Goal(NamedTuple):
+    """One hard goal: its name (the `Goals` field and TOML key), sense ("<=" or ">=") and measure (`MEASURES`)."""
+
+    name: str
+    sense: str
+    measure: str
+
+    @property
+    def upper(self) -> bool:
+        """True: the worst value must stay at or below the bound."""
+        return self.sense == "<="
+
+
+GOALS = tuple(Goal(field.name, field.metadata["sense"], field.metadata["measure"])
+              for field in dataclasses.fields(Goals) if field.metadata)
+"""The hard goals, in the order of the constraint vector."""
+GOAL = {goal.name: goal for goal in GOALS}
+GOAL_NAMES = tuple(GOAL)
 
 
 def constraint_vector(worst: Mapping[str, jax.Array], goals: Goals, *, slack: float | None = None) -> jax.Array:
@@ -82,7 +115,7 @@ def constraint_vector(worst: Mapping[str, jax.Array], goals: Goals, *, slack: fl
     values = []
     for name in goals.active:
         bound = getattr(goals, name)
-        if UPPER[name]:
+        if GOAL[name].upper:
             values.append(worst[name] / bound - (1.0 - slack))
         else:
             values.append((1.0 + slack) - worst[name] / bound)
@@ -104,7 +137,7 @@ def goal_values(constraints, goals: Goals) -> dict[str, float]:
     values = {}
     for name, g in zip(goals.active, constraints):
         bound = getattr(goals, name)
-        values[name] = float((g + 1.0) * bound if UPPER[name] else (1.0 - g) * bound)
+        values[name] = float((g + 1.0) * bound if GOAL[name].upper else (1.0 - g) * bound)
     return values
 
 
@@ -113,7 +146,7 @@ def goal_table(worst_train: Mapping[str, float], worst_held_out: Mapping[str, fl
     rows = []
     for name in goals.active:
         bound = getattr(goals, name)
-        upper = UPPER[name]
+        upper = GOAL[name].upper
         met = lambda value: value <= bound if upper else value >= bound  # noqa: E731
         train, held = float(worst_train[name]), float(worst_held_out[name])
         rows.append({"name": name, "sense": "<=" if upper else ">=", "bound": bound, "train": train,

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.closed_loop import LinearPlant, decay_rate
-from remus_jax.controllers import Cascade, gains_cascade, h2_cascade
+from remus_jax.controllers import Cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
-from remus_jax.heave import h2_heave_cascade
+from remus_jax.families import Family, Search, searched
+from remus_jax.nonlinear import NonlinearPlant
 from remus_jax.plant import Vehicle
 from remus_jax.margins import (PlantResponse, fleet_margins, fleet_plant_margins, fleet_plant_responses,
                                fleet_response_margins, margin_omega, worst_margins)
@@ -42,48 +43,42 @@ class Knobs:
         return decode(self.log_scaled, theta)
 
 
-@dataclasses.dataclass(frozen=True)
-class H2Problem(Knobs):
-    """Tune the paper's two knobs, theta = (log lambda, log lambda-bar), on `design`."""
-
-    design: Vehicle
-    names: tuple[str, ...] = ("lam", "lam_bar")
-    log_scaled: tuple[bool, ...] = (True, True)
-
-    def cascade(self, theta: jax.Array, dt: float) -> Cascade:
-        lam, lam_bar = self.decode(theta)
-        return h2_cascade(self.design, lam, lam_bar, dt)
-
-
-@dataclasses.dataclass(frozen=True)
-class PDProblem(Knobs):
-    """Tune the rate-PD inside a P depth loop by its three loop gains (`remus_jax.controllers.gains_cascade`),
-    theta = (k_theta, log k_q, log k_z): the pitch feedback on a linear scale, so the search may take it
-    to zero or below, where the (Kp, tau_d, gamma) form is singular; the rate and depth gains stay > 0."""
-
-    design: Vehicle
-    names: tuple[str, ...] = ("k_theta", "k_q", "k_z")
-    log_scaled: tuple[bool, ...] = (False, True, True)
-    derivative: str = "rate"
-
-    def cascade(self, theta: jax.Array, dt: float) -> Cascade:
-        return gains_cascade(*self.decode(theta))
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
-class H2HeaveProblem(Knobs):
-    """Tune the heave-aware H2 cascade (`remus_jax.heave`), theta = (log lambda, log lambda-bar, log k_q):
-    the SAS gain k_q and the paper's two knobs, designed on `heave`, the 4-state model of `design`
-    flown as a 6-DOF vehicle."""
+class Problem(Knobs):
+    """A family's tuning problem (`remus_jax.families.Search`): its knobs, their scales, and the cascade of
+    theta, designed on `design` (with what the search prepared once for it, e.g. h2_heave's 4-state model).
 
+    The tunable families: h2, theta = (log lambda, log lambda-bar); pd, the rate-PD inside a P depth loop by
+    its loop gains (`remus_jax.controllers.gains_cascade`), theta = (k_theta, log k_q, log k_z), the pitch
+    feedback on a linear scale so the search may take it to zero or below, where the (Kp, tau_d, gamma) form
+    is singular; h2_heave (`remus_jax.heave`), theta = (log lambda, log lambda-bar, log k_q)."""
+
+    family: Family
     design: Vehicle
-    heave: LinearPlant
-    names: tuple[str, ...] = ("lam", "lam_bar", "k_q")
-    log_scaled: tuple[bool, ...] = (True, True, True)
+    prepared: Any = None
+
+    @property
+    def search(self) -> Search:
+        return self.family.search
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.search.names
+
+    @property
+    def log_scaled(self) -> tuple[bool, ...]:
+        return self.search.log_scaled
 
     def cascade(self, theta: jax.Array, dt: float) -> Cascade:
-        lam, lam_bar, k_q = self.decode(theta)
-        return h2_heave_cascade(self.heave, self.design, lam, lam_bar, k_q, dt)
+        return self.search.build(tuple(self.decode(theta)), self.design, self.prepared, dt)
+
+
+def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = None) -> Problem:
+    """The tuning problem of the tunable family `name` (`remus_jax.families.TUNABLE`), designed on `design`;
+    `plant` is the 6-DOF plant a design model is taken from, where the family needs one."""
+    found = searched(name)
+    prepare = found.search.prepare
+    return Problem(found, design, None if prepare is None else prepare(design, plant))
 
 
 class MarginPlants(NamedTuple):
@@ -122,7 +117,7 @@ class Evaluation(NamedTuple):
 
 
 def fleet_evaluation(
-    problem: H2Problem | PDProblem,
+    problem: Problem,
     vehicles: Vehicle,
     scenario: Scenario,
     delay: DelayLine,
@@ -209,7 +204,7 @@ def goal_function(problem, margin_vehicles: Vehicle | MarginPlants, dt: float, g
     return violations
 
 
-def fleet_cost_function(problem: H2Problem | PDProblem, vehicles: Vehicle, scenario: Scenario, delay: DelayLine,
+def fleet_cost_function(problem: Problem, vehicles: Vehicle, scenario: Scenario, delay: DelayLine,
                         objective: Objective, **options) -> Callable[[jax.Array], jax.Array]:
     """theta -> objective over `vehicles` (pure; jit, jvp or grad it); see `fleet_evaluation`."""
     evaluate = fleet_evaluation(problem, vehicles, scenario, delay, objective, **options)

@@ -1,0 +1,184 @@
+"""Controller families: every cascade the tool builds, its knobs, and how a tune searches it, in one registry.
+
+A `Family` names its knobs (with their defaults, checks, command-line flags and help), builds its
+discrete cascade from them, and, where it can be tuned, says how (`Search`: the knobs a tune moves,
+their box, scales and start, and the cascade of a point). The command line's `--controller` choices,
+the knob flags, the TOML `[controller]` keys, the tuner's problems (`tuning.problem.tuning_problem`)
+and the default boxes are all read from `FAMILIES`. A new family is one entry here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Mapping
+
+from remus_jax.controllers import (PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D,
+                                   PRINTED_PITCH_GAIN, Cascade, gains_cascade, gains_of_pd, h2_cascade, pd_cascade,
+                                   pd_of_gains)
+from remus_jax.heave import HEAVE_K_Q, design_heave_model, h2_heave_cascade
+from remus_jax.nonlinear import NonlinearPlant
+from remus_jax.plant import Vehicle
+from remus_jax.validation import RemusValueError, require_finite, require_positive
+
+
+@dataclasses.dataclass(frozen=True)
+class Knob:
+    """One knob of a family.
+
+    Attributes:
+        name: its name (the TOML key and the result's field).
+        default: its value when none is given.
+        flag: its command-line flag.
+        help: what it is, with its unit.
+        sign: "any" (finite), "positive" (> 0) or "nonnegative" (>= 0).
+    """
+
+    name: str
+    default: float
+    flag: str
+    help: str
+    sign: str = "any"
+
+    def check(self, value: Any) -> None:
+        """Raise `RemusValueError` for a value this knob does not allow."""
+        if self.sign == "any":
+            require_finite(self.name, value)
+        else:
+            require_positive(self.name, value, allow_zero=self.sign == "nonnegative")
+
+
+@dataclasses.dataclass(frozen=True)
+class Search:
+    """How a tune searches a family.
+
+    Attributes:
+        names: the knobs a tune moves (they may differ from the family's own, as the PD's loop gains do).
+        log_scaled: per knob, searched on a log scale (True) or a linear one.
+        lower, upper, start: the default box and start.
+        build: (values, design, prepared, dt) -> the cascade at a point, `prepared` being what `prepare` made.
+        prepare: (design, plant) -> what every point's cascade shares (the design model), or None.
+        plants: the plants (`remus_jax.plants.PLANTS` names) it is tuned on, or None for any.
+        compared_with: the family of the published design a tuned point is compared with, at its defaults.
+        paper_values: that design's values, as a tune's result reports them.
+        baseline: the other published family the result compares with (its "baseline_<name>").
+        other_forms: natural values -> extra result fields that write the point in another form, or None.
+    """
+
+    names: tuple[str, ...]
+    log_scaled: tuple[bool, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    start: tuple[float, ...]
+    build: Callable[[tuple, Vehicle, Any, float], Cascade]
+    prepare: Callable[[Vehicle, NonlinearPlant | None], Any] | None = None
+    plants: tuple[str, ...] | None = None
+    compared_with: str = "h2"
+    paper_values: Mapping[str, Any] = dataclasses.field(
+        default_factory=lambda: {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR})
+    baseline: str = "pd"
+    other_forms: Callable[[tuple], dict] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """A controller family: its knobs, its cascade, and how a tune searches it (None: it is not tuned)."""
+
+    name: str
+    doc: str
+    knobs: tuple[Knob, ...]
+    build: Callable[[Mapping[str, float], Vehicle, float, NonlinearPlant | None, bool], Cascade]
+    search: Search | None = None
+
+    @property
+    def knob_names(self) -> tuple[str, ...]:
+        return tuple(knob.name for knob in self.knobs)
+
+    def defaults(self) -> dict[str, float]:
+        return {knob.name: knob.default for knob in self.knobs}
+
+
+LAM = Knob("lam", PAPER_LAM, "--lam", "H2 pitch performance degree lambda [s] (default 10.2)", "positive")
+LAM_BAR = Knob("lam_bar", PAPER_LAM_BAR, "--lam-bar", "H2 depth performance degree lambda-bar [s] (default 15.8)",
+               "positive")
+K_Q = Knob("k_q", HEAVE_K_Q, "--kq", "h2_heave pitch-rate SAS gain k_q [rad per rad/s] (default 1.5)")
+KP = Knob("Kp", PRESTERO_KP, "--kp", "PD proportional gain Kp (default 0.21)")
+TAU_D = Knob("tau_d", PRESTERO_TAU_D, "--tau-d", "PD derivative time [s] (default 2)", "nonnegative")
+GAMMA = Knob("gamma", PRESTERO_GAMMA, "--gamma", "depth-loop gain gamma [rad/m] (default -1.3)")
+FILTER_N = Knob("N", 20.0, "--filter-n", "PD derivative filter N for pd_filtered (default 20)", "positive")
+
+
+def _h2(gain):
+    def build(values, design, dt, plant, anti_windup):
+        return h2_cascade(design, values["lam"], values["lam_bar"], dt, pitch_gain=gain, anti_windup=anti_windup)
+    return build
+
+
+def _h2_heave(values, design, dt, plant, anti_windup):
+    return h2_heave_cascade(design_heave_model(design, plant or NonlinearPlant()), design, values["lam"],
+                            values["lam_bar"], values["k_q"], dt, anti_windup=anti_windup)
+
+
+def _pd(derivative):
+    def build(values, design, dt, plant, anti_windup):
+        return pd_cascade(dt, values["Kp"], values["tau_d"], values["gamma"], derivative=derivative,
+                          N=values.get("N", FILTER_N.default))
+    return build
+
+
+def _as_pd(values) -> dict:
+    """The loop gains as Prestero's (Kp, tau_d, gamma), where there is such a PD (k_theta > 0)."""
+    as_pd = pd_of_gains(*values)
+    return {"as_pd": None if as_pd is None else dict(zip(("Kp", "tau_d", "gamma"), as_pd))}
+
+
+H2_SEARCH = Search(("lam", "lam_bar"), (True, True), (0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR),
+                   lambda values, design, prepared, dt: h2_cascade(design, *values, dt))
+PD_SEARCH = Search(("k_theta", "k_q", "k_z"), (False, True, True), (0.01, 0.01, 0.001), (1.0, 30.0, 10.0),
+                   gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA),
+                   lambda values, design, prepared, dt: gains_cascade(*values), compared_with="pd_rate",
+                   paper_values={"Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA,
+                                 "derivative": "rate", **dict(zip(("k_theta", "k_q", "k_z"), gains_of_pd(
+                                     PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)))},
+                   baseline="h2", other_forms=_as_pd)
+"""The rate-PD tuned by its loop gains (k_theta, k_q, k_z), from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3).
+k_theta is searched on a linear scale, where the (Kp, tau_d, gamma) form grows gamma as 1/Kp; the box stops
+at 0.01, not 0, because the pitch command limit bounds the depth loop's demand at k_theta times the limit
+(`remus_jax.controllers.gains_cascade`): with no pitch feedback the limit would leave no depth authority.
+Without a pitch command limit a box through 0 is allowed ([tuning] lower)."""
+H2_HEAVE_SEARCH = Search(
+    ("lam", "lam_bar", "k_q"), (True, True, True), (0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q),
+    lambda values, design, heave, dt: h2_heave_cascade(heave, design, *values, dt),
+    prepare=design_heave_model, plants=("nonlinear",))
+"""k_q starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not damped
+(`remus_jax.heave`)."""
+
+FAMILIES: dict[str, Family] = {family.name: family for family in (
+    Family("h2", "eqs. (37) and (49)", (LAM, LAM_BAR), _h2(None), H2_SEARCH),
+    Family("h2_printed", "eq. (53)'s printed pitch gain -1/0.602", (LAM, LAM_BAR), _h2(PRINTED_PITCH_GAIN)),
+    Family("h2_heave", "a pitch-rate SAS k_q and eqs. (37)/(49) designed on the augmented heave-and-pitch "
+           "model (`remus_jax.heave`)", (LAM, LAM_BAR, K_Q), _h2_heave, H2_HEAVE_SEARCH),
+    Family("pd", "Prestero's cascade, the derivative on the error", (KP, TAU_D, GAMMA), _pd("error"), PD_SEARCH),
+    Family("pd_rate", "Prestero's cascade, the derivative on the measured rate q", (KP, TAU_D, GAMMA), _pd("rate")),
+    Family("pd_filtered", "Prestero's cascade, the derivative filtered", (KP, TAU_D, GAMMA, FILTER_N),
+           _pd("filtered")),
+)}
+"""Every controller family, by name."""
+TUNABLE = tuple(name for name, family in FAMILIES.items() if family.search is not None)
+"""The families a tune can search."""
+KNOBS: dict[str, Knob] = {knob.name: knob for family in FAMILIES.values() for knob in family.knobs}
+"""Every family's knobs, by name (a knob shared by two families is one entry)."""
+
+
+def family(name: str) -> Family:
+    """The family called `name`; an unknown name is a `RemusValueError` that lists them."""
+    if name not in FAMILIES:
+        raise RemusValueError(f"controller {name!r} is unknown; choose one of {', '.join(FAMILIES)}")
+    return FAMILIES[name]
+
+
+def searched(name: str) -> Family:
+    """The tunable family called `name`; one that cannot be tuned is a `RemusValueError` that lists those."""
+    found = FAMILIES.get(name)
+    if found is None or found.search is None:
+        raise RemusValueError(f"controller {name!r} cannot be tuned; choose one of {', '.join(TUNABLE)}")
+    return found

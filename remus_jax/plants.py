@@ -1,0 +1,95 @@
+"""The plants a run flies, behind one interface (`RunPlant`): the paper's depth-plane model
+(`DepthPlanePlant`) and Prestero's 6-DOF vehicle (`remus_jax.nonlinear.NonlinearPlant`).
+
+A run's plant turns the sampled depth-plane vehicles into what the simulator flies (`fly`), says which
+delays it takes, which vehicles it can hold, and whether its classical margins and loop growth
+are judged on each vehicle's linearisation at trim (`linearised`, `margin_plants`: the 6-DOF vehicles') or
+on the depth-plane model itself, beside the paper's robust tests. Everything above the core asks the plant;
+`PLANTS` names them for the command line. A third plant is one class with these members and one entry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar, Protocol
+
+import jax
+import numpy as np
+
+from remus_jax.authority import holdable
+from remus_jax.closed_loop import LinearPlant, depth_plane_model
+from remus_jax.nonlinear import NonlinearPlant
+from remus_jax.plant import Vehicle
+from remus_jax.scenario import Scenario
+
+
+class RunPlant(Protocol):
+    """What a run asks of its plant.
+
+    Attributes:
+        name: its name on the command line (`--plant`).
+        linearised: its margins, loop growth and tuning start are judged on each vehicle's linearisation
+            at trim (`margin_plants`), with a decay-rate floor and without the paper's robust tests, which
+            are of the depth-plane model.
+        margin_samples: how many vehicles of a fleet its classical margins are taken over.
+    """
+
+    name: ClassVar[str]
+    linearised: ClassVar[bool]
+    margin_samples: ClassVar[int]
+
+    def fly(self, vehicles: Vehicle, *, fin_limit: float | None = None) -> Any:
+        """What the simulator flies for these depth-plane vehicles (`remus_jax.simulate.rollout`)."""
+
+    def describe(self) -> str | dict:
+        """The plant as a result file records it."""
+
+    def check_delay(self, tau: float, dt: float) -> None:
+        """Raise `RemusValueError` for a delay this plant cannot take at this step."""
+
+    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray | None:
+        """Which vehicles any controller could hold at depth (`remus_jax.authority`), or None where the plant
+        does not assess it."""
+
+    def margin_plants(self, simulated) -> LinearPlant:
+        """The linear models of `simulated` (a batch or one) at trim: where `linearised`, the ones its classical
+        margins and loop growth are judged on."""
+
+    @property
+    def flight_plant(self) -> NonlinearPlant:
+        """The 6-DOF settings a design on the flying vehicle takes (h2_heave's model, `remus_jax.heave`)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthPlanePlant:
+    """The paper's linear depth-plane model, eq. (8): the vehicles fly as they are."""
+
+    name: ClassVar[str] = "linear"
+    linearised: ClassVar[bool] = False
+    margin_samples: ClassVar[int] = 10_000
+
+    def fly(self, vehicles: Vehicle, *, fin_limit: float | None = None) -> Vehicle:
+        return vehicles
+
+    def describe(self) -> str:
+        return "linear"
+
+    def check_delay(self, tau: float, dt: float) -> None:
+        """Any delay: a fraction of a step is sampled exactly (`remus_jax.plant.discretize`)."""
+
+    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
+        return holdable(vehicles, scenario)
+
+    def margin_plants(self, simulated: Vehicle) -> LinearPlant:
+        """Eq. (8) itself (`remus_jax.closed_loop.depth_plane_model`); its margins are taken on the vehicles
+        directly (`remus_jax.margins.fleet_margins`), beside the paper's robust tests."""
+        return jax.vmap(depth_plane_model)(simulated) if np.ndim(simulated.tau) else depth_plane_model(simulated)
+
+    @property
+    def flight_plant(self) -> NonlinearPlant:
+        return NonlinearPlant()
+
+
+DEPTH_PLANE = DepthPlanePlant()
+PLANTS = {plant.name: plant for plant in (DepthPlanePlant, NonlinearPlant)}
+"""The plant classes, by `--plant` name."""
