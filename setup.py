@@ -1,4 +1,4 @@
-"""Builds the native fleet kernels (remus_jax/cascade_kernel.cc, sixdof_kernel.cc) with the system's C++ compiler.
+"""Builds the native fleet kernels (remus_jax/native/cascade_kernel.cc, sixdof_kernel.cc) with the system's C++ compiler.
 
 The extension is optional: without a compiler the package installs, and
 `remus_jax.native` reports the kernel as unavailable, so fleets run on the lax.scan path.
@@ -20,8 +20,8 @@ setup(
     ext_modules=[
         Extension(
             "remus_jax._cascade_kernel",
-            sources=["remus_jax/cascade_kernel.cc", "remus_jax/sixdof_kernel.cc"],
-            depends=["remus_jax/kernel_common.h"],
+            sources=["remus_jax/native/cascade_kernel.cc", "remus_jax/native/sixdof_kernel.cc"],
+            depends=["remus_jax/native/kernel_common.h"],
             include_dirs=[ffi_include_dir()],
             language="c++",
             # Built on the machine it runs on (pip install .), so the host's vector units are used: the

@@ -46,9 +46,9 @@ def run_remus_jax(samples: int, engine: str = "auto") -> dict:
     import jax
 
     from remus_jax import native
-    from remus_jax.controllers import h2_cascade
+    from remus_jax.controllers.h2 import h2_cascade
     from remus_jax.fleet import engine_of, evaluate_fleet
-    from remus_jax.plant import REMUS_NOMINAL
+    from remus_jax.plants.depth_plane import REMUS_NOMINAL
     from remus_jax.scenario import Scenario
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take
 

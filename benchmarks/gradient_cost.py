@@ -37,8 +37,9 @@ def _problem(samples: int, horizon: float):
     import jax
     import jax.numpy as jnp
 
-    from remus_jax.fleet import fleet_delay_line, shard_fleet
-    from remus_jax.plant import REMUS_NOMINAL
+    from remus_jax.fleet import fleet_delay_line
+    from remus_jax.sharding import shard_fleet
+    from remus_jax.plants.depth_plane import REMUS_NOMINAL
     from remus_jax.scenario import Scenario
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
     from tuning.problem import tuning_problem

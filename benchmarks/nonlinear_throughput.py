@@ -8,7 +8,7 @@ running costs folded in, sharded over one host device per core. Best of three af
 compile, on the default engine (the native 6-DOF kernel, `remus_jax.native`, where it is
 built) and, in the same run, on the `lax.scan` path, with the 6-DOF values every vehicle
 shares as compile-time constants and without them (every value per vehicle, as before
-`remus_jax.nonlinear.share_constants`). Target: >= 1e7 vehicle-steps/s at N = 10,000,
+`remus_jax.plants.flying.share_constants`). Target: >= 1e7 vehicle-steps/s at N = 10,000,
 aim 3e7.
 Writes benchmarks/results/nonlinear_throughput.json.
 """
@@ -30,11 +30,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 
 from remus_jax import native  # noqa: E402
-from remus_jax.controllers import h2_cascade  # noqa: E402
+from remus_jax.controllers.h2 import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line  # noqa: E402
-from remus_jax.nonlinear import fly  # noqa: E402
-from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
+from remus_jax.plants.flying import fly  # noqa: E402
+from remus_jax.plants.depth_plane import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles  # noqa: E402
 

@@ -44,12 +44,13 @@ import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 from remus_jax import native  # noqa: E402
-from remus_jax.controllers import h2_cascade  # noqa: E402
+from remus_jax.controllers.h2 import h2_cascade  # noqa: E402
 from remus_jax.costs import cost_fold  # noqa: E402
-from remus_jax.fleet import engine_of, evaluate_fleet, fleet_delay_line, shard_fleet  # noqa: E402
+from remus_jax.fleet import engine_of, evaluate_fleet, fleet_delay_line  # noqa: E402
+from remus_jax.sharding import shard_fleet  # noqa: E402
 from remus_jax.simulate import rollout  # noqa: E402
-from remus_jax.nonlinear import fly  # noqa: E402
-from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
+from remus_jax.plants.flying import fly  # noqa: E402
+from remus_jax.plants.depth_plane import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles, take  # noqa: E402
 

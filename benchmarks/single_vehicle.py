@@ -17,8 +17,9 @@ from pathlib import Path
 import jax
 
 from remus_jax.delay import DelayLine
-from remus_jax.controllers import h2_cascade, pd_cascade
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.controllers.pd import pd_cascade
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import rollout_jit
 

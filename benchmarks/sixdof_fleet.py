@@ -15,7 +15,7 @@ delay it tolerates.
 
 Each change is flown twice: ramped at `GUIDANCE_RATE` (the steps' default, "guided") and
 as a bare step ("step", the paper's command). Before that, the steady descents each
-vehicle's fin can hold (`remus_jax.authority.glide_envelope`) are recorded for the fleet
+vehicle's fin can hold (`remus_jax.plants.authority.glide_envelope`) are recorded for the fleet
 and the uncertainty box's 16 corners.
 
     python benchmarks/sixdof_fleet.py [--heave LAM LAM_BAR K_Q] [--pd KP TAU_D GAMMA] [--samples 1000] [--out FILE]
@@ -40,10 +40,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments import outputs  # noqa: E402
 from experiments.config import ControllerSpec, RunConfig  # noqa: E402
 from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, step_report, step_scenario  # noqa: E402
-from remus_jax.authority import glide_envelope  # noqa: E402
+from remus_jax.plants.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
-from remus_jax.nonlinear import TUMBLE_MARK, FlyingVehicle, NonlinearPlant, fly  # noqa: E402
-from remus_jax.plant import REMUS_NOMINAL, Vehicle  # noqa: E402
+from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, TUMBLE_MARK, fly  # noqa: E402
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle  # noqa: E402
 from remus_jax.scenario import GUIDANCE_RATE, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, batch_size, corner_vehicles, sample_vehicles, take  # noqa: E402
 

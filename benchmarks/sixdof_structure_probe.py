@@ -9,9 +9,9 @@ present cascade: a pitch loop of unit gain on (theta_d - theta) with rate gain k
 theta_d = k_z e_z + h (-U0 theta) whose depth-rate term (the cascade's depth-rate input, -U theta)
 sets k_theta = 1 + h U0 on a vehicle of trim speed U0, the nominal one's.
 
-For each grid point, on each vehicle's full linearisation at trim (`remus_jax.flight_model`), the
+For each grid point, on each vehicle's full linearisation at trim (`remus_jax.plants.flight_model`), the
 tuner's goal measures: Ms, phase and delay margin in the stable-loop form, and the decay rate
-(`remus_jax.closed_loop.decay_rate`); first on the nominal vehicle, then the worst over a fleet of the
+(`remus_jax.analysis.closed_loop.decay_rate`); first on the nominal vehicle, then the worst over a fleet of the
 paper's uncertainty set. Writes benchmarks/results/sixdof_structure_probe.json: the best points by
 worst Ms among the stable ones, and which meet Ms <= 2, PM >= 30 deg, DM >= 0.2 s and decay >= 0.015 1/s.
 """
@@ -32,12 +32,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import cpu  # noqa: E402
 
-from remus_jax.closed_loop import decay_rate  # noqa: E402
-from remus_jax.controllers import Cascade, LinearController  # noqa: E402
-from remus_jax.flight_model import flight_fleet  # noqa: E402
-from remus_jax.margins import controller_responses, margin_omega, plant_margins  # noqa: E402
-from remus_jax.nonlinear import fly  # noqa: E402
-from remus_jax.plant import REMUS_NOMINAL  # noqa: E402
+from remus_jax.analysis.closed_loop import decay_rate  # noqa: E402
+from remus_jax.controllers.cascade import Cascade, LinearController  # noqa: E402
+from remus_jax.plants.flight_model import flight_fleet  # noqa: E402
+from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins  # noqa: E402
+from remus_jax.plants.flying import fly  # noqa: E402
+from remus_jax.plants.depth_plane import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles  # noqa: E402
 

@@ -80,7 +80,7 @@ def default_sixdof_pd() -> list[str]:
 
 def paper_authority() -> dict:
     """The paper's scenario with the 13.6 deg fin, over its held-out fleet of 10,000 vehicles."""
-    from experiments.tune import authority_report, sample_fleet
+    from experiments.tune_fleet import authority_report, sample_fleet
     from experiments.tune_config import scenario_base
 
     config = scenario_base("paper")

@@ -14,19 +14,20 @@ import numpy as np
 
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
-from remus_jax.closed_loop import fleet_spectral_radii, spectral_radii
+from remus_jax.analysis.closed_loop import fleet_spectral_radii, spectral_radii
 from remus_jax.delay import is_whole
-from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope, fleet_summary
-from remus_jax.margins import fleet_margins, fleet_plant_margins, worst_margins
-from remus_jax.plants import DEPTH_PLANE, RunPlant
-from remus_jax.robust import default_omega, robust_margins, uncertainty_responses
+from remus_jax.analysis.statistics import fleet_summary
+from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope
+from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins, worst_margins
+from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
+from remus_jax.analysis.robust import default_omega, robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import batch_size, sample_vehicles, take
 from remus_jax.validation import RemusValueError
 
 ROBUST_SAMPLES = 10_000
 """The multiplicative bounds Delta_m, Delta_1m use at most this many of the samples (the classical margins,
-the plant's `margin_samples`, `remus_jax.plants`)."""
+the plant's `margin_samples`, `remus_jax.plants.run_plant`)."""
 ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the stable samples."""
 RADIUS_TOLERANCE = 1e-9
@@ -95,9 +96,9 @@ def check_memory(samples: int, chunk_size: int, flag: str = "--samples", *, scen
 
 def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int | None = None,
                       plant: RunPlant = DEPTH_PLANE):
-    """Per-vehicle classical margins at the fin input (`remus_jax.margins`) on the model `plant` judges
+    """Per-vehicle classical margins at the fin input (`remus_jax.analysis.margins`) on the model `plant` judges
     them on (`RunPlant.margin_plants`): the depth-plane `vehicles` themselves, or, for their 6-DOF trims
-    `simulated`, those vehicles' full linearisations at trim (`remus_jax.flight_model`), which keep the
+    `simulated`, those vehicles' full linearisations at trim (`remus_jax.plants.flight_model`), which keep the
     surge, heave and roll the depth-plane model drops.
 
     In pieces of `chunk_size` vehicles (default: all at once), so that fleets of several sizes share
@@ -122,9 +123,9 @@ def margin_count(vehicles, plant: RunPlant = DEPTH_PLANE) -> int:
 
 def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000,
                  plant: RunPlant = DEPTH_PLANE) -> np.ndarray | None:
-    """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.closed_loop`) on the model
+    """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.analysis.closed_loop`) on the model
     `plant` judges it on: of the depth-plane `vehicles`, or, for their 6-DOF trims `simulated`, of those
-    trims' full linearisations (`remus_jax.flight_model`). None where a delay is not one whole number of
+    trims' full linearisations (`remus_jax.plants.flight_model`). None where a delay is not one whole number of
     steps for every vehicle."""
     flown = vehicles if simulated is None else simulated
     taus = np.unique(np.asarray(flown.tau, dtype=float))

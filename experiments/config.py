@@ -18,7 +18,7 @@ A configuration file has up to five tables; every key is optional:
     M_ds = -30.0
 
     [controller]
-    name = "h2"     # a family of remus_jax.families: h2 | h2_printed | h2_heave | pd | pd_rate | pd_filtered
+    name = "h2"     # a family of remus_jax.controllers.families: h2 | h2_printed | h2_heave | pd | pd_rate | pd_filtered
     lam = 10.2
     lam_bar = 15.8
     anti_windup = true
@@ -39,12 +39,12 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
-from remus_jax.controllers import Cascade
-from remus_jax.families import KNOBS, family
+from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.families import KNOBS, family
 from remus_jax.fleet import check_engine
-from remus_jax.nonlinear import NonlinearPlant
-from remus_jax.plant import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
-from remus_jax.plants import DEPTH_PLANE, RunPlant
+from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
+from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
 from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
 from remus_jax.uncertainty import DISTRIBUTIONS, PAPER_UNCERTAINTY, Spread, validate_uncertainty
@@ -60,7 +60,7 @@ SCENARIO_KEYS = tuple(name for name in SCENARIO_FIELDS if name not in _DEGREE_KE
 
 @dataclasses.dataclass(frozen=True)
 class ControllerSpec:
-    """Which cascade to build (a family of `remus_jax.families.FAMILIES`) and the knobs given for it, as
+    """Which cascade to build (a family of `remus_jax.controllers.families.FAMILIES`) and the knobs given for it, as
     (name, value) pairs; the family's defaults stand for the others (`ControllerSpec.of` takes keywords)."""
 
     name: str = "h2"
@@ -126,7 +126,7 @@ class RunConfig:
     design: Vehicle = REMUS_NOMINAL
     controller: ControllerSpec = ControllerSpec()
     plant: RunPlant = DEPTH_PLANE
-    """The plant flown (`remus_jax.plants`): the paper's depth-plane model, or Prestero's 6-DOF vehicle
+    """The plant flown (`remus_jax.plants.run_plant`): the paper's depth-plane model, or Prestero's 6-DOF vehicle
     (a `NonlinearPlant`)."""
     uncertainty: tuple[tuple[str, Spread], ...] = tuple(PAPER_UNCERTAINTY.items())
     """The fleets' uncertainty set, as (parameter, spread) pairs: which parameters vary about `vehicle`, how

@@ -4,8 +4,8 @@ For each vehicle given (the nominal one and the worst held-out one), 1 m and 5 m
 depth steps with the scenario's actuator limits in the loop (fin, rate and pitch
 command; no disturbances and no noise, so the step response itself is measured),
 and the classical margins of the loop broken at the fin input
-(`remus_jax.margins`): on the depth-plane model for the linear plant, on the vehicle's
-full linearisation at trim (`remus_jax.flight_model`) for the 6-DOF plant. Written to
+(`remus_jax.analysis.margins`): on the depth-plane model for the linear plant, on the vehicle's
+full linearisation at trim (`remus_jax.plants.flight_model`) for the 6-DOF plant. Written to
 result.json (`report`), report.md and report.png.
 """
 
@@ -19,10 +19,10 @@ import numpy as np
 
 from experiments import outputs, plots
 from experiments.config import RunConfig
-from remus_jax.controllers import Cascade
-from remus_jax.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
-from remus_jax.metrics import overshoot_pct, settling_time
-from remus_jax.plant import Vehicle
+from remus_jax.controllers.cascade import Cascade
+from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
+from remus_jax.analysis.metrics import overshoot_pct, settling_time
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 
 REPORT_STEPS = (1.0, 5.0)

@@ -38,11 +38,7 @@ def nominal_figure(runs: Mapping[str, Trajectory], title: str = "Nominal vehicle
             if field == "z" and names:
                 axis.plot(np.asarray(runs[names[0]].t), np.asarray(runs[names[0]].z_d), color="k", lw=0.7, ls=":", label="z_d")
                 axis.invert_yaxis()
-            if field == "delta_s_cmd":
-                fin_limit_lines(axis, fin_limit)
-            axis.set_ylabel(label)
-            axis.grid(alpha=0.3)
-            axis.legend(loc="best", fontsize=8)
+            _finish(axis, field, label, fin_limit)
     for axis, letter in zip(axes.T.flat, letters):
         axis.set_title(f"({letter})", loc="left", fontsize=9)
     for axis in axes[-1]:
@@ -67,6 +63,15 @@ def fin_limit_lines(axis, limit_rad: float | None) -> None:
     label = f"fin limit +-{limit:.1f} deg" + ("" if limit_rad is not None else " (not in this run's loop)")
     for sign in (1, -1):
         axis.axhline(sign * limit, color="tab:red", lw=0.8, ls="--", label=label if sign > 0 else None)
+
+
+def _finish(axis, field: str, label: str, fin_limit: float | None) -> None:
+    """The fin limit on the fin's axis, then the label, grid and legend of every time-series axis."""
+    if field == "delta_s_cmd":
+        fin_limit_lines(axis, fin_limit)
+    axis.set_ylabel(label)
+    axis.grid(alpha=0.3)
+    axis.legend(loc="best", fontsize=8)
 
 
 def report_figure(runs: Mapping[tuple, Trajectory], fin_limit: float | None, pitch_limit: float | None, title: str):
@@ -141,11 +146,7 @@ def envelope_figure(results: Mapping[str, dict], title: str = "Uncertain vehicle
             axis.plot(np.asarray(result["worst"].t), np.asarray(getattr(result["worst"], field)) * scale, color="k", lw=0.8, ls="--", label="worst ISE")
             if field == "z":
                 axis.invert_yaxis()
-            if field == "delta_s_cmd":
-                fin_limit_lines(axis, fin_limit)
-            axis.set_ylabel(label)
-            axis.grid(alpha=0.3)
-            axis.legend(loc="best", fontsize=8)
+            _finish(axis, field, label, fin_limit)
         axes[0, column].set_title(_STYLE.get(name, {}).get("label", name))
     for axis in axes[-1]:
         axis.set_xlabel("t [s]")

@@ -8,7 +8,7 @@ from typing import Mapping
 import numpy as np
 
 from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, is_stable, trajectory_costs
-from remus_jax.metrics import sample_times, step_metrics
+from remus_jax.analysis.metrics import sample_times, step_metrics
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import Trajectory
 

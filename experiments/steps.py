@@ -19,14 +19,15 @@ import numpy as np
 
 from experiments import outputs, plots, viewer
 from experiments.config import ControllerSpec, RunConfig
-from remus_jax.controllers import PAPER_LAM, PAPER_LAM_BAR
-from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest_delay, spectral_radius
+from remus_jax.controllers.h2 import PAPER_LAM, PAPER_LAM_BAR
+from remus_jax.analysis.closed_loop import closed_loop_matrix, largest_delay, spectral_radius
+from remus_jax.plants.linear import depth_plane_model
 from remus_jax.costs import is_stable, trajectory_costs
-from remus_jax.flight_model import flight_model
-from remus_jax.heave import heave_model
-from remus_jax.margins import controller_responses, margin_omega, plant_margins
-from remus_jax.plants import DEPTH_PLANE
-from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
+from remus_jax.plants.flight_model import flight_model
+from remus_jax.plants.heave import heave_model
+from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins
+from remus_jax.plants.run_plant import DEPTH_PLANE
+from remus_jax.plants.flying import NonlinearPlant, TUMBLE_MARK, fly
 from remus_jax.scenario import GUIDANCE_RATE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 
@@ -34,7 +35,7 @@ STEPS_M = (1.0, 5.0, 10.0)
 TUNED = (1.82, 6.52)
 """Where `remus-jax tune` with its defaults ends (README, "Tuning"); pass --tuned to use another result."""
 HEAVE = (1.0, 10.0, 1.5)
-"""lambda, lambda-bar and k_q of the heave-aware H2 cascade (`remus_jax.heave`); pass --heave to use another."""
+"""lambda, lambda-bar and k_q of the heave-aware H2 cascade (`remus_jax.controllers.heave`); pass --heave to use another."""
 RATE_PD = (0.3, 3.0, -0.3)
 """Kp, tau_d and gamma of a PD on the measured pitch rate that flies the nominal 6-DOF vehicle; pass
 --rate-pd to use another (e.g. where `remus-jax tune --plant nonlinear --controller pd` ends)."""
@@ -56,11 +57,11 @@ def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, f
 
 
 def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: NonlinearPlant) -> dict:
-    """Per controller, on the nominal 6-DOF vehicle's full linearisation at trim (`remus_jax.flight_model`,
+    """Per controller, on the nominal 6-DOF vehicle's full linearisation at trim (`remus_jax.plants.flight_model`,
     the model the tuner's goals and the decision report use) and on its 4-state (w, q, z, theta) model: the
     closed loop's spectral radius at the vehicle's delay and the largest delay it tolerates
-    (`remus_jax.closed_loop`), beside the same on the paper's 3-state model, and the peak sensitivity Ms
-    at the fin input (`remus_jax.margins`; with an open-loop unstable plant the gain and phase margins at
+    (`remus_jax.analysis.closed_loop`), beside the same on the paper's 3-state model, and the peak sensitivity Ms
+    at the fin input (`remus_jax.analysis.margins`; with an open-loop unstable plant the gain and phase margins at
     a crossover are no stability margins, Ms still bounds the input uncertainty the loop tolerates). A
     loop whose radius is 1 or more has no Ms: it is None, printed "unstable"."""
     dt, tau = base.scenario.dt, float(base.vehicle.tau)

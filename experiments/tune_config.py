@@ -29,7 +29,7 @@ from typing import Any, Mapping
 
 from experiments import outputs
 from experiments.config import SEED_LIMIT, RunConfig, build_config, check_keys, number, read_toml, whole
-from remus_jax.families import searched
+from remus_jax.controllers.families import searched
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
@@ -53,7 +53,7 @@ deployment objective is ISE + 10 x fin activity (the applied fin rate squared, w
 measurement noise drives) + 10 x the time the fin spends at its limit."""
 MARGIN_SAMPLES = 256
 """The goals are checked on this many training vehicles plus the corners of the uncertainty box (16 for the
-paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plant.VEHICLE_PARAMETERS`)."""
+paper's four parameters, at most 2^7 = 128 with all seven of `remus_jax.plants.depth_plane.VEHICLE_PARAMETERS`)."""
 
 @dataclasses.dataclass(frozen=True)
 class Reporting:
@@ -155,7 +155,7 @@ class TuneConfig:
 
     @property
     def problem(self) -> Problem:
-        """The knobs (`remus_jax.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
+        """The knobs (`remus_jax.controllers.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
         k_q) for h2_heave."""
         return tuning_problem(self.controller, self.run.design, self.run.plant.flight_plant)
 
@@ -165,8 +165,8 @@ class TuneConfig:
         refused there: each vehicle's own loop is checked for growth, `experiments.batch.linear_divergence`,
         and a fleet whose delays spread over fractions of a step has no one-step map). On the 6-DOF plant the
         classical margins (Ms, phase and delay margin) and the decay-rate floor are those of the
-        vehicles' full linearisations at trim (`remus_jax.flight_model`), in the form for a stable
-        loop around an open-loop unstable plant (`remus_jax.margins.plant_margins`), the floor
+        vehicles' full linearisations at trim (`remus_jax.plants.flight_model`), in the form for a stable
+        loop around an open-loop unstable plant (`remus_jax.analysis.margins.plant_margins`), the floor
         holding the loop stable; the paper's robust tests, of the depth-plane model, are off."""
         return self.goals.without("robust") if self.run.plant.linearised else self.goals
 
@@ -296,7 +296,7 @@ SIXDOF_DECAY_RATE = 0.015
 """The decay-rate floor [1/s] of a 6-DOF tune unless [goals] gives one: every mode of the linearised loop
 decays with a time constant under 67 s, so a loop tuned for its margins still settles a depth change in
 minutes. It stays below the vehicle's own surge mode, which decays at about 0.024 1/s whatever the fin
-does (the nominal vehicle's full linearisation, `remus_jax.flight_model`)."""
+does (the nominal vehicle's full linearisation, `remus_jax.plants.flight_model`)."""
 
 
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
@@ -304,7 +304,7 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
     `SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
     `SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a
     vehicle's guidance issues it (a bare 5 m step asks some vehicles of the fleet for a descent past
-    their glide envelope, `remus_jax.authority`, which traps them in a dive whatever the controller)."""
+    their glide envelope, `remus_jax.plants.authority`, which traps them in a dive whatever the controller)."""
     if not config.run.plant.linearised:
         return config
     if "training_samples" not in given:

@@ -7,10 +7,11 @@ The names a user needs, from the modules that hold them:
     trajectory = simulate(REMUS_NOMINAL, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.01), Scenario())
 
 - vehicles: `Vehicle`, `REMUS_NOMINAL` (the depth-plane model, Table 1), `fly` and `NonlinearPlant`
-  (Prestero's 6-DOF vehicle, trimmed: `FlyingVehicle`);
+  (Prestero's 6-DOF vehicle, trimmed: `FlyingVehicle`), `LinearPlant` (any continuous linear plant);
+  `PLANTS`, the plants a run flies, by name;
 - the run: `Scenario`, `DEPLOYMENT`, `REMUS_FIN_LIMIT`;
 - controllers: `h2_cascade` (eqs. 37 and 49), `pd_cascade` (Prestero's baseline), `h2_heave_cascade`,
-  `Cascade`;
+  `Cascade`; `FAMILIES`, every family with its knobs and how a tune searches it;
 - simulation: `simulate` (one vehicle, checked), `rollout` (pure, jit-able), `fleet_costs` (a batch,
   jitted and differentiable), `evaluate_fleet` (any number, in chunks);
 - uncertainty: `sample_vehicles`, `corner_vehicles`, `PAPER_UNCERTAINTY`, `Spread`;
@@ -19,22 +20,27 @@ The names a user needs, from the modules that hold them:
 - errors: `RemusValueError`, the one exception bad input raises.
 """
 
-from remus_jax.controllers import Cascade, h2_cascade, pd_cascade
+from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.families import FAMILIES
+from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.controllers.pd import pd_cascade
 from remus_jax.fleet import evaluate_fleet, fleet_costs
-from remus_jax.heave import h2_heave_cascade
-from remus_jax.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins
-from remus_jax.nonlinear import FlyingVehicle, NonlinearPlant, fly
-from remus_jax.plant import REMUS_NOMINAL, Vehicle
-from remus_jax.robust import robust_margins, uncertainty_responses
+from remus_jax.controllers.heave import h2_heave_cascade
+from remus_jax.analysis.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins
+from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, fly
+from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.run_plant import PLANTS
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
+from remus_jax.analysis.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import rollout, simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, corner_vehicles, sample_vehicles
 from remus_jax.validation import RemusValueError
 
 __all__ = [
-    "Cascade", "DEPLOYMENT", "FlyingVehicle", "NonlinearPlant", "PAPER_UNCERTAINTY", "REMUS_FIN_LIMIT",
-    "REMUS_NOMINAL", "RemusValueError", "Scenario", "Spread", "Vehicle", "controller_responses",
-    "corner_vehicles", "evaluate_fleet", "fleet_costs", "fleet_margins", "fly", "h2_cascade", "h2_heave_cascade",
-    "margin_omega", "pd_cascade", "robust_margins", "rollout", "sample_vehicles", "simulate",
-    "uncertainty_responses", "vehicle_margins",
+    "Cascade", "DEPLOYMENT", "FAMILIES", "FlyingVehicle", "LinearPlant", "NonlinearPlant", "PAPER_UNCERTAINTY",
+    "PLANTS", "REMUS_FIN_LIMIT", "REMUS_NOMINAL", "RemusValueError", "Scenario", "Spread", "Vehicle",
+    "controller_responses", "corner_vehicles", "evaluate_fleet", "fleet_costs", "fleet_margins", "fly",
+    "h2_cascade", "h2_heave_cascade", "margin_omega", "pd_cascade", "robust_margins", "rollout", "sample_vehicles",
+    "simulate", "uncertainty_responses", "vehicle_margins",
 ]

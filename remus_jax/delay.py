@@ -30,7 +30,7 @@ class DelayLine:
     A single vehicle has spread = 0: its tau = (steps + f) dt with 0 <= f < 1. A
     fleet whose tau is uncertain shares one `steps` (from the smallest tau) and
     each vehicle may need up to `spread` extra whole steps; the plant's sampled
-    input then has `spread + 2` taps (see `remus_jax.plant.discretize`).
+    input then has `spread + 2` taps (see `remus_jax.plants.depth_plane.discretize`).
     """
 
     steps: int
@@ -55,7 +55,7 @@ def delay_steps(tau: float, dt: float, *, exact: bool = False) -> int:
         tau: input delay [s], >= 0.
         dt: step [s], > 0.
         exact: demand tau = n dt. The remainder f = tau/dt - n is otherwise handled
-            by the fractional-delay sampling in `remus_jax.plant.discretize`.
+            by the fractional-delay sampling in `remus_jax.plants.depth_plane.discretize`.
 
     Raises:
         RemusValueError: a bad tau or dt, or `exact` with tau not a multiple of dt.

@@ -9,8 +9,8 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from remus_jax.controllers import LinearController
-from remus_jax.plant import Vehicle, design_constants
+from remus_jax.controllers.cascade import LinearController
+from remus_jax.plants.depth_plane import Vehicle, design_constants
 
 
 def h2_pitch_tf(design: Vehicle, lam: float, *, gain: float | None = None) -> control.TransferFunction:

@@ -22,18 +22,17 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental import multihost_utils
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from remus_jax import native
-from remus_jax.controllers import Cascade
+from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
-from remus_jax.plant import Vehicle
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import rollout
 from remus_jax.uncertainty import batch_size, take
 from remus_jax.validation import RemusValueError
+from remus_jax.sharding import shard, block_size, gather_blocks, process_block, spread_fleet
 
 
 ENGINES = ("auto", "native", "scan")
@@ -93,43 +92,6 @@ def fleet_delay_line(vehicles: Vehicle, scenario: Scenario) -> DelayLine:
     return delay_line(float(taus.min()), float(taus.max()), scenario.dt, exact=scenario.exact_delay, whole=whole)
 
 
-def _shard(tree, devices: int):
-    """`tree` spread along its batch axis over this process's `devices` (one: left where it is)."""
-    if devices == 1:
-        return tree
-    mesh = Mesh(np.array(jax.local_devices()), ("vehicles",))
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("vehicles")))
-
-
-def shard_fleet(vehicles: Vehicle) -> Vehicle:
-    """`vehicles` spread over this process's devices along the batch axis, so a jitted fleet function
-    runs on all of them.
-
-    A batch that does not divide evenly among the devices stays where it is.
-    """
-    devices = jax.local_device_count()
-    return _shard(vehicles, devices) if batch_size(vehicles) % devices == 0 else vehicles
-
-
-def spread_fleet(vehicles: Vehicle) -> Vehicle:
-    """`vehicles` (the same on every process) laid over every device of every process, each process
-    holding its `process_block`: the argument of a jitted fleet objective, whose reductions XLA then
-    makes across processes. With one process, `shard_fleet`.
-
-    Raises unless the fleet divides evenly among all the devices (uneven blocks would change the
-    objective's statistics).
-    """
-    if jax.process_count() == 1:
-        return shard_fleet(vehicles)
-    total = batch_size(vehicles)
-    check_spread(total)
-    sharding = NamedSharding(Mesh(np.array(jax.devices()), ("vehicles",)), PartitionSpec("vehicles"))
-    start, stop = process_block(total)
-    return jax.tree_util.tree_map(
-        lambda leaf: jax.make_array_from_process_local_data(sharding, np.asarray(leaf)[start:stop],
-                                                            np.shape(leaf)), vehicles)
-
-
 def lay_out(vehicles, cascade: Cascade, scenario: Scenario, engine: str = "auto"):
     """`vehicles` where a jitted fleet function of `cascade` on `engine` should take them: on one device where
     the native kernel runs them (it spreads them over every core itself, `remus_jax.native.THREADS`),
@@ -137,41 +99,6 @@ def lay_out(vehicles, cascade: Cascade, scenario: Scenario, engine: str = "auto"
     reason = scan_reason(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario),
                          engine)
     return vehicles if reason is None else spread_fleet(vehicles)
-
-
-def check_spread(total: int) -> None:
-    """Raise unless a fleet of `total` can be laid evenly over every process's devices (`spread_fleet`)."""
-    devices = jax.device_count()
-    if jax.process_count() > 1 and total % devices:
-        below, above = total // devices * devices, -(-total // devices) * devices
-        raise RemusValueError(f"{total} training vehicles cannot be split evenly over the {devices} devices of "
-                              f"{jax.process_count()} processes; use a multiple of {devices}, e.g. "
-                              f"{below or above} or {above}")
-
-
-def process_block(total: int) -> tuple[int, int]:
-    """This process's vehicles [start, stop) of a fleet of `total`: contiguous, in process order,
-    ceil(total / processes) each (the last ones may hold fewer, or none)."""
-    size = block_size(total)
-    index = jax.process_index()
-    return min(total, index * size), min(total, (index + 1) * size)
-
-
-def block_size(total: int) -> int:
-    """Vehicles each process's block holds, or is padded to: ceil(total / processes)."""
-    return -(-total // jax.process_count())
-
-
-def gather_blocks(block: dict[str, np.ndarray], total: int) -> dict[str, np.ndarray]:
-    """Every process's `block` of per-vehicle arrays (each padded to ceil(total / processes)), joined in
-    process order and cut to `total`: the same arrays on every process."""
-    if jax.process_count() == 1:
-        return {name: value[:total] for name, value in block.items()}
-    # gloo carries numbers: booleans travel as bytes.
-    kinds = {name: value.dtype for name, value in block.items()}
-    sent = {name: value.astype(np.uint8) if value.dtype == bool else value for name, value in block.items()}
-    gathered = multihost_utils.process_allgather(sent, tiled=True)
-    return {name: np.asarray(value).astype(kinds[name])[:total] for name, value in gathered.items()}
 
 
 def evaluate_fleet(
@@ -223,7 +150,7 @@ def evaluate_fleet(
     for start in range(first, first + block, size):
         stop = min(start + size, first + block)
         index = np.minimum(np.arange(start, start + size), total - 1)
-        chunk = _shard(take(host, index), spread)
+        chunk = shard(take(host, index), spread)
         costs = fleet_costs(chunk, cascade, scenario, delay, fold, engine)
         costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
         pieces.append(costs._asdict() | {"stable": np.asarray(is_stable(RunningCosts(**costs._asdict())))})
@@ -231,60 +158,6 @@ def evaluate_fleet(
             on_chunk(min(stop, last) - first, last - first)
     local = {name: np.concatenate([piece[name] for piece in pieces]) for name in pieces[0]}
     return gather_blocks(local, total)
-
-
-CVAR_ALPHA = 0.10
-"""CVaR level of the summaries: the mean over the worst 10% of stable vehicles."""
-
-
-def cvar(values: np.ndarray, alpha: float = CVAR_ALPHA) -> float:
-    """Mean of the largest ceil(alpha n) values."""
-    ordered = np.sort(np.asarray(values, dtype=float))[::-1]
-    return float(ordered[: max(1, int(math.ceil(alpha * ordered.size)))].mean())
-
-
-def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float) -> dict:
-    """Statistics of a fleet's ISE and fin use over its stable vehicles.
-
-    Unstable vehicles are counted and listed separately; they never enter the
-    statistics, which stay finite even if every vehicle diverged (then they are None).
-    """
-    stable = np.asarray(costs["stable"], dtype=bool)
-    n = int(stable.size)
-    ise = np.asarray(costs["ise"], dtype=float)
-    peak_fin = np.asarray(costs["peak_fin"], dtype=float)
-    params = lambda i: {name: float(np.asarray(getattr(vehicles, name))[i]) for name in Vehicle.__dataclass_fields__}  # noqa: E731
-    unstable_index = np.flatnonzero(~stable)
-    summary: dict = {"n": n, "stable_fraction": float(stable.mean()), "n_unstable": int(unstable_index.size)}
-    if stable.any():
-        good = ise[stable]
-        worst = int(np.flatnonzero(stable)[np.argmax(good)])
-        summary |= {
-            "ise_mean": float(good.mean()),
-            "ise_median": float(np.median(good)),
-            "ise_p95": float(np.percentile(good, 95)),
-            "ise_p99": float(np.percentile(good, 99)),
-            "ise_max": float(good.max()),
-            "ise_cvar10": cvar(good),
-            "peak_fin_max_rad": float(peak_fin[stable].max()),
-            "fin_limit_exceed_fraction": float(np.mean(peak_fin[stable] > fin_limit)),
-            "peak_applied_fin_max_rad": float(np.asarray(costs["peak_applied_fin"])[stable].max()),
-            "saturated_time_mean_s": float(np.asarray(costs["saturated_time"])[stable].mean()),
-            "saturated_time_max_s": float(np.asarray(costs["saturated_time"])[stable].max()),
-            "fin_activity_mean": float(np.asarray(costs["fin_activity"])[stable].mean()),
-            "worst_vehicle": {"index": worst, "ise": float(ise[worst]), **params(worst)},
-        }
-    else:
-        summary |= {key: None for key in ("ise_mean", "ise_median", "ise_p95", "ise_p99", "ise_max", "ise_cvar10",
-                                          "peak_fin_max_rad", "fin_limit_exceed_fraction", "peak_applied_fin_max_rad",
-                                          "saturated_time_mean_s", "saturated_time_max_s", "fin_activity_mean",
-                                          "worst_vehicle")}
-    summary["unstable"] = {
-        "count": int(unstable_index.size),
-        "first_indices": [int(i) for i in unstable_index[:20]],
-        "vehicles": [params(int(i)) for i in unstable_index[:5]],
-    }
-    return summary
 
 
 ENVELOPE_FIELDS = ("z", "theta", "delta_s_cmd")

@@ -1,10 +1,10 @@
 """The plant interface the cascade's loop drives, and the loop's one step (Fig. 2).
 
 A plant is prepared for one run by its vehicle (`loop_plant(scenario, delay)`): the depth-plane
-`remus_jax.plant.Vehicle`, Prestero's 6-DOF `remus_jax.nonlinear.FlyingVehicle`, or any continuous
-linear model (`remus_jax.closed_loop.LinearPlant`). The loop reads the plant's outputs, runs the
+`remus_jax.plants.depth_plane.Vehicle`, Prestero's 6-DOF `remus_jax.plants.flying.FlyingVehicle`, or any continuous
+linear model (`remus_jax.plants.linear.LinearPlant`). The loop reads the plant's outputs, runs the
 controllers and drives the plant with the fin it delivers. `remus_jax.simulate.rollout` scans
-`loop_step` over a scenario; `remus_jax.closed_loop` differentiates it with every limit statically off.
+`loop_step` over a scenario; `remus_jax.analysis.closed_loop` differentiates it with every limit statically off.
 
 Signals at step k (time t = k dt), in the order they are computed:
 
@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from remus_jax.scenario import Scenario
 
 if TYPE_CHECKING:  # the plants import this module; the controllers import the plants
-    from remus_jax.controllers import Cascade, CascadeState
+    from remus_jax.controllers.cascade import Cascade, CascadeState
 
 STATE_BOUND = 1e6
 """|q|, |z| and |theta| are held below this, so that a diverging vehicle keeps finite

@@ -27,7 +27,7 @@ the nonlinear plant's docstring notes the REMUS's own software stops the vehicle
 GUIDANCE_RATE = 0.05
 """The rate [m/s] at which `remus-jax steps` and the 6-DOF tunes ramp a depth change: inside the
 slowest steady descent that the 13.6 deg fin lets any vehicle of the paper's uncertainty set hold
-on the 6-DOF plant (`remus_jax.authority.glide_envelope`; the fleet's distribution is recorded in
+on the 6-DOF plant (`remus_jax.plants.authority.glide_envelope`; the fleet's distribution is recorded in
 benchmarks/results/sixdof_fleet.json). A step asks every vehicle for more."""
 
 
@@ -60,7 +60,7 @@ class Scenario:
         noise_seed: seed of the noise. Every vehicle of a fleet sees the same sequence
             (common random numbers), so the cost stays a smooth function of the knobs.
         depth_from_pitch_output: the depth kinematics integrate theta + d (Fig. 2,
-            True) or the true theta (False); see `remus_jax.plant.state_space`.
+            True) or the true theta (False); see `remus_jax.plants.depth_plane.state_space`.
         exact_delay: require tau to be a whole number of steps.
     """
 

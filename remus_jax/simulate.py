@@ -2,7 +2,7 @@
 
 `rollout` scans `remus_jax.loop.loop_step` over a scenario around any plant that follows
 `remus_jax.loop.LoopPlant`: the depth-plane `Vehicle` (eq. 8, sampled exactly) or Prestero's
-6-DOF `remus_jax.nonlinear.FlyingVehicle`. Fleets are `jax.vmap` of `rollout`; see `remus_jax.fleet`.
+6-DOF `remus_jax.plants.flying.FlyingVehicle`. Fleets are `jax.vmap` of `rollout`; see `remus_jax.fleet`.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from typing import Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
-from remus_jax.controllers import Cascade
+from remus_jax.controllers.cascade import Cascade
 from remus_jax.delay import DelayLine, delay_line, delayed_scan
 from remus_jax.loop import Sample, loop_step, reference_signal, scenario_steps, step_signal
-from remus_jax.plant import Vehicle
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError, is_concrete
 
@@ -44,7 +44,7 @@ def rollout(vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fol
     """Simulate one vehicle (pure, jit-able, differentiable; no input checks).
 
     Args:
-        vehicle: the simulated vehicle, tau included: a `Vehicle`, a `remus_jax.nonlinear.FlyingVehicle`
+        vehicle: the simulated vehicle, tau included: a `Vehicle`, a `remus_jax.plants.flying.FlyingVehicle`
             or anything with a `loop_plant(scenario, delay)` (`remus_jax.loop.LoopPlant`).
         cascade: pitch and depth controllers, sampled at `scenario.dt`.
         scenario: static run settings.

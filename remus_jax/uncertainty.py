@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.plant import VEHICLE_PARAMETERS, Vehicle
+from remus_jax.plants.depth_plane import VEHICLE_PARAMETERS, Vehicle
 from remus_jax.validation import RemusValueError, require_positive
 
 DISTRIBUTIONS = ("uniform", "normal", "truncated_normal")
@@ -136,7 +136,7 @@ def corner_vehicles(uncertainty: UncertaintySet, nominal: Vehicle) -> Vehicle:
 
 
 def batch_size(vehicles) -> int:
-    """Number of vehicles in a batched `Vehicle` (or `remus_jax.nonlinear.FlyingVehicle`)."""
+    """Number of vehicles in a batched `Vehicle` (or `remus_jax.plants.flying.FlyingVehicle`)."""
     return int(np.shape(vehicles.tau)[0])
 
 

@@ -6,11 +6,12 @@ import jax
 import numpy as np
 import pytest
 
-from remus_jax import nonlinear
-from remus_jax.authority import holdable, steady_fin
-from remus_jax.controllers import h2_cascade, internal_model, pd_cascade
+import remus_jax.plants.flying as nonlinear
+from remus_jax.plants.authority import holdable, steady_fin
+from remus_jax.controllers.h2 import h2_cascade, internal_model
+from remus_jax.controllers.pd import pd_cascade
 from remus_jax.fleet import evaluate_fleet
-from remus_jax.plant import REMUS_NOMINAL, discretize
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, discretize
 from remus_jax.delay import DelayLine
 from remus_jax.scenario import DEPLOYMENT, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import rollout_jit, simulate
@@ -151,7 +152,7 @@ def test_the_depth_integrator_is_held_while_the_fin_is_saturated():
     assert float(held.depth[0]) == pytest.approx(0.1, abs=1e-15) and abs(float(free.depth[0]) - 0.1) > 1e-6
     np.testing.assert_array_equal(np.asarray(held.depth[1:]), np.asarray(free.depth[1:]))
     # Below HOLD_BAND of shortfall the hold is in proportion (the cost stays continuous in the knobs).
-    from remus_jax.controllers import HOLD_BAND
+    from remus_jax.controllers.cascade import HOLD_BAND
     half, *_ = cascade.command(cascade.applied(state, jnp.asarray(0.5 * HOLD_BAND)), 0.5, 0.0, 0.01, 0.0, None)
     assert float(half.depth[0]) == pytest.approx(0.5 * (0.1 + float(free.depth[0])), rel=1e-12)
     again = cascade.applied(cascade.applied(state, jnp.asarray(-0.02)), jnp.asarray(0.0))

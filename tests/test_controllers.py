@@ -6,15 +6,10 @@ import numpy as np
 import pytest
 
 from reference import TABLE1, eq37, eq49, pitch_tf
-from remus_jax.controllers import (
-    PRINTED_PITCH_GAIN,
-    h2_cascade,
-    h2_depth,
-    h2_pitch,
-    pd_pitch,
-)
+from remus_jax.controllers.h2 import PRINTED_PITCH_GAIN, h2_cascade, h2_depth, h2_pitch
+from remus_jax.controllers.pd import pd_pitch
 from remus_jax.export import h2_depth_tf, h2_pitch_tf, sampled_tf
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.validation import RemusValueError
 
 OMEGA = np.logspace(-3, 1.5, 40)
@@ -141,7 +136,7 @@ def test_the_loop_gain_form_is_the_rate_pd_and_stays_regular_at_no_pitch_feedbac
     included (here it binds: 10 deg against gamma e_z of 23 deg at the 1 m step): the same run to rounding.
     Without a pitch command limit, the run moves continuously through k_theta = 0, where the
     (Kp, tau_d, gamma) form's gamma diverges."""
-    from remus_jax.controllers import gains_cascade, gains_of_pd, pd_cascade, pd_of_gains
+    from remus_jax.controllers.pd import gains_cascade, gains_of_pd, pd_cascade, pd_of_gains
     from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
     from remus_jax.simulate import simulate
 

@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 
 from reference import TABLE1, eq37, pitch_tf
-from remus_jax.controllers import h2_cascade, pd_cascade
+from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.controllers.pd import pd_cascade
 from remus_jax.costs import cost_fold, is_stable
-from remus_jax.fleet import evaluate_fleet, fleet_costs, fleet_delay_line, fleet_summary, grid_costs
-from remus_jax.plant import REMUS_NOMINAL, Vehicle
-from remus_jax.robust import controller_response, loop_responses, robust_margins, uncertainty_responses
+from remus_jax.analysis.statistics import fleet_summary
+from remus_jax.fleet import evaluate_fleet, fleet_costs, fleet_delay_line, grid_costs
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
+from remus_jax.analysis.robust import controller_response, loop_responses, robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, corner_vehicles, sample_vehicles, take
@@ -137,9 +139,9 @@ def test_sharded_run_matches_unsharded(tmp_path):
         f"""
         import jax, numpy as np
         jax.config.update("jax_enable_x64", True)
-        from remus_jax.controllers import h2_cascade
+        from remus_jax.controllers.h2 import h2_cascade
         from remus_jax.fleet import evaluate_fleet
-        from remus_jax.plant import REMUS_NOMINAL
+        from remus_jax.plants.depth_plane import REMUS_NOMINAL
         from remus_jax.scenario import Scenario
         from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
         assert jax.device_count() == 4

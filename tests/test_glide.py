@@ -8,13 +8,13 @@ from scipy.optimize import fsolve
 
 from experiments.config import ControllerSpec, RunConfig
 from experiments.steps import STEP_SCENARIO
-from remus_jax.authority import GLIDE_RATE_STEP, glide_envelope
+from remus_jax.plants.authority import GLIDE_RATE_STEP, glide_envelope
 from remus_jax.costs import is_stable, trajectory_costs
-from remus_jax.nonlinear import NonlinearPlant, fly
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import REMUS_FIN_LIMIT
-from remus_jax.sixdof import derivative
-from remus_jax.trim import Trim, steady_glides
+from remus_jax.plants.sixdof import derivative
+from remus_jax.plants.trim import Trim, steady_glides
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles
 
 SLOW = REMUS_NOMINAL.replace(U=0.9, M_theta=-4.3275, M_ds=-27.68)

@@ -9,20 +9,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax.closed_loop import closed_loop_matrix, depth_plane_model, largest_delay, spectral_radius
+from remus_jax.analysis.closed_loop import closed_loop_matrix, largest_delay, spectral_radius
+from remus_jax.plants.linear import depth_plane_model
 from remus_jax.linalg import zoh
-from remus_jax.controllers import h2_cascade, pd_cascade
+from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.controllers.pd import pd_cascade
 from remus_jax.costs import is_stable, trajectory_costs
-from remus_jax.heave import h2_heave_cascade, heave_fleet, heave_model, open_loop_poles, prestero_heave_model
-from remus_jax.margins import fleet_margins, fleet_plant_margins
-from remus_jax.nonlinear import NonlinearPlant, fly
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.controllers.heave import h2_heave_cascade
+from remus_jax.plants.heave import heave_fleet, heave_model, open_loop_poles, prestero_heave_model
+from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins
+from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import rollout_jit, vehicle_delay_line
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles, sample_vehicles
 from tuning.start import REFINED_POINTS, stabilising_start
 from tuning.objective import Box
-from remus_jax.families import FAMILIES
+from remus_jax.controllers.families import FAMILIES
 from tuning.problem import Problem, tuning_problem
 
 DT = 0.05
@@ -167,9 +170,9 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
 def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linearisation(tmp_path, nominal):
     from experiments.config import RunConfig
     from experiments.decision import decision_report
-    from remus_jax.flight_model import flight_model
-    from remus_jax.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
-    from remus_jax.nonlinear import fly
+    from remus_jax.plants.flight_model import flight_model
+    from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
+    from remus_jax.plants.flying import fly
 
     _, four = nominal
     cascade = h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT)

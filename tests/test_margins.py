@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax.controllers import gains_cascade, h2_cascade, pd_cascade
+from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.export import sampled_tf
-from remus_jax.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins, worst_margins
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.analysis.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins, worst_margins
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
 DT = 0.05
@@ -91,9 +92,9 @@ def test_worst_margins_are_over_the_fleet_and_differentiable():
 
 def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     # The 6-DOF vehicles' 4-state models (open-loop unstable: the Munk moment) over the margins' grid.
-    from remus_jax.heave import heave_fleet
-    from remus_jax.margins import resolvent_rows
-    from remus_jax.nonlinear import fly
+    from remus_jax.plants.heave import heave_fleet
+    from remus_jax.analysis.margins import resolvent_rows
+    from remus_jax.plants.flying import fly
 
     plants = heave_fleet(fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 4)))
     s = 1j * margin_omega(0.05)
@@ -117,15 +118,15 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     (gains_cascade(0.0, 0.97, 0.053), 0.0, (1.8, 2.2)),
 ], ids=["pd-rate", "gains-k_theta-0"])
 def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
-    """The full model at trim (`remus_jax.flight_model`) against an independent one: central differences
+    """The full model at trim (`remus_jax.plants.flight_model`) against an independent one: central differences
     of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,
     and the loop's margins by python-control from the state-space responses of theta, z and q, with the
     pitch feedback weighted by hand (`weight`)."""
-    from remus_jax.closed_loop import closed_loop_matrix, decay_rate, spectral_radius
-    from remus_jax.flight_model import flight_model
-    from remus_jax.margins import plant_margins
-    from remus_jax.nonlinear import fly
-    from remus_jax.sixdof import derivative
+    from remus_jax.analysis.closed_loop import closed_loop_matrix, decay_rate, spectral_radius
+    from remus_jax.plants.flight_model import flight_model
+    from remus_jax.analysis.margins import plant_margins
+    from remus_jax.plants.flying import fly
+    from remus_jax.plants.sixdof import derivative
 
     vehicle = fly(REMUS_NOMINAL)
     x0, inputs0 = np.asarray(vehicle.x0, float), np.asarray(vehicle.inputs0, float)
@@ -166,9 +167,9 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, we
 
 def test_the_decay_rate_goal_is_differentiable_in_the_knobs():
     """Its forward-mode derivative (the eigenvalues' jvp, as the tuner takes it) against central differences."""
-    from remus_jax.closed_loop import decay_rate
-    from remus_jax.flight_model import flight_model
-    from remus_jax.nonlinear import fly
+    from remus_jax.analysis.closed_loop import decay_rate
+    from remus_jax.plants.flight_model import flight_model
+    from remus_jax.plants.flying import fly
 
     model = flight_model(fly(REMUS_NOMINAL))
     rate = lambda k_q: decay_rate(model, pd_cascade(DT, 0.2, k_q / 0.2, -0.4, derivative="rate"), DT, 8)  # noqa: E731
@@ -180,9 +181,9 @@ def test_the_decay_rate_goal_is_differentiable_in_the_knobs():
 @pytest.mark.slow
 def test_margins_from_responses_computed_once_are_the_margins():
     """A tuning run takes the margin plants' frequency responses once and reuses them at every point."""
-    from remus_jax.flight_model import flight_fleet
-    from remus_jax.margins import fleet_plant_margins, fleet_plant_responses, fleet_response_margins
-    from remus_jax.nonlinear import fly
+    from remus_jax.plants.flight_model import flight_fleet
+    from remus_jax.analysis.margins import fleet_plant_margins, fleet_plant_responses, fleet_response_margins
+    from remus_jax.plants.flying import fly
 
     flying = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 3))
     plants = flight_fleet(flying)

@@ -1,11 +1,11 @@
-"""Step-response measures (`remus_jax.metrics`) on responses whose measures are known in closed form."""
+"""Step-response measures (`remus_jax.analysis.metrics`) on responses whose measures are known in closed form."""
 
 import math
 
 import numpy as np
 import pytest
 
-from remus_jax.metrics import SETTLING_BAND, sample_times, step_metrics, window_bounds
+from remus_jax.analysis.metrics import SETTLING_BAND, sample_times, step_metrics, window_bounds
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import Trajectory
 

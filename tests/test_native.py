@@ -20,12 +20,14 @@ import numpy as np
 import pytest
 
 from remus_jax import native
-from remus_jax.controllers import gains_cascade, h2_cascade, pd_cascade
+from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs, scan_reason
-from remus_jax.heave import design_heave_model, h2_heave_cascade
-from remus_jax.nonlinear import TUMBLE_MARK, NonlinearPlant, fly
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.controllers.heave import h2_heave_cascade
+from remus_jax.plants.heave import design_heave_model
+from remus_jax.plants.flying import NonlinearPlant, TUMBLE_MARK, fly
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, sample_vehicles
 from remus_jax.validation import RemusValueError
@@ -315,7 +317,7 @@ def test_a_fleet_laid_over_two_devices_gives_what_one_does(tmp_path):
         "from remus_jax.controllers import h2_cascade\n"
         "from remus_jax.costs import cost_fold\n"
         "from remus_jax.fleet import fleet_costs, fleet_delay_line, shard_fleet\n"
-        "from remus_jax.plant import REMUS_NOMINAL\n"
+        "from remus_jax.plants.depth_plane import REMUS_NOMINAL\n"
         "from remus_jax.scenario import Scenario\n"
         "from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles\n"
         "assert jax.device_count() == 2\n"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from remus_jax.fleet import fleet_delay_line
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 from remus_jax.validation import RemusValueError

@@ -10,7 +10,14 @@ import scipy.linalg
 import scipy.signal
 
 from remus_jax.delay import DelayLine, delay_line, delay_steps
-from remus_jax.plant import REMUS_NOMINAL, Vehicle, design_constants, discretize, pitch_parameters, with_overrides
+from remus_jax.plants.depth_plane import (
+    REMUS_NOMINAL,
+    Vehicle,
+    design_constants,
+    discretize,
+    pitch_parameters,
+    with_overrides,
+)
 from remus_jax.validation import RemusValueError
 
 

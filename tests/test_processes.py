@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from experiments import cluster
-from remus_jax.fleet import gather_blocks, process_block
+from remus_jax.sharding import gather_blocks, process_block
 from remus_jax.validation import RemusValueError
 
 # Several processes run their fleets on the lax.scan path (remus_jax.native is one process's), so the

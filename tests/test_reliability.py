@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 
 from experiments import batch, viewer
-from experiments.cli import build_run_config, main, parser
+from experiments.arguments import build_run_config
+from experiments.cli import main, parser
 from experiments.config import RunConfig
 from experiments.steps import STEP_SCENARIO
-from experiments.tune import expected_iterations, tune_blueprint
+from experiments.tune import expected_iterations
+from experiments.tune_figures import tune_blueprint
 from experiments.tune_config import TuneConfig
 from remus_jax.costs import RunningCosts, is_stable
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
@@ -328,8 +330,8 @@ def test_the_uncertainty_table_replaces_the_papers_set(tmp_path):
 def test_refusals_come_before_any_design_or_trim(tmp_path, capsys, monkeypatch, argv, fragment):
     # Designing the heave-aware cascade trims a 6-DOF vehicle, and flying trims every one: a refusal
     # must not wait for either.
-    import remus_jax.families as families
-    import remus_jax.nonlinear as nonlinear
+    import remus_jax.controllers.families as families
+    import remus_jax.plants.flying as nonlinear
 
     def forbidden(*args, **kwargs):
         raise AssertionError("a design or trim ran before the input was checked")
@@ -354,7 +356,7 @@ def test_the_fleet_views_open_on_the_whole_run():
 
 
 def test_the_interrupt_message_offers_resume_only_with_a_checkpoint(tmp_path):
-    from experiments.cli import _interrupt_message
+    from experiments.interrupts import interrupt_message as _interrupt_message
 
     args = parser().parse_args(["tune", "--out", str(tmp_path)])
     assert "nothing to resume" in _interrupt_message(args) and "--resume" not in _interrupt_message(args)

@@ -8,8 +8,10 @@ import pytest
 
 from reference import TABLE1, cascade, discrete_delay, eq37, eq49, plant_ss
 from remus_jax.delay import DelayLine
-from remus_jax.controllers import h2_cascade, p_depth, pd_cascade, h2_pitch, Cascade
-from remus_jax.plant import REMUS_NOMINAL, Vehicle, design_constants
+from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.h2 import h2_cascade, h2_pitch
+from remus_jax.controllers.pd import p_depth, pd_cascade
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle, design_constants
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import rollout_jit, simulate
 from remus_jax.validation import RemusValueError

@@ -7,15 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from remus_jax import nonlinear
-from remus_jax.controllers import pd_cascade
+import remus_jax.plants.flying as nonlinear
+from remus_jax.controllers.pd import pd_cascade
 from remus_jax.delay import delay_line
 from remus_jax.integrate import rk4_step
-from remus_jax.plant import REMUS_NOMINAL
+from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
 from remus_jax.simulate import rollout_jit
-from remus_jax.sixdof import ADJUSTED, COEFFICIENT_NAMES, coefficient_set, derivative, prestero
-from remus_jax.trim import PRESTERO_TABLE_9_3, Trim, depth_plane_coefficients, linearise, trim
+from remus_jax.plants.sixdof import ADJUSTED, COEFFICIENT_NAMES, coefficient_set, derivative, prestero
+from remus_jax.plants.trim import PRESTERO_TABLE_9_3, Trim, depth_plane_coefficients, linearise, trim
 from remus_jax.validation import RemusValueError
 
 
@@ -231,8 +231,8 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
     import jax
 
     from experiments import batch
-    from remus_jax.controllers import pd_cascade
-    from remus_jax.margins import margin_omega
+    from remus_jax.controllers.pd import pd_cascade
+    from remus_jax.analysis.margins import margin_omega
     from remus_jax.scenario import DEPLOYMENT
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
@@ -253,7 +253,8 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
 
 
 def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_told_otherwise(tmp_path):
-    from experiments.cli import _tune_config, parser
+    from experiments.cli import parser
+    from experiments.commands.tune import tune_config as _tune_config
     from experiments.tune_config import SIXDOF_DECAY_RATE, TuneConfig
     from remus_jax.scenario import GUIDANCE_RATE
     from remus_jax.validation import RemusValueError

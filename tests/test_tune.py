@@ -12,9 +12,10 @@ import pytest
 
 from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.config import RunConfig
-from experiments.tune import active_bounds, authority_report, sample_fleet, tune
+from experiments.tune import active_bounds, tune
+from experiments.tune_fleet import authority_report, sample_fleet
 from experiments.tune_config import Reporting, scenario_base, tune_config_from_tables
-from remus_jax.authority import steady_fin
+from remus_jax.plants.authority import steady_fin
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
 from tiny import TINY, quick
@@ -236,7 +237,7 @@ def test_paper_grid_is_for_the_h2_knobs_only():
 def test_a_6dof_tune_with_goals_finishes_on_two_host_devices(tmp_path):
     """The 6-DOF fleet with the Ms goal on: XLA:CPU deadlocks in its all-reduce when that search runs
     sharded over host devices (every thread asleep, no error), so the search runs on one device
-    (`experiments.tune.search_fleet`). Four vehicles, one iteration: it must end, met or not."""
+    (`experiments.tune_search.search_fleet`). Four vehicles, one iteration: it must end, met or not."""
     import os
     import subprocess
     import sys

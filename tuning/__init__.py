@@ -4,7 +4,7 @@ optax searches.
     from tuning import Objective, Settings, fleet_cost_function, minimize, tuning_problem
 
 - problems (the knobs, their scales, and the cascade they build): `tuning_problem(name, design)` of a
-  tunable family of `remus_jax.families` ("h2": lambda, lambda-bar, log; "pd": the rate-PD's loop gains
+  tunable family of `remus_jax.controllers.families` ("h2": lambda, lambda-bar, log; "pd": the rate-PD's loop gains
   k_theta, linear, and k_q, k_z, log; "h2_heave"), a `Problem`;
 - what is minimised: `Objective` (weights of the running costs, the fleet aggregate), `fleet_objective`,
   `fleet_cost_function`, `fleet_evaluation`;

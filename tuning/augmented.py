@@ -73,7 +73,7 @@ def minimize_augmented(
         evaluate: log params -> (f, g with slack, g without slack); pure and jit-able. With `data`,
             (log params, data) -> the same.
         data: a pytree handed to `evaluate` as a traced argument, e.g. a fleet laid over several
-            processes (`remus_jax.fleet.spread_fleet`), which a jitted function may not close over.
+            processes (`remus_jax.sharding.spread_fleet`), which a jitted function may not close over.
         box, start, settings: as for `minimize`; `settings.max_iterations` caps each outer iteration.
         max_outer: outer iterations at most.
         state, history, resume_inner: a checkpointed outer state, the iterations run so far and,

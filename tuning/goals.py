@@ -1,7 +1,7 @@
 """Hard tuning goals, the way `systune` treats them: classical margins on the worst vehicle.
 
-Each goal is a bound on a fleet's worst case (`remus_jax.margins.worst_margins` and the
-robust margins of `remus_jax.robust`). As constraints they are written g <= 0 with g
+Each goal is a bound on a fleet's worst case (`remus_jax.analysis.margins.worst_margins` and the
+robust margins of `remus_jax.analysis.robust`). As constraints they are written g <= 0 with g
 normalised by its bound, and enforced by an augmented Lagrangian
 (Powell-Hestenes-Rockafellar, for inequalities; Nocedal and Wright, Numerical
 Optimization, sec. 17.4):
@@ -26,9 +26,9 @@ import jax.numpy as jnp
 from remus_jax.validation import RemusValueError
 
 MEASURES = ("classical", "robust", "decay")
-"""What measures a goal's worst value: the classical margins (`remus_jax.margins.worst_margins`), the paper's
-robust-stability tests (`remus_jax.robust.robust_margins`), or the closed loop's slowest decay rate
-(`remus_jax.closed_loop.decay_rate`)."""
+"""What measures a goal's worst value: the classical margins (`remus_jax.analysis.margins.worst_margins`), the paper's
+robust-stability tests (`remus_jax.analysis.robust.robust_margins`), or the closed loop's slowest decay rate
+(`remus_jax.analysis.closed_loop.decay_rate`)."""
 
 
 def _goal(default: float | None, sense: str, measure: str):
@@ -49,7 +49,7 @@ class Goals:
         delay_margin_s: smallest delay margin beyond the known delay [s].
         pitch_max_T_Delta, depth_max_T_Delta: the robust-stability tests of eqs. (50)-(51).
         decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
-            (`remus_jax.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
+            (`remus_jax.analysis.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
             modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
             off by default, on at 0.015 in a 6-DOF tune (`experiments.tune_config`).
         slack: the constraints are enforced this fraction inside their bounds.

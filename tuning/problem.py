@@ -9,17 +9,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.closed_loop import LinearPlant, decay_rate
-from remus_jax.controllers import Cascade
+from remus_jax.analysis.closed_loop import decay_rate
+from remus_jax.plants.linear import LinearPlant
+from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
-from remus_jax.families import Family, Search, searched
-from remus_jax.nonlinear import NonlinearPlant
-from remus_jax.plant import Vehicle
-from remus_jax.margins import (PlantResponse, fleet_margins, fleet_plant_margins, fleet_plant_responses,
-                               fleet_response_margins, margin_omega, worst_margins)
-from remus_jax.robust import robust_margins, uncertainty_responses
+from remus_jax.controllers.families import Family, Search, searched
+from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.analysis.margins import (
+    PlantResponse,
+    fleet_margins,
+    fleet_plant_margins,
+    fleet_plant_responses,
+    fleet_response_margins,
+    margin_omega,
+    worst_margins,
+)
+from remus_jax.analysis.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import Goals, constraint_vector
@@ -45,13 +53,13 @@ class Knobs:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem(Knobs):
-    """A family's tuning problem (`remus_jax.families.Search`): its knobs, their scales, and the cascade of
+    """A family's tuning problem (`remus_jax.controllers.families.Search`): its knobs, their scales, and the cascade of
     theta, designed on `design` (with what the search prepared once for it, e.g. h2_heave's 4-state model).
 
     The tunable families: h2, theta = (log lambda, log lambda-bar); pd, the rate-PD inside a P depth loop by
-    its loop gains (`remus_jax.controllers.gains_cascade`), theta = (k_theta, log k_q, log k_z), the pitch
+    its loop gains (`remus_jax.controllers.pd.gains_cascade`), theta = (k_theta, log k_q, log k_z), the pitch
     feedback on a linear scale so the search may take it to zero or below, where the (Kp, tau_d, gamma) form
-    is singular; h2_heave (`remus_jax.heave`), theta = (log lambda, log lambda-bar, log k_q)."""
+    is singular; h2_heave (`remus_jax.controllers.heave`), theta = (log lambda, log lambda-bar, log k_q)."""
 
     family: Family
     design: Vehicle
@@ -74,7 +82,7 @@ class Problem(Knobs):
 
 
 def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = None) -> Problem:
-    """The tuning problem of the tunable family `name` (`remus_jax.families.TUNABLE`), designed on `design`;
+    """The tuning problem of the tunable family `name` (`remus_jax.controllers.families.TUNABLE`), designed on `design`;
     `plant` is the 6-DOF plant a design model is taken from, where the family needs one."""
     found = searched(name)
     prepare = found.search.prepare
@@ -83,8 +91,8 @@ def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = No
 
 class MarginPlants(NamedTuple):
     """Linear plants the goals are checked on, with their delays: the 6-DOF vehicles' full
-    linearisations at trim (`remus_jax.flight_model.flight_fleet`), where the depth-plane model does
-    not describe them. `responses`: their `remus_jax.margins.fleet_plant_responses` on
+    linearisations at trim (`remus_jax.plants.flight_model.flight_fleet`), where the depth-plane model does
+    not describe them. `responses`: their `remus_jax.analysis.margins.fleet_plant_responses` on
     `margin_omega(dt)`, computed once (`margin_plants`), or None to compute them at every point."""
 
     plants: LinearPlant
@@ -104,7 +112,7 @@ class Evaluation(NamedTuple):
         objective: the cost f (with the robust-margin penalties only when no goals are given).
         costs: every simulated vehicle's running costs.
         robust: the robust margins max |T Delta| of the margin vehicles, or None.
-        worst: the margin vehicles' worst classical margins (`remus_jax.margins.worst_margins`), or None.
+        worst: the margin vehicles' worst classical margins (`remus_jax.analysis.margins.worst_margins`), or None.
         constraints: the goals as g <= 0 with their slack, and without it ((0,) without goals).
     """
 
@@ -130,10 +138,10 @@ def fleet_evaluation(
     engine: str = "auto",
 ) -> Callable[[jax.Array], Evaluation]:
     """theta -> `Evaluation` on `vehicles` (pure; jit, jvp or grad it); (theta, vehicles) -> the same, with
-    the same vehicles as an argument (e.g. laid over several processes, `remus_jax.fleet.spread_fleet`).
+    the same vehicles as an argument (e.g. laid over several processes, `remus_jax.sharding.spread_fleet`).
 
     `vehicles` are what is simulated: depth-plane `Vehicle`s, or 6-DOF
-    `remus_jax.nonlinear.FlyingVehicle`s. With `omega`, the robust margins of
+    `remus_jax.plants.flying.FlyingVehicle`s. With `omega`, the robust margins of
     `margin_vehicles` (default `vehicles`, which must then be depth-plane ones)
     against the design model are computed; without `goals` they enter the objective
     as penalties (see `tuning.objective.fleet_objective`), with `goals` they and the
@@ -141,7 +149,7 @@ def fleet_evaluation(
     instead, the classical margins are those plants' and there are no robust margins
     (the paper's multiplicative uncertainty is of the depth-plane model). `include` (bool, one
     per simulated vehicle) leaves vehicles out of the objective, e.g. those no
-    controller can hold (`remus_jax.authority.holdable`). `engine` picks how the fleet is simulated
+    controller can hold (`remus_jax.plants.authority.holdable`). `engine` picks how the fleet is simulated
     (`remus_jax.fleet.ENGINES`): reverse mode (`jax.grad`) needs "scan"; forward mode works on all.
     """
     margin_vehicles = vehicles if margin_vehicles is None else margin_vehicles

@@ -3,13 +3,13 @@
 A gradient search on a fleet that does not settle only learns how far each point is
 from settling. Before tuning on the 6-DOF fleet, `stabilising_start` evaluates a
 grid over the box (`POINTS_PER_KNOB` per knob, log or linear as the box searches each) on the margin plants (the full
-linearisations of the margin vehicles at trim, `remus_jax.flight_model.flight_fleet`): at each point
-the closed loop's spectral radius (`remus_jax.closed_loop`) of every plant, and it
+linearisations of the margin vehicles at trim, `remus_jax.plants.flight_model.flight_fleet`): at each point
+the closed loop's spectral radius (`remus_jax.analysis.closed_loop`) of every plant, and it
 ranks the points by their worst radius; a grid with no stable point is refined once
 (`REFINED_POINTS`). That is cheap (no simulation) and exact for
 the linearised loop; a stable radius does not make a loop that settles under the
 fin limit, noise and the 6-DOF nonlinearity, so the caller then simulates the best
-few on the fleet (`experiments.tune.resolve_start`).
+few on the fleet (`experiments.tune_search.resolve_start`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.closed_loop import LinearPlant, spectral_radii
+from remus_jax.analysis.closed_loop import spectral_radii
+from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import delay_steps
 from remus_jax.validation import RemusValueError
 from tuning.optimize import Settings, minimize

@@ -1,8 +1,8 @@
 """The trimmed 6-DOF vehicle as one linear plant, for the loop margins: its full linearisation.
 
-The classical margins of a cascade flying Prestero's vehicle (`remus_jax.margins.plant_margins`) are
-taken on the Jacobian of the 6-DOF model at its trim (`remus_jax.trim.linearise`), not on a reduced
-model. The 4-state heave model (w, q, z, theta; `remus_jax.heave.heave_model`) freezes surge, and the
+The classical margins of a cascade flying Prestero's vehicle (`remus_jax.analysis.margins.plant_margins`) are
+taken on the Jacobian of the 6-DOF model at its trim (`remus_jax.plants.trim.linearise`), not on a reduced
+model. The 4-state heave model (w, q, z, theta; `remus_jax.plants.heave.heave_model`) freezes surge, and the
 surge-heave-pitch coupling moves the peak sensitivity a great deal: for one rate-PD point, Ms 3.8 on
 the 4-state model and about 2.3 with surge kept. The model here keeps every state the loop can
 feel:
@@ -15,7 +15,7 @@ feel:
 
 The fin enters through the first column of B. The rate the pitch loop measures is the body rate q,
 and at the vehicle's trim roll (about -5.3 deg, from the propeller torque) theta' = cos(phi0) q -
-sin(phi0) r is not q: the loop gain reads q's own response (`remus_jax.margins.plant_loop_gain`).
+sin(phi0) r is not q: the loop gain reads q's own response (`remus_jax.analysis.margins.plant_loop_gain`).
 """
 
 from __future__ import annotations
@@ -23,18 +23,18 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from remus_jax.closed_loop import LinearPlant
-from remus_jax.trim import Trim, linearise
+from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.trim import Trim, linearise
 
 FLIGHT_STATES = (0, 1, 2, 3, 4, 5, 8, 9, 10, 11)
-"""u, v, w, p, q, r, z_n, phi, theta, psi in the 6-DOF state (`remus_jax.sixdof.STATE_NAMES`)."""
+"""u, v, w, p, q, r, z_n, phi, theta, psi in the 6-DOF state (`remus_jax.plants.sixdof.STATE_NAMES`)."""
 Q, Z, THETA, PSI, R = 4, 8, 10, 11, 5
 """Indices of q, z_n, theta, psi and r in the 6-DOF state."""
 
 
 @jax.jit
 def flight_model(vehicle) -> LinearPlant:
-    """The linearisation at trim of a trimmed 6-DOF vehicle (`remus_jax.nonlinear.fly`), with its
+    """The linearisation at trim of a trimmed 6-DOF vehicle (`remus_jax.plants.flying.fly`), with its
     heading hold closed and the horizontal position dropped: 10 states, the fin as its input
     (compiled: `jax.jacfwd` of the 6-DOF equations op by op takes seconds)."""
     linear = linearise(vehicle.constants(), Trim(vehicle.x0, vehicle.inputs0))

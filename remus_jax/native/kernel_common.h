@@ -42,7 +42,7 @@ struct Config {
   bool settle;
   double settle_from;
   int64_t np, nd, nm, taps;  // the controllers' state sizes and the delay line's taps
-  // The 6-DOF plant's settings (remus_jax.nonlinear.NonlinearPlant; unused by the linear one).
+  // The 6-DOF plant's settings (remus_jax.plants.flying.NonlinearPlant; unused by the linear one).
   int64_t substeps;
   double heading_gain;  // NaN: the rudder held at its trim
   double tumble_pitch, tumble_mark;
@@ -197,7 +197,7 @@ inline Signals<T> signals_at(const Config& c, const T* noise, int64_t k) {
   return s;
 }
 
-// One step of the cascade's controllers (remus_jax.controllers.Cascade.command): the depth loop,
+// One step of the cascade's controllers (remus_jax.controllers.cascade.Cascade.command): the depth loop,
 // theta_d = C x + D [e, r] and x' = A x + B [e, r], the pitch command limit with its
 // back-calculation, the depth states held while the last fin was saturated (`saturated`: 1 or 0),
 // and the pitch loop on the error its IMC model corrects.
@@ -230,7 +230,7 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
 }
 
 // How far the fin fell short of its command, as the held depth states' weight from 0 to 1
-// (remus_jax.controllers.Cascade.applied, HOLD_BAND).
+// (remus_jax.controllers.cascade.Cascade.applied, HOLD_BAND).
 constexpr double kHoldGain = 1000.0;  // 1 / HOLD_BAND, a multiply: a divide here lengthens every step
 template <typename T, typename V, typename I>
 inline V hold_weight(V applied, V raw) {

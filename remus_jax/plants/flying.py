@@ -1,4 +1,4 @@
-"""The depth cascade flying Prestero's nonlinear 6-DOF REMUS (`remus_jax.sixdof`).
+"""The depth cascade flying Prestero's nonlinear 6-DOF REMUS (`remus_jax.plants.sixdof`).
 
 `FlyingVehicle` is a plant of the one loop (`remus_jax.loop.LoopPlant`, through `SixDofLoop`):
 `remus_jax.simulate.rollout` flies it with the same controllers, delay line, scenario, samples
@@ -31,15 +31,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.costs import DIVERGED_PITCH
-from remus_jax.closed_loop import LinearPlant
+from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import DelayLine, is_whole
-from remus_jax.flight_model import flight_fleet, flight_model
+from remus_jax.plants.flight_model import flight_fleet, flight_model
 from remus_jax.integrate import rk4
-from remus_jax.plant import REMUS_NOMINAL, Vehicle
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.loop import STATE_BOUND
-from remus_jax.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
-from remus_jax.trim import trim_fleet
+from remus_jax.plants.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
+from remus_jax.plants.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
 
 TUMBLE_PITCH = 1.2
@@ -80,13 +80,13 @@ class NonlinearPlant:
     margin_samples: ClassVar[int] = 2000
     """The classical margins of 6-DOF vehicles use at most this many of a fleet: each takes a linear solve of
     its 10-state linearisation at every frequency of the grid (about 2.7 s per 1000 vehicles here,
-    `remus_jax.margins.plant_response`). Every vehicle's loop is still checked for growth."""
+    `remus_jax.analysis.margins.plant_response`). Every vehicle's loop is still checked for growth."""
 
     def base(self) -> SixDofParams:
         """Prestero's vehicle with this plant's coefficient set and roll torque."""
         return prestero(self.coefficients, **({} if self.roll_torque else {"K_prop": 0.0}))
 
-    # The run-plant interface (`remus_jax.plants.RunPlant`).
+    # The run-plant interface (`remus_jax.plants.run_plant.RunPlant`).
     def fly(self, vehicles: Vehicle, *, fin_limit: float | None = None) -> "FlyingVehicle":
         """The vehicles trimmed on this plant (`fly`)."""
         return fly(vehicles, self, fin_limit=fin_limit)
@@ -103,12 +103,12 @@ class NonlinearPlant:
                                   f"or a dt that divides tau")
 
     def holdable(self, vehicles: Vehicle, scenario: Scenario) -> None:
-        """Not assessed: the depth-plane balance of `remus_jax.authority.holdable` does not describe the 6-DOF
-        vehicle, whose glide envelope does (`remus_jax.authority.glide_envelope`)."""
+        """Not assessed: the depth-plane balance of `remus_jax.plants.authority.holdable` does not describe the 6-DOF
+        vehicle, whose glide envelope does (`remus_jax.plants.authority.glide_envelope`)."""
         return None
 
     def margin_plants(self, simulated: "FlyingVehicle") -> LinearPlant:
-        """Each vehicle's full linearisation at trim (`remus_jax.flight_model`), of a batch or of one."""
+        """Each vehicle's full linearisation at trim (`remus_jax.plants.flight_model`), of a batch or of one."""
         return flight_fleet(simulated) if np.ndim(simulated.tau) else flight_model(simulated)
 
     @property
@@ -204,7 +204,7 @@ def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limi
     """Trim every vehicle of a batch (or one); the result is what the nonlinear rollout takes.
 
     Raises:
-        RemusValueError: a vehicle cannot trim (see `remus_jax.trim`).
+        RemusValueError: a vehicle cannot trim (see `remus_jax.plants.trim`).
     """
     single = np.ndim(vehicles.tau) == 0
     batch = jax.tree_util.tree_map(lambda leaf: jnp.atleast_1d(jnp.asarray(leaf, dtype=float)), vehicles)

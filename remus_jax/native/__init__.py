@@ -38,12 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
-from remus_jax.controllers import Cascade
+from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts
 from remus_jax.delay import DelayLine
-from remus_jax.nonlinear import TUMBLE_MARK, TUMBLE_PITCH, FlyingVehicle
-from remus_jax.sixdof import COEFFICIENT_NAMES, SixDofParams
-from remus_jax.plant import Vehicle, discretize
+from remus_jax.plants.flying import FlyingVehicle, TUMBLE_MARK, TUMBLE_PITCH
+from remus_jax.plants.sixdof import COEFFICIENT_NAMES, SixDofParams
+from remus_jax.plants.depth_plane import Vehicle, discretize
 from remus_jax.scenario import Scenario
 from remus_jax.loop import measurement_noise, scenario_steps
 from remus_jax.simulate import rollout
@@ -203,7 +203,7 @@ def _noise(scenario: Scenario, dtype) -> jax.Array:
 @functools.lru_cache(maxsize=None)
 def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, int, int], flight=None) -> tuple:
     """The kernel's static attributes, as (name, value) pairs; `flight` is the 6-DOF plant's
-    `remus_jax.nonlinear.NonlinearPlant` (None for the linear plant, which does not read them)."""
+    `remus_jax.plants.flying.NonlinearPlant` (None for the linear plant, which does not read them)."""
     (ref, ref_index), (pitch, pitch_index), (depth, depth_index) = scenario_steps(scenario)
     infinite = math.inf
     values = {

@@ -39,10 +39,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.closed_loop import LinearPlant
-from remus_jax.controllers import Cascade
-from remus_jax.plant import Vehicle
-from remus_jax.robust import controller_response, pitch_plant_response
+from remus_jax.plants.linear import LinearPlant
+from remus_jax.controllers.cascade import Cascade
+from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.analysis.robust import controller_response, pitch_plant_response
 
 NO_CROSSING = 1e3
 """Reported for a margin whose crossing the grid does not contain (e.g. |L| < 1 everywhere):
@@ -70,7 +70,7 @@ class ControllerResponses(NamedTuple):
     """C_e, C_r and C1 on a frequency grid: they do not depend on the vehicle, so compute them once.
     `depth_rate` is the depth controller's response to its rate input, the depth-rate estimate -U theta
     (None for a depth loop that does not read it); `pitch_weight` the cascade's weight on the pitch it
-    feeds back (`remus_jax.controllers.Cascade.pitch_weight`, 1 unless set)."""
+    feeds back (`remus_jax.controllers.cascade.Cascade.pitch_weight`, 1 unless set)."""
 
     omega: jax.Array
     pitch_error: jax.Array
@@ -119,7 +119,7 @@ def margins_from_loop(L: jax.Array, omega: jax.Array, *, stable_loop: bool = Fal
     By default the phase margin is the smallest 180 deg + arg L over the gain crossovers, and a negative
     one (a delay margin < 0) marks an unstable loop, as it does around an open-loop stable plant. With
     `stable_loop`, the closed loop is taken as stable (the caller checks it, e.g. by the spectral radius,
-    `remus_jax.closed_loop`), as it must be around an open-loop unstable plant, whose stable loop
+    `remus_jax.analysis.closed_loop`), as it must be around an open-loop unstable plant, whose stable loop
     encircles -1 and can cross |L| = 1 with 180 deg + arg L < 0: the phase margin is then the smallest
     |180 deg + arg L| (the phase either way that brings L to -1) and the delay margin the smallest extra
     delay that does, (180 deg + arg L mod 360 deg) / w over the crossovers. Where every crossover has
@@ -183,14 +183,14 @@ def resolvent_rows(A: jax.Array, B: jax.Array, rows: tuple[int, ...], s: jax.Arr
 
 def plant_loop_gain(plant: LinearPlant, tau, responses: ControllerResponses) -> jax.Array:
     """L(jw) at the fin input for any linear plant (e.g. the 6-DOF vehicle's linearisation at trim,
-    `remus_jax.flight_model`), with input delay tau:
+    `remus_jax.plants.flight_model`), with input delay tau:
 
         L = H e^{-jw tau} [C_e (w P_theta + C1 P_z + U C1_r P_theta) - C_r P_q],
 
     P_theta, P_z, P_q the plant's responses from the fin to theta, z and the measured rate q, w the
-    cascade's pitch weight (1 but for the loop-gain form, `remus_jax.controllers.gains_cascade`). The
+    cascade's pitch weight (1 but for the loop-gain form, `remus_jax.controllers.pd.gains_cascade`). The
     3-state model has P_q = jw P_theta and P_z = -U P_theta / (jw), which is `loop_gain`; a rolled
-    vehicle's q is not theta' (see `remus_jax.flight_model`).
+    vehicle's q is not theta' (see `remus_jax.plants.flight_model`).
     """
     return response_loop_gain(plant_response_on(plant, tau, responses.omega), responses)
 
@@ -258,7 +258,7 @@ def plant_margins(plant: LinearPlant, tau, responses: ControllerResponses) -> Ma
     """Every margin of the module notes for one linear plant with input delay tau, in the form for a
     stable closed loop (`margins_from_loop`'s `stable_loop`): the plants here are the 6-DOF vehicle's
     linearisations, open-loop unstable in heave and pitch (the Munk moment), so the margins hold only
-    beside the loop's own stability, which the spectral radius gives (`remus_jax.closed_loop`)."""
+    beside the loop's own stability, which the spectral radius gives (`remus_jax.analysis.closed_loop`)."""
     return response_margins(plant_response_on(plant, tau, responses.omega), responses)
 
 
@@ -281,7 +281,7 @@ def _fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Ar
 
 def fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float,
                         omega: jax.Array | None = None) -> Margins:
-    """`plant_margins` of a batch of linear plants (e.g. `remus_jax.heave.heave_fleet`), (n,) each."""
+    """`plant_margins` of a batch of linear plants (e.g. `remus_jax.plants.heave.heave_fleet`), (n,) each."""
     return _fleet_plant_margins(plants, jnp.asarray(taus), cascade, dt, margin_omega(dt) if omega is None else omega)
 
 

@@ -24,8 +24,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.controllers import Cascade, LinearController
-from remus_jax.plant import Vehicle
+from remus_jax.controllers.cascade import Cascade, LinearController
+from remus_jax.plants.depth_plane import Vehicle
 
 
 def default_omega(dt: float, points: int = 400) -> jax.Array:

@@ -1,5 +1,5 @@
 """The plants a run flies, behind one interface (`RunPlant`): the paper's depth-plane model
-(`DepthPlanePlant`) and Prestero's 6-DOF vehicle (`remus_jax.nonlinear.NonlinearPlant`).
+(`DepthPlanePlant`) and Prestero's 6-DOF vehicle (`remus_jax.plants.flying.NonlinearPlant`).
 
 A run's plant turns the sampled depth-plane vehicles into what the simulator flies (`fly`), says which
 delays it takes, which vehicles it can hold, and whether its classical margins and loop growth
@@ -16,10 +16,10 @@ from typing import Any, ClassVar, Protocol
 import jax
 import numpy as np
 
-from remus_jax.authority import holdable
-from remus_jax.closed_loop import LinearPlant, depth_plane_model
-from remus_jax.nonlinear import NonlinearPlant
-from remus_jax.plant import Vehicle
+from remus_jax.plants.authority import holdable
+from remus_jax.plants.linear import LinearPlant, depth_plane_model
+from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 
 
@@ -48,7 +48,7 @@ class RunPlant(Protocol):
         """Raise `RemusValueError` for a delay this plant cannot take at this step."""
 
     def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray | None:
-        """Which vehicles any controller could hold at depth (`remus_jax.authority`), or None where the plant
+        """Which vehicles any controller could hold at depth (`remus_jax.plants.authority`), or None where the plant
         does not assess it."""
 
     def margin_plants(self, simulated) -> LinearPlant:
@@ -57,7 +57,7 @@ class RunPlant(Protocol):
 
     @property
     def flight_plant(self) -> NonlinearPlant:
-        """The 6-DOF settings a design on the flying vehicle takes (h2_heave's model, `remus_jax.heave`)."""
+        """The 6-DOF settings a design on the flying vehicle takes (h2_heave's model, `remus_jax.controllers.heave`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,14 +75,14 @@ class DepthPlanePlant:
         return "linear"
 
     def check_delay(self, tau: float, dt: float) -> None:
-        """Any delay: a fraction of a step is sampled exactly (`remus_jax.plant.discretize`)."""
+        """Any delay: a fraction of a step is sampled exactly (`remus_jax.plants.depth_plane.discretize`)."""
 
     def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
         return holdable(vehicles, scenario)
 
     def margin_plants(self, simulated: Vehicle) -> LinearPlant:
-        """Eq. (8) itself (`remus_jax.closed_loop.depth_plane_model`); its margins are taken on the vehicles
-        directly (`remus_jax.margins.fleet_margins`), beside the paper's robust tests."""
+        """Eq. (8) itself (`remus_jax.plants.linear.depth_plane_model`); its margins are taken on the vehicles
+        directly (`remus_jax.analysis.margins.fleet_margins`), beside the paper's robust tests."""
         return jax.vmap(depth_plane_model)(simulated) if np.ndim(simulated.tau) else depth_plane_model(simulated)
 
     @property

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.sixdof import SixDofParams, derivative, forces, mass_matrix
+from remus_jax.plants.sixdof import SixDofParams, derivative, forces, mass_matrix
 from remus_jax.validation import RemusValueError
 
 TRIM_TOLERANCE = 1e-9

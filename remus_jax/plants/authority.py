@@ -21,9 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.plant import Vehicle
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.trim import Trim, residual_tolerance, steady_glides
+from remus_jax.plants.trim import Trim, residual_tolerance, steady_glides
 
 
 def steady_fin(vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
@@ -52,13 +52,13 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
     The 6-DOF REMUS is about 7 N positively buoyant and runs at a constant thrust. Descending,
     its thrust drives the buoyancy down the path, so it slows and its fins lose authority
     (lift goes as u^2) while the moment to balance does not; climbing it speeds up. Each
-    vehicle's steady glides (`remus_jax.trim.steady_glides`) are traced from its level trim in
+    vehicle's steady glides (`remus_jax.plants.trim.steady_glides`) are traced from its level trim in
     steps of `step` m/s up to `top`, each way. A rate counts as held when that glide and every
-    slower one exist (a residual within `remus_jax.trim.residual_tolerance`, as the trim's) and
+    slower one exist (a residual within `remus_jax.plants.trim.residual_tolerance`, as the trim's) and
     need fins within `fin_limit`.
 
     Args:
-        vehicles: trimmed vehicles (`remus_jax.nonlinear.fly`), a batch or one.
+        vehicles: trimmed vehicles (`remus_jax.plants.flying.fly`), a batch or one.
         fin_limit: |fin| bound [rad].
 
     Returns:

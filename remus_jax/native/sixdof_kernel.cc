@@ -1,14 +1,14 @@
-// The delayed cascade flying Prestero's nonlinear 6-DOF REMUS (remus_jax.nonlinear.rollout), folded
+// The delayed cascade flying Prestero's nonlinear 6-DOF REMUS (remus_jax.plants.flying.rollout), folded
 // into its running costs, as an XLA FFI kernel for the CPU, with forward tangents of the control
 // vector by central differences of the same recursion in float64 (`difference_tangents`).
 //
 // Same recursion as the lax.scan reference, step for step, in the same order of operations
-// (remus_jax.sixdof.forces, kinematics, remus_jax.integrate.rk4); as in cascade_kernel.cc, a
+// (remus_jax.plants.sixdof.forces, kinematics, remus_jax.integrate.rk4); as in cascade_kernel.cc, a
 // group of vehicles, one SIMD register per signal, keeps its 12 states in registers for the
 // whole run instead of streaming the batch's state through memory at every step.
 //
 // Buffers (leading dimensions of every argument are flattened into vehicles):
-//   plant    (..., 108)  the 44 coefficients (remus_jax.sixdof.COEFFICIENT_NAMES order), the 14
+//   plant    (..., 108)  the 44 coefficients (remus_jax.plants.sixdof.COEFFICIENT_NAMES order), the 14
 //                        rigid-body values (SixDofParams' field order), the inverse mass matrix
 //                        (6x6, row-major), the trim state (12) and fins (2)
 //   control  (..., Pc)   as cascade_kernel.cc
@@ -75,7 +75,7 @@ inline void sincos_lanes(Lanes<double>::V x, Lanes<double>::V& s, Lanes<double>:
   c = ((quadrant + 1) & 2) != 0 ? -cos_r : cos_r;
 }
 
-// dx/dt of the 12-state REMUS (remus_jax.sixdof.derivative): forces, the inverse mass, kinematics.
+// dx/dt of the 12-state REMUS (remus_jax.plants.sixdof.derivative): forces, the inverse mass, kinematics.
 template <typename V, typename I>
 inline void derivative(const V* P, const V* x, V delta_s, V delta_r, V* dx) {
   const V u = x[0], v = x[1], w = x[2], p = x[3], q = x[4], r = x[5];
@@ -145,7 +145,7 @@ inline void rk4_step(const V* P, V* x, V delta_s, V delta_r, T h) {
   for (int i = 0; i < 12; ++i) x[i] = x[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
 }
 
-// One register of W vehicles through the whole run (remus_jax.nonlinear.rollout's step).
+// One register of W vehicles through the whole run (remus_jax.plants.flying.rollout's step).
 template <typename T, int NP, int ND, int NM>
 void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control, const T* noise, int64_t first,
                int64_t count, T* costs_out) {

@@ -12,12 +12,21 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable, Mapping
 
-from remus_jax.controllers import (PAPER_LAM, PAPER_LAM_BAR, PRESTERO_GAMMA, PRESTERO_KP, PRESTERO_TAU_D,
-                                   PRINTED_PITCH_GAIN, Cascade, gains_cascade, gains_of_pd, h2_cascade, pd_cascade,
-                                   pd_of_gains)
-from remus_jax.heave import HEAVE_K_Q, design_heave_model, h2_heave_cascade
-from remus_jax.nonlinear import NonlinearPlant
-from remus_jax.plant import Vehicle
+from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.h2 import PAPER_LAM, PAPER_LAM_BAR, PRINTED_PITCH_GAIN, h2_cascade
+from remus_jax.controllers.pd import (
+    PRESTERO_GAMMA,
+    PRESTERO_KP,
+    PRESTERO_TAU_D,
+    gains_cascade,
+    gains_of_pd,
+    pd_cascade,
+    pd_of_gains,
+)
+from remus_jax.controllers.heave import HEAVE_K_Q, h2_heave_cascade
+from remus_jax.plants.heave import design_heave_model
+from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.validation import RemusValueError, require_finite, require_positive
 
 
@@ -57,7 +66,7 @@ class Search:
         lower, upper, start: the default box and start.
         build: (values, design, prepared, dt) -> the cascade at a point, `prepared` being what `prepare` made.
         prepare: (design, plant) -> what every point's cascade shares (the design model), or None.
-        plants: the plants (`remus_jax.plants.PLANTS` names) it is tuned on, or None for any.
+        plants: the plants (`remus_jax.plants.run_plant.PLANTS` names) it is tuned on, or None for any.
         compared_with: the family of the published design a tuned point is compared with, at its defaults.
         paper_values: that design's values, as a tune's result reports them.
         baseline: the other published family the result compares with (its "baseline_<name>").
@@ -143,20 +152,20 @@ PD_SEARCH = Search(("k_theta", "k_q", "k_z"), (False, True, True), (0.01, 0.01, 
 """The rate-PD tuned by its loop gains (k_theta, k_q, k_z), from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3).
 k_theta is searched on a linear scale, where the (Kp, tau_d, gamma) form grows gamma as 1/Kp; the box stops
 at 0.01, not 0, because the pitch command limit bounds the depth loop's demand at k_theta times the limit
-(`remus_jax.controllers.gains_cascade`): with no pitch feedback the limit would leave no depth authority.
+(`remus_jax.controllers.pd.gains_cascade`): with no pitch feedback the limit would leave no depth authority.
 Without a pitch command limit a box through 0 is allowed ([tuning] lower)."""
 H2_HEAVE_SEARCH = Search(
     ("lam", "lam_bar", "k_q"), (True, True, True), (0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q),
     lambda values, design, heave, dt: h2_heave_cascade(heave, design, *values, dt),
     prepare=design_heave_model, plants=("nonlinear",))
 """k_q starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not damped
-(`remus_jax.heave`)."""
+(`remus_jax.controllers.heave`)."""
 
 FAMILIES: dict[str, Family] = {family.name: family for family in (
     Family("h2", "eqs. (37) and (49)", (LAM, LAM_BAR), _h2(None), H2_SEARCH),
     Family("h2_printed", "eq. (53)'s printed pitch gain -1/0.602", (LAM, LAM_BAR), _h2(PRINTED_PITCH_GAIN)),
     Family("h2_heave", "a pitch-rate SAS k_q and eqs. (37)/(49) designed on the augmented heave-and-pitch "
-           "model (`remus_jax.heave`)", (LAM, LAM_BAR, K_Q), _h2_heave, H2_HEAVE_SEARCH),
+           "model (`remus_jax.controllers.heave`)", (LAM, LAM_BAR, K_Q), _h2_heave, H2_HEAVE_SEARCH),
     Family("pd", "Prestero's cascade, the derivative on the error", (KP, TAU_D, GAMMA), _pd("error"), PD_SEARCH),
     Family("pd_rate", "Prestero's cascade, the derivative on the measured rate q", (KP, TAU_D, GAMMA), _pd("rate")),
     Family("pd_filtered", "Prestero's cascade, the derivative filtered", (KP, TAU_D, GAMMA, FILTER_N),

@@ -11,14 +11,13 @@ own step, `remus_jax.loop.loop_step`, with every limit statically off; the IMC a
 is driven only by the fin shortfall, which is zero without limits, so it is left out). The plant is any continuous (A, B),
 sampled by zero-order hold: the paper's 3-state depth-plane model
 (`depth_plane_model`), the 4-state heave-and-pitch model of the 6-DOF vehicle
-linearised at trim (`remus_jax.heave.heave_model`) or its full linearisation
-(`remus_jax.flight_model`). `decay_rate` is the same test as a differentiable
+linearised at trim (`remus_jax.plants.heave.heave_model`) or its full linearisation
+(`remus_jax.plants.flight_model`). `decay_rate` is the same test as a differentiable
 number, for a tuning goal.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -26,75 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.controllers import Cascade, CascadeState
+from remus_jax.controllers.cascade import Cascade, CascadeState
 from remus_jax.delay import DelayLine
-from remus_jax.linalg import zoh
 from remus_jax.loop import loop_step, quiet
-from remus_jax.plant import Vehicle, state_space
-from remus_jax.validation import RemusValueError
-
-
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "U"], meta_fields=["q", "z", "theta"])
-@dataclasses.dataclass(frozen=True)
-class LinearPlant:
-    """dx/dt = A x + B delta_s, with the speed U (the depth loop's rate input is -U theta) and
-    the static indices of q, z and theta in x. A batch (leading axes on A, B, U) vmaps."""
-
-    A: jax.Array
-    B: jax.Array
-    q: int
-    z: int
-    theta: int
-    U: jax.Array
-
-    def loop_plant(self, scenario, delay: DelayLine) -> "SampledLinearPlant":
-        """This plant sampled by zero-order hold for a run of the cascade (`remus_jax.loop.LoopPlant`); the
-        delay must be whole steps of one tau. The pitch-loop disturbance d enters the measured pitch only."""
-        if delay.taps != 1:
-            raise RemusValueError(f"a LinearPlant is simulated with one whole-step delay (got {delay.taps} taps)")
-        Phi, Gamma = zoh(jnp.asarray(self.A), jnp.asarray(self.B), scenario.dt)
-        return SampledLinearPlant(self, Phi, Gamma)
-
-
-@dataclasses.dataclass(frozen=True)
-class SampledLinearPlant:
-    """A `LinearPlant` sampled at the loop's dt (`remus_jax.loop.LoopPlant`); its state is x."""
-
-    plant: LinearPlant
-    Phi: jax.Array
-    Gamma: jax.Array
-
-    @property
-    def dtype(self):
-        return self.Phi.dtype
-
-    @property
-    def speed(self):
-        return self.plant.U
-
-    def init(self):
-        return jnp.zeros(self.Phi.shape[0], self.dtype)
-
-    def outputs(self, x):
-        return x[self.plant.z], x[self.plant.theta], x[self.plant.q]
-
-    def fin(self, command):
-        return command
-
-    def initial_fin(self):
-        return jnp.zeros((), self.dtype)
-
-    def advance(self, x, fin, d):
-        return self.Phi @ x + self.Gamma * fin
-
-    def pitch_sample(self, theta, x):
-        return theta
-
-
-def depth_plane_model(vehicle: Vehicle) -> LinearPlant:
-    """Eq. (8): x = (q, z, theta)."""
-    model = state_space(vehicle)
-    return LinearPlant(model.A, model.B, 0, 1, 2, jnp.asarray(vehicle.U, dtype=float))
+from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.plants.linear import LinearPlant, depth_plane_model
 
 
 class LoopBlocks(NamedTuple):

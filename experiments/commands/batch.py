@@ -1,0 +1,50 @@
+"""`remus-jax batch`: one cascade over a fleet of uncertain vehicles; summary.json and the figures."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from experiments import cluster, outputs
+from experiments.arguments import (build_run_config, controller_arguments, count, folder, open_recording,
+                                   rerun_argument, scenario_arguments, seed, uncertain_argument)
+
+
+def add(commands) -> None:
+    """The `batch` command and its flags."""
+    batch = commands.add_parser("batch", help="evaluate one cascade over a fleet of uncertain vehicles")
+    batch.add_argument("--samples", type=count, default=1000, help="vehicles to sample (default 1000)")
+    batch.add_argument("--seed", type=seed, default=0, help="PRNG seed (default 0)")
+    batch.add_argument("--chunk-size", type=count, default=10_000,
+                       help="vehicles per compiled call (default 10000)")
+    batch.add_argument("--out", type=folder, default=Path("runs/batch"), help="output folder")
+    scenario_arguments(batch)
+    controller_arguments(batch)
+    uncertain_argument(batch)
+    rerun_argument(batch)
+    cluster.add_arguments(batch)
+    batch.set_defaults(run=run, default_precision=32)
+
+
+def run(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from experiments.batch import batch_blueprint, check_memory, run_batch
+
+    config = build_run_config(args)
+    check_memory(args.samples, min(args.chunk_size, args.samples), "--samples", scenario=config.scenario, stored=2)
+    out = outputs.ensure_dir(args.out)
+    with open_recording(args, out, batch_blueprint(config.controller.name)) as recording, \
+            tqdm(total=args.samples, unit="vehicle", desc="fleet", disable=None if cluster.is_writer() else True) \
+            as bar:
+        result = run_batch(out, config, args.samples, args.seed, chunk_size=args.chunk_size, recording=recording,
+                           on_chunk=lambda done, total: bar.update(done - bar.n))
+    summary = result["summary"]
+    number = lambda key, digits: "-" if summary[key] is None else f"{summary[key]:.{digits}f}"  # noqa: E731
+    print(f"{summary['n']} vehicles, stable fraction {summary['stable_fraction']:.4f} "
+          f"({summary['n_unstable']} unstable, left out of the statistics), "
+          f"ISE mean {number('ise_mean', 1)} (p95 {number('ise_p95', 1)}, max {number('ise_max', 1)}), "
+          f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
+          f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s "
+          f"on the {summary['engine']} engine")
+    print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")

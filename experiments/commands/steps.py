@@ -1,0 +1,49 @@
+"""`remus-jax steps`: depth steps on the 6-DOF REMUS, fin saturating, beside the linear plant."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from experiments import outputs
+from experiments.arguments import (build_run_config, chosen_plant, folder, open_recording, rerun_argument,
+                                   scenario_arguments)
+from experiments.config import RunConfig
+
+
+def add(commands) -> None:
+    """The `steps` command and its flags."""
+    steps = commands.add_parser("steps", help="depth steps on the nonlinear 6-DOF REMUS, fin saturating, "
+                                              "beside the linear plant")
+    steps.add_argument("--out", type=folder, default=Path("runs/steps"), help="output folder")
+    steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
+    steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
+                       help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
+    steps.add_argument("--heave", type=float, nargs=3, metavar=("LAM", "LAM_BAR", "K_Q"),
+                       help="the heave-aware H2 cascade's values (default 1 10 1.5)")
+    steps.add_argument("--rate-pd", type=float, nargs=3, metavar=("KP", "TAU_D", "GAMMA"),
+                       help="the PD on the pitch rate (default 0.3 3 -0.3)")
+    scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 400.0))
+    rerun_argument(steps)
+    steps.set_defaults(run=run, default_precision=64)
+
+
+def run(args: argparse.Namespace) -> None:
+    from experiments.batch import check_memory
+    from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, TUNED, check_steps, controllers, run_steps, \
+        steps_blueprint
+
+    config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
+    # The cheap checks first: the knobs' bounds (in the specs), the steps and the delay; then the designs.
+    specs = controllers(tuple(args.tuned or TUNED), tuple(args.heave or HEAVE), tuple(args.rate_pd or RATE_PD))
+    plant = chosen_plant(args, nonlinear=True)
+    dataclasses.replace(config, plant=plant).check()
+    steps_m = check_steps(args.step, specs, config)
+    # Every controller's run on both plants, for each step, is kept whole.
+    check_memory(1, 1, scenario=config.scenario, stored=2 * len(specs) * len(steps_m))
+    out = outputs.ensure_dir(args.out)
+    with open_recording(args, out, steps_blueprint(steps_m, tuple(specs))) as recording:
+        result = run_steps(out, config, steps_m=steps_m, specs=specs, plant=plant, recording=recording)
+    print(result["table"])
+    print(f"wrote {out / 'steps.json'} and {out / 'steps.png'}")

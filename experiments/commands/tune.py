@@ -1,0 +1,191 @@
+"""`remus-jax tune`: auto-select a family's knobs against an uncertain fleet, with hard goals."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+from experiments import cluster, outputs
+from experiments.arguments import (chosen_plant, count, folder, landscape, limit_arguments, limit_changes,
+                                   open_recording, plant_arguments, rerun_argument, scenario_choice, seed,
+                                   uncertain_argument, uncertainty_changes)
+from remus_jax.controllers.families import TUNABLE
+from remus_jax.validation import RemusValueError
+
+
+def add(commands) -> None:
+    """The `tune` command and its flags."""
+    tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
+    tune_parser.add_argument("--config", type=Path,
+                             help="TOML file: [scenario], [vehicle], [design], [tuning], [goals]")
+    tune_parser.add_argument("--out", type=folder, help="output folder (default runs/tune-<timestamp>)")
+    tune_parser.add_argument("--resume", action="store_true", help="continue the run checkpointed in --out")
+    tune_parser.add_argument("--samples", type=count, help="training vehicles (default 1000)")
+    tune_parser.add_argument("--held-out", type=count, help="held-out vehicles (default 10000)")
+    tune_parser.add_argument("--landscape", type=landscape, metavar="off|N",
+                             help="landscape.png: N grid points per knob, or off for none (default 15; 9 on the "
+                                  "6-DOF plant)")
+    tune_parser.add_argument("--seed", type=seed, help="training seed (default 0; held-out uses 1)")
+    tune_parser.add_argument("--controller", choices=TUNABLE,
+                             help="h2: lambda, lambda-bar (default); pd: the rate-PD inside a P depth loop by its "
+                                  "loop gains k_theta, k_q, k_z (reported also as Prestero's Kp, tau_d, gamma); "
+                                  "h2_heave (with --plant nonlinear): lambda, lambda-bar and the pitch-rate SAS k_q")
+    tune_parser.add_argument("--method", choices=("lbfgs", "adam", "paper-grid"),
+                             help="optimiser (default lbfgs), or paper-grid: the paper's manual 0.01 tau stepping")
+    tune_parser.add_argument("--max-iterations", type=count, help="iterations at most per outer iteration "
+                                                                   "(default 15)")
+    tune_parser.add_argument("--dt", type=float, help="step [s] (default 0.05)")
+    tune_parser.add_argument("--horizon", type=float,
+                             help="simulated time [s] (default: the scenario's, 600 deployment, 1300 paper)")
+    tune_parser.add_argument("--precision", type=int, choices=(32, 64), help="floating-point bits (default 32)")
+    scenario_choice(tune_parser, default="deployment")
+    limit_arguments(tune_parser, defaults=("13.6 in both scenarios", "30 in the deployment scenario, none in the "
+                                            "paper's", "30 in the deployment scenario, none in the paper's"))
+    uncertain_argument(tune_parser)
+    tune_parser.add_argument("--front", action="store_true",
+                             help="sweep the Ms goal (1.3 to 3) and tune at each level: front.csv, front.png")
+    plant_arguments(tune_parser)
+    rerun_argument(tune_parser)
+    cluster.add_arguments(tune_parser)
+    tune_parser.set_defaults(run=run, default_precision=32)
+
+
+def tune_config(args: argparse.Namespace):
+    """The `TuneConfig` of the flags: the scenario's defaults, the TOML file, then the flags."""
+    from experiments.config import read_toml
+    from experiments.tune_config import load_tune_config, method_changes, scenario_base, with_plant_defaults
+
+    base = scenario_base(args.scenario)
+    config = load_tune_config(args.config, base) if args.config else base
+    changes = {key: value for key, value in (("training_samples", args.samples), ("held_out_samples", args.held_out),
+                                             ("seed", args.seed)) if value is not None}
+    settings = {"max_iterations": args.max_iterations} if args.max_iterations is not None else {}
+    if args.method is not None:
+        method = method_changes(args.method)
+        changes["search"] = method.pop("search")
+        settings.update(method)
+    if args.controller is not None:
+        changes["controller"] = args.controller
+    if args.landscape is not None:
+        changes["reporting"] = dataclasses.replace(config.reporting, landscape_points=args.landscape)
+    scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
+    scenario |= limit_changes(args)
+    config = dataclasses.replace(
+        config,
+        run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
+                                plant=chosen_plant(args), engine=getattr(args, "engine", "auto"),
+                                uncertainty=uncertainty_changes(args) or config.run.uncertainty),
+        settings=dataclasses.replace(config.settings, **settings),
+        **changes,
+    )
+    config.run.check()
+    tables = read_toml(args.config) if args.config else {}
+    given = set(tables.get("tuning", {})) | set(tables.get("scenario", {})) | set(tables.get("goals", {}))
+    given |= {"training_samples"} if args.samples is not None else set()
+    given |= {"reference_rate"} if hasattr(args, "reference_rate") else set()
+    return with_plant_defaults(config, given)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from experiments.batch import check_memory
+    from experiments.tune import expected_iterations, preflight, tune
+    from experiments.tune_figures import tune_blueprint
+
+    config = tune_config(args)
+    out = args.out
+    # The viewer's nominal replay of every iteration is one whole run.
+    check_memory(max(config.training_samples, config.held_out_samples), min(config.training_samples, 10_000),
+                 "--samples/--held-out", scenario=config.run.scenario, stored=2)
+    if args.front:
+        from experiments.front import run_front
+
+        if args.resume:
+            raise RemusValueError("--resume does not apply to --front; rerun the front into a new --out")
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise RemusValueError(f"{str(out)!r} is not an empty folder; a front needs a new --out folder")
+        with open_recording(args, outputs.ensure_dir(out), None) as recording:
+            front = run_front(out, config, recording=recording, on_level=lambda row: print(
+                f"Ms <= {row['ms_bound']:g}: {row['knobs']}, held-out ISE mean {row['held_out_ise_mean']:.1f}, "
+                f"feasible {row['feasible']}", flush=True))
+        print(front["table"])
+        print(f"wrote front.csv, front.json and front.png to {out}")
+        return 0
+    previous = preflight(out, config, args.resume)
+    done = len(previous["history"]) if previous else 0
+    total = expected_iterations(config)
+    with open_recording(args, outputs.ensure_dir(out), tune_blueprint(config)) as recording, \
+            tqdm(total=None if total is None else max(total, done), initial=done, desc=f"tune ({config.method})",
+                 unit="it", disable=None if cluster.is_writer() else True) as bar:
+        def show(record):
+            if bar.total is not None and bar.n + 1 > bar.total:
+                bar.total = bar.n + 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{record.loss:.4g}", **{name: f"{value:.3g}" for name, value in
+                                                            zip(config.problem.names, record.params)})
+
+        def stage(text):
+            if not cluster.is_writer():
+                return
+            bar.clear()
+            print(text, file=sys.stderr, flush=True)
+            bar.refresh()
+
+        result = tune(out, config, resume=args.resume, on_iteration=show, on_stage=stage, recording=recording)
+    print(summary_lines(config, result))
+    print(f"wrote result.json, report.md, history.csv and figures to {out}")
+    if not result["feasible"]:
+        print(f"remus-jax: error: no point in the box meets every hard goal; the least-violating point is printed "
+              f"above (largest violation {100 * result['violation']:.1f}% of its bound)", file=sys.stderr)
+        return 3
+    return 0
+
+
+def shown(value, spec: str) -> str:
+    """`value` formatted by `spec` (e.g. ">9.4g"), or "-" as wide where there is none (no stable vehicle)."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        width = spec.lstrip("<>").split(".")[0]
+        return "-".rjust(int(width or 0))
+    return format(value, spec)
+
+
+def summary_lines(config, result: dict) -> str:
+    """The console summary of a tuning run: knobs, authority, goals table, decision report."""
+    held, paper = result["held_out"], result["paper_values"]["held_out"]
+    knobs = ", ".join(f"{name} = {result[name]:.4g}" for name in config.problem.names)
+    if result.get("as_pd"):
+        knobs += " (as Prestero's PD: " + ", ".join(f"{name} = {value:.4g}" for name, value in result["as_pd"].items()) + ")"
+    elif "as_pd" in result:
+        knobs += " (no (Kp, tau_d, gamma) form: k_theta <= 0)"
+    lines = [f"{knobs} after {result['iterations']} iterations in {len(result['outer'])} outer iterations "
+             f"(converged: {result['converged']}, every goal met on training: {result['feasible']}), "
+             f"{result['primal_equivalent_simulations']} vehicle trajectories in the search (tangents included; "
+             f"{result['work']['total']} in the whole run), "
+             f"{result['wall_time_s']:.1f} s"]
+    if result["active_bounds"]:
+        lines.append(f"remus-jax: warning: the tuned point is on the box: {'; '.join(result['active_bounds'])}")
+    for fleet, entry in result["authority"].items():
+        if not entry["assessed"]:
+            lines.append(f"{fleet}: which vehicles the fin can hold is not assessed on the 6-DOF plant")
+        elif entry["fin_limit_deg"] is not None:
+            lines.append(f"{fleet}: {entry['unholdable']} of {entry['n']} vehicles ({100 * entry['fraction']:.1f}%) "
+                         f"cannot hold depth with any controller (steady fin up to {entry['steady_fin_max_deg']:.1f} "
+                         f"deg against the {entry['fin_limit_deg']:g} deg limit)"
+                         + ("; left out of the objective" if entry["unholdable"] else ""))
+    peak = held["peak_applied_fin_max_rad"]
+    lines.append(f"held-out ({held['n']} vehicles): objective {shown(held['objective'], '.4g')} against "
+                 f"{shown(paper['objective'], '.4g')} at the paper's values; ISE mean {shown(held['ise_mean'], '.1f')} "
+                 f"against {shown(paper['ise_mean'], '.1f')}; holdable vehicles stable "
+                 f"{shown(held['holdable_stable_fraction'], '.4f')}; peak applied fin "
+                 f"{shown(None if peak is None else math.degrees(peak), '.1f')} deg, at the limit "
+                 f"{shown(held['saturated_time_mean_s'], '.1f')} s on average (over the stable vehicles; '-': none)")
+    lines.append(f"{'hard goal':>38}  {'bound':>8}  {'train':>9}  {'held-out':>9}  met")
+    for row in result["constraints"]["goals"]:
+        lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {shown(row['train'], '>9.4g')}  "
+                     f"{shown(row['held_out'], '>9.4g')}  {'yes' if row['met'] else 'NO'}")
+    lines.append(result["report"]["table"])
+    return "\n".join(lines)

@@ -1,0 +1,106 @@
+"""A tune's fleets: the sampled training and held-out vehicles, what is simulated, which vehicles count, the
+vehicles the goals are checked on, and each fleet's summary under a cascade (`experiments.batch.fleet_report`)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.batch import classical_margins, fleet_report, margin_count
+from experiments.tune_config import TuneConfig
+from remus_jax.plants.authority import steady_fin
+from remus_jax.costs import RunningCosts
+from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
+from tuning.objective import fleet_objective
+from tuning.problem import (MarginPlants, margin_plants)
+
+
+ROBUST_OMEGA = (-4.0, 1.5, 200)
+"""log10 range and points of the frequency grid of the robust-margin penalty."""
+
+
+def robust_grid() -> jax.Array:
+    return jnp.logspace(*ROBUST_OMEGA)
+
+
+class Fleet(NamedTuple):
+    """A sampled fleet: depth-plane vehicles, what is simulated (themselves or their 6-DOF trims),
+    which vehicles the objective includes (those that can be held), the vehicles the goals are
+    checked on (on the 6-DOF plant, their full linearisations at trim), and whether the plant assessed which
+    can be held (`remus_jax.plants.run_plant.RunPlant.holdable`; where not, every vehicle is included)."""
+
+    vehicles: Vehicle
+    simulated: Any
+    include: np.ndarray
+    margin_vehicles: Vehicle | MarginPlants
+    assessed: bool
+
+
+def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
+    """The fleet of `count` vehicles drawn with `seed` from the run's uncertainty set (the paper's by default)."""
+    uncertainty = config.run.uncertainty_set
+    vehicles = sample_vehicles(uncertainty, config.run.vehicle, jax.random.key(seed), count)
+    holds = config.run.plant.holdable(vehicles, config.run.scenario)
+    subset = take(vehicles, np.arange(min(config.margin_samples, count)))
+    corners = corner_vehicles(uncertainty, config.run.vehicle)
+    margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
+    if config.run.plant.linearised:
+        # E.g. the 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
+        margin_vehicles = margin_plants(config.run.plant.margin_plants(config.run.simulated(margin_vehicles)),
+                                        margin_vehicles.tau, config.run.scenario.dt)
+    return Fleet(vehicles, config.run.simulated(vehicles), np.ones(count, bool) if holds is None else holds,
+                 margin_vehicles, holds is not None)
+
+
+def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
+    """How many vehicles of a fleet no controller can hold at depth (steady fin beyond the limit)."""
+    fin = np.abs(np.atleast_1d(steady_fin(fleet.vehicles, config.run.scenario)))
+    count = int(np.sum(~fleet.include))
+    return {"n": int(fin.size), "unholdable": count, "fraction": count / fin.size,
+            "steady_fin_max_deg": float(np.degrees(fin.max())),
+            "fin_limit_deg": None if config.run.scenario.fin_limit is None else math.degrees(
+                config.run.scenario.fin_limit),
+            "assessed": fleet.assessed}
+
+
+_objective = jax.jit(lambda costs, penalties, objective, include: fleet_objective(costs, penalties, objective,
+                                                                                include=include),
+                     static_argnames=("objective",))
+"""`fleet_objective` as one program (the summaries run it outside any trace)."""
+
+
+def chunk_size(config: TuneConfig) -> int:
+    """Vehicles per compiled piece of a fleet report: the training fleet's size, so that the held-out
+    fleet reuses the training fleet's programs."""
+    return min(config.training_samples, 10_000)
+
+
+def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
+    """Fleet summary, robust and classical margins, and the tuning objective of `cascade` on `fleet`."""
+    costs, summary, margins, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
+                                              robust_grid(), simulated=fleet.simulated, plant=config.run.plant,
+                                              chunk_size=chunk_size(config), engine=config.run.engine)
+    running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
+    include = jnp.asarray(fleet.include)
+    penalties = None if config.goals_in_use.active else margins
+    summary["objective"] = float(_objective(running, penalties, config.objective, include))
+    stable = np.asarray(costs["stable"], bool)
+    summary["holdable_stable_fraction"] = float(stable[fleet.include].mean()) if fleet.include.any() else None
+    summary["holdable_unstable"] = int(np.sum(~stable & fleet.include))
+    return summary
+
+
+def worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
+    """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability), among
+    those the fleet report takes margins over (`experiments.batch.margin_count`)."""
+    count = margin_count(fleet.vehicles, config.run.plant)
+    chosen = np.arange(count)
+    margins = classical_margins(take(fleet.vehicles, chosen), take(fleet.simulated, chosen),
+                                cascade, config.run.scenario.dt, min(chunk_size(config), count), config.run.plant)
+    ms = np.where(fleet.include[:count], np.asarray(margins.ms), -np.inf)
+    return take(fleet.vehicles, int(np.argmax(ms)))

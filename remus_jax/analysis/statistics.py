@@ -1,0 +1,63 @@
+"""Fleet statistics on the host: CVaR and the summary of a fleet's running costs, over its stable vehicles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from remus_jax.plants.depth_plane import Vehicle
+
+
+CVAR_ALPHA = 0.10
+"""CVaR level of the summaries: the mean over the worst 10% of stable vehicles."""
+
+
+def cvar(values: np.ndarray, alpha: float = CVAR_ALPHA) -> float:
+    """Mean of the largest ceil(alpha n) values."""
+    ordered = np.sort(np.asarray(values, dtype=float))[::-1]
+    return float(ordered[: max(1, int(math.ceil(alpha * ordered.size)))].mean())
+
+
+def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float) -> dict:
+    """Statistics of a fleet's ISE and fin use over its stable vehicles.
+
+    Unstable vehicles are counted and listed separately; they never enter the
+    statistics, which stay finite even if every vehicle diverged (then they are None).
+    """
+    stable = np.asarray(costs["stable"], dtype=bool)
+    n = int(stable.size)
+    ise = np.asarray(costs["ise"], dtype=float)
+    peak_fin = np.asarray(costs["peak_fin"], dtype=float)
+    params = lambda i: {name: float(np.asarray(getattr(vehicles, name))[i]) for name in Vehicle.__dataclass_fields__}  # noqa: E731
+    unstable_index = np.flatnonzero(~stable)
+    summary: dict = {"n": n, "stable_fraction": float(stable.mean()), "n_unstable": int(unstable_index.size)}
+    if stable.any():
+        good = ise[stable]
+        worst = int(np.flatnonzero(stable)[np.argmax(good)])
+        summary |= {
+            "ise_mean": float(good.mean()),
+            "ise_median": float(np.median(good)),
+            "ise_p95": float(np.percentile(good, 95)),
+            "ise_p99": float(np.percentile(good, 99)),
+            "ise_max": float(good.max()),
+            "ise_cvar10": cvar(good),
+            "peak_fin_max_rad": float(peak_fin[stable].max()),
+            "fin_limit_exceed_fraction": float(np.mean(peak_fin[stable] > fin_limit)),
+            "peak_applied_fin_max_rad": float(np.asarray(costs["peak_applied_fin"])[stable].max()),
+            "saturated_time_mean_s": float(np.asarray(costs["saturated_time"])[stable].mean()),
+            "saturated_time_max_s": float(np.asarray(costs["saturated_time"])[stable].max()),
+            "fin_activity_mean": float(np.asarray(costs["fin_activity"])[stable].mean()),
+            "worst_vehicle": {"index": worst, "ise": float(ise[worst]), **params(worst)},
+        }
+    else:
+        summary |= {key: None for key in ("ise_mean", "ise_median", "ise_p95", "ise_p99", "ise_max", "ise_cvar10",
+                                          "peak_fin_max_rad", "fin_limit_exceed_fraction", "peak_applied_fin_max_rad",
+                                          "saturated_time_mean_s", "saturated_time_max_s", "fin_activity_mean",
+                                          "worst_vehicle")}
+    summary["unstable"] = {
+        "count": int(unstable_index.size),
+        "first_indices": [int(i) for i in unstable_index[:20]],
+        "vehicles": [params(int(i)) for i in unstable_index[:5]],
+    }
+    return summary

@@ -1,0 +1,78 @@
+"""The 4-state heave-and-pitch model x = (w, q, z, theta) of the 6-DOF vehicle at trim.
+
+The paper's 3-state depth-plane model drops heave. Prestero's vehicle linearised at trim
+(`heave_model`, the rows and columns of its linearisation) is open-loop unstable in heave and
+pitch: the Munk moment M_w > 0 feeds the pitch back through w. `remus_jax.controllers.heave`
+designs the heave-aware H2 cascade on it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.plants.flying import fly
+from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.trim import PRESTERO_TABLE_9_3, Trim, linearise
+
+HEAVE_STATES = (2, 4, 8, 10)
+"""w, q, z_n, theta in the 6-DOF state (`remus_jax.plants.sixdof.STATE_NAMES`)."""
+
+
+def heave_model(vehicle) -> LinearPlant:
+    """The 4-state (w, q, z, theta) model of a trimmed 6-DOF vehicle (`remus_jax.plants.flying.fly`),
+    the rows and columns of its `jax.jacfwd` linearisation at trim."""
+    linear = linearise(vehicle.constants(), Trim(vehicle.x0, vehicle.inputs0))
+    index = jnp.asarray(HEAVE_STATES)
+    return LinearPlant(linear.A[index][:, index], linear.B[index, 0], 1, 2, 3, vehicle.x0[..., 0])
+
+
+def heave_fleet(vehicles) -> LinearPlant:
+    """`heave_model` of every vehicle of a batch of trimmed 6-DOF vehicles (leading axis n)."""
+    return jax.vmap(heave_model)(vehicles)
+
+
+def design_heave_model(design: Vehicle, plant) -> LinearPlant:
+    """`heave_model` of the depth-plane `design` flown as a 6-DOF vehicle on `plant`
+    (a `remus_jax.plants.flying.NonlinearPlant`); computed once per design and plant."""
+    fields = tuple(float(getattr(design, field.name)) for field in dataclasses.fields(design))
+    return _design_heave_model(fields, plant)
+
+
+@functools.lru_cache(maxsize=32)
+def _design_heave_model(fields: tuple[float, ...], plant) -> LinearPlant:
+    return jax.tree_util.tree_map(np.asarray, heave_model(fly(Vehicle(*fields), plant)))
+
+
+def prestero_heave_model(table: dict = PRESTERO_TABLE_9_3, *, m: float = 30.48, I_yy: float = 3.45,
+                         x_g: float = 0.0) -> LinearPlant:
+    """The 4-state model of Prestero's printed linear coefficients (thesis eqs. 9.28-9.29, Table 9.3):
+
+        (m - Z_wdot) w' = Z_w w + (m U + Z_q) q + Z_ds delta_s
+        (I_yy - M_qdot) q' = M_w w + M_q q + M_theta theta + M_ds delta_s
+        z' = w - U theta,  theta' = q
+    """
+    U = table["U"]
+    heave, pitch = m - table["Z_wdot"], I_yy - table["M_qdot"]
+    A = jnp.array([[table["Z_w"] / heave, (m * U + table["Z_q"]) / heave, 0.0, 0.0],
+                   [table["M_w"] / pitch, (table["M_q"] - m * x_g * U) / pitch, 0.0, table["M_theta"] / pitch],
+                   [1.0, 0.0, 0.0, -U],
+                   [0.0, 1.0, 0.0, 0.0]])
+    B = jnp.array([table["Z_ds"] / heave, table["M_ds"] / pitch, 0.0, 0.0])
+    return LinearPlant(A, B, 1, 2, 3, jnp.asarray(U))
+
+
+def with_sas(A, B, q: int, k_q):
+    """The state matrix under delta_s = delta_c + k_q q (state q at index `q`)."""
+    return A + k_q * jnp.outer(B, jnp.eye(A.shape[0])[q])
+
+
+def open_loop_poles(plant: LinearPlant, k_q: float = 0.0) -> np.ndarray:
+    """The poles of the plant with the SAS gain k_q (0: open loop), slowest first."""
+    poles = np.linalg.eigvals(np.asarray(with_sas(jnp.asarray(plant.A), jnp.asarray(plant.B), plant.q, k_q), float))
+    return poles[np.argsort(-poles.real)]
