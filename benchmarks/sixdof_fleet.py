@@ -38,8 +38,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments import outputs  # noqa: E402
-from experiments.config import ControllerSpec, RunConfig  # noqa: E402
-from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, step_report, step_scenario  # noqa: E402
+from experiments.config import RunConfig  # noqa: E402
+from experiments.controller_spec import ControllerSpec  # noqa: E402
+from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, step_report  # noqa: E402
 from remus_jax.plants.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, TUMBLE_MARK, fly  # noqa: E402
@@ -86,7 +87,7 @@ def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0
     samples = batch_size(vehicles)
     results = {}
     for step in steps_m:
-        scenario = step_scenario(step, base)
+        scenario = base.replace(reference_depth=step)
         cascade = spec.build(REMUS_NOMINAL, scenario.dt, plant)
         started = time.perf_counter()
         costs = evaluate_fleet(flying, cascade, scenario, chunk_size=samples)

@@ -11,10 +11,10 @@ import math
 from pathlib import Path
 
 from experiments import viewer
-from experiments.config import SEED_LIMIT, RunConfig, load_config, parse_assignment, parse_uncertain
+from experiments.config import RunConfig, SEED_LIMIT, load_config, parse_assignment, parse_uncertain
 from remus_jax.controllers.families import FAMILIES, KNOBS, family
 from remus_jax.plants.depth_plane import with_overrides
-from remus_jax.plants.run_plant import DEPTH_PLANE, PLANTS
+from remus_jax.plants.run_plant import PLANTS
 from remus_jax.scenario import DEPLOYMENT
 from remus_jax.validation import RemusValueError
 
@@ -135,15 +135,16 @@ def plant_arguments(group, *, choice: bool = True) -> None:
 
 
 def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False):
-    """The plant the flags ask for (`remus_jax.plants.run_plant`): the 6-DOF `NonlinearPlant` with its flags (always,
-    with `nonlinear`), or the depth-plane one."""
+    """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the 6-DOF one with `nonlinear`):
+    the 6-DOF `NonlinearPlant` with its own flags (--coefficients, --heading-gain), any other as it is."""
     from remus_jax.plants.flying import NonlinearPlant
 
-    if getattr(args, "plant", "linear") == "linear" and not nonlinear:
+    name = "nonlinear" if nonlinear else getattr(args, "plant", "linear")
+    if name != "nonlinear":
         for flag in ("coefficients", "heading_gain"):
             if getattr(args, flag, None) is not None:
                 raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; it needs --plant nonlinear")
-        return DEPTH_PLANE
+        return PLANTS[name]()
     gain = 1.0 if args.heading_gain is None else args.heading_gain
     if not (math.isfinite(gain) and gain >= 0):
         raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "

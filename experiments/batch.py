@@ -20,7 +20,8 @@ from remus_jax.analysis.statistics import fleet_summary
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope
 from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins, worst_margins
 from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
-from remus_jax.analysis.robust import default_omega, robust_margins, uncertainty_responses
+from remus_jax.analysis.frequency import default_omega
+from remus_jax.analysis.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.uncertainty import batch_size, sample_vehicles, take
 from remus_jax.validation import RemusValueError
@@ -183,7 +184,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
         # A loop whose linearisation grows does not settle, however small its last 60 s look.
         costs["stable"] = costs["stable"] & ~growing
     fin_limit = scenario.fin_limit if scenario.fin_limit is not None else REMUS_FIN_LIMIT
-    summary = fleet_summary(costs, vehicles, fin_limit)
+    summary = fleet_summary(costs, vehicles, fin_limit, scenario.horizon)
     summary["linear_divergence"] = None if growing is None else {
         "checked": int(growing.size), "growing": int(growing.sum())}
     count = min(batch_size(vehicles), ROBUST_SAMPLES)

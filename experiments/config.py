@@ -40,72 +40,28 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from remus_jax.controllers.cascade import Cascade
-from remus_jax.controllers.families import KNOBS, family
 from remus_jax.fleet import check_engine
-from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
 from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
 from remus_jax.uncertainty import DISTRIBUTIONS, PAPER_UNCERTAINTY, Spread, validate_uncertainty
 from remus_jax.validation import RemusValueError
+from experiments.controller_spec import CONTROLLER_KEYS, ControllerSpec
+
 
 _DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit",
                 "pitch_command_limit_deg": "pitch_command_limit", "noise_pitch_deg": "noise_pitch",
                 "noise_rate_deg_s": "noise_rate"}
+
+
 _OPTIONAL_KEYS = ("fin_limit_deg", "fin_rate_limit_deg_s", "pitch_command_limit_deg")
 """Degree keys that `false` switches off."""
+
+
 SCENARIO_KEYS = tuple(name for name in SCENARIO_FIELDS if name not in _DEGREE_KEYS.values()) + tuple(_DEGREE_KEYS)
 
 
-@dataclasses.dataclass(frozen=True)
-class ControllerSpec:
-    """Which cascade to build (a family of `remus_jax.controllers.families.FAMILIES`) and the knobs given for it, as
-    (name, value) pairs; the family's defaults stand for the others (`ControllerSpec.of` takes keywords)."""
-
-    name: str = "h2"
-    knobs: tuple[tuple[str, float], ...] = ()
-    anti_windup: bool = True
-
-    def __post_init__(self) -> None:
-        found = family(self.name)
-        for key, _ in self.knobs:
-            if key not in found.knob_names:
-                raise RemusValueError(f"controller.{key} is not a knob of controller {self.name!r}, whose knobs are "
-                                      f"{', '.join(found.knob_names)}")
-        # The knobs' own bounds, before any design is computed (an h2_heave design trims a 6-DOF vehicle).
-        values = self.values
-        for knob in found.knobs:
-            knob.check(values[knob.name])
-
-    @classmethod
-    def of(cls, name: str, anti_windup: bool = True, **knobs: float) -> "ControllerSpec":
-        return cls(name, tuple(knobs.items()), anti_windup)
-
-    @property
-    def values(self) -> dict[str, float]:
-        """Every knob of the family: the given ones, and the defaults."""
-        return family(self.name).defaults() | dict(self.knobs)
-
-    def changed(self, name: str | None = None, anti_windup: bool | None = None, **knobs: float) -> "ControllerSpec":
-        """A copy with another family or more knobs; the knobs given before that the new family also has stay."""
-        name = self.name if name is None else name
-        kept = {key: value for key, value in self.knobs if key in family(name).knob_names}
-        return ControllerSpec(name, tuple((kept | knobs).items()),
-                              self.anti_windup if anti_windup is None else anti_windup)
-
-    def describe(self) -> dict[str, Any]:
-        """The family, every knob's value and the anti-windup, as a result file records them."""
-        return {"name": self.name, **self.values, "anti_windup": self.anti_windup}
-
-    def build(self, design: Vehicle, dt: float, plant: NonlinearPlant | None = None) -> Cascade:
-        """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on
-        the 4-state model of `design` flown as a 6-DOF vehicle (`plant`'s coefficients, default
-        adjusted)."""
-        return family(self.name).build(self.values, design, dt, plant, self.anti_windup)
-
-
-CONTROLLER_KEYS = ("name", "anti_windup") + tuple(KNOBS)
 SECTIONS = {
     "scenario": SCENARIO_KEYS,
     "vehicle": VEHICLE_PARAMETERS,
@@ -113,6 +69,8 @@ SECTIONS = {
     "controller": CONTROLLER_KEYS,
     "uncertainty": VEHICLE_PARAMETERS,
 }
+
+
 SPREAD_KEYS = ("spread", "distribution", "truncation")
 """The keys of one parameter's entry in [uncertainty] when it is a table (`remus_jax.uncertainty.Spread`)."""
 

@@ -20,7 +20,8 @@ import numpy as np
 from experiments import outputs, plots
 from experiments.config import RunConfig
 from remus_jax.controllers.cascade import Cascade
-from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
+from remus_jax.analysis.frequency import margin_omega
+from remus_jax.analysis.margins import controller_responses, plant_margins, vehicle_margins
 from remus_jax.analysis.metrics import overshoot_pct, settling_time
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario

@@ -18,14 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from experiments import outputs, plots, viewer
-from experiments.config import ControllerSpec, RunConfig
+from experiments.config import RunConfig
+from experiments.controller_spec import ControllerSpec
 from remus_jax.controllers.h2 import PAPER_LAM, PAPER_LAM_BAR
 from remus_jax.analysis.closed_loop import closed_loop_matrix, largest_delay, spectral_radius
 from remus_jax.plants.linear import depth_plane_model
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.plants.flight_model import flight_model
 from remus_jax.plants.heave import heave_model
-from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins
+from remus_jax.analysis.frequency import margin_omega
+from remus_jax.analysis.margins import controller_responses, plant_margins
 from remus_jax.plants.run_plant import DEPTH_PLANE
 from remus_jax.plants.flying import NonlinearPlant, TUMBLE_MARK, fly
 from remus_jax.scenario import GUIDANCE_RATE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
@@ -92,10 +94,6 @@ STEP_SCENARIO = Scenario(dt=0.05, horizon=400.0, pitch_disturbance=0.0, depth_di
 depth change ramped at `GUIDANCE_RATE` (a 10 m change takes 200 s, so the run is 400 s)."""
 
 
-def step_scenario(step_m: float, base: Scenario = STEP_SCENARIO) -> Scenario:
-    return base.replace(reference_depth=step_m)
-
-
 def check_steps(steps_m, specs: dict[str, ControllerSpec], base: RunConfig) -> tuple[float, ...]:
     """The step sizes, each a finite depth change other than 0 [m]; raises, too, for controller values
     that design no cascade."""
@@ -140,7 +138,7 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     out = outputs.ensure_dir(out)
     results, runs = {}, {}
     for step_m in steps_m:
-        scenario = step_scenario(step_m, base.scenario)
+        scenario = base.scenario.replace(reference_depth=step_m)
         for name, spec in specs.items():
             for plant_name, chosen in (("nonlinear", plant), ("linear", DEPTH_PLANE)):
                 config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from experiments import outputs
-from experiments.config import SEED_LIMIT, RunConfig, build_config, check_keys, number, read_toml, whole
+from experiments.config import RunConfig, SEED_LIMIT, build_config, check_keys, number, read_toml, whole
 from remus_jax.controllers.families import searched
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError

@@ -17,7 +17,8 @@ from remus_jax.uncertainty import take
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridStep
 from tuning.problem import (fleet_cost_function, goal_function)
-from experiments.tune_fleet import Fleet, robust_grid
+from experiments.tune_fleet import Fleet
+from remus_jax.analysis.frequency import tuning_omega
 from experiments.tune_search import grid_iteration
 
 def landscape_points(config: TuneConfig) -> int:
@@ -97,7 +98,7 @@ def _landscape(out: Path, config: TuneConfig, train: Fleet, history: list[Iterat
     goals = config.goals_in_use if config.goals_in_use.active else None
     violations = np.zeros((points.shape[0], 0))
     if goals is not None:
-        check = goal_function(problem, train.margin_vehicles, scenario.dt, goals, robust_grid())
+        check = goal_function(problem, train.margin_vehicles, scenario.dt, goals, tuning_omega())
         # One point at a time: batched over the grid and the margin vehicles at once, XLA:CPU's
         # linear algebra was seen to deadlock (as jax.scipy.linalg.expm did, see remus_jax.linalg).
         violations = np.asarray(jax.jit(lambda p: jax.lax.map(check, p))(points))

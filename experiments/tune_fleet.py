@@ -17,15 +17,8 @@ from remus_jax.costs import RunningCosts
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
 from tuning.objective import fleet_objective
+from remus_jax.analysis.frequency import tuning_omega
 from tuning.problem import (MarginPlants, margin_plants)
-
-
-ROBUST_OMEGA = (-4.0, 1.5, 200)
-"""log10 range and points of the frequency grid of the robust-margin penalty."""
-
-
-def robust_grid() -> jax.Array:
-    return jnp.logspace(*ROBUST_OMEGA)
 
 
 class Fleet(NamedTuple):
@@ -83,7 +76,7 @@ def chunk_size(config: TuneConfig) -> int:
 def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     """Fleet summary, robust and classical margins, and the tuning objective of `cascade` on `fleet`."""
     costs, summary, margins, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
-                                              robust_grid(), simulated=fleet.simulated, plant=config.run.plant,
+                                              tuning_omega(), simulated=fleet.simulated, plant=config.run.plant,
                                               chunk_size=chunk_size(config), engine=config.run.engine)
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     include = jnp.asarray(fleet.include)

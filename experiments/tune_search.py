@@ -22,7 +22,8 @@ from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
 from tuning.problem import (fleet_cost_function, fleet_evaluation, goal_function, whole_steps)
 from tuning.start import stabilising_start, toward_the_goals, worst_radius
-from experiments.tune_fleet import Fleet, robust_grid
+from experiments.tune_fleet import Fleet
+from remus_jax.analysis.frequency import tuning_omega
 
 
 GRID_STEP_FRACTION = 0.01
@@ -44,7 +45,7 @@ def train_evaluation(config: TuneConfig, train: Fleet):
     scenario = config.run.scenario
     goals = config.goals_in_use if config.goals_in_use.active else None
     return fleet_evaluation(config.problem, train.simulated, scenario, fleet_delay_line(train.vehicles, scenario),
-                            config.objective, omega=robust_grid(), margin_vehicles=train.margin_vehicles,
+                            config.objective, omega=tuning_omega(), margin_vehicles=train.margin_vehicles,
                             goals=goals, include=jnp.asarray(train.include),
                             engine="scan" if on_one_device(config, train.simulated) else config.run.engine)
 
@@ -65,7 +66,7 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     # The goals are hard: every stable grid point is ranked by its largest normalised goal violation on the
     # margin plants (none counting below 0; no simulation), the spectral radius breaking ties.
     goals = config.goals_in_use
-    violation = (jax.jit(goal_function(config.problem, plants, scenario.dt, goals, robust_grid())) if goals.active
+    violation = (jax.jit(goal_function(config.problem, plants, scenario.dt, goals, tuning_omega())) if goals.active
                  else lambda theta: jnp.zeros((0,)))
 
     def worst_violation(params) -> float:

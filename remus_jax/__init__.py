@@ -26,7 +26,8 @@ from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import pd_cascade
 from remus_jax.fleet import evaluate_fleet, fleet_costs
 from remus_jax.controllers.heave import h2_heave_cascade
-from remus_jax.analysis.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins
+from remus_jax.analysis.frequency import margin_omega
+from remus_jax.analysis.margins import controller_responses, fleet_margins, vehicle_margins
 from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, fly
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.plants.run_plant import PLANTS

@@ -1,4 +1,5 @@
-"""A fleet laid over devices and processes: XLA host devices for the lax.scan path, and blocks of vehicles per process, gathered back on every process."""
+"""A fleet laid over devices and processes: XLA host devices for the lax.scan path, and blocks of vehicles
+per process, gathered back on every process."""
 
 from __future__ import annotations
 

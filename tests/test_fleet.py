@@ -106,8 +106,13 @@ def test_unstable_vehicles_are_flagged_and_excluded():
     cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, SHORT.dt)
     costs = evaluate_fleet(vehicles, cascade, SHORT)
     assert costs["stable"].tolist() == [True] * 5 + [False] + [True] * 2
-    summary = fleet_summary(costs, vehicles, np.radians(13.6))
+    summary = fleet_summary(costs, vehicles, np.radians(13.6), SHORT.horizon)
     assert summary["n_unstable"] == 1 and summary["unstable"]["first_indices"] == [5]
+    # The depth band held and the RMS fin rate are over the stable vehicles only, from their own costs.
+    band = np.delete(costs["tail_high"] - costs["tail_low"], 5)
+    assert summary["depth_band_m"]["max"] == pytest.approx(band.max()) and summary["depth_band_m"]["max"] < 0.05
+    rate = np.degrees(np.sqrt(np.delete(costs["fin_activity"], 5) / SHORT.horizon))
+    assert summary["fin_rate_rms_deg_s"]["p50"] == pytest.approx(np.median(rate))
     assert summary["stable_fraction"] == pytest.approx(7 / 8)
     for key in ("ise_mean", "ise_p99", "ise_max", "ise_cvar10", "peak_fin_max_rad"):
         assert np.isfinite(summary[key])

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from experiments.config import ControllerSpec, RunConfig
+from experiments.config import RunConfig
+from experiments.controller_spec import ControllerSpec
 from experiments.steps import STEP_SCENARIO
 from remus_jax.plants.authority import GLIDE_RATE_STEP, glide_envelope
 from remus_jax.costs import is_stable, trajectory_costs

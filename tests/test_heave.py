@@ -171,7 +171,8 @@ def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linear
     from experiments.config import RunConfig
     from experiments.decision import decision_report
     from remus_jax.plants.flight_model import flight_model
-    from remus_jax.analysis.margins import controller_responses, margin_omega, plant_margins, vehicle_margins
+    from remus_jax.analysis.frequency import margin_omega
+    from remus_jax.analysis.margins import controller_responses, plant_margins, vehicle_margins
     from remus_jax.plants.flying import fly
 
     _, four = nominal

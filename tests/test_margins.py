@@ -9,7 +9,8 @@ import pytest
 from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.export import sampled_tf
-from remus_jax.analysis.margins import controller_responses, fleet_margins, margin_omega, vehicle_margins, worst_margins
+from remus_jax.analysis.frequency import margin_omega
+from remus_jax.analysis.margins import controller_responses, fleet_margins, vehicle_margins, worst_margins
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 

@@ -314,9 +314,10 @@ def test_a_fleet_laid_over_two_devices_gives_what_one_does(tmp_path):
     script = (
         "import jax, numpy as np\n"
         "jax.config.update('jax_enable_x64', True)\n"
-        "from remus_jax.controllers import h2_cascade\n"
+        "from remus_jax.controllers.h2 import h2_cascade\n"
         "from remus_jax.costs import cost_fold\n"
-        "from remus_jax.fleet import fleet_costs, fleet_delay_line, shard_fleet\n"
+        "from remus_jax.fleet import fleet_costs, fleet_delay_line\n"
+        "from remus_jax.sharding import shard_fleet\n"
         "from remus_jax.plants.depth_plane import REMUS_NOMINAL\n"
         "from remus_jax.scenario import Scenario\n"
         "from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles\n"

@@ -200,3 +200,27 @@ def test_delay_longer_than_horizon_blocks_and_zero_delay():
 def test_bad_scenarios_are_named(changes, fragment):
     with pytest.raises(RemusValueError, match=fragment):
         Scenario(**changes)
+
+
+def test_any_linear_plant_flies_through_the_same_loop():
+    # A third plant through the plant interface alone: eq. (8) as a generic `LinearPlant`, sampled by the
+    # loop itself, against the depth-plane `Vehicle`, with the limits, noise and both disturbances in the
+    # loop. With the true pitch in the depth kinematics the pitch disturbance enters only the measurement,
+    # as it does for a LinearPlant. The two differ only in how the zero-order hold is computed.
+    from remus_jax.plants.linear import depth_plane_model
+    from remus_jax.simulate import rollout
+
+    scenario = Scenario(dt=0.05, horizon=120.0, reference_depth=20.0, pitch_disturbance=0.05,
+                        pitch_disturbance_time=40.0, depth_disturbance=0.5, depth_disturbance_time=80.0, fin_limit=0.02, fin_rate_limit=0.5,
+                        noise_depth=0.01, noise_pitch=0.001, depth_from_pitch_output=False)
+    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, scenario.dt)
+    delay = DelayLine(8, fractional=False)
+    as_vehicle = rollout_jit(REMUS_NOMINAL, cascade, scenario, delay)
+    as_linear = jax.jit(rollout, static_argnames=("delay",))(depth_plane_model(REMUS_NOMINAL), cascade, scenario,
+                                                              delay)
+    for field in ("z", "theta", "q", "delta_s", "theta_d"):
+        np.testing.assert_allclose(getattr(as_linear, field), getattr(as_vehicle, field), rtol=1e-6, atol=1e-6,
+                                   err_msg=field)
+    assert float(np.max(np.abs(as_vehicle.delta_s))) == pytest.approx(0.02)  # the fin limit acted
+    with pytest.raises(RemusValueError, match="one whole-step delay"):
+        rollout(depth_plane_model(REMUS_NOMINAL), cascade, scenario, DelayLine(8))

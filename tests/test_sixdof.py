@@ -232,7 +232,7 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
 
     from experiments import batch
     from remus_jax.controllers.pd import pd_cascade
-    from remus_jax.analysis.margins import margin_omega
+    from remus_jax.analysis.frequency import margin_omega
     from remus_jax.scenario import DEPLOYMENT
     from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 

@@ -18,13 +18,13 @@ from remus_jax.fleet import _fleet
 from remus_jax.controllers.families import Family, Search, searched
 from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import (
     PlantResponse,
     fleet_margins,
     fleet_plant_margins,
     fleet_plant_responses,
     fleet_response_margins,
-    margin_omega,
     worst_margins,
 )
 from remus_jax.analysis.robust import robust_margins, uncertainty_responses

@@ -8,6 +8,7 @@ from pathlib import Path
 from experiments import cluster, outputs
 from experiments.arguments import (build_run_config, controller_arguments, count, folder, open_recording,
                                    rerun_argument, scenario_arguments, seed, uncertain_argument)
+from remus_jax.costs import SETTLE_WINDOW
 
 
 def add(commands) -> None:
@@ -47,4 +48,9 @@ def run(args: argparse.Namespace) -> None:
           f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
           f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s "
           f"on the {summary['engine']} engine")
+    band, rate = summary["depth_band_m"], summary["fin_rate_rms_deg_s"]
+    if band is not None:
+        print(f"depth band over the last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): p50 {band['p50']:.3f} m, "
+              f"p95 {band['p95']:.3f} m, max {band['max']:.3f} m; RMS applied fin rate p50 {rate['p50']:.2f} deg/s, "
+              f"p95 {rate['p95']:.2f} deg/s")
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")

@@ -13,6 +13,7 @@ from experiments.arguments import (chosen_plant, count, folder, landscape, limit
                                    open_recording, plant_arguments, rerun_argument, scenario_choice, seed,
                                    uncertain_argument, uncertainty_changes)
 from remus_jax.controllers.families import TUNABLE
+from remus_jax.costs import SETTLE_WINDOW
 from remus_jax.validation import RemusValueError
 
 
@@ -183,6 +184,11 @@ def summary_lines(config, result: dict) -> str:
                  f"{shown(held['holdable_stable_fraction'], '.4f')}; peak applied fin "
                  f"{shown(None if peak is None else math.degrees(peak), '.1f')} deg, at the limit "
                  f"{shown(held['saturated_time_mean_s'], '.1f')} s on average (over the stable vehicles; '-': none)")
+    band, rate = held.get("depth_band_m"), held.get("fin_rate_rms_deg_s")
+    if band and rate:
+        lines.append(f"held-out depth band over the run's last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): "
+                     f"p50 {band['p50']:.3f} m, p95 {band['p95']:.3f} m, max {band['max']:.3f} m; RMS applied fin rate "
+                     f"p50 {rate['p50']:.2f} deg/s, p95 {rate['p95']:.2f} deg/s")
     lines.append(f"{'hard goal':>38}  {'bound':>8}  {'train':>9}  {'held-out':>9}  met")
     for row in result["constraints"]["goals"]:
         lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {shown(row['train'], '>9.4g')}  "

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.robust import controller_response, pitch_plant_response
 
 NO_CROSSING = 1e3
@@ -59,11 +60,6 @@ class Margins(NamedTuple):
     ms: jax.Array
     noise_to_fin_pitch: jax.Array
     noise_to_fin_depth: jax.Array
-
-
-def margin_omega(dt: float, points: int = 1500) -> jax.Array:
-    """Log grid from 1e-3 rad/s to 0.9 of the Nyquist rate pi/dt."""
-    return jnp.logspace(-3.0, jnp.log10(0.9 * jnp.pi / dt), points)
 
 
 class ControllerResponses(NamedTuple):

@@ -28,12 +28,6 @@ from remus_jax.controllers.cascade import Cascade, LinearController
 from remus_jax.plants.depth_plane import Vehicle
 
 
-def default_omega(dt: float, points: int = 400) -> jax.Array:
-    """Log grid from 1e-4 rad/s to a quarter of the Nyquist rate pi/dt (at most 100 rad/s)."""
-    top = min(100.0, 0.25 * jnp.pi / dt)
-    return jnp.logspace(-4.0, jnp.log10(top), points)
-
-
 def pitch_plant_response(vehicle: Vehicle, omega: jax.Array) -> jax.Array:
     """G(jw) of eq. (12), theta / delta_s with the delay, for a (possibly batched) vehicle."""
     s = 1j * omega

@@ -1,4 +1,5 @@
-"""Fleet statistics on the host: CVaR and the summary of a fleet's running costs, over its stable vehicles."""
+"""Fleet statistics on the host: CVaR and the summary of a fleet's running costs, over its stable
+vehicles."""
 
 from __future__ import annotations
 
@@ -19,11 +20,16 @@ def cvar(values: np.ndarray, alpha: float = CVAR_ALPHA) -> float:
     return float(ordered[: max(1, int(math.ceil(alpha * ordered.size)))].mean())
 
 
-def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float) -> dict:
+def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float,
+                  horizon: float | None = None) -> dict:
     """Statistics of a fleet's ISE and fin use over its stable vehicles.
 
     Unstable vehicles are counted and listed separately; they never enter the
     statistics, which stay finite even if every vehicle diverged (then they are None).
+    `depth_band_m` is the band each stable vehicle holds its depth in at the end of the run: the peak-to-peak
+    depth error over the last `remus_jax.costs.SETTLE_WINDOW` seconds, measurement noise included where the
+    run had it (p50, p95, max). With the run's `horizon`, `fin_rate_rms_deg_s` is each vehicle's RMS applied
+    fin rate over the run (p50, p95, max).
     """
     stable = np.asarray(costs["stable"], dtype=bool)
     n = int(stable.size)
@@ -48,16 +54,26 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
             "saturated_time_mean_s": float(np.asarray(costs["saturated_time"])[stable].mean()),
             "saturated_time_max_s": float(np.asarray(costs["saturated_time"])[stable].max()),
             "fin_activity_mean": float(np.asarray(costs["fin_activity"])[stable].mean()),
+            "depth_band_m": _percentiles(np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float),
+                                         stable),
+            "fin_rate_rms_deg_s": None if horizon is None else _percentiles(
+                np.degrees(np.sqrt(np.asarray(costs["fin_activity"], float) / horizon)), stable),
             "worst_vehicle": {"index": worst, "ise": float(ise[worst]), **params(worst)},
         }
     else:
         summary |= {key: None for key in ("ise_mean", "ise_median", "ise_p95", "ise_p99", "ise_max", "ise_cvar10",
                                           "peak_fin_max_rad", "fin_limit_exceed_fraction", "peak_applied_fin_max_rad",
                                           "saturated_time_mean_s", "saturated_time_max_s", "fin_activity_mean",
-                                          "worst_vehicle")}
+                                          "depth_band_m", "fin_rate_rms_deg_s", "worst_vehicle")}
     summary["unstable"] = {
         "count": int(unstable_index.size),
         "first_indices": [int(i) for i in unstable_index[:20]],
         "vehicles": [params(int(i)) for i in unstable_index[:5]],
     }
     return summary
+
+
+def _percentiles(values: np.ndarray, stable: np.ndarray) -> dict[str, float]:
+    """p50, p95 and max of `values` over the stable vehicles."""
+    chosen = values[stable]
+    return {"p50": float(np.median(chosen)), "p95": float(np.percentile(chosen, 95)), "max": float(chosen.max())}

@@ -24,109 +24,25 @@ tests/test_native.py checks both paths agree, primal and tangents, on both plant
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
 import functools
-import importlib.metadata
-import importlib.util
-import math
-import os
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts
 from remus_jax.delay import DelayLine
-from remus_jax.plants.flying import FlyingVehicle, TUMBLE_MARK, TUMBLE_PITCH
-from remus_jax.plants.sixdof import COEFFICIENT_NAMES, SixDofParams
-from remus_jax.plants.depth_plane import Vehicle, discretize
+from remus_jax.plants.flying import FlyingVehicle
+from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.loop import measurement_noise, scenario_steps
 from remus_jax.simulate import rollout
-
-SHAPES = ((2, 3, 2), (2, 3, 0), (1, 0, 0), (0, 0, 0))
-"""(pitch, depth, IMC model) state sizes the kernel is compiled for: the H2 cascade with and without
-anti-windup, the PD on the error or filtered (one state) and the PD on the measured rate (none)."""
-MAX_TAPS = 5
-"""Delayed-command taps the kernel is compiled for (`remus_jax.delay.DelayLine.taps`): a 0.4 s delay
-uncertain by up to +-15% at dt = 0.05 s."""
-MAX_DIRECTIONS = 3
-"""Tangent directions per kernel pass; more are split into passes of this many."""
-COSTS = len(RunningCosts._fields)
-"""Running costs per vehicle the kernel returns, in `RunningCosts` order."""
-
-
-def _library() -> str | None:
-    """The built kernel: beside this module (an editable install), or in the installed package when
-    this module is imported from a source tree (e.g. the tests run from a checkout)."""
-    spec = importlib.util.find_spec("remus_jax._cascade_kernel")
-    if spec is not None and spec.origin is not None:
-        return spec.origin
-    for distribution in importlib.metadata.distributions(name="remus-jax"):
-        for file in distribution.files or []:
-            if file.parent.name == "remus_jax" and file.name.startswith("_cascade_kernel."):
-                return str(file.locate())
-    return None
-
-
-def _cpu_flags() -> frozenset[str] | None:
-    """The instruction-set flags of this CPU (/proc/cpuinfo), or None where they cannot be read."""
-    try:
-        with open("/proc/cpuinfo") as info:
-            for line in info:
-                if line.startswith("flags"):
-                    return frozenset(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return None
-
-
-def _load() -> tuple[bool, str, str, int]:
-    """Register the kernels' FFI targets; (loaded, why not, the instruction set the build assumed, its
-    SIMD register width in bytes)."""
-    path = _library()
-    if path is None:
-        return False, "the native kernel was not built (no C++ compiler when the package was installed?)", "", 0
-    try:
-        library = ctypes.CDLL(path)
-        library.remus_kernel_isa.restype = ctypes.c_char_p
-        isa, width = library.remus_kernel_isa().decode(), int(library.remus_kernel_vector_bytes())
-    except (OSError, AttributeError) as error:
-        return False, f"the native kernel at {path} could not be loaded: {error}", "", 0
-    flags = _cpu_flags()
-    if flags is not None and isa != "sse2" and isa not in flags:
-        # Built with -march=native on another machine: its instructions would fault here.
-        return False, (f"the native kernel at {path} was built for {isa}, which this CPU lacks; "
-                       "reinstall the package on this machine (pip install .) to rebuild it"), isa, width
-    try:
-        for name, symbol in (("remus_cascade", "RemusCascade"), ("remus_cascade_tangents", "RemusCascadeTangents"),
-                             ("remus_sixdof", "RemusSixDof"), ("remus_sixdof_tangents", "RemusSixDofTangents")):
-            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
-    except AttributeError as error:
-        return False, f"the native kernel at {path} could not be loaded: {error}", isa, width
-    return True, "", isa, width
-
-
-LOADED, UNAVAILABLE_REASON, KERNEL_ISA, VECTOR_BYTES = _load()
-"""Whether the kernels are loaded, why not, and what their build assumed of the CPU: the instruction set
-("avx512f", "avx2", "avx" or "sse2") and the SIMD register width in bytes (vehicles per register:
-VECTOR_BYTES / 4 in float32, / 8 in float64)."""
-
-
-THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-"""CPU threads a kernel call spreads its vehicles over: every core this process may run on. A call runs
-on one device; fleets are laid over several host devices only for the `lax.scan` path
-(`remus_jax.fleet`), so the kernel never shares the cores with a copy of itself."""
-
-
-def shape_of(cascade: Cascade) -> tuple[int, int, int]:
-    """(pitch, depth, model) state sizes of a cascade."""
-    model = 0 if cascade.model is None else int(cascade.model.C.shape[-1])
-    return int(cascade.pitch.C.shape[-1]), int(cascade.depth.C.shape[-1]), model
+from remus_jax.native.loading import (  # noqa: F401 (what the kernels' build assumed, for callers)
+    KERNEL_ISA, LOADED, THREADS, UNAVAILABLE_REASON, VECTOR_BYTES)
+from remus_jax.native.layout import (COSTS, MAX_DIRECTIONS, MAX_TAPS, SHAPES, control_vector, flight_matrix,
+                                     kernel_attributes, plant_matrix, shape_of, step_noise)
 
 
 def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> str | None:
@@ -151,78 +67,6 @@ def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fo
     if fold is None or fold.dt != scenario.dt:
         return "the kernel folds the costs at the scenario's dt"
     return None
-
-
-def _control_vector(cascade: Cascade, dtype) -> jax.Array:
-    """The cascade's coefficients in the kernel's order (rate columns of a controller that does not
-    read its rate are zero, as the simulator skips them)."""
-
-    def coefficients(controller):
-        B, D = controller.B, controller.D
-        if not controller.uses_rate:
-            B, D = B.at[:, 1].set(0.0), D.at[1].set(0.0)
-        return [controller.A.ravel(), B.ravel(), controller.C, D]
-
-    weight = jnp.ones(()) if cascade.pitch_weight is None else cascade.pitch_weight
-    parts = coefficients(cascade.pitch) + [weight] + coefficients(cascade.depth)
-    depth = cascade.depth
-    parts.append(jnp.zeros_like(depth.C) if depth.windup is None else depth.windup)
-    parts.append(jnp.zeros_like(depth.C) if depth.hold is None else depth.hold)
-    if cascade.model is not None:
-        parts += [cascade.model.Phi.ravel(), cascade.model.Gamma, cascade.model.C]
-    return jnp.concatenate([jnp.asarray(part, dtype).ravel() for part in parts])
-
-
-def _plant_matrix(vehicles: Vehicle, scenario: Scenario, delay: DelayLine) -> jax.Array:
-    """Every vehicle's sampled plant (Phi, Gamma, Gamma_d, U) as one row, (n, 13 + 3 taps)."""
-
-    def row(vehicle):
-        plant = discretize(vehicle, scenario.dt, delay, depth_from_pitch_output=scenario.depth_from_pitch_output)
-        return jnp.concatenate([plant.Phi.ravel(), plant.Gamma.ravel(), plant.Gamma_d,
-                                jnp.asarray(vehicle.U, plant.Phi.dtype)[None]])
-
-    return jax.vmap(row)(vehicles)
-
-
-def _flight_matrix(vehicles: FlyingVehicle) -> jax.Array:
-    """Every 6-DOF vehicle as one row, (n, 108): its 44 coefficients (`COEFFICIENT_NAMES` order), its 14
-    rigid-body values (`SixDofParams`' field order), its inverse mass (row-major), trim state and fins."""
-    params, (n, dtype) = vehicles.params, (vehicles.x0.shape[0], vehicles.x0.dtype)
-    values = [params.coefficients[name] for name in COEFFICIENT_NAMES]
-    values += [getattr(params, field.name) for field in dataclasses.fields(SixDofParams) if field.name != "coefficients"]
-    columns = jnp.stack([jnp.broadcast_to(jnp.asarray(value, dtype), (n,)) for value in values], axis=1)
-    return jnp.concatenate([columns, vehicles.inverse_mass.reshape(n, 36).astype(dtype), vehicles.x0,
-                            vehicles.inputs0.astype(dtype)], axis=1)
-
-
-def _noise(scenario: Scenario, dtype) -> jax.Array:
-    """The measurement noise of every step, (steps, 3): the simulator's own sequence."""
-    return jax.vmap(lambda k: measurement_noise(scenario, k, dtype))(jnp.arange(scenario.num_steps))
-
-
-@functools.lru_cache(maxsize=None)
-def _attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, int, int], flight=None) -> tuple:
-    """The kernel's static attributes, as (name, value) pairs; `flight` is the 6-DOF plant's
-    `remus_jax.plants.flying.NonlinearPlant` (None for the linear plant, which does not read them)."""
-    (ref, ref_index), (pitch, pitch_index), (depth, depth_index) = scenario_steps(scenario)
-    infinite = math.inf
-    values = {
-        "steps": scenario.num_steps, "delay": delay.steps,
-        "ref_amp": ref, "ref_index": ref_index, "ref_step": scenario.reference_step, "pitch_amp": pitch, "pitch_index": pitch_index,
-        "depth_amp": depth, "depth_index": depth_index,
-        "fin_limit": infinite if scenario.fin_limit is None else scenario.fin_limit,
-        "rate_bound": infinite if scenario.fin_rate_limit is None else scenario.fin_rate_limit * scenario.dt,
-        "pitch_limit": infinite if scenario.pitch_command_limit is None else scenario.pitch_command_limit,
-        "coupling": 1.0 if scenario.depth_from_pitch_output else 0.0, "dt": scenario.dt,
-        "fold_limit": fold.fin_limit, "settle": fold.settle_from is not None,
-        "settle_from": 0.0 if fold.settle_from is None else fold.settle_from,
-        "np": shape[0], "nd": shape[1], "nm": shape[2], "taps": delay.taps,
-        "substeps": 1 if flight is None else flight.substeps,
-        "heading_gain": math.nan if flight is None or flight.heading_gain is None else float(flight.heading_gain),
-        "tumble_pitch": TUMBLE_PITCH, "tumble_mark": TUMBLE_MARK, "threads": THREADS,
-    }
-    kinds = {bool: np.bool_, int: np.int64, float: np.float64}
-    return tuple((name, kinds[type(value)](value)) for name, value in values.items())
 
 
 def _primal(plant, control, noise, attributes, target: str):
@@ -283,8 +127,8 @@ def _tangent_function(attributes: tuple, kernel: "Kernel"):
 
 def _arrays(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine):
     plant = KERNELS[type(vehicles)].rows(vehicles, scenario, delay)
-    control = _control_vector(cascade, plant.dtype)
-    return plant, jnp.broadcast_to(control, (plant.shape[0],) + control.shape), _noise(scenario, plant.dtype)
+    control = control_vector(cascade, plant.dtype)
+    return plant, jnp.broadcast_to(control, (plant.shape[0],) + control.shape), step_noise(scenario, plant.dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -312,13 +156,13 @@ class Kernel:
 
 
 KERNELS = {
-    Vehicle: Kernel("remus_cascade", "remus_cascade_tangents", MAX_DIRECTIONS, _plant_matrix,
+    Vehicle: Kernel("remus_cascade", "remus_cascade_tangents", MAX_DIRECTIONS, plant_matrix,
                     lambda vehicles: vehicles.M_q,
                     lambda delay: None if 1 <= delay.taps <= MAX_TAPS else
                     f"no kernel for {delay.taps} delay taps (at most {MAX_TAPS})",
                     lambda vehicles: None),
     FlyingVehicle: Kernel("remus_sixdof", "remus_sixdof_tangents", None,
-                          lambda vehicles, scenario, delay: _flight_matrix(vehicles), lambda vehicles: vehicles.x0,
+                          lambda vehicles, scenario, delay: flight_matrix(vehicles), lambda vehicles: vehicles.x0,
                           lambda delay: "the 6-DOF kernel needs the delay to be one whole number of steps"
                           if delay.fractional or delay.spread else None,
                           lambda vehicles: vehicles.plant),
@@ -346,7 +190,7 @@ def fleet_costs(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: S
     """
     kernel = KERNELS[type(vehicles)]
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
-    attributes = _attributes(scenario, delay, fold, shape_of(cascade), kernel.flight(vehicles))
+    attributes = kernel_attributes(scenario, delay, fold, shape_of(cascade), kernel.flight(vehicles))
     return _costs(_primal(plant, control, noise, attributes, kernel.primal))
 
 
@@ -372,8 +216,8 @@ def _fleet_jvp(scenario, delay, fold, primals, tangents):
                        (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
     kernel = KERNELS[type(vehicles)]
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
-    attributes = _attributes(scenario, delay, fold, shape_of(cascade), kernel.flight(vehicles))
-    _, direction = jax.jvp(lambda c: _control_vector(c, plant.dtype), (cascade,),
+    attributes = kernel_attributes(scenario, delay, fold, shape_of(cascade), kernel.flight(vehicles))
+    _, direction = jax.jvp(lambda c: control_vector(c, plant.dtype), (cascade,),
                            (_instantiate(cascade_tangent, cascade),))
     costs, dcosts = _tangent_function(attributes, kernel)(plant, control, jnp.broadcast_to(direction, control.shape),
                                                           noise)
