@@ -157,7 +157,8 @@ def controller_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--controller", choices=tuple(FAMILIES), help="cascade to simulate (default h2): " + "; ".join(
         f"{name}: {found.doc}" for name, found in FAMILIES.items()))
     for knob in KNOBS.values():
-        group.add_argument(knob.flag, type=float, dest=f"knob_{knob.name}", help=knob.help)
+        group.add_argument(knob.flag, type=float, dest=f"knob_{knob.name}",
+                           metavar=knob.flag[2:].upper().replace("-", "_"), help=knob.help)
 
 
 def limit_changes(args: argparse.Namespace) -> dict:

@@ -101,7 +101,8 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     if refined:
         stage(f"toward the goals on the linear models: largest violation {refined['goal_violation_before']:.3g} -> "
               f"{worst:.3g} ({'kept' if refined['kept'] else 'not kept'})")
-    stage(f"start {dict(zip(config.problem.names, np.round(params, 4)))}: worst spectral radius {radius:.5f} "
+    shown = dict(zip(config.problem.names, (round(float(value), 4) for value in params)))
+    stage(f"start {shown}: worst spectral radius {radius:.5f} "
           f"({found.stable_points} of {found.points} grid points stable on every model), largest goal violation "
           f"{worst:.3g}, objective {objective:.4g} on {count} 6-DOF vehicles, the best of {len(tried)} flown")
     return {"params": params, "how": "stabilising sweep", "worst_spectral_radius": radius, "goal_violation": worst,
