@@ -185,3 +185,16 @@ def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linear
     assert report["vehicles"]["nominal"]["margins"]["ms"] == pytest.approx(float(full), rel=1e-6)
     assert abs(float(full) - float(three_state)) > 1.0
     assert report["vehicles"]["nominal"]["steps"]["1 m"]["settling_time_s"] is not None
+
+
+def test_a_loop_that_is_not_finite_decays_at_a_growing_rate_and_does_not_hang():
+    # A design that fails under a trace (here a NaN knob) gives a NaN one-step map; LAPACK's eigenvalue
+    # routine can hang on it (jax-ml/jax#18226). The decay-rate goal counts it as growing, at once.
+    from remus_jax.analysis.closed_loop import NOT_FINITE_RADIUS, decay_rate
+    from remus_jax.controllers.h2 import h2_cascade
+    from remus_jax.plants.linear import depth_plane_model
+
+    plant = depth_plane_model(REMUS_NOMINAL)
+    rate = jax.jit(lambda lam: decay_rate(plant, h2_cascade(REMUS_NOMINAL, lam, 15.8, DT), DT, 8))
+    assert float(rate(jnp.nan)) == pytest.approx(-np.log(NOT_FINITE_RADIUS) / DT)
+    assert float(rate(10.2)) > 0  # the paper's loop, unchanged

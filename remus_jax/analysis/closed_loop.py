@@ -92,11 +92,19 @@ def spectral_radius(matrix) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
 
 
+NOT_FINITE_RADIUS = 2.0
+"""The spectral radius `decay_rate` gives a loop whose one-step map is not finite: growing, so flagged."""
+
+
 def decay_rate(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
     """The loop's slowest decay rate [1/s], -ln(spectral radius) / dt: > 0 stable, and e.g. >= 0.015
     keeps every mode's time constant under 67 s (pure and differentiable; the eigenvalues' own jvp)."""
     matrix = closed_loop_matrix(plant, cascade, dt, delay_steps)
-    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(matrix)))) / dt
+    # A loop with non-finite coefficients (a design that failed at this point) counts as growing: LAPACK's
+    # eigenvalue routine can hang on a NaN (jax-ml/jax#18226), so it never sees one.
+    finite = jnp.all(jnp.isfinite(matrix))
+    safe = jnp.where(finite, matrix, NOT_FINITE_RADIUS * jnp.eye(matrix.shape[-1], dtype=matrix.dtype))
+    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(safe)))) / dt
 
 
 def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:
