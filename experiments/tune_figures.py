@@ -99,8 +99,7 @@ def _landscape(out: Path, config: TuneConfig, train: Fleet, history: list[Iterat
     violations = np.zeros((points.shape[0], 0))
     if goals is not None:
         check = goal_function(problem, train.margin_vehicles, scenario.dt, goals, tuning_omega())
-        # One point at a time: batched over the grid and the margin vehicles at once, XLA:CPU's
-        # linear algebra was seen to deadlock (as jax.scipy.linalg.expm did, see remus_jax.linalg).
+        # One point at a time, so that the grid's frequency responses never all sit in memory at once.
         violations = np.asarray(jax.jit(lambda p: jax.lax.map(check, p))(points))
     shape = (size, size)
     boundaries = {name: violations[:, i].reshape(shape) for i, name in enumerate(goals.active if goals else ())}

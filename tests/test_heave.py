@@ -188,8 +188,8 @@ def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linear
 
 
 def test_a_loop_that_is_not_finite_decays_at_a_growing_rate_and_does_not_hang():
-    # A design that fails under a trace (here a NaN knob) gives a NaN one-step map; LAPACK's eigenvalue
-    # routine can hang on it (jax-ml/jax#18226). The decay-rate goal counts it as growing, at once.
+    # A design that fails under a trace (here a NaN knob) gives a NaN one-step map, which numpy's eigenvalue
+    # routine refuses (and LAPACK's can hang on, jax-ml/jax#18226). The decay-rate goal counts it as growing.
     from remus_jax.analysis.closed_loop import NOT_FINITE_RADIUS, decay_rate
     from remus_jax.controllers.h2 import h2_cascade
     from remus_jax.plants.linear import depth_plane_model

@@ -27,6 +27,7 @@ import numpy as np
 
 from remus_jax.controllers.cascade import Cascade, CascadeState
 from remus_jax.delay import DelayLine
+from remus_jax.linalg import spectral_radius as radius_of
 from remus_jax.loop import loop_step, quiet
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
@@ -98,13 +99,13 @@ NOT_FINITE_RADIUS = 2.0
 
 def decay_rate(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> jax.Array:
     """The loop's slowest decay rate [1/s], -ln(spectral radius) / dt: > 0 stable, and e.g. >= 0.015
-    keeps every mode's time constant under 67 s (pure and differentiable; the eigenvalues' own jvp)."""
+    keeps every mode's time constant under 67 s (differentiable: `remus_jax.linalg.spectral_radius`)."""
     matrix = closed_loop_matrix(plant, cascade, dt, delay_steps)
-    # A loop with non-finite coefficients (a design that failed at this point) counts as growing: LAPACK's
-    # eigenvalue routine can hang on a NaN (jax-ml/jax#18226), so it never sees one.
+    # A loop with non-finite coefficients (a design that failed at this point) counts as growing; the
+    # eigenvalue routine never sees it.
     finite = jnp.all(jnp.isfinite(matrix))
     safe = jnp.where(finite, matrix, NOT_FINITE_RADIUS * jnp.eye(matrix.shape[-1], dtype=matrix.dtype))
-    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(safe)))) / dt
+    return -jnp.log(radius_of(safe)) / dt
 
 
 def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:

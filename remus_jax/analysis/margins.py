@@ -44,6 +44,7 @@ from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.robust import controller_response, pitch_plant_response
+from remus_jax.linalg import solve
 
 NO_CROSSING = 1e3
 """Reported for a margin whose crossing the grid does not contain (e.g. |L| < 1 everywhere):
@@ -231,7 +232,7 @@ def plant_response(plant: LinearPlant, s: jax.Array) -> tuple[jax.Array, jax.Arr
     if plant.A.shape[-1] <= ADJUGATE_STATES:
         return resolvent_rows(plant.A, plant.B, rows, s)
     identity = jnp.eye(plant.A.shape[-1], dtype=s.dtype)
-    solved = jax.vmap(lambda sk: jnp.linalg.solve(sk * identity - plant.A, plant.B.astype(s.dtype)))(s)
+    solved = jax.vmap(lambda sk: solve(sk * identity - plant.A, plant.B.astype(s.dtype)))(s)
     return tuple(solved[:, row] for row in rows)
 
 

@@ -49,7 +49,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.linalg import dot, matvec
+from remus_jax.linalg import dot, matvec, solve
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D", "windup", "hold"],
                    meta_fields=["uses_rate"])
@@ -209,9 +209,9 @@ def tustin(A, B, C, D, dt: float) -> LinearController:
         return LinearController(A=A, B=B, C=C, D=D)
     identity = jnp.eye(n, dtype=A.dtype)
     left = identity - 0.5 * dt * A
-    Ad = jnp.linalg.solve(left, identity + 0.5 * dt * A)
-    Bd = jnp.linalg.solve(left, dt * B)
-    Cd = jnp.linalg.solve(left.T, C)
+    Ad = solve(left, identity + 0.5 * dt * A)
+    Bd = solve(left, dt * B)
+    Cd = solve(left.T, C)
     Dd = D + 0.5 * (C @ Bd)
     return LinearController(A=Ad, B=Bd, C=Cd, D=Dd)
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.controllers.h2 import h2_cascade
+from remus_jax.linalg import det, solve
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.heave import open_loop_poles, with_sas
 from remus_jax.plants.linear import LinearPlant
@@ -61,11 +62,11 @@ def _pitch_subsystem(plant: LinearPlant, k_q):
 def _slow_pair(A) -> tuple[jax.Array, jax.Array]:
     """(a1, a0) of s^2 + a1 s + a0, the two slowest poles of A (2x2 or 3x3)."""
     if A.shape[0] == 2:
-        return -jnp.trace(A), jnp.linalg.det(A)
+        return -jnp.trace(A), det(A)
     # s^3 + c2 s^2 + c1 s + c0; Newton from far left finds the leftmost real root (the heave pole).
     c2 = -jnp.trace(A)
     c1 = 0.5 * (jnp.trace(A) ** 2 - jnp.trace(A @ A))
-    c0 = -jnp.linalg.det(A)
+    c0 = -det(A)
     start = -(1.0 + jnp.abs(c2) + jnp.abs(c1) + jnp.abs(c0))
 
     def newton(_, s):
@@ -80,7 +81,7 @@ def augmented_design(plant: LinearPlant, base: Vehicle, k_q) -> Vehicle:
     `base` with M_q, M_theta and M_ds replaced (its inertia, U and tau kept)."""
     A, B, theta = _pitch_subsystem(plant, k_q)
     a1, a0 = _slow_pair(A)
-    dc_gain = -jnp.linalg.solve(A, B)[theta]
+    dc_gain = -solve(A, B)[theta]
     inertia = base.I_yy - base.M_qdot
     return base.replace(M_q=-inertia * a1, M_theta=-inertia * a0, M_ds=inertia * a0 * dc_gain)
 

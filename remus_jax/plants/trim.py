@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from remus_jax.linalg import solve
 from remus_jax.plants.sixdof import SixDofParams, derivative, forces, mass_matrix
 from remus_jax.validation import RemusValueError
 
@@ -110,7 +111,7 @@ def _newton(params: SixDofParams, start: jax.Array, depth_rate=0.0):
     function = lambda z: _residual(params, z, depth_rate)  # noqa: E731
 
     def iteration(_, z):
-        return z - jnp.linalg.solve(jax.jacfwd(function)(z), function(z))
+        return z - solve(jax.jacfwd(function)(z), function(z))
 
     solution = jax.lax.fori_loop(0, TRIM_ITERATIONS, iteration, start)
     return solution, function(solution)
