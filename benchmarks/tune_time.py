@@ -1,8 +1,9 @@
 """How long a user waits for `remus-jax tune` with its defaults: cold (an empty compile cache) and warm
 (the same command again), on the depth-plane plant and on the 6-DOF one.
 
-    python benchmarks/tune_time.py            # all four runs, a few minutes each on 2 cores
+    python benchmarks/tune_time.py            # all six runs, a few minutes each on 2 cores
     python benchmarks/tune_time.py --linear   # the depth-plane tune only
+    python benchmarks/tune_time.py --only "nonlinear h2_heave" --cold   # one tune, cold only
 
 Each run is the CLI in a fresh process (`python -m experiments.cli tune ...`, exactly what the README's
 command runs, the rerun recording included), with `REMUS_JAX_CACHE` set to a new empty folder for the cold run and to the same folder for
@@ -26,8 +27,9 @@ from machine import cpu  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "tune_time.json"
-PLANTS = {"linear": [], "nonlinear": ["--plant", "nonlinear", "--controller", "pd"]}
-"""The README's main job, and the default 6-DOF tune."""
+PLANTS = {"linear": [], "nonlinear": ["--plant", "nonlinear", "--controller", "pd"],
+          "nonlinear h2_heave": ["--plant", "nonlinear", "--controller", "h2_heave"]}
+"""The README's main job, the default 6-DOF tune, and the heave H2's default 6-DOF tune."""
 
 
 def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
@@ -40,24 +42,29 @@ def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
         raise SystemExit(f"tune {' '.join(flags)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
     result = json.loads((out / "result.json").read_text())
     knobs = {name: result[name] for name in ("lam", "lam_bar", "k_theta", "k_q", "k_z", "as_pd") if name in result}
+    held_out = result["held_out"]
     return {"command": "remus-jax tune " + " ".join(flags), "cpu": cpu(), "process_wall_s": round(wall, 1),
             "exit_status": done.returncode, "stages": result["stages"], "iterations": result["iterations"],
             "fleet_evaluations": result["fleet_evaluations"], "knobs": knobs,
             "training_samples": result["train"]["n"], "held_out_samples": result["held_out"]["n"],
-            "goals_met": result["constraints"]["met"], "goals": result["constraints"]["goals"]}
+            "goals_met": result["constraints"]["met"], "goals": result["constraints"]["goals"],
+            "held_out": {name: held_out.get(name) for name in ("n", "stable_fraction", "n_unstable", "depth_band_m",
+                                                                "fin_rate_rms_deg_s")}}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--linear", action="store_true", help="the depth-plane tune only")
+    parser.add_argument("--only", choices=tuple(PLANTS), help="this tune only")
+    parser.add_argument("--cold", action="store_true", help="the cold run only")
     args = parser.parse_args()
     runs = {}
     with tempfile.TemporaryDirectory() as scratch:
         for plant, flags in PLANTS.items():
-            if args.linear and plant != "linear":
+            if (args.linear and plant != "linear") or (args.only and plant != args.only):
                 continue
             cache = Path(scratch) / f"cache-{plant}"
-            for state in ("cold", "warm"):
+            for state in ("cold",) if args.cold else ("cold", "warm"):
                 runs[f"{plant} {state}"] = record = timed_tune(flags, cache, Path(scratch) / f"{plant}-{state}")
                 print(f"{plant} {state}: {record['process_wall_s']} s, stages {record['stages']['seconds']}",
                       flush=True)

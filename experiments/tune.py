@@ -35,7 +35,7 @@ from remus_jax.sharding import check_spread
 from remus_jax.validation import RemusValueError
 from tuning.goals import goal_table
 from tuning.optimize import Iteration
-from experiments.tune_fleet import authority_report, sample_fleet, summaries, worst_margin_vehicle
+from experiments.tune_fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicle
 from experiments.tune_search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
 from experiments.tune_figures import figures, landscape_points, log_iteration, restored_iteration
 
@@ -116,8 +116,10 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
     evaluations = sum(record.evaluations for record in history) + found["extra_evaluations"]
     tangents = 0 if config.method == "paper-grid" else len(params)
     problem = config.problem
+    baseline_count = config.reporting.baseline_size(config.run.plant.linearised, config.held_out_samples)
     stage(f"evaluating the tuned, the paper's and the baseline cascades on {config.training_samples} training and "
-          f"{config.held_out_samples} held-out vehicles")
+          f"{config.held_out_samples} held-out vehicles"
+          + ("" if baseline_count == config.held_out_samples else f" (the published ones on the first {baseline_count})"))
     held_out = sample_fleet(config, config.held_out_seed, config.held_out_samples)
     tuned = problem.cascade(problem.encode(params), scenario.dt)
     # The published design of the family (h2_heave's is the paper's own cascade, which has no SAS, k_q = 0), and
@@ -126,10 +128,11 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
     paper, other = (FAMILIES[name].build(FAMILIES[name].defaults(), design, scenario.dt, config.run.plant, True)
                     for name in (search.compared_with, search.baseline))
     other_name = f"baseline_{search.baseline}"
-    natural = dict(zip(problem.names, params))
+    natural = dict(zip(problem.names, params)) | dict(problem.fixed)
     if search.other_forms is not None:
         natural |= search.other_forms(tuple(params))
     paper_settings = dict(search.paper_values)
+    compared = held_out_part(held_out, baseline_count)
     result = {
         "controller": config.controller, "method": config.method, "scenario": config.scenario_name, **natural,
         "objective": found["cost"], "converged": found["converged"], "feasible": found["feasible"],
@@ -144,9 +147,9 @@ def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recordi
         "paper_values": {
             **paper_settings,
             "train": summaries(config, train, paper),
-            "held_out": summaries(config, held_out, paper),
+            "held_out": summaries(config, compared, paper),
         },
-        other_name: {"train": summaries(config, train, other), "held_out": summaries(config, held_out, other)},
+        other_name: {"train": summaries(config, train, other), "held_out": summaries(config, compared, other)},
         "uncertainty": uncertainty_record(config.run),
         "fingerprint": config.fingerprint(),
     }
@@ -181,8 +184,10 @@ def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
     counts as one more trajectory (in wall time it costs more: `benchmarks/results/gradient_cost.json`)."""
     search = result["primal_equivalent_simulations"]
     flown = len(result["start"].get("flown", ())) * min(START_VEHICLES, config.training_samples)
-    # The tuned point, the paper's values and the other baseline, on both fleets.
-    summaries = 3 * (config.training_samples + config.held_out_samples)
+    # The tuned point, the paper's values and the other baseline, on both fleets (the published ones on part
+    # of the held-out one).
+    summaries = (3 * config.training_samples + config.held_out_samples
+                 + 2 * config.reporting.baseline_size(config.run.plant.linearised, config.held_out_samples))
     report = sum(len(entry["steps"]) for entry in result["report"]["vehicles"].values())
     landscape = landscape_points(config) ** 2 * min(config.reporting.landscape_vehicles, config.training_samples) + 2
     work = {"search": search, "search_tangents_per_evaluation": tangents, "start": flown, "summaries": summaries,

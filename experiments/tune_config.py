@@ -29,7 +29,7 @@ from typing import Any, Mapping
 
 from experiments import outputs
 from experiments.config import RunConfig, SEED_LIMIT, build_config, check_keys, number, read_toml, whole
-from remus_jax.controllers.families import searched
+from remus_jax.controllers.families import FIXED_KNOBS, searched
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
@@ -65,12 +65,17 @@ class Reporting:
     landscape_vehicles: the training vehicles (the first ones) the landscape averages over.
     report_steps: the decision report's depth steps [m].
     report_horizon: the length of each of its step runs [s].
+    baseline_vehicles: the held-out vehicles (the first ones) the published cascades it is compared with are
+        summarised on; None: every held-out vehicle on the linear plant, 1000 on the 6-DOF one (where each
+        is a 6-DOF flight, and the published cascades are known to tumble: docs/sixdof.md). The tuned
+        cascade is always summarised on every one.
     """
 
     landscape_points: int | None = None
     landscape_vehicles: int = 50
     report_steps: tuple[float, ...] = (1.0, 5.0)
     report_horizon: float = 300.0
+    baseline_vehicles: int | None = None
 
     def __post_init__(self) -> None:
         points = self.landscape_points
@@ -87,6 +92,9 @@ class Reporting:
                                   "finite, nonzero depth steps [m]")
         if not (math.isfinite(self.report_horizon) and self.report_horizon > 0):
             raise RemusValueError(f"report_horizon = {self.report_horizon!r} is not allowed; it must be > 0 s")
+        count = self.baseline_vehicles
+        if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count <= 0):
+            raise RemusValueError(f"baseline_vehicles = {count!r} is not allowed; it must be a whole number > 0")
 
     def landscape_size(self, six_dof: bool) -> int:
         """Grid points per knob of landscape.png (0: none)."""
@@ -94,7 +102,15 @@ class Reporting:
             return self.landscape_points
         return LANDSCAPE_POINTS_6DOF if six_dof else LANDSCAPE_POINTS
 
+    def baseline_size(self, six_dof: bool, held_out: int) -> int:
+        """Held-out vehicles the published cascades are summarised on."""
+        if self.baseline_vehicles is not None:
+            return min(self.baseline_vehicles, held_out)
+        return min(BASELINE_VEHICLES_6DOF, held_out) if six_dof else held_out
 
+
+BASELINE_VEHICLES_6DOF = 1000
+"""Held-out vehicles a 6-DOF tune summarises the published cascades on by default."""
 LANDSCAPE_POINTS = 15
 """landscape.png's grid points per knob by default on the linear plant."""
 LANDSCAPE_POINTS_6DOF = 9
@@ -121,6 +137,7 @@ class TuneConfig:
     lower: tuple[float, ...] | None = None
     upper: tuple[float, ...] | None = None
     start: tuple[float, ...] | None = None
+    fixed: tuple[tuple[str, float], ...] = ()
     reporting: Reporting = Reporting()
 
     def __post_init__(self) -> None:
@@ -157,7 +174,7 @@ class TuneConfig:
     def problem(self) -> Problem:
         """The knobs (`remus_jax.controllers.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
         k_q) for h2_heave."""
-        return tuning_problem(self.controller, self.run.design, self.run.plant.flight_plant)
+        return tuning_problem(self.controller, self.run.design, self.run.plant.flight_plant, dict(self.fixed))
 
     @property
     def goals_in_use(self) -> Goals:
@@ -190,10 +207,11 @@ class TuneConfig:
 TUNING_KEYS = ("training_samples", "held_out_samples", "seed", "held_out_seed", "method", "max_iterations",
                "tolerance", "learning_rate", "weights", "aggregate", "alpha", "beta", "temperature",
                "instability_weight", "robust_bound", "robust_weight", "lower", "upper", "start", "controller",
-               "max_outer", "margin_samples") + tuple(field.name for field in dataclasses.fields(Reporting))
+               "max_outer", "margin_samples") + tuple(field.name for field in dataclasses.fields(Reporting)) \
+    + tuple(FIXED_KNOBS)
 GOAL_KEYS = GOAL_NAMES + ("slack",)
 _WHOLE_KEYS = ("training_samples", "held_out_samples", "max_iterations", "max_outer", "margin_samples",
-               "landscape_vehicles")
+               "landscape_vehicles", "baseline_vehicles")
 _TEXT_KEYS = ("method", "aggregate", "controller")
 _LIST_KEYS = ("lower", "upper", "start", "report_steps")
 
@@ -268,8 +286,9 @@ def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneCo
         "weights", "aggregate", "alpha", "beta", "temperature", "instability_weight", "robust_bound", "robust_weight")})
     reporting = dataclasses.replace(base.reporting, **{field.name: table.pop(field.name)
                                                        for field in dataclasses.fields(Reporting) if field.name in table})
+    fixed = dict(base.fixed) | {name: table.pop(name) for name in list(table) if name in FIXED_KNOBS}
     return dataclasses.replace(base, run=run, settings=settings, objective=objective, goals=goals,
-                               reporting=reporting, **table)
+                               reporting=reporting, fixed=tuple(fixed.items()), **table)
 
 
 def method_changes(method: str) -> dict[str, Any]:

@@ -50,6 +50,16 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
                  margin_vehicles, holds is not None)
 
 
+def held_out_part(fleet: Fleet, count: int) -> Fleet:
+    """The first `count` vehicles of `fleet` (its goals' margin vehicles kept): what the published cascades
+    are summarised on (`Reporting.baseline_size`)."""
+    if count >= len(fleet.include):
+        return fleet
+    chosen = np.arange(count)
+    return fleet._replace(vehicles=take(fleet.vehicles, chosen), simulated=take(fleet.simulated, chosen),
+                          include=fleet.include[:count])
+
+
 def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
     """How many vehicles of a fleet no controller can hold at depth (steady fin beyond the limit)."""
     fin = np.abs(np.atleast_1d(steady_fin(fleet.vehicles, config.run.scenario)))

@@ -125,6 +125,7 @@ def test_tune_exits_3_with_the_least_violating_point_when_no_point_meets_the_goa
     assert json.loads((tmp_path / "run" / "result.json").read_text())["feasible"] is False
 
 
+@pytest.mark.slow
 def test_tune_prints_the_knobs_the_goals_and_the_report(tiny_tune):
     folder, result, printed = tiny_tune
     assert f"lam = {result['lam']:.4g}, lam_bar = {result['lam_bar']:.4g} after {result['iterations']} iterations" \
@@ -134,6 +135,7 @@ def test_tune_prints_the_knobs_the_goals_and_the_report(tiny_tune):
     assert "hard goal" in printed and "worst held-out" in printed and f"wrote result.json" in printed
 
 
+@pytest.mark.slow
 def test_an_infeasible_tune_exits_3_and_says_by_how_much(tiny_tune, tmp_path, capsys, monkeypatch):
     import experiments.tune
 

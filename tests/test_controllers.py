@@ -155,3 +155,38 @@ def test_the_loop_gain_form_is_the_rate_pd_and_stays_regular_at_no_pitch_feedbac
     assert np.all(np.isfinite(runs[1]))
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-3)
     np.testing.assert_allclose(runs[2], runs[1], atol=1e-3)
+
+
+def test_the_rate_filter_is_tustins_low_pass_on_the_measured_rate_and_zero_is_none():
+    from scipy import signal
+
+    from remus_jax.analysis.robust import controller_response
+    from remus_jax.controllers.pd import gains_cascade
+
+    dt, time_constant, k_q = 0.05, 0.2, 1.07
+    plain, none = gains_cascade(0.08, k_q, 0.06), gains_cascade(0.08, k_q, 0.06, rate_filter=0.0, dt=dt)
+    assert plain.pitch.A.shape == none.pitch.A.shape == (0, 0)
+    np.testing.assert_array_equal(plain.pitch.D, none.pitch.D)
+    filtered = gains_cascade(0.08, k_q, 0.06, rate_filter=time_constant, dt=dt)
+    assert filtered.pitch.A.shape == (1, 1) and filtered.pitch.uses_rate
+    omega = np.array([0.01, 0.3, 1.0, 5.0, 20.0])
+    error = np.asarray(controller_response(filtered.pitch, omega, dt))
+    rate = (np.asarray(controller_response(filtered.pitch, omega, dt, rate_gain=1.0)) - error) / (1j * omega)
+    np.testing.assert_allclose(error, -1.0, atol=1e-12)
+    # scipy's bilinear sampling of k_q / (T_f s + 1).
+    numerator, denominator, _ = signal.cont2discrete(([k_q], [time_constant, 1.0]), dt, method="bilinear")
+    _, expected = signal.freqz(numerator.ravel(), denominator, worN=omega * dt)
+    np.testing.assert_allclose(rate, expected, rtol=1e-10)
+    # Far below 1 / T_f it is the unfiltered gain (a lag of w T_f: 0.2% at 0.01 rad/s).
+    assert abs(rate[0] - k_q) < 3e-3 * k_q
+
+
+@pytest.mark.parametrize("changes, fragment", [
+    ({"rate_filter": -0.1, "dt": 0.05}, "rate_filter"),
+    ({"rate_filter": 0.2}, "needs the step dt"),
+])
+def test_a_bad_rate_filter_is_refused(changes, fragment):
+    from remus_jax.controllers.pd import gains_cascade
+
+    with pytest.raises(RemusValueError, match=fragment):
+        gains_cascade(0.08, 1.0, 0.06, **changes)

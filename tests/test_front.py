@@ -10,6 +10,7 @@ from experiments import front
 from tiny import TINY
 
 
+@pytest.mark.slow
 def test_the_front_sweeps_the_ms_goal_warm_starts_and_writes_its_files(tmp_path, tiny_tune, monkeypatch):
     _, result, _ = tiny_tune
     calls = []

@@ -14,7 +14,7 @@ from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.analysis.frequency import tuning_omega
 from tuning.goals import Goals
 from tuning.objective import Objective, value_and_forward_grad
-from tuning.problem import fleet_evaluation, margin_plants, tuning_problem
+from tuning.problem import fleet_evaluation, goal_function, margin_plants, tuning_problem
 
 RNG = np.random.default_rng(7)
 
@@ -69,22 +69,42 @@ def test_a_defective_dominant_eigenvalue_gets_a_finite_derivative():
     assert np.isfinite(float(tangent))
 
 
-def test_the_6dof_tunes_traced_programs_call_no_lapack_kernel():
-    """The heave-H2 6-DOF tune hung in the first L-BFGS iteration with 32 or more training vehicles: two
-    batched LAPACK solves held both of XLA:CPU's pool threads. The programs its search runs (objective, goals
-    and their forward tangents) hold no LAPACK custom call now."""
+def _six_dof_case(count: int):
     plant = NonlinearPlant()
     scenario = DEPLOYMENT.replace(reference_rate=0.05)
-    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 2)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), count)
     flying = plant.fly(vehicles, fin_limit=scenario.fin_limit)
-    margins = margin_plants(flight_fleet(flying), vehicles.tau, scenario.dt)
-    for name in ("h2_heave", "pd"):
-        problem = tuning_problem(name, REMUS_NOMINAL, plant)
-        evaluate = fleet_evaluation(problem, flying, scenario, fleet_delay_line(vehicles, scenario),
-                                    Objective(weights={"ise": 1.0}), omega=tuning_omega(), margin_vehicles=margins,
-                                    goals=Goals(pitch_max_T_Delta=None, depth_max_T_Delta=None, decay_rate_per_s=0.015),
-                                    engine="scan")
-        theta = problem.encode(jnp.asarray(problem.search.start))
-        text = jax.jit(lambda p: value_and_forward_grad(lambda q: evaluate(q).objective
-                                                        + jnp.sum(evaluate(q).constraints), p)).lower(theta).as_text()
-        assert "lapack" not in text.lower(), name
+    return plant, scenario, vehicles, flying, margin_plants(flight_fleet(flying), vehicles.tau, scenario.dt)
+
+
+SIX_DOF_GOALS = Goals(pitch_max_T_Delta=None, depth_max_T_Delta=None, decay_rate_per_s=0.015)
+
+
+def _calls_lapack(function, theta) -> bool:
+    """Whether `function`'s value and forward tangents, as one program, hold a LAPACK custom call."""
+    text = jax.jit(lambda p: value_and_forward_grad(function, p)).lower(theta).as_text()
+    return "lapack" in text.lower()
+
+
+@pytest.mark.parametrize("name", ["h2_heave", pytest.param("pd", marks=pytest.mark.slow)])
+def test_the_6dof_goals_and_their_tangents_call_no_lapack_kernel(name):
+    """The heave-H2 6-DOF tune hung in the first L-BFGS iteration with 32 or more training vehicles: two
+    batched LAPACK solves of its frequency responses held both of XLA:CPU's pool threads. The goals (design,
+    margins on the full linearisations, decay rate) and their forward tangents hold no LAPACK call now."""
+    plant, scenario, _, _, margins = _six_dof_case(2)
+    problem = tuning_problem(name, REMUS_NOMINAL, plant)
+    goals = goal_function(problem, margins, scenario.dt, SIX_DOF_GOALS, tuning_omega())
+    assert not _calls_lapack(lambda p: jnp.sum(goals(p)), problem.encode(jnp.asarray(problem.search.start)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["h2_heave", "pd"])
+def test_the_6dof_tunes_whole_search_program_calls_no_lapack_kernel(name):
+    """The same for what the search runs: the fleet's flight and the goals, with their tangents."""
+    plant, scenario, vehicles, flying, margins = _six_dof_case(2)
+    problem = tuning_problem(name, REMUS_NOMINAL, plant)
+    evaluate = fleet_evaluation(problem, flying, scenario, fleet_delay_line(vehicles, scenario),
+                                Objective(weights={"ise": 1.0}), omega=tuning_omega(), margin_vehicles=margins,
+                                goals=SIX_DOF_GOALS, engine="scan")
+    assert not _calls_lapack(lambda p: evaluate(p).objective + jnp.sum(evaluate(p).constraints),
+                             problem.encode(jnp.asarray(problem.search.start)))

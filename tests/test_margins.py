@@ -73,6 +73,7 @@ def test_ms_is_the_inverse_distance_to_minus_one_and_noise_gains_are_peaks():
 def test_worst_margins_are_over_the_fleet_and_differentiable():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 64)
 
+    @jax.jit
     def worst(log_params):
         cascade = h2_cascade(REMUS_NOMINAL, jnp.exp(log_params[0]), jnp.exp(log_params[1]), DT)
         return worst_margins(fleet_margins(vehicles, cascade, DT))
@@ -117,7 +118,10 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     (pd_cascade(DT, 0.08718, 11.81, -1.020, derivative="rate"), 1.0, (2.0, 2.6)),
     # The loop-gain form with no pitch feedback (k_theta = 0), which no (Kp, tau_d, gamma) reaches.
     (gains_cascade(0.0, 0.97, 0.053), 0.0, (1.8, 2.2)),
-], ids=["pd-rate", "gains-k_theta-0"])
+    # The default 6-DOF PD's point with its measured rate through a 0.05 s low-pass (one controller state).
+    pytest.param(gains_cascade(0.0842, 1.067, 0.0572, rate_filter=0.05, dt=DT), 0.0842, (2.4, 2.8),
+                 marks=pytest.mark.slow),
+], ids=["pd-rate", "gains-k_theta-0", "gains-rate-filter"])
 def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
     """The full model at trim (`remus_jax.plants.flight_model`) against an independent one: central differences
     of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,

@@ -261,6 +261,10 @@ def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_tol
 
     config = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--controller", "pd"]))
     assert config.run.scenario.reference_rate == GUIDANCE_RATE
+    assert config.problem.fixed == {"rate_filter": 0.0}
+    filtered = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--controller", "pd",
+                                                 "--rate-filter", "0.05"]))
+    assert filtered.problem.fixed == {"rate_filter": 0.05}
     assert config.goals_in_use.decay_rate_per_s == SIXDOF_DECAY_RATE
     assert config.goals_in_use.phase_margin_deg == 30.0 and config.goals_in_use.delay_margin_s == 0.2
     assert config.goals_in_use.pitch_max_T_Delta is None

@@ -1,5 +1,5 @@
-"""`remus-jax tune` on a tiny problem: the outputs of one run (the session's `tiny_tune`), bad input, and,
-in the slow suite, resume, the PD and paper-grid searches and the goals end to end."""
+"""`remus-jax tune` on a tiny problem: bad input, and, in the slow suite, the outputs of one run (the session's
+`tiny_tune`), resume, the PD and paper-grid searches and the goals end to end."""
 
 import csv
 import dataclasses
@@ -26,6 +26,7 @@ class Killed(Exception):
     pass
 
 
+@pytest.mark.slow
 def test_tune_writes_every_result(tiny_tune):
     folder, full, _ = tiny_tune
     assert {"lam", "lam_bar", "objective", "converged", "feasible", "active_bounds", "iterations", "outer",
@@ -56,6 +57,7 @@ def test_tune_writes_every_result(tiny_tune):
     assert len(rows) == full["iterations"]
 
 
+@pytest.mark.slow
 def test_the_stages_account_for_the_run_and_count_its_compilations(tiny_tune):
     stages = tiny_tune[1]["stages"]
     assert list(stages["seconds"]) == ["setup", "start", "search", "held_out_and_baselines", "report", "figures",
@@ -88,6 +90,7 @@ def test_a_killed_tune_resumes_without_losing_iterations(tmp_path, tiny_tune):
     assert not (tmp_path / "killed" / "landscape.png").exists()
 
 
+@pytest.mark.slow
 def test_a_finished_or_foreign_run_is_refused(tmp_path, tiny_tune):
     folder, _, _ = tiny_tune
     with pytest.raises(RemusValueError, match="already holds a tuning run; pass --resume"):
@@ -104,6 +107,7 @@ def test_a_finished_or_foreign_run_is_refused(tmp_path, tiny_tune):
     ({"landscape_vehicles": 0}, "landscape_vehicles = 0 is not allowed"),
     ({"report_steps": ()}, r"report_steps = \[\] is not allowed"),
     ({"report_horizon": -1.0}, "report_horizon = -1.0 is not allowed"),
+    ({"baseline_vehicles": 0}, "baseline_vehicles = 0 is not allowed"),
 ])
 def test_bad_reporting_settings(changes, fragment):
     with pytest.raises(RemusValueError, match=fragment):
@@ -117,6 +121,10 @@ def test_reporting_settings_come_from_the_tuning_table_and_leave_the_fingerprint
     assert config.fingerprint() == tune_config_from_tables({}).fingerprint()
     assert config.reporting.landscape_size(six_dof=False) == 0
     assert Reporting().landscape_size(six_dof=False) == 15 and Reporting().landscape_size(six_dof=True) == 9
+    # The published cascades: every held-out vehicle on the depth plane, the first 1000 on the 6-DOF plant.
+    assert Reporting().baseline_size(False, 10_000) == 10_000 and Reporting().baseline_size(True, 10_000) == 1000
+    assert Reporting().baseline_size(True, 256) == 256
+    assert tune_config_from_tables({"tuning": {"baseline_vehicles": 50}}).reporting.baseline_size(False, 12) == 12
 
 
 @pytest.mark.parametrize(
@@ -286,3 +294,32 @@ def test_a_checkpoint_round_trips_and_guards_its_configuration(tmp_path):
     write_history(tmp_path, ("lam", "lam_bar"), history, [1.0, 2.0])
     rows = list(csv.DictReader(open(tmp_path / "history.csv")))
     assert [float(r["lam_bar"]) for r in rows] == [2.0, 2.5] and rows[1]["wall_s"] == "2.000"
+
+
+def test_the_published_cascades_part_of_a_fleet_is_its_first_vehicles():
+    from experiments.tune_fleet import held_out_part, sample_fleet
+
+    fleet = sample_fleet(TINY, TINY.held_out_seed, 12)
+    part = held_out_part(fleet, 5)
+    assert len(part.include) == 5 and np.shape(part.vehicles.M_q) == (5,)
+    np.testing.assert_array_equal(np.asarray(part.simulated.M_q), np.asarray(fleet.simulated.M_q)[:5])
+    assert part.margin_vehicles is fleet.margin_vehicles
+    assert held_out_part(fleet, 12) is fleet and held_out_part(fleet, 50) is fleet
+
+
+def test_a_held_knob_goes_from_the_tuning_table_into_every_cascade_the_search_builds():
+    config = tune_config_from_tables({"tuning": {"controller": "pd", "rate_filter": 0.05}})
+    assert config.problem.fixed == {"rate_filter": 0.05}
+    assert config.fingerprint() != tune_config_from_tables({"tuning": {"controller": "pd"}}).fingerprint()
+    cascade = config.problem.cascade(config.problem.encode(jnp.asarray(config.initial)), 0.05)
+    assert cascade.pitch.A.shape == (1, 1) and cascade.pitch.uses_rate
+    assert tune_config_from_tables({"tuning": {"controller": "pd"}}).problem.fixed == {"rate_filter": 0.0}
+
+
+@pytest.mark.parametrize("tuning, fragment", [
+    ({"rate_filter": 0.05}, "tuning.rate_filter is not a setting of this tune; it holds none"),
+    ({"controller": "pd", "rate_filter": -1.0}, "rate_filter"),
+])
+def test_a_bad_held_knob_is_refused(tuning, fragment):
+    with pytest.raises(RemusValueError, match=fragment):
+        tune_config_from_tables({"tuning": tuning})

@@ -88,6 +88,7 @@ def test_batch_records_bands_worst_and_a_columnar_subsample(tmp_path, capsys):
     assert len(batch.column(scalars[0])[0]) == viewer.FLEET_SUBSAMPLE
 
 
+@pytest.mark.slow
 def test_tune_records_each_iteration_for_the_time_slider(tiny_tune):
     folder, result, _ = tiny_tune
     iterations = len(json.loads((folder / "checkpoint.json").read_text())["history"])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -64,6 +64,7 @@ class Problem(Knobs):
     family: Family
     design: Vehicle
     prepared: Any = None
+    fixed: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def search(self) -> Search:
@@ -78,15 +79,18 @@ class Problem(Knobs):
         return self.search.log_scaled
 
     def cascade(self, theta: jax.Array, dt: float) -> Cascade:
-        return self.search.build(tuple(self.decode(theta)), self.design, self.prepared, dt)
+        return self.search.build(tuple(self.decode(theta)), self.design, self.prepared, dt, self.fixed)
 
 
-def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = None) -> Problem:
+def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = None,
+                   fixed: Mapping[str, float] | None = None) -> Problem:
     """The tuning problem of the tunable family `name` (`remus_jax.controllers.families.TUNABLE`), designed on `design`;
-    `plant` is the 6-DOF plant a design model is taken from, where the family needs one."""
+    `plant` is the 6-DOF plant a design model is taken from, where the family needs one; `fixed` the values of the
+    knobs the search holds (`remus_jax.controllers.families.Search.fixed`; the defaults stand for the others)."""
     found = searched(name)
+    values = found.search.fixed_values(fixed or {})
     prepare = found.search.prepare
-    return Problem(found, design, None if prepare is None else prepare(design, plant))
+    return Problem(found, design, None if prepare is None else prepare(design, plant), values)
 
 
 class MarginPlants(NamedTuple):

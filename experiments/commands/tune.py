@@ -12,7 +12,7 @@ from experiments import cluster, outputs
 from experiments.arguments import (chosen_plant, count, folder, landscape, limit_arguments, limit_changes,
                                    open_recording, plant_arguments, rerun_argument, scenario_choice, seed,
                                    uncertain_argument, uncertainty_changes)
-from remus_jax.controllers.families import TUNABLE
+from remus_jax.controllers.families import FIXED_KNOBS, TUNABLE
 from remus_jax.costs import SETTLE_WINDOW
 from remus_jax.validation import RemusValueError
 
@@ -46,6 +46,9 @@ def add(commands) -> None:
     limit_arguments(tune_parser, defaults=("13.6 in both scenarios", "30 in the deployment scenario, none in the "
                                             "paper's", "30 in the deployment scenario, none in the paper's"))
     uncertain_argument(tune_parser)
+    for knob in FIXED_KNOBS.values():
+        tune_parser.add_argument(knob.flag, type=float, dest=f"fixed_{knob.name}", metavar=knob.name.upper(),
+                                 help=f"{knob.help}; held, not searched")
     tune_parser.add_argument("--front", action="store_true",
                              help="sweep the Ms goal (1.3 to 3) and tune at each level: front.csv, front.png")
     plant_arguments(tune_parser)
@@ -70,6 +73,10 @@ def tune_config(args: argparse.Namespace):
         settings.update(method)
     if args.controller is not None:
         changes["controller"] = args.controller
+    fixed = {name: getattr(args, f"fixed_{name}") for name in FIXED_KNOBS
+             if getattr(args, f"fixed_{name}", None) is not None}
+    if fixed:
+        changes["fixed"] = tuple((dict(config.fixed) | fixed).items())
     if args.landscape is not None:
         changes["reporting"] = dataclasses.replace(config.reporting, landscape_points=args.landscape)
     scenario = {key: value for key, value in (("dt", args.dt), ("horizon", args.horizon)) if value is not None}
@@ -178,8 +185,9 @@ def summary_lines(config, result: dict) -> str:
                          f"deg against the {entry['fin_limit_deg']:g} deg limit)"
                          + ("; left out of the objective" if entry["unholdable"] else ""))
     peak = held["peak_applied_fin_max_rad"]
+    subset = "" if paper["n"] == held["n"] else f" (on the first {paper['n']})"
     lines.append(f"held-out ({held['n']} vehicles): objective {shown(held['objective'], '.4g')} against "
-                 f"{shown(paper['objective'], '.4g')} at the paper's values; ISE mean {shown(held['ise_mean'], '.1f')} "
+                 f"{shown(paper['objective'], '.4g')} at the paper's values{subset}; ISE mean {shown(held['ise_mean'], '.1f')} "
                  f"against {shown(paper['ise_mean'], '.1f')}; holdable vehicles stable "
                  f"{shown(held['holdable_stable_fraction'], '.4f')}; peak applied fin "
                  f"{shown(None if peak is None else math.degrees(peak), '.1f')} deg, at the limit "

@@ -64,13 +64,16 @@ class Search:
         names: the knobs a tune moves (they may differ from the family's own, as the PD's loop gains do).
         log_scaled: per knob, searched on a log scale (True) or a linear one.
         lower, upper, start: the default box and start.
-        build: (values, design, prepared, dt) -> the cascade at a point, `prepared` being what `prepare` made.
+        build: (values, design, prepared, dt, fixed) -> the cascade at a point, `prepared` being what `prepare`
+            made and `fixed` the values of the `fixed` knobs.
         prepare: (design, plant) -> what every point's cascade shares (the design model), or None.
         plants: the plants (`remus_jax.plants.run_plant.PLANTS` names) it is tuned on, or None for any.
         compared_with: the family of the published design a tuned point is compared with, at its defaults.
         paper_values: that design's values, as a tune's result reports them.
         baseline: the other published family the result compares with (its "baseline_<name>").
         other_forms: natural values -> extra result fields that write the point in another form, or None.
+        fixed: knobs a tune holds where the user sets them (the search does not move them), e.g. the PD's
+            rate filter.
     """
 
     names: tuple[str, ...]
@@ -86,6 +89,20 @@ class Search:
         default_factory=lambda: {"lam": PAPER_LAM, "lam_bar": PAPER_LAM_BAR})
     baseline: str = "pd"
     other_forms: Callable[[tuple], dict] | None = None
+    fixed: tuple["Knob", ...] = ()
+
+    def fixed_values(self, given: Mapping[str, float]) -> dict[str, float]:
+        """Every fixed knob's value: the given ones (checked), and the defaults; a key that is not a fixed
+        knob of this search is a `RemusValueError` naming those there are."""
+        names = tuple(knob.name for knob in self.fixed)
+        for key in given:
+            if key not in names:
+                raise RemusValueError(f"tuning.{key} is not a setting of this tune; it holds "
+                                      f"{', '.join(names) if names else 'none'}")
+        values = {knob.name: knob.default for knob in self.fixed} | dict(given)
+        for knob in self.fixed:
+            knob.check(values[knob.name])
+        return values
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +131,9 @@ KP = Knob("Kp", PRESTERO_KP, "--kp", "PD proportional gain Kp (default 0.21)")
 TAU_D = Knob("tau_d", PRESTERO_TAU_D, "--tau-d", "PD derivative time [s] (default 2)", "nonnegative")
 GAMMA = Knob("gamma", PRESTERO_GAMMA, "--gamma", "depth-loop gain gamma [rad/m] (default -1.3)")
 FILTER_N = Knob("N", 20.0, "--filter-n", "PD derivative filter N for pd_filtered (default 20)", "positive")
+RATE_FILTER = Knob("rate_filter", 0.0, "--rate-filter", "time constant T_f [s] of a first-order low-pass on the "
+                   "measured pitch rate q of the rate-fed PD (pd_rate, and the pd tune's loop gains); default 0: none",
+                   "nonnegative")
 
 
 def _h2(gain):
@@ -130,7 +150,7 @@ def _h2_heave(values, design, dt, plant, anti_windup):
 def _pd(derivative):
     def build(values, design, dt, plant, anti_windup):
         return pd_cascade(dt, values["Kp"], values["tau_d"], values["gamma"], derivative=derivative,
-                          N=values.get("N", FILTER_N.default))
+                          N=values.get("N", FILTER_N.default), rate_filter=values.get("rate_filter", 0.0))
     return build
 
 
@@ -141,14 +161,15 @@ def _as_pd(values) -> dict:
 
 
 H2_SEARCH = Search(("lam", "lam_bar"), (True, True), (0.1, 0.1), (100.0, 100.0), (PAPER_LAM, PAPER_LAM_BAR),
-                   lambda values, design, prepared, dt: h2_cascade(design, *values, dt))
+                   lambda values, design, prepared, dt, fixed: h2_cascade(design, *values, dt))
 PD_SEARCH = Search(("k_theta", "k_q", "k_z"), (False, True, True), (0.01, 0.01, 0.001), (1.0, 30.0, 10.0),
                    gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA),
-                   lambda values, design, prepared, dt: gains_cascade(*values), compared_with="pd_rate",
+                   lambda values, design, prepared, dt, fixed: gains_cascade(
+                       *values, rate_filter=fixed["rate_filter"], dt=dt), compared_with="pd_rate",
                    paper_values={"Kp": PRESTERO_KP, "tau_d": PRESTERO_TAU_D, "gamma": PRESTERO_GAMMA,
                                  "derivative": "rate", **dict(zip(("k_theta", "k_q", "k_z"), gains_of_pd(
                                      PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)))},
-                   baseline="h2", other_forms=_as_pd)
+                   baseline="h2", other_forms=_as_pd, fixed=(RATE_FILTER,))
 """The rate-PD tuned by its loop gains (k_theta, k_q, k_z), from Prestero's (Kp, tau_d, gamma) = (0.21, 2, -1.3).
 k_theta is searched on a linear scale, where the (Kp, tau_d, gamma) form grows gamma as 1/Kp; the box stops
 at 0.01, not 0, because the pitch command limit bounds the depth loop's demand at k_theta times the limit
@@ -156,7 +177,7 @@ at 0.01, not 0, because the pitch command limit bounds the depth loop's demand a
 Without a pitch command limit a box through 0 is allowed ([tuning] lower)."""
 H2_HEAVE_SEARCH = Search(
     ("lam", "lam_bar", "k_q"), (True, True, True), (0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q),
-    lambda values, design, heave, dt: h2_heave_cascade(heave, design, *values, dt),
+    lambda values, design, heave, dt, fixed: h2_heave_cascade(heave, design, *values, dt),
     prepare=design_heave_model, plants=("nonlinear",))
 """k_q starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not damped
 (`remus_jax.controllers.heave`)."""
@@ -167,7 +188,8 @@ FAMILIES: dict[str, Family] = {family.name: family for family in (
     Family("h2_heave", "a pitch-rate SAS k_q and eqs. (37)/(49) designed on the augmented heave-and-pitch "
            "model (`remus_jax.controllers.heave`)", (LAM, LAM_BAR, K_Q), _h2_heave, H2_HEAVE_SEARCH),
     Family("pd", "Prestero's cascade, the derivative on the error", (KP, TAU_D, GAMMA), _pd("error"), PD_SEARCH),
-    Family("pd_rate", "Prestero's cascade, the derivative on the measured rate q", (KP, TAU_D, GAMMA), _pd("rate")),
+    Family("pd_rate", "Prestero's cascade, the derivative on the measured rate q", (KP, TAU_D, GAMMA, RATE_FILTER),
+           _pd("rate")),
     Family("pd_filtered", "Prestero's cascade, the derivative filtered", (KP, TAU_D, GAMMA, FILTER_N),
            _pd("filtered")),
 )}
@@ -176,6 +198,9 @@ TUNABLE = tuple(name for name, family in FAMILIES.items() if family.search is no
 """The families a tune can search."""
 KNOBS: dict[str, Knob] = {knob.name: knob for family in FAMILIES.values() for knob in family.knobs}
 """Every family's knobs, by name (a knob shared by two families is one entry)."""
+FIXED_KNOBS: dict[str, Knob] = {knob.name: knob for family in FAMILIES.values() if family.search is not None
+                                for knob in family.search.fixed}
+"""The knobs a tune holds where the user sets them (`Search.fixed`), by name."""
 
 
 def family(name: str) -> Family:

@@ -3,6 +3,8 @@ written as its three loop gains (`gains_cascade`), regular where the pitch feedb
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from remus_jax.controllers.cascade import Cascade, LinearController, tustin
@@ -18,7 +20,8 @@ DERIVATIVES = ("error", "rate", "filtered")
 """How the PD pitch loop forms d(e_theta)/dt."""
 
 
-def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0) -> LinearController:
+def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0,
+             rate_filter: float = 0.0) -> LinearController:
     """Prestero's pitch loop, delta_s = -Kp (e_theta + tau_d d(e_theta)/dt).
 
     Args:
@@ -36,6 +39,8 @@ def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0
                 continuous loop loses stability at N = 12.2; see
                 tests/test_controllers.py); the default N = 20 is stable.
         N: derivative filter coefficient for "filtered", > 0.
+        rate_filter: for "rate", the time constant T_f [s] of a first-order low-pass on the measured
+            rate (`rate_feedback`); 0: none.
     """
     require_finite("Kp", Kp)
     require_positive("tau_d", tau_d, allow_zero=True)
@@ -54,13 +59,7 @@ def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0
             D=jnp.stack([-Kp * (1.0 + tau_d / dt), zero]),
         )
     if derivative == "rate":
-        return LinearController(
-            A=jnp.zeros((0, 0), dtype=Kp.dtype),
-            B=jnp.zeros((0, 2), dtype=Kp.dtype),
-            C=jnp.zeros((0,), dtype=Kp.dtype),
-            D=jnp.stack([-Kp, Kp * tau_d]),
-            uses_rate=True,
-        )
+        return rate_feedback(-Kp, Kp * tau_d, rate_filter, dt)
     require_positive("N", N)
     # -Kp (1 + tau_d s/(T_f s + 1)) = -Kp (1 + N) + Kp N / (T_f s + 1), T_f = tau_d / N.
     T_f = tau_d / N
@@ -71,6 +70,27 @@ def pd_pitch(Kp, tau_d, dt: float, *, derivative: str = "error", N: float = 20.0
         D=jnp.stack([-Kp * (1.0 + N), zero]),
         dt=dt,
     )
+
+
+def rate_feedback(error_gain, rate_gain, rate_filter: float, dt: float) -> LinearController:
+    """The pitch loop u = error_gain e + rate_gain q_f on the error e and the measured rate q, where
+    q_f = q / (T_f s + 1) is q through a first-order low-pass of time constant T_f = `rate_filter` [s],
+    sampled by Tustin (one state), or q itself for T_f = 0 (no state).
+
+    The rate gyro's white noise reaches the fin through the rate gain; the filter cuts the fin's noise
+    by about sqrt(dt / (2 T_f)) at the price of a phase lag atan(w T_f) at the loop's crossover w
+    (e.g. 0.2 s: 6 deg at 0.5 rad/s).
+    """
+    require_positive("rate_filter", rate_filter, allow_zero=True)
+    error_gain, rate_gain = jnp.asarray(error_gain, dtype=float), jnp.asarray(rate_gain, dtype=float)
+    zero = jnp.zeros_like(rate_gain)
+    if not float(rate_filter) > 0:
+        empty = (jnp.zeros((0, 0), rate_gain.dtype), jnp.zeros((0, 2), rate_gain.dtype), jnp.zeros((0,), rate_gain.dtype))
+        return LinearController(*empty, D=jnp.stack([error_gain, rate_gain]), uses_rate=True)
+    pole = 1.0 / float(rate_filter)
+    sampled = tustin(A=jnp.stack([jnp.stack([zero - pole])]), B=jnp.stack([jnp.stack([zero, zero + pole])]),
+                     C=jnp.stack([rate_gain]), D=jnp.stack([error_gain, zero]), dt=dt)
+    return dataclasses.replace(sampled, uses_rate=True)
 
 
 def p_depth(gamma) -> LinearController:
@@ -93,15 +113,19 @@ def pd_cascade(
     *,
     derivative: str = "error",
     N: float = 20.0,
+    rate_filter: float = 0.0,
 ) -> Cascade:
     """Prestero's cascade: PD pitch loop inside a proportional depth loop."""
-    return Cascade(pitch=pd_pitch(Kp, tau_d, dt, derivative=derivative, N=N), depth=p_depth(gamma))
+    return Cascade(pitch=pd_pitch(Kp, tau_d, dt, derivative=derivative, N=N, rate_filter=rate_filter),
+                   depth=p_depth(gamma))
 
 
-def gains_cascade(k_theta, k_q, k_z) -> Cascade:
+def gains_cascade(k_theta, k_q, k_z, *, rate_filter: float = 0.0, dt: float | None = None) -> Cascade:
     """The rate-PD inside a P depth loop written as its three loop gains,
 
         delta_s = k_theta (theta + d) + k_q q + k_z e_z,
+
+    q optionally through the low-pass of `rate_feedback` (time constant `rate_filter` [s], sampled at `dt`),
 
     regular where the pitch feedback k_theta goes to zero or below (the (Kp, tau_d, gamma) form has
     k_theta = Kp, k_q = Kp tau_d, k_z = -Kp gamma, so gamma grows as 1/Kp there). It is the cascade
@@ -114,8 +138,9 @@ def gains_cascade(k_theta, k_q, k_z) -> Cascade:
     for name, value in (("k_theta", k_theta), ("k_q", k_q), ("k_z", k_z)):
         require_finite(name, value)
     k_theta, k_q, k_z = (jnp.asarray(value, dtype=float) for value in (k_theta, k_q, k_z))
-    empty = (jnp.zeros((0, 0), k_q.dtype), jnp.zeros((0, 2), k_q.dtype), jnp.zeros((0,), k_q.dtype))
-    pitch = LinearController(*empty, D=jnp.stack([-jnp.ones_like(k_q), k_q]), uses_rate=True)
+    if float(rate_filter) > 0 and dt is None:
+        raise RemusValueError(f"a rate filter of {rate_filter} s needs the step dt to be sampled at")
+    pitch = rate_feedback(-jnp.ones_like(k_q), k_q, rate_filter, dt)
     return Cascade(pitch=pitch, depth=p_depth(-k_z), pitch_weight=k_theta)
 
 
