@@ -36,6 +36,12 @@ def rows(header: str) -> list[list[str]]:
     return table
 
 
+def knobs_of(controller: dict) -> dict:
+    """A recorded controller's knobs: `ControllerSpec.describe`'s fields, or the given (name, value) pairs a
+    result file records."""
+    return dict(controller["knobs"]) if "knobs" in controller else controller
+
+
 def number(cell: str) -> float:
     match = re.search(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", cell.replace("**", ""))
     return float(match.group()) if match else math.nan
@@ -87,10 +93,10 @@ def test_the_fleet_table_is_sixdof_fleet_json():
             assert number(cell) == pytest.approx(FLEET[controller][command][step]["stable_fraction"], abs=5e-4)
         assert int(heave_tumbled) == FLEET["H2 heave"]["guided"][step]["tumbled"]
         assert int(pd_tumbled) == FLEET["PD (rate)"]["guided"][step]["tumbled"]
-    assert FLEET["H2 heave"]["controller"]["k_q"] == pytest.approx(TUNED["k_q"], rel=1e-3)
+    assert knobs_of(FLEET["H2 heave"]["controller"])["k_q"] == pytest.approx(TUNED["k_q"], rel=1e-3)
     # The PD flown is where the default 6-DOF tune ends, in Prestero's form.
     default = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]["as_pd"]
-    pd = FLEET["PD (rate)"]["controller"]
+    pd = knobs_of(FLEET["PD (rate)"]["controller"])
     assert [pd["Kp"], pd["tau_d"], pd["gamma"]] == pytest.approx([default["Kp"], default["tau_d"], default["gamma"]],
                                                                  rel=1e-3)
 
@@ -357,3 +363,57 @@ def test_the_structure_probe_paragraph_is_its_result_file():
             f"k_theta = {best['k_theta']:.2f}; over {fleet['vehicles']} vehicles of the fleet the best worst-case Ms is "
             f"{worst['ms']:.2f}, at k_theta = {worst['k_theta']:.2f}") in text
     assert f"{nominal['meeting_goals']} and {fleet['meeting_goals']} grid points meet all four goals" in text
+
+
+def test_the_default_tunes_steps_table_is_their_steps_json():
+    steps = result("steps/default-tunes/steps.json")
+    table = rows("| step | default tune | stable")
+    assert len(table) == 6
+    for step, name, stable, overshoot, settling, p2p, pitch, saturated in table:
+        entry = steps["results"][step][name]["nonlinear"]
+        assert (stable == "yes") == entry["stable"]
+        assert number(overshoot) == pytest.approx(entry["overshoot_pct"], abs=0.051)
+        assert number(settling) == pytest.approx(entry["settling_s"], abs=0.051)
+        assert number(p2p) == pytest.approx(entry["tail_peak_to_peak_m"], rel=5e-3)
+        assert number(pitch) == pytest.approx(entry["peak_pitch_deg"], abs=0.051)
+        assert number(saturated) == pytest.approx(entry["saturated_s"], abs=0.051)
+    # The points flown are where the default tunes end.
+    runs = result("tune_time.json")["runs"]
+    pd, heave = runs["nonlinear cold"]["knobs"]["as_pd"], runs["nonlinear h2_heave cold"]["knobs"]
+    assert [value for _, value in steps["controllers"]["PD rate"]["knobs"]] == pytest.approx(
+        [pd["Kp"], pd["tau_d"], pd["gamma"]], rel=1e-3)
+    assert [value for _, value in steps["controllers"]["H2 heave"]["knobs"]] == pytest.approx(
+        [heave["lam"], heave["lam_bar"], heave["k_q"]], rel=1e-3)
+
+
+def test_the_rate_filter_table_is_rate_filter_json():
+    record = result("rate_filter.json")
+    table = rows("| rate filter T_f s | nominal Ms")
+    assert len(table) == len(record["rows"])
+    for cells, row in zip(table, record["rows"]):
+        margins = row["nominal_margins"]
+        assert number(cells[0]) == row["rate_filter_s"]
+        assert number(cells[1]) == pytest.approx(margins["ms"], abs=0.0051)
+        assert number(cells[2]) == pytest.approx(margins["phase_margin_deg"], abs=0.051)
+        assert cells[4] == f"{row['settle_noise_free']} of {record['vehicles']}"
+        assert number(cells[7]) == pytest.approx(row["fin_rate_rms_deg_s_p50"], abs=0.051)
+        assert int(cells[8]) == len(row["lose_depth_under_noise"])
+    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
+    assert record["point"] == {name: knobs[name] for name in ("k_theta", "k_q", "k_z")}
+
+
+def test_the_default_6dof_tune_paragraphs_are_tune_time_json():
+    runs = result("tune_time.json")["runs"]
+    text = " ".join(README.split())
+    pd, heave = runs["nonlinear cold"], runs["nonlinear h2_heave cold"]
+    goals = {goal["name"]: goal for goal in heave["goals"]}
+    assert (f"({heave['knobs']['lam']:.3f}, {heave['knobs']['lam_bar']:.2f}, {heave['knobs']['k_q']:.4f}), has a worst "
+            f"held-out Ms of {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg, DM "
+            f"{goals['delay_margin_s']['held_out']:.2f} s and a slowest decay of {goals['decay_rate_per_s']['held_out']:.4f}"
+            ) in text
+    assert f"{goals['holdable vehicles that do not settle']['held_out']} of 10,000 held-out vehicles do not settle" in text
+    assert f"It took {heave['process_wall_s']:.0f} s cold and exits with status {heave['exit_status']}" in text
+    goals = {goal["name"]: goal for goal in pd["goals"]}
+    assert (f"with worst held-out Ms {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg "
+            f"and DM {goals['delay_margin_s']['held_out']:.2f} s") in text
+    assert f"It took {pd['process_wall_s']:.0f} s cold" in text
