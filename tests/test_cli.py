@@ -16,6 +16,7 @@ def run(argv, capsys):
     return status, captured.out, captured.err
 
 
+@pytest.mark.slow
 def test_reproduce_writes_figure_and_metrics(tmp_path, capsys):
     status, out, _ = run(["reproduce", "--out", tmp_path, "--dt", 0.1, "--samples", 64], capsys)
     assert status == 0

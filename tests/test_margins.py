@@ -73,7 +73,6 @@ def test_ms_is_the_inverse_distance_to_minus_one_and_noise_gains_are_peaks():
 def test_worst_margins_are_over_the_fleet_and_differentiable():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 64)
 
-    @jax.jit
     def worst(log_params):
         cascade = h2_cascade(REMUS_NOMINAL, jnp.exp(log_params[0]), jnp.exp(log_params[1]), DT)
         return worst_margins(fleet_margins(vehicles, cascade, DT))
