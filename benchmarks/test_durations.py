@@ -2,7 +2,8 @@
 (`python -m pytest -m slow`), each in a fresh pytest process, with their slowest tests.
 
     python benchmarks/test_durations.py            # both suites
-    python benchmarks/test_durations.py --fast     # the fast suite only
+    python benchmarks/test_durations.py --fast     # the fast suite only (the slow one's record is kept)
+    python benchmarks/test_durations.py --slow     # the slow suite only (the fast one's record is kept)
 
 Writes benchmarks/results/test_durations.txt (the CPU, each suite's wall time, its counts and
 its 25 slowest tests), so the next change can be compared with this one. Run it on an idle
@@ -43,23 +44,44 @@ def run_suite(marker: str | None) -> dict:
             "wall_s": wall, "status": done.returncode, "closing": closing, "slowest": slowest[:SLOWEST]}
 
 
-def report(suites: dict[str, dict]) -> str:
-    lines = [f"Test suites on {describe()}; {time.strftime('%Y-%m-%d')}; written by benchmarks/test_durations.py", ""]
-    for name, suite in suites.items():
-        lines += [f"## {name}: `{suite['command']}`", "",
-                  f"wall time {suite['wall_s']:.1f} s ({suite['wall_s'] / 60:.2f} min), exit status {suite['status']}",
-                  f"{suite['closing']}", *suite["failed"], "", f"slowest {SLOWEST}:"] + suite["slowest"] + [""]
+SUITES = ("fast suite (the default)", "slow suite")
+
+
+def section(name: str, suite: dict) -> str:
+    """One suite's record, with the machine and the day it ran on."""
+    lines = [f"## {name}: `{suite['command']}`", "", f"on {describe()}; {time.strftime('%Y-%m-%d')}",
+             f"wall time {suite['wall_s']:.1f} s ({suite['wall_s'] / 60:.2f} min), exit status {suite['status']}",
+             f"{suite['closing']}", *suite["failed"], "", f"slowest {SLOWEST}:"] + suite["slowest"] + [""]
     return "\n".join(lines)
+
+
+def recorded_sections(text: str) -> dict[str, str]:
+    """The suites' sections of an earlier result file, by name."""
+    sections = {}
+    for part in text.split("\n## ")[1:]:
+        name = part.split(":", 1)[0]
+        sections[name] = "## " + part.rstrip("\n") + "\n"
+    return sections
+
+
+def report(sections: dict[str, str]) -> str:
+    header = "Test suites, each on the machine and day it names; written by benchmarks/test_durations.py\n"
+    return "\n".join([header] + [sections[name] for name in SUITES if name in sections])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fast", action="store_true", help="the fast suite only")
+    parser.add_argument("--slow", action="store_true", help="the slow suite only")
     args = parser.parse_args()
-    suites = {"fast suite (the default)": run_suite(None)}
+    suites = {}
+    if not args.slow:
+        suites[SUITES[0]] = run_suite(None)
     if not args.fast:
-        suites["slow suite"] = run_suite("slow")
-    text = report(suites)
+        suites[SUITES[1]] = run_suite("slow")
+    sections = recorded_sections(RESULT.read_text()) if RESULT.exists() else {}
+    sections |= {name: section(name, suite) for name, suite in suites.items()}
+    text = report(sections)
     RESULT.parent.mkdir(parents=True, exist_ok=True)
     partial = RESULT.with_suffix(".txt.partial")
     partial.write_text(text)
