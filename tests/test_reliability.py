@@ -293,6 +293,7 @@ def test_a_horizon_too_long_for_memory_is_refused_before_any_output(tmp_path, ca
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_fleet_of_99_percent_spreads_keeps_honest_statistics(tmp_path, capsys):
     # Near the sign change every parameter may take: many vehicles fail; they are counted and left out,
     # the statistics stay finite, and summary.json records the set the fleet was drawn from.
