@@ -184,10 +184,9 @@ def run_work(config: TuneConfig, result: Mapping, tangents: int) -> dict:
     counts as one more trajectory (in wall time it costs more: `benchmarks/results/gradient_cost.json`)."""
     search = result["primal_equivalent_simulations"]
     flown = len(result["start"].get("flown", ())) * min(START_VEHICLES, config.training_samples)
-    # The tuned point, the paper's values and the other baseline, on both fleets (the published ones on part
-    # of the held-out one).
-    summaries = (3 * config.training_samples + config.held_out_samples
-                 + 2 * config.reporting.baseline_size(config.run.plant.linearised, config.held_out_samples))
+    # The tuned point, the paper's values and the other baseline, on both fleets (the published ones on the
+    # part of the held-out one their summaries name).
+    summaries = 3 * config.training_samples + config.held_out_samples + 2 * result["paper_values"]["held_out"]["n"]
     report = sum(len(entry["steps"]) for entry in result["report"]["vehicles"].values())
     landscape = landscape_points(config) ** 2 * min(config.reporting.landscape_vehicles, config.training_samples) + 2
     work = {"search": search, "search_tangents_per_evaluation": tangents, "start": flown, "summaries": summaries,

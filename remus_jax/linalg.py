@@ -85,12 +85,7 @@ def solve(A: jax.Array, B: jax.Array) -> jax.Array:
     n = A.shape[-1]
     dtype = jnp.result_type(A, B)
     columns = B.reshape(n, -1)
-    work = jnp.concatenate([A.astype(dtype), columns.astype(dtype)], axis=1)
-    rows = jnp.arange(n)
-    for k in range(n):
-        work, _ = _pivot(work, rows, k)
-        factors = jnp.where(rows > k, work[:, k] / work[k, k], 0.0)
-        work = work - factors[:, None] * work[k][None, :]
+    work, _ = _eliminate(jnp.concatenate([A.astype(dtype), columns.astype(dtype)], axis=1), n)
     upper, right = work[:, :n], work[:, n:]
     solution = [None] * n
     for k in reversed(range(n)):
@@ -104,17 +99,23 @@ def solve(A: jax.Array, B: jax.Array) -> jax.Array:
 def det(A: jax.Array) -> jax.Array:
     """The determinant of a small square A (n static), by the elimination of `solve`."""
     n = A.shape[-1]
+    work, product = _eliminate(A, n)
+    for k in range(n):
+        product = product * work[k, k]
+    return product
+
+
+def _eliminate(work: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
+    """Forward elimination with partial pivoting on the first n columns of `work` (n rows): the upper
+    triangle, with the rows' right-hand sides alongside, and the sign of the row permutation."""
     rows = jnp.arange(n)
-    work, sign = A, jnp.ones((), A.dtype)
+    sign = jnp.ones((), work.dtype)
     for k in range(n):
         work, moved = _pivot(work, rows, k)
         sign = jnp.where(moved, -sign, sign)
         factors = jnp.where(rows > k, work[:, k] / work[k, k], 0.0)
         work = work - factors[:, None] * work[k][None, :]
-    product = sign
-    for k in range(n):
-        product = product * work[k, k]
-    return product
+    return work, sign
 
 
 def _pivot(work: jax.Array, rows: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
