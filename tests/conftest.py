@@ -6,6 +6,11 @@ instead of compiling them again (the user's own cache is never touched). Compile
 stay in memory across tests and modules; they are released only when the process nears the
 kernel's limit on memory mappings (each XLA:CPU program holds about 15), where XLA's
 compiler was seen to crash.
+
+The fast suite (`-m "not slow"`, the default) compiles its programs at LLVM's lowest optimisation level
+(`FAST_SUITE_XLA_FLAG`): most of its time is compiling programs it runs once, on short horizons. The
+same HLO gives the same results up to rounding (every tolerance holds, to 1e-12 where a test asks).
+The slow suite, which runs the long and multi-process jobs, compiles as a user's run does.
 """
 
 import atexit
@@ -50,6 +55,19 @@ def _mappings() -> int:
 
 MAX_WORKERS = 4
 """`-n auto` starts one pytest worker per core, at most this many (each holds its own JAX)."""
+
+
+FAST_SUITE_XLA_FLAG = "--xla_backend_optimization_level=0"
+"""Added to XLA_FLAGS for the fast suite (about a fifth less wall time on 2 cores), unless XLA_FLAGS
+already sets an optimisation level."""
+
+
+def pytest_configure(config):
+    # Before any test module is imported, so before XLA's CPU backend reads XLA_FLAGS; the xdist workers
+    # and the subprocesses the tests start inherit it.
+    flags = os.environ.get("XLA_FLAGS", "")
+    if config.getoption("markexpr", "") == "not slow" and "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {FAST_SUITE_XLA_FLAG}".strip()
 
 
 def pytest_xdist_auto_num_workers(config):

@@ -177,22 +177,25 @@ def test_frequency_responses_match_python_control():
 
 def test_robust_margins_at_paper_values():
     dt = 0.01
-    cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, dt)
     omega = jnp.logspace(-4, 1.5, 400)
-    corners = uncertainty_responses(REMUS_NOMINAL, corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), cascade, dt, omega)
-    margins = {k: float(v) for k, v in robust_margins(corners).items()}
+
+    @jax.jit
+    def margins_at(lam):
+        responses = uncertainty_responses(REMUS_NOMINAL, corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL),
+                                          h2_cascade(REMUS_NOMINAL, lam, 15.8, dt), dt, omega)
+        return robust_margins(responses)
+
+    margins = {k: float(v) for k, v in margins_at(10.2).items()}
     # At w -> 0, |T| = 1 and Delta_m = max |K~/K - 1| = 1.2 / 0.75 - 1 over the corners.
     assert margins["pitch_max_T_Delta"] == pytest.approx(0.6, abs=1e-3)
     assert margins["depth_max_T_Delta"] < 1.0
 
     def margin(lam):
-        responses = uncertainty_responses(REMUS_NOMINAL, corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL),
-                                          h2_cascade(REMUS_NOMINAL, lam, 15.8, dt), dt, omega)
-        return robust_margins(responses)["depth_max_T_Delta"]
+        return margins_at(lam)["depth_max_T_Delta"]
 
     h = 1e-5
     fd = (margin(10.2 + h) - margin(10.2 - h)) / (2 * h)
-    assert float(jax.grad(margin)(10.2)) == pytest.approx(float(fd), rel=1e-5)
+    assert float(jax.jit(jax.grad(margin))(10.2)) == pytest.approx(float(fd), rel=1e-5)
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ from tuning.problem import fleet_evaluation, goal_function, margin_plants, tunin
 RNG = np.random.default_rng(7)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 6, 12])
+@pytest.mark.parametrize("n", [1, pytest.param(2, marks=pytest.mark.slow), 3, pytest.param(6, marks=pytest.mark.slow), 12])
 @pytest.mark.parametrize("complex_matrix", [False, True])
 def test_solve_and_det_agree_with_numpy(n, complex_matrix):
     A = RNG.normal(size=(n, n)) + (1j * RNG.normal(size=(n, n)) if complex_matrix else 0.0)

@@ -73,22 +73,26 @@ def test_ms_is_the_inverse_distance_to_minus_one_and_noise_gains_are_peaks():
 def test_worst_margins_are_over_the_fleet_and_differentiable():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 64)
 
+    names = ("ms", "phase_margin_deg", "delay_margin_s")
+
+    @jax.jit
     def worst(log_params):
         cascade = h2_cascade(REMUS_NOMINAL, jnp.exp(log_params[0]), jnp.exp(log_params[1]), DT)
-        return worst_margins(fleet_margins(vehicles, cascade, DT))
+        values = worst_margins(fleet_margins(vehicles, cascade, DT))
+        return jnp.stack([values[name] for name in names])
 
     point = jnp.log(jnp.array([2.0, 4.0]))
-    values = worst(point)
+    values = dict(zip(names, np.asarray(worst(point))))
     per_vehicle = fleet_margins(vehicles, h2_cascade(REMUS_NOMINAL, 2.0, 4.0, DT), DT)
     assert float(values["ms"]) == pytest.approx(float(np.max(per_vehicle.ms)))
     assert float(values["phase_margin_deg"]) == pytest.approx(float(np.min(per_vehicle.phase_margin_deg)))
-    for name in ("ms", "phase_margin_deg", "delay_margin_s"):
-        gradient = jax.grad(lambda p: worst(p)[name])(point)
-        step = 1e-5
-        numeric = [(float(worst(point + step * e)[name]) - float(worst(point - step * e)[name])) / (2 * step)
-                   for e in np.eye(2)]
-        # Central differences against the interpolated crossings: 1e-3 relative.
-        np.testing.assert_allclose(np.asarray(gradient), numeric, rtol=1e-3, atol=1e-6, err_msg=name)
+    gradients = np.asarray(jax.jit(jax.jacfwd(worst))(point))
+    step = 1e-5
+    numeric = np.stack([(np.asarray(worst(point + step * e)) - np.asarray(worst(point - step * e))) / (2 * step)
+                        for e in np.eye(2)], axis=1)
+    # Central differences against the interpolated crossings: 1e-3 relative.
+    for row, name in enumerate(names):
+        np.testing.assert_allclose(gradients[row], numeric[row], rtol=1e-3, atol=1e-6, err_msg=name)
 
 
 def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():

@@ -200,6 +200,12 @@ def six_dof_params(vehicle: Vehicle, base: SixDofParams, nominal: Vehicle = REMU
         X_prop=base.X_prop * (vehicle.U / nominal.U) ** 2)
 
 
+@jax.jit
+def _inverse_masses(params: SixDofParams) -> jax.Array:
+    """inv(mass_matrix) of every vehicle of a batch, as one program."""
+    return jax.vmap(lambda p: invert(mass_matrix(p)))(params)
+
+
 def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limit: float | None = None) -> FlyingVehicle:
     """Trim every vehicle of a batch (or one); the result is what the nonlinear rollout takes.
 
@@ -214,7 +220,7 @@ def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limi
     trims = trim_fleet(params, fin_limit=fin_limit)
     result = FlyingVehicle(
         params=params,
-        inverse_mass=jax.vmap(lambda p: invert(mass_matrix(p)))(params),
+        inverse_mass=_inverse_masses(params),
         x0=trims.x,
         inputs0=trims.inputs,
         tau=batch.tau,

@@ -32,8 +32,9 @@ def heave_model(vehicle) -> LinearPlant:
     return LinearPlant(linear.A[index][:, index], linear.B[index, 0], 1, 2, 3, vehicle.x0[..., 0])
 
 
+@jax.jit
 def heave_fleet(vehicles) -> LinearPlant:
-    """`heave_model` of every vehicle of a batch of trimmed 6-DOF vehicles (leading axis n)."""
+    """`heave_model` of every vehicle of a batch of trimmed 6-DOF vehicles (leading axis n), as one program."""
     return jax.vmap(heave_model)(vehicles)
 
 
