@@ -14,6 +14,7 @@ import numpy as np
 
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
+from remus_jax.chunks import in_chunks
 from remus_jax.analysis.closed_loop import fleet_spectral_radii, spectral_radii
 from remus_jax.delay import is_whole
 from remus_jax.analysis.statistics import fleet_summary
@@ -102,19 +103,21 @@ def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int |
     `simulated`, those vehicles' full linearisations at trim (`remus_jax.plants.flight_model`), which keep the
     surge, heave and roll the depth-plane model drops.
 
-    In pieces of `chunk_size` vehicles (default: all at once), so that fleets of several sizes share
-    one compiled program; the margins are per vehicle, the same in pieces."""
+    In pieces of `chunk_size` vehicles (default: all at once) on the depth plane, and of
+    `remus_jax.chunks.CHUNK` on a linearised plant, so that fleets of several sizes share one compiled
+    program; the margins are per vehicle, the same in pieces."""
     count = batch_size(vehicles)
+    if plant.linearised:
+        # On the host (a fleet sharded over the CPU devices would need cross-device reductions here), in pieces
+        # of one size, the last padded: every fleet then shares the program of each cascade's structure.
+        return in_chunks(lambda piece: fleet_plant_margins(plant.margin_plants(piece), piece.tau, cascade, dt),
+                         jax.tree_util.tree_map(np.asarray, simulated))
     size = count if chunk_size is None else min(chunk_size, count)
     if size < count:
-        each = [classical_margins(take(vehicles, piece), None if simulated is None else take(simulated, piece),
-                                  cascade, dt, plant=plant) for piece in pieces(count, size)]
+        each = [classical_margins(take(vehicles, piece), None, cascade, dt, plant=plant)
+                for piece in pieces(count, size)]
         return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each)
-    if not plant.linearised:
-        return fleet_margins(vehicles, cascade, dt)
-    # On the host: a fleet sharded over the CPU devices would need cross-device reductions here.
-    host = jax.tree_util.tree_map(np.asarray, simulated)
-    return fleet_plant_margins(plant.margin_plants(host), host.tau, cascade, dt)
+    return fleet_margins(vehicles, cascade, dt)
 
 
 def margin_count(vehicles, plant: RunPlant = DEPTH_PLANE) -> int:
@@ -135,9 +138,8 @@ def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_00
     steps = int(round(float(taus[0]) / scenario.dt))
     if not plant.linearised:
         return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size)
-    host = jax.tree_util.tree_map(np.asarray, flown)
-    return np.concatenate([spectral_radii(plant.margin_plants(take(host, piece)), cascade, scenario.dt, steps)
-                           for piece in pieces(batch_size(host), chunk_size)])
+    return np.asarray(in_chunks(lambda piece: spectral_radii(plant.margin_plants(piece), cascade, scenario.dt, steps),
+                                jax.tree_util.tree_map(np.asarray, flown)))
 
 
 def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000,

@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -77,22 +78,42 @@ def stabilising_start(problem, plants: LinearPlant, taus, dt: float, box, points
 
 
 def _sweep(problem, plants: LinearPlant, steps: int, dt: float, box, points: int):
-    """(params, worst radius) of every designable point of a grid with `points` per knob (log or linear, as
-    the box searches each knob), smallest radius first, and the number of grid points."""
+    """(params, worst radius) of the designable points of a grid with `points` per knob (log or linear, as
+    the box searches each knob), smallest radius first, and the number of grid points.
+
+    The design is one compiled program for the whole grid. Inside it a design cannot refuse a point (e.g.
+    an SAS gain that leaves the pitch model unstable), so every point that could be used is designed again
+    eagerly, where it can: each stable one, and where none is stable, the best until one is designable.
+    A point whose loop is not finite is left out."""
     axes = [(np.geomspace if log else np.linspace)(low, high, points + 2)[1:-1]
             for low, high, log in zip(box.lower, box.upper, box.scales)]
+    design = jax.jit(lambda theta: problem.cascade(theta, dt))
     ranked, total = [], 0
     for point in itertools.product(*axes):
         total += 1
-        try:
-            radius = worst_radius(problem, plants, steps, dt, problem.encode(point))
-        except RemusValueError:
-            continue  # a point the design refuses (e.g. an SAS gain that leaves the pitch model unstable)
-        ranked.append((tuple(float(v) for v in point), radius))
-    if not ranked:
-        raise RemusValueError("no point of the stabilising sweep gives a controller that can be designed")
+        radius = float(np.max(spectral_radii(plants, design(problem.encode(point)), dt, steps)))
+        if np.isfinite(radius):
+            ranked.append((tuple(float(v) for v in point), radius))
     ranked.sort(key=lambda entry: entry[1])
-    return ranked, total
+    checked, found_one = [], False
+    for entry in ranked:
+        if entry[1] >= 1.0 and found_one:
+            checked.append(entry)
+            continue
+        if _designable(problem, entry[0], dt):
+            checked.append(entry)
+            found_one = True
+    if not checked:
+        raise RemusValueError("no point of the stabilising sweep gives a controller that can be designed")
+    return checked, total
+
+
+def _designable(problem, point: tuple[float, ...], dt: float) -> bool:
+    try:
+        problem.cascade(problem.encode(point), dt)
+    except RemusValueError:
+        return False
+    return True
 
 
 PHASE_ONE_ITERATIONS = 20

@@ -126,9 +126,14 @@ def _matrices(plants: LinearPlant, cascade: Cascade, dt: float, delay_steps: int
 
 
 def spectral_radii(plants: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> np.ndarray:
-    """`spectral_radius` of the loop around every plant of a batch (leading axis n), (n,)."""
+    """`spectral_radius` of the loop around every plant of a batch (leading axis n), (n,); inf for a loop whose
+    one-step map is not finite (a design that failed), which has no eigenvalues."""
     matrices = np.asarray(_matrices(plants, cascade, dt, delay_steps), dtype=float)
-    return np.max(np.abs(np.linalg.eigvals(matrices)), axis=-1)
+    finite = np.all(np.isfinite(matrices), axis=(-2, -1))
+    radii = np.full(matrices.shape[0], np.inf)
+    if finite.any():
+        radii[finite] = np.max(np.abs(np.linalg.eigvals(matrices[finite])), axis=-1)
+    return radii
 
 
 _plant_models = jax.jit(jax.vmap(depth_plane_model))

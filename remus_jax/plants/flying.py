@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from remus_jax.chunks import in_chunks
 from remus_jax.costs import DIVERGED_PITCH
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import DelayLine, is_whole
@@ -109,7 +110,7 @@ class NonlinearPlant:
 
     def margin_plants(self, simulated: "FlyingVehicle") -> LinearPlant:
         """Each vehicle's full linearisation at trim (`remus_jax.plants.flight_model`), of a batch or of one."""
-        return flight_fleet(simulated) if np.ndim(simulated.tau) else flight_model(simulated)
+        return in_chunks(flight_fleet, simulated) if np.ndim(simulated.tau) else flight_model(simulated)
 
     @property
     def flight_plant(self) -> "NonlinearPlant":
@@ -220,7 +221,7 @@ def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limi
     trims = trim_fleet(params, fin_limit=fin_limit)
     result = FlyingVehicle(
         params=params,
-        inverse_mass=_inverse_masses(params),
+        inverse_mass=in_chunks(_inverse_masses, params),
         x0=trims.x,
         inputs0=trims.inputs,
         tau=batch.tau,

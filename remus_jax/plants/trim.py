@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from remus_jax.chunks import in_chunks
 from remus_jax.linalg import solve
 from remus_jax.plants.sixdof import SixDofParams, derivative, forces, mass_matrix
 from remus_jax.validation import RemusValueError
@@ -90,7 +91,7 @@ def trim_fleet(params: SixDofParams, *, fin_limit: float | None = None) -> Trim:
         raise fail(bad, f"cannot trim the vehicle: straight, level flight needs a forward thrust > 0 against "
                         f"the axial drag X_u|u| = {drag[bad[0]]:g}")
     guess = jnp.zeros((thrust.shape[0], 7)).at[:, 0].set(jnp.sqrt(thrust / -drag))
-    unknowns, residual = _newton_fleet(params, guess)
+    unknowns, residual = in_chunks(lambda pair: _newton_fleet(*pair), (params, guess))
     worst = np.max(np.abs(np.asarray(residual)), axis=1)
     failed = np.flatnonzero(~(worst < residual_tolerance(unknowns.dtype)) | ~(np.asarray(unknowns[:, 0]) > 0))
     if failed.size:

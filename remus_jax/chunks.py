@@ -1,0 +1,40 @@
+"""Batches in pieces of one fixed size, so one compiled program serves a batch of any size.
+
+A jitted function of a batch compiles once per batch size. A tune trims, linearises and takes the
+margins of fleets of 1, 16, 256, 272, 1000 and 10,000 vehicles, and each size would cost a compile of a
+few seconds. `in_chunks` runs such a function on pieces of exactly `size` vehicles, the last padded with
+copies of its last vehicle, and drops the padding from the result. It works on concrete batches, on the
+host; inside a traced function, call the batched function itself.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, TypeVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Result = TypeVar("Result")
+
+CHUNK = 256
+"""The piece size the 6-DOF trim, linearisation and margins use."""
+
+
+def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK, *args) -> Result:
+    """`function(batch, *args)` for a `function` that maps each vehicle of `batch` (a pytree whose leaves lead
+    with the batch axis) on its own, computed on pieces of exactly `size` vehicles and joined."""
+    leaves = jax.tree_util.tree_leaves(batch)
+    total = int(np.shape(leaves[0])[0])
+    if total == 0:
+        return function(batch, *args)
+    host = jax.tree_util.tree_map(np.asarray, batch)
+    results = []
+    for start in range(0, total, size):
+        index = np.minimum(np.arange(start, start + size), total - 1)
+        piece = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf[index]), host)
+        kept = min(size, total - start)
+        results.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:kept], function(piece, *args)))
+    if len(results) == 1:
+        return jax.tree_util.tree_map(jnp.asarray, results[0])
+    return jax.tree_util.tree_map(lambda *parts: jnp.asarray(np.concatenate(parts)), *results)
