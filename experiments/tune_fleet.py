@@ -12,7 +12,6 @@ import numpy as np
 
 from experiments.batch import classical_margins, fleet_report, margin_count
 from experiments.tune_config import TuneConfig
-from remus_jax.plants.authority import steady_fin
 from remus_jax.costs import RunningCosts
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
@@ -61,14 +60,13 @@ def held_out_part(fleet: Fleet, count: int) -> Fleet:
 
 
 def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
-    """How many vehicles of a fleet no controller can hold at depth (steady fin beyond the limit)."""
-    fin = np.abs(np.atleast_1d(steady_fin(fleet.vehicles, config.run.scenario)))
-    count = int(np.sum(~fleet.include))
-    return {"n": int(fin.size), "unholdable": count, "fraction": count / fin.size,
-            "steady_fin_max_deg": float(np.degrees(fin.max())),
-            "fin_limit_deg": None if config.run.scenario.fin_limit is None else math.degrees(
-                config.run.scenario.fin_limit),
-            "assessed": fleet.assessed}
+    """How many vehicles of a fleet no controller can hold at depth (`RunPlant.holdable`), and why
+    (`RunPlant.authority`)."""
+    count, n = int(np.sum(~fleet.include)), int(len(fleet.include))
+    limit = config.run.scenario.fin_limit
+    measured = config.run.plant.authority(fleet.vehicles, config.run.scenario) if fleet.assessed else {}
+    return {"n": n, "unholdable": count, "fraction": count / n, **measured,
+            "fin_limit_deg": None if limit is None else math.degrees(limit), "assessed": fleet.assessed}
 
 
 _objective = jax.jit(lambda costs, penalties, objective, include: fleet_objective(costs, penalties, objective,

@@ -13,7 +13,7 @@ from remus_jax.plants.authority import GLIDE_RATE_STEP, glide_envelope
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.plants.flying import NonlinearPlant, fly
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
-from remus_jax.scenario import REMUS_FIN_LIMIT
+from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT
 from remus_jax.plants.sixdof import derivative
 from remus_jax.plants.trim import Trim, steady_glides
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, corner_vehicles
@@ -108,6 +108,24 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
     assert not stable and depth > 15.0 and fin == pytest.approx(-REMUS_FIN_LIMIT)
     stable, depth, fin = ends[0.02]
     assert stable and depth == pytest.approx(5.0, abs=0.01) and abs(fin) < REMUS_FIN_LIMIT
+
+
+def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_plant():
+    """`NonlinearPlant.holdable`: the slowest corner holds no steady 0.05 m/s descent within the fin, so no
+    controller can follow that guidance; it can follow 0.02 m/s, and the nominal vehicle both. The verdict is
+    the glide envelope's at the guided rate."""
+    jax.config.update("jax_enable_x64", True)
+    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)
+    plant = NonlinearPlant()
+    envelope = glide_envelope(fly(pair, plant, fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)["descent"]
+    for rate, expected in ((0.05, [True, False]), (0.02, [True, True])):
+        scenario = DEPLOYMENT.replace(reference_rate=rate)
+        held = plant.holdable(pair, scenario)
+        assert held.tolist() == expected == (envelope >= rate - 1e-9).tolist()
+        assert f"{rate:g} m/s" in plant.authority(pair, scenario)["why"]
+    # A bare step has no guided rate, and without a fin limit any glide is held: neither is assessed.
+    assert plant.holdable(pair, DEPLOYMENT) is None
+    assert plant.holdable(pair, DEPLOYMENT.replace(reference_rate=0.05, fin_limit=None)) is None
 
 
 @pytest.mark.slow

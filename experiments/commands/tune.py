@@ -178,11 +178,11 @@ def summary_lines(config, result: dict) -> str:
         lines.append(f"remus-jax: warning: the tuned point is on the box: {'; '.join(result['active_bounds'])}")
     for fleet, entry in result["authority"].items():
         if not entry["assessed"]:
-            lines.append(f"{fleet}: which vehicles the fin can hold is not assessed on the 6-DOF plant")
+            lines.append(f"{fleet}: which vehicles the fin can hold is not assessed here (no guided depth change or "
+                         f"no fin limit on the 6-DOF plant)")
         elif entry["fin_limit_deg"] is not None:
             lines.append(f"{fleet}: {entry['unholdable']} of {entry['n']} vehicles ({100 * entry['fraction']:.1f}%) "
-                         f"cannot hold depth with any controller (steady fin up to {entry['steady_fin_max_deg']:.1f} "
-                         f"deg against the {entry['fin_limit_deg']:g} deg limit)"
+                         f"cannot hold depth with any controller ({entry['why']})"
                          + ("; left out of the objective" if entry["unholdable"] else ""))
     peak = held["peak_applied_fin_max_rad"]
     subset = "" if paper["n"] == held["n"] else f" (on the first {paper['n']})"

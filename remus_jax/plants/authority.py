@@ -13,6 +13,11 @@ them out of its objective. For the paper's unit disturbance (1 rad) this is 6-15
 over its uncertainty set, so a few percent of its vehicles are beyond the REMUS's
 13.6 deg. With the true pitch in the kinematics, d only corrupts the measurement and
 needs no steady fin.
+
+On the 6-DOF plant the balance is the glide's (`glide_envelope`): a positively buoyant vehicle slows
+as it descends and its fins lose authority, so the slowest vehicles of the paper's set (0.9 U) hold
+no steady descent at the guidance's 0.05 m/s within the fin. `follows_guidance` finds them; the
+6-DOF plant counts them as not holdable (`remus_jax.plants.flying.NonlinearPlant.holdable`).
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import numpy as np
 
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.plants.trim import Trim, residual_tolerance, steady_glides
+from remus_jax.chunks import in_chunks
+from remus_jax.plants.trim import Glides, Trim, residual_tolerance, steady_glides
 
 
 def steady_fin(vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
@@ -66,16 +72,13 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
         is not held), per vehicle; "descent_fin": the stern plane [rad] of the fastest held
         descent; "rates": the descent rates traced.
     """
-    if np.ndim(vehicles.x0) == 1:
-        vehicles = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], vehicles)
+    vehicles = _as_batch(vehicles)
     rates = np.arange(1, int(round(top / step)) + 1) * step
     level = Trim(vehicles.x0, vehicles.inputs0)
     result = {"rates": rates}
     for name, sign in (("descent", 1.0), ("climb", -1.0)):
         glides = steady_glides(vehicles.params, level, sign * rates)
-        fins = np.max(np.abs(np.asarray(glides.inputs)), axis=-1)
-        residual = np.asarray(glides.residual)
-        held = np.cumprod((residual < residual_tolerance(residual.dtype)) & (fins <= fin_limit), axis=1).astype(bool)
+        held = _held(glides, fin_limit)
         count = held.sum(axis=1)
         result[name] = count * step
         if name == "descent":
@@ -83,3 +86,40 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
             fastest = np.take_along_axis(stern, np.maximum(count - 1, 0)[:, None], axis=1)[:, 0]
             result["descent_fin"] = np.where(count > 0, fastest, np.asarray(vehicles.inputs0)[:, 0])
     return result
+
+
+def follows_guidance(vehicles, scenario: Scenario, *, step: float = GLIDE_RATE_STEP) -> np.ndarray | None:
+    """True for each trimmed 6-DOF vehicle that can fly the scenario's guided depth change as a steady glide:
+    the glide at its commanded depth rate (`reference_rate`, descending for a deeper reference) and every
+    slower one exist and need fins within the fin limit (`glide_envelope`'s test, traced up to that rate
+    in steps of `step`). A vehicle that cannot holds no such glide with any controller: it runs out of fin,
+    pitches past the glide and dives. None where the scenario has no ramp or no fin limit (not assessed).
+
+    In pieces of `remus_jax.chunks.CHUNK` vehicles, one compiled program for any fleet."""
+    rate = scenario.reference_rate
+    if rate is None or scenario.fin_limit is None or scenario.reference_depth == 0:
+        return None
+    vehicles = _as_batch(vehicles)
+    count = max(1, int(np.ceil(rate / step - 1e-9)))
+    rates = np.sign(scenario.reference_depth) * np.minimum(np.arange(1, count + 1) * step, rate)
+
+    def held(piece):
+        glides = steady_glides(piece.params, Trim(piece.x0, piece.inputs0), jnp.asarray(rates))
+        return glides.residual, glides.inputs
+
+    residual, inputs = in_chunks(held, vehicles)
+    return _held(Glides(rates, None, inputs, residual), scenario.fin_limit)[:, -1]
+
+
+def _as_batch(vehicles):
+    if np.ndim(vehicles.x0) == 1:
+        return jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], vehicles)
+    return vehicles
+
+
+def _held(glides: Glides, fin_limit: float) -> np.ndarray:
+    """(n, m): whether each glide and every slower one of its vehicle exist (a residual within
+    `remus_jax.plants.trim.residual_tolerance`) and need fins within `fin_limit`."""
+    fins = np.max(np.abs(np.asarray(glides.inputs)), axis=-1)
+    residual = np.asarray(glides.residual)
+    return np.cumprod((residual < residual_tolerance(residual.dtype)) & (fins <= fin_limit), axis=1).astype(bool)

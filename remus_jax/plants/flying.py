@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.chunks import in_chunks
+from remus_jax.plants.authority import follows_guidance
 from remus_jax.costs import DIVERGED_PITCH
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import DelayLine, is_whole
@@ -103,10 +104,20 @@ class NonlinearPlant:
                                   f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
                                   f"or a dt that divides tau")
 
-    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> None:
-        """Not assessed: the depth-plane balance of `remus_jax.plants.authority.holdable` does not describe the 6-DOF
-        vehicle, whose glide envelope does (`remus_jax.plants.authority.glide_envelope`)."""
-        return None
+    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray | None:
+        """The vehicles that can fly the scenario's guided depth change as a steady glide within its fin limit
+        (`remus_jax.plants.authority.follows_guidance`); None (not assessed) for a bare step or no fin limit.
+        The depth-plane balance of `remus_jax.plants.authority.holdable` does not describe the 6-DOF vehicle,
+        whose glide envelope does."""
+        return follows_guidance(self.fly(vehicles, fin_limit=scenario.fin_limit), scenario)
+
+    def authority(self, vehicles: Vehicle, scenario: Scenario) -> dict:
+        rate, limit = scenario.reference_rate, scenario.fin_limit
+        if rate is None or limit is None:
+            return {"why": None}
+        way = "descent" if scenario.reference_depth > 0 else "climb"
+        return {"guided_rate_m_s": rate,
+                "why": f"no steady {way} at the guided {rate:g} m/s within the {math.degrees(limit):g} deg fin"}
 
     def margin_plants(self, simulated: "FlyingVehicle") -> LinearPlant:
         """Each vehicle's full linearisation at trim (`remus_jax.plants.flight_model`), of a batch or of one."""

@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Protocol
 import jax
 import numpy as np
 
-from remus_jax.plants.authority import holdable
+from remus_jax.plants.authority import holdable, steady_fin
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
 from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import Vehicle
@@ -51,6 +51,10 @@ class RunPlant(Protocol):
         """Which vehicles any controller could hold at depth (`remus_jax.plants.authority`), or None where the plant
         does not assess it."""
 
+    def authority(self, vehicles: Vehicle, scenario: Scenario) -> dict:
+        """What `holdable` measured, for a report: "why", the phrase that says why a vehicle is not holdable,
+        and the measure's values."""
+
     def margin_plants(self, simulated) -> LinearPlant:
         """The linear models of `simulated` (a batch or one) at trim: where `linearised`, the ones its classical
         margins and loop growth are judged on."""
@@ -79,6 +83,11 @@ class DepthPlanePlant:
 
     def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
         return holdable(vehicles, scenario)
+
+    def authority(self, vehicles: Vehicle, scenario: Scenario) -> dict:
+        top = float(np.degrees(np.max(np.abs(np.atleast_1d(steady_fin(vehicles, scenario))))))
+        limit = "no" if scenario.fin_limit is None else f"the {np.degrees(scenario.fin_limit):g} deg"
+        return {"steady_fin_max_deg": top, "why": f"steady fin up to {top:.1f} deg against {limit} limit"}
 
     def margin_plants(self, simulated: Vehicle) -> LinearPlant:
         """Eq. (8) itself (`remus_jax.plants.linear.depth_plane_model`); its margins are taken on the vehicles
