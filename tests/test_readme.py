@@ -417,3 +417,23 @@ def test_the_default_6dof_tune_paragraphs_are_tune_time_json():
     assert (f"with worst held-out Ms {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg "
             f"and DM {goals['delay_margin_s']['held_out']:.2f} s") in text
     assert f"It took {pd['process_wall_s']:.0f} s cold" in text
+
+
+def test_the_guidance_rate_table_is_guidance_rate_json():
+    record = result("guidance_rate.json")
+    table = rows("| guidance rate m/s | not holdable")
+    assert len(table) == len(record["rows"])
+    for cells, row in zip(table, record["rows"]):
+        assert number(cells[0]) == row["reference_rate_m_s"]
+        assert [int(cell) for cell in cells[1:4]] == [row["not_holdable"], row["holdable_not_settling_noise_free"],
+                                                     row["holdable_losing_depth_under_noise"]]
+        assert number(cells[4]) == pytest.approx(row["holdable_depth_band_m"]["p50"], abs=0.00051)
+        assert number(cells[5]) == pytest.approx(row["holdable_depth_band_m"]["p95"], abs=0.00051)
+        speed, fin = row["failing_speed_m_s"], row["failing_trim_fin_deg"]
+        assert cells[6] == f"{speed['min']:.3f} to {speed['max']:.3f}" and cells[7] == f"{fin['min']:.2f} to {fin['max']:.2f}"
+    first = record["rows"][0]
+    text = " ".join(README.split())
+    assert (f"{first['holdable_not_settling_noise_free']} holdable vehicles do not settle noise-free and "
+            f"{first['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
+    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
+    assert record["point"] == {name: knobs[name] for name in ("k_theta", "k_q", "k_z")}
