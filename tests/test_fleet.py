@@ -124,7 +124,7 @@ def test_unstable_vehicles_are_flagged_and_excluded():
         stable = jax.lax.stop_gradient(is_stable(result))
         return jnp.sum(jnp.where(stable, result.ise, 0.0)) / jnp.sum(stable)
 
-    assert np.isfinite(float(jax.grad(masked_mean)(10.2)))
+    assert np.isfinite(float(jax.jit(jax.grad(masked_mean))(10.2)))
 
 
 def test_grid_over_controller_settings():

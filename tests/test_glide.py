@@ -111,17 +111,15 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
 
 
 def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_plant():
-    """`NonlinearPlant.holdable`: the slowest corner holds no steady 0.05 m/s descent within the fin, so no
-    controller can follow that guidance; it can follow 0.02 m/s, and the nominal vehicle both. The verdict is
-    the glide envelope's at the guided rate."""
+    """`NonlinearPlant.holdable`: the slowest corner holds no steady 0.05 m/s descent within the fin (its glide
+    envelope ends at 0.025 m/s, `test_the_slowest_corner_descends_least_and_every_corner_is_held`), so no
+    controller can follow that guidance; it can follow 0.02 m/s, and the nominal vehicle (0.21 m/s) both."""
     jax.config.update("jax_enable_x64", True)
     pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)
     plant = NonlinearPlant()
-    envelope = glide_envelope(fly(pair, plant, fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)["descent"]
     for rate, expected in ((0.05, [True, False]), (0.02, [True, True])):
         scenario = DEPLOYMENT.replace(reference_rate=rate)
-        held = plant.holdable(pair, scenario)
-        assert held.tolist() == expected == (envelope >= rate - 1e-9).tolist()
+        assert plant.holdable(pair, scenario).tolist() == expected
         assert f"{rate:g} m/s" in plant.authority(pair, scenario)["why"]
     # A bare step has no guided rate, and without a fin limit any glide is held: neither is assessed.
     assert plant.holdable(pair, DEPLOYMENT) is None

@@ -130,13 +130,14 @@ def test_fin_limits():
 def test_gradients_match_central_differences():
     scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=100.0, depth_disturbance_time=150.0)
 
+    @jax.jit
     def cost(lam, lam_bar, M_q, tau):
         vehicle = REMUS_NOMINAL.replace(M_q=M_q, tau=tau)
         trajectory = rollout_jit(vehicle, h2_cascade(REMUS_NOMINAL, lam, lam_bar, scenario.dt), scenario, DelayLine(8))
         return jnp.sum(trajectory.e_z**2) * scenario.dt
 
     point = (10.2, 15.8, -6.87, 0.43)
-    grads = jax.grad(cost, argnums=(0, 1, 2, 3))(*point)
+    grads = jax.jit(jax.grad(cost, argnums=(0, 1, 2, 3)))(*point)
     for i, h in enumerate((1e-5, 1e-5, 1e-6, 1e-7)):
         up = list(point); up[i] += h
         down = list(point); down[i] -= h

@@ -88,11 +88,16 @@ def glide_envelope(vehicles, fin_limit: float, *, top: float = 0.5, step: float 
     return result
 
 
-def follows_guidance(vehicles, scenario: Scenario, *, step: float = GLIDE_RATE_STEP) -> np.ndarray | None:
+GUIDANCE_GLIDES = 10
+"""`follows_guidance` traces this many glides, evenly spaced up to the guided rate (one compiled program for
+any rate)."""
+
+
+def follows_guidance(vehicles, scenario: Scenario) -> np.ndarray | None:
     """True for each trimmed 6-DOF vehicle that can fly the scenario's guided depth change as a steady glide:
     the glide at its commanded depth rate (`reference_rate`, descending for a deeper reference) and every
-    slower one exist and need fins within the fin limit (`glide_envelope`'s test, traced up to that rate
-    in steps of `step`). A vehicle that cannot holds no such glide with any controller: it runs out of fin,
+    slower one exist and need fins within the fin limit (`glide_envelope`'s test, traced at `GUIDANCE_GLIDES`
+    rates up to that one). A vehicle that cannot holds no such glide with any controller: it runs out of fin,
     pitches past the glide and dives. None where the scenario has no ramp or no fin limit (not assessed).
 
     In pieces of `remus_jax.chunks.CHUNK` vehicles, one compiled program for any fleet."""
@@ -100,8 +105,7 @@ def follows_guidance(vehicles, scenario: Scenario, *, step: float = GLIDE_RATE_S
     if rate is None or scenario.fin_limit is None or scenario.reference_depth == 0:
         return None
     vehicles = _as_batch(vehicles)
-    count = max(1, int(np.ceil(rate / step - 1e-9)))
-    rates = np.sign(scenario.reference_depth) * np.minimum(np.arange(1, count + 1) * step, rate)
+    rates = np.sign(scenario.reference_depth) * rate * np.arange(1, GUIDANCE_GLIDES + 1) / GUIDANCE_GLIDES
 
     def held(piece):
         glides = steady_glides(piece.params, Trim(piece.x0, piece.inputs0), jnp.asarray(rates))
