@@ -126,6 +126,21 @@ def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_
     assert plant.holdable(pair, DEPLOYMENT.replace(reference_rate=0.05, fin_limit=None)) is None
 
 
+def test_a_6dof_tune_reports_the_vehicles_that_cannot_follow_its_guidance():
+    from experiments.tune_config import TuneConfig
+    from experiments.tune_fleet import Fleet, authority_report
+
+    jax.config.update("jax_enable_x64", True)
+    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)
+    scenario = DEPLOYMENT.replace(reference_rate=0.05)
+    config = TuneConfig(run=RunConfig(scenario=scenario, plant=NonlinearPlant()))
+    held = config.run.plant.holdable(pair, scenario)
+    report = authority_report(config, Fleet(pair, None, held, None, True))
+    assert (report["n"], report["unholdable"], report["fraction"]) == (2, 1, 0.5)
+    assert report["guided_rate_m_s"] == 0.05 and report["fin_limit_deg"] == pytest.approx(13.6)
+    assert report["why"] == "no steady descent at the guided 0.05 m/s within the 13.6 deg fin"
+
+
 @pytest.mark.slow
 def test_the_envelope_in_float32_is_the_float64_one():
     """The default precision of fleets: the glide's residual tolerance follows the dtype, as the trim's."""
