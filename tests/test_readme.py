@@ -437,3 +437,20 @@ def test_the_guidance_rate_table_is_guidance_rate_json():
             f"{first['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
     knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
     assert record["point"] == {name: knobs[name] for name in ("k_theta", "k_q", "k_z")}
+
+
+def test_the_heave_velocity_table_is_its_probe_file():
+    record = result("heave_velocity_probe.json")
+    table = rows("| c rad/m | k_w rad per m/s")
+    assert len(table) == len(record["rows"])
+    for cells, row in zip(table, record["rows"]):
+        knobs = row["knobs"]
+        assert number(cells[0]) == row["ratio_rad_per_m"]
+        assert number(cells[1]) == pytest.approx(row["k_w_rad_per_m_s"], abs=5e-4)
+        assert cells[2] == f"({knobs['k_theta']:.4f}, {knobs['k_q']:.3f}, {knobs['k_z']:.4f})"
+        for cell, name, tolerance in ((cells[3], "largest_violation", 5e-4), (cells[4], "ms", 5e-3),
+                                      (cells[5], "phase_margin_deg", 0.05), (cells[6], "delay_margin_s", 5e-3),
+                                      (cells[7], "decay_rate_per_s", 5e-5)):
+            assert number(cell) == pytest.approx(row[name], abs=tolerance * 1.01), name
+    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
+    assert record["start"] == pytest.approx({name: knobs[name] for name in ("k_theta", "k_q", "k_z")})
