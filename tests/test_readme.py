@@ -386,11 +386,22 @@ def test_the_default_tunes_steps_table_is_their_steps_json():
         [heave["lam"], heave["lam_bar"], heave["k_q"]], rel=1e-3)
 
 
-def test_the_rate_filter_table_is_rate_filter_json():
-    record = result("rate_filter.json")
-    table = rows("| rate filter T_f s | nominal Ms")
+def table_of_rows(name: str, header: str) -> tuple[dict, list]:
+    """A result file's record and its "rows" paired with the table under `header`, one table row each."""
+    record, table = result(name), rows(header)
     assert len(table) == len(record["rows"])
-    for cells, row in zip(table, record["rows"]):
+    return record, list(zip(table, record["rows"]))
+
+
+def default_pd_gains() -> dict:
+    """The loop gains where the default 6-DOF PD tune ends (tune_time.json), which the 6-DOF benchmarks fly."""
+    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
+    return {name: knobs[name] for name in ("k_theta", "k_q", "k_z")}
+
+
+def test_the_rate_filter_table_is_rate_filter_json():
+    record, pairs = table_of_rows("rate_filter.json", "| rate filter T_f s | nominal Ms")
+    for cells, row in pairs:
         margins = row["nominal_margins"]
         assert number(cells[0]) == row["rate_filter_s"]
         assert number(cells[1]) == pytest.approx(margins["ms"], abs=0.0051)
@@ -398,8 +409,7 @@ def test_the_rate_filter_table_is_rate_filter_json():
         assert cells[4] == f"{row['settle_noise_free']} of {record['vehicles']}"
         assert number(cells[7]) == pytest.approx(row["fin_rate_rms_deg_s_p50"], abs=0.051)
         assert int(cells[8]) == len(row["lose_depth_under_noise"])
-    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
-    assert record["point"] == {name: knobs[name] for name in ("k_theta", "k_q", "k_z")}
+    assert record["point"] == default_pd_gains()
 
 
 def test_the_default_6dof_tune_paragraphs_are_tune_time_json():
@@ -420,10 +430,8 @@ def test_the_default_6dof_tune_paragraphs_are_tune_time_json():
 
 
 def test_the_guidance_rate_table_is_guidance_rate_json():
-    record = result("guidance_rate.json")
-    table = rows("| guidance rate m/s | not holdable")
-    assert len(table) == len(record["rows"])
-    for cells, row in zip(table, record["rows"]):
+    record, pairs = table_of_rows("guidance_rate.json", "| guidance rate m/s | not holdable")
+    for cells, row in pairs:
         assert number(cells[0]) == row["reference_rate_m_s"]
         assert [int(cell) for cell in cells[1:4]] == [row["not_holdable"], row["holdable_not_settling_noise_free"],
                                                      row["holdable_losing_depth_under_noise"]]
@@ -435,15 +443,12 @@ def test_the_guidance_rate_table_is_guidance_rate_json():
     text = " ".join(README.split())
     assert (f"{first['holdable_not_settling_noise_free']} holdable vehicles do not settle noise-free and "
             f"{first['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
-    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
-    assert record["point"] == {name: knobs[name] for name in ("k_theta", "k_q", "k_z")}
+    assert record["point"] == default_pd_gains()
 
 
 def test_the_heave_velocity_table_is_its_probe_file():
-    record = result("heave_velocity_probe.json")
-    table = rows("| c rad/m | k_w rad per m/s")
-    assert len(table) == len(record["rows"])
-    for cells, row in zip(table, record["rows"]):
+    record, pairs = table_of_rows("heave_velocity_probe.json", "| c rad/m | k_w rad per m/s")
+    for cells, row in pairs:
         knobs = row["knobs"]
         assert number(cells[0]) == row["ratio_rad_per_m"]
         assert number(cells[1]) == pytest.approx(row["k_w_rad_per_m_s"], abs=5e-4)
@@ -452,5 +457,4 @@ def test_the_heave_velocity_table_is_its_probe_file():
                                       (cells[5], "phase_margin_deg", 0.05), (cells[6], "delay_margin_s", 5e-3),
                                       (cells[7], "decay_rate_per_s", 5e-5)):
             assert number(cell) == pytest.approx(row[name], abs=tolerance * 1.01), name
-    knobs = result("tune_time.json")["runs"]["nonlinear cold"]["knobs"]
-    assert record["start"] == pytest.approx({name: knobs[name] for name in ("k_theta", "k_q", "k_z")})
+    assert record["start"] == pytest.approx(default_pd_gains())
