@@ -37,9 +37,8 @@ def rows(header: str) -> list[list[str]]:
 
 
 def knobs_of(controller: dict) -> dict:
-    """A recorded controller's knobs: `ControllerSpec.describe`'s fields, or the given (name, value) pairs a
-    result file records."""
-    return dict(controller["knobs"]) if "knobs" in controller else controller
+    """A recorded controller's knobs: the (name, value) pairs a result file records (`ControllerSpec.describe`)."""
+    return dict(controller["knobs"])
 
 
 def number(cell: str) -> float:
@@ -58,7 +57,7 @@ def test_the_6dof_steps_table_is_steps_json():
         assert number(p2p) == pytest.approx(entry["tail_peak_to_peak_m"], rel=5e-3, abs=5e-4)
         if settling != "never":
             assert number(settling) == pytest.approx(entry["settling_s"], abs=0.051)
-    heave, pd = STEPS["controllers"]["H2 heave"], STEPS["controllers"]["PD rate"]
+    heave, pd = knobs_of(STEPS["controllers"]["H2 heave"]), knobs_of(STEPS["controllers"]["PD rate"])
     assert [heave["lam"], heave["lam_bar"], heave["k_q"]] == pytest.approx(
         [TUNED["lam"], TUNED["lam_bar"], TUNED["k_q"]], rel=1e-3)
     assert [pd["Kp"], pd["tau_d"], pd["gamma"]] == pytest.approx(
