@@ -55,7 +55,7 @@ def main() -> None:
     for rate in RATES:
         noisy = DEPLOYMENT.replace(reference_rate=rate)
         quiet = noisy.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
-        holdable = plant.holdable(vehicles, noisy)
+        holdable = plant.holdable(flying, noisy)
         settles = np.asarray(evaluate_fleet(flying, cascade, quiet)["stable"], bool)
         loud = evaluate_fleet(flying, cascade, noisy)
         band = np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)

@@ -37,7 +37,8 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     """The fleet of `count` vehicles drawn with `seed` from the run's uncertainty set (the paper's by default)."""
     uncertainty = config.run.uncertainty_set
     vehicles = sample_vehicles(uncertainty, config.run.vehicle, jax.random.key(seed), count)
-    holds = config.run.plant.holdable(vehicles, config.run.scenario)
+    simulated = config.run.simulated(vehicles)
+    holds = config.run.plant.holdable(simulated, config.run.scenario)
     subset = take(vehicles, np.arange(min(config.margin_samples, count)))
     corners = corner_vehicles(uncertainty, config.run.vehicle)
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
@@ -45,7 +46,7 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
         # E.g. the 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
         margin_vehicles = margin_plants(config.run.plant.margin_plants(config.run.simulated(margin_vehicles)),
                                         margin_vehicles.tau, config.run.scenario.dt)
-    return Fleet(vehicles, config.run.simulated(vehicles), np.ones(count, bool) if holds is None else holds,
+    return Fleet(vehicles, simulated, np.ones(count, bool) if holds is None else holds,
                  margin_vehicles, holds is not None)
 
 
@@ -64,7 +65,7 @@ def authority_report(config: TuneConfig, fleet: Fleet) -> dict:
     (`RunPlant.authority`)."""
     count, n = int(np.sum(~fleet.include)), int(len(fleet.include))
     limit = config.run.scenario.fin_limit
-    measured = config.run.plant.authority(fleet.vehicles, config.run.scenario) if fleet.assessed else {}
+    measured = config.run.plant.authority(fleet.simulated, config.run.scenario) if fleet.assessed else {}
     return {"n": n, "unholdable": count, "fraction": count / n, **measured,
             "fin_limit_deg": None if limit is None else math.degrees(limit), "assessed": fleet.assessed}
 

@@ -21,20 +21,20 @@ CHUNK = 256
 """The piece size the 6-DOF trim, linearisation and margins use."""
 
 
-def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK, *args) -> Result:
-    """`function(batch, *args)` for a `function` that maps each vehicle of `batch` (a pytree whose leaves lead
+def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK) -> Result:
+    """`function(batch)` for a `function` that maps each vehicle of `batch` (a pytree whose leaves lead
     with the batch axis) on its own, computed on pieces of exactly `size` vehicles and joined."""
     leaves = jax.tree_util.tree_leaves(batch)
     total = int(np.shape(leaves[0])[0])
     if total == 0:
-        return function(batch, *args)
+        return function(batch)
     host = jax.tree_util.tree_map(np.asarray, batch)
     results = []
     for start in range(0, total, size):
         index = np.minimum(np.arange(start, start + size), total - 1)
         piece = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf[index]), host)
         kept = min(size, total - start)
-        results.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:kept], function(piece, *args)))
+        results.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:kept], function(piece)))
     if len(results) == 1:
         return jax.tree_util.tree_map(jnp.asarray, results[0])
     return jax.tree_util.tree_map(lambda *parts: jnp.asarray(np.concatenate(parts)), *results)

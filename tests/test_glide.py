@@ -115,8 +115,9 @@ def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_
     envelope ends at 0.025 m/s, `test_the_slowest_corner_descends_least_and_every_corner_is_held`), so no
     controller can follow that guidance; it can follow 0.02 m/s, and the nominal vehicle (0.21 m/s) both."""
     jax.config.update("jax_enable_x64", True)
-    pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)
     plant = NonlinearPlant()
+    pair = fly(jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW), plant,
+               fin_limit=REMUS_FIN_LIMIT)
     for rate, expected in ((0.05, [True, False]), (0.02, [True, True])):
         scenario = DEPLOYMENT.replace(reference_rate=rate)
         assert plant.holdable(pair, scenario).tolist() == expected
@@ -134,8 +135,9 @@ def test_a_6dof_tune_reports_the_vehicles_that_cannot_follow_its_guidance():
     pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)
     scenario = DEPLOYMENT.replace(reference_rate=0.05)
     config = TuneConfig(run=RunConfig(scenario=scenario, plant=NonlinearPlant()))
-    held = config.run.plant.holdable(pair, scenario)
-    report = authority_report(config, Fleet(pair, None, held, None, True))
+    flown = config.run.simulated(pair)
+    held = config.run.plant.holdable(flown, scenario)
+    report = authority_report(config, Fleet(pair, flown, held, None, True))
     assert (report["n"], report["unholdable"], report["fraction"]) == (2, 1, 0.5)
     assert report["guided_rate_m_s"] == 0.05 and report["fin_limit_deg"] == pytest.approx(13.6)
     assert report["why"] == "no steady descent at the guided 0.05 m/s within the 13.6 deg fin"

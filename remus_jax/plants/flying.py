@@ -104,14 +104,14 @@ class NonlinearPlant:
                                   f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
                                   f"or a dt that divides tau")
 
-    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray | None:
-        """The vehicles that can fly the scenario's guided depth change as a steady glide within its fin limit
-        (`remus_jax.plants.authority.follows_guidance`); None (not assessed) for a bare step or no fin limit.
+    def holdable(self, simulated: "FlyingVehicle", scenario: Scenario) -> np.ndarray | None:
+        """The trimmed vehicles that can fly the scenario's guided depth change as a steady glide within its fin
+        limit (`remus_jax.plants.authority.follows_guidance`); None (not assessed) for a bare step or no fin limit.
         The depth-plane balance of `remus_jax.plants.authority.holdable` does not describe the 6-DOF vehicle,
         whose glide envelope does."""
-        return follows_guidance(self.fly(vehicles, fin_limit=scenario.fin_limit), scenario)
+        return follows_guidance(simulated, scenario)
 
-    def authority(self, vehicles: Vehicle, scenario: Scenario) -> dict:
+    def authority(self, simulated: "FlyingVehicle", scenario: Scenario) -> dict:
         rate, limit = scenario.reference_rate, scenario.fin_limit
         if rate is None or limit is None:
             return {"why": None}

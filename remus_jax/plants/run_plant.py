@@ -47,11 +47,11 @@ class RunPlant(Protocol):
     def check_delay(self, tau: float, dt: float) -> None:
         """Raise `RemusValueError` for a delay this plant cannot take at this step."""
 
-    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray | None:
-        """Which vehicles any controller could hold at depth (`remus_jax.plants.authority`), or None where the plant
-        does not assess it."""
+    def holdable(self, simulated, scenario: Scenario) -> np.ndarray | None:
+        """Which of the vehicles `fly` gave (`simulated`) any controller could hold at depth
+        (`remus_jax.plants.authority`), or None where the plant does not assess it."""
 
-    def authority(self, vehicles: Vehicle, scenario: Scenario) -> dict:
+    def authority(self, simulated, scenario: Scenario) -> dict:
         """What `holdable` measured, for a report: "why", the phrase that says why a vehicle is not holdable,
         and the measure's values."""
 
@@ -81,11 +81,11 @@ class DepthPlanePlant:
     def check_delay(self, tau: float, dt: float) -> None:
         """Any delay: a fraction of a step is sampled exactly (`remus_jax.plants.depth_plane.discretize`)."""
 
-    def holdable(self, vehicles: Vehicle, scenario: Scenario) -> np.ndarray:
-        return holdable(vehicles, scenario)
+    def holdable(self, simulated: Vehicle, scenario: Scenario) -> np.ndarray:
+        return holdable(simulated, scenario)
 
-    def authority(self, vehicles: Vehicle, scenario: Scenario) -> dict:
-        top = float(np.degrees(np.max(np.abs(np.atleast_1d(steady_fin(vehicles, scenario))))))
+    def authority(self, simulated: Vehicle, scenario: Scenario) -> dict:
+        top = float(np.degrees(np.max(np.abs(np.atleast_1d(steady_fin(simulated, scenario))))))
         limit = "no" if scenario.fin_limit is None else f"the {np.degrees(scenario.fin_limit):g} deg"
         return {"steady_fin_max_deg": top, "why": f"steady fin up to {top:.1f} deg against {limit} limit"}
 
