@@ -1,16 +1,19 @@
-"""Which held-out vehicles the default 6-DOF PD holds, against the guidance's descent rate.
+"""Which held-out vehicles the default 6-DOF PD holds, against the guidance: its rate, fixed or paced by the fin.
 
-    python benchmarks/guidance_rate.py     # about a minute on 2 cores
+    python benchmarks/guidance_rate.py     # about 3 minutes on 2 cores
 
-The 6-DOF tune flies its 5 m depth change ramped at 0.05 m/s (`experiments.tune_config.GUIDANCE_RATE`). A vehicle that
-holds no steady descent at that rate within the 13.6 deg fin cannot follow it with any controller
-(`remus_jax.plants.authority.follows_guidance`): the tune counts it as not holdable. At the default 6-DOF PD
-tune's point (benchmarks/results/tune_time.json, "nonlinear cold"), on the tune's held-out fleet (10,000 vehicles
-of the paper's set, seed 1), in the deployment scenario ramped at each rate:
+The 6-DOF tune flies its 5 m depth change ramped at 0.05 m/s (`remus_jax.scenario.GUIDANCE_RATE`), paced by
+the fin's reserve (`GUIDANCE_RESERVE`, `Scenario.guidance_reserve`): the ramp slows where a vehicle's low-passed
+fin comes within 2 deg of the 13.6 deg limit. At a fixed rate, a vehicle that holds no steady descent at that
+rate within the fin cannot follow it with any controller (`remus_jax.plants.authority.follows_guidance`); the
+tune counts it as not holdable. At the default 6-DOF PD tune's point (benchmarks/results/tune_time.json,
+"nonlinear cold"), on the tune's held-out fleet (10,000 vehicles of the paper's set, seed 1), in the
+deployment scenario ramped at each rate, fixed and paced:
 - how many vehicles are not holdable;
 - of the holdable ones, how many do not settle noise-free, and how many lose their depth under the deployment
   noise (a band over 1 m in the last 60 s), with the depth band they hold;
-- the speed U and the level-trim fin of the vehicles that fail, against the fleet's.
+- the speed U and the level-trim fin of the vehicles that fail, against the fleet's;
+- paced: how long the command takes to reach 5 m (noise-free), over the vehicles it slows.
 Writes benchmarks/results/guidance_rate.json.
 """
 
@@ -20,7 +23,10 @@ import json
 import sys
 from pathlib import Path
 
+import dataclasses
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -28,19 +34,60 @@ from machine import cpu  # noqa: E402
 
 from experiments.outputs import write_json  # noqa: E402
 from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehicles  # noqa: E402
+from remus_jax.chunks import in_chunks  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
-from remus_jax.fleet import evaluate_fleet  # noqa: E402
+from remus_jax.fleet import evaluate_fleet, fleet_delay_line  # noqa: E402
 from remus_jax.plants.flying import NonlinearPlant  # noqa: E402
+from remus_jax.scenario import GUIDANCE_RESERVE  # noqa: E402
+from remus_jax.simulate import rollout  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "guidance_rate.json"
-RATES = (0.05, 0.04, 0.03, 0.02)
+GUIDES = ((0.05, None), (0.04, None), (0.03, None), (0.02, None), (0.05, GUIDANCE_RESERVE))
+"""(rate m/s, fin reserve rad or None for a fixed rate) of each row."""
 VEHICLES, SEED = 10_000, 1
 LOST_BAND_M = 1.0
 
 
+@dataclasses.dataclass(frozen=True)
+class Reached:
+    """A `remus_jax.simulate.Fold`: the first time [s] the depth command reaches `depth` (inf: never)."""
+
+    depth: float
+
+    def init(self, dtype):
+        return jnp.full((), jnp.inf, dtype)
+
+    def update(self, first, sample, t):
+        return jnp.where(jnp.isinf(first) & (jnp.abs(sample.z_d) >= abs(self.depth)), t, first)
+
+
+def reach_times(flying, cascade, scenario) -> np.ndarray:
+    """When each vehicle's command reaches the scenario's depth, by the `lax.scan` rollout (the kernel folds only
+    the costs)."""
+    delay, fold = fleet_delay_line(flying, scenario), Reached(scenario.reference_depth)
+    run = jax.jit(jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold)))
+    return np.asarray(in_chunks(run, flying), float)
+
+
 def spread(values: np.ndarray) -> dict | None:
     return None if values.size == 0 else {"min": float(values.min()), "max": float(values.max())}
+
+
+def paced_reach(flying, cascade, scenario, trim_fin: np.ndarray) -> dict:
+    """When the paced command reaches its depth: the fixed ramp's time for a vehicle it does not slow, later for
+    one it does. Flown for the vehicles trimmed past 9 deg of fin (the others never come within the reserve)."""
+    fixed_s = abs(scenario.reference_depth) / scenario.reference_rate
+    some = np.flatnonzero(trim_fin > 9.0)
+    times = reach_times(jax.tree_util.tree_map(lambda leaf: leaf[some] if np.ndim(leaf) else leaf, flying),
+                        cascade, scenario)
+    slowed = times > fixed_s + 1.0
+    return {"fixed_ramp_s": fixed_s, "flown": int(some.size), "slowed": int(slowed.sum()),
+            "never": int(np.sum(~np.isfinite(times))),
+            "slowed_s": {key: float(np.percentile(times[slowed], q)) for key, q in (("p50", 50), ("p95", 95),
+                                                                                   ("max", 100))}
+            if slowed.any() else None,
+            "slowed_trim_fin_deg": spread(trim_fin[some][slowed])}
 
 
 def main() -> None:
@@ -52,8 +99,8 @@ def main() -> None:
     trim_fin = np.degrees(np.abs(np.asarray(flying.inputs0)[:, 0]))
     speed = np.asarray(vehicles.U, float)
     rows = []
-    for rate in RATES:
-        noisy = DEPLOYMENT.replace(reference_rate=rate)
+    for rate, reserve in GUIDES:
+        noisy = DEPLOYMENT.replace(reference_rate=rate, guidance_reserve=reserve)
         quiet = noisy.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
         holdable = plant.holdable(flying, noisy)
         settles = np.asarray(evaluate_fleet(flying, cascade, quiet)["stable"], bool)
@@ -63,6 +110,7 @@ def main() -> None:
         failing = ~holdable | unsettled | lost
         rows.append({
             "reference_rate_m_s": rate,
+            "guidance_reserve_deg": None if reserve is None else float(np.degrees(reserve)),
             "not_holdable": int(np.sum(~holdable)),
             "not_holdable_that_settle_noise_free": int(np.sum(settles & ~holdable)),
             "holdable_not_settling_noise_free": int(np.sum(unsettled)),
@@ -72,7 +120,9 @@ def main() -> None:
             "failing_speed_m_s": spread(speed[failing]),
             "failing_trim_fin_deg": spread(trim_fin[failing]),
         })
-        print(f"{rate:g} m/s: {rows[-1]['not_holdable']} not holdable; of the holdable, "
+        if reserve is not None:
+            rows[-1]["reach_s"] = paced_reach(flying, cascade, quiet, trim_fin)
+        print(f"{rate:g} m/s {'paced' if reserve else 'fixed'}: {rows[-1]['not_holdable']} not holdable; of the holdable, "
               f"{rows[-1]['holdable_not_settling_noise_free']} do not settle noise-free and "
               f"{rows[-1]['holdable_losing_depth_under_noise']} lose their depth under noise")
     write_json(RESULT, {

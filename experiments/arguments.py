@@ -84,6 +84,10 @@ def limit_arguments(group, *, defaults: tuple[str, str, str]) -> None:
     group.add_argument("--reference-rate", type=limit, default=argparse.SUPPRESS, metavar="M_S",
                        help="ramp the depth command at this rate [m/s], or none for a step (default: a step, "
                             "except `steps`, which ramps at remus_jax.scenario.GUIDANCE_RATE)")
+    group.add_argument("--guidance-reserve-deg", type=limit, default=argparse.SUPPRESS, metavar="DEG",
+                       help="slow the ramp where the fin's low-passed angle comes within this of its limit [deg], "
+                            "or none for a fixed rate (default: none, except a 6-DOF tune, which paces its ramp "
+                            "within remus_jax.scenario.GUIDANCE_RESERVE, 2 deg)")
 
 
 def scenario_choice(group, *, default: str) -> None:
@@ -178,7 +182,8 @@ def limit_changes(args: argparse.Namespace) -> dict:
 _SCENARIO_FLAGS = (("fin_limit_deg", "fin_limit", math.radians, "no limit"),
                    ("fin_rate_limit_deg_s", "fin_rate_limit", math.radians, "no limit"),
                    ("pitch_limit_deg", "pitch_command_limit", math.radians, "no limit"),
-                   ("reference_rate", "reference_rate", float, "a step"))
+                   ("reference_rate", "reference_rate", float, "a step"),
+                   ("guidance_reserve_deg", "guidance_reserve", math.radians, "a fixed rate"))
 """(flag, Scenario field, conversion to SI, what 'none' means) of the flags `limit_changes` reads."""
 
 

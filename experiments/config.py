@@ -9,6 +9,7 @@ A configuration file has up to five tables; every key is optional:
     fin_rate_limit_deg_s = 30.0
     pitch_command_limit_deg = 30.0
     reference_rate = 0.05           # m/s: the depth command ramps (false: a step)
+    guidance_reserve_deg = 2.0      # the ramp slows within this of the fin limit (false: a fixed rate)
     noise_depth = 0.02              # m; noise_pitch_deg, noise_rate_deg_s; noise_seed
 
     [vehicle]       # coefficients of the simulated vehicle (Table 1 by default)
@@ -52,10 +53,10 @@ from experiments.controller_spec import CONTROLLER_KEYS, ControllerSpec
 
 _DEGREE_KEYS = {"fin_limit_deg": "fin_limit", "fin_rate_limit_deg_s": "fin_rate_limit",
                 "pitch_command_limit_deg": "pitch_command_limit", "noise_pitch_deg": "noise_pitch",
-                "noise_rate_deg_s": "noise_rate"}
+                "noise_rate_deg_s": "noise_rate", "guidance_reserve_deg": "guidance_reserve"}
 
 
-_OPTIONAL_KEYS = ("fin_limit_deg", "fin_rate_limit_deg_s", "pitch_command_limit_deg")
+_OPTIONAL_KEYS = ("fin_limit_deg", "fin_rate_limit_deg_s", "pitch_command_limit_deg", "guidance_reserve_deg")
 """Degree keys that `false` switches off."""
 
 
@@ -184,7 +185,7 @@ def _scenario_settings(table: Mapping[str, Any]) -> dict[str, Any]:
         elif key in _DEGREE_KEYS:
             degrees = number("scenario", key, value)
             if degrees < 0 or (degrees == 0 and key in _OPTIONAL_KEYS):
-                allowed = "> 0, or false for no limit" if key in _OPTIONAL_KEYS else ">= 0"
+                allowed = "> 0, or false for none" if key in _OPTIONAL_KEYS else ">= 0"
                 raise RemusValueError(f"scenario.{key} = {degrees:g} is not allowed; it must be {allowed}")
             settings[_DEGREE_KEYS[key]] = math.radians(degrees)
         else:

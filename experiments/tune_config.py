@@ -30,7 +30,7 @@ from typing import Any, Mapping
 from experiments import outputs
 from experiments.config import RunConfig, SEED_LIMIT, build_config, check_keys, number, read_toml, whole
 from remus_jax.controllers.families import FIXED_KNOBS, searched
-from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, REMUS_FIN_LIMIT, Scenario
+from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, GUIDANCE_RESERVE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL_NAMES, Goals
 from tuning.objective import Box, Objective
@@ -323,7 +323,9 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
     `SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
     `SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a
     vehicle's guidance issues it (a bare 5 m step asks some vehicles of the fleet for a descent past
-    their glide envelope, `remus_jax.plants.authority`, which traps them in a dive whatever the controller)."""
+    their glide envelope, `remus_jax.plants.authority`, which traps them in a dive whatever the controller),
+    the ramp paced by the fin's reserve (`GUIDANCE_RESERVE`): a vehicle trimmed near its fin limit
+    descends as fast as its fin holds with that reserve, not faster."""
     if not config.run.plant.linearised:
         return config
     if "training_samples" not in given:
@@ -332,10 +334,12 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
         config = dataclasses.replace(config, max_outer=SIXDOF_MAX_OUTER)
     if "decay_rate_per_s" not in given:
         config = dataclasses.replace(config, goals=config.goals.replace(decay_rate_per_s=SIXDOF_DECAY_RATE))
+    scenario = config.run.scenario
     if "reference_rate" not in given:
-        scenario = config.run.scenario.replace(reference_rate=GUIDANCE_RATE)
-        config = dataclasses.replace(config, run=dataclasses.replace(config.run, scenario=scenario))
-    return config
+        scenario = scenario.replace(reference_rate=GUIDANCE_RATE)
+    if "guidance_reserve_deg" not in given and scenario.reference_rate is not None and scenario.fin_limit is not None:
+        scenario = scenario.replace(guidance_reserve=GUIDANCE_RESERVE)
+    return dataclasses.replace(config, run=dataclasses.replace(config.run, scenario=scenario))
 
 
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:

@@ -8,6 +8,8 @@ controllers and drives the plant with the fin it delivers. `remus_jax.simulate.r
 
 Signals at step k (time t = k dt), in the order they are computed:
 
+    z_d     = the depth command: the scenario's step or ramp, the ramp paced by the fin's reserve
+              where the scenario asks for it (`guided_reference`)
     z_meas  = z + d1 + n_z              depth measured through the output disturbance (and noise)
     e_z     = z_d - (z + d1)            depth error (the costs' tracking error, noise-free)
     theta_d = C1[z_d - z_meas]          depth loop output, the pitch reference (limited, if asked)
@@ -15,6 +17,7 @@ Signals at step k (time t = k dt), in the order they are computed:
     delta_s_cmd = C[e_theta - n_theta, q + n_q]   commanded stern plane (IMC-corrected, see controllers)
     delta_s = limits(delta_s_cmd delayed by tau)   stern plane the fin applies
     plant   advanced one step by delta_s and d
+    the guidance's low-passed fin advanced by delta_s (`advance_guidance`)
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
-from remus_jax.scenario import Scenario
+from remus_jax.scenario import GUIDANCE_FILTER, Scenario
 
 if TYPE_CHECKING:  # the plants import this module; the controllers import the plants
     from remus_jax.controllers.cascade import Cascade, CascadeState
@@ -47,6 +50,15 @@ class Sample(NamedTuple):
     delta_s_cmd: jax.Array
     delta_s: jax.Array
     fin_rate: jax.Array
+    z_d: jax.Array
+
+
+class Guidance(NamedTuple):
+    """What a fin-paced ramp (`Scenario.guidance_reserve`) remembers: the depth command it last issued
+    and the delivered fin low-passed over `GUIDANCE_FILTER` (each a scalar; unused by a plain step or ramp)."""
+
+    z_d: jax.Array
+    fin: jax.Array
 
 
 class LoopPlant(Protocol):
@@ -93,6 +105,32 @@ def reference_signal(k: jax.Array, scenario: Scenario) -> jax.Array:
     return jnp.where(k >= index, jnp.where(amplitude < 0, -1.0, 1.0) * ramp, 0.0)
 
 
+def guidance_init(plant: "LoopPlant") -> Guidance:
+    """The guidance at t = 0: no command issued yet, the fin at its initial value."""
+    return Guidance(jnp.zeros((), plant.dtype), jnp.asarray(plant.initial_fin(), plant.dtype))
+
+
+def guided_reference(guidance: Guidance, k: jax.Array, scenario: Scenario) -> jax.Array:
+    """The depth command z_d at step k. Without a `guidance_reserve` it is `reference_signal`. With one,
+    the ramp moves `reference_step` times its pace this step, the pace min(1, max(0, reserve /
+    guidance_reserve)) of the fin's reserve, fin_limit - |low-passed delivered fin|: the guidance slows a
+    depth change where the vehicle's steady fin nears its limit, and stops it where none is left."""
+    if scenario.guidance_reserve is None:
+        return reference_signal(k, scenario)
+    amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
+    reserve = scenario.fin_limit - jnp.abs(guidance.fin)
+    pace = jnp.clip(reserve / scenario.guidance_reserve, 0.0, 1.0)
+    ramp = jnp.minimum(jnp.abs(amplitude), jnp.abs(guidance.z_d) + scenario.reference_step * pace)
+    return jnp.where(k >= index, jnp.where(amplitude < 0, -1.0, 1.0) * ramp, 0.0)
+
+
+def advance_guidance(guidance: Guidance, z_d: jax.Array, fin: jax.Array, scenario: Scenario) -> Guidance:
+    """The guidance after a step that issued z_d and delivered `fin` (unchanged without a `guidance_reserve`)."""
+    if scenario.guidance_reserve is None:
+        return guidance
+    return Guidance(z_d, guidance.fin + (scenario.dt / GUIDANCE_FILTER) * (fin - guidance.fin))
+
+
 def scenario_steps(scenario: Scenario) -> tuple[tuple[float, int], tuple[float, int], tuple[float, int]]:
     """(amplitude, step index) of the reference z_d, the pitch disturbance d and the depth disturbance d1."""
     return (
@@ -128,13 +166,14 @@ def quiet(dt: float) -> Scenario:
 
 
 def loop_step(plant: LoopPlant, cascade: Cascade, scenario: Scenario, state, controls: CascadeState,
-              last_fin: jax.Array, k: jax.Array, delayed: jax.Array | None):
-    """One step of the cascade around `plant` at step k: (next state, controls, delivered fin, command,
-    `Sample`). `delayed` is the command issued tau earlier (None: no whole-step delay, this step's own)."""
+              last_fin: jax.Array, guidance: Guidance, k: jax.Array, delayed: jax.Array | None):
+    """One step of the cascade around `plant` at step k: (next state, controls, delivered fin, guidance,
+    command, `Sample`). `delayed` is the command issued tau earlier (None: no whole-step delay, this
+    step's own)."""
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     z, theta, q = plant.outputs(state)
-    z_d = reference_signal(k, scenario)
+    z_d = guided_reference(guidance, k, scenario)
     d = step_signal(k, *pitch_disturbance)
     d1 = step_signal(k, *depth_disturbance)
     noise = measurement_noise(scenario, k, plant.dtype)
@@ -146,6 +185,7 @@ def loop_step(plant: LoopPlant, cascade: Cascade, scenario: Scenario, state, con
     fin = limit_fin(scenario, raw, last_fin)
     controls = cascade.applied(controls, fin - raw)
     state = plant.advance(state, fin, d)
+    guidance = advance_guidance(guidance, z_d, fin, scenario)
     sample = Sample(z, z_meas, plant.pitch_sample(theta, state), q, theta_d, z_d - (z + d1), e_theta,
-                    plant.fin(command), fin, (fin - last_fin) / scenario.dt)
-    return state, controls, fin, command, sample
+                    plant.fin(command), fin, (fin - last_fin) / scenario.dt, z_d)
+    return state, controls, fin, guidance, command, sample

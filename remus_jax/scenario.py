@@ -30,6 +30,16 @@ slowest steady descent that the 13.6 deg fin lets any vehicle of the paper's unc
 on the 6-DOF plant (`remus_jax.plants.authority.glide_envelope`; the fleet's distribution is recorded in
 benchmarks/results/sixdof_fleet.json). A step asks every vehicle for more."""
 
+GUIDANCE_RESERVE = math.radians(2.0)
+"""The fin reserve [rad] below which the 6-DOF guidance slows a depth change (`Scenario.guidance_reserve`):
+2 deg, about four times the fin noise the deployment's rate-gyro noise puts through the default 6-DOF
+PD's rate gain. A vehicle trimmed at the paper's median fin (9.4 deg) keeps its full rate; one trimmed
+within 2 deg of the 13.6 deg limit descends slower, as far as its fin allows."""
+
+GUIDANCE_FILTER = 10.0
+"""Time constant [s] of the low-pass through which the guidance reads the delivered fin: long beside the
+fin's noise and the loop's own swings, short beside a depth change of minutes."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
@@ -47,8 +57,13 @@ class Scenario:
         reference_rate: None for a step; otherwise the depth command passes a rate
             limiter and ramps to reference_depth at this rate [m/s], as an AUV's
             guidance issues a depth change. A positively buoyant REMUS has a largest
-            steady descent rate inside its fin limit (`remus_jax.glide`), and a step
+            steady descent rate inside its fin limit (`remus_jax.plants.authority`), and a step
             that asks for more can trap it in a dive it cannot pull out of.
+        guidance_reserve: None for a ramp at a fixed rate; otherwise the fin reserve [rad] below
+            which the ramp slows: each step it moves reference_rate dt times
+            min(1, (fin_limit - |fin|) / guidance_reserve), |fin| the delivered fin low-passed over
+            `GUIDANCE_FILTER` (`remus_jax.loop.guided_reference`). The guidance then asks no vehicle
+            for a faster descent than its fin holds with a reserve. Needs reference_rate and fin_limit.
         pitch_disturbance: step in d [rad]; pitch_disturbance_time: when [s].
         depth_disturbance: step in d1 [m]; depth_disturbance_time: when [s].
         fin_limit: |delta_s| bound [rad] (`REMUS_FIN_LIMIT` for the REMUS), or None.
@@ -69,6 +84,7 @@ class Scenario:
     reference_depth: float = 1.0
     reference_time: float = 0.0
     reference_rate: float | None = None
+    guidance_reserve: float | None = None
     pitch_disturbance: float = 1.0
     pitch_disturbance_time: float = 500.0
     depth_disturbance: float = 1.0
@@ -107,6 +123,12 @@ class Scenario:
             require_positive("reference_rate", self.reference_rate)
         if self.fin_limit is not None:
             require_positive("fin_limit", self.fin_limit)
+        if self.guidance_reserve is not None:
+            require_positive("guidance_reserve", self.guidance_reserve)
+            for name, value in (("reference_rate", self.reference_rate), ("fin_limit", self.fin_limit)):
+                if value is None:
+                    raise RemusValueError(f"guidance_reserve = {self.guidance_reserve:g} rad paces a ramp by the "
+                                          f"fin's reserve, so it needs a {name}; set one, or guidance_reserve = None")
         if self.fin_rate_limit is not None:
             require_positive("fin_rate_limit", self.fin_rate_limit)
         if self.pitch_command_limit is not None:
@@ -143,7 +165,7 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
 
-SCENARIO_VALUES = ("reference_depth", "reference_rate", "pitch_disturbance", "depth_disturbance", "fin_limit",
+SCENARIO_VALUES = ("reference_depth", "reference_rate", "guidance_reserve", "pitch_disturbance", "depth_disturbance", "fin_limit",
                    "fin_rate_limit", "pitch_command_limit", "noise_depth", "noise_pitch", "noise_rate")
 """The settings a rollout may trace (the pytree's leaves; a limit that is None stays None, part of the shape)."""
 _SCENARIO_SHAPE = tuple(field.name for field in dataclasses.fields(Scenario) if field.name not in SCENARIO_VALUES)

@@ -14,17 +14,17 @@ import jax.numpy as jnp
 
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.delay import DelayLine, delay_line, delayed_scan
-from remus_jax.loop import Sample, loop_step, reference_signal, scenario_steps, step_signal
+from remus_jax.loop import Sample, guidance_init, loop_step, scenario_steps, step_signal
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError, is_concrete
 
 Trajectory = NamedTuple(
-    "Trajectory", [(name, jax.Array) for name in ("t", "z_d", "d", "d1") + Sample._fields]
+    "Trajectory", [(name, jax.Array) for name in ("t", "d", "d1") + Sample._fields]
 )
 Trajectory.__doc__ = """One run, sampled at t = k dt, k = 0 .. num_steps - 1 (each field (num_steps,)).
 
-The time t, the reference z_d and the disturbances d, d1, then every `Sample` signal.
+The time t and the disturbances d, d1, then every `Sample` signal (the depth command z_d among them).
 Angles in rad, depths in m (positive down), time in s.
 """
 
@@ -59,18 +59,19 @@ def rollout(vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fol
     dtype = plant.dtype
 
     def step(carry, delayed):
-        state, controls, last_fin, k, accumulator = carry
-        state, controls, fin, command, sample = loop_step(plant, cascade, scenario, state, controls, last_fin, k,
-                                                          delayed)
+        state, controls, last_fin, guidance, k, accumulator = carry
+        state, controls, fin, guidance, command, sample = loop_step(plant, cascade, scenario, state, controls,
+                                                                    last_fin, guidance, k, delayed)
         if fold is not None:
             accumulator = fold.update(accumulator, sample, k * scenario.dt)
             sample = None
-        return (state, controls, fin, k + 1, accumulator), command, sample
+        return (state, controls, fin, guidance, k + 1, accumulator), command, sample
 
     carry = (
         plant.init(),
         cascade.init(dtype),
         plant.initial_fin(),
+        guidance_init(plant),
         jnp.zeros((), jnp.int32),
         None if fold is None else fold.init(dtype),
     )
@@ -81,7 +82,6 @@ def rollout(vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fol
     _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     return Trajectory(
         t=(k * scenario.dt).astype(dtype),
-        z_d=reference_signal(k, scenario).astype(dtype),
         d=step_signal(k, *pitch_disturbance).astype(dtype),
         d1=step_signal(k, *depth_disturbance).astype(dtype),
         **samples._asdict(),

@@ -145,6 +145,31 @@ def test_the_6dof_kernel_and_the_scan_agree_on_random_cases(seed):
 
 
 @needs_kernel
+def test_the_6dof_kernel_paces_a_ramp_by_the_fin_reserve_as_the_scan_does():
+    """`Scenario.guidance_reserve`: a reserve of 8 deg slows the ramp of every vehicle trimmed past 5.6 deg of fin
+    (the paper's set trims at 6 to 13 deg), so the pace is below 1 and moves with the fin throughout."""
+    kind, vehicles, cascade, scenario = random_flight(np.random.default_rng(0))
+    paced = scenario.replace(guidance_reserve=float(np.radians(8.0)))
+    assert_settled_vehicles_agree(kind, vehicles, cascade, paced, at_least=6)
+    unpaced = fleet_costs(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario), "native")
+    paced_costs = fleet_costs(vehicles, cascade, paced, fleet_delay_line(vehicles, paced), cost_fold(paced), "native")
+    paced_ise, unpaced_ise = np.asarray(paced_costs.ise), np.asarray(unpaced.ise)
+    assert np.all(np.abs(paced_ise - unpaced_ise) > 1e-3 * unpaced_ise)  # the pace bites on every vehicle
+
+
+@needs_kernel
+def test_the_linear_kernel_leaves_a_paced_ramp_to_the_scan():
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 4)
+    scenario = Scenario(dt=0.05, horizon=50.0, reference_rate=0.05, fin_limit=REMUS_FIN_LIMIT, pitch_disturbance=0.0,
+                        depth_disturbance=0.0, guidance_reserve=float(np.radians(2.0)))
+    cascade = h2_cascade(REMUS_NOMINAL, 10.0, 15.0, scenario.dt)
+    reason = scan_reason(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario))
+    assert reason is not None and "guidance_reserve" in reason
+    with pytest.raises(RemusValueError, match="guidance_reserve"):
+        fleet_costs(vehicles, cascade, scenario, fleet_delay_line(vehicles, scenario), cost_fold(scenario), "native")
+
+
+@needs_kernel
 @pytest.mark.slow
 def test_the_6dof_kernel_freezes_and_marks_a_tumbling_vehicle_as_the_scan_does():
     # The paper's H2 under a bare 10 m step: most of these vehicles pitch past 69 deg and tumble.

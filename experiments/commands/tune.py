@@ -93,7 +93,7 @@ def tune_config(args: argparse.Namespace):
     tables = read_toml(args.config) if args.config else {}
     given = set(tables.get("tuning", {})) | set(tables.get("scenario", {})) | set(tables.get("goals", {}))
     given |= {"training_samples"} if args.samples is not None else set()
-    given |= {"reference_rate"} if hasattr(args, "reference_rate") else set()
+    given |= {name for name in ("reference_rate", "guidance_reserve_deg") if hasattr(args, name)}
     return with_plant_defaults(config, given)
 
 

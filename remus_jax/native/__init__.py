@@ -61,6 +61,8 @@ def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fo
     reason = kernel.refuses(delay)
     if reason is not None:
         return reason
+    if scenario.guidance_reserve is not None and not kernel.paces:
+        return f"no {type(vehicles).__name__} kernel paces a ramp by the fin's reserve (guidance_reserve)"
     dtype = jnp.result_type(kernel.leaf(vehicles))
     if dtype not in (jnp.float32, jnp.float64):
         return f"no kernel for {dtype}"
@@ -144,6 +146,7 @@ class Kernel:
         leaf: a leaf of the vehicles whose dtype the kernel runs in.
         refuses: the reason a delay line cannot run on it, or None.
         flight: the static 6-DOF settings its attributes read (None for a plant that has none).
+        paces: whether its recursion paces a ramp by the fin's reserve (`Scenario.guidance_reserve`).
     """
 
     primal: str
@@ -153,6 +156,7 @@ class Kernel:
     leaf: Callable
     refuses: Callable[[DelayLine], str | None]
     flight: Callable
+    paces: bool
 
 
 KERNELS = {
@@ -160,12 +164,12 @@ KERNELS = {
                     lambda vehicles: vehicles.M_q,
                     lambda delay: None if 1 <= delay.taps <= MAX_TAPS else
                     f"no kernel for {delay.taps} delay taps (at most {MAX_TAPS})",
-                    lambda vehicles: None),
+                    lambda vehicles: None, paces=False),
     FlyingVehicle: Kernel("remus_sixdof", "remus_sixdof_tangents", None,
                           lambda vehicles, scenario, delay: flight_matrix(vehicles), lambda vehicles: vehicles.x0,
                           lambda delay: "the 6-DOF kernel needs the delay to be one whole number of steps"
                           if delay.fractional or delay.spread else None,
-                          lambda vehicles: vehicles.plant),
+                          lambda vehicles: vehicles.plant, paces=True),
 }
 """The kernel of each plant's vehicles, by their type."""
 

@@ -32,6 +32,8 @@ struct Config {
   double ref_amp;
   int64_t ref_index;
   double ref_step;  // the ramp's move per step; 0: a step
+  double guidance_reserve;  // the fin reserve that paces the ramp (Scenario.guidance_reserve); 0: none
+  double guidance_filter;   // dt / GUIDANCE_FILTER: the guidance's low-pass of the delivered fin
   double pitch_amp;
   int64_t pitch_index;
   double depth_amp;
@@ -195,6 +197,17 @@ inline Signals<T> signals_at(const Config& c, const T* noise, int64_t k) {
   s.t = T(k) * T(c.dt);
   s.in_tail = c.settle && s.t >= T(c.settle_from - 0.5 * c.dt);
   return s;
+}
+
+// The depth command of a ramp paced by the fin's reserve (remus_jax.loop.guided_reference), from the
+// command issued last step and the low-passed delivered fin, for a step k at or after the ramp's start.
+template <typename V, typename I, typename T>
+inline V guided_reference(const Config& c, V last_z_d, V filtered_fin, V fin_limit) {
+  const V zero = V{};
+  const V reserve = fin_limit - abs_value<V, I>(filtered_fin);
+  const V pace = clip_value(reserve / T(c.guidance_reserve), zero, zero + T(1));
+  const V ramp = min_value(zero + T(std::fabs(c.ref_amp)), abs_value<V, I>(last_z_d) + T(c.ref_step) * pace);
+  return c.ref_amp < 0 ? -ramp : ramp;
 }
 
 // One step of the cascade's controllers (remus_jax.controllers.cascade.Cascade.command): the depth loop,
@@ -367,7 +380,8 @@ int64_t vehicles_of(const ffi::AnyBuffer& buffer, int trailing) {
 XLA_FFI_REGISTER_STRUCT_ATTR_DECODING(
     Config, xla::ffi::StructMember<int64_t>("steps"), xla::ffi::StructMember<int64_t>("delay"),
     xla::ffi::StructMember<double>("ref_amp"), xla::ffi::StructMember<int64_t>("ref_index"),
-    xla::ffi::StructMember<double>("ref_step"), xla::ffi::StructMember<double>("pitch_amp"),
+    xla::ffi::StructMember<double>("ref_step"), xla::ffi::StructMember<double>("guidance_reserve"),
+    xla::ffi::StructMember<double>("guidance_filter"), xla::ffi::StructMember<double>("pitch_amp"),
     xla::ffi::StructMember<int64_t>("pitch_index"), xla::ffi::StructMember<double>("depth_amp"),
     xla::ffi::StructMember<int64_t>("depth_index"), xla::ffi::StructMember<double>("fin_limit"),
     xla::ffi::StructMember<double>("rate_bound"), xla::ffi::StructMember<double>("pitch_limit"),

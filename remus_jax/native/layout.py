@@ -19,7 +19,7 @@ from remus_jax.plants.flying import FlyingVehicle, TUMBLE_MARK, TUMBLE_PITCH
 from remus_jax.plants.sixdof import COEFFICIENT_NAMES, SixDofParams
 from remus_jax.plants.depth_plane import Vehicle, discretize
 from remus_jax.native.loading import THREADS
-from remus_jax.scenario import Scenario
+from remus_jax.scenario import GUIDANCE_FILTER, Scenario
 from remus_jax.loop import measurement_noise, scenario_steps
 
 
@@ -102,7 +102,9 @@ def kernel_attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[i
     infinite = math.inf
     values = {
         "steps": scenario.num_steps, "delay": delay.steps,
-        "ref_amp": ref, "ref_index": ref_index, "ref_step": scenario.reference_step, "pitch_amp": pitch, "pitch_index": pitch_index,
+        "ref_amp": ref, "ref_index": ref_index, "ref_step": scenario.reference_step,
+        "guidance_reserve": 0.0 if scenario.guidance_reserve is None else float(scenario.guidance_reserve),
+        "guidance_filter": scenario.dt / GUIDANCE_FILTER, "pitch_amp": pitch, "pitch_index": pitch_index,
         "depth_amp": depth, "depth_index": depth_index,
         "fin_limit": infinite if scenario.fin_limit is None else scenario.fin_limit,
         "rate_bound": infinite if scenario.fin_rate_limit is None else scenario.fin_rate_limit * scenario.dt,

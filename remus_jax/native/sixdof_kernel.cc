@@ -164,6 +164,8 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
   V x[12], pc[NP1] = {}, dc[ND1] = {}, m[NM1] = {}, acc[kCosts];
   for (int i = 0; i < 12; ++i) x[i] = x0[i];
   V last = fin0, saturated = V{};
+  V guide_z_d = V{}, guide_fin = fin0;  // the fin-paced ramp's memory (remus_jax.loop.Guidance)
+  const bool guided = c.guidance_reserve > 0;
   I tumbled = I{};
   fold_init(acc, c.settle);
   const V zero = V{};
@@ -183,8 +185,11 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     V* slot = ring.data() + position;
     const V z = x[8] - x0[8], theta = x[10] - x0[10], q = x[4];
     const V z_meas = z + sig.d1 + sig.n_z;
+    const V z_d = !guided ? zero + sig.z_d
+                  : k < c.ref_index ? zero
+                                    : guided_reference<V, I, T>(c, guide_z_d, guide_fin, fin_limit);
     const CascadeStep<V, NP, ND> cs =
-        cascade_step<NP, ND, NM>(C, pc, dc, m, sig.z_d - z_meas, -speed * (theta + coupling * sig.d),
+        cascade_step<NP, ND, NM>(C, pc, dc, m, z_d - z_meas, -speed * (theta + coupling * sig.d),
                                  theta + sig.d + sig.n_theta, q + sig.n_q, demand_limit, saturated);
     const V raw = fin0 + (delayed ? slot[0] : cs.command);
     const V fin = limit_fin(raw, last, fin_limit, rate_bound, rate_limited).applied;
@@ -202,7 +207,7 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     }
     tumbled = tumbled | broken;
     const V reported = tumbled ? tumble_mark : theta;
-    const FoldTerms<V> terms = fold_terms<V, I>(fold, sig.z_d - (z + sig.d1), fin0 + cs.command, fin, last,
+    const FoldTerms<V> terms = fold_terms<V, I>(fold, z_d - (z + sig.d1), fin0 + cs.command, fin, last,
                                                 cs.e_theta, reported, q);
     fold_accumulate(acc, terms, fin, sig.t, fold.dt, sig.in_tail);
     // Advance: a tumbled vehicle stays frozen where it was.
@@ -213,6 +218,10 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     for (int i = 0; i < NM; ++i) m[i] = mnext[i];
     last = fin;
     saturated = hold_weight<T, V, I>(fin, raw);
+    if (guided) {
+      guide_z_d = z_d;
+      guide_fin = guide_fin + T(c.guidance_filter) * (fin - guide_fin);
+    }
   }
   store_costs(acc, costs_out, first, count);
 }

@@ -112,7 +112,21 @@ def follows_guidance(vehicles, scenario: Scenario) -> np.ndarray | None:
         return glides.residual, glides.inputs
 
     residual, inputs = in_chunks(held, vehicles)
-    return _held(Glides(rates, None, inputs, residual), scenario.fin_limit)[:, -1]
+    glides = Glides(rates, None, inputs, residual)
+    if scenario.guidance_reserve is None:
+        return _held(glides, scenario.fin_limit)[:, -1]
+    return _paced_held(glides, scenario, np.abs(np.asarray(vehicles.inputs0)[:, 0]))
+
+
+def _paced_held(glides: Glides, scenario: Scenario, level_fin: np.ndarray) -> np.ndarray:
+    """Whether each vehicle holds the glides a fin-paced guidance asks of it (`Scenario.guidance_reserve`):
+    its level trim inside the fin limit, and every glide the pace still asks for (each slower glide's pace,
+    min(1, (fin_limit - |fin|) / guidance_reserve), times the rate above that glide's rate) held."""
+    fins = np.max(np.abs(np.asarray(glides.inputs)), axis=-1)
+    pace = np.clip((scenario.fin_limit - fins) / scenario.guidance_reserve, 0.0, 1.0)
+    asked = np.cumprod(scenario.reference_rate * pace > np.abs(glides.depth_rate), axis=1).astype(bool)
+    held = _held(glides, scenario.fin_limit)
+    return (level_fin < scenario.fin_limit) & np.all(held | ~asked, axis=1)
 
 
 def _as_batch(vehicles):
