@@ -372,7 +372,10 @@ def test_the_default_tunes_steps_table_is_their_steps_json():
         entry = steps["results"][step][name]["nonlinear"]
         assert (stable == "yes") == entry["stable"]
         assert number(overshoot) == pytest.approx(entry["overshoot_pct"], abs=0.051)
-        assert number(settling) == pytest.approx(entry["settling_s"], abs=0.051)
+        if entry["settling_s"] is None:
+            assert settling == "never"
+        else:
+            assert number(settling) == pytest.approx(entry["settling_s"], abs=0.051)
         assert number(p2p) == pytest.approx(entry["tail_peak_to_peak_m"], rel=5e-3)
         assert number(pitch) == pytest.approx(entry["peak_pitch_deg"], abs=0.051)
         assert number(saturated) == pytest.approx(entry["saturated_s"], abs=0.051)
@@ -429,19 +432,28 @@ def test_the_default_6dof_tune_paragraphs_are_tune_time_json():
 
 
 def test_the_guidance_rate_table_is_guidance_rate_json():
-    record, pairs = table_of_rows("guidance_rate.json", "| guidance rate m/s | not holdable")
+    record, pairs = table_of_rows("guidance_rate.json", "| guidance rate m/s | pace | not holdable")
     for cells, row in pairs:
+        reserve = row["guidance_reserve_deg"]
         assert number(cells[0]) == row["reference_rate_m_s"]
-        assert [int(cell) for cell in cells[1:4]] == [row["not_holdable"], row["holdable_not_settling_noise_free"],
+        assert cells[1] == ("fixed" if reserve is None else f"within {reserve:g} deg of the limit")
+        assert [int(cell) for cell in cells[2:5]] == [row["not_holdable"], row["holdable_not_settling_noise_free"],
                                                      row["holdable_losing_depth_under_noise"]]
-        assert number(cells[4]) == pytest.approx(row["holdable_depth_band_m"]["p50"], abs=0.00051)
-        assert number(cells[5]) == pytest.approx(row["holdable_depth_band_m"]["p95"], abs=0.00051)
+        assert number(cells[5]) == pytest.approx(row["holdable_depth_band_m"]["p50"], abs=0.00051)
+        assert number(cells[6]) == pytest.approx(row["holdable_depth_band_m"]["p95"], abs=0.00051)
         speed, fin = row["failing_speed_m_s"], row["failing_trim_fin_deg"]
-        assert cells[6] == f"{speed['min']:.3f} to {speed['max']:.3f}" and cells[7] == f"{fin['min']:.2f} to {fin['max']:.2f}"
-    first = record["rows"][0]
+        assert cells[7] == ("-" if speed is None else f"{speed['min']:.3f} to {speed['max']:.3f}")
+        assert cells[8] == ("-" if fin is None else f"{fin['min']:.2f} to {fin['max']:.2f}")
+    fixed, paced = record["rows"][0], record["rows"][-1]
     text = " ".join(README.split())
-    assert (f"{first['holdable_not_settling_noise_free']} holdable vehicles do not settle noise-free and "
-            f"{first['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
+    assert (f"{fixed['holdable_not_settling_noise_free']} holdable vehicles do not settle noise-free and "
+            f"{fixed['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
+    assert (f"paced, {paced['not_holdable']} are not holdable, {paced['holdable_not_settling_noise_free']} do not "
+            f"settle noise-free and {paced['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
+    reach = paced["reach_s"]
+    assert (f"slows {reach['slowed']} of them, trimmed at {reach['slowed_trim_fin_deg']['min']:.1f} to "
+            f"{reach['slowed_trim_fin_deg']['max']:.1f} deg; they reach 5 m in {reach['slowed_s']['p50']:.0f} s "
+            f"(median), {reach['slowed_s']['p95']:.0f} s (p95) and at most {reach['slowed_s']['max']:.0f} s") in text
     assert record["point"] == default_pd_gains()
 
 
