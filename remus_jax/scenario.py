@@ -208,7 +208,9 @@ DEPLOYMENT = Scenario(
 - a 5 m depth step at 0 s (a change of survey depth);
 - a 5 deg pitch-loop output disturbance at 200 s (a trim or sensor offset; holding
   depth against it needs a steady fin of M_theta/M_ds x 5 deg, at most 1.3 deg over
-  the paper's uncertainty set, far inside the fin's authority);
+  the paper's uncertainty set, far inside the fin's authority on the depth plane; on the
+  6-DOF plant the slowest vehicles trim within 1.3 deg of the fin limit, and the offset's
+  transient can dive them, docs/sixdof.md);
 - a 0.5 m depth-loop output disturbance at 400 s (a pressure-sensor offset);
 - 600 s in all, at dt = 0.05 s;
 - the REMUS fin limit of 13.6 deg and an assumed servo rate limit of 30 deg/s
