@@ -111,11 +111,11 @@ def guidance_init(plant: "LoopPlant") -> Guidance:
 
 
 def guided_reference(guidance: Guidance, k: jax.Array, scenario: Scenario) -> jax.Array:
-    """The depth command z_d at step k. Without a `guidance_reserve` it is `reference_signal`. With one,
+    """The depth command z_d at step k. Unless the scenario is `paced` it is `reference_signal`. With one,
     the ramp moves `reference_step` times its pace this step, the pace min(1, max(0, reserve /
     guidance_reserve)) of the fin's reserve, fin_limit - |low-passed delivered fin|: the guidance slows a
     depth change where the vehicle's steady fin nears its limit, and stops it where none is left."""
-    if scenario.guidance_reserve is None:
+    if not scenario.paced:
         return reference_signal(k, scenario)
     amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
     reserve = scenario.fin_limit - jnp.abs(guidance.fin)
@@ -125,8 +125,8 @@ def guided_reference(guidance: Guidance, k: jax.Array, scenario: Scenario) -> ja
 
 
 def advance_guidance(guidance: Guidance, z_d: jax.Array, fin: jax.Array, scenario: Scenario) -> Guidance:
-    """The guidance after a step that issued z_d and delivered `fin` (unchanged without a `guidance_reserve`)."""
-    if scenario.guidance_reserve is None:
+    """The guidance after a step that issued z_d and delivered `fin` (unchanged unless the scenario is `paced`)."""
+    if not scenario.paced:
         return guidance
     return Guidance(z_d, guidance.fin + (scenario.dt / GUIDANCE_FILTER) * (fin - guidance.fin))
 

@@ -63,7 +63,8 @@ class Scenario:
             which the ramp slows: each step it moves reference_rate dt times
             min(1, (fin_limit - |fin|) / guidance_reserve), |fin| the delivered fin low-passed over
             `GUIDANCE_FILTER` (`remus_jax.loop.guided_reference`). The guidance then asks no vehicle
-            for a faster descent than its fin holds with a reserve. Needs reference_rate and fin_limit.
+            for a faster descent than its fin holds with a reserve. Needs a fin_limit; a step
+            (reference_rate None) has no rate to pace and is flown as it is (`paced`).
         pitch_disturbance: step in d [rad]; pitch_disturbance_time: when [s].
         depth_disturbance: step in d1 [m]; depth_disturbance_time: when [s].
         fin_limit: |delta_s| bound [rad] (`REMUS_FIN_LIMIT` for the REMUS), or None.
@@ -125,10 +126,10 @@ class Scenario:
             require_positive("fin_limit", self.fin_limit)
         if self.guidance_reserve is not None:
             require_positive("guidance_reserve", self.guidance_reserve)
-            for name, value in (("reference_rate", self.reference_rate), ("fin_limit", self.fin_limit)):
-                if value is None:
-                    raise RemusValueError(f"guidance_reserve = {self.guidance_reserve:g} rad paces a ramp by the "
-                                          f"fin's reserve, so it needs a {name}; set one, or guidance_reserve = None")
+            if self.fin_limit is None:
+                raise RemusValueError(f"guidance_reserve = {self.guidance_reserve:g} rad paces a ramp by the fin's "
+                                      f"reserve below its limit, so it needs a fin_limit; set one, or "
+                                      f"guidance_reserve = None")
         if self.fin_rate_limit is not None:
             require_positive("fin_rate_limit", self.fin_rate_limit)
         if self.pitch_command_limit is not None:
@@ -145,6 +146,11 @@ class Scenario:
         if "_noisy" in self.__dict__:
             return self.__dict__["_noisy"]
         return bool(self.noise_depth or self.noise_pitch or self.noise_rate)
+
+    @property
+    def paced(self) -> bool:
+        """True when the depth command is a ramp paced by the fin's reserve (part of the shape)."""
+        return self.guidance_reserve is not None and self.reference_rate is not None
 
     @property
     def num_steps(self) -> int:

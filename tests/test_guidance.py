@@ -78,9 +78,9 @@ def test_the_paced_guidance_makes_the_slowest_corner_holdable():
     assert plant.holdable(pair, RAMP.replace(guidance_reserve=math.radians(20.0))).tolist() == [True, True]
 
 
-def test_pacing_needs_a_ramp_and_a_fin_limit_and_a_positive_reserve():
-    with pytest.raises(RemusValueError, match="needs a reference_rate"):
-        RAMP.replace(reference_rate=None, guidance_reserve=0.03)
+def test_pacing_needs_a_fin_limit_and_a_positive_reserve_and_leaves_a_step_as_it_is():
+    step = RAMP.replace(reference_rate=None, guidance_reserve=0.03)
+    assert not step.paced and RAMP.replace(guidance_reserve=0.03).paced
     with pytest.raises(RemusValueError, match="needs a fin_limit"):
         RAMP.replace(fin_limit=None, guidance_reserve=0.03)
     with pytest.raises(RemusValueError, match="guidance_reserve = -0.01"):

@@ -1,6 +1,7 @@
 """Prestero's 6-DOF REMUS: trim, RK4 order, linearisation, decoupling, agreement with the linear plant."""
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -256,12 +257,17 @@ def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_tol
     from experiments.cli import parser
     from experiments.commands.tune import tune_config as _tune_config
     from experiments.tune_config import SIXDOF_DECAY_RATE, TuneConfig
-    from remus_jax.scenario import GUIDANCE_RATE
+    from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE
     from remus_jax.validation import RemusValueError
 
     config = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--controller", "pd"]))
     assert config.run.scenario.reference_rate == GUIDANCE_RATE
+    assert config.run.scenario.guidance_reserve == GUIDANCE_RESERVE  # the ramp paced by the fin
     assert config.problem.fixed == {"rate_filter": 0.0}
+    for flags, reserve in ((["--guidance-reserve-deg", "none"], None), (["--guidance-reserve-deg", "3"], math.radians(3)),
+                           (["--reference-rate", "none"], None)):
+        given = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", *flags]))
+        assert given.run.scenario.guidance_reserve == pytest.approx(reserve)
     filtered = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--controller", "pd",
                                                  "--rate-filter", "0.05"]))
     assert filtered.problem.fixed == {"rate_filter": 0.05}
@@ -272,7 +278,9 @@ def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_tol
     toml.write_text("[scenario]\nreference_rate = 0.1\n[goals]\ndecay_rate_per_s = false\n")
     config = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--config", str(toml)]))
     assert config.run.scenario.reference_rate == 0.1 and config.goals_in_use.decay_rate_per_s is None
+    assert config.run.scenario.guidance_reserve == GUIDANCE_RESERVE
     config = _tune_config(parser().parse_args(["tune"]))
     assert config.run.scenario.reference_rate is None and config.goals.decay_rate_per_s is None
+    assert config.run.scenario.guidance_reserve is None
     with pytest.raises(RemusValueError, match="decay_rate_per_s = 0.02 needs the 6-DOF plant"):
         TuneConfig(goals=TuneConfig().goals.replace(decay_rate_per_s=0.02))

@@ -61,7 +61,7 @@ def why_not(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fo
     reason = kernel.refuses(delay)
     if reason is not None:
         return reason
-    if scenario.guidance_reserve is not None and not kernel.paces:
+    if scenario.paced and not kernel.paces:
         return f"no {type(vehicles).__name__} kernel paces a ramp by the fin's reserve (guidance_reserve)"
     dtype = jnp.result_type(kernel.leaf(vehicles))
     if dtype not in (jnp.float32, jnp.float64):

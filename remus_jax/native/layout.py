@@ -103,7 +103,7 @@ def kernel_attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[i
     values = {
         "steps": scenario.num_steps, "delay": delay.steps,
         "ref_amp": ref, "ref_index": ref_index, "ref_step": scenario.reference_step,
-        "guidance_reserve": 0.0 if scenario.guidance_reserve is None else float(scenario.guidance_reserve),
+        "guidance_reserve": float(scenario.guidance_reserve) if scenario.paced else 0.0,
         "guidance_filter": scenario.dt / GUIDANCE_FILTER, "pitch_amp": pitch, "pitch_index": pitch_index,
         "depth_amp": depth, "depth_index": depth_index,
         "fin_limit": infinite if scenario.fin_limit is None else scenario.fin_limit,

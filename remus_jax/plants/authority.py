@@ -113,7 +113,7 @@ def follows_guidance(vehicles, scenario: Scenario) -> np.ndarray | None:
 
     residual, inputs = in_chunks(held, vehicles)
     glides = Glides(rates, None, inputs, residual)
-    if scenario.guidance_reserve is None:
+    if not scenario.paced:
         return _held(glides, scenario.fin_limit)[:, -1]
     return _paced_held(glides, scenario, np.abs(np.asarray(vehicles.inputs0)[:, 0]))
 

@@ -116,7 +116,7 @@ class NonlinearPlant:
         if rate is None or limit is None:
             return {"why": None}
         way = "descent" if scenario.reference_depth > 0 else "climb"
-        if scenario.guidance_reserve is not None:
+        if scenario.paced:
             return {"guided_rate_m_s": rate, "guidance_reserve_deg": math.degrees(scenario.guidance_reserve),
                     "why": f"no steady {way} at the pace the fin's reserve sets (up to {rate:g} m/s, slowed within "
                            f"{math.degrees(scenario.guidance_reserve):g} deg of the {math.degrees(limit):g} deg fin)"}
