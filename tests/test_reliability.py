@@ -97,8 +97,11 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     before = finished_run(tmp_path / "done")
     environment = dict(os.environ, PYTHONUNBUFFERED="1")
     # Two million vehicles: the run is still going at 8 s (200,000 took under 8 s on the kernel).
+    # Ctrl-C as a terminal sends it to a foreground run: with SIGINT's default action, whatever this test
+    # process inherited (a shell's background job starts with SIGINT ignored, and a child keeps that).
     process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "2000000",
-                                "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True, env=environment)
+                                "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True, env=environment,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(8)
     assert process.poll() is None, process.stderr.read()
     process.send_signal(signal.SIGINT)
