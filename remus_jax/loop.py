@@ -55,7 +55,7 @@ class Sample(NamedTuple):
 
 class Guidance(NamedTuple):
     """What a fin-paced ramp (`Scenario.guidance_reserve`) remembers: the depth command it last issued
-    and the delivered fin low-passed over `GUIDANCE_FILTER` (each a scalar; unused by a plain step or ramp)."""
+    and the delivered fin low-passed over `GUIDANCE_FILTER` (each a scalar; a plain step or ramp carries None)."""
 
     z_d: jax.Array
     fin: jax.Array
@@ -101,30 +101,38 @@ def reference_signal(k: jax.Array, scenario: Scenario) -> jax.Array:
     amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
     if scenario.reference_rate is None:
         return step_signal(k, amplitude, index)
-    ramp = jnp.minimum(jnp.abs(amplitude), scenario.reference_step * (k - index + 1))
+    return _ramped(k, scenario, scenario.reference_step * (k - index + 1))
+
+
+def _ramped(k: jax.Array, scenario: Scenario, travelled: jax.Array) -> jax.Array:
+    """The ramp's command once it has `travelled` [m] toward the reference depth, 0 before its start."""
+    amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
+    ramp = jnp.minimum(jnp.abs(amplitude), travelled)
     return jnp.where(k >= index, jnp.where(amplitude < 0, -1.0, 1.0) * ramp, 0.0)
 
 
-def guidance_init(plant: "LoopPlant") -> Guidance:
-    """The guidance at t = 0: no command issued yet, the fin at its initial value."""
+def guidance_init(plant: "LoopPlant", scenario: Scenario) -> Guidance | None:
+    """The guidance at t = 0: no command issued yet, the fin at its initial value; None unless the scenario
+    is `paced` (nothing to remember, so the scan carries nothing)."""
+    if not scenario.paced:
+        return None
     return Guidance(jnp.zeros((), plant.dtype), jnp.asarray(plant.initial_fin(), plant.dtype))
 
 
-def guided_reference(guidance: Guidance, k: jax.Array, scenario: Scenario) -> jax.Array:
+def guided_reference(guidance: Guidance | None, k: jax.Array, scenario: Scenario) -> jax.Array:
     """The depth command z_d at step k. Unless the scenario is `paced` it is `reference_signal`. With one,
     the ramp moves `reference_step` times its pace this step, the pace min(1, max(0, reserve /
     guidance_reserve)) of the fin's reserve, fin_limit - |low-passed delivered fin|: the guidance slows a
     depth change where the vehicle's steady fin nears its limit, and stops it where none is left."""
     if not scenario.paced:
         return reference_signal(k, scenario)
-    amplitude, index = scenario.reference_depth, scenario.step_index(scenario.reference_time)
     reserve = scenario.fin_limit - jnp.abs(guidance.fin)
     pace = jnp.clip(reserve / scenario.guidance_reserve, 0.0, 1.0)
-    ramp = jnp.minimum(jnp.abs(amplitude), jnp.abs(guidance.z_d) + scenario.reference_step * pace)
-    return jnp.where(k >= index, jnp.where(amplitude < 0, -1.0, 1.0) * ramp, 0.0)
+    return _ramped(k, scenario, jnp.abs(guidance.z_d) + scenario.reference_step * pace)
 
 
-def advance_guidance(guidance: Guidance, z_d: jax.Array, fin: jax.Array, scenario: Scenario) -> Guidance:
+def advance_guidance(guidance: Guidance | None, z_d: jax.Array, fin: jax.Array,
+                     scenario: Scenario) -> Guidance | None:
     """The guidance after a step that issued z_d and delivered `fin` (unchanged unless the scenario is `paced`)."""
     if not scenario.paced:
         return guidance
@@ -166,7 +174,7 @@ def quiet(dt: float) -> Scenario:
 
 
 def loop_step(plant: LoopPlant, cascade: Cascade, scenario: Scenario, state, controls: CascadeState,
-              last_fin: jax.Array, guidance: Guidance, k: jax.Array, delayed: jax.Array | None):
+              last_fin: jax.Array, guidance: Guidance | None, k: jax.Array, delayed: jax.Array | None):
     """One step of the cascade around `plant` at step k: (next state, controls, delivered fin, guidance,
     command, `Sample`). `delayed` is the command issued tau earlier (None: no whole-step delay, this
     step's own)."""

@@ -71,7 +71,7 @@ def rollout(vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fol
         plant.init(),
         cascade.init(dtype),
         plant.initial_fin(),
-        guidance_init(plant),
+        guidance_init(plant, scenario),
         jnp.zeros((), jnp.int32),
         None if fold is None else fold.init(dtype),
     )
