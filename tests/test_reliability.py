@@ -98,10 +98,15 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     environment = dict(os.environ, PYTHONUNBUFFERED="1")
     # Two million vehicles: the run is still going at 8 s (200,000 took under 8 s on the kernel).
     # Ctrl-C as a terminal sends it to a foreground run: with SIGINT's default action, whatever this test
-    # process inherited (a shell's background job starts with SIGINT ignored, and a child keeps that).
-    process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "2000000",
-                                "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True, env=environment,
-                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # process inherited (a shell's background job starts with SIGINT ignored, and a child keeps that). A
+    # handled signal is reset to its default in the child, so SIGINT is handled here while the run starts.
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "2000000",
+                                    "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True,
+                                   env=environment)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     time.sleep(8)
     assert process.poll() is None, process.stderr.read()
     process.send_signal(signal.SIGINT)
