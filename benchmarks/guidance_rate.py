@@ -13,7 +13,8 @@ deployment scenario ramped at each rate, fixed and paced:
 - of the holdable ones, how many do not settle noise-free, and how many lose their depth under the deployment
   noise (a band over 1 m in the last 60 s), with the depth band they hold;
 - the speed U and the level-trim fin of the vehicles that fail, against the fleet's;
-- paced: how long the command takes to reach 5 m (noise-free), over the vehicles it slows.
+- paced: how long the command takes to reach 5 m (noise-free), over the vehicles it slows, and for each
+  vehicle lost under the noise, its depth band with the deployment's sensor offsets taken out.
 Writes benchmarks/results/guidance_rate.json.
 """
 
@@ -90,6 +91,21 @@ def paced_reach(flying, cascade, scenario, trim_fin: np.ndarray) -> dict:
             "slowed_trim_fin_deg": spread(trim_fin[some][slowed])}
 
 
+def lost_causes(flying, cascade, noisy, lost: np.ndarray) -> list[dict]:
+    """For each vehicle lost under the noise: its depth band [m] in the same noisy run with the deployment's
+    sensor offsets (the 5 deg pitch offset at 200 s, the 0.5 m depth offset at 400 s) each taken out, and both."""
+    variants = {"as_deployed": noisy, "no_pitch_offset": noisy.replace(pitch_disturbance=0.0),
+                "no_depth_offset": noisy.replace(depth_disturbance=0.0),
+                "no_offsets": noisy.replace(pitch_disturbance=0.0, depth_disturbance=0.0)}
+    some = jax.tree_util.tree_map(lambda leaf: leaf[lost] if np.ndim(leaf) else leaf, flying)
+    bands = {}
+    for name, scenario in variants.items():
+        costs = evaluate_fleet(some, cascade, scenario)
+        bands[name] = np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float)
+    return [{"index": int(index), **{f"band_m_{name}": float(band[i]) for name, band in bands.items()}}
+            for i, index in enumerate(lost)]
+
+
 def main() -> None:
     knobs = json.loads((ROOT / "benchmarks" / "results" / "tune_time.json").read_text())["runs"]["nonlinear cold"]["knobs"]
     cascade = gains_cascade(knobs["k_theta"], knobs["k_q"], knobs["k_z"])
@@ -122,6 +138,7 @@ def main() -> None:
         })
         if reserve is not None:
             rows[-1]["reach_s"] = paced_reach(flying, cascade, quiet, trim_fin)
+            rows[-1]["lost_under_noise"] = lost_causes(flying, cascade, noisy, np.flatnonzero(lost))
         print(f"{rate:g} m/s {'paced' if reserve else 'fixed'}: {rows[-1]['not_holdable']} not holdable; of the holdable, "
               f"{rows[-1]['holdable_not_settling_noise_free']} do not settle noise-free and "
               f"{rows[-1]['holdable_losing_depth_under_noise']} lose their depth under noise")

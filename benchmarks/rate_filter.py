@@ -7,7 +7,8 @@ k_q. `remus-jax tune --rate-filter T_f` (and `batch --controller pd_rate --rate-
 q / (T_f s + 1) in its place (`remus_jax.controllers.pd.rate_feedback`). At the default 6-DOF PD tune's point
 (read from benchmarks/results/tune_time.json, "nonlinear cold"), for each T_f:
 - the margins on the nominal vehicle's full linearisation at trim (Ms, phase and delay margin);
-- 1000 vehicles of the paper's set (seed 0), 6-DOF, in the deployment scenario ramped at 0.05 m/s: how
+- 1000 vehicles of the paper's set (seed 0), 6-DOF, in the deployment scenario ramped at 0.05 m/s and
+  paced by the fin's reserve (`GUIDANCE_RESERVE`), as the 6-DOF tune flies it: how
   many settle noise-free, the depth band each holds over the last 60 s under the noise, the RMS applied
   fin rate, and the vehicles that lose their depth under the noise (band over 1 m) with their trim fin.
 Writes benchmarks/results/rate_filter.json.
@@ -37,6 +38,7 @@ from remus_jax.controllers.pd import gains_cascade  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.plants.flight_model import flight_model  # noqa: E402
 from remus_jax.plants.flying import NonlinearPlant, fly  # noqa: E402
+from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "rate_filter.json"
@@ -48,7 +50,7 @@ LOST_BAND_M = 1.0
 def main() -> None:
     knobs = json.loads((ROOT / "benchmarks" / "results" / "tune_time.json").read_text())["runs"]["nonlinear cold"]["knobs"]
     gains = (knobs["k_theta"], knobs["k_q"], knobs["k_z"])
-    noisy = DEPLOYMENT.replace(reference_rate=0.05)
+    noisy = DEPLOYMENT.replace(reference_rate=GUIDANCE_RATE, guidance_reserve=GUIDANCE_RESERVE)
     quiet = noisy.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), VEHICLES)
     flying = NonlinearPlant().fly(vehicles, fin_limit=noisy.fin_limit)
@@ -81,7 +83,8 @@ def main() -> None:
               f"{rows[-1]['depth_band_m']['p50']:.3f} m; fin rate p50 {rows[-1]['fin_rate_rms_deg_s_p50']:.2f} "
               f"deg/s; {lost.size} lose their depth under noise", flush=True)
     record = {"cpu": cpu(), "point": {"k_theta": gains[0], "k_q": gains[1], "k_z": gains[2]},
-              "fin_limit_deg": math.degrees(noisy.fin_limit), "vehicles": VEHICLES, "rows": rows,
+              "fin_limit_deg": math.degrees(noisy.fin_limit), "reference_rate_m_s": noisy.reference_rate,
+              "guidance_reserve_deg": math.degrees(noisy.guidance_reserve), "vehicles": VEHICLES, "rows": rows,
               "trim_fin_deg_most": float(np.max(np.abs(trim_fin)))}
     RESULT.write_text(json.dumps(record, indent=2) + "\n")
     print(f"wrote {RESULT}")

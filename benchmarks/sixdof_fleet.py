@@ -4,8 +4,8 @@ For each controller (the heave-aware H2 cascade and a PD on the pitch rate, at t
 given below or on the command line) and each depth change (1, 5 and 10 m), the paper's
 uncertainty set is sampled (seed 0), every vehicle is trimmed and flown as Prestero's
 6-DOF REMUS with tau = 0.4 s, the 13.6 deg fin and 30 deg pitch-command limits,
-anti-windup on and no disturbances (`experiments.steps.STEP_SCENARIO`, 400 s at
-dt = 0.05), and the fleet is summarised: stable fraction (`remus_jax.costs.is_stable`),
+anti-windup on and no disturbances (`experiments.steps.STEP_SCENARIO` at dt = 0.05, run for
+`FLEET_HORIZON` = 1200 s), and the fleet is summarised: stable fraction (`remus_jax.costs.is_stable`),
 vehicles that tumble (and the first 10 unstable ones: speed factor U and trim fin), the
 peak-to-peak depth error over the last 60 s (p50, p95, max),
 ISE, the fin's time at its limit, and the worst vehicle (largest tail peak-to-peak, then
@@ -13,8 +13,9 @@ largest ISE) with its own step report (settling time, overshoot, peak pitch). Be
 the closed loop's spectral radius on the nominal vehicle's 4-state model and the largest
 delay it tolerates.
 
-Each change is flown twice: ramped at `GUIDANCE_RATE` (the steps' default, "guided") and
-as a bare step ("step", the paper's command). Before that, the steady descents each
+Each change is flown twice: ramped at `GUIDANCE_RATE` and paced by the fin's reserve
+(`GUIDANCE_RESERVE`, the steps' and the 6-DOF tune's default, "guided") and as a bare step
+("step", the paper's command). Before that, the steady descents each
 vehicle's fin can hold (`remus_jax.plants.authority.glide_envelope`) are recorded for the fleet
 and the uncertainty box's 16 corners.
 
@@ -49,8 +50,13 @@ from remus_jax.scenario import GUIDANCE_RATE, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, batch_size, corner_vehicles, sample_vehicles, take  # noqa: E402
 
 RESULT = Path(__file__).resolve().parent / "results" / "sixdof_fleet.json"
-COMMANDS = {"guided": STEP_SCENARIO, "step": STEP_SCENARIO.replace(reference_rate=None)}
-"""The depth change ramped at GUIDANCE_RATE, and the bare step."""
+FLEET_HORIZON = 1200.0
+"""Each fleet run's length [s]: the pace slows the slowest vehicles' change to a third of the guidance rate or
+less, so their 10 m change takes several times the 200 s it takes at the full rate, and the nominal steps'
+400 s would end some runs with the command still moving (not settled, for want of time)."""
+COMMANDS = {"guided": STEP_SCENARIO.replace(horizon=FLEET_HORIZON),
+            "step": STEP_SCENARIO.replace(reference_rate=None, horizon=FLEET_HORIZON)}
+"""The depth change ramped at GUIDANCE_RATE and paced by the fin's reserve, and the bare step."""
 
 
 class Fleet(NamedTuple):
@@ -141,7 +147,7 @@ def main() -> None:
           f"{envelope['fleet_descent_m_s']['p50']:.3g}); {envelope['corners_below_guidance']} of 16 corners below "
           f"the guidance's {GUIDANCE_RATE:g} m/s")
     record = {name: controller_record(spec, fleet) for name, spec in specs.items()}
-    outputs.write_json(args.out, {"glide_envelope": envelope, **record})
+    outputs.write_json(args.out, {"horizon_s": FLEET_HORIZON, "glide_envelope": envelope, **record})
     for name, entry in record.items():
         for command in COMMANDS:
             for step, r in entry[command].items():

@@ -176,6 +176,9 @@ def limit_changes(args: argparse.Namespace) -> dict:
                 raise RemusValueError(f"--{flag.replace('_', '-')} = {value:g} is not allowed; it must be a finite "
                                       f"number > 0 (or none for {none})")
             changes[field] = None if value is None else unit(value)
+    if "fin_limit" in changes and changes["fin_limit"] is None and "guidance_reserve" not in changes:
+        # With no fin there is no reserve to pace by: the ramp keeps its fixed rate.
+        changes["guidance_reserve"] = None
     return changes
 
 

@@ -3,9 +3,10 @@
 For each controller (H2 at the paper's values, H2 at tuned values, Prestero's PD)
 and each step size (1, 5 and 10 m by default), one run of the trimmed 6-DOF
 vehicle and one of the paper's linear plant, in `STEP_SCENARIO` (the depth command
-ramped at `GUIDANCE_RATE`, the fin limited to 13.6 deg and the pitch command to 30 deg,
-anti-windup on, no output disturbances, dt = 0.05 s, 400 s) with any [scenario]
-settings and flags on top of it (`--reference-rate none` gives the bare step).
+ramped at `GUIDANCE_RATE` and paced by the fin's reserve, the fin limited to 13.6 deg and the
+pitch command to 30 deg, anti-windup on, no output disturbances, dt = 0.05 s, 400 s) with any
+[scenario] settings and flags on top of it (`--reference-rate none` gives the bare step,
+`--guidance-reserve-deg none` the fixed ramp).
 Writes steps.json, steps.png and the table.
 """
 
@@ -30,7 +31,7 @@ from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import controller_responses, plant_margins
 from remus_jax.plants.run_plant import DEPTH_PLANE
 from remus_jax.plants.flying import NonlinearPlant, TUMBLE_MARK, fly
-from remus_jax.scenario import GUIDANCE_RATE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
+from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 
 STEPS_M = (1.0, 5.0, 10.0)
@@ -89,9 +90,11 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
 
 STEP_SCENARIO = Scenario(dt=0.05, horizon=400.0, pitch_disturbance=0.0, depth_disturbance=0.0,
                          fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=PITCH_COMMAND_LIMIT,
-                         reference_rate=GUIDANCE_RATE)
+                         reference_rate=GUIDANCE_RATE, guidance_reserve=GUIDANCE_RESERVE)
 """The steps' scenario before the step size: no disturbances, the REMUS limits in the loop, the
-depth change ramped at `GUIDANCE_RATE` (a 10 m change takes 200 s, so the run is 400 s)."""
+depth change ramped at `GUIDANCE_RATE` (a 10 m change takes 200 s, so the run is 400 s) and paced by
+the fin's reserve (`GUIDANCE_RESERVE`), as the 6-DOF tune flies it: the ramp slows where the
+low-passed fin comes within 2 deg of its limit (`--guidance-reserve-deg none` keeps the rate fixed)."""
 
 
 def check_steps(steps_m, specs: dict[str, ControllerSpec], base: RunConfig) -> tuple[float, ...]:
@@ -148,7 +151,9 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
                 runs[(step_m, name, plant_name)] = trajectory
     fin_limit = base.scenario.fin_limit
     summary = {"tau_s": float(base.vehicle.tau), "dt": base.scenario.dt, "horizon_s": base.scenario.horizon,
-               "reference_rate_m_s": base.scenario.reference_rate, "plant": dataclasses.asdict(plant),
+               "reference_rate_m_s": base.scenario.reference_rate,
+               "guidance_reserve_deg": None if base.scenario.guidance_reserve is None else
+               math.degrees(base.scenario.guidance_reserve), "plant": dataclasses.asdict(plant),
                "controllers": {name: dataclasses.asdict(spec) for name, spec in specs.items()},
                "linearised": linearised_report(base, specs, plant),
                "fin_limit_deg": None if fin_limit is None else math.degrees(fin_limit), "results": results}

@@ -93,13 +93,13 @@ def test_the_slowest_corner_descends_least_and_every_corner_is_held():
 
 def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_it_settles():
     """The slowest corner under a bare 5 m step: the loop pitches it down past what its fin can pull
-    out of, and it sinks with the fin at its nose-up limit. Ramped at 0.02 m/s, inside its envelope, the
-    same cascade brings it to 5 m."""
+    out of, and it sinks with the fin at its nose-up limit. Ramped at a fixed 0.02 m/s (no pace), inside its
+    envelope, the same cascade brings it to 5 m."""
     jax.config.update("jax_enable_x64", True)
     spec = ControllerSpec.of("h2_heave", lam=1.0, lam_bar=10.0, k_q=1.5)
     ends = {}
     for rate in (None, 0.02):
-        scenario = STEP_SCENARIO.replace(reference_depth=5.0, reference_rate=rate)
+        scenario = STEP_SCENARIO.replace(reference_depth=5.0, reference_rate=rate, guidance_reserve=None)
         trajectory = RunConfig(scenario=scenario, vehicle=SLOW, design=REMUS_NOMINAL, controller=spec,
                                plant=NonlinearPlant()).simulate()
         ends[rate] = (bool(is_stable(trajectory_costs(trajectory, scenario))), float(trajectory.z[-1]),

@@ -308,11 +308,17 @@ def test_the_6dof_tune_paragraphs_are_their_result_files():
     assert (f"ends after {ms['iterations']} iterations in {ms['wall_time_s']:.1f} s with no point that meets it: the "
             f"least-violating point, ({ms['lam']:.4g}, {ms['lam_bar']:.4g}, {ms['k_q']:.4g}), has a worst training Ms of "
             f"{goal['train']:.2f}, and none of the {ms['train']['n']} training vehicles settles") in text
-    unstable = FLEET["H2 heave"]["guided"]["1 m"]["unstable_vehicles"]
-    assert len(unstable) == FLEET["H2 heave"]["guided"]["1 m"]["unstable"] == 2
-    assert f"trimmed at {unstable[0]['trim_fin_deg']:.2f} and {unstable[1]['trim_fin_deg']:.2f} deg of fin" in text
+    guided = [FLEET[name]["guided"][step] for name in ("H2 heave", "PD (rate)") for step in ("1 m", "5 m", "10 m")]
+    assert all(entry["unstable"] == entry["tumbled"] == 0 for entry in guided)
+    assert "both tuned controllers settle all 3000 runs" in text and FLEET["horizon_s"] == 1200.0
+    worst = FLEET["PD (rate)"]["guided"]["1 m"]["worst_vehicle"]
+    nominal = result("steps/default-tunes/steps.json")["results"]["1 m"]["PD rate"]["nonlinear"]
+    assert (f"overshoots by {worst['overshoot_pct']:.0f} % and settles in {worst['settling_s']:.0f} s, where the "
+            f"nominal vehicle overshoots by {nominal['overshoot_pct']:.0f} %") in text
     tumbles = [FLEET["H2 heave"]["step"][step]["tumbled"] for step in ("1 m", "5 m", "10 m")]
     assert f"As bare steps, {min(tumbles)} to {max(tumbles)} of the tuned H2's vehicles tumble" in text
+    pd_tumbles = {FLEET["PD (rate)"]["step"][step]["tumbled"] for step in ("5 m", "10 m")}
+    assert f"and {pd_tumbles.pop()} of the PD's do on 5 and 10 m" in text and not pd_tumbles
 
 
 def test_the_roofline_row_is_roofline_json():
