@@ -1,6 +1,6 @@
 """Which held-out vehicles the default 6-DOF PD holds, against the guidance: its rate, fixed or paced by the fin.
 
-    python benchmarks/guidance_rate.py     # about 3 minutes on 2 cores
+    python benchmarks/guidance_rate.py     # about 4 minutes on 2 cores
 
 The 6-DOF tune flies its 5 m depth change ramped at 0.05 m/s (`remus_jax.scenario.GUIDANCE_RATE`), paced by
 the fin's reserve (`GUIDANCE_RESERVE`, `Scenario.guidance_reserve`): the ramp slows where a vehicle's low-passed
@@ -14,7 +14,9 @@ deployment scenario ramped at each rate, fixed and paced:
   noise (a band over 1 m in the last 60 s), with the depth band they hold;
 - the speed U and the level-trim fin of the vehicles that fail, against the fleet's;
 - paced: how long the command takes to reach 5 m (noise-free), over the vehicles it slows, and for each
-  vehicle lost under the noise, its depth band with the deployment's sensor offsets taken out.
+  vehicle lost under the noise, its depth band with the deployment's sensor offsets taken out;
+- paced, at the default point and at stiffer ones (`STIFFER`): the worst held-out classical margins on the
+  vehicles' full linearisations at trim, and the vehicles that do not settle or lose their depth.
 Writes benchmarks/results/guidance_rate.json.
 """
 
@@ -35,17 +37,22 @@ from machine import cpu  # noqa: E402
 
 from experiments.outputs import write_json  # noqa: E402
 from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehicles  # noqa: E402
+from experiments.batch import classical_margins, margin_count  # noqa: E402
 from remus_jax.chunks import in_chunks  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line  # noqa: E402
 from remus_jax.plants.flying import NonlinearPlant  # noqa: E402
 from remus_jax.scenario import GUIDANCE_RESERVE  # noqa: E402
 from remus_jax.simulate import rollout  # noqa: E402
+from remus_jax.uncertainty import take  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "guidance_rate.json"
 GUIDES = ((0.05, None), (0.04, None), (0.03, None), (0.02, None), (0.05, GUIDANCE_RESERVE))
 """(rate m/s, fin reserve rad or None for a fixed rate) of each row."""
+STIFFER = ((0.15, 1.05, 0.08), (0.2, 1.05, 0.08), (0.2, 1.05, 0.1))
+"""(k_theta, k_q, k_z) of stiffer pitch and depth loops than the default point's, flown with the paced guidance
+to see what holding the vehicles it loses under the noise costs in margin."""
 VEHICLES, SEED = 10_000, 1
 LOST_BAND_M = 1.0
 
@@ -106,6 +113,29 @@ def lost_causes(flying, cascade, noisy, lost: np.ndarray) -> list[dict]:
             for i, index in enumerate(lost)]
 
 
+def point_row(gains, vehicles, flying, plant, noisy, quiet) -> dict:
+    """One point flown with the paced guidance: its worst classical margins over the held-out fleet's margin
+    models (the tune's held-out goals: the first `margin_count` vehicles' full linearisations at trim), and how
+    many holdable vehicles do not settle noise-free or lose their depth under the noise."""
+    cascade = gains_cascade(*gains)
+    holdable = plant.holdable(flying, noisy)
+    chosen = np.arange(margin_count(vehicles, plant))
+    margins = classical_margins(take(vehicles, chosen), take(flying, chosen), cascade, noisy.dt, plant=plant)
+    judged = holdable[chosen]
+    settles = np.asarray(evaluate_fleet(flying, cascade, quiet)["stable"], bool)
+    loud = evaluate_fleet(flying, cascade, noisy)
+    band = np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)
+    return {"k_theta": gains[0], "k_q": gains[1], "k_z": gains[2],
+            "worst_ms": float(np.max(np.asarray(margins.ms)[judged])),
+            "worst_phase_margin_deg": float(np.min(np.asarray(margins.phase_margin_deg)[judged])),
+            "worst_delay_margin_s": float(np.min(np.asarray(margins.delay_margin_s)[judged])),
+            "margin_vehicles": int(judged.sum()),
+            "holdable_not_settling_noise_free": int(np.sum(~settles & holdable)),
+            "holdable_losing_depth_under_noise": int(np.sum((band > LOST_BAND_M) & holdable)),
+            "holdable_depth_band_m": {key: float(np.percentile(band[holdable], q))
+                                      for key, q in (("p50", 50), ("p95", 95), ("max", 100))}}
+
+
 def main() -> None:
     knobs = json.loads((ROOT / "benchmarks" / "results" / "tune_time.json").read_text())["runs"]["nonlinear cold"]["knobs"]
     cascade = gains_cascade(knobs["k_theta"], knobs["k_q"], knobs["k_z"])
@@ -142,13 +172,22 @@ def main() -> None:
         print(f"{rate:g} m/s {'paced' if reserve else 'fixed'}: {rows[-1]['not_holdable']} not holdable; of the holdable, "
               f"{rows[-1]['holdable_not_settling_noise_free']} do not settle noise-free and "
               f"{rows[-1]['holdable_losing_depth_under_noise']} lose their depth under noise")
+    paced = DEPLOYMENT.replace(reference_rate=GUIDES[-1][0], guidance_reserve=GUIDES[-1][1])
+    calm = paced.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
+    points = [point_row(gains, vehicles, flying, plant, paced, calm)
+              for gains in ((knobs["k_theta"], knobs["k_q"], knobs["k_z"]), *STIFFER)]
+    for row in points:
+        print(f"({row['k_theta']:.4g}, {row['k_q']:.4g}, {row['k_z']:.4g}) paced: worst held-out Ms {row['worst_ms']:.2f}, "
+              f"PM {row['worst_phase_margin_deg']:.1f} deg, DM {row['worst_delay_margin_s']:.3f} s; "
+              f"{row['holdable_not_settling_noise_free']} do not settle noise-free, "
+              f"{row['holdable_losing_depth_under_noise']} lose their depth under noise")
     write_json(RESULT, {
         "cpu": cpu(), "point": {name: knobs[name] for name in ("k_theta", "k_q", "k_z")},
         "vehicles": VEHICLES, "seed": SEED, "fin_limit_deg": float(np.degrees(DEPLOYMENT.fin_limit)),
         "fleet_speed_m_s": spread(speed), "fleet_trim_fin_deg": {"p50": float(np.median(trim_fin)),
                                                                   "p99": float(np.percentile(trim_fin, 99)),
                                                                   "max": float(trim_fin.max())},
-        "rows": rows})
+        "rows": rows, "points_paced": points})
     print(f"wrote {RESULT}")
 
 

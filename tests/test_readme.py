@@ -465,6 +465,28 @@ def test_the_guidance_rate_table_is_guidance_rate_json():
     assert record["point"] == default_pd_gains()
 
 
+def test_the_stiffer_points_table_and_the_lost_vehicle_are_guidance_rate_json():
+    record = result("guidance_rate.json")
+    points, table = record["points_paced"], rows("| (k_theta, k_q, k_z) | worst Ms")
+    assert len(table) == len(points) and points[0] == {**points[0], **default_pd_gains()}
+    for cells, point in zip(table, points):
+        assert cells[0] == f"({point['k_theta']:.4g}, {point['k_q']:.4g}, {point['k_z']:.4g})"
+        assert number(cells[1]) == pytest.approx(point["worst_ms"], abs=0.0051)
+        assert number(cells[2]) == pytest.approx(point["worst_phase_margin_deg"], abs=0.051)
+        assert number(cells[3]) == pytest.approx(point["worst_delay_margin_s"], abs=0.00051)
+        assert [int(cells[4]), int(cells[5])] == [point["holdable_not_settling_noise_free"],
+                                                  point["holdable_losing_depth_under_noise"]]
+    # The default point's margins are the default tune's held-out goals.
+    goals = {goal["name"]: goal["held_out"] for goal in result("tune_time.json")["runs"]["nonlinear cold"]["goals"]}
+    assert points[0]["worst_ms"] == pytest.approx(goals["ms"], rel=1e-4)
+    assert all(point["holdable_losing_depth_under_noise"] == 0 for point in points[1:])
+    text = " ".join(README.split())
+    assert f"stiffer gains hold it, at a worst held-out Ms of {points[1]['worst_ms']:.2f}" in text
+    (lost,) = record["rows"][-1]["lost_under_noise"]
+    assert min(lost["band_m_no_pitch_offset"], lost["band_m_no_depth_offset"]) > 1.0
+    assert f"holds a {lost['band_m_no_offsets']:.3f} m band under the noise without them" in text
+
+
 def test_the_heave_velocity_table_is_its_probe_file():
     record, pairs = table_of_rows("heave_velocity_probe.json", "| c rad/m | k_w rad per m/s")
     for cells, row in pairs:

@@ -22,6 +22,7 @@ from experiments.tune_figures import tune_blueprint
 from experiments.tune_config import TuneConfig
 from remus_jax.costs import RunningCosts, is_stable
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
+from remus_jax.validation import RemusValueError
 
 FINISHED = {"run.rrd": b"a finished recording " * 1000, "result.json": b'{"finished": true}\n',
             "checkpoint.json": b'{"fingerprint": "0000000000000000", "history": [], "wall_s": [], "outer": null}\n',
@@ -223,6 +224,20 @@ def test_steps_take_their_scenario_from_flags_and_files(tmp_path):
     assert config.scenario.fin_limit == pytest.approx(np.radians(20.0))
     assert config.scenario.pitch_disturbance == 0 and config.scenario.depth_disturbance == 0
     assert "default 0.05" in parser()._subparsers._group_actions[0].choices["steps"].format_help()
+
+
+def test_steps_pace_their_ramp_by_default_and_no_fin_limit_drops_the_pace():
+    config = build_run_config(parser().parse_args(["steps"]), RunConfig(scenario=STEP_SCENARIO))
+    assert config.scenario.paced and config.scenario.guidance_reserve == pytest.approx(np.radians(2.0))
+    unlimited = build_run_config(parser().parse_args(["steps", "--fin-limit-deg", "none"]),
+                                 RunConfig(scenario=STEP_SCENARIO))
+    assert unlimited.scenario.fin_limit is None and not unlimited.scenario.paced
+    fixed = build_run_config(parser().parse_args(["steps", "--guidance-reserve-deg", "none"]),
+                             RunConfig(scenario=STEP_SCENARIO))
+    assert fixed.scenario.reference_rate == 0.05 and not fixed.scenario.paced
+    with pytest.raises(RemusValueError, match="guidance_reserve = 0.0523599 rad .* needs a fin_limit"):
+        build_run_config(parser().parse_args(["steps", "--fin-limit-deg", "none", "--guidance-reserve-deg", "3"]),
+                         RunConfig(scenario=STEP_SCENARIO))
 
 
 def test_the_memory_estimate_refuses_what_cannot_fit_and_says_what_would(monkeypatch):
