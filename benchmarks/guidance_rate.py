@@ -39,6 +39,7 @@ from experiments.outputs import write_json  # noqa: E402
 from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehicles  # noqa: E402
 from experiments.batch import classical_margins, margin_count  # noqa: E402
 from remus_jax.chunks import in_chunks  # noqa: E402
+from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line  # noqa: E402
 from remus_jax.plants.flying import NonlinearPlant  # noqa: E402
@@ -54,7 +55,6 @@ STIFFER = ((0.15, 1.05, 0.08), (0.2, 1.05, 0.08), (0.2, 1.05, 0.1))
 """(k_theta, k_q, k_z) of stiffer pitch and depth loops than the default point's, flown with the paced guidance
 to see what holding the vehicles it loses under the noise costs in margin."""
 VEHICLES, SEED = 10_000, 1
-LOST_BAND_M = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,7 +131,7 @@ def point_row(gains, vehicles, flying, plant, noisy, quiet) -> dict:
             "worst_delay_margin_s": float(np.min(np.asarray(margins.delay_margin_s)[judged])),
             "margin_vehicles": int(judged.sum()),
             "holdable_not_settling_noise_free": int(np.sum(~settles & holdable)),
-            "holdable_losing_depth_under_noise": int(np.sum((band > LOST_BAND_M) & holdable)),
+            "holdable_losing_depth_under_noise": int(np.sum((band > LOST_BAND) & holdable)),
             "holdable_depth_band_m": {key: float(np.percentile(band[holdable], q))
                                       for key, q in (("p50", 50), ("p95", 95), ("max", 100))}}
 
@@ -152,7 +152,7 @@ def main() -> None:
         settles = np.asarray(evaluate_fleet(flying, cascade, quiet)["stable"], bool)
         loud = evaluate_fleet(flying, cascade, noisy)
         band = np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)
-        unsettled, lost = ~settles & holdable, (band > LOST_BAND_M) & holdable
+        unsettled, lost = ~settles & holdable, (band > LOST_BAND) & holdable
         failing = ~holdable | unsettled | lost
         rows.append({
             "reference_rate_m_s": rate,

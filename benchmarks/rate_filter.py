@@ -35,6 +35,7 @@ from remus_jax.analysis.frequency import margin_omega  # noqa: E402
 from remus_jax.analysis.margins import controller_responses, plant_margins  # noqa: E402
 from remus_jax.analysis.statistics import fleet_summary  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
+from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.plants.flight_model import flight_model  # noqa: E402
 from remus_jax.plants.flying import NonlinearPlant, fly  # noqa: E402
@@ -44,7 +45,6 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "rate_filter.json"
 TIME_CONSTANTS = (0.0, 0.05, 0.1, 0.2)
 VEHICLES = 1000
-LOST_BAND_M = 1.0
 
 
 def main() -> None:
@@ -65,7 +65,7 @@ def main() -> None:
         loud = evaluate_fleet(flying, cascade, noisy)
         summary = fleet_summary(loud, vehicles, noisy.fin_limit, noisy.horizon)
         band = np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)
-        lost = np.flatnonzero(band > LOST_BAND_M)
+        lost = np.flatnonzero(band > LOST_BAND)
         rows.append({
             "rate_filter_s": time_constant,
             "nominal_margins": {"ms": float(margins.ms), "phase_margin_deg": float(margins.phase_margin_deg),

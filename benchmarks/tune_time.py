@@ -49,7 +49,7 @@ def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
             "training_samples": result["train"]["n"], "held_out_samples": result["held_out"]["n"],
             "goals_met": result["constraints"]["met"], "goals": result["constraints"]["goals"],
             "held_out": {name: held_out.get(name) for name in ("n", "stable_fraction", "n_unstable", "depth_band_m",
-                                                                "fin_rate_rms_deg_s")}}
+                                                                "fin_rate_rms_deg_s", "losing_depth")}}
 
 
 def main() -> None:

@@ -25,6 +25,10 @@ SETTLE_TOLERANCE = 0.05
 SETTLE_OFFSET = 1.0
 """Settled also means |e_z| stays within this over `SETTLE_WINDOW` [m]: a run stuck at the
 state clamp (`remus_jax.loop.STATE_BOUND`) has no spread but has not settled."""
+LOST_BAND = 1.0
+"""Lost its depth: a vehicle whose loop settles noise-free but whose depth's peak-to-peak over
+`SETTLE_WINDOW` exceeds this under the scenario's measurement noise [m] (twenty times the settling band,
+far beyond what the noise itself moves the depth: about 0.1 m in the deployment scenario)."""
 SATURATION_BAND = 0.01
 """Width of the smooth saturation indicator, as a fraction of the fin limit."""
 

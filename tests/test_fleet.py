@@ -97,6 +97,18 @@ def test_uncertain_delay_uses_each_vehicles_own_delay():
         assert costs["ise"][i] == pytest.approx(single_ise(take(vehicles, i), cascade, SHORT), rel=1e-9)
 
 
+def test_a_vehicle_that_settles_noise_free_but_wanders_under_the_noise_is_counted_as_losing_its_depth():
+    """`losing_depth`: among the vehicles that settle, those whose depth band exceeds 1 m; a diverged vehicle is
+    counted as unstable, not here, whatever its band."""
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 4)
+    costs = {"stable": np.array([True, True, False, True]), "ise": np.ones(4), "peak_fin": np.zeros(4),
+             "peak_applied_fin": np.zeros(4), "saturated_time": np.zeros(4), "fin_activity": np.ones(4),
+             "tail_low": np.zeros(4), "tail_high": np.array([0.1, 2.5, 40.0, 1.0])}
+    summary = fleet_summary(costs, vehicles, np.radians(13.6), 100.0)
+    assert summary["losing_depth"] == {"band_over_m": 1.0, "count": 1, "first_indices": [1]}
+    assert summary["depth_band_m"]["max"] == 2.5
+
+
 def test_unstable_vehicles_are_flagged_and_excluded():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 8)
     # A reversed stern plane makes the loop's feedback positive: that vehicle diverges.
@@ -114,6 +126,7 @@ def test_unstable_vehicles_are_flagged_and_excluded():
     rate = np.degrees(np.sqrt(np.delete(costs["fin_activity"], 5) / SHORT.horizon))
     assert summary["fin_rate_rms_deg_s"]["p50"] == pytest.approx(np.median(rate))
     assert summary["stable_fraction"] == pytest.approx(7 / 8)
+    assert summary["losing_depth"] == {"band_over_m": 1.0, "count": 0, "first_indices": []}
     for key in ("ise_mean", "ise_p99", "ise_max", "ise_cvar10", "peak_fin_max_rad"):
         assert np.isfinite(summary[key])
     assert summary["ise_max"] == pytest.approx(np.max(np.delete(costs["ise"], 5)))

@@ -52,5 +52,6 @@ def run(args: argparse.Namespace) -> None:
     if band is not None:
         print(f"depth band over the last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): p50 {band['p50']:.3f} m, "
               f"p95 {band['p95']:.3f} m, max {band['max']:.3f} m; RMS applied fin rate p50 {rate['p50']:.2f} deg/s, "
-              f"p95 {rate['p95']:.2f} deg/s")
+              f"p95 {rate['p95']:.2f} deg/s; {summary['losing_depth']['count']} vehicles settle noise-free but lose "
+              f"their depth under the noise (a band over {summary['losing_depth']['band_over_m']:g} m)")
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")

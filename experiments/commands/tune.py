@@ -197,6 +197,10 @@ def summary_lines(config, result: dict) -> str:
         lines.append(f"held-out depth band over the run's last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): "
                      f"p50 {band['p50']:.3f} m, p95 {band['p95']:.3f} m, max {band['max']:.3f} m; RMS applied fin rate "
                      f"p50 {rate['p50']:.2f} deg/s, p95 {rate['p95']:.2f} deg/s")
+    lost = held.get("losing_depth")
+    if lost and band:
+        lines.append(f"held-out vehicles that settle noise-free but lose their depth under the noise (a band over "
+                     f"{lost['band_over_m']:g} m): {lost['count']}")
     lines.append(f"{'hard goal':>38}  {'bound':>8}  {'train':>9}  {'held-out':>9}  met")
     for row in result["constraints"]["goals"]:
         lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {shown(row['train'], '>9.4g')}  "

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from remus_jax.costs import LOST_BAND
 from remus_jax.plants.depth_plane import Vehicle
 
 
@@ -28,7 +29,8 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
     statistics, which stay finite even if every vehicle diverged (then they are None).
     `depth_band_m` is the band each stable vehicle holds its depth in at the end of the run: the peak-to-peak
     depth error over the last `remus_jax.costs.SETTLE_WINDOW` seconds, measurement noise included where the
-    run had it (p50, p95, max). With the run's `horizon`, `fin_rate_rms_deg_s` is each vehicle's RMS applied
+    run had it (p50, p95, max). `losing_depth` counts the stable vehicles whose band exceeds
+    `remus_jax.costs.LOST_BAND` (their loop settles noise-free, but under the noise they lose their depth). With the run's `horizon`, `fin_rate_rms_deg_s` is each vehicle's RMS applied
     fin rate over the run (p50, p95, max).
     """
     stable = np.asarray(costs["stable"], dtype=bool)
@@ -65,6 +67,10 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
                                           "peak_fin_max_rad", "fin_limit_exceed_fraction", "peak_applied_fin_max_rad",
                                           "saturated_time_mean_s", "saturated_time_max_s", "fin_activity_mean",
                                           "depth_band_m", "fin_rate_rms_deg_s", "worst_vehicle")}
+    band = np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float)
+    lost = np.flatnonzero(stable & (band > LOST_BAND))
+    summary["losing_depth"] = {"band_over_m": LOST_BAND, "count": int(lost.size),
+                               "first_indices": [int(i) for i in lost[:20]]}
     summary["unstable"] = {
         "count": int(unstable_index.size),
         "first_indices": [int(i) for i in unstable_index[:20]],
