@@ -435,6 +435,9 @@ def test_the_default_6dof_tune_paragraphs_are_tune_time_json():
     assert (f"with worst held-out Ms {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg "
             f"and DM {goals['delay_margin_s']['held_out']:.2f} s") in text
     assert f"It took {pd['process_wall_s']:.0f} s cold" in text
+    assert (f"0 of 10,000 held-out vehicles that do not settle (judged on the noise-free run), of which "
+            f"{pd['held_out']['losing_depth']['count']} loses its depth under the deployment noise") in text
+    assert f"of those that do, {heave['held_out']['losing_depth']['count']} loses its depth under the noise" in text
 
 
 def test_the_guidance_rate_table_is_guidance_rate_json():
