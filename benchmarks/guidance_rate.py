@@ -14,7 +14,8 @@ deployment scenario ramped at each rate, fixed and paced:
   noise (a band over 1 m in the last 60 s), with the depth band they hold;
 - the speed U and the level-trim fin of the vehicles that fail, against the fleet's;
 - paced: how long the command takes to reach 5 m (noise-free), over the vehicles it slows, and for each
-  vehicle lost under the noise, its depth band with the deployment's sensor offsets taken out;
+  vehicle lost under the noise, its depth band with the deployment's sensor offsets taken out, with a wider
+  reserve and with the measured rate low-passed;
 - paced, at the default point and at stiffer ones (`STIFFER`): the worst held-out classical margins on the
   vehicles' full linearisations at trim, and the vehicles that do not settle or lose their depth.
 Writes benchmarks/results/guidance_rate.json.
@@ -23,6 +24,7 @@ Writes benchmarks/results/guidance_rate.json.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -98,15 +100,27 @@ def paced_reach(flying, cascade, scenario, trim_fin: np.ndarray) -> dict:
             "slowed_trim_fin_deg": spread(trim_fin[some][slowed])}
 
 
-def lost_causes(flying, cascade, noisy, lost: np.ndarray) -> list[dict]:
+LOST_FILTERS = (0.05, 0.1, 0.2, 0.4)
+"""Time constants [s] of the low-pass on the measured pitch rate tried on the vehicles lost under the noise."""
+LOST_RESERVE = math.radians(3.0)
+"""A wider fin reserve tried on them."""
+
+
+def lost_causes(flying, gains, noisy, lost: np.ndarray) -> list[dict]:
     """For each vehicle lost under the noise: its depth band [m] in the same noisy run with the deployment's
-    sensor offsets (the 5 deg pitch offset at 200 s, the 0.5 m depth offset at 400 s) each taken out, and both."""
-    variants = {"as_deployed": noisy, "no_pitch_offset": noisy.replace(pitch_disturbance=0.0),
-                "no_depth_offset": noisy.replace(depth_disturbance=0.0),
-                "no_offsets": noisy.replace(pitch_disturbance=0.0, depth_disturbance=0.0)}
+    sensor offsets (the 5 deg pitch offset at 200 s, the 0.5 m depth offset at 400 s) each taken out, and both;
+    with the ramp paced by a wider reserve (`LOST_RESERVE`); and with the measured rate low-passed
+    (`LOST_FILTERS`)."""
+    plain = gains_cascade(*gains)
+    variants = {"as_deployed": (plain, noisy), "no_pitch_offset": (plain, noisy.replace(pitch_disturbance=0.0)),
+                "no_depth_offset": (plain, noisy.replace(depth_disturbance=0.0)),
+                "no_offsets": (plain, noisy.replace(pitch_disturbance=0.0, depth_disturbance=0.0)),
+                f"reserve_{math.degrees(LOST_RESERVE):g}_deg": (plain, noisy.replace(guidance_reserve=LOST_RESERVE))}
+    variants |= {f"rate_filter_{time_constant:g}_s": (gains_cascade(*gains, rate_filter=time_constant, dt=noisy.dt),
+                                                       noisy) for time_constant in LOST_FILTERS}
     some = jax.tree_util.tree_map(lambda leaf: leaf[lost] if np.ndim(leaf) else leaf, flying)
     bands = {}
-    for name, scenario in variants.items():
+    for name, (cascade, scenario) in variants.items():
         costs = evaluate_fleet(some, cascade, scenario)
         bands[name] = np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float)
     return [{"index": int(index), **{f"band_m_{name}": float(band[i]) for name, band in bands.items()}}
@@ -168,7 +182,8 @@ def main() -> None:
         })
         if reserve is not None:
             rows[-1]["reach_s"] = paced_reach(flying, cascade, quiet, trim_fin)
-            rows[-1]["lost_under_noise"] = lost_causes(flying, cascade, noisy, np.flatnonzero(lost))
+            rows[-1]["lost_under_noise"] = lost_causes(flying, (knobs["k_theta"], knobs["k_q"], knobs["k_z"]), noisy,
+                                                       np.flatnonzero(lost))
         print(f"{rate:g} m/s {'paced' if reserve else 'fixed'}: {rows[-1]['not_holdable']} not holdable; of the holdable, "
               f"{rows[-1]['holdable_not_settling_noise_free']} do not settle noise-free and "
               f"{rows[-1]['holdable_losing_depth_under_noise']} lose their depth under noise")

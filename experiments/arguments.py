@@ -86,8 +86,8 @@ def limit_arguments(group, *, defaults: tuple[str, str, str]) -> None:
                             "except `steps`, which ramps at remus_jax.scenario.GUIDANCE_RATE)")
     group.add_argument("--guidance-reserve-deg", type=limit, default=argparse.SUPPRESS, metavar="DEG",
                        help="slow the ramp where the fin's low-passed angle comes within this of its limit [deg], "
-                            "or none for a fixed rate (default: none, except a 6-DOF tune, which paces its ramp "
-                            "within remus_jax.scenario.GUIDANCE_RESERVE, 2 deg)")
+                            "or none for a fixed rate (default: none, except a 6-DOF tune and `steps`, which pace "
+                            "their ramp within remus_jax.scenario.GUIDANCE_RESERVE, 2 deg)")
 
 
 def scenario_choice(group, *, default: str) -> None:

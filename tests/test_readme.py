@@ -488,6 +488,9 @@ def test_the_stiffer_points_table_and_the_lost_vehicle_are_guidance_rate_json():
     (lost,) = record["rows"][-1]["lost_under_noise"]
     assert min(lost["band_m_no_pitch_offset"], lost["band_m_no_depth_offset"]) > 1.0
     assert f"holds a {lost['band_m_no_offsets']:.3f} m band under the noise without them" in text
+    tried = [lost[key] for key in lost if key.startswith(("band_m_reserve", "band_m_rate_filter"))]
+    assert len(tried) == 5 and min(tried) > 1.0
+    assert f"its band under the noise is still {min(tried):.2f} to {max(tried):.2f} m" in text
 
 
 def test_the_heave_velocity_table_is_its_probe_file():

@@ -30,13 +30,15 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
     `depth_band_m` is the band each stable vehicle holds its depth in at the end of the run: the peak-to-peak
     depth error over the last `remus_jax.costs.SETTLE_WINDOW` seconds, measurement noise included where the
     run had it (p50, p95, max). `losing_depth` counts the stable vehicles whose band exceeds
-    `remus_jax.costs.LOST_BAND` (their loop settles noise-free, but under the noise they lose their depth). With the run's `horizon`, `fin_rate_rms_deg_s` is each vehicle's RMS applied
-    fin rate over the run (p50, p95, max).
+    `remus_jax.costs.LOST_BAND` (their loop settles noise-free, but under the noise they lose their depth).
+    With the run's `horizon`, `fin_rate_rms_deg_s` is each vehicle's RMS applied fin rate over the run
+    (p50, p95, max).
     """
     stable = np.asarray(costs["stable"], dtype=bool)
     n = int(stable.size)
     ise = np.asarray(costs["ise"], dtype=float)
     peak_fin = np.asarray(costs["peak_fin"], dtype=float)
+    band = np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float)
     params = lambda i: {name: float(np.asarray(getattr(vehicles, name))[i]) for name in Vehicle.__dataclass_fields__}  # noqa: E731
     unstable_index = np.flatnonzero(~stable)
     summary: dict = {"n": n, "stable_fraction": float(stable.mean()), "n_unstable": int(unstable_index.size)}
@@ -56,8 +58,7 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
             "saturated_time_mean_s": float(np.asarray(costs["saturated_time"])[stable].mean()),
             "saturated_time_max_s": float(np.asarray(costs["saturated_time"])[stable].max()),
             "fin_activity_mean": float(np.asarray(costs["fin_activity"])[stable].mean()),
-            "depth_band_m": _percentiles(np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float),
-                                         stable),
+            "depth_band_m": _percentiles(band, stable),
             "fin_rate_rms_deg_s": None if horizon is None else _percentiles(
                 np.degrees(np.sqrt(np.asarray(costs["fin_activity"], float) / horizon)), stable),
             "worst_vehicle": {"index": worst, "ise": float(ise[worst]), **params(worst)},
@@ -67,7 +68,6 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
                                           "peak_fin_max_rad", "fin_limit_exceed_fraction", "peak_applied_fin_max_rad",
                                           "saturated_time_mean_s", "saturated_time_max_s", "fin_activity_mean",
                                           "depth_band_m", "fin_rate_rms_deg_s", "worst_vehicle")}
-    band = np.asarray(costs["tail_high"], float) - np.asarray(costs["tail_low"], float)
     lost = np.flatnonzero(stable & (band > LOST_BAND))
     summary["losing_depth"] = {"band_over_m": LOST_BAND, "count": int(lost.size),
                                "first_indices": [int(i) for i in lost[:20]]}
