@@ -461,6 +461,8 @@ def test_the_guidance_rate_table_is_guidance_rate_json():
             f"settle noise-free and {paced['holdable_losing_depth_under_noise']} lose their depth under the noise") in text
     failing = paced["not_holdable"] + paced["holdable_not_settling_noise_free"] + paced["holdable_losing_depth_under_noise"]
     assert f"holds all but {failing} of {record['vehicles']:,} held-out vehicles under the deployment noise" in text
+    assert (f"for the default rate-PD, {failing} held-out vehicle in {record['vehicles']:,}, trimmed within "
+            f"{record['fin_limit_deg'] - paced['failing_trim_fin_deg']['min']:.1f} deg of the fin limit") in text
     reach = paced["reach_s"]
     assert (f"slows {reach['slowed']} of them, trimmed at {reach['slowed_trim_fin_deg']['min']:.1f} to "
             f"{reach['slowed_trim_fin_deg']['max']:.1f} deg; they reach 5 m in {reach['slowed_s']['p50']:.0f} s "
