@@ -127,18 +127,30 @@ def lost_causes(flying, gains, noisy, lost: np.ndarray) -> list[dict]:
             for i, index in enumerate(lost)]
 
 
-def point_row(gains, vehicles, flying, plant, noisy, quiet) -> dict:
+def flown(flying, cascade, noisy) -> tuple[np.ndarray, np.ndarray]:
+    """Per vehicle: whether it settles noise-free, and the depth band [m] it holds over the last 60 s under the
+    noise."""
+    settles = np.asarray(evaluate_fleet(flying, cascade, noisy.noise_free())["stable"], bool)
+    loud = evaluate_fleet(flying, cascade, noisy)
+    return settles, np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)
+
+
+def band_spread(band: np.ndarray, holdable: np.ndarray) -> dict:
+    """p50, p95 and max of the depth band over the holdable vehicles."""
+    return {key: float(np.percentile(band[holdable], q)) for key, q in (("p50", 50), ("p95", 95), ("max", 100))}
+
+
+def point_row(gains, vehicles, flying, plant, noisy, runs=None) -> dict:
     """One point flown with the paced guidance: its worst classical margins over the held-out fleet's margin
     models (the tune's held-out goals: the first `margin_count` vehicles' full linearisations at trim), and how
-    many holdable vehicles do not settle noise-free or lose their depth under the noise."""
+    many holdable vehicles do not settle noise-free or lose their depth under the noise (`runs`: its `flown`
+    result where already flown)."""
     cascade = gains_cascade(*gains)
     holdable = plant.holdable(flying, noisy)
     chosen = np.arange(margin_count(vehicles, plant))
     margins = classical_margins(take(vehicles, chosen), take(flying, chosen), cascade, noisy.dt, plant=plant)
     judged = holdable[chosen]
-    settles = np.asarray(evaluate_fleet(flying, cascade, quiet)["stable"], bool)
-    loud = evaluate_fleet(flying, cascade, noisy)
-    band = np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)
+    settles, band = flown(flying, cascade, noisy) if runs is None else runs
     return {"k_theta": gains[0], "k_q": gains[1], "k_z": gains[2],
             "worst_ms": float(np.max(np.asarray(margins.ms)[judged])),
             "worst_phase_margin_deg": float(np.min(np.asarray(margins.phase_margin_deg)[judged])),
@@ -146,26 +158,23 @@ def point_row(gains, vehicles, flying, plant, noisy, quiet) -> dict:
             "margin_vehicles": int(judged.sum()),
             "holdable_not_settling_noise_free": int(np.sum(~settles & holdable)),
             "holdable_losing_depth_under_noise": int(np.sum((band > LOST_BAND) & holdable)),
-            "holdable_depth_band_m": {key: float(np.percentile(band[holdable], q))
-                                      for key, q in (("p50", 50), ("p95", 95), ("max", 100))}}
+            "holdable_depth_band_m": band_spread(band, holdable)}
 
 
 def main() -> None:
     knobs = json.loads((ROOT / "benchmarks" / "results" / "tune_time.json").read_text())["runs"]["nonlinear cold"]["knobs"]
-    cascade = gains_cascade(knobs["k_theta"], knobs["k_q"], knobs["k_z"])
+    gains = (knobs["k_theta"], knobs["k_q"], knobs["k_z"])
+    cascade = gains_cascade(*gains)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(SEED), VEHICLES)
     plant = NonlinearPlant()
     flying = plant.fly(vehicles, fin_limit=DEPLOYMENT.fin_limit)
     trim_fin = np.degrees(np.abs(np.asarray(flying.inputs0)[:, 0]))
     speed = np.asarray(vehicles.U, float)
-    rows = []
+    rows, paced = [], None
     for rate, reserve in GUIDES:
         noisy = DEPLOYMENT.replace(reference_rate=rate, guidance_reserve=reserve)
-        quiet = noisy.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
         holdable = plant.holdable(flying, noisy)
-        settles = np.asarray(evaluate_fleet(flying, cascade, quiet)["stable"], bool)
-        loud = evaluate_fleet(flying, cascade, noisy)
-        band = np.asarray(loud["tail_high"], float) - np.asarray(loud["tail_low"], float)
+        settles, band = runs = flown(flying, cascade, noisy)
         unsettled, lost = ~settles & holdable, (band > LOST_BAND) & holdable
         failing = ~holdable | unsettled | lost
         rows.append({
@@ -175,22 +184,20 @@ def main() -> None:
             "not_holdable_that_settle_noise_free": int(np.sum(settles & ~holdable)),
             "holdable_not_settling_noise_free": int(np.sum(unsettled)),
             "holdable_losing_depth_under_noise": int(np.sum(lost)),
-            "holdable_depth_band_m": {key: float(np.percentile(band[holdable], q))
-                                      for key, q in (("p50", 50), ("p95", 95), ("max", 100))},
+            "holdable_depth_band_m": band_spread(band, holdable),
             "failing_speed_m_s": spread(speed[failing]),
             "failing_trim_fin_deg": spread(trim_fin[failing]),
         })
         if reserve is not None:
-            rows[-1]["reach_s"] = paced_reach(flying, cascade, quiet, trim_fin)
-            rows[-1]["lost_under_noise"] = lost_causes(flying, (knobs["k_theta"], knobs["k_q"], knobs["k_z"]), noisy,
-                                                       np.flatnonzero(lost))
+            paced = noisy, runs
+            rows[-1]["reach_s"] = paced_reach(flying, cascade, noisy.noise_free(), trim_fin)
+            rows[-1]["lost_under_noise"] = lost_causes(flying, gains, noisy, np.flatnonzero(lost))
         print(f"{rate:g} m/s {'paced' if reserve else 'fixed'}: {rows[-1]['not_holdable']} not holdable; of the holdable, "
               f"{rows[-1]['holdable_not_settling_noise_free']} do not settle noise-free and "
               f"{rows[-1]['holdable_losing_depth_under_noise']} lose their depth under noise")
-    paced = DEPLOYMENT.replace(reference_rate=GUIDES[-1][0], guidance_reserve=GUIDES[-1][1])
-    calm = paced.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
-    points = [point_row(gains, vehicles, flying, plant, paced, calm)
-              for gains in ((knobs["k_theta"], knobs["k_q"], knobs["k_z"]), *STIFFER)]
+    scenario, runs = paced
+    points = [point_row(gains, vehicles, flying, plant, scenario, runs),
+              *(point_row(stiffer, vehicles, flying, plant, scenario) for stiffer in STIFFER)]
     for row in points:
         print(f"({row['k_theta']:.4g}, {row['k_q']:.4g}, {row['k_z']:.4g}) paced: worst held-out Ms {row['worst_ms']:.2f}, "
               f"PM {row['worst_phase_margin_deg']:.1f} deg, DM {row['worst_delay_margin_s']:.3f} s; "

@@ -51,7 +51,7 @@ def main() -> None:
     knobs = json.loads((ROOT / "benchmarks" / "results" / "tune_time.json").read_text())["runs"]["nonlinear cold"]["knobs"]
     gains = (knobs["k_theta"], knobs["k_q"], knobs["k_z"])
     noisy = DEPLOYMENT.replace(reference_rate=GUIDANCE_RATE, guidance_reserve=GUIDANCE_RESERVE)
-    quiet = noisy.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
+    quiet = noisy.noise_free()
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), VEHICLES)
     flying = NonlinearPlant().fly(vehicles, fin_limit=noisy.fin_limit)
     trim_fin = np.degrees(np.asarray(flying.inputs0)[:, 0])

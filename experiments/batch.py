@@ -178,8 +178,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
         # Whether a loop settles is decided on the loop, not on a noisy signal: measurement noise keeps the
         # fin and the depth moving, and the band that calls a run settled is for the loop's own motion. The
         # costs stay those of the noisy runs.
-        quiet = scenario.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
-        costs["stable"] = evaluate_fleet(flown, cascade, quiet, **options)["stable"]
+        costs["stable"] = evaluate_fleet(flown, cascade, scenario.noise_free(), **options)["stable"]
     radii = linear_radii(vehicles, simulated, cascade, scenario, options.get("chunk_size", 10_000), plant)
     growing = growing_loops(radii)
     if growing is not None:

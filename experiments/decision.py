@@ -36,9 +36,9 @@ SATURATED = 1.0 - 1e-6
 
 def step_scenario(scenario: Scenario, step_m: float, horizon: float = REPORT_HORIZON) -> Scenario:
     """`scenario`'s limits with a clean depth step: no disturbances, no noise."""
-    return scenario.replace(reference_depth=step_m, reference_time=0.0, pitch_disturbance=0.0,
-                            depth_disturbance=0.0, pitch_disturbance_time=horizon, depth_disturbance_time=horizon,
-                            noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0, horizon=horizon)
+    return scenario.noise_free().replace(reference_depth=step_m, reference_time=0.0, pitch_disturbance=0.0,
+                                         depth_disturbance=0.0, pitch_disturbance_time=horizon,
+                                         depth_disturbance_time=horizon, horizon=horizon)
 
 
 def step_row(trajectory, scenario: Scenario) -> dict:

@@ -120,7 +120,7 @@ def guidance_init(plant: "LoopPlant", scenario: Scenario) -> Guidance | None:
 
 
 def guided_reference(guidance: Guidance | None, k: jax.Array, scenario: Scenario) -> jax.Array:
-    """The depth command z_d at step k. Unless the scenario is `paced` it is `reference_signal`. With one,
+    """The depth command z_d at step k. Unless the scenario is `paced` it is `reference_signal`. Paced,
     the ramp moves `reference_step` times its pace this step, the pace min(1, max(0, reserve /
     guidance_reserve)) of the fin's reserve, fin_limit - |low-passed delivered fin|: the guidance slows a
     depth change where the vehicle's steady fin nears its limit, and stops it where none is left."""

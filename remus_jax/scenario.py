@@ -170,6 +170,10 @@ class Scenario:
         """A validated copy with some settings changed."""
         return dataclasses.replace(self, **changes)
 
+    def noise_free(self) -> "Scenario":
+        """The same scenario without its measurement noise (where a loop is judged on its own motion)."""
+        return self.replace(noise_depth=0.0, noise_pitch=0.0, noise_rate=0.0)
+
 
 SCENARIO_VALUES = ("reference_depth", "reference_rate", "guidance_reserve", "pitch_disturbance", "depth_disturbance", "fin_limit",
                    "fin_rate_limit", "pitch_command_limit", "noise_depth", "noise_pitch", "noise_rate")
