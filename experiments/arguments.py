@@ -16,6 +16,7 @@ from remus_jax.controllers.families import FAMILIES, KNOBS, family
 from remus_jax.plants.depth_plane import with_overrides
 from remus_jax.plants.run_plant import PLANTS
 from remus_jax.scenario import DEPLOYMENT
+from remus_jax.uncertainty import PAPER_UNCERTAINTY
 from remus_jax.validation import RemusValueError
 
 ENGINE_VARIABLE = "REMUS_JAX_ENGINE"
@@ -37,6 +38,15 @@ def folder(text: str) -> Path:
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty folder name is not allowed; name a folder, e.g. --out runs/mine")
     return Path(text)
+
+
+def out_argument(parser: argparse.ArgumentParser, default: Path | None, described: str | None = None) -> None:
+    """--out (the output folder, `default` or as `described`) and --overwrite (`experiments.run_folder`)."""
+    parser.add_argument("--out", type=folder, default=default,
+                        help=f"output folder (default {described or default})")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into an --out that holds a finished run's results, replacing the files of the "
+                             "same name (without it such a folder is refused)")
 
 
 def seed(text: str) -> int:
@@ -241,7 +251,7 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
         controller=config.controller.changed(**controller_changes(args, config),
                                              **({"anti_windup": False} if args.no_anti_windup else {})),
         plant=chosen_plant(args),
-        uncertainty=uncertainty_changes(args) or config.uncertainty,
+        uncertainty=uncertainty_changes(args, config.uncertainty),
         engine=getattr(args, "engine", "auto"),
     ).check()
 
@@ -250,17 +260,24 @@ def uncertain_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--uncertain", action="append", metavar="NAME=SPREAD[:DIST]",
                         help="a parameter of the fleet's uncertainty set, e.g. M_q=0.25 (+-25%%, uniform) or "
                              "U=0.05:truncated_normal; repeat for each; given, it replaces the paper's set "
-                             "(M_ds 0.2, M_q 0.25, M_theta 0.25, U 0.1); also [uncertainty] in --config")
+                             "(M_ds 0.2, M_q 0.25, M_theta 0.25, U 0.1), and merges into the set of a --config "
+                             "file's [uncertainty], overriding the entries it names")
 
 
-def uncertainty_changes(args: argparse.Namespace) -> tuple | None:
-    """The `--uncertain` set, or None where none is given; a parameter given twice is an error."""
+def uncertainty_changes(args: argparse.Namespace, current: tuple) -> tuple:
+    """The fleets' uncertainty set: `current` (the paper's, or a configuration file's [uncertainty]) with the
+    `--uncertain` entries. They replace the paper's set, and merge into a file's other set, each flag
+    overriding the entry of its parameter; a parameter given twice is an error."""
     entries = [parse_uncertain(text) for text in getattr(args, "uncertain", None) or ()]
     names = [name for name, _ in entries]
     for name in names:
         if names.count(name) > 1:
             raise RemusValueError(f"--uncertain gives {name} {names.count(name)} times; give each parameter once")
-    return tuple(entries) or None
+    if not entries:
+        return current
+    if dict(current) == PAPER_UNCERTAINTY:
+        return tuple(entries)
+    return tuple((dict(current) | dict(entries)).items())
 
 
 def rerun_target(text: str):

@@ -14,6 +14,9 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     ).strip()
 
 import argparse
+import contextlib
+import shutil
+import signal
 import sys
 import threading
 import time
@@ -22,10 +25,10 @@ from typing import Sequence
 
 import jax
 
-from experiments import cluster
+from experiments import cluster, outputs, run_folder
 from experiments.arguments import ENGINE_VARIABLE
 from experiments.commands import batch, reproduce, simulate, steps, tune
-from experiments.interrupts import exit_promptly_on_interrupt, interrupt_message
+from experiments.interrupts import exit_promptly_on_interrupt, interrupt_message, stop_signal
 from remus_jax.fleet import check_engine
 from remus_jax.validation import RemusValueError
 
@@ -63,11 +66,33 @@ def _remove_if_empty(folder: Path) -> None:
         pass
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; bad input ends with a one-line error and exit status 2, Ctrl-C with status 130.
+def _disk_full_message(out: Path, error: OSError, removed: list[Path]) -> str:
+    """One line for a run that ran out of space: where, how much is left, and what was cleaned up."""
+    try:
+        free = f"{shutil.disk_usage(out).free / 2**20:.1f} MiB free"
+    except OSError:
+        free = "free space unknown"
+    where = f" writing {error.filename}" if error.filename else ""
+    kept = [name for name in run_folder.RESUMABLE if (out / name).exists()]
+    cleaned = (f"the {len(removed)} result file{'s' if len(removed) != 1 else ''} this run had written "
+               f"{'are' if len(removed) != 1 else 'is'} removed" if removed else "it had written no result files")
+    recording = out / "run.rrd.partial"
+    if recording.exists():
+        recording.unlink()
+        cleaned += " and its partial rerun recording is removed"
+    if kept:
+        cleaned += f"; its checkpoint is kept ({', '.join(kept)})"
+    return (f"no space left on the device of --out {str(out)!r} ({free}){where}; the run did not finish, "
+            f"{cleaned}; free some space or choose another --out")
 
-    Everything is checked before any output is opened; an output folder this run created
-    and left empty is removed."""
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; bad input ends with a one-line error and exit status 2, Ctrl-C with status 130 (SIGTERM 143).
+
+    Everything is checked before any output is opened: a folder that holds a finished run's results is
+    refused unless --overwrite is given, and a folder another run is writing is refused at once
+    (`experiments.run_folder`). An output folder this run created and left empty is removed; a run that
+    runs out of disk space removes the result files it had written."""
     args = parser().parse_args(argv)
     # The one place the environment picks the engine; everything below takes it as an argument.
     args.engine = os.environ.get(ENGINE_VARIABLE, "auto")
@@ -87,6 +112,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out.exists() and not args.out.is_dir():
         print(f"remus-jax: error: --out {str(args.out)!r} is a file; it must be a folder", file=sys.stderr)
         return 2
+    try:
+        if not getattr(args, "resume", False):
+            run_folder.refuse_finished(args.out, args.overwrite)
+    except RemusValueError as error:
+        print(f"remus-jax: error: {error}", file=sys.stderr)
+        return 2
     jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
     _compilation_cache()
     if processes is not None:
@@ -96,32 +127,46 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout = open(os.devnull, "w")
     created = not args.out.exists()
     reported = threading.Event()
-    exit_promptly_on_interrupt(lambda: interrupt_message(args), reported)
+    exit_promptly_on_interrupt(lambda signum: interrupt_message(args, signum), reported)
     status, failure = 1, "an unexpected error (see its output)"
-    try:
-        status = args.run(args) or 0
-        failure = None
-        return status
-    except RemusValueError as error:
-        print(f"remus-jax: error: {error}", file=sys.stderr)
-        status, failure = 2, str(error)
-        return status
-    except KeyboardInterrupt:
-        reported.set()
-        print(interrupt_message(args), file=sys.stderr, flush=True)
-        status = 130
-        if processes is not None:
-            cluster.finish("interrupted (Ctrl-C)")
-        if created:
-            _remove_if_empty(args.out)
-        # End here: an interpreter shutdown right after an interrupted XLA call can crash.
-        sys.stdout.flush()
-        os._exit(130)
-    finally:
-        if processes is not None:
-            cluster.finish(failure)
-        if status != 0 and created:
-            _remove_if_empty(args.out)
+    with contextlib.ExitStack() as held:
+        try:
+            if cluster.is_writer():
+                held.enter_context(run_folder.held(args.out, args.command))
+            files = held.enter_context(outputs.written())
+            status = args.run(args) or 0
+            failure = None
+            return status
+        except RemusValueError as error:
+            print(f"remus-jax: error: {error}", file=sys.stderr)
+            status, failure = 2, str(error)
+            return status
+        except OSError as error:
+            if error.errno not in outputs.DISK_FULL:
+                raise
+            message = _disk_full_message(args.out, error, outputs.discard(files, keep=run_folder.RESUMABLE))
+            print(f"remus-jax: error: {message}", file=sys.stderr)
+            status, failure = 1, message
+            return status
+        except KeyboardInterrupt as error:
+            signum = stop_signal(error)
+            reported.set()
+            print(interrupt_message(args, signum), file=sys.stderr, flush=True)
+            status = 128 + signum
+            if processes is not None:
+                cluster.finish("interrupted (Ctrl-C)" if signum == signal.SIGINT else "terminated (SIGTERM)")
+            held.close()
+            if created:
+                _remove_if_empty(args.out)
+            # End here: an interpreter shutdown right after an interrupted XLA call can crash.
+            sys.stdout.flush()
+            os._exit(status)
+        finally:
+            if processes is not None:
+                cluster.finish(failure)
+            held.close()
+            if status != 0 and created:
+                _remove_if_empty(args.out)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,9 @@ class Processes(NamedTuple):
     count: int
     index: int
     timeout_s: int
+    bind: str | None = None
+    """HOST:PORT the coordinator (process 0) listens on: the --coordinator address itself unless
+    --coordinator-bind names a wider one (None in a SLURM job: JAX's own default)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                                      "SLURM_NTASKS)")
     group.add_argument("--process-id", type=int, metavar="I", help="this process, 0 to N-1 (or JAX_PROCESS_ID, "
                                                                    "SLURM_PROCID)")
+    group.add_argument("--coordinator-bind", metavar="HOST",
+                       help="the address process 0's coordinator listens on (default: the --coordinator host "
+                            "only; e.g. 0.0.0.0 for every interface). The coordinator is unauthenticated: bind "
+                            "it no wider than the network the processes share (docs/viewer-and-clusters.md)")
     group.add_argument("--process-timeout", type=int, default=PROCESS_TIMEOUT_S, metavar="S",
                        help=f"seconds to wait for the others to join, or for one that falls silent, before "
                             f"stopping with an error (default {PROCESS_TIMEOUT_S})")
@@ -107,9 +114,20 @@ def requested(args: argparse.Namespace) -> Processes | None:
     if coordinator and not 1 <= int(coordinator.rsplit(":", 1)[1]) <= 65535:
         raise RemusValueError(f"--coordinator {coordinator!r}: port {coordinator.rsplit(':', 1)[1]} is not "
                               "allowed; a port is a whole number from 1 to 65535")
+    bind_host = getattr(args, "coordinator_bind", None)
+    if bind_host is not None and (not bind_host.strip() or ":" in bind_host.strip("[]").replace("::", "")):
+        raise RemusValueError(f"--coordinator-bind {bind_host!r} is not allowed; it takes a host or address to "
+                              f"listen on, without a port (the port is --coordinator's), e.g. 0.0.0.0")
+    if bind_host is not None and not coordinator:
+        raise RemusValueError("--coordinator-bind needs --coordinator HOST:PORT (in a SLURM job JAX picks the "
+                              "coordinator and its address itself)")
     if count == 1:
         return None
-    return Processes(coordinator, count, index, args.process_timeout)
+    bind = None
+    if coordinator:
+        host, port = coordinator.rsplit(":", 1)
+        bind = f"{bind_host or host}:{port}"
+    return Processes(coordinator, count, index, args.process_timeout, bind)
 
 
 def join(processes: Processes) -> None:
@@ -130,9 +148,12 @@ def join(processes: Processes) -> None:
 
     threading.Thread(target=give_up, name="remus-jax-join", daemon=True).start()
     # XLA's own deadlines sit past ours, so that the one-line error comes first.
+    # Bound to the named host, not to every interface (JAX's default): the coordinator is jax.distributed's
+    # unauthenticated gRPC service, which any host that reaches the port could join.
     jax.distributed.initialize(processes.coordinator or None, processes.count, processes.index,
                                initialization_timeout=processes.timeout_s + 30,
-                               heartbeat_timeout_seconds=processes.timeout_s + 30)
+                               heartbeat_timeout_seconds=processes.timeout_s + 30,
+                               coordinator_bind_address=processes.bind)
     joined.set()
     threading.Thread(target=_watch, args=(processes,), name="remus-jax-watchdog", daemon=True).start()
 

@@ -72,6 +72,10 @@ SECTIONS = {
 }
 
 
+CONFIG_SIZE_LIMIT = 1 << 20
+"""The largest configuration file read [bytes]: a TOML file of settings is a few kB."""
+
+
 SPREAD_KEYS = ("spread", "distribution", "truncation")
 """The keys of one parameter's entry in [uncertainty] when it is a table (`remus_jax.uncertainty.Spread`)."""
 
@@ -264,7 +268,14 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     if path.is_dir():
         raise RemusValueError(f"{where} is a folder; --config takes a TOML file")
     try:
-        return tomllib.loads(path.read_bytes().decode("utf-8"))
+        if path.exists() and not path.is_file():
+            raise RemusValueError(f"{where} is not a regular file (a device, a pipe or a socket); --config takes "
+                                  f"a TOML file")
+        if path.exists() and path.stat().st_size > CONFIG_SIZE_LIMIT:
+            raise RemusValueError(f"{where} is {path.stat().st_size / 2**20:.1f} MiB; a configuration file is at "
+                                  f"most {CONFIG_SIZE_LIMIT // 2**20} MiB of TOML")
+        # A byte-order mark, which some editors write, is not TOML: read past it.
+        return tomllib.loads(path.read_bytes().decode("utf-8").removeprefix("\ufeff"))
     except FileNotFoundError:
         raise RemusValueError(f"{where} does not exist") from None
     except OSError as error:

@@ -6,18 +6,26 @@ every function here is a no-op, so the commands need no branches of their own.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import io
 import json
 import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from experiments.cluster import is_writer
 from remus_jax.validation import RemusValueError
+
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+"""The errors of a device (or a quota) with no space left."""
+
+_WRITTEN: list[list[Path]] = []
+"""The lists that `written` blocks open: each file written is added to every one."""
 
 
 def ensure_dir(path: str | Path) -> Path:
@@ -53,7 +61,31 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+    for files in _WRITTEN:
+        files.append(path)
     return path
+
+
+@contextlib.contextmanager
+def written() -> Iterator[list[Path]]:
+    """The files written inside the block, in order (a run that cannot finish removes them: `discard`)."""
+    files: list[Path] = []
+    _WRITTEN.append(files)
+    try:
+        yield files
+    finally:
+        _WRITTEN.remove(files)
+
+
+def discard(files: list[Path], keep: tuple[str, ...] = ()) -> list[Path]:
+    """Remove `files` (but those named in `keep`), so that a run that could not finish leaves no partial
+    results beside complete ones; returns the files removed."""
+    removed = []
+    for path in dict.fromkeys(files):
+        if path.name not in keep and path.exists():
+            path.unlink()
+            removed.append(path)
+    return removed
 
 
 def jsonable(value: Any) -> Any:

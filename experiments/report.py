@@ -16,7 +16,10 @@ from remus_jax.simulate import Trajectory
 def stability_report(trajectory: Trajectory, scenario: Scenario) -> dict:
     """Whether one run settles, by the fleets' test (`remus_jax.costs.is_stable`), and why not."""
     costs = trajectory_costs(trajectory, scenario)
-    stable = bool(is_stable(costs))
+    # A paced ramp is slowed by the fin's reserve: the loop may hold a command that never reached its depth.
+    commanded = float(np.asarray(trajectory.z_d)[min(scenario.step_index(scenario.settle_from), len(trajectory.t) - 1)])
+    arrived = abs(commanded - scenario.reference_depth) <= SETTLE_TOLERANCE
+    stable = bool(is_stable(costs)) and arrived
     samples = np.stack([np.asarray(getattr(trajectory, name), float) for name in ("z", "theta", "q", "delta_s")])
     bad = int(np.sum(~np.all(np.isfinite(samples), axis=0)))
     spread, peak = float(costs.tail_spread), float(costs.peak_pitch)
@@ -31,6 +34,10 @@ def stability_report(trajectory: Trajectory, scenario: Scenario) -> dict:
                        f"(settled: <= {SETTLE_TOLERANCE:g} m)")
     elif not offset <= SETTLE_OFFSET:
         reasons.append(f"the depth error stays at {offset:.3g} m (settled: within {SETTLE_OFFSET:g} m)")
+    if not arrived:
+        reasons.append(f"the depth command had reached {commanded:.3g} of {scenario.reference_depth:g} m when the "
+                       f"settling window began ({scenario.settle_from:g} s): the guidance slowed the change and it "
+                       f"never arrived")
     if not reasons and not stable:
         reasons.append("a cost is not finite")
     return {"stable": stable, "non_finite_samples": bad, "tail_peak_to_peak_m": spread if math.isfinite(spread) else None,

@@ -24,7 +24,7 @@ from experiments.controller_spec import ControllerSpec
 from remus_jax.controllers.h2 import PAPER_LAM, PAPER_LAM_BAR
 from remus_jax.analysis.closed_loop import closed_loop_matrix, largest_delay, spectral_radius
 from remus_jax.plants.linear import depth_plane_model
-from remus_jax.costs import is_stable, trajectory_costs
+from experiments.report import stability_report
 from remus_jax.plants.flight_model import flight_model
 from remus_jax.plants.heave import heave_model
 from remus_jax.analysis.frequency import margin_omega
@@ -97,14 +97,16 @@ the fin's reserve (`GUIDANCE_RESERVE`), as the 6-DOF tune flies it: the ramp slo
 low-passed fin comes within 2 deg of its limit (`--guidance-reserve-deg none` keeps the rate fixed)."""
 
 
-def check_steps(steps_m, specs: dict[str, ControllerSpec], base: RunConfig) -> tuple[float, ...]:
-    """The step sizes, each a finite depth change other than 0 [m]; raises, too, for controller values
-    that design no cascade."""
+def check_steps(steps_m, base: RunConfig) -> tuple[float, ...]:
+    """The step sizes, each a finite depth change other than 0 [m] that `base.scenario`'s ramp completes
+    before its settling window."""
     for step in steps_m:
         if not (math.isfinite(step) and step != 0):
             raise RemusValueError(f"--step {step:g} is not allowed; a step is a finite depth change other than 0 m")
-    for spec in specs.values():
-        spec.build(base.design, base.scenario.dt)
+        try:
+            base.scenario.replace(reference_depth=float(step))
+        except RemusValueError as error:
+            raise RemusValueError(f"--step {step:g}: {error}") from None
     return tuple(float(step) for step in steps_m)
 
 
@@ -117,10 +119,10 @@ def step_report(trajectory, scenario: Scenario) -> dict:
     tumbled = bool(np.any(np.abs(np.asarray(trajectory.theta)) >= TUMBLE_MARK))
     outside = np.flatnonzero(np.abs(error) > 0.02 * abs(step))
     settled = outside.size == 0 or outside[-1] < len(z) - 1
-    costs = trajectory_costs(trajectory, scenario)
+    verdict = stability_report(trajectory, scenario)
     return {
-        "stable": bool(is_stable(costs)),
-        "tail_peak_to_peak_m": float(costs.tail_spread),
+        "stable": verdict["stable"],
+        "tail_peak_to_peak_m": verdict["tail_peak_to_peak_m"],
         "saturated_s": 0.0 if scenario.fin_limit is None else float(
             np.sum(np.abs(fin) >= scenario.fin_limit * (1 - 1e-6)) * dt),
         "overshoot_pct": float(max(np.max(z - step), 0.0) / abs(step) * 100),

@@ -40,19 +40,20 @@ from experiments.tune_search import START_VEHICLES, gradient_search, paper_grid_
 from experiments.tune_figures import figures, landscape_points, log_iteration, restored_iteration
 
 
-def preflight(out: str | Path, config: TuneConfig, resume: bool) -> dict | None:
+def preflight(out: str | Path, config: TuneConfig, resume: bool, *, overwrite: bool = False) -> dict | None:
     """Check that a run may start in `out` without touching it: a fresh run needs a folder that
-    holds no run, a resumed one a checkpoint with the same settings. Returns that checkpoint."""
+    holds no run (unless `overwrite`: it then replaces that run's files), a resumed one a checkpoint with
+    the same settings. Returns that checkpoint."""
     out = Path(out)
     check_spread(config.training_samples)
     if out.exists() and not out.is_dir():
         raise RemusValueError(f"--out {str(out)!r} is a file; it must be a folder")
-    if not resume:
-        if (out / "checkpoint.json").exists() or (out / "result.json").exists():
-            raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume to continue it or "
-                                  f"choose another --out")
-        return None
-    return load_checkpoint(out, config.fingerprint())
+    if resume:
+        return load_checkpoint(out, config.fingerprint())
+    if not overwrite and ((out / "checkpoint.json").exists() or (out / "result.json").exists()):
+        raise RemusValueError(f"{str(out)!r} already holds a tuning run; pass --resume to continue it, choose "
+                              f"another --out, or add --overwrite to start afresh")
+    return None
 
 
 def expected_iterations(config: TuneConfig) -> int | None:
@@ -65,7 +66,7 @@ def expected_iterations(config: TuneConfig) -> int | None:
     return cap + (config.max_outer - 1) * max(1, cap // 3)
 
 
-def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = False,
+def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = False, overwrite: bool = False,
          on_iteration: Callable[[Iteration], None] | None = None,
          on_stage: Callable[[str], None] | None = None,
          recording: viewer.Recording | None = None) -> dict:
@@ -76,12 +77,13 @@ def tune(out: str | Path, config: TuneConfig = TuneConfig(), *, resume: bool = F
     each long step after the search (the held-out evaluation, the report, the figures).
     """
     with Stages() as stages:
-        return _tune(out, config, resume, on_iteration, on_stage, recording, stages)
+        return _tune(out, config, resume, overwrite, on_iteration, on_stage, recording, stages)
 
 
-def _tune(out, config: TuneConfig, resume: bool, on_iteration, on_stage, recording, stages: Stages) -> dict:
+def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, on_stage, recording,
+          stages: Stages) -> dict:
     started = time.perf_counter()
-    previous = preflight(out, config, resume)
+    previous = preflight(out, config, resume, overwrite=overwrite)
     stage = on_stage or (lambda text: None)
     out = outputs.ensure_dir(out)
     scenario, design = config.run.scenario, config.run.design

@@ -23,8 +23,10 @@ Everything is converted to numpy before it is logged.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
+import shutil
 import socket
 import sys
 import urllib.parse
@@ -46,6 +48,8 @@ FLEET_SUBSAMPLE = 64
 MODES = ("off", "spawn", "save", "connect")
 CONNECT_TIMEOUT_S = 1.0
 FLUSH_TIMEOUT_S = 20.0
+FULL_DISK_BYTES = 1 << 20
+"""A device with less free space than this [bytes] counts as full when the recording's flush fails."""
 """A viewer that stops reading cannot hold a finished run longer than this."""
 BAND_COLORS = [(31, 119, 180), (0, 0, 0), (31, 119, 180)]
 """p5, p50, p95 of a fleet in the viewer: bold blue bounds around a bold black median."""
@@ -74,10 +78,23 @@ def parse_target(text: str) -> Target:
                          f"(e.g. connect:rerun+http://127.0.0.1:9876/proxy)")
     if mode == "connect" and where:
         url = urllib.parse.urlparse(where)
-        if url.scheme not in ("rerun", "rerun+http", "rerun+https") or not url.hostname:
+        try:
+            port = url.port
+        except ValueError:
+            port = 0
+        if url.scheme not in ("rerun", "rerun+http", "rerun+https") or not url.hostname or port == 0:
             raise ValueError(f"--rerun connect URL {where!r} is not allowed; it must look like "
-                             f"rerun+http://HOST:PORT/proxy")
+                             f"rerun+http://HOST:PORT/proxy, PORT a whole number from 1 to 65535")
     return Target(mode, where or None)
+
+
+def _disk_full(path: Path) -> bool:
+    """Whether the device holding `path` has (next to) no space left: the recording's writer reports a failed
+    write as a RuntimeError that names no errno."""
+    try:
+        return shutil.disk_usage(path.parent).free < FULL_DISK_BYTES
+    except OSError:
+        return False
 
 
 def warn(message: str) -> None:
@@ -104,6 +121,9 @@ class Recording:
         if problem:
             warn(f"cannot write the rerun recording to {str(path)!r} ({problem}); the run goes on without one")
             return
+        if _disk_full(path):
+            # rerun's file sink blocks when it cannot write its header: refuse before opening it.
+            raise OSError(errno.ENOSPC, "no space left for the rerun recording", str(path))
         self.path, self._partial = path, path.with_name(path.name + ".partial")
         sinks = [rr.FileSink(str(self._partial))]
         if target.mode == "spawn":
@@ -119,9 +139,17 @@ class Recording:
         nothing was written)."""
         if self.stream is None:
             return None
-        self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S if finished else 2.0)
-        self.stream.disconnect()
-        self.stream = None
+        stream, self.stream = self.stream, None
+        try:
+            stream.flush(timeout_sec=FLUSH_TIMEOUT_S if finished else 2.0)
+        except RuntimeError as error:
+            if not finished:
+                return self._partial  # the run's own error is the one to report
+            if _disk_full(self._partial):
+                raise OSError(errno.ENOSPC, "no space left for the rerun recording", str(self._partial)) from error
+            raise
+        finally:
+            stream.disconnect()
         if not finished:
             if not quiet:
                 print(f"rerun recording of the unfinished run: {self._partial}", file=sys.stderr)
@@ -139,9 +167,12 @@ class Recording:
     def __enter__(self) -> "Recording":
         return self
 
-    def __exit__(self, kind, *exc) -> None:
-        # After Ctrl-C the command line's one line says where the partial recording is.
-        self.close(finished=kind is None, quiet=kind is not None and issubclass(kind, KeyboardInterrupt))
+    def __exit__(self, kind, error, trace) -> None:
+        # After Ctrl-C the command line's one line says where the partial recording is; after a full disk, that
+        # it is removed.
+        quiet = kind is not None and (issubclass(kind, KeyboardInterrupt) or (
+            issubclass(kind, OSError) and error.errno in outputs.DISK_FULL))
+        self.close(finished=kind is None, quiet=quiet)
 
     def text(self, entity: str, markdown: str) -> None:
         if self.stream is not None:

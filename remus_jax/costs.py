@@ -12,14 +12,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.scenario import REMUS_FIN_LIMIT
+from remus_jax.scenario import REMUS_FIN_LIMIT, SETTLE_WINDOW
 from remus_jax.loop import Sample
 from remus_jax.simulate import Trajectory
 
 DIVERGED_PITCH = 100.0
 """A vehicle whose |theta| or |q| ever exceeds this [rad, rad/s] is flagged unstable."""
-SETTLE_WINDOW = 60.0
-"""The loop must have settled over the last this many seconds of a run [s]."""
 SETTLE_TOLERANCE = 0.05
 """Settled: the depth error's peak-to-peak over `SETTLE_WINDOW` is at most this [m]."""
 SETTLE_OFFSET = 1.0
@@ -132,8 +130,7 @@ class CostFold:
 def cost_fold(scenario) -> CostFold:
     """The fold of a `Scenario`: integrals at its dt, its fin limit (13.6 deg without one),
     and the settling window over its last `SETTLE_WINDOW` s (or its second half, if shorter)."""
-    window = min(SETTLE_WINDOW, 0.5 * scenario.horizon)
-    return CostFold(scenario.dt, scenario.fin_limit or REMUS_FIN_LIMIT, scenario.horizon - window)
+    return CostFold(scenario.dt, scenario.fin_limit or REMUS_FIN_LIMIT, scenario.settle_from)
 
 
 def is_stable(costs: RunningCosts) -> jax.Array:

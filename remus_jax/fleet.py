@@ -24,14 +24,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax import native
-from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
 from remus_jax.plants.depth_plane import Vehicle
-from remus_jax.scenario import Scenario
+from remus_jax.scenario import Scenario, require_scenario
 from remus_jax.simulate import rollout
 from remus_jax.uncertainty import batch_size, take
-from remus_jax.validation import RemusValueError
+from remus_jax.validation import RemusValueError, require_vehicle
 from remus_jax.sharding import shard, block_size, gather_blocks, process_block, spread_fleet
 
 
@@ -130,6 +130,9 @@ def evaluate_fleet(
     Returns:
         One array per `RunningCosts` field, plus "stable" (bool).
     """
+    require_vehicle("vehicles", vehicles, batched=True)
+    require_scenario("scenario", scenario)
+    require_cascade("cascade", cascade, scenario.dt)
     total = batch_size(vehicles)
     if total <= 0:
         raise RemusValueError(f"the fleet holds {total} vehicles; at least 1 is required")

@@ -24,6 +24,9 @@ PITCH_COMMAND_LIMIT = math.radians(30.0)
 autopilot saturates its pitch command at 30 deg (MSS / PythonVehicleSimulator), and
 the nonlinear plant's docstring notes the REMUS's own software stops the vehicle there."""
 
+SETTLE_WINDOW = 60.0
+"""The loop must have settled over the last this many seconds of a run [s] (`Scenario.settle_from`)."""
+
 GUIDANCE_RATE = 0.05
 """The rate [m/s] at which `remus-jax steps` and the 6-DOF tunes ramp a depth change: inside the
 slowest steady descent that the 13.6 deg fin lets any vehicle of the paper's uncertainty set hold
@@ -122,6 +125,13 @@ class Scenario:
                 )
         if self.reference_rate is not None:
             require_positive("reference_rate", self.reference_rate)
+            if self.ramp_end > self.settle_from:
+                raise RemusValueError(
+                    f"reference_rate = {self.reference_rate:g} m/s ramps the {abs(self.reference_depth):g} m depth "
+                    f"change until {self.ramp_end:.4g} s, after the settling window begins ({self.settle_from:g} s of "
+                    f"a {self.horizon:g} s run), so the run could not judge it settled; raise the rate to at least "
+                    f"{self.slowest_arriving_rate:.3g} m/s, lengthen the horizon to at least "
+                    f"{self.ramp_end + SETTLE_WINDOW:.4g} s, or make the change smaller")
         if self.fin_limit is not None:
             require_positive("fin_limit", self.fin_limit)
         if self.guidance_reserve is not None:
@@ -130,6 +140,12 @@ class Scenario:
                 raise RemusValueError(f"guidance_reserve = {self.guidance_reserve:g} rad paces a ramp by the fin's "
                                       f"reserve below its limit, so it needs a fin_limit; set one, or "
                                       f"guidance_reserve = None")
+            if self.guidance_reserve >= self.fin_limit:
+                raise RemusValueError(
+                    f"guidance_reserve = {math.degrees(self.guidance_reserve):g} deg is not below the fin limit of "
+                    f"{math.degrees(self.fin_limit):g} deg, so the ramp would be slowed even with the fin at rest "
+                    f"(and all but stopped by a reserve far past the limit); choose a reserve below the fin limit "
+                    f"(the 6-DOF default is {math.degrees(GUIDANCE_RESERVE):g} deg)")
         if self.fin_rate_limit is not None:
             require_positive("fin_rate_limit", self.fin_rate_limit)
         if self.pitch_command_limit is not None:
@@ -151,6 +167,24 @@ class Scenario:
     def paced(self) -> bool:
         """True when the depth command is a ramp paced by the fin's reserve (part of the shape)."""
         return self.guidance_reserve is not None and self.reference_rate is not None
+
+    @property
+    def settle_from(self) -> float:
+        """Start of the settling window [s]: the run's last `SETTLE_WINDOW` s (its second half, if shorter)."""
+        return self.horizon - min(SETTLE_WINDOW, 0.5 * self.horizon)
+
+    @property
+    def ramp_end(self) -> float:
+        """When the depth command reaches reference_depth at the full `reference_rate` [s] (a paced ramp, slowed
+        by the fin's reserve, arrives no earlier); the step's own time for a step."""
+        if self.reference_rate is None:
+            return self.reference_time
+        return self.reference_time + abs(self.reference_depth) / self.reference_rate
+
+    @property
+    def slowest_arriving_rate(self) -> float:
+        """The slowest ramp [m/s] that reaches reference_depth by the settling window (`settle_from`)."""
+        return abs(self.reference_depth) / max(self.settle_from - self.reference_time, self.dt)
 
     @property
     def num_steps(self) -> int:
@@ -235,3 +269,10 @@ Every value can be overridden in a TOML [scenario] table.
 
 SCENARIO_FIELDS = tuple(field.name for field in dataclasses.fields(Scenario))
 """Setting names, for configuration files and error messages."""
+
+
+def require_scenario(name: str, value) -> None:
+    """Raise `RemusValueError` unless `value` is a `Scenario`."""
+    if not isinstance(value, Scenario):
+        raise RemusValueError(f"{name} = {repr(value)[:40]} ({type(value).__name__}) is not a Scenario; it takes "
+                              f"a Scenario, e.g. Scenario(dt=0.05) or DEPLOYMENT")

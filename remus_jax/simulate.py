@@ -12,12 +12,12 @@ from typing import Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
-from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.delay import DelayLine, delay_line, delayed_scan
 from remus_jax.loop import Sample, guidance_init, loop_step, scenario_steps, step_signal
 from remus_jax.plants.depth_plane import Vehicle
-from remus_jax.scenario import Scenario
-from remus_jax.validation import RemusValueError, is_concrete
+from remus_jax.scenario import Scenario, require_scenario
+from remus_jax.validation import RemusValueError, is_concrete, require_vehicle
 
 Trajectory = NamedTuple(
     "Trajectory", [(name, jax.Array) for name in ("t", "d", "d1") + Sample._fields]
@@ -111,6 +111,9 @@ def simulate(vehicle: Vehicle, cascade: Cascade, scenario: Scenario = Scenario()
     Returns:
         The `Trajectory`.
     """
+    require_vehicle("vehicle", vehicle, batched=False)
+    require_scenario("scenario", scenario)
+    require_cascade("cascade", cascade, scenario.dt)
     vehicle.validate()
     # Python numbers as arrays of the default float type: a vehicle of numbers and one of arrays
     # (e.g. one taken from a fleet) then share one compiled rollout.

@@ -2,15 +2,15 @@
 
 An uncertainty set maps parameter names to `Spread`s (a dict is a pytree with the
 specs as leaves). Each sampled value is nominal * (1 + spread * xi), with xi
-uniform on [-1, 1], standard normal, or standard normal truncated to
-[-truncation, truncation]. Sampling is seeded by a JAX PRNG key.
+uniform on [-1, 1] or standard normal truncated to [-truncation, truncation] (a plain normal
+is not offered: unbounded, it would change some vehicle's coefficient's sign). Sampling is seeded
+by a JAX PRNG key.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
-import math
 from typing import Mapping
 
 import jax
@@ -18,9 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.plants.depth_plane import VEHICLE_PARAMETERS, Vehicle
-from remus_jax.validation import RemusValueError, require_positive
+from remus_jax.validation import RemusValueError, require_key, require_positive, require_vehicle
 
-DISTRIBUTIONS = ("uniform", "normal", "truncated_normal")
+DISTRIBUTIONS = ("uniform", "truncated_normal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +38,10 @@ class Spread:
     truncation: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.distribution == "normal":
+            raise RemusValueError("distribution 'normal' is not offered: unbounded, it would change a coefficient's "
+                                  "sign on some vehicle; use truncated_normal, cut at `truncation` standard "
+                                  "deviations (2 by default)")
         if self.distribution not in DISTRIBUTIONS:
             raise RemusValueError(
                 f"distribution {self.distribution!r} is unknown; choose one of {', '.join(DISTRIBUTIONS)}"
@@ -47,8 +51,8 @@ class Spread:
 
     @property
     def extent(self) -> float:
-        """Largest |xi| the distribution can draw (inf for the plain normal)."""
-        return {"uniform": 1.0, "normal": math.inf, "truncated_normal": self.truncation}[self.distribution]
+        """Largest |xi| the distribution can draw."""
+        return {"uniform": 1.0, "truncated_normal": self.truncation}[self.distribution]
 
 
 UncertaintySet = Mapping[str, Spread]
@@ -76,15 +80,13 @@ def validate_uncertainty(uncertainty: UncertaintySet, nominal: Vehicle) -> None:
             raise RemusValueError(
                 f"{name} +-{100 * spec.spread * spec.extent:g}% ({spec.distribution}) reaches {low:g}, changing "
                 f"the parameter's sign; keep spread * extent below 1 (extent: 1 uniform, truncation for "
-                f"truncated_normal; the plain normal is unbounded, use truncated_normal)"
+                f"truncated_normal)"
             )
 
 
 def _draw(key: jax.Array, spec: Spread, n: int, dtype) -> jax.Array:
     if spec.distribution == "uniform":
         return jax.random.uniform(key, (n,), dtype, -1.0, 1.0)
-    if spec.distribution == "normal":
-        return jax.random.normal(key, (n,), dtype)
     return jax.random.truncated_normal(key, -spec.truncation, spec.truncation, (n,), dtype)
 
 
@@ -103,8 +105,13 @@ def sample_vehicles(uncertainty: UncertaintySet, nominal: Vehicle, key: jax.Arra
     order of `VEHICLE_PARAMETERS`), so adding a parameter to the set does not change
     the draws of the others.
     """
-    if not isinstance(n, int | np.integer) or n <= 0:
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n <= 0:
         raise RemusValueError(f"samples = {n!r} is not allowed; it must be a whole number > 0")
+    if not isinstance(uncertainty, Mapping):
+        raise RemusValueError(f"uncertainty = {repr(uncertainty)[:40]} ({type(uncertainty).__name__}) is not allowed; "
+                              f"it takes a mapping of parameter names to Spreads, e.g. PAPER_UNCERTAINTY")
+    require_vehicle("nominal", nominal, batched=False)
+    require_key("key", key)
     validate_uncertainty(uncertainty, nominal)
     nominal.validate()
     dtype = jnp.result_type(float)
@@ -120,9 +127,6 @@ def corner_vehicles(uncertainty: UncertaintySet, nominal: Vehicle) -> Vehicle:
     """All 2^k vertices of the uncertainty box (bounded distributions only)."""
     validate_uncertainty(uncertainty, nominal)
     names = list(uncertainty)
-    for name in names:
-        if math.isinf(uncertainty[name].extent):
-            raise RemusValueError(f"{name} is normal (unbounded) and has no corners; use uniform or truncated_normal")
     dtype = jnp.result_type(float)
     signs = np.array(list(itertools.product((-1.0, 1.0), repeat=len(names))), dtype=float).reshape(-1, len(names))
     values = {

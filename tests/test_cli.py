@@ -109,7 +109,7 @@ def test_deployment_scenario_and_limits_from_the_command_line(tmp_path, capsys):
     record = json.loads((tmp_path / "metrics.json").read_text())["scenario"]
     assert record["fin_limit"] == pytest.approx(np.radians(13.6)) and record["noise_depth"] == 0.02
     assert record["pitch_command_limit"] == pytest.approx(np.radians(30.0))
-    status, _, _ = run(argv + ["--fin-limit-deg", "none", "--pitch-limit-deg", "none"], capsys)
+    status, _, _ = run(argv + ["--fin-limit-deg", "none", "--pitch-limit-deg", "none", "--overwrite"], capsys)
     record = json.loads((tmp_path / "metrics.json").read_text())["scenario"]
     assert status == 0 and record["fin_limit"] is None and record["pitch_command_limit"] is None
 

@@ -59,15 +59,19 @@ def test_corners():
     [
         ({"U": Spread(1.1)}, "U \\+-110% \\(uniform\\) reaches -0.1"),
         ({"M_w": Spread(0.1)}, "unknown uncertain parameter 'M_w'"),
-        ({"U": Spread(0.1, "normal")}, "plain normal is unbounded"),
+        ({"U": Spread(0.1, "truncated_normal", 11.0)}, "U \\+-110% \\(truncated_normal\\) reaches -0.1"),
     ],
 )
 def test_bad_uncertainty(uncertainty, fragment):
     with pytest.raises(RemusValueError, match=fragment):
-        if "normal" in fragment:
-            corner_vehicles(uncertainty, REMUS_NOMINAL)
-        else:
-            sample_vehicles(uncertainty, REMUS_NOMINAL, jax.random.key(0), 10)
+        sample_vehicles(uncertainty, REMUS_NOMINAL, jax.random.key(0), 10)
+    with pytest.raises(RemusValueError, match=fragment):
+        corner_vehicles(uncertainty, REMUS_NOMINAL)
+
+
+def test_the_plain_normal_is_not_offered_and_the_error_names_the_truncated_one():
+    with pytest.raises(RemusValueError, match="distribution 'normal' is not offered.*use truncated_normal"):
+        Spread(0.1, "normal")
 
 
 @pytest.mark.parametrize("n", [0, -5])

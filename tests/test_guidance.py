@@ -37,8 +37,9 @@ def test_a_vehicle_with_fin_to_spare_keeps_the_full_rate():
     """The nominal vehicle trims at 9.3 deg and never comes within 2 deg of the limit: its command is the fixed
     ramp's, to rounding (the paced one adds a step at a time)."""
     jax.config.update("jax_enable_x64", True)
-    fixed = flown(REMUS_NOMINAL, RAMP.replace(horizon=150.0))
-    paced = flown(REMUS_NOMINAL, RAMP.replace(horizon=150.0, guidance_reserve=GUIDANCE_RESERVE))
+    # 160 s: the 5 m ramp's 100 s and the settling window's 60 s.
+    fixed = flown(REMUS_NOMINAL, RAMP.replace(horizon=160.0))
+    paced = flown(REMUS_NOMINAL, RAMP.replace(horizon=160.0, guidance_reserve=GUIDANCE_RESERVE))
     assert float(np.max(np.abs(np.asarray(paced.delta_s)))) < REMUS_FIN_LIMIT - GUIDANCE_RESERVE
     np.testing.assert_allclose(paced.z_d, fixed.z_d, rtol=0, atol=1e-12)
     np.testing.assert_allclose(paced.z, fixed.z, rtol=0, atol=1e-9)
@@ -74,8 +75,9 @@ def test_the_paced_guidance_makes_the_slowest_corner_holdable():
     paced = RAMP.replace(guidance_reserve=GUIDANCE_RESERVE)
     assert plant.holdable(pair, paced).tolist() == [True, True]
     assert "pace" in plant.authority(pair, paced)["why"]
-    # A reserve larger than the whole fin: the guidance would never move either vehicle; neither is asked a glide.
-    assert plant.holdable(pair, RAMP.replace(guidance_reserve=math.radians(20.0))).tolist() == [True, True]
+    # A reserve as large as the whole fin would all but stop the guidance even with the fin at rest: refused.
+    with pytest.raises(RemusValueError, match="guidance_reserve = 20 deg is not below the fin limit of 13.6 deg"):
+        RAMP.replace(guidance_reserve=math.radians(20.0))
 
 
 def test_pacing_needs_a_fin_limit_and_a_positive_reserve_and_leaves_a_step_as_it_is():

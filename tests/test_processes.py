@@ -145,7 +145,8 @@ def test_a_process_that_dies_ends_the_others_within_the_timeout(tmp_path):
 
 
 def namespace(**values) -> argparse.Namespace:
-    defaults = {"coordinator": None, "num_processes": None, "process_id": None, "process_timeout": 60}
+    defaults = {"coordinator": None, "num_processes": None, "process_id": None, "process_timeout": 60,
+                "coordinator_bind": None}
     return argparse.Namespace(**(defaults | values))
 
 
@@ -160,13 +161,26 @@ def test_the_request_comes_from_the_flags_or_the_environment(clean_environment):
     assert cluster.requested(namespace()) is None
     assert cluster.requested(namespace(coordinator="h:1", num_processes=1, process_id=0)) is None
     assert cluster.requested(namespace(coordinator="h:1", num_processes=3, process_id=2)) == cluster.Processes(
-        "h:1", 3, 2, 60)
+        "h:1", 3, 2, 60, "h:1")
     clean_environment.setenv("JAX_COORDINATOR_ADDRESS", "node7:2345")
     clean_environment.setenv("JAX_NUM_PROCESSES", "4")
     clean_environment.setenv("JAX_PROCESS_ID", "1")
-    assert cluster.requested(namespace()) == cluster.Processes("node7:2345", 4, 1, 60)
+    assert cluster.requested(namespace()) == cluster.Processes("node7:2345", 4, 1, 60, "node7:2345")
     # The flags win over the environment.
     assert cluster.requested(namespace(process_id=3)).index == 3
+
+
+def test_the_coordinator_listens_on_the_host_it_was_given_unless_a_wider_bind_is_asked(clean_environment,
+                                                                                       monkeypatch):
+    asked = {}
+    monkeypatch.setattr(cluster.jax.distributed, "initialize", lambda *args, **kwargs: asked.update(kwargs))
+    monkeypatch.setattr(cluster.threading, "Thread", lambda *args, **kwargs: argparse.Namespace(start=lambda: None))
+    monkeypatch.setattr(cluster.jax.config, "update", lambda *args: None)  # this process stays a single one
+    cluster.join(cluster.requested(namespace(coordinator="127.0.0.1:23456", num_processes=2, process_id=0)))
+    assert asked["coordinator_bind_address"] == "127.0.0.1:23456"
+    cluster.join(cluster.requested(namespace(coordinator="127.0.0.1:23456", num_processes=2, process_id=0,
+                                             coordinator_bind="0.0.0.0")))
+    assert asked["coordinator_bind_address"] == "0.0.0.0:23456"
 
 
 def test_a_slurm_step_of_several_tasks_is_found_and_one_task_is_not(clean_environment):
@@ -175,7 +189,7 @@ def test_a_slurm_step_of_several_tasks_is_found_and_one_task_is_not(clean_enviro
     clean_environment.setenv("SLURM_NTASKS", "4")
     clean_environment.setenv("SLURM_PROCID", "2")
     # JAX finds the coordinator in the SLURM node list itself.
-    assert cluster.requested(namespace()) == cluster.Processes("", 4, 2, 60)
+    assert cluster.requested(namespace()) == cluster.Processes("", 4, 2, 60, None)
 
 
 @pytest.mark.parametrize("values, fragment", [
@@ -189,6 +203,7 @@ def test_a_slurm_step_of_several_tasks_is_found_and_one_task_is_not(clean_enviro
     ({"coordinator": "h:1", "num_processes": 2, "process_id": 2}, "from 0 to 1"),
     ({"coordinator": "nohost", "num_processes": 2, "process_id": 0}, "is not HOST:PORT"),
     ({"coordinator": "h:1", "num_processes": 2, "process_id": 0, "process_timeout": 0}, "--process-timeout 0"),
+    ({"coordinator": "h:1", "num_processes": 2, "process_id": 0, "coordinator_bind": "0.0.0.0:5"}, "without a port"),
 ])
 def test_an_incomplete_request_names_what_is_missing(clean_environment, values, fragment):
     with pytest.raises(RemusValueError, match=fragment):

@@ -57,11 +57,11 @@ def attempt(argv, capsys):
 
 
 @pytest.mark.parametrize("argv, fragment", [
-    (["tune"], "already holds a tuning run"),
+    (["tune"], "holds the finished results of a tune (result.json); choose another --out, or add --overwrite"),
     (["tune", "--resume", "--samples", "500"], "used a different configuration"),
     (["batch", "--chunk-size", "0"], "--chunk-size: '0' is not allowed"),
-    (["batch", "--samples", "1000000000"], "GB of memory"),
-    (["simulate", "--lam", "-1"], "lam = -1 is not allowed"),
+    (["batch", "--samples", "1000000000", "--overwrite"], "GB of memory"),
+    (["simulate", "--lam", "-1", "--overwrite"], "lam = -1 is not allowed"),
 ])
 def test_a_refused_run_leaves_a_finished_run_untouched(tmp_path, capsys, monkeypatch, argv, fragment):
     monkeypatch.setattr(batch, "available_memory", lambda: 16e9)
@@ -145,7 +145,7 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     (b"[uncertainty]\nM_q = 0.6\nU = { spread = 0.5, distribution = 'truncated_normal' }\n",
      "U +-100% (truncated_normal) reaches 0"),
     (b"[uncertainty]\nM_q = { spread = 0.2, distribution = 'lognormal' }\n",
-     "uncertainty.M_q.distribution = 'lognormal' is unknown; choose one of uniform, normal, truncated_normal"),
+     "uncertainty.M_q.distribution = 'lognormal' is unknown; choose one of uniform, truncated_normal"),
     (b"[uncertainty]\nM_q = { distribution = 'uniform' }\n", "uncertainty.M_q needs a spread"),
     (b"[uncertainty]\nM_q = { spread = 0.2, width = 3 }\n", "unknown key 'width' in [uncertainty.M_q]"),
     (b"[uncertainty]\n", "[uncertainty] is empty"),

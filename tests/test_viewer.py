@@ -109,8 +109,8 @@ def test_unwritable_save_path_warns_and_the_run_still_writes(tmp_path, capsys):
     status, _, err = run(["simulate", "--out", tmp_path / "out", *SHORT, "--rerun", f"save:{blocked}"], capsys)
     assert status == 0 and "cannot write the rerun recording" in err and "it is a folder" in err
     assert (tmp_path / "out" / "metrics.json").exists()
-    status, _, err = run(["simulate", "--out", tmp_path / "out", *SHORT, "--rerun", "save:/no/such/folder/x.rrd"],
-                         capsys)
+    status, _, err = run(["simulate", "--out", tmp_path / "out", *SHORT, "--rerun", "save:/no/such/folder/x.rrd",
+                          "--overwrite"], capsys)
     assert status == 0 and "folder '/no/such/folder' does not exist" in err
 
 

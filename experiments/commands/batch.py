@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from experiments import cluster, outputs
-from experiments.arguments import (build_run_config, controller_arguments, count, folder, open_recording,
+from experiments.arguments import (build_run_config, controller_arguments, count, open_recording, out_argument,
                                    rerun_argument, scenario_arguments, seed, uncertain_argument)
 from remus_jax.costs import SETTLE_WINDOW
 
@@ -18,7 +18,7 @@ def add(commands) -> None:
     batch.add_argument("--seed", type=seed, default=0, help="PRNG seed (default 0)")
     batch.add_argument("--chunk-size", type=count, default=10_000,
                        help="vehicles per compiled call (default 10000)")
-    batch.add_argument("--out", type=folder, default=Path("runs/batch"), help="output folder")
+    out_argument(batch, Path("runs/batch"))
     scenario_arguments(batch)
     controller_arguments(batch)
     uncertain_argument(batch)

@@ -6,14 +6,14 @@ import argparse
 from pathlib import Path
 
 from experiments import outputs
-from experiments.arguments import (build_run_config, count, folder, open_recording, rerun_argument, scenario_arguments,
-                                   seed)
+from experiments.arguments import (build_run_config, count, open_recording, out_argument, rerun_argument,
+                                   scenario_arguments, seed)
 
 
 def add(commands) -> None:
     """The `reproduce` command and its flags."""
     reproduce = commands.add_parser("reproduce", help="the paper's nominal experiment (Fig. 4) with metrics")
-    reproduce.add_argument("--out", type=folder, default=Path("runs/reproduce"), help="output folder")
+    out_argument(reproduce, Path("runs/reproduce"))
     scenario_arguments(reproduce, scenarios=False, plants="linear")
     reproduce.add_argument("--lam", type=float, help="H2 lambda [s] (default 10.2)")
     reproduce.add_argument("--lam-bar", type=float, help="H2 lambda-bar [s] (default 15.8)")

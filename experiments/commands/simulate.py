@@ -7,14 +7,14 @@ import dataclasses
 from pathlib import Path
 
 from experiments import outputs, viewer
-from experiments.arguments import (build_run_config, controller_arguments, folder, open_recording, rerun_argument,
-                                   scenario_arguments)
+from experiments.arguments import (build_run_config, controller_arguments, open_recording, out_argument,
+                                   rerun_argument, scenario_arguments)
 
 
 def add(commands) -> None:
     """The `simulate` command and its flags."""
     simulate = commands.add_parser("simulate", help="simulate one vehicle through one cascade")
-    simulate.add_argument("--out", type=folder, default=Path("runs/simulate"), help="output folder")
+    out_argument(simulate, Path("runs/simulate"))
     scenario_arguments(simulate)
     controller_arguments(simulate)
     rerun_argument(simulate)

@@ -7,7 +7,7 @@ import dataclasses
 from pathlib import Path
 
 from experiments import outputs
-from experiments.arguments import (build_run_config, chosen_plant, folder, open_recording, rerun_argument,
+from experiments.arguments import (build_run_config, chosen_plant, open_recording, out_argument, rerun_argument,
                                    scenario_arguments)
 from experiments.config import RunConfig
 
@@ -16,7 +16,7 @@ def add(commands) -> None:
     """The `steps` command and its flags."""
     steps = commands.add_parser("steps", help="depth steps on the nonlinear 6-DOF REMUS, fin saturating, "
                                               "beside the linear plant")
-    steps.add_argument("--out", type=folder, default=Path("runs/steps"), help="output folder")
+    out_argument(steps, Path("runs/steps"))
     steps.add_argument("--step", type=float, nargs="+", default=[1.0, 5.0, 10.0], help="step sizes [m]")
     steps.add_argument("--tuned", type=float, nargs=2, metavar=("LAM", "LAM_BAR"),
                        help="the tuned H2 values (default 1.82 6.52, where remus-jax tune ends)")
@@ -35,13 +35,16 @@ def run(args: argparse.Namespace) -> None:
         steps_blueprint
 
     config = build_run_config(args, RunConfig(scenario=STEP_SCENARIO))
-    # The cheap checks first: the knobs' bounds (in the specs), the steps and the delay; then the designs.
+    # The cheap checks first: the knobs' bounds (in the specs), the steps, the memory and the delay; then the
+    # designs, which trim a 6-DOF vehicle.
     specs = controllers(tuple(args.tuned or TUNED), tuple(args.heave or HEAVE), tuple(args.rate_pd or RATE_PD))
-    plant = chosen_plant(args, nonlinear=True)
-    dataclasses.replace(config, plant=plant).check()
-    steps_m = check_steps(args.step, specs, config)
+    steps_m = check_steps(args.step, config)
     # Every controller's run on both plants, for each step, is kept whole.
     check_memory(1, 1, scenario=config.scenario, stored=2 * len(specs) * len(steps_m))
+    plant = chosen_plant(args, nonlinear=True)
+    dataclasses.replace(config, plant=plant).check()
+    for spec in specs.values():
+        spec.build(config.design, config.scenario.dt)
     out = outputs.ensure_dir(args.out)
     with open_recording(args, out, steps_blueprint(steps_m, tuple(specs))) as recording:
         result = run_steps(out, config, steps_m=steps_m, specs=specs, plant=plant, recording=recording)

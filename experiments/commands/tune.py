@@ -9,8 +9,9 @@ import sys
 from pathlib import Path
 
 from experiments import cluster, outputs
-from experiments.arguments import (chosen_plant, count, folder, landscape, limit_arguments, limit_changes,
-                                   open_recording, plant_arguments, rerun_argument, scenario_choice, seed,
+from experiments.run_folder import LOCK_FILE
+from experiments.arguments import (chosen_plant, count, landscape, limit_arguments, limit_changes, open_recording,
+                                   out_argument, plant_arguments, rerun_argument, scenario_choice, seed,
                                    uncertain_argument, uncertainty_changes)
 from remus_jax.controllers.families import FIXED_KNOBS, TUNABLE
 from remus_jax.costs import SETTLE_WINDOW
@@ -22,7 +23,7 @@ def add(commands) -> None:
     tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
     tune_parser.add_argument("--config", type=Path,
                              help="TOML file: [scenario], [vehicle], [design], [tuning], [goals]")
-    tune_parser.add_argument("--out", type=folder, help="output folder (default runs/tune-<timestamp>)")
+    out_argument(tune_parser, None, "runs/tune-<timestamp>")
     tune_parser.add_argument("--resume", action="store_true", help="continue the run checkpointed in --out")
     tune_parser.add_argument("--samples", type=count, help="training vehicles (default 1000)")
     tune_parser.add_argument("--held-out", type=count, help="held-out vehicles (default 10000)")
@@ -85,7 +86,7 @@ def tune_config(args: argparse.Namespace):
         config,
         run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
                                 plant=chosen_plant(args), engine=getattr(args, "engine", "auto"),
-                                uncertainty=uncertainty_changes(args) or config.run.uncertainty),
+                                uncertainty=uncertainty_changes(args, config.run.uncertainty)),
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
     )
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
 
         if args.resume:
             raise RemusValueError("--resume does not apply to --front; rerun the front into a new --out")
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        if out.exists() and (not out.is_dir() or any(path.name != LOCK_FILE for path in out.iterdir())):
             raise RemusValueError(f"{str(out)!r} is not an empty folder; a front needs a new --out folder")
         with open_recording(args, outputs.ensure_dir(out), None) as recording:
             front = run_front(out, config, recording=recording, on_level=lambda row: print(
@@ -123,7 +124,11 @@ def run(args: argparse.Namespace) -> int:
         print(front["table"])
         print(f"wrote front.csv, front.json and front.png to {out}")
         return 0
-    previous = preflight(out, config, args.resume)
+    previous = preflight(out, config, args.resume, overwrite=args.overwrite)
+    if args.resume and (out / "result.json").exists():
+        print(f"remus-jax: the tune in {out} is finished (result.json); there is nothing to resume, and its files "
+              f"are left as they are (a new tune needs another --out, or --overwrite)")
+        return 0
     done = len(previous["history"]) if previous else 0
     total = expected_iterations(config)
     with open_recording(args, outputs.ensure_dir(out), tune_blueprint(config)) as recording, \
@@ -143,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
             print(text, file=sys.stderr, flush=True)
             bar.refresh()
 
-        result = tune(out, config, resume=args.resume, on_iteration=show, on_stage=stage, recording=recording)
+        result = tune(out, config, resume=args.resume, overwrite=args.overwrite, on_iteration=show, on_stage=stage,
+                      recording=recording)
     print(summary_lines(config, result))
     print(f"wrote result.json, report.md, history.csv and figures to {out}")
     if not result["feasible"]:

@@ -40,11 +40,12 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.plants.linear import LinearPlant
-from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.robust import controller_response, pitch_plant_response
 from remus_jax.linalg import solve
+from remus_jax.validation import require_step, require_vehicle
 
 NO_CROSSING = 1e3
 """Reported for a margin whose crossing the grid does not contain (e.g. |L| < 1 everywhere):
@@ -267,6 +268,9 @@ def response_margins(response: PlantResponse, responses: ControllerResponses) ->
 
 def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array | None = None) -> Margins:
     """`vehicle_margins` of every vehicle of a batch, (n,) each (jitted when called from outside a trace)."""
+    require_vehicle("vehicles", vehicles, batched=True)
+    require_step("dt", dt)
+    require_cascade("cascade", cascade, dt)
     return _fleet_margins(vehicles, cascade, dt, margin_omega(dt) if omega is None else omega)
 
 

@@ -50,6 +50,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.linalg import dot, matvec, solve
+from remus_jax.validation import RemusValueError
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D", "windup", "hold"],
                    meta_fields=["uses_rate"])
@@ -129,7 +130,8 @@ class CascadeState(NamedTuple):
     saturated: jax.Array
 
 
-@jax.tree_util.register_dataclass
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["pitch", "depth", "model", "pitch_weight"],
+                   meta_fields=["dt"])
 @dataclasses.dataclass(frozen=True)
 class Cascade:
     """The inner pitch loop C and the outer depth loop C1 of Fig. 2, with their anti-windup.
@@ -141,12 +143,22 @@ class Cascade:
             loop-gain form (`gains_cascade`) sets it to k_theta, so its depth loop's output is a
             fin demand and the pitch feedback may go to zero without a gain growing without bound;
             a pitch command limit then bounds theta_d at |w| times the limit.
+        dt: the step [s] the controllers were discretised at (static), or None for a cascade of static
+            gains, which runs at any step; a run at another step is refused (`check_step`).
     """
 
     pitch: LinearController
     depth: LinearController
     model: InternalModel | None = None
     pitch_weight: jax.Array | None = None
+    dt: float | None = None
+
+    def check_step(self, dt: float) -> None:
+        """Raise `RemusValueError` unless the cascade may run at step `dt` [s]: the one it was built at."""
+        if self.dt is not None and abs(float(dt) - self.dt) > 1e-12 * self.dt:
+            raise RemusValueError(f"the cascade was built at dt = {self.dt:g} s and cannot run at dt = {float(dt):g} s "
+                                  f"(its discrete controllers would act at the wrong rate); build it at the "
+                                  f"scenario's dt, e.g. h2_cascade(design, lam, lam_bar, scenario.dt)")
 
     def weighted(self, pitch_output):
         """w (theta + d): what the pitch error subtracts from theta_d."""
@@ -195,6 +207,14 @@ class Cascade:
         if self.model is None:
             return state
         return state._replace(model=self.model.step(state.model, shortfall))
+
+
+def require_cascade(name: str, value, dt: float) -> None:
+    """Raise `RemusValueError` unless `value` is a `Cascade` that may run at step `dt` (`Cascade.check_step`)."""
+    if not isinstance(value, Cascade):
+        raise RemusValueError(f"{name} = {repr(value)[:40]} ({type(value).__name__}) is not a Cascade; it takes the "
+                              f"controllers of a builder such as h2_cascade or pd_cascade")
+    value.check_step(dt)
 
 
 def tustin(A, B, C, D, dt: float) -> LinearController:

@@ -152,9 +152,10 @@ def _compiled_h2(design: Vehicle, dt: float, pitch_gain, anti_windup: bool):
 def _h2_cascade(design: Vehicle, lam, lam_bar, dt: float, pitch_gain, anti_windup: bool) -> Cascade:
     depth = h2_depth(design, lam, lam_bar, dt)
     if not anti_windup:
-        return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth)
+        return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, dt=dt)
     # Hanus conditioning: the error that would have produced the limited output; the integrator
     # (state 0 of eq. 49's realisation, which Tustin keeps apart) held while the fin is saturated.
     hold = jnp.zeros_like(depth.C).at[0].set(1.0)
     depth = dataclasses.replace(depth, windup=depth.B[:, 0] / depth.D[0], hold=hold)
-    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt))
+    return Cascade(pitch=h2_pitch(design, lam, dt, gain=pitch_gain), depth=depth, model=internal_model(design, dt),
+                   dt=dt)

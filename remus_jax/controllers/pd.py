@@ -117,7 +117,7 @@ def pd_cascade(
 ) -> Cascade:
     """Prestero's cascade: PD pitch loop inside a proportional depth loop."""
     return Cascade(pitch=pd_pitch(Kp, tau_d, dt, derivative=derivative, N=N, rate_filter=rate_filter),
-                   depth=p_depth(gamma))
+                   depth=p_depth(gamma), dt=dt)
 
 
 def gains_cascade(k_theta, k_q, k_z, *, rate_filter: float = 0.0, dt: float | None = None) -> Cascade:
@@ -141,7 +141,7 @@ def gains_cascade(k_theta, k_q, k_z, *, rate_filter: float = 0.0, dt: float | No
     if float(rate_filter) > 0 and dt is None:
         raise RemusValueError(f"a rate filter of {rate_filter} s needs the step dt to be sampled at")
     pitch = rate_feedback(-jnp.ones_like(k_q), k_q, rate_filter, dt)
-    return Cascade(pitch=pitch, depth=p_depth(-k_z), pitch_weight=k_theta)
+    return Cascade(pitch=pitch, depth=p_depth(-k_z), pitch_weight=k_theta, dt=dt)
 
 
 def gains_of_pd(Kp, tau_d, gamma) -> tuple[float, float, float]:
