@@ -82,11 +82,15 @@ class CostFold:
         fin_limit: the excess and saturation terms' threshold [rad] (13.6 deg by default).
         settle_from: start of the settling window [s] (the run's last `SETTLE_WINDOW` s:
             see `cost_fold`); None checks no settling (tail_high = tail_low = 0).
+        paced_target: for a ramp paced by the fin's reserve (`Scenario.paced`), the depth it was sent to [m]:
+            the settling window then judges the error to it, e_z + (target - z_d), so a change the guidance
+            slowed and never finished does not settle; None (any other run) judges e_z itself.
     """
 
     dt: float
     fin_limit: float = REMUS_FIN_LIMIT
     settle_from: float | None = None
+    paced_target: float | None = None
 
     def init(self, dtype) -> RunningCosts:
         zeros = {name: jnp.zeros((), dtype) for name in RunningCosts._fields}
@@ -115,7 +119,8 @@ class CostFold:
             peak_fin=jnp.maximum(costs.peak_fin, fin),
             peak_applied_fin=jnp.maximum(costs.peak_applied_fin, applied),
             peak_pitch=jnp.maximum(costs.peak_pitch, jnp.maximum(jnp.abs(sample.theta), jnp.abs(sample.q))),
-            **self._tail(costs, sample.e_z, t),
+            **self._tail(costs, sample.e_z if self.paced_target is None else
+                         sample.e_z + (self.paced_target - sample.z_d), t),
         )
 
     def _tail(self, costs: RunningCosts, error: jax.Array, t: jax.Array) -> dict:
@@ -129,8 +134,10 @@ class CostFold:
 
 def cost_fold(scenario) -> CostFold:
     """The fold of a `Scenario`: integrals at its dt, its fin limit (13.6 deg without one),
-    and the settling window over its last `SETTLE_WINDOW` s (or its second half, if shorter)."""
-    return CostFold(scenario.dt, scenario.fin_limit or REMUS_FIN_LIMIT, scenario.settle_from)
+    and the settling window over its last `SETTLE_WINDOW` s (or its second half, if shorter), judged
+    against the depth a paced ramp was sent to."""
+    return CostFold(scenario.dt, scenario.fin_limit or REMUS_FIN_LIMIT, scenario.settle_from,
+                    scenario.reference_depth if scenario.paced else None)
 
 
 def is_stable(costs: RunningCosts) -> jax.Array:

@@ -95,6 +95,9 @@ def test_a_paced_change_that_the_guidance_never_completes_is_not_settled():
     verdict = stability_report(trajectory, scenario)
     assert not verdict["stable"] and "the guidance slowed the change and it never arrived" in verdict["why_unstable"]
     assert "had reached 1.6" in verdict["why_unstable"]
+    # A fleet judges its settling window against the depth the paced ramp was sent to: none of these settles.
+    fleet = jax.tree_util.tree_map(lambda value: np.full(3, value), REMUS_NOMINAL)
+    assert not np.any(evaluate_fleet(fleet, h2_cascade(REMUS_NOMINAL, 1.8, 6.5, scenario.dt), scenario)["stable"])
 
 
 def _config(tmp_path, argv):

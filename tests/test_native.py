@@ -158,6 +158,22 @@ def test_the_6dof_kernel_paces_a_ramp_by_the_fin_reserve_as_the_scan_does():
 
 
 @needs_kernel
+@pytest.mark.slow
+def test_a_paced_ramp_the_guidance_never_finishes_settles_neither_on_the_kernel_nor_on_the_scan():
+    """A reserve of 13 deg paces every vehicle of the paper's set (trimmed at 6 to 13 deg of fin) below 0.6 of a
+    0.01 m/s ramp: none reaches 3 m by the settling window, so none settles, by either engine (before the
+    window judged the slowed command, and a vehicle holding it counted as settled)."""
+    kind, vehicles, cascade, scenario = random_flight(np.random.default_rng(0))
+    stalled = scenario.replace(reference_depth=3.0, reference_rate=0.01, guidance_reserve=float(np.radians(13.0)))
+    line, fold = fleet_delay_line(vehicles, stalled), cost_fold(stalled)
+    fast = fleet_costs(vehicles, cascade, stalled, line, fold, "native")
+    scan = fleet_costs(vehicles, cascade, stalled, line, fold, "scan")
+    assert not np.any(np.asarray(is_stable(fast))) and not np.any(np.asarray(is_stable(scan)))
+    np.testing.assert_allclose(np.asarray(fast.tail_high), np.asarray(scan.tail_high), rtol=1e-9, atol=1e-9)
+    assert np.all(np.asarray(scan.tail_low) > 0.5)  # every vehicle still short of its 3 m
+
+
+@needs_kernel
 def test_the_linear_kernel_leaves_a_paced_ramp_to_the_scan():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 4)
     scenario = Scenario(dt=0.05, horizon=50.0, reference_rate=0.05, fin_limit=REMUS_FIN_LIMIT, pitch_disturbance=0.0,

@@ -241,7 +241,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
     }
 
     // Advance the primal.
-    fold_accumulate(acc, terms, applied, t, dt, in_tail);
+    fold_accumulate(acc, terms, applied, t, dt, in_tail, terms.e_z);
     slot[0] = command;
     for (int i = 0; i < 3; ++i) x[i] = xnext[i];
     for (int i = 0; i < NP; ++i) pc[i] = cs.pnext[i];

@@ -313,7 +313,9 @@ inline void fold_init(V* acc, bool settle) {
 }
 
 template <typename V, typename T>
-inline void fold_accumulate(V* acc, const FoldTerms<V>& s, V applied, T t, T dt, bool in_tail) {
+// `tail_error`: the depth error the settling window judges (s.e_z, but for a paced ramp the error to the
+// depth it was sent to: remus_jax.costs.CostFold.paced_target).
+inline void fold_accumulate(V* acc, const FoldTerms<V>& s, V applied, T t, T dt, bool in_tail, V tail_error) {
   acc[0] += s.e_z * s.e_z * dt;
   acc[1] += s.error * dt;
   acc[2] += t * s.error * dt;
@@ -326,8 +328,8 @@ inline void fold_accumulate(V* acc, const FoldTerms<V>& s, V applied, T t, T dt,
   acc[9] = max_value(acc[9], s.magnitude);
   acc[10] = max_value(acc[10], s.pitch_peak);
   if (in_tail) {
-    acc[11] = max_value(acc[11], s.e_z);
-    acc[12] = min_value(acc[12], s.e_z);
+    acc[11] = max_value(acc[11], tail_error);
+    acc[12] = min_value(acc[12], tail_error);
   }
 }
 

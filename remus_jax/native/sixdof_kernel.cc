@@ -209,7 +209,9 @@ void fly_group(const Config& c, const T* plant, int64_t repeat, const T* control
     const V reported = tumbled ? tumble_mark : theta;
     const FoldTerms<V> terms = fold_terms<V, I>(fold, z_d - (z + sig.d1), fin0 + cs.command, fin, last,
                                                 cs.e_theta, reported, q);
-    fold_accumulate(acc, terms, fin, sig.t, fold.dt, sig.in_tail);
+    // A paced ramp may never arrive: its settling is judged against the depth it was sent to.
+    const V tail_error = guided ? terms.e_z + (T(c.ref_amp) - z_d) : terms.e_z;
+    fold_accumulate(acc, terms, fin, sig.t, fold.dt, sig.in_tail, tail_error);
     // Advance: a tumbled vehicle stays frozen where it was.
     slot[0] = cs.command;
     for (int i = 0; i < 12; ++i) x[i] = tumbled ? x[i] : next[i];
