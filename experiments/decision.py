@@ -19,6 +19,8 @@ import numpy as np
 
 from experiments import outputs, plots
 from experiments.config import RunConfig
+from experiments.other_models import judged_elsewhere, verdict_lines
+from experiments.report import disk_text
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import controller_responses, plant_margins, vehicle_margins
@@ -84,12 +86,18 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
             "margins": {key: float(value) for key, value in margins._asdict().items()},
             "parameters": {key: float(np.asarray(value)) for key, value in vars(vehicle).items()},
         }
-    table = format_report(report)
+    elsewhere = judged_elsewhere(run, cascade, vehicles)
+    verdicts = verdict_lines(elsewhere)
+    table = "\n".join([format_report(report), "", *verdicts])
     figure = plots.report_figure(runs, run.scenario.fin_limit, run.scenario.pitch_command_limit, title)
     outputs.write_figure(out / "report.png", figure)
     plots.close(figure)
-    outputs.write_bytes(out / "report.md", markdown(report, title, run.scenario, steps, horizon).encode())
-    return {"vehicles": report, "table": table}
+    text = markdown(report, title, run.scenario, steps, horizon)
+    text += "\n".join(["", "## On the other built-in model", "",
+                        "The same cascade, unchanged, on the built-in plant it was not tuned on "
+                        "(experiments/other_models.py):", "", *[f"- {line}" for line in verdicts], ""])
+    outputs.write_bytes(out / "report.md", text.encode())
+    return {"vehicles": report, "elsewhere": elsewhere, "table": table}
 
 
 def _cell(value, digits: int = 1) -> str:
@@ -107,13 +115,14 @@ def format_report(report: Mapping[str, dict]) -> str:
                          f"{row['peak_pitch_deg']:>14.1f}  {row['peak_fin_deg']:>12.1f}  {row['saturated_s']:>11.1f}")
     lines.append("")
     header = f"{'vehicle':>15}  {'GM':>6}  {'GM down':>7}  {'PM deg':>6}  {'DM s':>6}  {'Ms':>5}  " \
-             f"{'noise->fin pitch':>16}  {'noise->fin depth':>16}"
+             f"{'noise->fin pitch':>16}  {'noise->fin depth':>16}  disk margin"
     lines += [header, "-" * len(header)]
     for name, entry in report.items():
         m = entry["margins"]
         lines.append(f"{name:>15}  {m['gain_margin']:>6.2f}  {m['gain_reduction_margin']:>7.3f}  "
                      f"{m['phase_margin_deg']:>6.1f}  {m['delay_margin_s']:>6.2f}  {m['ms']:>5.2f}  "
-                     f"{m['noise_to_fin_pitch']:>16.3f}  {m['noise_to_fin_depth']:>16.3f}")
+                     f"{m['noise_to_fin_pitch']:>16.3f}  {m['noise_to_fin_depth']:>16.3f}  "
+                     f"{disk_text(m['disk_margin'])}")
     return "\n".join(lines)
 
 
@@ -138,12 +147,15 @@ def markdown(report: Mapping[str, dict], title: str, scenario: Scenario, steps: 
             lines.append(f"| {name} | {step} | {_cell(row['settling_time_s'])} | {row['overshoot_pct']:.1f} | "
                          f"{row['peak_pitch_deg']:.1f} | {row['peak_fin_deg']:.1f} | {row['saturated_s']:.1f} |")
     lines += ["", "| vehicle | gain margin | gain-reduction margin | phase margin deg | delay margin s | Ms | "
-                  "noise to fin, pitch rad/rad | noise to fin, depth rad/m |", "|---|---|---|---|---|---|---|---|"]
+                  "noise to fin, pitch rad/rad | noise to fin, depth rad/m | disk margin |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, entry in report.items():
         m = entry["margins"]
         lines.append(f"| {name} | {m['gain_margin']:.2f} | {m['gain_reduction_margin']:.3f} | "
                      f"{m['phase_margin_deg']:.1f} | {m['delay_margin_s']:.2f} | {m['ms']:.2f} | "
-                     f"{m['noise_to_fin_pitch']:.3f} | {m['noise_to_fin_depth']:.3f} |")
+                     f"{m['noise_to_fin_pitch']:.3f} | {m['noise_to_fin_depth']:.3f} | {disk_text(m['disk_margin'])} |")
+    lines += ["", "The disk margin alpha: the loop stays stable with the fin's gain anywhere in the range and its "
+                  "phase shifted by up to the angle given, both at once (remus_jax.analysis.disk)."]
     lines += ["", "Vehicles:", ""]
     for name, entry in report.items():
         parameters = ", ".join(f"{key} = {value:.4g}" for key, value in entry["parameters"].items())

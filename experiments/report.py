@@ -7,6 +7,7 @@ from typing import Mapping
 
 import numpy as np
 
+from remus_jax.analysis.disk import disk_ranges
 from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, is_stable, trajectory_costs
 from remus_jax.analysis.metrics import sample_times, step_metrics
 from remus_jax.scenario import Scenario
@@ -59,6 +60,13 @@ def metrics_report(trajectory: Trajectory, scenario: Scenario) -> dict:
         "ise_depth": float(values["ise_depth"]),
         "peak_depth_error_after_pitch_disturbance_m": float(values["peak_depth_error_after_pitch_disturbance_m"]),
     }
+
+
+def disk_text(alpha: float) -> str:
+    """A disk margin as what it guarantees: e.g. "alpha 0.751: fin gain 0.454 to 2.2 with +-41.2 deg at once"."""
+    ranges = disk_ranges(alpha)
+    high = "any larger" if math.isinf(ranges["gain_high"]) else f"{ranges['gain_high']:.3g}"
+    return f"alpha {alpha:.3f}: fin gain {ranges['gain_low']:.3g} to {high} with +-{ranges['phase_deg']:.1f} deg at once"
 
 
 def format_table(rows: Mapping[str, dict]) -> str:

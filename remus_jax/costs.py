@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.scenario import REMUS_FIN_LIMIT, SETTLE_WINDOW
+from remus_jax.scenario import REMUS_FIN_LIMIT
 from remus_jax.loop import Sample
 from remus_jax.simulate import Trajectory
 

@@ -1,4 +1,5 @@
-"""Classical margins at the fin input against python-control's `stability_margins`, and their gradients."""
+"""Classical margins at the fin input against python-control's `stability_margins`, disk margins against closed
+forms and the classical margins they bound, and their gradients."""
 
 import control as ct
 import jax
@@ -9,6 +10,7 @@ import pytest
 from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.export import sampled_tf
+from remus_jax.analysis.disk import disk_margin, disk_margin_for_gain, disk_ranges
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import controller_responses, fleet_margins, vehicle_margins, worst_margins
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
@@ -38,6 +40,8 @@ def reference_margins(vehicle, cascade, dt):
         "phase_margin_deg": np.min(pm),
         "delay_margin_s": np.min(np.radians(pm) / wc),
         "ms": 1.0 / np.min(sm),
+        # Seiler, Packard and Gahinet (2020), eq. for the symmetric disk (sigma = 0): 1 / max |S - 1/2|.
+        "disk_margin": 1.0 / np.max(np.abs(1.0 / (1.0 + L) - 0.5)),
     }
 
 
@@ -212,3 +216,40 @@ def test_the_loop_gain_form_has_the_rate_pds_margins():
     gains = vehicle_margins(vehicle, controller_responses(gains_cascade(0.25, 0.25 * 0.72, 0.25 * 0.34), DT, omega))
     for name, a, b in zip(pd._fields, pd, gains):
         np.testing.assert_allclose(float(b), float(a), rtol=1e-9, err_msg=name)
+
+
+@pytest.mark.parametrize("k", [0.3, 0.5, 0.8])
+def test_the_disk_margin_of_a_gain_behind_a_delay_is_its_closed_form(k):
+    # L = k e^{-jw tau} sweeps every phase: |1 + L| / |1 - L| is least where L = -k, so alpha = 2 (1 - k)/(1 + k),
+    # and that disk's gain range reaches 1/k exactly: a gain k times 1/k puts L on -1.
+    omega = np.linspace(0.0, 2 * np.pi / 0.4, 200_001)
+    alpha = float(disk_margin(jnp.asarray(k * np.exp(-1j * omega * 0.4))))
+    assert alpha == pytest.approx(2 * (1 - k) / (1 + k), rel=1e-9)
+    assert disk_ranges(alpha)["gain_high"] == pytest.approx(1 / k, rel=1e-9)
+    assert disk_margin_for_gain(1 / k) == pytest.approx(alpha, rel=1e-12)
+
+
+def test_the_disk_margin_of_a_static_gain_and_its_ranges():
+    # L = k, no phase: alpha = 2 |1 + k| / |1 - k|; alpha = 1 is the fin 3 times weaker or stronger with 53.1 deg.
+    assert float(disk_margin(jnp.asarray([0.5 + 0j]))) == pytest.approx(6.0)
+    ranges = disk_ranges(1.0)
+    assert ranges["gain_low"] == pytest.approx(1 / 3) and ranges["gain_high"] == pytest.approx(3.0)
+    assert ranges["phase_deg"] == pytest.approx(np.degrees(2 * np.arctan(0.5)))
+    assert disk_ranges(2.5)["gain_high"] == float("inf") and disk_ranges(2.5)["gain_low"] == 0.0
+
+
+@pytest.mark.parametrize("cascade", [h2_cascade(REMUS_NOMINAL, 3.0, 5.0, DT), h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT),
+                                     pd_cascade(DT, derivative="rate")], ids=["h2", "h2-paper", "pd-rate"])
+def test_the_disk_margin_bounds_every_classical_margin_on_a_fleet(cascade):
+    # Loops that hold every vehicle (a disk margin, like Ms, presumes the nominal closed loop stable).
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 64)
+    margins = fleet_margins(vehicles, cascade, DT)
+    alpha = np.asarray(margins.disk_margin)
+    assert np.all(alpha > 0) and np.all(np.asarray(margins.phase_margin_deg) > 0)
+    # GM >= (2 + alpha)/(2 - alpha), the gain-reduction margin <= (2 - alpha)/(2 + alpha), PM >= 2 atan(alpha/2);
+    # the crossings are interpolated on the grid, hence the 0.5 % (0.3 deg).
+    high = np.where(alpha < 2, (2 + alpha) / np.maximum(2 - alpha, 1e-12), np.inf)
+    assert np.all(np.asarray(margins.gain_margin) >= np.minimum(high, 1e3) * (1 - 5e-3))
+    assert np.all(np.asarray(margins.gain_reduction_margin) <= (2 - alpha) / (2 + alpha) * (1 + 5e-3))
+    assert np.all(np.asarray(margins.phase_margin_deg) >= np.degrees(2 * np.arctan(alpha / 2)) - 0.3)
+    assert float(worst_margins(margins)["disk_margin"]) == pytest.approx(float(alpha.min()))

@@ -48,6 +48,10 @@ class Goals:
         phase_margin_deg: smallest phase margin [deg].
         delay_margin_s: smallest delay margin beyond the known delay [s].
         pitch_max_T_Delta, depth_max_T_Delta: the robust-stability tests of eqs. (50)-(51).
+        disk_margin: smallest symmetric disk margin alpha at the fin input (`remus_jax.analysis.disk`): the
+            loop stays stable with the fin's gain anywhere in [(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)]
+            and +-2 atan(alpha/2) of phase at once. For a fin k times weaker or stronger, alpha = 2 (k - 1)/(k + 1)
+            (`disk_margin_for_gain`): 0.667 for k = 2, 1 for k = 3. Off by default.
         decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
             (`remus_jax.analysis.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
             modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
@@ -60,6 +64,7 @@ class Goals:
     delay_margin_s: float | None = _goal(0.2, ">=", "classical")
     pitch_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
     depth_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
+    disk_margin: float | None = _goal(None, ">=", "classical")
     decay_rate_per_s: float | None = _goal(None, ">=", "decay")
     slack: float = 0.01
 

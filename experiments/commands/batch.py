@@ -8,7 +8,7 @@ from pathlib import Path
 from experiments import cluster, outputs
 from experiments.arguments import (build_run_config, controller_arguments, count, open_recording, out_argument,
                                    rerun_argument, scenario_arguments, seed, uncertain_argument)
-from remus_jax.costs import SETTLE_WINDOW
+from remus_jax.scenario import SETTLE_WINDOW
 
 
 def add(commands) -> None:
@@ -31,6 +31,7 @@ def run(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from experiments.batch import batch_blueprint, check_memory, run_batch
+    from experiments.report import disk_text
 
     config = build_run_config(args)
     check_memory(args.samples, min(args.chunk_size, args.samples), "--samples", scenario=config.scenario, stored=2)
@@ -48,6 +49,9 @@ def run(args: argparse.Namespace) -> None:
           f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
           f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s "
           f"on the {summary['engine']} engine")
+    margins = summary["margins"]
+    print(f"worst classical margins at the fin: Ms {margins['ms']:.2f}, PM {margins['phase_margin_deg']:.1f} deg, "
+          f"DM {margins['delay_margin_s']:.2f} s, disk margin {disk_text(margins['disk_margin'])}")
     band, rate = summary["depth_band_m"], summary["fin_rate_rms_deg_s"]
     if band is not None:
         print(f"depth band over the last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): p50 {band['p50']:.3f} m, "

@@ -14,7 +14,7 @@ from experiments.arguments import (chosen_plant, count, landscape, limit_argumen
                                    out_argument, plant_arguments, rerun_argument, scenario_choice, seed,
                                    uncertain_argument, uncertainty_changes)
 from remus_jax.controllers.families import FIXED_KNOBS, TUNABLE
-from remus_jax.costs import SETTLE_WINDOW
+from remus_jax.scenario import SETTLE_WINDOW
 from remus_jax.validation import RemusValueError
 
 
@@ -198,6 +198,11 @@ def summary_lines(config, result: dict) -> str:
                  f"{shown(held['holdable_stable_fraction'], '.4f')}; peak applied fin "
                  f"{shown(None if peak is None else math.degrees(peak), '.1f')} deg, at the limit "
                  f"{shown(held['saturated_time_mean_s'], '.1f')} s on average (over the stable vehicles; '-': none)")
+    disk = held.get("margins", {}).get("disk_margin")
+    if disk is not None:
+        from experiments.report import disk_text
+
+        lines.append(f"held-out worst disk margin at the fin input: {disk_text(disk)}")
     band, rate = held.get("depth_band_m"), held.get("fin_rate_rms_deg_s")
     if band and rate:
         lines.append(f"held-out depth band over the run's last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): "

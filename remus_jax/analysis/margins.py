@@ -23,7 +23,9 @@ sample of delay). On a log frequency grid this gives, per vehicle:
 - `ms`: the peak sensitivity max |1 / (1 + L)| (1/ms is the distance of L from -1);
 - `noise_to_fin_pitch`: max |w C_e / (1 + L)| [rad/rad], pitch-measurement noise to fin (w the pitch
   weight, 1 but for the loop-gain form);
-- `noise_to_fin_depth`: max |C_e C1 / (1 + L)| [rad/m], depth-measurement noise to fin.
+- `noise_to_fin_depth`: max |C_e C1 / (1 + L)| [rad/m], depth-measurement noise to fin;
+- `disk_margin`: the symmetric disk margin alpha, simultaneous gain and phase variations at the fin
+  (`remus_jax.analysis.disk`).
 
 Crossings are found between grid points and placed by linear interpolation, so the
 margins are piecewise smooth in the knobs and carry gradients (`jax.grad` works
@@ -42,6 +44,7 @@ import jax.numpy as jnp
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.analysis.disk import disk_margin
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.robust import controller_response, pitch_plant_response
 from remus_jax.linalg import solve
@@ -62,6 +65,7 @@ class Margins(NamedTuple):
     ms: jax.Array
     noise_to_fin_pitch: jax.Array
     noise_to_fin_depth: jax.Array
+    disk_margin: jax.Array
 
 
 class ControllerResponses(NamedTuple):
@@ -242,7 +246,8 @@ def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = F
     sensitivity = 1.0 / (1.0 + L)
     pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
-    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise)
+    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L))
+
 
 
 @jax.jit
@@ -309,7 +314,7 @@ def fleet_response_margins(responses_of_plants: PlantResponse, cascade: Cascade,
 @jax.jit
 def worst_margins(margins: Margins) -> dict[str, jax.Array]:
     """The fleet's worst case of each margin: the smallest gain, phase and delay margins,
-    the largest gain-reduction margin, Ms and noise gains."""
+    the largest gain-reduction margin, Ms and noise gains, the smallest disk margin."""
     return {
         "gain_margin": jnp.min(margins.gain_margin),
         "gain_reduction_margin": jnp.max(margins.gain_reduction_margin),
@@ -318,4 +323,5 @@ def worst_margins(margins: Margins) -> dict[str, jax.Array]:
         "ms": jnp.max(margins.ms),
         "noise_to_fin_pitch": jnp.max(margins.noise_to_fin_pitch),
         "noise_to_fin_depth": jnp.max(margins.noise_to_fin_depth),
+        "disk_margin": jnp.min(margins.disk_margin),
     }

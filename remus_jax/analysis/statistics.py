@@ -28,7 +28,7 @@ def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: fl
     Unstable vehicles are counted and listed separately; they never enter the
     statistics, which stay finite even if every vehicle diverged (then they are None).
     `depth_band_m` is the band each stable vehicle holds its depth in at the end of the run: the peak-to-peak
-    depth error over the last `remus_jax.costs.SETTLE_WINDOW` seconds, measurement noise included where the
+    depth error over the last `remus_jax.scenario.SETTLE_WINDOW` seconds, measurement noise included where the
     run had it (p50, p95, max). `losing_depth` counts the stable vehicles whose band exceeds
     `remus_jax.costs.LOST_BAND` (their loop settles noise-free, but under the noise they lose their depth).
     With the run's `horizon`, `fin_rate_rms_deg_s` is each vehicle's RMS applied fin rate over the run
