@@ -39,8 +39,9 @@ def run(arguments: list[str], out: Path, *, cache: bool = True) -> float:
     if not cache:
         env["REMUS_JAX_CACHE"] = ""
     started = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "experiments.cli", "tune", "--out", str(out), "--rerun", "off", *arguments],
-                   check=False, env=env)
+    # --overwrite: each run replaces the recorded one in its folder.
+    subprocess.run([sys.executable, "-m", "experiments.cli", "tune", "--out", str(out), "--rerun", "off", "--overwrite",
+                    *arguments], check=False, env=env)
     for path in list(out.rglob("checkpoint*")) + list(out.rglob("*.rrd")):
         path.unlink()
     return time.perf_counter() - started
@@ -49,7 +50,7 @@ def run(arguments: list[str], out: Path, *, cache: bool = True) -> float:
 def steps(out: Path) -> None:
     """`remus-jax steps` with its defaults and the recorded 6-DOF tunes' values (`sixdof_values`) into `out`."""
     heave, pd = sixdof_values("sixdof-h2_heave"), sixdof_values("sixdof-pd")
-    subprocess.run([sys.executable, "-m", "experiments.cli", "steps", "--out", str(out), "--rerun", "off",
+    subprocess.run([sys.executable, "-m", "experiments.cli", "steps", "--out", str(out), "--rerun", "off", "--overwrite",
                     *(["--heave", *heave] if heave else []), *(["--rate-pd", *pd] if pd else [])], check=False)
 
 

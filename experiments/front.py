@@ -65,15 +65,16 @@ def plot_front(out: str | Path) -> None:
 
 
 def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recording: viewer.Recording | None = None,
-              on_level: Callable[[dict], None] | None = None) -> dict:
-    """Tune at every Ms level and once unconstrained; write front.csv, front.json and front.png."""
+              on_level: Callable[[dict], None] | None = None, overwrite: bool = False) -> dict:
+    """Tune at every Ms level and once unconstrained; write front.csv, front.json and front.png (`overwrite`:
+    over an earlier front's files)."""
     out = outputs.ensure_dir(out)
     names = list(config.problem.names)
     rows, start = [], config.start
     result = None
     for index, bound in enumerate(levels):
         level = dataclasses.replace(config, goals=config.goals.replace(ms=bound), start=start)
-        result = tune(out / "levels" / f"ms-{bound:g}", level)
+        result = tune(out / "levels" / f"ms-{bound:g}", level, overwrite=overwrite)
         row = _row(bound, result, names)
         rows.append(row)
         if result["feasible"]:
@@ -83,7 +84,7 @@ def run_front(out: str | Path, config: TuneConfig, *, levels=MS_LEVELS, recordin
         if on_level is not None:
             on_level(row)
     free = dataclasses.replace(config, goals=config.goals.replace(**{name: None for name in GOAL_NAMES}))
-    unconstrained = tune(out / "levels" / "unconstrained", free)
+    unconstrained = tune(out / "levels" / "unconstrained", free, overwrite=overwrite)
     search = config.problem.search
     other = f"baseline_{search.baseline}"
     references = [

@@ -10,22 +10,14 @@ import numpy as np
 import pytest
 
 from experiments.arguments import build_run_config
-from experiments.cli import main, parser
+from cli_runs import attempt
+from experiments.cli import parser
 from experiments.config import CONFIG_SIZE_LIMIT, read_toml
 from experiments.report import stability_report
 from remus_jax import (PAPER_UNCERTAINTY, REMUS_NOMINAL, Scenario, Spread, evaluate_fleet, fleet_margins,
                        h2_cascade, sample_vehicles, simulate)
 from remus_jax.scenario import DEPLOYMENT, SETTLE_WINDOW
 from remus_jax.validation import RemusValueError
-
-
-def attempt(argv, capsys):
-    """(exit status, stderr) of a command, whether main returns or the parser exits."""
-    try:
-        status = main([str(a) for a in argv])
-    except SystemExit as exit_:
-        status = exit_.code
-    return status, capsys.readouterr().err
 
 
 def test_a_device_a_fifo_and_an_oversized_file_are_refused_as_configuration(tmp_path):

@@ -14,6 +14,7 @@ import pytest
 
 from experiments import batch, viewer
 from experiments.arguments import build_run_config
+from cli_runs import attempt
 from experiments.cli import main, parser
 from experiments.config import RunConfig
 from experiments.steps import STEP_SCENARIO
@@ -45,15 +46,6 @@ def finished_run(folder):
 
 def snapshot(folder):
     return {path.name: (path.read_bytes(), path.stat().st_mtime_ns) for path in folder.iterdir()}
-
-
-def attempt(argv, capsys):
-    """(exit status, stderr) of a command, whether main returns or the parser exits."""
-    try:
-        status = main([str(a) for a in argv])
-    except SystemExit as exit_:
-        status = exit_.code
-    return status, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -103,9 +95,10 @@ def test_ctrl_c_exits_130_at_once_with_one_line_and_keeps_the_finished_files(tmp
     # handled signal is reset to its default in the child, so SIGINT is handled here while the run starts.
     inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
+        # --overwrite: a run that is allowed into the folder, and is interrupted there.
         process = subprocess.Popen([sys.executable, "-m", "experiments.cli", "batch", "--samples", "2000000",
-                                    "--out", str(tmp_path / "done")], stderr=subprocess.PIPE, text=True,
-                                   env=environment)
+                                    "--overwrite", "--out", str(tmp_path / "done")], stderr=subprocess.PIPE,
+                                   text=True, env=environment)
     finally:
         signal.signal(signal.SIGINT, inherited)
     time.sleep(8)

@@ -13,20 +13,10 @@ import time
 import pytest
 
 from experiments import outputs, run_folder
-from experiments.cli import main
+from cli_runs import attempt_printing as attempt
 
 SHORT = ["--dt", "0.1", "--horizon", "1000", "--rerun", "off"]
 """A simulate or batch run of a second or so: the paper's scenario cut to 1000 s at dt = 0.1, no recording."""
-
-
-def attempt(argv, capsys):
-    """(exit status, stdout, stderr) of a command, whether main returns or the parser exits."""
-    try:
-        status = main([str(a) for a in argv])
-    except SystemExit as exit_:
-        status = exit_.code
-    captured = capsys.readouterr()
-    return status, captured.out, captured.err
 
 
 def fingerprint(folder):

@@ -239,8 +239,9 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
 
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(1), 2)
     flying = nonlinear.fly(vehicles, fin_limit=DEPLOYMENT.fin_limit)
+    # A 0.5 m change: its ramp arrives (10 s) before the settling window of the 30 s run begins.
     scenario = DEPLOYMENT.replace(horizon=30.0, pitch_disturbance_time=10.0, depth_disturbance_time=20.0,
-                                  reference_rate=0.05)
+                                  reference_rate=0.05, reference_depth=0.5)
     growing = pd_cascade(0.05, 0.2364, 1.111, -0.0887, derivative="rate")  # a rate-PD that limit-cycles
     settling = pd_cascade(0.05, 0.08718, 11.81, -1.020, derivative="rate")
     assert batch.linear_divergence(vehicles, flying, growing, scenario, plant=flying.plant).all()

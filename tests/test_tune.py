@@ -252,7 +252,8 @@ def test_a_6dof_tune_with_goals_finishes_on_two_host_devices(tmp_path):
 
     config = tmp_path / "tiny.toml"
     config.write_text("[scenario]\ndt = 0.1\nhorizon = 100.0\npitch_disturbance_time = 40.0\n"
-                      "depth_disturbance_time = 70.0\nreference_rate = 0.05\nnoise_depth = 0.0\n"
+                      "depth_disturbance_time = 70.0\nreference_rate = 0.05\nreference_depth = 2.0\n"
+                      "noise_depth = 0.0\n"
                       "noise_pitch_deg = 0.0\nnoise_rate_deg_s = 0.0\n\n[tuning]\ntraining_samples = 4\n"
                       "held_out_samples = 4\nmax_iterations = 1\nmax_outer = 1\nmargin_samples = 4\n")
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")

@@ -115,10 +115,11 @@ def run(args: argparse.Namespace) -> int:
 
         if args.resume:
             raise RemusValueError("--resume does not apply to --front; rerun the front into a new --out")
-        if out.exists() and (not out.is_dir() or any(path.name != LOCK_FILE for path in out.iterdir())):
-            raise RemusValueError(f"{str(out)!r} is not an empty folder; a front needs a new --out folder")
+        if out.exists() and not args.overwrite and any(path.name != LOCK_FILE for path in out.iterdir()):
+            raise RemusValueError(f"{str(out)!r} is not an empty folder; a front needs a new --out folder (or "
+                                  f"--overwrite to replace the front there)")
         with open_recording(args, outputs.ensure_dir(out), None) as recording:
-            front = run_front(out, config, recording=recording, on_level=lambda row: print(
+            front = run_front(out, config, recording=recording, overwrite=args.overwrite, on_level=lambda row: print(
                 f"Ms <= {row['ms_bound']:g}: {row['knobs']}, held-out ISE mean {row['held_out_ise_mean']:.1f}, "
                 f"feasible {row['feasible']}", flush=True))
         print(front["table"])
