@@ -38,7 +38,7 @@ def judged_elsewhere(run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Ve
         for label, vehicle in vehicles.items():
             tau = float(vehicle.tau)
             steps = round(tau / dt)
-            if abs(steps * dt - tau) > 1e-9 * max(tau, dt):
+            if abs(steps * dt - tau) > 1e-6 * max(tau, dt):  # float32 vehicles hold tau to 1e-7
                 rows[label] = {"stable": False, "spectral_radius": None, "margins": None,
                                "why": f"tau = {tau:g} s is not a whole number of steps of dt = {dt:g} s"}
                 continue
