@@ -7,6 +7,7 @@ Each command (`experiments.commands`) adds its own flags from these groups and r
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from pathlib import Path
 
@@ -142,6 +143,10 @@ def plant_arguments(group, *, choice: bool = True) -> None:
     if choice:
         group.add_argument("--plant", choices=tuple(PLANTS), default="linear",
                            help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
+        group.add_argument("--model", type=Path, metavar="FILE",
+                           help="fly a linear model of your own instead: a TOML or JSON file with a state space "
+                                "(z, theta, q) or theta/delta_s and z/theta (docs/models.md); its fleet varies the "
+                                "fin gain (the file's [spread], default +-20 %%) and the delay")
     group.add_argument("--coefficients", choices=("adjusted", "unadjusted"),
                        help="Prestero's coefficient set of the 6-DOF plant (default adjusted, Appendix B)")
     group.add_argument("--heading-gain", type=float,
@@ -154,6 +159,16 @@ def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False):
     from remus_jax.plants.flying import NonlinearPlant
 
     name = "nonlinear" if nonlinear else getattr(args, "plant", "linear")
+    if getattr(args, "model", None) is not None:
+        from experiments.model_files import load_model
+
+        if name != "linear":
+            raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
+        for flag in ("coefficients", "heading_gain"):
+            if getattr(args, flag, None) is not None:
+                raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; --model flies a linear "
+                                      f"model")
+        return load_model(args.model, warn=viewer.warn)
     if name != "nonlinear":
         for flag in ("coefficients", "heading_gain"):
             if getattr(args, flag, None) is not None:
@@ -164,6 +179,14 @@ def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False):
         raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "
                               f"at trim)")
     return NonlinearPlant(coefficients=args.coefficients or "adjusted", heading_gain=gain or None)
+
+
+def with_plant_delay(run: RunConfig) -> RunConfig:
+    """`run` with the vehicle's and the design's delay set to the one its plant carries (a model file's tau)."""
+    tau = run.plant.delay
+    if tau is None:
+        return run
+    return dataclasses.replace(run, vehicle=run.vehicle.replace(tau=tau), design=run.design.replace(tau=tau))
 
 
 def controller_arguments(parser: argparse.ArgumentParser) -> None:
@@ -244,7 +267,7 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
                                       f"(--tau sets the vehicle's and the design's)")
         vehicle_changes["tau"] = args.tau
         design_changes["tau"] = args.tau
-    return RunConfig(
+    run = RunConfig(
         scenario=config.scenario.replace(**scenario_changes),
         vehicle=with_overrides(config.vehicle, vehicle_changes),
         design=with_overrides(config.design, design_changes),
@@ -253,7 +276,9 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
         plant=chosen_plant(args),
         uncertainty=uncertainty_changes(args, config.uncertainty),
         engine=getattr(args, "engine", "auto"),
-    ).check()
+    )
+    # A model file's delay, unless the flags give one.
+    return (run if "tau" in vehicle_changes else with_plant_delay(run)).check()
 
 
 def uncertain_argument(parser: argparse.ArgumentParser) -> None:

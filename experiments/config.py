@@ -99,8 +99,9 @@ class RunConfig:
 
     @property
     def uncertainty_set(self) -> dict[str, Spread]:
-        """`uncertainty` as the mapping `remus_jax.uncertainty.sample_vehicles` takes."""
-        return dict(self.uncertainty)
+        """The set the fleets are drawn from, as the mapping `remus_jax.uncertainty.sample_vehicles` takes: `uncertainty`,
+        as the plant takes it (`RunPlant.fleet_uncertainty`: a user's linear model has its own default)."""
+        return self.plant.fleet_uncertainty(self.uncertainty)
 
     def check(self) -> "RunConfig":
         """Raise `RemusValueError` for anything the run would refuse later: the vehicles, the uncertainty
@@ -261,29 +262,36 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
     )
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """The tables of a TOML file; a missing, unreadable or malformed file is a `RemusValueError`."""
+def read_text(path: str | Path, what: str = "configuration file", takes: str = "--config takes a TOML file") -> str:
+    """The UTF-8 text of a small regular file (at most `CONFIG_SIZE_LIMIT`, a byte-order mark skipped); a missing,
+    unreadable or odd file is a `RemusValueError` naming `what` it is and what the flag `takes`."""
     path = Path(path)
-    where = f"configuration file {str(path)!r}"
+    where = f"{what} {str(path)!r}"
     if path.is_dir():
-        raise RemusValueError(f"{where} is a folder; --config takes a TOML file")
+        raise RemusValueError(f"{where} is a folder; {takes}")
     try:
         if path.exists() and not path.is_file():
-            raise RemusValueError(f"{where} is not a regular file (a device, a pipe or a socket); --config takes "
-                                  f"a TOML file")
+            raise RemusValueError(f"{where} is not a regular file (a device, a pipe or a socket); {takes}")
         if path.exists() and path.stat().st_size > CONFIG_SIZE_LIMIT:
-            raise RemusValueError(f"{where} is {path.stat().st_size / 2**20:.1f} MiB; a configuration file is at "
-                                  f"most {CONFIG_SIZE_LIMIT // 2**20} MiB of TOML")
-        # A byte-order mark, which some editors write, is not TOML: read past it.
-        return tomllib.loads(path.read_bytes().decode("utf-8").removeprefix("\ufeff"))
+            raise RemusValueError(f"{where} is {path.stat().st_size / 2**20:.1f} MiB; a {what} is at "
+                                  f"most {CONFIG_SIZE_LIMIT // 2**20} MiB")
+        # A byte-order mark, which some editors write, is not TOML (nor JSON): read past it.
+        return path.read_bytes().decode("utf-8").removeprefix("\ufeff")
     except FileNotFoundError:
         raise RemusValueError(f"{where} does not exist") from None
     except OSError as error:
         raise RemusValueError(f"{where} cannot be read: {error.strerror or error}") from None
     except UnicodeDecodeError as error:
-        raise RemusValueError(f"{where} is not UTF-8 text (byte {error.start}); TOML files must be UTF-8") from None
+        raise RemusValueError(f"{where} is not UTF-8 text (byte {error.start}); it must be UTF-8") from None
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML configuration file (`read_text`); a malformed file is a `RemusValueError`."""
+    text = read_text(path)
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise RemusValueError(f"{where} is not valid TOML: {error}") from None
+        raise RemusValueError(f"configuration file {str(path)!r} is not valid TOML: {error}") from None
 
 
 def load_config(path: str | Path, base: RunConfig = RunConfig()) -> RunConfig:

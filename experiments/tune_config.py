@@ -318,27 +318,38 @@ minutes. It stays below the vehicle's own surge mode, which decays at about 0.02
 does (the nominal vehicle's full linearisation, `remus_jax.plants.flight_model`)."""
 
 
+PLANT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "nonlinear": {"training_samples": SIXDOF_TRAINING_SAMPLES, "max_outer": SIXDOF_MAX_OUTER,
+                  "decay_rate_per_s": SIXDOF_DECAY_RATE, "reference_rate": GUIDANCE_RATE,
+                  "guidance_reserve_deg": GUIDANCE_RESERVE},
+    "model": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
+}
+"""A plant's own tune defaults, by its name (`RunPlant.name`), for what the user did not give. The 6-DOF plant:
+`SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
+`SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a vehicle's guidance
+issues it (a bare 5 m step asks some vehicles of the fleet for a descent past their glide envelope,
+`remus_jax.plants.authority`, which traps them in a dive whatever the controller), the ramp paced by the fin's
+reserve (`GUIDANCE_RESERVE`): a vehicle trimmed near its fin limit descends as fast as its fin holds with that
+reserve, not faster. A user's linear model (`remus_jax.plants.user_model`): the decay-rate floor, which holds
+its loops stable where its margins are judged (the same form as the 6-DOF's); its scenario is the depth plane's."""
+
+
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
-    """`config` with the 6-DOF plant's own defaults for what the user did not give (names in `given`):
-    `SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
-    `SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a
-    vehicle's guidance issues it (a bare 5 m step asks some vehicles of the fleet for a descent past
-    their glide envelope, `remus_jax.plants.authority`, which traps them in a dive whatever the controller),
-    the ramp paced by the fin's reserve (`GUIDANCE_RESERVE`): a vehicle trimmed near its fin limit
-    descends as fast as its fin holds with that reserve, not faster."""
-    if not config.run.plant.linearised:
-        return config
-    if "training_samples" not in given:
-        config = dataclasses.replace(config, training_samples=SIXDOF_TRAINING_SAMPLES)
-    if "max_outer" not in given:
-        config = dataclasses.replace(config, max_outer=SIXDOF_MAX_OUTER)
-    if "decay_rate_per_s" not in given:
-        config = dataclasses.replace(config, goals=config.goals.replace(decay_rate_per_s=SIXDOF_DECAY_RATE))
+    """`config` with its plant's own defaults (`PLANT_DEFAULTS`) for what the user did not give (names in
+    `given`)."""
+    defaults = {key: value for key, value in PLANT_DEFAULTS.get(config.run.plant.name, {}).items()
+                if key not in given}
+    for name in ("training_samples", "max_outer"):
+        if name in defaults:
+            config = dataclasses.replace(config, **{name: defaults[name]})
+    if "decay_rate_per_s" in defaults:
+        config = dataclasses.replace(config, goals=config.goals.replace(decay_rate_per_s=defaults["decay_rate_per_s"]))
     scenario = config.run.scenario
-    if "reference_rate" not in given:
-        scenario = scenario.replace(reference_rate=GUIDANCE_RATE)
-    if "guidance_reserve_deg" not in given and scenario.reference_rate is not None and scenario.fin_limit is not None:
-        scenario = scenario.replace(guidance_reserve=GUIDANCE_RESERVE)
+    if "reference_rate" in defaults:
+        scenario = scenario.replace(reference_rate=defaults["reference_rate"])
+    if ("guidance_reserve_deg" in defaults and scenario.reference_rate is not None
+            and scenario.fin_limit is not None):
+        scenario = scenario.replace(guidance_reserve=defaults["guidance_reserve_deg"])
     return dataclasses.replace(config, run=dataclasses.replace(config.run, scenario=scenario))
 
 

@@ -51,23 +51,32 @@ def train_evaluation(config: TuneConfig, train: Fleet):
 
 
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
-    """Where the search starts: the given start, the default one on the depth-plane plant, and on
-    the 6-DOF plant the stabilising sweep's point (`tuning.start`) on the margin vehicles' full
-    linearisations at trim: of its best few, flown on part of the training fleet, the one nearest to
-    meeting the goals, then the cheapest."""
+    """Where the search starts: the given start; the default one on the depth-plane plant; on a plant judged
+    on linear models (`RunPlant.linearised`: the 6-DOF vehicles' full linearisations at trim, a user's model)
+    the default one where it holds every margin model stable and meets every goal there, else the
+    stabilising sweep's point (`tuning.start`): of its best few, flown on part of the training fleet, the one
+    nearest to meeting the goals, then the cheapest."""
     if config.start is not None or not config.run.plant.linearised or config.method == "paper-grid":
         return {"params": config.initial, "how": "given" if config.start is not None else "default"}
     plants = train.margin_vehicles
-    stage(f"stabilising sweep: {len(config.problem.names)} knobs on a coarse grid, closed-loop spectral radius of "
-          f"{np.shape(plants.taus)[0]} vehicles' full linearisations at trim")
-    found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box,
-                              extra=(config.initial,))
     scenario = config.run.scenario
-    # The goals are hard: every stable grid point is ranked by its largest normalised goal violation on the
-    # margin plants (none counting below 0; no simulation), the spectral radius breaking ties.
     goals = config.goals_in_use
     violation = (jax.jit(goal_function(config.problem, plants, scenario.dt, goals, tuning_omega())) if goals.active
                  else lambda theta: jnp.zeros((0,)))
+    default = config.problem.encode(config.initial)
+    radius = worst_radius(config.problem, plants.plants, whole_steps(plants.taus, scenario.dt), scenario.dt, default)
+    if radius < 1.0 and float(jnp.max(violation(default), initial=0.0)) <= 0.0:
+        # Nothing to find: the default start holds every margin model stable and meets every goal there.
+        stage(f"start: the default point holds every margin model stable (worst spectral radius {radius:.5f}) and "
+              f"meets every goal there")
+        return {"params": config.initial, "how": "default, stable on every margin model",
+                "worst_spectral_radius": radius, "goal_violation": 0.0}
+    stage(f"stabilising sweep: {len(config.problem.names)} knobs on a coarse grid, closed-loop spectral radius of "
+          f"{np.shape(plants.taus)[0]} vehicles' linear models (RunPlant.margin_plants)")
+    found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box,
+                              extra=(config.initial,))
+    # The goals are hard: every stable grid point is ranked by its largest normalised goal violation on the
+    # margin plants (none counting below 0; no simulation), the spectral radius breaking ties.
 
     def worst_violation(params) -> float:
         return max(float(jnp.max(violation(config.problem.encode(params)), initial=0.0)), 0.0)
@@ -104,7 +113,7 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     shown = dict(zip(config.problem.names, (round(float(value), 4) for value in params)))
     stage(f"start {shown}: worst spectral radius {radius:.5f} "
           f"({found.stable_points} of {found.points} grid points stable on every model), largest goal violation "
-          f"{worst:.3g}, objective {objective:.4g} on {count} 6-DOF vehicles, the best of {len(tried)} flown")
+          f"{worst:.3g}, objective {objective:.4g} on {count} training vehicles, the best of {len(tried)} flown")
     return {"params": params, "how": "stabilising sweep", "worst_spectral_radius": radius, "goal_violation": worst,
             "toward_the_goals": refined, "stable_points": found.stable_points, "points": found.points,
             "flown": [{"params": list(p), "worst_spectral_radius": r, "objective": o, "goal_violation": v}

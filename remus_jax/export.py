@@ -46,3 +46,37 @@ def sampled_tf(controller: LinearController, dt: float, *, rate_input: bool = Fa
         return control.tf([D[column]], [1.0], dt)
     system = control.ss(A, B[:, column : column + 1], C.reshape(1, n), D[column : column + 1].reshape(1, 1), dt)
     return control.ss2tf(system)
+
+
+def model_from_control(system, *, U: float, tau: float | None = None, name: str = "model"):
+    """A user's linear model (`remus_jax.plants.user_model.UserModel`) from python-control: a continuous
+    `StateSpace` with the stern plane as its one input and the outputs (z, theta, q), or a pair of continuous
+    `TransferFunction`s (theta/delta_s, z/theta). Units as `remus_jax.plants.user_model` says."""
+    from remus_jax.plants.user_model import from_state_space, from_transfer_functions
+    from remus_jax.validation import RemusValueError
+
+    if isinstance(system, control.StateSpace):
+        if not system.isctime():
+            raise RemusValueError(f"system has dt = {system.dt}; a model of the vehicle must be continuous (dt = 0)")
+        if system.ninputs != 1 or system.noutputs != 3:
+            raise RemusValueError(f"system has {system.ninputs} inputs and {system.noutputs} outputs; it needs the "
+                                  f"stern plane as its one input and the outputs (z, theta, q)")
+        return from_state_space(system.A, np.ravel(system.B), system.C, D=np.ravel(system.D), U=U, tau=tau,
+                                name=name)
+    if isinstance(system, tuple | list) and len(system) == 2 and all(
+            isinstance(part, control.TransferFunction) for part in system):
+        pairs = []
+        for label, part in zip(("theta/delta_s", "z/theta"), system):
+            if not part.isctime() or part.ninputs != 1 or part.noutputs != 1:
+                raise RemusValueError(f"{label} must be a continuous single-input, single-output TransferFunction")
+            pairs.append((np.ravel(part.num[0][0]), np.ravel(part.den[0][0])))
+        return from_transfer_functions(pairs[0], pairs[1], U=U, tau=tau, name=name)
+    raise RemusValueError(f"system = {type(system).__name__} is not allowed; it takes a control.StateSpace with "
+                          f"outputs (z, theta, q), or a pair of control.TransferFunction (theta/delta_s, z/theta)")
+
+
+def model_to_control(model) -> control.StateSpace:
+    """A `UserModel` as a continuous python-control `StateSpace` from the stern plane to (z, theta, q)."""
+    A, B = np.asarray(model.A, float), np.asarray(model.B, float)[:, None]
+    C = np.eye(A.shape[0])[[1, 2, 0]]
+    return control.ss(A, B, C, np.zeros((3, 1)), inputs=["delta_s"], outputs=["z", "theta", "q"])

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> None:
     print(f"{summary['n']} vehicles, stable fraction {summary['stable_fraction']:.4f} "
           f"({summary['n_unstable']} unstable, left out of the statistics), "
           f"ISE mean {number('ise_mean', 1)} (p95 {number('ise_p95', 1)}, max {number('ise_max', 1)}), "
-          f"robust margins pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
+          f"robust margins of eq. (8)'s set (Fig. 6) pitch {summary['robust']['pitch_max_T_Delta']:.3f} depth "
           f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s "
           f"on the {summary['engine']} engine")
     margins = summary["margins"]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from experiments import cluster, outputs
 from experiments.run_folder import LOCK_FILE
-from experiments.arguments import (chosen_plant, count, landscape, limit_arguments, limit_changes, open_recording,
+from experiments.arguments import (chosen_plant, with_plant_delay, count, landscape, limit_arguments, limit_changes, open_recording,
                                    out_argument, plant_arguments, rerun_argument, scenario_choice, seed,
                                    uncertain_argument, uncertainty_changes)
 from remus_jax.controllers.families import FIXED_KNOBS, TUNABLE
@@ -90,6 +90,7 @@ def tune_config(args: argparse.Namespace):
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
     )
+    config = dataclasses.replace(config, run=with_plant_delay(config.run))
     config.run.check()
     tables = read_toml(args.config) if args.config else {}
     given = set(tables.get("tuning", {})) | set(tables.get("scenario", {})) | set(tables.get("goals", {}))
@@ -185,8 +186,8 @@ def summary_lines(config, result: dict) -> str:
         lines.append(f"remus-jax: warning: the tuned point is on the box: {'; '.join(result['active_bounds'])}")
     for fleet, entry in result["authority"].items():
         if not entry["assessed"]:
-            lines.append(f"{fleet}: which vehicles the fin can hold is not assessed here (no guided depth change or "
-                         f"no fin limit on the 6-DOF plant)")
+            lines.append(f"{fleet}: which vehicles the fin can hold is not assessed on this plant (a linear model, "
+                         f"or the 6-DOF one with no guided depth change or no fin limit)")
         elif entry["fin_limit_deg"] is not None:
             lines.append(f"{fleet}: {entry['unholdable']} of {entry['n']} vehicles ({100 * entry['fraction']:.1f}%) "
                          f"cannot hold depth with any controller ({entry['why']})"

@@ -96,6 +96,12 @@ class NonlinearPlant:
     def describe(self) -> dict:
         return dataclasses.asdict(self)
 
+    delay = None
+
+    def fleet_uncertainty(self, uncertainty):
+        """The run's set: each sampled depth-plane vehicle is flown as a 6-DOF one (`fly`)."""
+        return dict(uncertainty)
+
     def check_delay(self, tau: float, dt: float) -> None:
         """The rollout holds the fin for whole steps: tau must be a whole number of them."""
         if not is_whole(tau, dt):

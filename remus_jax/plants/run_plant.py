@@ -1,5 +1,6 @@
 """The plants a run flies, behind one interface (`RunPlant`): the paper's depth-plane model
-(`DepthPlanePlant`) and Prestero's 6-DOF vehicle (`remus_jax.plants.flying.NonlinearPlant`).
+(`DepthPlanePlant`), Prestero's 6-DOF vehicle (`remus_jax.plants.flying.NonlinearPlant`) and a user's
+linear model (`remus_jax.plants.user_model.ModelPlant`).
 
 A run's plant turns the sampled depth-plane vehicles into what the simulator flies (`fly`), says which
 delays it takes, which vehicles it can hold, and whether its classical margins and loop growth
@@ -11,7 +12,7 @@ on the depth-plane model itself, beside the paper's robust tests. Everything abo
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Mapping, Protocol
 
 import jax
 import numpy as np
@@ -21,6 +22,8 @@ from remus_jax.plants.linear import LinearPlant, depth_plane_model
 from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
+from remus_jax.uncertainty import Spread
+from remus_jax.plants.user_model import ModelPlant
 
 
 class RunPlant(Protocol):
@@ -43,6 +46,14 @@ class RunPlant(Protocol):
 
     def describe(self) -> str | dict:
         """The plant as a result file records it."""
+
+    @property
+    def delay(self) -> float | None:
+        """The input delay the plant carries [s], which replaces the vehicle's; None: the vehicle's."""
+
+    def fleet_uncertainty(self, uncertainty: Mapping[str, Spread]) -> dict[str, Spread]:
+        """The set this plant's fleets are drawn from, given the run's (`RunConfig.uncertainty`); raise
+        `RemusValueError` for a spread that means nothing to it."""
 
     def check_delay(self, tau: float, dt: float) -> None:
         """Raise `RemusValueError` for a delay this plant cannot take at this step."""
@@ -78,6 +89,11 @@ class DepthPlanePlant:
     def describe(self) -> str:
         return "linear"
 
+    delay = None
+
+    def fleet_uncertainty(self, uncertainty: Mapping[str, Spread]) -> dict[str, Spread]:
+        return dict(uncertainty)
+
     def check_delay(self, tau: float, dt: float) -> None:
         """Any delay: a fraction of a step is sampled exactly (`remus_jax.plants.depth_plane.discretize`)."""
 
@@ -101,4 +117,4 @@ class DepthPlanePlant:
 
 DEPTH_PLANE = DepthPlanePlant()
 PLANTS = {plant.name: plant for plant in (DepthPlanePlant, NonlinearPlant)}
-"""The plant classes, by `--plant` name."""
+"""The plant classes, by `--plant` name. A user's linear model (`ModelPlant`) comes from its file (`--model`)."""
