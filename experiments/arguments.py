@@ -143,24 +143,28 @@ def plant_arguments(group, *, choice: bool = True) -> None:
     if choice:
         group.add_argument("--plant", choices=tuple(PLANTS), default="linear",
                            help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
-        group.add_argument("--model", type=Path, metavar="FILE",
+        group.add_argument("--model", action="append", metavar="FILE|paper|prestero[:WEIGHT]",
                            help="fly a linear model of your own instead: a TOML or JSON file with a state space "
                                 "(z, theta, q) or theta/delta_s and z/theta (docs/models.md); its fleet varies the "
-                                "fin gain (the file's [spread], default +-20 %%) and the delay")
+                                "fin gain (the file's [spread], default +-20 %%) and the delay. Repeat it for a set "
+                                "of models, built-in ones by name (paper: eq. 8 over the paper's set; prestero: the "
+                                "6-DOF vehicle linearised at trim), each with a whole-number weight")
     group.add_argument("--coefficients", choices=("adjusted", "unadjusted"),
                        help="Prestero's coefficient set of the 6-DOF plant (default adjusted, Appendix B)")
     group.add_argument("--heading-gain", type=float,
                        help="rudder heading hold k of the 6-DOF plant (default 1; 0 holds the rudder at trim)")
 
 
-def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False):
+def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False, default=None, nominal=None):
     """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the 6-DOF one with `nonlinear`):
-    the 6-DOF `NonlinearPlant` with its own flags (--coefficients, --heading-gain), any other as it is."""
+    the 6-DOF `NonlinearPlant` with its own flags (--coefficients, --heading-gain), a user's model or a set of
+    models (--model, `experiments.model_files`; their draws about `nominal`), `default` (a configuration file's
+    [[models]]) where no flag names one, any other as it is."""
     from remus_jax.plants.flying import NonlinearPlant
 
     name = "nonlinear" if nonlinear else getattr(args, "plant", "linear")
-    if getattr(args, "model", None) is not None:
-        from experiments.model_files import load_model
+    if getattr(args, "model", None):
+        from experiments.model_files import model_set, parse_model_flag
 
         if name != "linear":
             raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
@@ -168,7 +172,9 @@ def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False):
             if getattr(args, flag, None) is not None:
                 raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; --model flies a linear "
                                       f"model")
-        return load_model(args.model, warn=viewer.warn)
+        return model_set([parse_model_flag(text) for text in args.model], warn=viewer.warn, nominal=nominal)
+    if name == "linear" and default is not None and default.name != "linear":
+        return default
     if name != "nonlinear":
         for flag in ("coefficients", "heading_gain"):
             if getattr(args, flag, None) is not None:
@@ -273,7 +279,7 @@ def build_run_config(args: argparse.Namespace, base: RunConfig | None = None) ->
         design=with_overrides(config.design, design_changes),
         controller=config.controller.changed(**controller_changes(args, config),
                                              **({"anti_windup": False} if args.no_anti_windup else {})),
-        plant=chosen_plant(args),
+        plant=chosen_plant(args, default=config.plant, nominal=with_overrides(config.vehicle, vehicle_changes)),
         uncertainty=uncertainty_changes(args, config.uncertainty),
         engine=getattr(args, "engine", "auto"),
     )

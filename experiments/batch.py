@@ -199,15 +199,28 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
     count = margin_count(vehicles, plant)
-    classical = worst_margins(classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
-                                                take(simulated, np.arange(count)), cascade, scenario.dt,
-                                                min(size, count), plant))
+    each = classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
+                             take(simulated, np.arange(count)), cascade, scenario.dt, min(size, count), plant)
     summary["margins_of"] = count
-    summary["margins"] = {name: float(value) for name, value in classical.items()}
-    if radii is not None:
-        # The slowest decay over the fleet [1/s] (< 0: some loop grows), the decay-rate goal's measure.
-        summary["margins"]["decay_rate_per_s"] = float(-np.log(np.max(radii)) / scenario.dt)
+    summary["margins"] = worst_of(each, radii, scenario.dt)
+    # A set of models (`RunPlant.groups`): every model's worst vehicle, and how many of its vehicles do not settle.
+    stable = np.asarray(costs["stable"], bool)
+    flown, measured = plant.groups(batch_size(vehicles)), plant.groups(count)
+    if flown:
+        summary["models"] = {name: {"n": int(index.size), "unstable": int(np.sum(~stable[index])),
+                                    "margins": worst_of(take(each, measured[name]),
+                                                        None if radii is None else radii[index], scenario.dt)}
+                             for name, index in flown.items()}
     return costs, summary, margins, responses
+
+
+def worst_of(margins, radii: np.ndarray | None, dt: float) -> dict:
+    """The worst of per-vehicle classical margins (`worst_margins`), and where the loops' spectral radii are
+    known the slowest decay over them [1/s] (< 0: some loop grows), the decay-rate goal's measure."""
+    worst = {name: float(value) for name, value in worst_margins(margins).items()}
+    if radii is not None:
+        worst["decay_rate_per_s"] = float(-np.log(np.max(radii)) / dt)
+    return worst
 
 
 def evaluate(

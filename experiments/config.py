@@ -234,9 +234,10 @@ def _uncertainty(table: Mapping[str, Any]) -> tuple[tuple[str, Spread], ...]:
     return tuple(uncertainty_entry(name, value) for name, value in table.items())
 
 
-def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunConfig()) -> RunConfig:
-    """Apply validated tables (as from a TOML file) on top of `base`."""
-    check_keys("the configuration", tables, tuple(SECTIONS))
+def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunConfig(),
+                 folder: Path = Path(".")) -> RunConfig:
+    """Apply validated tables (as from a TOML file) on top of `base`; [[models]]' files are relative to `folder`."""
+    check_keys("the configuration", tables, tuple(SECTIONS) + ("models",))
     for section, valid in SECTIONS.items():
         table = tables.get(section, {})
         if not isinstance(table, Mapping):
@@ -252,11 +253,19 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
         raise RemusValueError(f"controller.anti_windup = {anti_windup!r} must be true or false")
     knobs = {key: number("controller", key, value) for key, value in controller_table.items()}
     controller = base.controller.changed(name, anti_windup, **knobs)
+    vehicle = with_overrides(base.vehicle, vehicle_table)
+    plant = base.plant
+    if "models" in tables:
+        from experiments.model_files import model_set
+        from experiments.viewer import warn
+
+        plant = model_set(tables["models"], folder, warn, nominal=vehicle)
     return RunConfig(
         scenario=base.scenario.replace(**_scenario_settings(tables.get("scenario", {}))),
-        vehicle=with_overrides(base.vehicle, vehicle_table),
+        vehicle=vehicle,
         design=with_overrides(base.design, design_table),
         controller=controller,
+        plant=plant,
         uncertainty=_uncertainty(tables["uncertainty"]) if "uncertainty" in tables else base.uncertainty,
         engine=base.engine,
     )
@@ -296,7 +305,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 
 def load_config(path: str | Path, base: RunConfig = RunConfig()) -> RunConfig:
     """Read and validate a TOML configuration file."""
-    return build_config(read_toml(path), base)
+    return build_config(read_toml(path), base, Path(path).parent)
 
 
 def parse_uncertain(text: str) -> tuple[str, Spread]:

@@ -23,7 +23,15 @@ or the depth plane's two transfer functions, coefficients highest power first:
     theta_ds = { num = [-4.3], den = [1.0, 1.1, 1.3] }      # theta / delta_s [rad/rad]
     z_theta = { num = [-1.5], den = [1.0, 0.0] }            # z / theta [m/rad]
 
-JSON files (a `.json` suffix) hold the same fields as one object. Every mistake is a one-line
+JSON files (a `.json` suffix) hold the same fields as one object. Several models, built-in ones among
+them, form a set (`model_set`, `remus_jax.plants.model_set`): `--model` repeated, or in a configuration file
+
+    [[models]]
+    builtin = "paper"                 # or "prestero"; a built-in model varies over the paper's set
+    [[models]]
+    file = "trials.toml"              # relative to the configuration file
+    weight = 2                        # a whole number: twice the vehicles, twice the weight in the cost
+ Every mistake is a one-line
 `RemusValueError` naming the file and the field; a model far from every built-in one is a warning
 (`remus_jax.plants.user_model.far_from_built_ins`).
 """
@@ -35,7 +43,9 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from remus_jax.plants.model_set import Member, ModelSet
 from remus_jax.plants.user_model import ModelPlant, far_from_built_ins, from_state_space, from_transfer_functions
+from remus_jax.uncertainty import PAPER_UNCERTAINTY
 from remus_jax.validation import RemusValueError
 from experiments.config import read_text
 
@@ -112,3 +122,52 @@ def load_model(path: str | Path, warn: Callable[[str], None] | None = None) -> M
     if far is not None and warn is not None:
         warn(far)
     return plant
+
+
+BUILT_IN = ("paper", "prestero")
+"""The built-in models a set can hold by name: the paper's eq. (8) with its uncertainty set (section 4.2), and
+Prestero's 6-DOF vehicle linearised at its trim over the same set (`remus_jax.plants.flight_model`)."""
+ENTRY_KEYS = ("file", "builtin", "name", "weight")
+
+
+def member(entry: Mapping[str, Any], folder: Path = Path("."), warn: Callable[[str], None] | None = None) -> Member:
+    """One model of a set from its entry: {"builtin": "paper" | "prestero"} or {"file": path (relative to `folder`)},
+    with an optional "name" and "weight"."""
+    from remus_jax.plants.flying import NonlinearPlant
+    from remus_jax.plants.run_plant import DEPTH_PLANE
+
+    _unknown("[[models]]", entry, ENTRY_KEYS)
+    if ("file" in entry) == ("builtin" in entry):
+        raise RemusValueError(f"[[models]] entry {dict(entry)} needs exactly one of file and builtin "
+                              f"({' or '.join(BUILT_IN)})")
+    weight = entry.get("weight", 1)
+    if "builtin" in entry:
+        kind = entry["builtin"]
+        if kind not in BUILT_IN:
+            raise RemusValueError(f"builtin = {kind!r} is unknown; the built-in models are {', '.join(BUILT_IN)}")
+        plant = DEPTH_PLANE if kind == "paper" else NonlinearPlant()
+        return Member(str(entry.get("name", kind)), plant, tuple(PAPER_UNCERTAINTY.items()), weight)
+    plant = load_model(folder / str(entry["file"]), warn=warn)
+    spreads = tuple(plant.fleet_uncertainty(PAPER_UNCERTAINTY).items())
+    return Member(str(entry.get("name", plant.model.name)), plant, spreads, weight)
+
+
+def parse_model_flag(text: str) -> dict[str, Any]:
+    """A `--model` value, NAME_OR_FILE[:WEIGHT], as a [[models]] entry."""
+    head, sep, tail = str(text).rpartition(":")
+    entry: dict[str, Any] = {}
+    if sep and tail.isdigit():
+        text, entry["weight"] = head, int(tail)
+    return entry | ({"builtin": text} if text in BUILT_IN else {"file": text})
+
+
+def model_set(entries, folder: Path = Path("."), warn: Callable[[str], None] | None = None, nominal=None):
+    """The plant of a list of [[models]] entries: one user's model alone flies as itself (`ModelPlant`), several
+    models or a built-in one as a `ModelSet`."""
+    if not isinstance(entries, list) or not entries or not all(isinstance(entry, Mapping) for entry in entries):
+        raise RemusValueError("[[models]] must be an array of tables, each with file = \"...\" or builtin = "
+                              f"\"{BUILT_IN[0]}\"")
+    if len(entries) == 1 and "file" in entries[0] and "weight" not in entries[0] and "name" not in entries[0]:
+        _unknown("[[models]]", entries[0], ENTRY_KEYS)
+        return load_model(folder / str(entries[0]["file"]), warn=warn)
+    return ModelSet(tuple(member(entry, folder, warn) for entry in entries), nominal)

@@ -221,7 +221,38 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
     rows.append({"name": "holdable vehicles that do not settle", "sense": "<=", "bound": 0,
                  "train": result["train"]["holdable_unstable"], "held_out": result["held_out"]["holdable_unstable"],
                  "met": all(settle.values())})
-    return {"goals": rows, "met": all(row["met"] for row in rows)}
+    report = {"goals": rows, "met": all(row["met"] for row in rows)}
+    models = result["held_out"].get("models")
+    if models:
+        # A set of models: every goal on the worst vehicle of each (train: over the training fleet's margin vehicles).
+        report["models"] = {}
+        for name, held in models.items():
+            train = result["train"]["models"][name]
+            rows = goal_table(train["margins"], held["margins"], config.goals_in_use)
+            rows.append({"name": "vehicles that do not settle", "sense": "<=", "bound": 0, "train": train["unstable"],
+                         "held_out": held["unstable"], "met": train["unstable"] == 0 and held["unstable"] == 0})
+            report["models"][name] = {"goals": rows, "met": all(row["met"] for row in rows)}
+    return report
+
+
+def binding_goal(constraints: Mapping) -> str | None:
+    """The goal furthest from its bound, relative to it, on the training or held-out fleet ("goal on model M:
+    value against bound" for a set of models), or None where every goal is met."""
+    worst, text = 0.0, None
+    tables = {None: constraints["goals"]} | {name: entry["goals"] for name, entry in constraints.get("models", {}).items()}
+    for model, rows in tables.items():
+        for row in rows:
+            for fleet in ("train", "held_out"):
+                value = row[fleet]
+                if value is None or row["met"]:
+                    continue
+                gap = (value - row["bound"]) if row["sense"] == "<=" else (row["bound"] - value)
+                relative = gap / max(abs(row["bound"]), 1.0)
+                if relative > worst:
+                    where = "" if model is None else f" on model {model}"
+                    worst, text = relative, (f"{row['name']}{where}: {value:.4g} on the {fleet.replace('_', '-')} "
+                                             f"fleet against {row['sense']} {row['bound']:g}")
+    return text
 
 
 def _worst(summary: Mapping) -> dict:

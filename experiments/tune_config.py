@@ -263,7 +263,8 @@ def _goals(table: Mapping[str, Any], base: Goals) -> Goals:
     return base.replace(**changes)
 
 
-def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneConfig()) -> TuneConfig:
+def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneConfig(),
+                            folder: Path = Path(".")) -> TuneConfig:
     """Apply TOML tables: [tuning] and [goals] here, the rest as for `simulate`."""
     tables = dict(tables)
     if "controller" in tables:
@@ -277,7 +278,7 @@ def tune_config_from_tables(tables: Mapping[str, Any], base: TuneConfig = TuneCo
     goals = _goals(dict(tables.pop("goals", {})), base.goals)
     check_keys("[tuning]", table, TUNING_KEYS)
     table = {key: _tuning_value(key, value) for key, value in table.items()}
-    run = build_config(tables, base.run)
+    run = build_config(tables, base.run, folder)
     if "method" in table:
         table.update(method_changes(table.pop("method")))
     settings = dataclasses.replace(base.settings, **{k: table.pop(k) for k in list(table)
@@ -323,6 +324,7 @@ PLANT_DEFAULTS: dict[str, dict[str, Any]] = {
                   "decay_rate_per_s": SIXDOF_DECAY_RATE, "reference_rate": GUIDANCE_RATE,
                   "guidance_reserve_deg": GUIDANCE_RESERVE},
     "model": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
+    "set": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
 }
 """A plant's own tune defaults, by its name (`RunPlant.name`), for what the user did not give. The 6-DOF plant:
 `SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
@@ -330,8 +332,9 @@ PLANT_DEFAULTS: dict[str, dict[str, Any]] = {
 issues it (a bare 5 m step asks some vehicles of the fleet for a descent past their glide envelope,
 `remus_jax.plants.authority`, which traps them in a dive whatever the controller), the ramp paced by the fin's
 reserve (`GUIDANCE_RESERVE`): a vehicle trimmed near its fin limit descends as fast as its fin holds with that
-reserve, not faster. A user's linear model (`remus_jax.plants.user_model`): the decay-rate floor, which holds
-its loops stable where its margins are judged (the same form as the 6-DOF's); its scenario is the depth plane's."""
+reserve, not faster. A user's linear model (`remus_jax.plants.user_model`) and a set of models
+(`remus_jax.plants.model_set`): the decay-rate floor, which holds their loops stable where their margins are judged
+(the same form as the 6-DOF's); their scenario is the depth plane's."""
 
 
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
@@ -355,4 +358,4 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
 
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:
     """Read a TOML file with optional [scenario], [vehicle], [design], [tuning] and [goals] tables."""
-    return tune_config_from_tables(read_toml(path), base)
+    return tune_config_from_tables(read_toml(path), base, Path(path).parent)

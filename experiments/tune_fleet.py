@@ -40,7 +40,10 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     simulated = config.run.simulated(vehicles)
     holds = config.run.plant.holdable(simulated, config.run.scenario)
     subset = take(vehicles, np.arange(min(config.margin_samples, count)))
-    corners = corner_vehicles(uncertainty, config.run.vehicle)
+    # Each corner once per place of a set's period (`RunPlant.corner_copies`), so that every model meets it.
+    copies = config.run.plant.corner_copies
+    corners = jax.tree_util.tree_map(lambda leaf: jnp.repeat(leaf, copies),
+                                     corner_vehicles(uncertainty, config.run.vehicle))
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
     if config.run.plant.linearised:
         # E.g. the 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.

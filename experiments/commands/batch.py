@@ -52,6 +52,12 @@ def run(args: argparse.Namespace) -> None:
     margins = summary["margins"]
     print(f"worst classical margins at the fin: Ms {margins['ms']:.2f}, PM {margins['phase_margin_deg']:.1f} deg, "
           f"DM {margins['delay_margin_s']:.2f} s, disk margin {disk_text(margins['disk_margin'])}")
+    for name, model in summary.get("models", {}).items():
+        worst = model["margins"]
+        decay = worst.get("decay_rate_per_s")
+        print(f"model {name} ({model['n']} vehicles, {model['unstable']} unstable): worst Ms {worst['ms']:.2f}, "
+              f"PM {worst['phase_margin_deg']:.1f} deg, DM {worst['delay_margin_s']:.2f} s, disk margin "
+              f"{disk_text(worst['disk_margin'])}" + ("" if decay is None else f", slowest decay {decay:.3g} 1/s"))
     band, rate = summary["depth_band_m"], summary["fin_rate_rms_deg_s"]
     if band is not None:
         print(f"depth band over the last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): p50 {band['p50']:.3f} m, "

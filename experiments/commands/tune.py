@@ -85,7 +85,8 @@ def tune_config(args: argparse.Namespace):
     config = dataclasses.replace(
         config,
         run=dataclasses.replace(config.run, scenario=config.run.scenario.replace(**scenario),
-                                plant=chosen_plant(args), engine=getattr(args, "engine", "auto"),
+                                plant=chosen_plant(args, default=config.run.plant, nominal=config.run.vehicle),
+                                engine=getattr(args, "engine", "auto"),
                                 uncertainty=uncertainty_changes(args, config.run.uncertainty)),
         settings=dataclasses.replace(config.settings, **settings),
         **changes,
@@ -103,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from experiments.batch import check_memory
-    from experiments.tune import expected_iterations, preflight, tune
+    from experiments.tune import binding_goal, expected_iterations, preflight, tune
     from experiments.tune_figures import tune_blueprint
 
     config = tune_config(args)
@@ -155,8 +156,10 @@ def run(args: argparse.Namespace) -> int:
     print(summary_lines(config, result))
     print(f"wrote result.json, report.md, history.csv and figures to {out}")
     if not result["feasible"]:
+        binding = binding_goal(result["constraints"])
         print(f"remus-jax: error: no point in the box meets every hard goal; the least-violating point is printed "
-              f"above (largest violation {100 * result['violation']:.1f}% of its bound)", file=sys.stderr)
+              f"above (largest violation {100 * result['violation']:.1f}% of its bound"
+              + ("" if binding is None else f"; the goal that binds most: {binding}") + ")", file=sys.stderr)
         return 3
     return 0
 
@@ -218,5 +221,10 @@ def summary_lines(config, result: dict) -> str:
     for row in result["constraints"]["goals"]:
         lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {shown(row['train'], '>9.4g')}  "
                      f"{shown(row['held_out'], '>9.4g')}  {'yes' if row['met'] else 'NO'}")
+    for name, model in result["constraints"].get("models", {}).items():
+        lines.append(f"{'model ' + name:>38}")
+        for row in model["goals"]:
+            lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {shown(row['train'], '>9.4g')}  "
+                         f"{shown(row['held_out'], '>9.4g')}  {'yes' if row['met'] else 'NO'}")
     lines.append(result["report"]["table"])
     return "\n".join(lines)

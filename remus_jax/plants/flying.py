@@ -102,6 +102,12 @@ class NonlinearPlant:
         """The run's set: each sampled depth-plane vehicle is flown as a 6-DOF one (`fly`)."""
         return dict(uncertainty)
 
+    corner_copies = 1
+
+    def groups(self, count: int) -> dict:
+        """One model: no groups."""
+        return {}
+
     def check_delay(self, tau: float, dt: float) -> None:
         """The rollout holds the fin for whole steps: tau must be a whole number of them."""
         if not is_whole(tau, dt):

@@ -55,6 +55,13 @@ class RunPlant(Protocol):
         """The set this plant's fleets are drawn from, given the run's (`RunConfig.uncertainty`); raise
         `RemusValueError` for a spread that means nothing to it."""
 
+    corner_copies: int
+    """How many times a tune adds the box's corners to its margin vehicles (a set's models each meet each)."""
+
+    def groups(self, count: int) -> dict[str, np.ndarray]:
+        """{model name: indices among a fleet's first `count` vehicles} where the plant is a set of models
+        (`remus_jax.plants.model_set`), each reported on its own; {} for one model."""
+
     def check_delay(self, tau: float, dt: float) -> None:
         """Raise `RemusValueError` for a delay this plant cannot take at this step."""
 
@@ -93,6 +100,12 @@ class DepthPlanePlant:
 
     def fleet_uncertainty(self, uncertainty: Mapping[str, Spread]) -> dict[str, Spread]:
         return dict(uncertainty)
+
+    corner_copies = 1
+
+    def groups(self, count: int) -> dict:
+        """One model: no groups."""
+        return {}
 
     def check_delay(self, tau: float, dt: float) -> None:
         """Any delay: a fraction of a step is sampled exactly (`remus_jax.plants.depth_plane.discretize`)."""

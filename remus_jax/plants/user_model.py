@@ -320,6 +320,12 @@ class ModelPlant:
                                   f"gain, as M_ds / {REMUS_NOMINAL.M_ds:g}, and its delay)")
         return uncertainty
 
+    corner_copies = 1
+
+    def groups(self, count: int) -> dict:
+        """One model: no groups."""
+        return {}
+
     def fly(self, vehicles, *, fin_limit: float | None = None) -> ModelVehicle:
         """The model for each vehicle: B scaled by M_ds / Table 1's M_ds, the vehicle's tau."""
         dtype = jnp.result_type(vehicles.M_ds)
