@@ -59,9 +59,11 @@ def step_row(trajectory, scenario: Scenario) -> dict:
 
 
 def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Vehicle], *,
-                    title: str, steps: tuple[float, ...] = REPORT_STEPS, horizon: float = REPORT_HORIZON) -> dict:
-    """Steps (of `steps` metres, `horizon` seconds each) and margins of `cascade` on each named vehicle;
-    writes report.md and report.png to `out`.
+                    title: str, steps: tuple[float, ...] = REPORT_STEPS, horizon: float = REPORT_HORIZON,
+                    plants: Mapping[str, object] | None = None) -> dict:
+    """Steps (of `steps` metres, `horizon` seconds each) and margins of `cascade` on each named vehicle, flown on
+    its plant in `plants` (a set's models, each on its own) or else on the run's; writes report.md and report.png
+    to `out`.
 
     Returns {"vehicles": {name: {"steps": {"1 m": row, ...}, "margins": {...}, "parameters": {...}}},
     "table": the printed table}.
@@ -70,15 +72,17 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
     responses = controller_responses(cascade, dt, margin_omega(dt))
     report, runs = {}, {}
     for name, vehicle in vehicles.items():
+        plant = (plants or {}).get(name, run.plant)
         rows = {}
         for step_m in steps:
             scenario = step_scenario(run.scenario, step_m, horizon)
-            trajectory = RunConfig(scenario=scenario, vehicle=vehicle, design=run.design, plant=run.plant).simulate(
+            trajectory = RunConfig(scenario=scenario, vehicle=vehicle, design=run.design, plant=plant).simulate(
                 vehicle, cascade)
             runs[(name, step_m)] = trajectory
             rows[f"{step_m:g} m"] = step_row(trajectory, scenario)
-        if run.plant.linearised:
-            margins = plant_margins(run.plant.margin_plants(run.simulated(vehicle)), vehicle.tau, responses)
+        if plant.linearised:
+            flown = plant.fly(vehicle, fin_limit=run.scenario.fin_limit)
+            margins = plant_margins(plant.margin_plants(flown), vehicle.tau, responses)
         else:
             margins = vehicle_margins(vehicle, responses)
         report[name] = {

@@ -201,10 +201,13 @@ def landscape_figure(lam_grid, lam_bar_grid, values, path, names=("lambda [s]", 
     figure, axis = plt.subplots(figsize=(7.5, 5.8))
     levels = np.log10(np.maximum(values, 1e-12))
     finite = np.isfinite(levels)
-    filled = axis.contourf(lam_grid, lam_bar_grid, np.where(finite, levels, np.nanmax(levels[finite])), levels=24,
-                           cmap="viridis")
-    axis.contour(lam_grid, lam_bar_grid, np.where(finite, levels, np.nanmax(levels[finite])), levels=12,
-                 colors="k", linewidths=0.4, alpha=0.5)
+    # Points with no finite objective (no stable vehicle) are drawn at the worst finite level; with none finite, flat.
+    shown = np.where(finite, levels, np.max(levels[finite]) if finite.any() else 0.0)
+    filled = axis.contourf(lam_grid, lam_bar_grid, shown, levels=24, cmap="viridis")
+    if finite.any():
+        axis.contour(lam_grid, lam_bar_grid, shown, levels=12, colors="k", linewidths=0.4, alpha=0.5)
+    else:
+        axis.set_title("no grid point has a finite objective")
     label = "log10 objective" + (f" ({vehicles} training vehicles)" if vehicles else "")
     figure.colorbar(filled, ax=axis, label=label)
     handles = []

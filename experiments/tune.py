@@ -35,7 +35,7 @@ from remus_jax.sharding import check_spread
 from remus_jax.validation import RemusValueError
 from tuning.goals import goal_table
 from tuning.optimize import Iteration
-from experiments.tune_fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicle
+from experiments.tune_fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicles
 from experiments.tune_search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
 from experiments.tune_figures import figures, landscape_points, log_iteration, restored_iteration
 
@@ -159,12 +159,19 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     stages.lap("held_out_and_baselines")
     steps_text = " and ".join(f"{step:g}" for step in config.reporting.report_steps)
     stage(f"decision report: the nominal and the worst held-out vehicle on {steps_text} m steps")
-    worst = worst_margin_vehicle(config, held_out, tuned)
-    result["report"] = decision.decision_report(out, config.run, tuned, {"nominal": config.run.vehicle,
-                                                                         "worst held-out": worst},
+    worst = worst_margin_vehicles(config, held_out, tuned)
+    vehicles = {"nominal": config.run.vehicle, "worst held-out": worst[None]}
+    plants = {}
+    for name in config.run.plant.groups(config.held_out_samples):
+        # A set of models: each model's nominal and worst held-out vehicle, flown on that model's own plant.
+        for label, vehicle in (("nominal", config.run.vehicle), ("worst held-out", worst[name])):
+            plants[f"{name} {label}"], vehicles[f"{name} {label}"] = config.run.plant.member(name, vehicle)
+    if plants:
+        vehicles = {label: vehicles[label] for label in plants}
+    result["report"] = decision.decision_report(out, config.run, tuned, vehicles,
                                                 title=f"{config.controller.upper()} tuned",
                                                 steps=config.reporting.report_steps,
-                                                horizon=config.reporting.report_horizon)
+                                                horizon=config.reporting.report_horizon, plants=plants)
     stages.lap("report")
     stage("figures: convergence, landscape, nominal runs")
     runs = figures(out, config, train, history, params, start["params"], stages)

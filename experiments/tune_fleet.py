@@ -103,9 +103,18 @@ def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
 def worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
     """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability), among
     those the fleet report takes margins over (`experiments.batch.margin_count`)."""
+    return worst_margin_vehicles(config, fleet, cascade)[None]
+
+
+def worst_margin_vehicles(config: TuneConfig, fleet: Fleet, cascade) -> dict:
+    """`worst_margin_vehicle` under the key None, and for a set of models (`RunPlant.groups`) the worst vehicle of
+    each model under its name."""
     count = margin_count(fleet.vehicles, config.run.plant)
     chosen = np.arange(count)
     margins = classical_margins(take(fleet.vehicles, chosen), take(fleet.simulated, chosen),
                                 cascade, config.run.scenario.dt, min(chunk_size(config), count), config.run.plant)
     ms = np.where(fleet.include[:count], np.asarray(margins.ms), -np.inf)
-    return take(fleet.vehicles, int(np.argmax(ms)))
+    worst = {None: take(fleet.vehicles, int(np.argmax(ms)))}
+    for name, index in config.run.plant.groups(count).items():
+        worst[name] = take(fleet.vehicles, int(index[np.argmax(ms[index])]))
+    return worst

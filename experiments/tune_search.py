@@ -23,6 +23,7 @@ from tuning.paper_grid import GridCheck, GridStep, paper_grid
 from tuning.problem import (fleet_cost_function, fleet_evaluation, goal_function, whole_steps)
 from tuning.start import stabilising_start, toward_the_goals, worst_radius
 from experiments.tune_fleet import Fleet
+from remus_jax.validation import RemusValueError
 from remus_jax.analysis.frequency import tuning_omega
 
 
@@ -75,6 +76,8 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
           f"{np.shape(plants.taus)[0]} vehicles' linear models (RunPlant.margin_plants)")
     found = stabilising_start(config.problem, plants.plants, plants.taus, config.run.scenario.dt, config.box,
                               extra=(config.initial,))
+    if found.stable_points == 0 and not any(radius < 1.0 for _, radius in found.extra):
+        refuse_unstabilisable_set(config, plants, found.points)
     # The goals are hard: every stable grid point is ranked by its largest normalised goal violation on the
     # margin plants (none counting below 0; no simulation), the spectral radius breaking ties.
 
@@ -118,6 +121,31 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
             "toward_the_goals": refined, "stable_points": found.stable_points, "points": found.points,
             "flown": [{"params": list(p), "worst_spectral_radius": r, "objective": o, "goal_violation": v}
                       for p, r, o, v in tried]}
+
+
+class NoStablePoint(RemusValueError):
+    """No point of the family's box holds every model of a set stable: the tune ends (exit 3) before its search."""
+
+
+def refuse_unstabilisable_set(config: TuneConfig, plants, points: int) -> None:
+    """For a set of models (`RunPlant.groups`) of which no grid point holds every one stable, raise `NoStablePoint`
+    naming the models that no grid point holds on their own; where each has some, return (the search goes on from
+    the point nearest to holding them all: a finer one may)."""
+    groups = config.run.plant.groups(int(np.shape(plants.taus)[0]))
+    if not groups:
+        return
+    alone = {}
+    for name, index in groups.items():
+        own = stabilising_start(config.problem, take(plants.plants, index), np.asarray(plants.taus)[index],
+                                config.run.scenario.dt, config.box)
+        alone[name] = (own.stable_points, own.worst_radius)
+    never = [name for name, (count, _) in alone.items() if count == 0]
+    if never:
+        why = "; ".join(f"model {name}: smallest worst spectral radius {alone[name][1]:.4g} >= 1" for name in never)
+        raise NoStablePoint(f"no {config.controller} point holds every model stable: none of the {points} grid points "
+                            f"of the box holds {', '.join(never)} stable on its own ({why}), so the goal that binds "
+                            f"is stability on {never[0]}; tune a family that can fly it, or leave it out of the set")
+    # Each model alone has stable grid points: the search goes on from the point nearest to holding them all.
 
 
 def gradient_search(out: Path, config: TuneConfig, train, previous: dict | None, wall: list[float],

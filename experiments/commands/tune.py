@@ -105,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
 
     from experiments.batch import check_memory
     from experiments.tune import binding_goal, expected_iterations, preflight, tune
+    from experiments.tune_search import NoStablePoint
     from experiments.tune_figures import tune_blueprint
 
     config = tune_config(args)
@@ -151,8 +152,12 @@ def run(args: argparse.Namespace) -> int:
             print(text, file=sys.stderr, flush=True)
             bar.refresh()
 
-        result = tune(out, config, resume=args.resume, overwrite=args.overwrite, on_iteration=show, on_stage=stage,
-                      recording=recording)
+        try:
+            result = tune(out, config, resume=args.resume, overwrite=args.overwrite, on_iteration=show,
+                          on_stage=stage, recording=recording)
+        except NoStablePoint as error:
+            print(f"remus-jax: error: {error}", file=sys.stderr)
+            return 3
     print(summary_lines(config, result))
     print(f"wrote result.json, report.md, history.csv and figures to {out}")
     if not result["feasible"]:

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from remus_jax.delay import DelayLine
 from remus_jax.linalg import zoh
+from remus_jax.loop import STATE_BOUND
 from remus_jax.plants.depth_plane import Vehicle, state_space
 from remus_jax.validation import RemusValueError
 
@@ -68,7 +69,8 @@ class SampledLinearPlant:
         return jnp.zeros((), self.dtype)
 
     def advance(self, x, fin, d):
-        return self.Phi @ x + self.Gamma * fin
+        # Clamped as the other plants are: a growing loop then stays finite and is flagged unstable.
+        return jnp.clip(self.Phi @ x + self.Gamma * fin, -STATE_BOUND, STATE_BOUND)
 
     def pitch_sample(self, theta, x):
         return theta

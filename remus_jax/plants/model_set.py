@@ -129,6 +129,14 @@ class ModelSet:
         owner = self.member_of(count)
         return {member.name: np.flatnonzero(owner == index) for index, member in enumerate(self.members)}
 
+    def member(self, name: str, vehicle):
+        """(the plant, the vehicle) that a vehicle of the fleet's draw is as a vehicle of model `name`: that model's
+        own plant (the paper's, the 6-DOF or the user's, flown as itself) and the draw rescaled to its spread."""
+        from remus_jax.plants.depth_plane import REMUS_NOMINAL
+
+        chosen = next(member for member in self.members if member.name == name)
+        return chosen.plant, self._rescaled(vehicle, chosen, REMUS_NOMINAL if self.nominal is None else self.nominal)
+
     @property
     def corner_copies(self) -> int:
         """How many times the box's corners are added to the margin vehicles, so that every model meets each."""

@@ -60,7 +60,8 @@ class RunPlant(Protocol):
 
     def groups(self, count: int) -> dict[str, np.ndarray]:
         """{model name: indices among a fleet's first `count` vehicles} where the plant is a set of models
-        (`remus_jax.plants.model_set`), each reported on its own; {} for one model."""
+        (`remus_jax.plants.model_set`), each reported on its own; {} for one model. A plant with groups also has
+        `member(name, vehicle)`: that model's own plant and the vehicle as one of that model's."""
 
     def check_delay(self, tau: float, dt: float) -> None:
         """Raise `RemusValueError` for a delay this plant cannot take at this step."""
