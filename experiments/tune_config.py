@@ -148,9 +148,9 @@ class TuneConfig:
         if self.scenario_name not in SCENARIOS:
             raise RemusValueError(f"unknown scenario {self.scenario_name!r}; choose one of {', '.join(SCENARIOS)}")
         for name in () if self.run.plant.linearised else self.goals.measured_by("decay"):
-            raise RemusValueError(f"goal {name} = {getattr(self.goals, name):g} needs the 6-DOF plant "
-                                  "(--plant nonlinear); on the depth-plane plant every vehicle's loop is checked for "
-                                  "growth instead; set it to false")
+            raise RemusValueError(f"goal {name} = {getattr(self.goals, name):g} needs a plant judged on linear "
+                                  "models (--plant nonlinear, or --model); on the depth-plane plant every vehicle's "
+                                  "loop is checked for growth instead; set it to false")
         for name in ("training_samples", "held_out_samples", "max_outer", "margin_samples"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:

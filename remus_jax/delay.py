@@ -80,6 +80,16 @@ def is_whole(tau: float, dt: float) -> bool:
     return math.isclose(ratio, round(ratio), rel_tol=WHOLE_TOLERANCE, abs_tol=WHOLE_TOLERANCE)
 
 
+def require_whole(tau: float, dt: float, plant: str) -> None:
+    """Raise `RemusValueError` unless tau is a whole number of steps of dt, naming `plant` (which needs it) and the
+    nearest delays that are."""
+    if not is_whole(tau, dt):
+        below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
+        raise RemusValueError(f"{plant} needs the delay to be a whole number of steps: tau = {tau:g} s is "
+                              f"{tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, or a "
+                              f"dt that divides tau")
+
+
 def delay_line(tau_min: float, tau_max: float, dt: float, *, exact: bool = False, whole: bool | None = None) -> DelayLine:
     """The `DelayLine` that covers every tau in [tau_min, tau_max].
 

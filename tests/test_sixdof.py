@@ -283,5 +283,5 @@ def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_tol
     config = _tune_config(parser().parse_args(["tune"]))
     assert config.run.scenario.reference_rate is None and config.goals.decay_rate_per_s is None
     assert config.run.scenario.guidance_reserve is None
-    with pytest.raises(RemusValueError, match="decay_rate_per_s = 0.02 needs the 6-DOF plant"):
+    with pytest.raises(RemusValueError, match="decay_rate_per_s = 0.02 needs a plant judged on linear models"):
         TuneConfig(goals=TuneConfig().goals.replace(decay_rate_per_s=0.02))

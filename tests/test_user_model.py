@@ -13,7 +13,7 @@ from experiments.arguments import build_run_config
 from experiments.batch import classical_margins
 from experiments.cli import parser
 from experiments.model_files import load_model
-from remus_jax import REMUS_NOMINAL, Scenario, h2_cascade, sample_vehicles, simulate
+from remus_jax import REMUS_NOMINAL, h2_cascade, sample_vehicles
 from remus_jax.analysis.margins import fleet_margins
 from remus_jax.export import model_from_control, model_to_control
 from remus_jax.plants.depth_plane import state_space

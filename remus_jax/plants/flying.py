@@ -34,7 +34,7 @@ from remus_jax.chunks import in_chunks
 from remus_jax.plants.authority import follows_guidance
 from remus_jax.costs import DIVERGED_PITCH
 from remus_jax.plants.linear import LinearPlant
-from remus_jax.delay import DelayLine, is_whole
+from remus_jax.delay import DelayLine, require_whole
 from remus_jax.plants.flight_model import flight_fleet, flight_model
 from remus_jax.integrate import rk4
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
@@ -110,11 +110,7 @@ class NonlinearPlant:
 
     def check_delay(self, tau: float, dt: float) -> None:
         """The rollout holds the fin for whole steps: tau must be a whole number of them."""
-        if not is_whole(tau, dt):
-            below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
-            raise RemusValueError(f"the 6-DOF plant needs the delay to be a whole number of steps: tau = {tau:g} s "
-                                  f"is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = {below:g} or {above:g} s, "
-                                  f"or a dt that divides tau")
+        require_whole(tau, dt, "the 6-DOF plant")
 
     def holdable(self, simulated: "FlyingVehicle", scenario: Scenario) -> np.ndarray | None:
         """The trimmed vehicles that can fly the scenario's guided depth change as a steady glide within its fin

@@ -17,7 +17,6 @@ fleet's set (the largest spread of any model, `fleet_uncertainty`) becomes nomin
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, ClassVar, Mapping
 
 import jax
@@ -25,8 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.plants.linear import LinearPlant
-from remus_jax.plants.user_model import ModelVehicle
-from remus_jax.scenario import Scenario
+from remus_jax.plants.user_model import FlownLinear, ModelVehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
 from remus_jax.validation import RemusValueError
 
@@ -71,7 +69,7 @@ def standard_form(plant: LinearPlant, size: int) -> tuple[jax.Array, jax.Array]:
 
 
 @dataclasses.dataclass(frozen=True)
-class ModelSet:
+class ModelSet(FlownLinear):
     """Several linear models flown as one fleet (module docstring)."""
 
     members: tuple[Member, ...]
@@ -79,8 +77,6 @@ class ModelSet:
     """The vehicle the fleet's draws are about (default Table 1, `REMUS_NOMINAL`)."""
 
     name: ClassVar[str] = "set"
-    linearised: ClassVar[bool] = True
-    margin_samples: ClassVar[int] = 2000
 
     def __post_init__(self) -> None:
         if len(self.members) < 1:
@@ -215,18 +211,3 @@ class ModelSet:
         for member in self.members:
             member.plant.check_delay(tau, dt)
 
-    def holdable(self, simulated, scenario: Scenario) -> None:
-        """Not assessed: each vehicle flies its model's linearisation, whose trim holds any depth."""
-        return None
-
-    def authority(self, simulated, scenario: Scenario) -> dict:
-        return {"why": None}
-
-    def margin_plants(self, simulated: ModelVehicle) -> LinearPlant:
-        return simulated.model
-
-    @property
-    def flight_plant(self):
-        from remus_jax.plants.flying import NonlinearPlant
-
-        return NonlinearPlant()

@@ -23,7 +23,6 @@ from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import Spread
-from remus_jax.plants.user_model import ModelPlant
 
 
 class RunPlant(Protocol):

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.delay import is_whole
+from remus_jax.delay import require_whole
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
 from remus_jax.scenario import Scenario
@@ -109,12 +109,13 @@ def _check_fixable(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     for pole in np.linalg.eigvals(A):
         if pole.real < -1e-9 * scale:
             continue
+        shown = f"{pole.real:.4g}" if abs(pole.imag) <= 1e-12 * scale else f"{pole.real:.4g}{pole.imag:+.4g}j"
         shifted = A - pole * np.eye(n)
         if np.linalg.matrix_rank(np.hstack([shifted, B[:, None]]), tol=1e-9 * scale) < n:
-            raise RemusValueError(f"the model's mode at s = {pole:.4g} is {'unstable' if pole.real > 1e-9 * scale else 'marginal'}"
+            raise RemusValueError(f"the model's mode at s = {shown} is {'unstable' if pole.real > 1e-9 * scale else 'marginal'}"
                                   f" and the fin cannot move it (not stabilisable): no controller can hold this model")
         if np.linalg.matrix_rank(np.vstack([shifted, C]), tol=1e-9 * scale) < n:
-            raise RemusValueError(f"the model's mode at s = {pole:.4g} is {'unstable' if pole.real > 1e-9 * scale else 'marginal'}"
+            raise RemusValueError(f"the model's mode at s = {shown} is {'unstable' if pole.real > 1e-9 * scale else 'marginal'}"
                                   f" and no output sees it (not detectable): no controller can hold this model")
 
 
@@ -275,8 +276,32 @@ class ModelVehicle:
         return self.model.loop_plant(scenario, delay)
 
 
+class FlownLinear:
+    """What the plants that fly linear models (`ModelVehicle`s) share: their margins are taken on the models they fly,
+    and which vehicles a fin could hold is not assessed (every depth is an equilibrium of a linear model, at its
+    trim fin)."""
+
+    linearised: ClassVar[bool] = True
+    margin_samples: ClassVar[int] = 2000
+
+    def holdable(self, simulated, scenario: Scenario) -> None:
+        return None
+
+    def authority(self, simulated, scenario: Scenario) -> dict:
+        return {"why": None}
+
+    def margin_plants(self, simulated: ModelVehicle) -> LinearPlant:
+        return simulated.model
+
+    @property
+    def flight_plant(self):
+        from remus_jax.plants.flying import NonlinearPlant
+
+        return NonlinearPlant()
+
+
 @dataclasses.dataclass(frozen=True)
-class ModelPlant:
+class ModelPlant(FlownLinear):
     """A user's linear model as a run's plant (`remus_jax.plants.run_plant.RunPlant`).
 
     Its margins and loop growth are judged on the model itself at whole steps of the delay (`linearised`), with
@@ -293,8 +318,6 @@ class ModelPlant:
     tau_spread: float | None = None
 
     name: ClassVar[str] = "model"
-    linearised: ClassVar[bool] = True
-    margin_samples: ClassVar[int] = 2000
 
     def __post_init__(self) -> None:
         for label, value in (("gain_spread", self.gain_spread), ("tau_spread", self.tau_spread)):
@@ -341,24 +364,4 @@ class ModelPlant:
 
     def check_delay(self, tau: float, dt: float) -> None:
         """The model is sampled behind a whole number of steps of delay."""
-        if not is_whole(tau, dt):
-            below, above = math.floor(tau / dt) * dt, math.ceil(tau / dt) * dt
-            raise RemusValueError(f"the linear model {self.model.name!r} needs the delay to be a whole number of "
-                                  f"steps: tau = {tau:g} s is {tau / dt:.4g} steps of dt = {dt:g} s; choose tau = "
-                                  f"{below:g} or {above:g} s, or a dt that divides tau")
-
-    def holdable(self, simulated, scenario: Scenario) -> None:
-        """Not assessed: every depth is an equilibrium of a linear model, at its trim fin."""
-        return None
-
-    def authority(self, simulated, scenario: Scenario) -> dict:
-        return {"why": None}
-
-    def margin_plants(self, simulated: ModelVehicle) -> LinearPlant:
-        return simulated.model
-
-    @property
-    def flight_plant(self):
-        from remus_jax.plants.flying import NonlinearPlant
-
-        return NonlinearPlant()
+        require_whole(tau, dt, f"the linear model {self.model.name!r}")
