@@ -90,16 +90,18 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
             "margins": {key: float(value) for key, value in margins._asdict().items()},
             "parameters": {key: float(np.asarray(value)) for key, value in vars(vehicle).items()},
         }
-    elsewhere = judged_elsewhere(run, cascade, vehicles)
+    # A set of models judges each of its own models (`plants`): the built-in ones it holds are among them.
+    elsewhere = {} if plants else judged_elsewhere(run, cascade, vehicles)
     verdicts = verdict_lines(elsewhere)
     table = "\n".join([format_report(report), "", *verdicts])
     figure = plots.report_figure(runs, run.scenario.fin_limit, run.scenario.pitch_command_limit, title)
     outputs.write_figure(out / "report.png", figure)
     plots.close(figure)
     text = markdown(report, title, run.scenario, steps, horizon)
-    text += "\n".join(["", "## On the other built-in model", "",
-                        "The same cascade, unchanged, on the built-in plant it was not tuned on "
-                        "(experiments/other_models.py):", "", *[f"- {line}" for line in verdicts], ""])
+    if verdicts:
+        text += "\n".join(["", "## On the other built-in model", "",
+                            "The same cascade, unchanged, on the built-in plant it was not tuned on "
+                            "(experiments/other_models.py):", "", *[f"- {line}" for line in verdicts], ""])
     outputs.write_bytes(out / "report.md", text.encode())
     return {"vehicles": report, "elsewhere": elsewhere, "table": table}
 

@@ -33,7 +33,7 @@ from experiments.tune_config import TuneConfig
 from remus_jax.controllers.families import FAMILIES
 from remus_jax.sharding import check_spread
 from remus_jax.validation import RemusValueError
-from tuning.goals import goal_table
+from tuning.goals import GOAL, goal_table
 from tuning.optimize import Iteration
 from experiments.tune_fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicles
 from experiments.tune_search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
@@ -236,6 +236,9 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
         for name, held in models.items():
             train = result["train"]["models"][name]
             rows = goal_table(train["margins"], held["margins"], config.goals_in_use)
+            if any(fleet["margins"].get("decay_rate_per_s", 1.0) < 0 for fleet in (train, held)):
+                # Some loop of this model grows: no margin of it is met, whatever its numbers.
+                rows = [row | {"met": False} for row in rows]
             rows.append({"name": "vehicles that do not settle", "sense": "<=", "bound": 0, "train": train["unstable"],
                          "held_out": held["unstable"], "met": train["unstable"] == 0 and held["unstable"] == 0})
             report["models"][name] = {"goals": rows, "met": all(row["met"] for row in rows)}
@@ -243,10 +246,11 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
 
 
 def binding_goal(constraints: Mapping) -> str | None:
-    """The goal furthest from its bound, relative to it, on the training or held-out fleet ("goal on model M:
-    value against bound" for a set of models), or None where every goal is met."""
-    worst, text = 0.0, None
+    """The goal that binds most, on the training or held-out fleet ("goal on model M: value against bound" for a set
+    of models), or None where every goal is met: a loop that grows first (its margins do not apply), then the
+    margin goal furthest from its bound relative to it, then a count of vehicles that do not settle."""
     tables = {None: constraints["goals"]} | {name: entry["goals"] for name, entry in constraints.get("models", {}).items()}
+    failed = []
     for model, rows in tables.items():
         for row in rows:
             for fleet in ("train", "held_out"):
@@ -254,12 +258,14 @@ def binding_goal(constraints: Mapping) -> str | None:
                 if value is None or row["met"]:
                     continue
                 gap = (value - row["bound"]) if row["sense"] == "<=" else (row["bound"] - value)
-                relative = gap / max(abs(row["bound"]), 1.0)
-                if relative > worst:
-                    where = "" if model is None else f" on model {model}"
-                    worst, text = relative, (f"{row['name']}{where}: {value:.4g} on the {fleet.replace('_', '-')} "
-                                             f"fleet against {row['sense']} {row['bound']:g}")
-    return text
+                if gap <= 0 and row["name"] in GOAL:
+                    continue
+                rank = (0 if row["name"] == "decay_rate_per_s" and value < 0 else 1 if row["name"] in GOAL else 2,
+                        -gap / max(abs(row["bound"]), 1e-12))
+                where = "" if model is None else f" on model {model}"
+                failed.append((rank, f"{row['name']}{where}: {value:.4g} on the {fleet.replace('_', '-')} fleet "
+                                     f"against {row['sense']} {row['bound']:g}"))
+    return min(failed)[1] if failed else None
 
 
 def _worst(summary: Mapping) -> dict:

@@ -324,7 +324,8 @@ PLANT_DEFAULTS: dict[str, dict[str, Any]] = {
                   "decay_rate_per_s": SIXDOF_DECAY_RATE, "reference_rate": GUIDANCE_RATE,
                   "guidance_reserve_deg": GUIDANCE_RESERVE},
     "model": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
-    "set": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
+    "set": {"training_samples": SIXDOF_TRAINING_SAMPLES, "max_outer": SIXDOF_MAX_OUTER,
+            "decay_rate_per_s": SIXDOF_DECAY_RATE},
 }
 """A plant's own tune defaults, by its name (`RunPlant.name`), for what the user did not give. The 6-DOF plant:
 `SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
@@ -334,7 +335,9 @@ issues it (a bare 5 m step asks some vehicles of the fleet for a descent past th
 reserve (`GUIDANCE_RESERVE`): a vehicle trimmed near its fin limit descends as fast as its fin holds with that
 reserve, not faster. A user's linear model (`remus_jax.plants.user_model`) and a set of models
 (`remus_jax.plants.model_set`): the decay-rate floor, which holds their loops stable where their margins are judged
-(the same form as the 6-DOF's); their scenario is the depth plane's."""
+(the same form as the 6-DOF's); their scenario is the depth plane's. A set also takes the 6-DOF's smaller
+training fleet and outer iterations: its fleet runs on the `lax.scan` path at the largest model's state size
+(10 with the 6-DOF linearisation), where a 1000-vehicle search took 10 s an iteration here."""
 
 
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:

@@ -189,3 +189,24 @@ def test_a_model_far_from_every_built_in_one_is_a_warning():
     flipped = from_state_space([[-0.8, 0, -0.7], [0, 0, -1.0], [1, 0, 0]], [4.2, 0, 0],
                                [[0, 1, 0], [0, 0, 1], [1, 0, 0]], U=1.0)
     assert "of the opposite sign" in far_from_built_ins(flipped)
+
+
+def test_a_fin_gain_inside_the_disk_margins_range_keeps_the_sampled_delayed_loop_stable():
+    # An independent check of the disk margin on the simulator's own loop: the one-step map of the delayed, sampled
+    # loop (remus_jax.analysis.closed_loop) with the fin's gain scaled to either end of the range alpha guarantees
+    # stays inside the unit circle, and the gain margin's own gain is where it leaves.
+    from remus_jax.analysis.closed_loop import spectral_radii
+    from remus_jax.analysis.disk import disk_ranges
+    from remus_jax.plants.linear import LinearPlant
+
+    cascade = h2_cascade(REMUS_NOMINAL, 1.8, 6.5, 0.05)
+    margins = fleet_margins(sample_vehicles({"M_ds": Spread(1e-9)}, REMUS_NOMINAL, jax.random.key(0), 1), cascade,
+                            0.05)
+    ranges = disk_ranges(float(margins.disk_margin[0]))
+    model = from_state_space(*paper_in_other_coordinates()[:2], paper_in_other_coordinates()[2], U=1.0).plant
+    gains = np.array([ranges["gain_low"] * 1.001, ranges["gain_high"] * 0.999, 1.0,
+                      float(margins.gain_margin[0]) * 0.99, float(margins.gain_margin[0]) * 1.01])
+    batch = LinearPlant(np.broadcast_to(np.asarray(model.A), (5, 3, 3)), np.asarray(model.B)[None] * gains[:, None],
+                        0, 1, 2, np.ones(5))
+    radii = spectral_radii(batch, cascade, 0.05, 8)
+    assert np.all(radii[:4] < 1.0) and radii[4] > 1.0, radii

@@ -16,6 +16,7 @@ from typing import Callable, Mapping
 import jax
 import jax.numpy as jnp
 
+from remus_jax.analysis.statistics import cvar
 from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, RunningCosts, is_stable
 from remus_jax.validation import RemusValueError
 
@@ -78,19 +79,6 @@ class Objective:
 def vehicle_costs(costs: RunningCosts, weights: Mapping[str, float]) -> jax.Array:
     """sum_term weight * term, per vehicle."""
     return sum(weight * getattr(costs, name) for name, weight in weights.items())
-
-
-def cvar(values: jax.Array, mask: jax.Array, alpha: float) -> jax.Array:
-    """Mean of the largest ceil(alpha n) masked-in values (masked-out ones count as the smallest).
-
-    n is the batch size, so the count is static; with unstable vehicles masked out
-    the tail holds ceil(alpha n) of the stable ones.
-    """
-    k = max(1, int(math.ceil(alpha * values.shape[0])))
-    # With no vehicle masked in, every value is the floor 0 (the caller has zeroed them).
-    floor = jnp.where(jnp.any(mask), jnp.min(jnp.where(mask, values, jnp.inf)), 0.0)
-    top, _ = jax.lax.top_k(jnp.where(mask, values, floor), k)
-    return jnp.mean(top)
 
 
 def aggregate(values: jax.Array, stable: jax.Array, objective: Objective) -> jax.Array:

@@ -50,14 +50,9 @@ def run(args: argparse.Namespace) -> None:
           f"{summary['robust']['depth_max_T_Delta']:.3f}, {summary['vehicle_steps_per_s']:.3g} vehicle-steps/s "
           f"on the {summary['engine']} engine")
     margins = summary["margins"]
-    print(f"worst classical margins at the fin: Ms {margins['ms']:.2f}, PM {margins['phase_margin_deg']:.1f} deg, "
-          f"DM {margins['delay_margin_s']:.2f} s, disk margin {disk_text(margins['disk_margin'])}")
+    print(f"worst classical margins at the fin: {margins_text(margins)}")
     for name, model in summary.get("models", {}).items():
-        worst = model["margins"]
-        decay = worst.get("decay_rate_per_s")
-        print(f"model {name} ({model['n']} vehicles, {model['unstable']} unstable): worst Ms {worst['ms']:.2f}, "
-              f"PM {worst['phase_margin_deg']:.1f} deg, DM {worst['delay_margin_s']:.2f} s, disk margin "
-              f"{disk_text(worst['disk_margin'])}" + ("" if decay is None else f", slowest decay {decay:.3g} 1/s"))
+        print(f"model {name} ({model['n']} vehicles, {model['unstable']} unstable): worst {margins_text(model['margins'])}")
     band, rate = summary["depth_band_m"], summary["fin_rate_rms_deg_s"]
     if band is not None:
         print(f"depth band over the last {SETTLE_WINDOW:g} s (peak-to-peak, noise included): p50 {band['p50']:.3f} m, "
@@ -65,3 +60,16 @@ def run(args: argparse.Namespace) -> None:
               f"p95 {rate['p95']:.2f} deg/s; {summary['losing_depth']['count']} vehicles settle noise-free but lose "
               f"their depth under the noise (a band over {summary['losing_depth']['band_over_m']:g} m)")
     print(f"wrote {out / 'summary.json'}, {out / 'histogram.png'} and {out / 'envelope.png'}")
+
+
+def margins_text(worst: dict) -> str:
+    """The worst margins of a fleet, or where some loop grows (a negative slowest decay) that they do not apply."""
+    decay = worst.get("decay_rate_per_s")
+    text = (f"Ms {worst['ms']:.2f}, PM {worst['phase_margin_deg']:.1f} deg, DM {worst['delay_margin_s']:.2f} s, disk "
+            f"margin {disk_text(worst['disk_margin'])}")
+    if decay is None:
+        return text
+    if decay < 0:
+        return (f"none: some loop grows (slowest decay {decay:.3g} 1/s < 0), and the margins of an unstable loop "
+                f"do not apply")
+    return f"{text}, slowest decay {decay:.3g} 1/s"

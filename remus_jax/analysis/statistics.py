@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.costs import LOST_BAND
@@ -15,10 +17,20 @@ CVAR_ALPHA = 0.10
 """CVaR level of the summaries: the mean over the worst 10% of stable vehicles."""
 
 
-def cvar(values: np.ndarray, alpha: float = CVAR_ALPHA) -> float:
-    """Mean of the largest ceil(alpha n) values."""
-    ordered = np.sort(np.asarray(values, dtype=float))[::-1]
-    return float(ordered[: max(1, int(math.ceil(alpha * ordered.size)))].mean())
+def cvar(values, mask=None, alpha: float = CVAR_ALPHA):
+    """Mean of the largest ceil(alpha n) masked-in values (masked-out ones count as the smallest; no mask: all in).
+
+    n is the batch size, so the count is static (the tuner's objective differentiates it, `tuning.objective`);
+    with vehicles masked out the tail holds ceil(alpha n) of the others. A float for numpy input, else an array.
+    """
+    concrete = isinstance(values, np.ndarray | list | tuple) and mask is None
+    values = jnp.asarray(values)
+    mask = jnp.ones(values.shape, bool) if mask is None else mask
+    k = max(1, int(math.ceil(alpha * values.shape[0])))
+    # With no value masked in, every value is the floor 0 (the caller has zeroed them).
+    floor = jnp.where(jnp.any(mask), jnp.min(jnp.where(mask, values, jnp.inf)), 0.0)
+    top, _ = jax.lax.top_k(jnp.where(mask, values, floor), k)
+    return float(jnp.mean(top)) if concrete else jnp.mean(top)
 
 
 def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float,
