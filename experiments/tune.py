@@ -246,10 +246,12 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
 
 
 def binding_goal(constraints: Mapping) -> str | None:
-    """The goal that binds most, on the training or held-out fleet ("goal on model M: value against bound" for a set
-    of models), or None where every goal is met: a loop that grows first (its margins do not apply), then the
+    """The goal that binds most, on the training or held-out fleet (for a set of models, among its models' rows: "goal
+    on model M: value against bound"), or None where every goal is met: a loop that grows first (its margins do not apply), then the
     margin goal furthest from its bound relative to it, then a count of vehicles that do not settle."""
-    tables = {None: constraints["goals"]} | {name: entry["goals"] for name, entry in constraints.get("models", {}).items()}
+    models = {name: entry["goals"] for name, entry in constraints.get("models", {}).items()}
+    # A set names its models' own rows: the whole fleet's row is the worst of them.
+    tables = models or {None: constraints["goals"]}
     failed = []
     for model, rows in tables.items():
         for row in rows:

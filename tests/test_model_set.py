@@ -109,7 +109,7 @@ def test_the_binding_goal_is_the_one_furthest_from_its_bound_and_names_its_model
                                                    "train": train, "held_out": held,
                                                    "met": (train <= bound and held <= bound) if sense == "<=" else
                                                    (train >= bound and held >= bound)}
-    constraints = {"goals": [row("ms", "<=", 2, 2.5, 2.6)], "models": {
+    constraints = {"goals": [row("ms", "<=", 2, 2.5, 2.6), row("phase_margin_deg", ">=", 30, 10.0, 12.0)], "models": {
         "paper": {"goals": [row("ms", "<=", 2, 1.8, 1.9)]},
         "trials": {"goals": [row("ms", "<=", 2, 2.5, 2.6), row("phase_margin_deg", ">=", 30, 10.0, 12.0)]}}}
     assert binding_goal(constraints) == "phase_margin_deg on model trials: 10 on the train fleet against >= 30"
