@@ -31,7 +31,6 @@ def run(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from experiments.batch import batch_blueprint, check_memory, run_batch
-    from experiments.report import disk_text
 
     config = build_run_config(args)
     check_memory(args.samples, min(args.chunk_size, args.samples), "--samples", scenario=config.scenario, stored=2)
@@ -64,6 +63,8 @@ def run(args: argparse.Namespace) -> None:
 
 def margins_text(worst: dict) -> str:
     """The worst margins of a fleet, or where some loop grows (a negative slowest decay) that they do not apply."""
+    from experiments.report import disk_text
+
     decay = worst.get("decay_rate_per_s")
     text = (f"Ms {worst['ms']:.2f}, PM {worst['phase_margin_deg']:.1f} deg, DM {worst['delay_margin_s']:.2f} s, disk "
             f"margin {disk_text(worst['disk_margin'])}")
