@@ -24,11 +24,12 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.sixdof import STATE
 from remus_jax.plants.trim import Trim, linearise
 
-FLIGHT_STATES = (0, 1, 2, 3, 4, 5, 8, 9, 10, 11)
-"""u, v, w, p, q, r, z_n, phi, theta, psi in the 6-DOF state (`remus_jax.plants.sixdof.STATE_NAMES`)."""
-Q, Z, THETA, PSI, R = 4, 8, 10, 11, 5
+FLIGHT_STATES = tuple(STATE[name] for name in ("u", "v", "w", "p", "q", "r", "z_n", "phi", "theta", "psi"))
+"""The 6-DOF states kept (`remus_jax.plants.sixdof.STATE_NAMES`): all but the horizontal position."""
+Q, Z, THETA, PSI, R = (STATE[name] for name in ("q", "z_n", "theta", "psi", "r"))
 """Indices of q, z_n, theta, psi and r in the 6-DOF state."""
 
 
@@ -45,7 +46,7 @@ def flight_model(vehicle) -> LinearPlant:
         A = A + jnp.outer(B[:, 1], feedback)
     index = jnp.asarray(FLIGHT_STATES)
     kept = {state: FLIGHT_STATES.index(state) for state in (Q, Z, THETA)}
-    return LinearPlant(A[index][:, index], B[index, 0], kept[Q], kept[Z], kept[THETA], vehicle.x0[..., 0])
+    return LinearPlant(A[index][:, index], B[index, 0], kept[Q], kept[Z], kept[THETA], vehicle.x0[..., STATE["u"]])
 
 
 @jax.jit

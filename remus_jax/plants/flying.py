@@ -40,7 +40,7 @@ from remus_jax.integrate import rk4
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.loop import STATE_BOUND
-from remus_jax.plants.sixdof import SixDofParams, derivative, invert, mass_matrix, prestero
+from remus_jax.plants.sixdof import STATE, SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.plants.trim import trim_fleet
 from remus_jax.validation import RemusValueError, require_positive
 
@@ -272,14 +272,15 @@ class SixDofLoop:
 
     @property
     def speed(self):
-        return self.vehicle.x0[0]
+        return self.vehicle.x0[STATE["u"]]
 
     def init(self):
         return self.vehicle.x0, jnp.zeros((), bool)
 
     def outputs(self, state):
         x, x0 = state[0], self.vehicle.x0
-        return x[8] - x0[8], x[10] - x0[10], x[4]
+        z, theta, q = STATE["z_n"], STATE["theta"], STATE["q"]
+        return x[z] - x0[z], x[theta] - x0[theta], x[q]
 
     def fin(self, command):
         return self.vehicle.inputs0[0] + command
@@ -300,7 +301,7 @@ class SixDofLoop:
 
         x_next = rk4(model, self.params, x, jnp.stack([fin, rudder]), self.dt, plant.substeps)
         x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
-        tumbled = tumbled | (jnp.abs(x_next[10]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
+        tumbled = tumbled | (jnp.abs(x_next[STATE["theta"]]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
         return jnp.where(tumbled, x, x_next), tumbled
 
     def pitch_sample(self, theta, state):

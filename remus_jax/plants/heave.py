@@ -18,9 +18,10 @@ import numpy as np
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.flying import fly
 from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.sixdof import STATE
 from remus_jax.plants.trim import PRESTERO_TABLE_9_3, Trim, linearise
 
-HEAVE_STATES = (2, 4, 8, 10)
+HEAVE_STATES = tuple(STATE[name] for name in ("w", "q", "z_n", "theta"))
 """w, q, z_n, theta in the 6-DOF state (`remus_jax.plants.sixdof.STATE_NAMES`)."""
 
 
@@ -29,7 +30,8 @@ def heave_model(vehicle) -> LinearPlant:
     the rows and columns of its `jax.jacfwd` linearisation at trim."""
     linear = linearise(vehicle.constants(), Trim(vehicle.x0, vehicle.inputs0))
     index = jnp.asarray(HEAVE_STATES)
-    return LinearPlant(linear.A[index][:, index], linear.B[index, 0], 1, 2, 3, vehicle.x0[..., 0])
+    return LinearPlant(linear.A[index][:, index], linear.B[index, 0],
+                       *(HEAVE_STATES.index(STATE[name]) for name in ("q", "z_n", "theta")), vehicle.x0[..., STATE["u"]])
 
 
 @jax.jit

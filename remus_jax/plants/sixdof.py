@@ -25,6 +25,8 @@ from remus_jax.linalg import matvec
 from remus_jax.validation import RemusValueError
 
 STATE_NAMES = ("u", "v", "w", "p", "q", "r", "x_n", "y_n", "z_n", "phi", "theta", "psi")
+STATE = {name: index for index, name in enumerate(STATE_NAMES)}
+"""The index of each state in x, by name (`STATE_NAMES`)."""
 
 COEFFICIENT_NAMES = (
     "X_uu", "X_udot", "X_wq", "X_qq", "X_vr", "X_rr",

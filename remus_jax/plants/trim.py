@@ -20,7 +20,7 @@ import numpy as np
 
 from remus_jax.chunks import in_chunks
 from remus_jax.linalg import solve
-from remus_jax.plants.sixdof import SixDofParams, derivative, forces, mass_matrix
+from remus_jax.plants.sixdof import STATE, SixDofParams, derivative, forces, mass_matrix
 from remus_jax.validation import RemusValueError
 
 TRIM_TOLERANCE = 1e-9
@@ -147,7 +147,7 @@ def steady_glides(params: SixDofParams, level: Trim, depth_rates: jax.Array) -> 
     first from the level `trim` (`trim_fleet`)."""
 
     def one(params, x, inputs):
-        start = jnp.stack([x[0], x[1], x[2], x[9], x[10], inputs[0], inputs[1]])
+        start = jnp.stack([*(x[STATE[name]] for name in ("u", "v", "w", "phi", "theta")), inputs[0], inputs[1]])
 
         def advance(z, rate):
             solution, residual = _newton(params, z, rate)
@@ -209,7 +209,7 @@ def depth_plane_coefficients(params: SixDofParams, point: Trim) -> dict[str, flo
     result["Z_wdot"] = float(params.m - mass[2, 2])
     result["M_qdot"] = float(params.I_yy - mass[4, 4])
     result["U"] = speed
-    result["theta_trim_deg"] = float(np.degrees(point.x[10]))
+    result["theta_trim_deg"] = float(np.degrees(point.x[STATE["theta"]]))
     result["delta_s_trim_deg"] = float(np.degrees(point.inputs[0]))
     return result
 
