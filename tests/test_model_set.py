@@ -122,3 +122,23 @@ def test_a_set_with_a_model_no_h2_point_stabilises_exits_3_naming_it_within_seco
                            "--out", tmp_path / "run", "--rerun", "off"], capsys)
     assert status == 3
     assert "holds prestero stable on its own" in err and "the goal that binds is stability on prestero" in err
+
+
+@pytest.mark.slow
+def test_the_6dof_model_of_a_set_has_the_margins_of_the_6dof_plant():
+    # Prestero's linearisation keeps q, z and theta at states 4, 6 and 8 of 10 (and theta' is not q at the trim
+    # roll): reordered and flown in a set, its vehicles keep the 6-DOF plant's own margins.
+    from remus_jax.controllers.pd import gains_cascade
+    from remus_jax.plants.flying import NonlinearPlant
+
+    plant = ModelSet((Member("paper", DEPTH_PLANE, tuple(PAPER_UNCERTAINTY.items())),
+                      Member("prestero", NonlinearPlant(), tuple(PAPER_UNCERTAINTY.items()))))
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 6)
+    cascade = gains_cascade(0.0919, 1.052, 0.0514)
+    ours = classical_margins(vehicles, plant.fly(vehicles), cascade, 0.05, plant=plant)
+    index = plant.groups(6)["prestero"]
+    six = take(vehicles, index)
+    theirs = classical_margins(six, NonlinearPlant().fly(six), cascade, 0.05, plant=NonlinearPlant())
+    for name in ("ms", "phase_margin_deg", "delay_margin_s"):
+        np.testing.assert_allclose(np.asarray(getattr(ours, name))[index], getattr(theirs, name), rtol=1e-6,
+                                   err_msg=name)
