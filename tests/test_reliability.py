@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import batch, viewer
+from experiments import batch, memory, viewer
 from experiments.arguments import build_run_config
 from cli_runs import attempt
 from experiments.cli import main, parser
@@ -56,7 +56,7 @@ def snapshot(folder):
     (["simulate", "--lam", "-1", "--overwrite"], "lam = -1 is not allowed"),
 ])
 def test_a_refused_run_leaves_a_finished_run_untouched(tmp_path, capsys, monkeypatch, argv, fragment):
-    monkeypatch.setattr(batch, "available_memory", lambda: 16e9)
+    monkeypatch.setattr(memory, "available_memory", lambda: 16e9)
     before = finished_run(tmp_path / "done")
     status, err = attempt([*argv, "--out", tmp_path / "done"], capsys)
     assert status == 2 and fragment in err
@@ -234,13 +234,13 @@ def test_steps_pace_their_ramp_by_default_and_no_fin_limit_drops_the_pace():
 
 
 def test_the_memory_estimate_refuses_what_cannot_fit_and_says_what_would(monkeypatch):
-    monkeypatch.setattr(batch, "available_memory", lambda: 8e9)
-    batch.check_memory(1_000_000, 10_000)
-    need = batch.memory_estimate(1_000_000_000, 10_000)
-    fits = int(1_000_000_000 * (8e9 - batch.memory_estimate(0, 10_000)) / (need - batch.memory_estimate(0, 10_000)))
+    monkeypatch.setattr(memory, "available_memory", lambda: 8e9)
+    memory.check_memory(1_000_000, 10_000)
+    need = memory.memory_estimate(1_000_000_000, 10_000)
+    fits = int(1_000_000_000 * (8e9 - memory.memory_estimate(0, 10_000)) / (need - memory.memory_estimate(0, 10_000)))
     with pytest.raises(ValueError, match=rf"needs about {need / 1e9:.1f} GB.*8.0 GB is available: at most about "
                                          rf"{fits:.3g}".replace("+", "\\+")):
-        batch.check_memory(1_000_000_000, 10_000)
+        memory.check_memory(1_000_000_000, 10_000)
 
 
 def test_an_unstable_single_run_is_flagged_on_the_console_and_in_its_metrics(tmp_path, capsys):

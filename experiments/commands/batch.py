@@ -30,7 +30,8 @@ def add(commands) -> None:
 def run(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from experiments.batch import batch_blueprint, check_memory, run_batch
+    from experiments.batch import batch_blueprint, run_batch
+    from experiments.memory import check_memory
 
     config = build_run_config(args)
     check_memory(args.samples, min(args.chunk_size, args.samples), "--samples", scenario=config.scenario, stored=2)

@@ -25,7 +25,7 @@ def add(commands) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from experiments.batch import check_memory
+    from experiments.memory import check_memory
     from experiments.reproduce import reproduce, reproduce_blueprint
 
     config = build_run_config(args)

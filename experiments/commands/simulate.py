@@ -24,7 +24,7 @@ def add(commands) -> None:
 def run(args: argparse.Namespace) -> None:
     from experiments.report import format_table, metrics_report
 
-    from experiments.batch import check_memory
+    from experiments.memory import check_memory
 
     config = build_run_config(args)
     check_memory(1, 1, scenario=config.scenario, stored=1)

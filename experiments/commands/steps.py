@@ -30,7 +30,7 @@ def add(commands) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from experiments.batch import check_memory
+    from experiments.memory import check_memory
     from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, TUNED, check_steps, controllers, run_steps, \
         steps_blueprint
 

@@ -103,7 +103,7 @@ def tune_config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from experiments.batch import check_memory
+    from experiments.memory import check_memory
     from experiments.tune import binding_goal, expected_iterations, preflight, tune
     from experiments.tune_search import NoStablePoint
     from experiments.tune_figures import tune_blueprint
