@@ -15,7 +15,7 @@ def test_the_front_sweeps_the_ms_goal_warm_starts_and_writes_its_files(tmp_path,
     _, result, _ = tiny_tune
     calls = []
 
-    def level_run(out, config):
+    def level_run(out, config, *, overwrite=False):
         calls.append(config)
         feasible = config.goals.ms is None or config.goals.ms >= 2.0
         # Each level "finds" knobs of its own, so the warm start can be traced.
