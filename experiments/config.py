@@ -227,7 +227,8 @@ def uncertainty_entry(name: str, value: Any, where: str = "uncertainty") -> tupl
     return name, Spread(spread, **options)
 
 
-def _uncertainty(table: Mapping[str, Any]) -> tuple[tuple[str, Spread], ...]:
+def uncertainty_set(table: Mapping[str, Any]) -> tuple[tuple[str, Spread], ...]:
+    """An [uncertainty] table (parameter = spread, or a table of `SPREAD_KEYS`) as (parameter, Spread) pairs."""
     if not table:
         raise RemusValueError("[uncertainty] is empty, which would make every vehicle the nominal one; name at "
                               "least one parameter with its spread, e.g. M_q = 0.25")
@@ -266,7 +267,7 @@ def build_config(tables: Mapping[str, Mapping[str, Any]], base: RunConfig = RunC
         design=with_overrides(base.design, design_table),
         controller=controller,
         plant=plant,
-        uncertainty=_uncertainty(tables["uncertainty"]) if "uncertainty" in tables else base.uncertainty,
+        uncertainty=uncertainty_set(tables["uncertainty"]) if "uncertainty" in tables else base.uncertainty,
         engine=base.engine,
     )
 

@@ -31,6 +31,7 @@ them, form a set (`model_set`, `remus_jax.plants.model_set`): `--model` repeated
     [[models]]
     file = "trials.toml"              # relative to the configuration file
     weight = 2                        # a whole number: twice the vehicles, twice the weight in the cost
+    spread = { M_ds = 0.3 }           # optional, as [uncertainty]: a built-in model's set, a file's fin gain (M_ds)
  Every mistake is a one-line
 `RemusValueError` naming the file and the field; a model far from every built-in one is a warning
 (`remus_jax.plants.user_model.far_from_built_ins`).
@@ -47,7 +48,7 @@ from remus_jax.plants.model_set import Member, ModelSet
 from remus_jax.plants.user_model import ModelPlant, far_from_built_ins, from_state_space, from_transfer_functions
 from remus_jax.uncertainty import PAPER_UNCERTAINTY
 from remus_jax.validation import RemusValueError
-from experiments.config import read_text
+from experiments.config import read_text, uncertainty_set
 
 TOP_KEYS = ("name", "U", "tau", "state_space", "transfer_functions", "spread")
 FORM_KEYS = {"state_space": ("A", "B", "C", "D"), "transfer_functions": ("theta_ds", "z_theta")}
@@ -127,7 +128,7 @@ def load_model(path: str | Path, warn: Callable[[str], None] | None = None) -> M
 BUILT_IN = ("paper", "prestero")
 """The built-in models a set can hold by name: the paper's eq. (8) with its uncertainty set (section 4.2), and
 Prestero's 6-DOF vehicle linearised at its trim over the same set (`remus_jax.plants.flight_model`)."""
-ENTRY_KEYS = ("file", "builtin", "name", "weight")
+ENTRY_KEYS = ("file", "builtin", "name", "weight", "spread")
 
 
 def member(entry: Mapping[str, Any], folder: Path = Path("."), warn: Callable[[str], None] | None = None) -> Member:
@@ -141,14 +142,21 @@ def member(entry: Mapping[str, Any], folder: Path = Path("."), warn: Callable[[s
         raise RemusValueError(f"[[models]] entry {dict(entry)} needs exactly one of file and builtin "
                               f"({' or '.join(BUILT_IN)})")
     weight = entry.get("weight", 1)
+    spread = entry.get("spread")
+    if spread is not None and not isinstance(spread, Mapping):
+        raise RemusValueError("[[models]] spread must be a table of parameter spreads, e.g. { M_q = 0.3 }")
     if "builtin" in entry:
         kind = entry["builtin"]
         if kind not in BUILT_IN:
             raise RemusValueError(f"builtin = {kind!r} is unknown; the built-in models are {', '.join(BUILT_IN)}")
         plant = DEPTH_PLANE if kind == "paper" else NonlinearPlant()
-        return Member(str(entry.get("name", kind)), plant, tuple(PAPER_UNCERTAINTY.items()), weight)
+        # A built-in model's own set, as [uncertainty] is written; the paper's section 4.2 by default.
+        spreads = tuple(PAPER_UNCERTAINTY.items()) if spread is None else uncertainty_set(spread)
+        return Member(str(entry.get("name", kind)), plant, spreads, weight)
     plant = load_model(folder / str(entry["file"]), warn=warn)
-    spreads = tuple(plant.fleet_uncertainty(PAPER_UNCERTAINTY).items())
+    # A file's fleet spreads its fin gain (M_ds): the file's [spread] gain, or this entry's M_ds.
+    own = dict(plant.fleet_uncertainty(PAPER_UNCERTAINTY))
+    spreads = tuple((own | ({} if spread is None else dict(uncertainty_set(spread)))).items())
     return Member(str(entry.get("name", plant.model.name)), plant, spreads, weight)
 
 

@@ -142,3 +142,15 @@ def test_the_6dof_model_of_a_set_has_the_margins_of_the_6dof_plant():
     for name in ("ms", "phase_margin_deg", "delay_margin_s"):
         np.testing.assert_allclose(np.asarray(getattr(ours, name))[index], getattr(theirs, name), rtol=1e-6,
                                    err_msg=name)
+
+
+def test_each_model_of_a_set_may_carry_its_own_spread():
+    plant = model_set([{"builtin": "paper", "spread": {"M_q": 0.1, "U": {"spread": 0.05}}},
+                       {"file": CRUISE, "spread": {"M_ds": 0.3}}])
+    assert dict(plant.members[0].spreads) == {"M_q": Spread(0.1), "U": Spread(0.05)}
+    assert dict(plant.members[1].spreads) == {"M_ds": Spread(0.3)}
+    assert plant.fleet_uncertainty(PAPER_UNCERTAINTY) == {"M_q": Spread(0.1), "U": Spread(0.05), "M_ds": Spread(0.3)}
+    with pytest.raises(RemusValueError, match="a spread on M_q means nothing to the linear model"):
+        model_set([{"builtin": "paper"}, {"file": CRUISE, "spread": {"M_q": 0.1}}])
+    with pytest.raises(RemusValueError, match="spreads tau; the models of a set share one delay"):
+        model_set([{"builtin": "paper", "spread": {"tau": 0.1}}])
