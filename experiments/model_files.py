@@ -48,7 +48,7 @@ from remus_jax.plants.model_set import Member, ModelSet
 from remus_jax.plants.user_model import ModelPlant, far_from_built_ins, from_state_space, from_transfer_functions
 from remus_jax.uncertainty import PAPER_UNCERTAINTY
 from remus_jax.validation import RemusValueError
-from experiments.config import read_text, uncertainty_set
+from experiments.tables import read_text, uncertainty_set
 
 TOP_KEYS = ("name", "U", "tau", "state_space", "transfer_functions", "spread")
 FORM_KEYS = {"state_space": ("A", "B", "C", "D"), "transfer_functions": ("theta_ds", "z_theta")}

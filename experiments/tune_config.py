@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from experiments import outputs
-from experiments.config import RunConfig, SEED_LIMIT, build_config, check_keys, number, read_toml, whole
+from experiments.config import RunConfig, SEED_LIMIT, build_config, read_toml
+from experiments.tables import check_keys, number, whole
 from remus_jax.controllers.families import FIXED_KNOBS, searched
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, GUIDANCE_RESERVE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError

@@ -12,7 +12,8 @@ import pytest
 from experiments.arguments import build_run_config
 from cli_runs import attempt
 from experiments.cli import parser
-from experiments.config import CONFIG_SIZE_LIMIT, read_toml
+from experiments.config import read_toml
+from experiments.tables import CONFIG_SIZE_LIMIT
 from experiments.report import stability_report
 from remus_jax import (PAPER_UNCERTAINTY, REMUS_NOMINAL, Scenario, Spread, evaluate_fleet, fleet_margins,
                        h2_cascade, sample_vehicles, simulate)
