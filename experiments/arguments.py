@@ -163,23 +163,20 @@ def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False, default=N
     from remus_jax.plants.flying import NonlinearPlant
 
     name = "nonlinear" if nonlinear else getattr(args, "plant", "linear")
-    if getattr(args, "model", None):
-        from experiments.model_files import model_set, parse_model_flag
-
-        if name != "linear":
-            raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
-        for flag in ("coefficients", "heading_gain"):
-            if getattr(args, flag, None) is not None:
-                raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; --model flies a linear "
-                                      f"model")
-        return model_set([parse_model_flag(text) for text in args.model], warn=viewer.warn, nominal=nominal)
-    if name == "linear" and default is not None and default.name != "linear":
-        return default
+    models = getattr(args, "model", None)
+    if models and name != "linear":
+        raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
     if name != "nonlinear":
         for flag in ("coefficients", "heading_gain"):
             if getattr(args, flag, None) is not None:
-                raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; it needs --plant nonlinear")
-        return PLANTS[name]()
+                raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; "
+                                      + ("--model flies a linear model" if models else "it needs --plant nonlinear"))
+    if models:
+        from experiments.model_files import model_set, parse_model_flag
+
+        return model_set([parse_model_flag(text) for text in models], warn=viewer.warn, nominal=nominal)
+    if name != "nonlinear":
+        return default if name == "linear" and default is not None and default.name != "linear" else PLANTS[name]()
     gain = 1.0 if args.heading_gain is None else args.heading_gain
     if not (math.isfinite(gain) and gain >= 0):
         raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "

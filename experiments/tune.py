@@ -160,14 +160,14 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     steps_text = " and ".join(f"{step:g}" for step in config.reporting.report_steps)
     stage(f"decision report: the nominal and the worst held-out vehicle on {steps_text} m steps")
     worst = worst_margin_vehicles(config, held_out, tuned)
-    vehicles = {"nominal": config.run.vehicle, "worst held-out": worst[None]}
-    plants = {}
-    for name in config.run.plant.groups(config.held_out_samples):
+    vehicles, plants = {"nominal": config.run.vehicle, "worst held-out": worst[None]}, {}
+    models = config.run.plant.groups(config.held_out_samples)
+    if models:
         # A set of models: each model's nominal and worst held-out vehicle, flown on that model's own plant.
-        for label, vehicle in (("nominal", config.run.vehicle), ("worst held-out", worst[name])):
-            plants[f"{name} {label}"], vehicles[f"{name} {label}"] = config.run.plant.member(name, vehicle)
-    if plants:
-        vehicles = {label: vehicles[label] for label in plants}
+        vehicles = {}
+        for name in models:
+            for label, vehicle in (("nominal", config.run.vehicle), ("worst held-out", worst[name])):
+                plants[f"{name} {label}"], vehicles[f"{name} {label}"] = config.run.plant.member(name, vehicle)
     result["report"] = decision.decision_report(out, config.run, tuned, vehicles,
                                                 title=f"{config.controller.upper()} tuned",
                                                 steps=config.reporting.report_steps,

@@ -100,15 +100,10 @@ def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     return summary
 
 
-def worst_margin_vehicle(config: TuneConfig, fleet: Fleet, cascade) -> Vehicle:
-    """The held-out vehicle with the largest peak sensitivity Ms (the one closest to instability), among
-    those the fleet report takes margins over (`experiments.batch.margin_count`)."""
-    return worst_margin_vehicles(config, fleet, cascade)[None]
-
-
 def worst_margin_vehicles(config: TuneConfig, fleet: Fleet, cascade) -> dict:
-    """`worst_margin_vehicle` under the key None, and for a set of models (`RunPlant.groups`) the worst vehicle of
-    each model under its name."""
+    """The vehicle with the largest peak sensitivity Ms (the one closest to instability), among those the fleet
+    report takes margins over (`experiments.batch.margin_count`), under the key None; for a set of models
+    (`RunPlant.groups`) also each model's, under its name."""
     count = margin_count(fleet.vehicles, config.run.plant)
     chosen = np.arange(count)
     margins = classical_margins(take(fleet.vehicles, chosen), take(fleet.simulated, chosen),

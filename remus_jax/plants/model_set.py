@@ -88,7 +88,7 @@ class ModelSet(FlownLinear):
                                       f"(its weight counts it more)")
         if self.period > MAX_PERIOD:
             raise RemusValueError(f"the models' weights add up to {self.period}; keep them to at most {MAX_PERIOD}")
-        delays = {member.plant.delay for member in self.members} - {None}
+        delays = self._delays
         if len(delays) > 1:
             raise RemusValueError(f"the set's models carry delays of {', '.join(f'{tau:g}' for tau in sorted(delays))} "
                                   f"s; the models of a set share one delay (their loop margins need one)")
@@ -139,9 +139,13 @@ class ModelSet(FlownLinear):
         return self.period
 
     @property
+    def _delays(self) -> set[float]:
+        return {member.plant.delay for member in self.members} - {None}
+
+    @property
     def delay(self) -> float | None:
-        delays = {member.plant.delay for member in self.members} - {None}
-        return delays.pop() if delays else None
+        """The one delay its models carry (a model file's tau), or None: the vehicle's."""
+        return next(iter(self._delays), None)
 
     def fleet_uncertainty(self, uncertainty: Mapping[str, Spread]) -> dict[str, Spread]:
         """The fleet's draw: each parameter at the largest spread of any model (its models then rescale it). The run

@@ -71,21 +71,12 @@ def _matrix(name: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     return array
 
 
-def _speed(U: Any) -> float:
-    if isinstance(U, bool) or not isinstance(U, int | float | np.floating | np.integer) or not (
-            math.isfinite(U) and U > 0):
-        raise RemusValueError(f"U = {U!r} is not allowed; it must be the model's speed in m/s, a finite number > 0")
-    return float(U)
-
-
-def _delay(tau: Any) -> float | None:
-    if tau is None:
-        return None
-    if isinstance(tau, bool) or not isinstance(tau, int | float | np.floating | np.integer) or not (
-            math.isfinite(tau) and tau > 0):
-        raise RemusValueError(f"tau = {tau!r} is not allowed; it must be the input delay in s, a finite number > 0 "
-                              f"(leave it out for the vehicle's)")
-    return float(tau)
+def _positive(name: str, value: Any, meaning: str) -> float:
+    """`value` as a finite float > 0, or a one-line error naming `name` and what it is (`meaning`)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer) or not (
+            math.isfinite(value) and value > 0):
+        raise RemusValueError(f"{name} = {value!r} is not allowed; it must be {meaning}, a finite number > 0")
+    return float(value)
 
 
 def _leading_outputs(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,7 +179,8 @@ def from_state_space(A: Any, B: Any, C: Any, *, U: Any, tau: Any = None, D: Any 
                               f"at once)")
     if not np.any(B):
         raise RemusValueError("B is zero: the fin would not move the vehicle")
-    U, tau = _speed(U), _delay(tau)
+    U = _positive("U", U, "the model's speed in m/s")
+    tau = None if tau is None else _positive("tau", tau, "the input delay in s (leave it out for the vehicle's)")
     _check_fixable(A, B, C)
     A, B = _leading_outputs(A, B, C)
     return UserModel(tuple(map(tuple, A.tolist())), tuple(B.tolist()), U, tau, name, source)
