@@ -141,8 +141,9 @@ def scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tru
 
 def plant_arguments(group, *, choice: bool = True) -> None:
     if choice:
-        group.add_argument("--plant", choices=tuple(PLANTS), default="linear",
-                           help="linear: the paper's depth-plane model (default); nonlinear: Prestero's 6-DOF REMUS")
+        group.add_argument("--plant", choices=tuple(PLANTS),
+                           help="linear: the paper's depth-plane model (default, or a configuration file's "
+                                "[[models]]); nonlinear: Prestero's 6-DOF REMUS")
         group.add_argument("--model", action="append", metavar="FILE|paper|prestero[:WEIGHT]",
                            help="fly a linear model of your own instead: a TOML or JSON file with a state space "
                                 "(z, theta, q) or theta/delta_s and z/theta (docs/models.md); its fleet varies the "
@@ -158,11 +159,12 @@ def plant_arguments(group, *, choice: bool = True) -> None:
 def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False, default=None, nominal=None):
     """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the 6-DOF one with `nonlinear`):
     the 6-DOF `NonlinearPlant` with its own flags (--coefficients, --heading-gain), a user's model or a set of
-    models (--model, `experiments.model_files`; their draws about `nominal`), `default` (a configuration file's
-    [[models]]) where no flag names one, any other as it is."""
+    models (--model, `experiments.model_files`; their draws about `nominal`), `default` (the configuration's plant,
+    e.g. its file's [[models]]) where no flag names one, any other as it is."""
     from remus_jax.plants.flying import NonlinearPlant
 
-    name = "nonlinear" if nonlinear else getattr(args, "plant", "linear")
+    given = "nonlinear" if nonlinear else getattr(args, "plant", None)
+    name = given or "linear"
     models = getattr(args, "model", None)
     if models and name != "linear":
         raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
@@ -176,7 +178,7 @@ def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False, default=N
 
         return model_set([parse_model_flag(text) for text in models], warn=viewer.warn, nominal=nominal)
     if name != "nonlinear":
-        return default if name == "linear" and default is not None and default.name != "linear" else PLANTS[name]()
+        return default if given is None and default is not None else PLANTS[name]()
     gain = 1.0 if args.heading_gain is None else args.heading_gain
     if not (math.isfinite(gain) and gain >= 0):
         raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "
