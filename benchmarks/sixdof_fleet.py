@@ -19,7 +19,8 @@ Each change is flown twice: ramped at `GUIDANCE_RATE` and paced by the fin's res
 vehicle's fin can hold (`remus_jax.plants.authority.glide_envelope`) are recorded for the fleet
 and the uncertainty box's 16 corners.
 
-    python benchmarks/sixdof_fleet.py [--heave LAM LAM_BAR K_Q] [--pd KP TAU_D GAMMA] [--samples 1000] [--out FILE]
+    python benchmarks/sixdof_fleet.py [--heave LAM LAM_BAR K_Q] [--pd KP TAU_D GAMMA] [--tuned RESULT.json]
+                                      [--samples 1000] [--out FILE]
 
 writes benchmarks/results/sixdof_fleet.json (or FILE).
 """
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from typing import NamedTuple
@@ -42,11 +44,12 @@ from experiments import outputs  # noqa: E402
 from experiments.config import RunConfig  # noqa: E402
 from experiments.controller_spec import ControllerSpec  # noqa: E402
 from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, step_report  # noqa: E402
+from remus_jax.controllers.families import FAMILIES  # noqa: E402
 from remus_jax.plants.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, TUMBLE_MARK, fly  # noqa: E402
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle  # noqa: E402
-from remus_jax.scenario import GUIDANCE_RATE, Scenario  # noqa: E402
+from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, batch_size, corner_vehicles, sample_vehicles, take  # noqa: E402
 
 RESULT = Path(__file__).resolve().parent / "results" / "sixdof_fleet.json"
@@ -55,8 +58,13 @@ FLEET_HORIZON = 1200.0
 less, so their 10 m change takes several times the 200 s it takes at the full rate, and the nominal steps'
 400 s would end some runs with the command still moving (not settled, for want of time)."""
 COMMANDS = {"guided": STEP_SCENARIO.replace(horizon=FLEET_HORIZON),
-            "step": STEP_SCENARIO.replace(reference_rate=None, horizon=FLEET_HORIZON)}
-"""The depth change ramped at GUIDANCE_RATE and paced by the fin's reserve, and the bare step."""
+            "step": STEP_SCENARIO.replace(reference_rate=None, horizon=FLEET_HORIZON),
+            "noisy": STEP_SCENARIO.replace(horizon=FLEET_HORIZON, fin_rate_limit=DEPLOYMENT.fin_rate_limit,
+                                           noise_depth=DEPLOYMENT.noise_depth, noise_pitch=DEPLOYMENT.noise_pitch,
+                                           noise_rate=DEPLOYMENT.noise_rate)}
+"""The depth change ramped at GUIDANCE_RATE and paced by the fin's reserve, the bare step, and the guided change
+under the deployment's sensor noise and its 30 deg/s fin rate limit (`remus_jax.scenario.DEPLOYMENT`): there the
+tail's peak-to-peak is the depth band the noise leaves, and the RMS fin rate what it costs the actuator."""
 
 
 class Fleet(NamedTuple):
@@ -102,6 +110,7 @@ def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0
         spread = np.asarray(costs["tail_high"] - costs["tail_low"], float)
         tumbled = np.asarray(costs["peak_pitch"]) >= 0.99 * TUMBLE_MARK
         worst = int(np.lexsort((np.asarray(costs["ise"]), spread))[-1])
+        rms_rate = np.degrees(np.sqrt(np.asarray(costs["fin_activity"], float) / scenario.horizon))
         config = RunConfig(scenario=scenario, vehicle=take(vehicles, worst), design=REMUS_NOMINAL, controller=spec,
                            plant=plant)
         results[f"{step:g} m"] = {
@@ -114,6 +123,7 @@ def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0
                                   for i in np.flatnonzero(~stable)[:10]],
             "ise_mean": float(np.mean(costs["ise"])), "ise_max": float(np.max(costs["ise"])),
             "saturated_time_mean_s": float(np.mean(costs["saturated_time"])),
+            "fin_rate_rms_deg_s": {"p50": float(np.median(rms_rate)), "max": float(rms_rate.max())},
             "worst_vehicle": {"index": worst, **{name: float(np.asarray(getattr(vehicles, name))[worst])
                                                  for name in ("M_q", "M_theta", "M_ds", "U")},
                               **step_report(config.simulate(), scenario)},
@@ -134,12 +144,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--heave", type=float, nargs=3, default=HEAVE, metavar=("LAM", "LAM_BAR", "K_Q"))
     parser.add_argument("--pd", type=float, nargs=3, default=RATE_PD, metavar=("KP", "TAU_D", "GAMMA"))
+    parser.add_argument("--tuned", type=Path, action="append", default=[], metavar="RESULT",
+                        help="a tune's result.json: its tuned controller is flown too (repeatable)")
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--out", type=Path, default=RESULT)
     args = parser.parse_args()
     jax.config.update("jax_enable_x64", True)
     specs = {"H2 heave": ControllerSpec.of("h2_heave", lam=args.heave[0], lam_bar=args.heave[1], k_q=args.heave[2]),
              "PD (rate)": ControllerSpec.of("pd_rate", Kp=args.pd[0], tau_d=args.pd[1], gamma=args.pd[2])}
+    for path in args.tuned:
+        result = json.loads(path.read_text())
+        family = FAMILIES[result["controller"]]
+        specs[f"{result['controller']} (tuned)"] = ControllerSpec.of(
+            family.name, **{name: result[name] for name in family.knob_names if name in result})
     fleet = sample_fleet(args.samples)
     envelope = envelope_record(fleet)
     print(f"steady descent the 13.6 deg fin holds: {envelope['fleet_descent_m_s']['min']:.3g} to "
@@ -155,7 +172,8 @@ def main() -> None:
                 settles = "never" if w["settling_s"] == float("inf") else f"{w['settling_s']:.1f} s"
                 print(f"{name:>10} {command:>6} {step:>5}: stable {r['stable_fraction']:.3f} ({r['unstable']} "
                       f"unstable, {r['tumbled']} tumbled), tail p2p p95 {r['tail_peak_to_peak_m']['p95']:.3g} m, "
-                      f"max {r['tail_peak_to_peak_m']['max']:.3g} m; worst vehicle settles in {settles}, "
+                      f"max {r['tail_peak_to_peak_m']['max']:.3g} m; RMS fin rate max "
+                      f"{r['fin_rate_rms_deg_s']['max']:.3g} deg/s; worst vehicle settles in {settles}, "
                       f"overshoot {w['overshoot_pct']:.1f}%")
         print(f"{name:>10}: nominal 4-state spectral radius {entry['nominal_four_state_spectral_radius']:.5f}, "
               f"largest delay {entry['nominal_four_state_largest_delay_s']:.2f} s")

@@ -60,10 +60,10 @@ def step_row(trajectory, scenario: Scenario) -> dict:
 
 def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Vehicle], *,
                     title: str, steps: tuple[float, ...] = REPORT_STEPS, horizon: float = REPORT_HORIZON,
-                    plants: Mapping[str, object] | None = None) -> dict:
+                    plants: Mapping[str, object] | None = None, appendix: str = "") -> dict:
     """Steps (of `steps` metres, `horizon` seconds each) and margins of `cascade` on each named vehicle, flown on
-    its plant in `plants` (a set's models, each on its own) or else on the run's; writes report.md and report.png
-    to `out`.
+    its plant in `plants` (a set's models, each on its own) or else on the run's; writes report.md (ending with
+    `appendix`) and report.png to `out`.
 
     Returns {"vehicles": {name: {"steps": {"1 m": row, ...}, "margins": {...}, "parameters": {...}}},
     "table": the printed table}.
@@ -102,7 +102,7 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
         text += "\n".join(["", "## On the other built-in model", "",
                             "The same cascade, unchanged, on the built-in plant it was not tuned on "
                             "(experiments/other_models.py):", "", *[f"- {line}" for line in verdicts], ""])
-    outputs.write_bytes(out / "report.md", text.encode())
+    outputs.write_bytes(out / "report.md", (text + appendix).encode())
     return {"vehicles": report, "elsewhere": elsewhere, "table": table}
 
 

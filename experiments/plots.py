@@ -306,3 +306,24 @@ def front_figure(rows, references, title: str):
     figure.suptitle(title + " (labels: the Ms goal)")
     figure.tight_layout()
     return figure
+
+
+def bode_figure(omega, responses: Mapping[str, np.ndarray], inputs):
+    """Magnitude (dB) and phase (deg) of each controller's response (inputs, frequencies) from each input."""
+    figure, axes = plt.subplots(2, len(inputs), figsize=(4.2 * len(inputs), 6), sharex=True, squeeze=False)
+    for name, response in responses.items():
+        for column in range(len(inputs)):
+            value = response[column]
+            axes[0, column].semilogx(omega, 20 * np.log10(np.maximum(np.abs(value), 1e-12)), label=name)
+            axes[1, column].semilogx(omega, np.degrees(np.unwrap(np.angle(value))), label=name)
+    for column, label in enumerate(inputs):
+        axes[0, column].set_title(label, fontsize=9)
+        axes[0, column].set_ylabel("magnitude [dB]")
+        axes[1, column].set_ylabel("phase [deg]")
+        axes[1, column].set_xlabel("omega [rad/s]")
+        for row in range(2):
+            axes[row, column].grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    figure.suptitle("Fin law: each measured input to the fin command")
+    figure.tight_layout()
+    return figure

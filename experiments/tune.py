@@ -28,12 +28,14 @@ import numpy as np
 from experiments import decision, outputs, viewer
 from experiments.batch import uncertainty_record
 from experiments.checkpoints import load_checkpoint
+from experiments.controller_report import controller_section
 from experiments.stages import Stages
 from experiments.tune_config import TuneConfig
 from remus_jax.controllers.families import FAMILIES
+from remus_jax.controllers.fin_law import fin_law
 from remus_jax.sharding import check_spread
 from remus_jax.validation import RemusValueError
-from tuning.goals import GOAL, goal_table
+from tuning.goals import GOAL, Goals, goal_table
 from tuning.optimize import Iteration
 from experiments.tune_fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicles
 from experiments.tune_search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
@@ -168,10 +170,15 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
         for name in models:
             for label, vehicle in (("nominal", config.run.vehicle), ("worst held-out", worst[name])):
                 plants[f"{name} {label}"], vehicles[f"{name} {label}"] = config.run.plant.member(name, vehicle)
+    speed = float(config.run.vehicle.U)
+    laws = {f"{config.controller} tuned": fin_law(tuned, speed), f"{search.compared_with} (published)":
+            fin_law(paper if paper.dt is not None else dataclasses.replace(paper, dt=scenario.dt), speed)}
+    result["controller_state_space"] = laws[f"{config.controller} tuned"].record()
     result["report"] = decision.decision_report(out, config.run, tuned, vehicles,
                                                 title=f"{config.controller.upper()} tuned",
                                                 steps=config.reporting.report_steps,
-                                                horizon=config.reporting.report_horizon, plants=plants)
+                                                horizon=config.reporting.report_horizon, plants=plants,
+                                                appendix=controller_section(out, laws))
     stages.lap("report")
     stage("figures: convergence, landscape, nominal runs")
     runs = figures(out, config, train, history, params, start["params"], stages)
@@ -228,7 +235,18 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
     rows.append({"name": "holdable vehicles that do not settle", "sense": "<=", "bound": 0,
                  "train": result["train"]["holdable_unstable"], "held_out": result["held_out"]["holdable_unstable"],
                  "met": all(settle.values())})
+    if "losing_depth" in result["held_out"]:
+        lost = {fleet: result[fleet]["losing_depth"]["count"] for fleet in ("train", "held_out")}
+        rows.append({"name": "vehicles losing their depth under noise", "sense": "<=", "bound": 0, **lost,
+                     "met": not any(lost.values())})
     report = {"goals": rows, "met": all(row["met"] for row in rows)}
+    # Where a plant's goals are not the depth plane's (the 6-DOF's Ms <= 2.2, PM >= 27), how far the held-out
+    # worst case is from the depth plane's bounds.
+    usual = Goals()
+    report["depth_plane_bounds"] = [
+        {"name": row["name"], "sense": row["sense"], "bound": getattr(usual, row["name"]), "held_out": row["held_out"],
+         "met": GOAL[row["name"]].met(row["held_out"], getattr(usual, row["name"]))}
+        for row in rows if row["name"] in GOAL and getattr(usual, row["name"]) not in (None, row["bound"])]
     models = result["held_out"].get("models")
     if models:
         # A set of models: every goal on the worst vehicle of each (train: over the training fleet's margin vehicles).

@@ -120,7 +120,9 @@ LANDSCAPE_POINTS_6DOF = 9
 
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
-    """Everything a tuning run depends on (its fingerprint guards `--resume`)."""
+    """Everything a tuning run depends on (its fingerprint guards `--resume`). `controller_named`: the user named the
+    family (--controller, [tuning] controller), so a family that cannot fly the plant is searched all the same
+    rather than refused (`experiments.tune_search.refuse_unflyable`); it does not move the search."""
 
     run: RunConfig = RunConfig(scenario=DEPLOYMENT)
     scenario_name: str = "deployment"
@@ -140,6 +142,7 @@ class TuneConfig:
     start: tuple[float, ...] | None = None
     fixed: tuple[tuple[str, float], ...] = ()
     reporting: Reporting = Reporting()
+    controller_named: bool = False
 
     def __post_init__(self) -> None:
         plants = searched(self.controller).search.plants
@@ -200,7 +203,8 @@ class TuneConfig:
 
     def fingerprint(self) -> str:
         """A hash of every setting that decides the search, as JSON (`reporting` does not)."""
-        settings = {key: value for key, value in dataclasses.asdict(self).items() if key != "reporting"}
+        settings = {key: value for key, value in dataclasses.asdict(self).items()
+                    if key not in ("reporting", "controller_named")}
         text = json.dumps(outputs.jsonable(settings), sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -308,10 +312,10 @@ The goals are checked on as many margin vehicles either way (`MARGIN_SAMPLES` pl
 held-out fleet stays 10,000."""
 
 
-SIXDOF_MAX_OUTER = 3
+SIXDOF_MAX_OUTER = 2
 """Outer (multiplier) iterations of a 6-DOF tune unless [tuning] gives a number: where the goals cannot
 all be met, each further one only raises the penalty on the same least-violating point (measured: six
-took the default 6-DOF tune to 61 iterations and 9 minutes, against a 5-minute target), so three keep it
+took the default 6-DOF tune to 61 iterations and 9 minutes, against a 5-minute target), so two keep it
 to a few minutes and still return that point."""
 SIXDOF_DECAY_RATE = 0.015
 """The decay-rate floor [1/s] of a 6-DOF tune unless [goals] gives one: every mode of the linearised loop
@@ -320,10 +324,27 @@ minutes. It stays below the vehicle's own surge mode, which decays at about 0.02
 does (the nominal vehicle's full linearisation, `remus_jax.plants.flight_model`)."""
 
 
+SIXDOF_FAMILY = "dynamic"
+"""The family a 6-DOF tune searches unless one is named: the second-order dynamic controller
+(`remus_jax.controllers.dynamic`). The paper's H2 cascade holds none of the 6-DOF margin vehicles stable at any point
+of its box, and the rate-PD's static gains cannot reach the margins below (docs/sixdof.md)."""
+SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 15.0}
+"""The classical goals of a 6-DOF tune unless [goals] gives them: Ms, PM and DM at what one fixed controller holds over
+the paper's set on the 6-DOF vehicle's linearisations (docs/sixdof.md), not the depth plane's Ms <= 2 and PM >= 30, and
+the deployment's sensor noise held to the rate-PD's RMS fin rate (13.5 deg/s at its default 6-DOF point): a loop
+tuned for its margins alone drives the fin at 37 deg/s RMS on noise, past the 30 deg/s rate limit, and loses its depth
+on most vehicles of the fleet."""
+SIXDOF_MAX_ITERATIONS = 5
+"""Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
+are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its
+fleet with 9 tangents (about 25 s here)."""
+
+
 PLANT_DEFAULTS: dict[str, dict[str, Any]] = {
     "nonlinear": {"training_samples": SIXDOF_TRAINING_SAMPLES, "max_outer": SIXDOF_MAX_OUTER,
                   "decay_rate_per_s": SIXDOF_DECAY_RATE, "reference_rate": GUIDANCE_RATE,
-                  "guidance_reserve_deg": GUIDANCE_RESERVE},
+                  "guidance_reserve_deg": GUIDANCE_RESERVE, "controller": SIXDOF_FAMILY, **SIXDOF_GOALS,
+                  "max_iterations": SIXDOF_MAX_ITERATIONS},
     "model": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
     "set": {"training_samples": SIXDOF_TRAINING_SAMPLES, "max_outer": SIXDOF_MAX_OUTER,
             "decay_rate_per_s": SIXDOF_DECAY_RATE},
@@ -346,11 +367,15 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
     `given`)."""
     defaults = {key: value for key, value in PLANT_DEFAULTS.get(config.run.plant.name, {}).items()
                 if key not in given}
-    for name in ("training_samples", "max_outer"):
+    for name in ("training_samples", "max_outer", "controller"):
         if name in defaults:
             config = dataclasses.replace(config, **{name: defaults[name]})
-    if "decay_rate_per_s" in defaults:
-        config = dataclasses.replace(config, goals=config.goals.replace(decay_rate_per_s=defaults["decay_rate_per_s"]))
+    if "max_iterations" in defaults:
+        config = dataclasses.replace(config, settings=dataclasses.replace(config.settings,
+                                                                          max_iterations=defaults["max_iterations"]))
+    goals = {name: defaults[name] for name in GOAL_NAMES if name in defaults}
+    if goals:
+        config = dataclasses.replace(config, goals=config.goals.replace(**goals))
     scenario = config.run.scenario
     if "reference_rate" in defaults:
         scenario = scenario.replace(reference_rate=defaults["reference_rate"])
@@ -358,6 +383,11 @@ def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
             and scenario.fin_limit is not None):
         scenario = scenario.replace(guidance_reserve=defaults["guidance_reserve_deg"])
     return dataclasses.replace(config, run=dataclasses.replace(config.run, scenario=scenario))
+
+
+def plant_default(plant, key: str, otherwise: Any) -> Any:
+    """One of a plant's own tune defaults (`PLANT_DEFAULTS`), or `otherwise` where it has none."""
+    return PLANT_DEFAULTS.get(plant.name, {}).get(key, otherwise)
 
 
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:

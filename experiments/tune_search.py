@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.checkpoints import load_optimizer_state, restored, save_checkpoint, write_history
-from experiments.tune_config import TuneConfig
+from experiments.tune_config import TuneConfig, plant_default
 from remus_jax.costs import cost_fold, is_stable
 from remus_jax.fleet import fleet_delay_line, lay_out, scan_reason
 from remus_jax.uncertainty import take
@@ -20,7 +20,7 @@ from tuning.augmented import minimize_augmented
 from tuning.goals import goal_values
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from tuning.problem import (fleet_cost_function, fleet_evaluation, goal_function, whole_steps)
+from tuning.problem import fleet_cost_function, fleet_evaluation, goal_function, vehicle_goal_function, whole_steps
 from tuning.start import stabilising_start, toward_the_goals, worst_radius
 from experiments.tune_fleet import Fleet
 from remus_jax.validation import RemusValueError
@@ -78,6 +78,7 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
                               extra=(config.initial,))
     if found.stable_points == 0 and not any(radius < 1.0 for _, radius in found.extra):
         refuse_unstabilisable_set(config, plants, found.points)
+        refuse_unflyable(config, found)
     # The goals are hard: every stable grid point is ranked by its largest normalised goal violation on the
     # margin plants (none counting below 0; no simulation), the spectral radius breaking ties.
 
@@ -102,7 +103,9 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
     refined = {}
     if goals.active and worst > 0:
         # Phase one: toward the goals on the linear models, kept if the loop stays stable on every one.
-        point, point_worst = toward_the_goals(violation, config.box, params)
+        point, point_worst = toward_the_goals(
+            vehicle_goal_function(config.problem, plants, scenario.dt, goals), config.box, params, goals.slack,
+            cheap=vehicle_goal_function(config.problem, plants, scenario.dt, goals.without("decay")))
         point_radius = worst_radius(config.problem, plants.plants, whole_steps(plants.taus, scenario.dt),
                                     scenario.dt, config.problem.encode(point))
         refined = {"from": list(params), "goal_violation_before": worst, "kept": bool(
@@ -125,6 +128,20 @@ def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]
 
 class NoStablePoint(RemusValueError):
     """No point of the family's box holds every model of a set stable: the tune ends (exit 3) before its search."""
+
+
+def refuse_unflyable(config: TuneConfig, found) -> None:
+    """Where the family was not named by the user (`TuneConfig.controller_named`) and no point of the sweep holds
+    every margin model stable, raise `NoStablePoint` naming the family the plant is tuned with by default; a family
+    the user named is searched all the same, from the point nearest to stable."""
+    if config.controller_named:
+        return
+    default = plant_default(config.run.plant, "controller", config.controller)
+    other = f"; --controller {default} can (the plant's default)" if default != config.controller else ""
+    raise NoStablePoint(f"controller {config.controller} cannot fly this plant: none of the {found.points} grid points "
+                        f"of its box holds every margin vehicle's loop stable (smallest worst spectral radius "
+                        f"{found.worst_radius:.4g} >= 1){other}. Name it with --controller {config.controller} to "
+                        f"search it all the same")
 
 
 def refuse_unstabilisable_set(config: TuneConfig, plants, points: int) -> None:

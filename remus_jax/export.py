@@ -1,7 +1,8 @@
 """Hand controllers and models to python-control (an edge: numerics never import it).
 
 `h2_pitch_tf` and `h2_depth_tf` are the continuous eqs. (37) and (49) as printed
-polynomials; `sampled_tf` is the discrete controller the simulator runs.
+polynomials; `sampled_tf` is the discrete controller the simulator runs; `fin_law_to_control` is a whole cascade's
+fin law (`remus_jax.controllers.fin_law`), as a tune's result.json records the tuned controller.
 """
 
 from __future__ import annotations
@@ -80,3 +81,18 @@ def model_to_control(model) -> control.StateSpace:
     A, B = np.asarray(model.A, float), np.asarray(model.B, float)[:, None]
     C = np.eye(A.shape[0])[[1, 2, 0]]
     return control.ss(A, B, C, np.zeros((3, 1)), inputs=["delta_s"], outputs=["z", "theta", "q"])
+
+
+def fin_law_to_control(law) -> control.StateSpace:
+    """A cascade's fin law (`remus_jax.controllers.fin_law.FinLaw`, or the record result.json holds as
+    `controller_state_space`) as a discrete python-control `StateSpace` from (theta + d, q, e_z) to the fin command."""
+    from remus_jax.controllers.fin_law import INPUTS, OUTPUT, FinLaw
+
+    if isinstance(law, dict):
+        law = FinLaw(*(np.asarray(law[key], dtype=float) for key in ("A", "B", "C", "D")), float(law["dt"]))
+    A, B = np.atleast_2d(law.A), np.asarray(law.B).reshape(-1, 3)
+    n = A.shape[0] if np.size(law.A) else 0
+    if n == 0:
+        A, B = np.zeros((0, 0)), np.zeros((0, 3))
+    return control.ss(A, B, np.asarray(law.C).reshape(1, n), np.asarray(law.D).reshape(1, 3), law.dt,
+                      inputs=[name.split(" [")[0] for name in INPUTS], outputs=[OUTPUT.split(" [")[0]])

@@ -253,3 +253,22 @@ def test_the_disk_margin_bounds_every_classical_margin_on_a_fleet(cascade):
     assert np.all(np.asarray(margins.gain_reduction_margin) <= (2 - alpha) / (2 + alpha) * (1 + 5e-3))
     assert np.all(np.asarray(margins.phase_margin_deg) >= np.degrees(2 * np.arctan(alpha / 2)) - 0.3)
     assert float(worst_margins(margins)["disk_margin"]) == pytest.approx(float(alpha.min()))
+
+
+@pytest.mark.parametrize("cascade", [gains_cascade(0.21, 0.42, 0.273), h2_cascade(REMUS_NOMINAL, 3.0, 8.0, DT)],
+                         ids=["rate-pd", "h2"])
+def test_the_noise_fin_rate_is_the_simulated_rms_fin_rate(cascade):
+    """The linearised loop's RMS fin rate under the deployment's sensor noise (`noise_fin_rate`) against a long
+    noisy run of the nominal vehicle with no limit and no command: the run's RMS applied fin rate over 20,000 s
+    (a sampling error of about 1 %) agrees within 5 % (the integral stops at 0.9 of the Nyquist frequency, the
+    run's first seconds settle from rest)."""
+    from remus_jax.scenario import DEPLOYMENT, Scenario
+    from remus_jax.simulate import simulate
+
+    scenario = Scenario(dt=DT, horizon=20_000.0, reference_depth=0.0, pitch_disturbance=0.0, depth_disturbance=0.0,
+                        noise_depth=DEPLOYMENT.noise_depth, noise_pitch=DEPLOYMENT.noise_pitch,
+                        noise_rate=DEPLOYMENT.noise_rate)
+    run = simulate(REMUS_NOMINAL, cascade, scenario)
+    simulated = np.degrees(np.sqrt(np.mean(np.asarray(run.fin_rate)[200:] ** 2)))
+    linear = float(vehicle_margins(REMUS_NOMINAL, controller_responses(cascade, DT, margin_omega(DT))).noise_fin_rate_deg_s)
+    assert linear == pytest.approx(simulated, rel=0.05)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from remus_jax import native
+from remus_jax.controllers.dynamic import dynamic_cascade
 from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
@@ -294,19 +295,22 @@ def knob_jacobian(vehicles, scenario, engine: str, problem: str):
             cascade = gains_cascade(log_params[0], knobs[1], knobs[2])
         elif problem == "h2":
             cascade = h2_cascade(REMUS_NOMINAL, knobs[0], knobs[1], scenario.dt)
+        elif problem == "dynamic":  # every value as it is
+            cascade = dynamic_cascade(log_params, 2, scenario.dt)
         else:
             cascade = pd_cascade(scenario.dt, knobs[0], knobs[1], -knobs[2], derivative="rate")
         return jnp.stack(fleet_costs(vehicles, cascade, scenario, delay, fold, engine))
 
     point = {"h2": jnp.log(jnp.array([10.2, 15.8])), "pd": jnp.log(jnp.array([0.3, 3.0, 0.3])),
-             "gains": jnp.array([0.05, np.log(0.9), np.log(0.09)])}[problem]
+             "gains": jnp.array([0.05, np.log(0.9), np.log(0.09)]),
+             "dynamic": jnp.array([0.21, 0.42, 0.273, 1.5, 0.6, 0.2, -0.3, 0.1, 0.2])}[problem]
     basis = jnp.eye(point.shape[0])
     # The tuner's own form: one jvp per knob, vmapped (tuning.objective.value_and_forward_grad).
     return jax.jit(lambda p: jax.vmap(lambda e: jax.jvp(costs, (p,), (e,)), out_axes=(None, 0))(basis))(point)
 
 
 @needs_kernel
-@pytest.mark.parametrize("problem", ["h2", "gains", pytest.param("pd", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("problem", ["h2", "gains", "dynamic", pytest.param("pd", marks=pytest.mark.slow)])
 def test_tangents_agree_with_the_scan_and_with_differences(problem):
     scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0,
                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=float(np.radians(20.0)))

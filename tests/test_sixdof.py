@@ -257,7 +257,7 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
 def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_told_otherwise(tmp_path):
     from experiments.cli import parser
     from experiments.commands.tune import tune_config as _tune_config
-    from experiments.tune_config import SIXDOF_DECAY_RATE, TuneConfig
+    from experiments.tune_config import SIXDOF_DECAY_RATE, SIXDOF_FAMILY, SIXDOF_GOALS, TuneConfig
     from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE
     from remus_jax.validation import RemusValueError
 
@@ -273,8 +273,14 @@ def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_tol
                                                  "--rate-filter", "0.05"]))
     assert filtered.problem.fixed == {"rate_filter": 0.05}
     assert config.goals_in_use.decay_rate_per_s == SIXDOF_DECAY_RATE
-    assert config.goals_in_use.phase_margin_deg == 30.0 and config.goals_in_use.delay_margin_s == 0.2
+    for name, bound in SIXDOF_GOALS.items():
+        assert getattr(config.goals_in_use, name) == bound
     assert config.goals_in_use.pitch_max_T_Delta is None
+    # The family: the plant's own unless one is named, and a named one is searched even where it cannot fly.
+    assert config.controller == "pd" and config.controller_named
+    unnamed = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear"]))
+    assert unnamed.controller == SIXDOF_FAMILY and not unnamed.controller_named
+    assert _tune_config(parser().parse_args(["tune"])).controller == "h2"
     toml = tmp_path / "t.toml"
     toml.write_text("[scenario]\nreference_rate = 0.1\n[goals]\ndecay_rate_per_s = false\n")
     config = _tune_config(parser().parse_args(["tune", "--plant", "nonlinear", "--config", str(toml)]))

@@ -52,6 +52,10 @@ class Goals:
             loop stays stable with the fin's gain anywhere in [(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)]
             and +-2 atan(alpha/2) of phase at once. For a fin k times weaker or stronger, alpha = 2 (k - 1)/(k + 1)
             (`disk_margin_for_gain`): 0.667 for k = 2, 1 for k = 3. Off by default.
+        noise_fin_rate_deg_s: the largest RMS fin rate [deg/s] the deployment's sensor noise puts on the fin through
+            the linearised loop (`remus_jax.analysis.margins.noise_fin_rate`), mostly the rate gyro's through the fin
+            law's high-frequency gain on q. Off by default; on in a 6-DOF tune (`experiments.tune_config`), where a
+            loop tuned for its margins alone drives the fin toward its 30 deg/s rate limit on noise.
         decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
             (`remus_jax.analysis.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
             modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
@@ -65,6 +69,7 @@ class Goals:
     pitch_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
     depth_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
     disk_margin: float | None = _goal(None, ">=", "classical")
+    noise_fin_rate_deg_s: float | None = _goal(None, "<=", "classical")
     decay_rate_per_s: float | None = _goal(None, ">=", "decay")
     slack: float = 0.01
 
@@ -105,6 +110,10 @@ class Goal(NamedTuple):
     def upper(self) -> bool:
         """True: the worst value must stay at or below the bound."""
         return self.sense == "<="
+
+    def met(self, value: float | None, bound: float) -> bool:
+        """Whether a worst value meets this goal at `bound` (no value: not met)."""
+        return value is not None and (value <= bound if self.upper else value >= bound)
 
 
 GOALS = tuple(Goal(field.name, field.metadata["sense"], field.metadata["measure"])
@@ -152,8 +161,7 @@ def goal_table(worst_train: Mapping[str, float], worst_held_out: Mapping[str, fl
     for name in goals.active:
         bound = getattr(goals, name)
         upper = GOAL[name].upper
-        met = lambda value: value <= bound if upper else value >= bound  # noqa: E731
         train, held = float(worst_train[name]), float(worst_held_out[name])
         rows.append({"name": name, "sense": "<=" if upper else ">=", "bound": bound, "train": train,
-                     "held_out": held, "met": bool(met(train) and met(held))})
+                     "held_out": held, "met": bool(GOAL[name].met(train, bound) and GOAL[name].met(held, bound))})
     return rows

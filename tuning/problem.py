@@ -186,14 +186,40 @@ def _margins(problem, cascade: Cascade, margin_vehicles, dt: float, omega, class
     if omega is not None and not linear:
         robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, dt, omega))
     if classical and linear:
-        plants, taus = margin_vehicles.plants, margin_vehicles.taus
-        worst = worst_margins(fleet_plant_margins(plants, taus, cascade, dt) if margin_vehicles.responses is None else
-                              fleet_response_margins(margin_vehicles.responses, cascade, dt, margin_omega(dt)))
-        steps = whole_steps(taus, dt)
-        worst["decay_rate_per_s"] = jnp.min(jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants))
+        margins, decay = _plant_values(cascade, margin_vehicles, dt)
+        worst = worst_margins(margins)
+        worst["decay_rate_per_s"] = jnp.min(decay)
     elif classical:
         worst = worst_margins(fleet_margins(margin_vehicles, cascade, dt))
     return robust, worst
+
+
+def _plant_values(cascade: Cascade, plants: MarginPlants, dt: float):
+    """Each margin plant's classical margins and its loop's decay rate [1/s] with `cascade`."""
+    steps = whole_steps(plants.taus, dt)
+    return _plant_margins(cascade, plants, dt), jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants.plants)
+
+
+def _plant_margins(cascade: Cascade, plants: MarginPlants, dt: float):
+    return (fleet_plant_margins(plants.plants, plants.taus, cascade, dt) if plants.responses is None else
+            fleet_response_margins(plants.responses, cascade, dt, margin_omega(dt)))
+
+
+def vehicle_goal_function(problem, plants: MarginPlants, dt: float, goals: Goals) -> Callable[[jax.Array], jax.Array]:
+    """theta -> every margin plant's normalised goal values without slack, (goals, plants) (<= 0: met), for the
+    classical and decay goals (those of a plant judged on linear models): `goal_function` before its worst case.
+    Without a decay goal no eigenvalue is computed (the classical margins alone cost about a seventh)."""
+    decays = bool(goals.measured_by("decay"))
+
+    def violations(log_params: jax.Array) -> jax.Array:
+        cascade = problem.cascade(log_params, dt)
+        if decays:
+            margins, decay = _plant_values(cascade, plants, dt)
+        else:
+            margins, decay = _plant_margins(cascade, plants, dt), None
+        return constraint_vector(margins._asdict() | {"decay_rate_per_s": decay}, goals, slack=0.0)
+
+    return violations
 
 
 def whole_steps(taus, dt: float) -> int:

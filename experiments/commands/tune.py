@@ -96,6 +96,10 @@ def tune_config(args: argparse.Namespace):
     tables = read_toml(args.config) if args.config else {}
     given = set(tables.get("tuning", {})) | set(tables.get("scenario", {})) | set(tables.get("goals", {}))
     given |= {"training_samples"} if args.samples is not None else set()
+    given |= {"max_iterations"} if args.max_iterations is not None else set()
+    named = args.controller is not None or "controller" in tables.get("tuning", {})
+    given |= {"controller"} if named else set()
+    config = dataclasses.replace(config, controller_named=named)
     given |= {name for name in ("reference_rate", "guidance_reserve_deg") if hasattr(args, name)}
     return with_plant_defaults(config, given)
 
@@ -226,6 +230,11 @@ def summary_lines(config, result: dict) -> str:
     for row in result["constraints"]["goals"]:
         lines.append(f"{row['name']:>38}  {row['sense']} {row['bound']:<5g}  {shown(row['train'], '>9.4g')}  "
                      f"{shown(row['held_out'], '>9.4g')}  {'yes' if row['met'] else 'NO'}")
+    beside = result["constraints"].get("depth_plane_bounds")
+    if beside:
+        lines.append("held-out worst against the depth plane's bounds: " + "; ".join(
+            f"{row['name']} {shown(row['held_out'], '.4g')} ({row['sense']} {row['bound']:g}: "
+            f"{'met' if row['met'] else 'not met'})" for row in beside))
     for name, model in result["constraints"].get("models", {}).items():
         lines.append(f"{'model ' + name:>38}")
         for row in model["goals"]:

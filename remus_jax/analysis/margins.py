@@ -24,6 +24,8 @@ sample of delay). On a log frequency grid this gives, per vehicle:
 - `noise_to_fin_pitch`: max |w C_e / (1 + L)| [rad/rad], pitch-measurement noise to fin (w the pitch
   weight, 1 but for the loop-gain form);
 - `noise_to_fin_depth`: max |C_e C1 / (1 + L)| [rad/m], depth-measurement noise to fin;
+- `noise_fin_rate_deg_s`: the RMS fin rate the deployment's sensor noise puts on the fin through the loop
+  (`noise_fin_rate`), mostly the rate gyro's through the fin law's high-frequency gain on q;
 - `disk_margin`: the symmetric disk margin alpha, simultaneous gain and phase variations at the fin
   (`remus_jax.analysis.disk`).
 
@@ -48,6 +50,7 @@ from remus_jax.analysis.disk import disk_margin
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.robust import controller_response, pitch_plant_response
 from remus_jax.linalg import solve
+from remus_jax.scenario import DEPLOYMENT
 from remus_jax.validation import require_step, require_vehicle
 
 NO_CROSSING = 1e3
@@ -66,6 +69,7 @@ class Margins(NamedTuple):
     noise_to_fin_pitch: jax.Array
     noise_to_fin_depth: jax.Array
     disk_margin: jax.Array
+    noise_fin_rate_deg_s: jax.Array
 
 
 class ControllerResponses(NamedTuple):
@@ -81,6 +85,7 @@ class ControllerResponses(NamedTuple):
     hold: jax.Array
     depth_rate: jax.Array | None = None
     pitch_weight: jax.Array | float = 1.0
+    dt: float = 0.0
 
 
 @functools.partial(jax.jit, static_argnames=("dt",))
@@ -96,7 +101,7 @@ def controller_responses(cascade: Cascade, dt: float, omega: jax.Array) -> Contr
     if cascade.depth.uses_rate:
         depth_rate = (controller_response(cascade.depth, omega, dt, rate_gain=1.0) - depth) / (1j * omega)
     weight = 1.0 if cascade.pitch_weight is None else cascade.pitch_weight
-    return ControllerResponses(omega, error, rate, depth, (1.0 - jnp.exp(-s_dt)) / s_dt, depth_rate, weight)
+    return ControllerResponses(omega, error, rate, depth, (1.0 - jnp.exp(-s_dt)) / s_dt, depth_rate, weight, dt)
 
 
 def loop_gain(vehicle: Vehicle, responses: ControllerResponses) -> jax.Array:
@@ -246,7 +251,23 @@ def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = F
     sensitivity = 1.0 / (1.0 + L)
     pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
-    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L))
+    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L),
+                   noise_fin_rate(responses, sensitivity))
+
+
+def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> jax.Array:
+    """The RMS fin rate [deg/s] the deployment's sensor noise (`remus_jax.scenario.DEPLOYMENT`: white, per step)
+    puts on the fin through the loop: per sensor i of standard deviation sigma_i, whose noise reaches the fin through
+    T_i (w C_e S for the pitch, C_e C1 S for the depth, C_r S for the rate gyro; S = 1 / (1 + L)), the fin's
+    difference per step has the variance sigma_i^2 (1/pi) int_0^pi |T_i|^2 |1 - e^{-j W}|^2 dW, W = omega dt,
+    integrated on the margins' grid (to 0.9 of the Nyquist frequency)."""
+    omega, dt = responses.omega, responses.dt
+    weight = (jnp.abs(responses.hold) * omega) ** 2  # |1 - e^{-j omega dt}|^2 / dt^2
+    paths = ((DEPLOYMENT.noise_pitch, responses.pitch_weight * responses.pitch_error),
+             (DEPLOYMENT.noise_depth, responses.pitch_error * responses.depth),
+             (DEPLOYMENT.noise_rate, responses.pitch_rate))
+    variance = sum(sigma**2 * jnp.trapezoid(jnp.abs(path * sensitivity) ** 2 * weight, omega) for sigma, path in paths)
+    return jnp.degrees(jnp.sqrt(variance * dt / jnp.pi))
 
 
 
@@ -324,4 +345,5 @@ def worst_margins(margins: Margins) -> dict[str, jax.Array]:
         "noise_to_fin_pitch": jnp.max(margins.noise_to_fin_pitch),
         "noise_to_fin_depth": jnp.max(margins.noise_to_fin_depth),
         "disk_margin": jnp.min(margins.disk_margin),
+        "noise_fin_rate_deg_s": jnp.max(margins.noise_fin_rate_deg_s),
     }

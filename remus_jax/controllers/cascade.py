@@ -193,12 +193,15 @@ class Cascade:
         e_theta = theta_d - self.weighted(pitch_output)
         seen = e_theta if self.model is None else e_theta + dot(self.model.C, state.model)
         pitch_state, command = self.pitch.step(state.pitch, seen, q)
+        if self.pitch.hold is not None:
+            # The same for a dynamic pitch controller's held states (`remus_jax.controllers.dynamic`).
+            pitch_state = pitch_state + self.pitch.hold * state.saturated * (state.pitch - pitch_state)
         return CascadeState(pitch_state, depth_state, state.model, state.saturated), theta_d, e_theta, command
 
     def applied(self, state: CascadeState, shortfall: jax.Array) -> CascadeState:
-        """Tell the IMC model the fin shortfall (applied minus commanded) of this step, and the depth
-        loop's held states whether the fin was saturated."""
-        if self.depth.hold is not None:
+        """Tell the IMC model the fin shortfall (applied minus commanded) of this step, and the held states
+        (the depth loop's, a dynamic pitch controller's) whether the fin was saturated."""
+        if self.depth.hold is not None or self.pitch.hold is not None:
             # How far the fin fell short, as a weight from 0 to 1 over HOLD_BAND: continuous in the knobs
             # (a 0/1 switch makes the cost jump wherever a step starts or stops saturating), and a constant
             # to the gradient, as the saturation's own switch is.

@@ -23,6 +23,7 @@ from remus_jax.controllers.pd import (
     pd_cascade,
     pd_of_gains,
 )
+from remus_jax.controllers.dynamic import dynamic_cascade, knob_names as dynamic_knob_names, rate_pd_start
 from remus_jax.controllers.heave import HEAVE_K_Q, h2_heave_cascade
 from remus_jax.plants.heave import design_heave_model
 from remus_jax.plants.flying import NonlinearPlant
@@ -74,6 +75,8 @@ class Search:
         other_forms: natural values -> extra result fields that write the point in another form, or None.
         fixed: knobs a tune holds where the user sets them (the search does not move them), e.g. the PD's
             rate filter.
+        sweep: the knobs (by index) a stabilising sweep spans (`tuning.start`), the others held at the start;
+            None: every knob.
     """
 
     names: tuple[str, ...]
@@ -90,6 +93,7 @@ class Search:
     baseline: str = "pd"
     other_forms: Callable[[tuple], dict] | None = None
     fixed: tuple["Knob", ...] = ()
+    sweep: tuple[int, ...] | None = None
 
     def fixed_values(self, given: Mapping[str, float]) -> dict[str, float]:
         """Every fixed knob's value: the given ones (checked), and the defaults; a key that is not a fixed
@@ -182,6 +186,50 @@ H2_HEAVE_SEARCH = Search(
 """k_q starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not damped
 (`remus_jax.controllers.heave`)."""
 
+
+def _dynamic_knob(name: str) -> Knob:
+    """A knob of the dynamic controller (`remus_jax.controllers.dynamic`), with its rate-PD default."""
+    flag = "--" + name.replace("_", "-")
+    if name in ("g_theta", "g_q", "g_z"):
+        default = dict(zip(("g_theta", "g_q", "g_z"), gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA)))[name]
+        signal = {"g_theta": "theta + d [rad/rad]", "g_q": "q [rad per rad/s]", "g_z": "e_z [rad/m]"}[name]
+        return Knob(name, default, flag, f"dynamic controller's loop gain on {signal} (default {default:g})")
+    kind, index = name.rsplit("_", 1)
+    if kind == "omega":
+        return Knob(name, 1.0, flag, f"dynamic controller's section {index} natural frequency [rad/s] (default 1)",
+                    "positive")
+    if kind == "zeta":
+        return Knob(name, 0.7, flag, f"dynamic controller's section {index} damping (default 0.7)", "positive")
+    signal = "the loop error e" if kind.startswith("e") else "the rate q"
+    at = "s = 0" if kind.endswith("dc") else "s = j omega"
+    return Knob(name, 0.0, flag, f"dynamic controller's section {index} gain on {signal} at {at} (default 0)")
+
+
+DYNAMIC_BOX = {"g_theta": (0.01, 1.0, False), "g_q": (0.01, 30.0, True), "g_z": (0.001, 10.0, True),
+               "omega": (0.05, 20.0, True), "zeta": (0.1, 5.0, True), "gain": (-4.0, 4.0, False)}
+"""The dynamic controller's default box, by knob kind (lower, upper, log scale): the loop gains as the PD tune's,
+the sections' poles from 0.05 to 20 rad/s, and their numerators' gains within +-4."""
+
+
+def dynamic_family(order: int) -> Family:
+    """The dynamic controller of an order (`remus_jax.controllers.dynamic`) as a family, tuned from the rate-PD."""
+    names = dynamic_knob_names(order)
+    bounds = [DYNAMIC_BOX.get(name, DYNAMIC_BOX.get(name.rsplit("_", 1)[0], DYNAMIC_BOX["gain"])) for name in names]
+
+    def build(values, design, dt, plant, anti_windup):
+        return dynamic_cascade([values[name] for name in names], order, dt, anti_windup=anti_windup)
+
+    search = Search(names, tuple(log for _, _, log in bounds), tuple(low for low, _, _ in bounds),
+                    tuple(high for _, high, _ in bounds),
+                    rate_pd_start(*gains_of_pd(PRESTERO_KP, PRESTERO_TAU_D, PRESTERO_GAMMA), order),
+                    lambda values, design, prepared, dt, fixed: dynamic_cascade(values, order, dt),
+                    compared_with="pd_rate", paper_values=PD_SEARCH.paper_values, baseline="h2", sweep=(0, 1, 2))
+    name = "dynamic" if order == 2 else f"dynamic{order}"
+    return Family(name, f"a fixed-order dynamic controller of order {order} from (theta + d, q, e_z) to the fin, its "
+                  "filter's poles stable by construction (`remus_jax.controllers.dynamic`)",
+                  tuple(_dynamic_knob(knob) for knob in names), build, search)
+
+
 FAMILIES: dict[str, Family] = {family.name: family for family in (
     Family("h2", "eqs. (37) and (49)", (LAM, LAM_BAR), _h2(None), H2_SEARCH),
     Family("h2_printed", "eq. (53)'s printed pitch gain -1/0.602", (LAM, LAM_BAR), _h2(PRINTED_PITCH_GAIN)),
@@ -192,6 +240,7 @@ FAMILIES: dict[str, Family] = {family.name: family for family in (
            _pd("rate")),
     Family("pd_filtered", "Prestero's cascade, the derivative filtered", (KP, TAU_D, GAMMA, FILTER_N),
            _pd("filtered")),
+    *(dynamic_family(order) for order in (2, 1, 3, 4)),
 )}
 """Every controller family, by name."""
 TUNABLE = tuple(name for name, family in FAMILIES.items() if family.search is not None)

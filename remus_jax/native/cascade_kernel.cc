@@ -196,6 +196,7 @@ void run_group(const Config& c, const T* plant, const T* control, const T* tange
           for (int i = 0; i < NP; ++i)
             tpnext[i] = tpnext[i] + row_dot<NP>(dc_t, Lay::pA + i * NP, pc) + dc_t[Lay::pB + 2 * i] * seen +
                         dc_t[Lay::pB + 2 * i + 1] * q_meas;
+        for (int i = 0; i < NP; ++i) tpnext[i] = tpnext[i] + C[Lay::pH + i] * saturated * (tpc[jt][i] - tpnext[i]);
         const V t_raw = delayed ? slot[1 + jt] : t_command;
         const V t_saturated = w_saturated * t_raw;
         const V t_last = thist[jt][0];
@@ -279,8 +280,9 @@ bool dispatch_k(int64_t taps, int64_t k, const Config& c, const T* plant, const 
   }
 }
 
-// The controller shapes of remus_jax.controllers: H2 with and without its IMC model, the
-// PD on the error (one state) and the PD on the measured rate (none). Keep in step with
+// The controller shapes of remus_jax.controllers: H2 with and without its IMC model, the dynamic
+// controllers of order 4 and 2, the PD on the error and the first-order dynamic one (one state) and the
+// PD on the measured rate (none). Keep in step with
 // remus_jax.native.SHAPES.
 template <typename T>
 bool dispatch(int64_t np, int64_t nd, int64_t nm, int64_t taps, int64_t k, const Config& c, const T* plant,
@@ -289,6 +291,10 @@ bool dispatch(int64_t np, int64_t nd, int64_t nm, int64_t taps, int64_t k, const
     return dispatch_k<T, 2, 3, 2>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   if (np == 2 && nd == 3 && nm == 0)
     return dispatch_k<T, 2, 3, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+  if (np == 4 && nd == 0 && nm == 0)
+    return dispatch_k<T, 4, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
+  if (np == 2 && nd == 0 && nm == 0)
+    return dispatch_k<T, 2, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   if (np == 1 && nd == 0 && nm == 0)
     return dispatch_k<T, 1, 0, 0>(taps, k, c, plant, control, tangent, noise, vehicles, costs, dcosts);
   if (np == 0 && nd == 0 && nm == 0)

@@ -153,7 +153,8 @@ struct Layout {
   static constexpr int pA = 0, pB = pA + NP * NP, pC = pB + NP * 2, pD = pC + NP, pW = pD + 2;
   static constexpr int dA = pW + 1, dB = dA + ND * ND, dC = dB + ND * 2, dD = dC + ND, dW = dD + 2;
   static constexpr int dH = dW + ND, mPhi = dH + ND, mG = mPhi + NM * NM, mC = mG + NM;
-  static constexpr int size = mC + NM;
+  static constexpr int pH = mC + NM;  // the pitch states held while saturated (a dynamic pitch controller's)
+  static constexpr int size = pH + NP;
 };
 
 // y = A x (+ y0) for a static n x n block of coefficients starting at `at`.
@@ -213,7 +214,7 @@ inline V guided_reference(const Config& c, V last_z_d, V filtered_fin, V fin_lim
 // One step of the cascade's controllers (remus_jax.controllers.cascade.Cascade.command): the depth loop,
 // theta_d = C x + D [e, r] and x' = A x + B [e, r], the pitch command limit with its
 // back-calculation, the depth states held while the last fin was saturated (`saturated`: 1 or 0),
-// and the pitch loop on the error its IMC model corrects.
+// and the pitch loop on the error its IMC model corrects (its held states, too).
 template <typename V, int NP, int ND>
 struct CascadeStep {
   V theta_d_raw, limited, e_theta, seen, command;
@@ -239,6 +240,7 @@ inline CascadeStep<V, NP, ND> cascade_step(const V* C, const V* pc, const V* dc,
   s.command = row_dot<NP>(C, Lay::pC, pc) + C[Lay::pD] * s.seen + C[Lay::pD + 1] * q_meas;
   for (int i = 0; i < NP; ++i)
     s.pnext[i] = row_dot<NP>(C, Lay::pA + i * NP, pc) + C[Lay::pB + 2 * i] * s.seen + C[Lay::pB + 2 * i + 1] * q_meas;
+  for (int i = 0; i < NP; ++i) s.pnext[i] = s.pnext[i] + C[Lay::pH + i] * saturated * (pc[i] - s.pnext[i]);
   return s;
 }
 

@@ -23,9 +23,10 @@ from remus_jax.scenario import GUIDANCE_FILTER, Scenario
 from remus_jax.loop import measurement_noise, scenario_steps
 
 
-SHAPES = ((2, 3, 2), (2, 3, 0), (1, 0, 0), (0, 0, 0))
+SHAPES = ((2, 3, 2), (2, 3, 0), (4, 0, 0), (2, 0, 0), (1, 0, 0), (0, 0, 0))
 """(pitch, depth, IMC model) state sizes the kernel is compiled for: the H2 cascade with and without
-anti-windup, the PD on the error or filtered (one state) and the PD on the measured rate (none)."""
+anti-windup, the dynamic controllers of order 4 and 2 (`remus_jax.controllers.dynamic`; order 3 runs on the scan),
+the PD on the error or filtered and the first-order dynamic controller (one state) and the PD on the measured rate (none)."""
 
 
 MAX_TAPS = 5
@@ -64,6 +65,8 @@ def control_vector(cascade: Cascade, dtype) -> jax.Array:
     parts.append(jnp.zeros_like(depth.C) if depth.hold is None else depth.hold)
     if cascade.model is not None:
         parts += [cascade.model.Phi.ravel(), cascade.model.Gamma, cascade.model.C]
+    pitch = cascade.pitch
+    parts.append(jnp.zeros_like(pitch.C) if pitch.hold is None else pitch.hold)
     return jnp.concatenate([jnp.asarray(part, dtype).ravel() for part in parts])
 
 

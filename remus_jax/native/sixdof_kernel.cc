@@ -246,6 +246,10 @@ bool dispatch(const Config& c, const T* plant, int64_t repeat, const T* control,
     return fly_all<T, 2, 3, 2>(c, plant, repeat, control, noise, vehicles, costs), true;
   if (c.np == 2 && c.nd == 3 && c.nm == 0)
     return fly_all<T, 2, 3, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
+  if (c.np == 4 && c.nd == 0 && c.nm == 0)
+    return fly_all<T, 4, 0, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
+  if (c.np == 2 && c.nd == 0 && c.nm == 0)
+    return fly_all<T, 2, 0, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
   if (c.np == 1 && c.nd == 0 && c.nm == 0)
     return fly_all<T, 1, 0, 0>(c, plant, repeat, control, noise, vehicles, costs), true;
   if (c.np == 0 && c.nd == 0 && c.nm == 0)
