@@ -259,14 +259,22 @@ def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> ja
     """The RMS fin rate [deg/s] the deployment's sensor noise (`remus_jax.scenario.DEPLOYMENT`: white, per step)
     puts on the fin through the loop: per sensor i of standard deviation sigma_i, whose noise reaches the fin through
     T_i (w C_e S for the pitch, C_e C1 S for the depth, C_r S for the rate gyro; S = 1 / (1 + L)), the fin's
-    difference per step has the variance sigma_i^2 (1/pi) int_0^pi |T_i|^2 |1 - e^{-j W}|^2 dW, W = omega dt,
-    integrated on the margins' grid (to 0.9 of the Nyquist frequency)."""
+    difference per step has the variance sigma_i^2 (1/pi) int_0^pi |T_i|^2 |1 - e^{-j W}|^2 dW, W = omega dt.
+    The integral is taken on the margins' grid, and from its top (0.9 of the Nyquist frequency) to the Nyquist
+    frequency with |T_i| held at its last value (exact for a fin law flat there, as a static gain is), where
+    |1 - e^{-j W}|^2 = 2 - 2 cos W is largest."""
     omega, dt = responses.omega, responses.dt
     weight = (jnp.abs(responses.hold) * omega) ** 2  # |1 - e^{-j omega dt}|^2 / dt^2
+    top = omega[-1]
+    # int_top^{pi/dt} (2 - 2 cos(omega dt)) / dt^2 d omega
+    tail = (2.0 * (jnp.pi / dt - top) + 2.0 * jnp.sin(top * dt) / dt) / dt**2
     paths = ((DEPLOYMENT.noise_pitch, responses.pitch_weight * responses.pitch_error),
              (DEPLOYMENT.noise_depth, responses.pitch_error * responses.depth),
              (DEPLOYMENT.noise_rate, responses.pitch_rate))
-    variance = sum(sigma**2 * jnp.trapezoid(jnp.abs(path * sensitivity) ** 2 * weight, omega) for sigma, path in paths)
+    variance = 0.0
+    for sigma, path in paths:
+        gain = jnp.abs(path * sensitivity) ** 2
+        variance = variance + sigma**2 * (jnp.trapezoid(gain * weight, omega) + gain[-1] * tail)
     return jnp.degrees(jnp.sqrt(variance * dt / jnp.pi))
 
 
