@@ -328,12 +328,12 @@ SIXDOF_FAMILY = "dynamic"
 """The family a 6-DOF tune searches unless one is named: the second-order dynamic controller
 (`remus_jax.controllers.dynamic`). The paper's H2 cascade holds none of the 6-DOF margin vehicles stable at any point
 of its box, and the rate-PD's static gains cannot reach the margins below (docs/sixdof.md)."""
-SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 15.0}
+SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 17.0}
 """The classical goals of a 6-DOF tune unless [goals] gives them: Ms, PM and DM at what one fixed controller holds over
 the paper's set on the 6-DOF vehicle's linearisations (docs/sixdof.md), not the depth plane's Ms <= 2 and PM >= 30, and
-the deployment's sensor noise held to the rate-PD's RMS fin rate (13.5 deg/s at its default 6-DOF point): a loop
-tuned for its margins alone drives the fin at 37 deg/s RMS on noise, past the 30 deg/s rate limit, and loses its depth
-on most vehicles of the fleet."""
+the deployment's sensor noise held near the rate-PD's RMS fin rate (15.0 deg/s at its default 6-DOF point; 15 left the
+search no way to the margins but to open the depth loop): a loop tuned for its margins alone drives the fin at
+37 deg/s RMS on noise, past the 30 deg/s rate limit, and loses its depth on a third of the fleet."""
 SIXDOF_MAX_ITERATIONS = 5
 """Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
 are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its

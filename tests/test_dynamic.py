@@ -158,3 +158,18 @@ def test_a_fin_law_needs_a_cascade_built_at_a_step():
     with pytest.raises(ValueError, match="static gains"):
         fin_law(gains_cascade(0.1, 0.5, 0.05))
     assert isinstance(dynamic_cascade(POINT, 2, DT), Cascade)
+
+
+def test_a_family_that_cannot_fly_the_plant_is_refused_unless_named():
+    import dataclasses
+
+    from experiments.config import RunConfig
+    from experiments.tune_config import SIXDOF_FAMILY, TuneConfig
+    from experiments.tune_search import NoStablePoint, refuse_unflyable
+    from tuning.start import Start
+
+    config = TuneConfig(run=RunConfig(plant=NonlinearPlant()), controller="h2")
+    found = Start([((10.2, 15.8), 1.02)], 0, 81)
+    with pytest.raises(NoStablePoint, match=f"controller h2 cannot fly this plant.*--controller {SIXDOF_FAMILY} can"):
+        refuse_unflyable(config, found)
+    refuse_unflyable(dataclasses.replace(config, controller_named=True), found)  # searched all the same

@@ -50,8 +50,11 @@ def test_tune_writes_every_result(tiny_tune):
     report = full["report"]["vehicles"]
     assert set(report) == {"nominal", "worst held-out"} and set(report["nominal"]["steps"]) == {"1 m", "5 m"}
     for name in ("result.json", "history.csv", "convergence.png", "landscape.png", "nominal.png", "report.md",
-                 "report.png"):
+                 "report.png", "controller.png"):
         assert (folder / name).exists()
+    law = full["controller_state_space"]
+    assert law["dt"] == TINY.run.scenario.dt and len(law["inputs"]) == 3 and np.shape(law["A"]) == (5, 5)
+    assert "## The controller" in (folder / "report.md").read_text()
     rows = list(csv.DictReader(open(folder / "history.csv")))
     assert list(rows[0]) == ["iteration", "loss", "lam", "lam_bar", "grad_norm", "wall_s"]
     assert len(rows) == full["iterations"]
@@ -145,6 +148,24 @@ def test_reporting_settings_come_from_the_tuning_table_and_leave_the_fingerprint
 def test_bad_tuning_configuration(tables, fragment):
     with pytest.raises(RemusValueError, match=fragment):
         tune_config_from_tables(tables)
+
+
+@pytest.mark.slow
+def test_tune_the_dynamic_controller(tmp_path):
+    from remus_jax.controllers.fin_law import fin_law
+    from remus_jax.export import fin_law_to_control
+
+    config = quick(controller="dynamic", settings=Settings(max_iterations=2), max_outer=1)
+    result = tune(tmp_path, config)
+    names = config.problem.names
+    assert result["controller"] == "dynamic" and all(name in result for name in names)
+    system = fin_law_to_control(result["controller_state_space"])
+    assert system.nstates == 2 and system.ninputs == 3 and system.dt == config.run.scenario.dt
+    cascade = config.problem.cascade(config.problem.encode(tuple(result[name] for name in names)), system.dt)
+    np.testing.assert_allclose(system.D, fin_law(cascade).D[None], rtol=1e-6)
+    assert (tmp_path / "controller.png").exists()
+    header = open(tmp_path / "history.csv").readline().strip().split(",")
+    assert header[2:-2] == list(names)
 
 
 @pytest.mark.slow

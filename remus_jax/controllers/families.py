@@ -205,10 +205,12 @@ def _dynamic_knob(name: str) -> Knob:
     return Knob(name, 0.0, flag, f"dynamic controller's section {index} gain on {signal} at {at} (default 0)")
 
 
-DYNAMIC_BOX = {"g_theta": (0.01, 1.0, False), "g_q": (0.01, 30.0, True), "g_z": (0.001, 10.0, True),
+DYNAMIC_BOX = {"g_theta": (0.01, 1.0, False), "g_q": (0.01, 30.0, True), "g_z": (0.02, 10.0, True),
                "omega": (0.05, 20.0, True), "zeta": (0.1, 5.0, True), "gain": (-4.0, 4.0, False)}
-"""The dynamic controller's default box, by knob kind (lower, upper, log scale): the loop gains as the PD tune's,
-the sections' poles from 0.05 to 20 rad/s, and their numerators' gains within +-4."""
+"""The dynamic controller's default box, by knob kind (lower, upper, log scale): the loop gains as the PD tune's, but
+the depth gain g_z from 0.02 rad/m (the margins at the fin input and the noise improve as the depth loop opens, so a
+search on them alone drifts there, to a vehicle that no longer holds its depth: 0.003 rad/m was found), the sections'
+poles from 0.05 to 20 rad/s, and their numerators' gains within +-4."""
 
 
 def dynamic_family(order: int) -> Family:
