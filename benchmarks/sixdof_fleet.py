@@ -6,10 +6,11 @@ uncertainty set is sampled (seed 0), every vehicle is trimmed and flown as Prest
 6-DOF REMUS with tau = 0.4 s, the 13.6 deg fin and 30 deg pitch-command limits,
 anti-windup on and no disturbances (`experiments.steps.STEP_SCENARIO` at dt = 0.05, run for
 `FLEET_HORIZON` = 1200 s), and the fleet is summarised: stable fraction (`remus_jax.costs.is_stable`),
-vehicles that tumble (and the first 10 unstable ones: speed factor U and trim fin), the
+vehicles that tumble (and the first 10 unstable ones: speed factor U and trim fin), the RMS fin rate, the
 peak-to-peak depth error over the last 60 s (p50, p95, max),
 ISE, the fin's time at its limit, and the worst vehicle (largest tail peak-to-peak, then
-largest ISE) with its own step report (settling time, overshoot, peak pitch). Beside it,
+largest ISE) with its own step report (settling time, overshoot, peak pitch). Beside it, the nominal
+vehicle's own 1, 5 and 10 m steps (guided, `nominal_steps`), and
 the closed loop's spectral radius on the nominal vehicle's 4-state model and the largest
 delay it tolerates.
 
@@ -134,7 +135,13 @@ def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0
 
 def controller_record(spec: ControllerSpec, fleet: Fleet) -> dict:
     linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, NonlinearPlant())["nominal"]
-    return {"controller": dataclasses.asdict(spec),
+    nominal = {}
+    for step in (1.0, 5.0, 10.0):
+        scenario = STEP_SCENARIO.replace(reference_depth=step)
+        run = RunConfig(scenario=scenario, vehicle=REMUS_NOMINAL, design=REMUS_NOMINAL, controller=spec,
+                        plant=NonlinearPlant())
+        nominal[f"{step:g} m"] = step_report(run.simulate(), scenario)
+    return {"controller": dataclasses.asdict(spec), "nominal_steps": nominal,
             **{command: fleet_steps(spec, fleet, base) for command, base in COMMANDS.items()},
             "nominal_four_state_spectral_radius": linear["four_state_spectral_radius"],
             "nominal_four_state_largest_delay_s": linear["four_state_largest_delay_s"]}

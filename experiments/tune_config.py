@@ -333,7 +333,7 @@ SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noi
 the paper's set on the 6-DOF vehicle's linearisations (docs/sixdof.md), not the depth plane's Ms <= 2 and PM >= 30, and
 the deployment's sensor noise held near the rate-PD's RMS fin rate (15.0 deg/s at its default 6-DOF point; 15 left the
 search no way to the margins but to open the depth loop): a loop tuned for its margins alone drives the fin at
-37 deg/s RMS on noise, past the 30 deg/s rate limit, and loses its depth on a third of the fleet."""
+40 deg/s RMS on noise, past the 30 deg/s rate limit, and loses its depth on a third of the fleet."""
 SIXDOF_MAX_ITERATIONS = 5
 """Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
 are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from remus_jax.controllers.dynamic import dynamic_cascade
 from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.export import sampled_tf
@@ -17,6 +18,8 @@ from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
 DT = 0.05
+SIXDOF_DYNAMIC = (0.06190, 1.17530, 0.03800, 7.30900, 0.11950, -0.15130, 0.54340, -0.10120, 2.22430)
+"""The default 6-DOF tune's dynamic controller, to 4 digits (benchmarks/results/tuning/sixdof-dynamic/result.json)."""
 
 
 def reference_margins(vehicle, cascade, dt):
@@ -128,7 +131,9 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     # The default 6-DOF PD's point with its measured rate through a 0.05 s low-pass (one controller state).
     pytest.param(gains_cascade(0.0842, 1.067, 0.0572, rate_filter=0.05, dt=DT), 0.0842, (2.4, 2.8),
                  marks=pytest.mark.slow),
-], ids=["pd-rate", "gains-k_theta-0", "gains-rate-filter"])
+    # The default 6-DOF tune's dynamic controller (benchmarks/results/tuning/sixdof-dynamic): Ms 1.86 on the nominal.
+    (dynamic_cascade(SIXDOF_DYNAMIC, 2, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0)),
+], ids=["pd-rate", "gains-k_theta-0", "gains-rate-filter", "dynamic"])
 def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
     """The full model at trim (`remus_jax.plants.flight_model`) against an independent one: central differences
     of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,
