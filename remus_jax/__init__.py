@@ -21,7 +21,9 @@ The names a user needs, from the modules that hold them:
 """
 
 from remus_jax.controllers.cascade import Cascade
+from remus_jax.controllers.dynamic import dynamic_cascade
 from remus_jax.controllers.families import FAMILIES
+from remus_jax.controllers.fin_law import FinLaw, fin_law
 from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import pd_cascade
 from remus_jax.fleet import evaluate_fleet, fleet_costs
@@ -39,9 +41,9 @@ from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, corner_vehicles, sa
 from remus_jax.validation import RemusValueError
 
 __all__ = [
-    "Cascade", "DEPLOYMENT", "FAMILIES", "FlyingVehicle", "LinearPlant", "NonlinearPlant", "PAPER_UNCERTAINTY",
+    "Cascade", "DEPLOYMENT", "FAMILIES", "FinLaw", "FlyingVehicle", "LinearPlant", "NonlinearPlant", "PAPER_UNCERTAINTY",
     "PLANTS", "REMUS_FIN_LIMIT", "REMUS_NOMINAL", "RemusValueError", "Scenario", "Spread", "Vehicle",
-    "controller_responses", "corner_vehicles", "evaluate_fleet", "fleet_costs", "fleet_margins", "fly",
+    "controller_responses", "corner_vehicles", "dynamic_cascade", "evaluate_fleet", "fin_law", "fleet_costs", "fleet_margins", "fly",
     "h2_cascade", "h2_heave_cascade", "margin_omega", "pd_cascade", "robust_margins", "rollout", "sample_vehicles",
     "simulate", "uncertainty_responses", "vehicle_margins",
 ]

@@ -37,13 +37,13 @@ SCENARIO = Scenario(dt=DT, horizon=200.0, reference_depth=2.0, pitch_disturbance
                     noise_rate=0.002)
 
 
-def test_the_zero_filter_is_the_rate_pd():
+@pytest.mark.parametrize("order", [2] + [pytest.param(order, marks=pytest.mark.slow) for order in ORDERS if order != 2])
+def test_the_zero_filter_is_the_rate_pd(order):
     gains = (0.21, 0.42, 0.273)
     pd = simulate(REMUS_NOMINAL, gains_cascade(*gains), SCENARIO)
-    for order in ORDERS:
-        run = simulate(REMUS_NOMINAL, dynamic_cascade(rate_pd_start(*gains, order), order, DT), SCENARIO)
-        np.testing.assert_allclose(run.delta_s, pd.delta_s, rtol=0, atol=1e-12, err_msg=f"order {order}")
-        np.testing.assert_allclose(run.z, pd.z, rtol=0, atol=1e-12)
+    run = simulate(REMUS_NOMINAL, dynamic_cascade(rate_pd_start(*gains, order), order, DT), SCENARIO)
+    np.testing.assert_allclose(run.delta_s, pd.delta_s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.z, pd.z, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("order", ORDERS)

@@ -132,7 +132,7 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     pytest.param(gains_cascade(0.0842, 1.067, 0.0572, rate_filter=0.05, dt=DT), 0.0842, (2.4, 2.8),
                  marks=pytest.mark.slow),
     # The default 6-DOF tune's dynamic controller (benchmarks/results/tuning/sixdof-dynamic): Ms 1.86 on the nominal.
-    (dynamic_cascade(SIXDOF_DYNAMIC, 2, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0)),
+    pytest.param(dynamic_cascade(SIXDOF_DYNAMIC, 2, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0), marks=pytest.mark.slow),
 ], ids=["pd-rate", "gains-k_theta-0", "gains-rate-filter", "dynamic"])
 def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
     """The full model at trim (`remus_jax.plants.flight_model`) against an independent one: central differences
