@@ -507,3 +507,35 @@ def test_the_heave_velocity_table_is_its_probe_file():
                                       (cells[7], "decay_rate_per_s", 5e-5)):
             assert number(cell) == pytest.approx(row[name], abs=tolerance * 1.01), name
     assert record["start"] == pytest.approx(default_pd_gains())
+
+
+def test_the_dynamic_controllers_6dof_goals_table_is_its_result():
+    table = rows("| goal | bound | dynamic, train | dynamic, held-out |")
+    goals = {row["name"]: row for row in result("tuning/sixdof-dynamic/result.json")["constraints"]["goals"]}
+    names = {"Ms": "ms", "phase margin": "phase_margin_deg", "delay margin": "delay_margin_s",
+             "noise's RMS fin rate": "noise_fin_rate_deg_s", "decay rate": "decay_rate_per_s",
+             "holdable vehicles that do not settle, noise-free": "holdable vehicles that do not settle",
+             "vehicles that lose their depth under the noise": "vehicles losing their depth under noise"}
+    assert len(table) == len(names)
+    for goal, bound, train, held, _ in table:
+        row = goals[names[goal]]
+        assert number(bound) == pytest.approx(row["bound"])
+        for cell, value in ((train, row["train"]), (held, row["held_out"])):
+            digits = len(cell.split(".")[1]) if "." in cell else 0
+            assert number(cell) == pytest.approx(value, abs=0.51 * 10 ** -digits)
+
+
+def test_the_dynamic_controllers_fleet_table_is_sixdof_fleet_json():
+    table = rows("| change | guided: settle | tumbled | worst vehicle's overshoot |")
+    entry = FLEET["dynamic (tuned)"]
+    assert len(table) == 3
+    for change, settle, tumbled, overshoot, band, rate, bare in table:
+        guided, noisy, step = (entry[command][change] for command in ("guided", "noisy", "step"))
+        assert number(settle) == round(guided["stable_fraction"] * guided["n"]) and int(tumbled) == guided["tumbled"]
+        assert number(overshoot) == pytest.approx(guided["worst_vehicle"]["overshoot_pct"], abs=0.51)
+        p95, top = (float(part.strip(" m")) for part in band.split("/"))
+        assert (p95, top) == pytest.approx((noisy["tail_peak_to_peak_m"]["p95"], noisy["tail_peak_to_peak_m"]["max"]),
+                                           abs=5e-4)
+        assert number(rate) == pytest.approx(noisy["fin_rate_rms_deg_s"]["max"], abs=0.051)
+        settled, tumbles = (int(part) for part in bare.split(","))
+        assert settled == round(step["stable_fraction"] * step["n"]) and tumbles == step["tumbled"]
