@@ -35,7 +35,7 @@ def test_tune_writes_every_result(tiny_tune):
     assert full["held_out"]["n"] == TINY.held_out_samples and full["held_out"]["objective"] < full["paper_values"]["held_out"]["objective"]
     rows = {row["name"]: row for row in full["constraints"]["goals"]}
     assert set(rows) == {"ms", "phase_margin_deg", "delay_margin_s", "pitch_max_T_Delta", "depth_max_T_Delta",
-                         "holdable vehicles that do not settle"}
+                         "holdable vehicles that do not settle", "vehicles losing their depth under noise"}
     for name, row in rows.items():
         if name in full["held_out"]["margins"]:
             assert row["held_out"] == pytest.approx(full["held_out"]["margins"][name])
