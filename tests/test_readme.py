@@ -341,7 +341,7 @@ def test_the_roofline_row_is_roofline_json():
 def test_the_tune_times_are_tune_time_json():
     runs = result("tune_time.json")["runs"]
     text = " ".join(README.split())
-    for plant, name in (("linear", "the default tune"), ("nonlinear", "the default 6-DOF tune")):
+    for plant, name in (("linear", "the default tune"), ("nonlinear", "the rate-PD's 6-DOF tune")):
         cold, warm = runs[f"{plant} cold"], runs[f"{plant} warm"]
         assert cold["cpu"]["model"] == warm["cpu"]["model"]
         expected = (f"{name} took {cold['process_wall_s']:.0f} s cold and {warm['process_wall_s']:.0f} s warm "
@@ -350,13 +350,17 @@ def test_the_tune_times_are_tune_time_json():
 
 
 def test_the_6dof_shortfall_row_is_the_default_6dof_tune():
-    run = result("tune_time.json")["runs"]["nonlinear cold"]
-    goals = {goal["name"]: goal for goal in run["goals"]}
+    run = result("tuning/sixdof-dynamic/result.json")
+    goals = {goal["name"]: goal for goal in run["constraints"]["goals"]}
+    pd = {goal["name"]: goal for goal in result("tune_time.json")["runs"]["nonlinear cold"]["goals"]}
+    pd_lost = result("tune_time.json")["runs"]["nonlinear cold"]["held_out"]["losing_depth"]["count"]
     (row,) = [r for r in rows("| question | answer") if r[0] == "What does the 6-DOF tune not achieve?"]
-    assert not run["goals_met"] and not goals["ms"]["met"]
-    assert (f"worst held-out Ms of {goals['ms']['held_out']:.2f}, PM {goals['phase_margin_deg']['held_out']:.1f} deg and DM "
-            f"{goals['delay_margin_s']['held_out']:.2f} s, and {goals['holdable vehicles that do not settle']['held_out']} of "
-            f"{run['held_out_samples']} held-out vehicles do not settle") in row[1]
+    assert run["controller"] == "dynamic" and not run["feasible"] and not goals["ms"]["met"]
+    lost = goals["vehicles losing their depth under noise"]["held_out"]
+    assert (f"its worst held-out Ms is {goals['ms']['held_out']:.2f} and PM {goals['phase_margin_deg']['held_out']:.1f} "
+            f"deg, where the rate-PD's (`--controller pd`) are {pd['ms']['held_out']:.2f} and "
+            f"{pd['phase_margin_deg']['held_out']:.1f} deg, and {lost} of 10,000 held-out vehicles lose their depth "
+            f"under the noise, against the rate-PD's {pd_lost}") in row[1]
 
 
 def test_the_structure_probe_paragraph_is_its_result_file():
