@@ -15,7 +15,7 @@ import pytest
 from remus_jax import native
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.controllers.dynamic import ORDERS, dynamic_cascade, knob_names, rate_pd_start, sections
-from remus_jax.controllers.families import FAMILIES, DYNAMIC_BOX
+from remus_jax.controllers.families import FAMILIES
 from remus_jax.controllers.fin_law import INPUTS, fin_law
 from remus_jax.controllers.pd import gains_cascade
 from remus_jax.costs import cost_fold, is_stable
@@ -49,12 +49,11 @@ def test_the_zero_filter_is_the_rate_pd(order):
 @pytest.mark.parametrize("order", ORDERS)
 def test_every_point_of_the_box_has_its_poles_inside_the_unit_circle(order):
     rng = np.random.default_rng(order)
-    names = knob_names(order)
+    search = FAMILIES["dynamic" if order == 2 else f"dynamic{order}"].search
+    assert search.names == knob_names(order)
     for _ in range(50):
-        values = []
-        for name in names:
-            low, high, log = DYNAMIC_BOX.get(name, DYNAMIC_BOX.get(name.rsplit("_", 1)[0], DYNAMIC_BOX["gain"]))
-            values.append(float(np.exp(rng.uniform(np.log(low), np.log(high))) if log else rng.uniform(low, high)))
+        values = [float(np.exp(rng.uniform(np.log(low), np.log(high))) if log else rng.uniform(low, high))
+                  for low, high, log in zip(search.lower, search.upper, search.log_scaled)]
         cascade = dynamic_cascade(values, order, DT)
         assert np.max(np.abs(np.linalg.eigvals(np.asarray(cascade.pitch.A)))) < 1.0
     assert cascade.pitch.A.shape == (order, order) and sum(sections(order)) == order

@@ -22,6 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from remus_jax.controllers.cascade import Cascade
+from remus_jax.validation import RemusValueError
 
 INPUTS = ("theta + d [rad]", "q [rad/s]", "e_z [m]")
 """The fin law's inputs, in order, with their units."""
@@ -59,7 +60,7 @@ def fin_law(cascade: Cascade, U: float = 1.0) -> FinLaw:
     """The cascade's fin law away from the limits, for a vehicle at speed U [m/s] (which only a depth loop that reads
     its rate input -U (theta + d) depends on). The cascade must have been built at a step (`Cascade.dt`)."""
     if cascade.dt is None:
-        raise ValueError("a cascade of static gains runs at any step; build it at one (dt) to write its fin law")
+        raise RemusValueError("a cascade of static gains runs at any step; build it at one (dt) to write its fin law")
     p = [np.asarray(value, dtype=float) for value in (cascade.pitch.A, cascade.pitch.B, cascade.pitch.C, cascade.pitch.D)]
     d = [np.asarray(value, dtype=float) for value in (cascade.depth.A, cascade.depth.B, cascade.depth.C, cascade.depth.D)]
     if not cascade.pitch.uses_rate:
