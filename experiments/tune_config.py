@@ -324,20 +324,23 @@ minutes. It stays below the vehicle's own surge mode, which decays at about 0.02
 does (the nominal vehicle's full linearisation, `remus_jax.plants.flight_model`)."""
 
 
-SIXDOF_FAMILY = "dynamic"
-"""The family a 6-DOF tune searches unless one is named: the second-order dynamic controller
-(`remus_jax.controllers.dynamic`). The paper's H2 cascade holds none of the 6-DOF margin vehicles stable at any point
-of its box, and the rate-PD's static gains cannot reach the margins below (docs/sixdof.md)."""
+SIXDOF_FAMILY = "dynamic4"
+"""The family a 6-DOF tune searches unless one is named: the fourth-order dynamic controller
+(`remus_jax.controllers.dynamic`), which came closer to every goal than the second-order one (held-out Ms 2.35
+against 2.56, PM 25.6 against 24.8 deg, 11 vehicles losing their depth under the noise against 17; docs/sixdof.md).
+The paper's H2 cascade holds none of the 6-DOF margin vehicles stable at any point of its box, and the rate-PD's
+static gains cannot reach the margins below."""
 SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 17.0}
 """The classical goals of a 6-DOF tune unless [goals] gives them: Ms, PM and DM at what one fixed controller holds over
 the paper's set on the 6-DOF vehicle's linearisations (docs/sixdof.md), not the depth plane's Ms <= 2 and PM >= 30, and
 the deployment's sensor noise held near the rate-PD's RMS fin rate (15.0 deg/s at its default 6-DOF point; 15 left the
-search no way to the margins but to open the depth loop): a loop tuned for its margins alone drives the fin at
-40 deg/s RMS on noise, past the 30 deg/s rate limit, and loses its depth on a third of the fleet."""
+search no way to the margins but to open the depth loop): a loop tuned for its margins alone commands the fin at
+40 deg/s RMS on noise, past the 30 deg/s rate limit, and moves it by 1.5 deg RMS, which the slowest vehicles, trimmed
+within about 1.3 deg of the fin limit, do not have to spare (`benchmarks/results/sixdof_noise_holds.json`)."""
 SIXDOF_MAX_ITERATIONS = 5
 """Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
 are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its
-fleet with 9 tangents (about 25 s here)."""
+fleet with 15 tangents (5 to 50 s an iteration here, line searches included)."""
 
 
 PLANT_DEFAULTS: dict[str, dict[str, Any]] = {

@@ -86,8 +86,8 @@ def test_bad_values_are_refused_by_name(values, order, match):
         dynamic_cascade(values, order, DT)
 
 
-def test_its_filter_states_are_held_while_the_fin_is_saturated():
-    cascade = dynamic_cascade(POINT, 2, DT)
+def test_its_filter_states_are_held_while_the_fin_is_saturated_only_where_asked():
+    cascade = dynamic_cascade(POINT, 2, DT, hold_filter=True)
     state = cascade.init(jnp.float64)
     state, *_ = cascade.command(state, 1.0, 0.0, 0.1, 0.05, None)
     held = state._replace(saturated=jnp.ones(()))
@@ -97,7 +97,9 @@ def test_its_filter_states_are_held_while_the_fin_is_saturated():
     assert np.max(np.abs(np.asarray(moving.pitch - state.pitch))) > 1e-3
     # The shortfall sets the weight as the depth loop's hold does.
     assert float(cascade.applied(state, jnp.asarray(0.01)).saturated) == 1.0
-    assert float(dynamic_cascade(POINT, 2, DT, anti_windup=False).applied(state, jnp.asarray(0.01)).saturated) == 0.0
+    assert float(dynamic_cascade(POINT, 2, DT).applied(state, jnp.asarray(0.01)).saturated) == 0.0
+    free, *_ = dynamic_cascade(POINT, 2, DT).command(held, 3.0, 0.0, -0.2, 0.3, None)
+    np.testing.assert_allclose(free.pitch, moving.pitch, rtol=1e-15, atol=0)
 
 
 needs_kernel = pytest.mark.skipif(not native.LOADED, reason=native.UNAVAILABLE_REASON)
@@ -117,7 +119,7 @@ def test_the_kernels_fly_it_as_the_scan_does(plant, order):
         point = (0.111, 2.829, 0.0498, 10.87, 0.1934, 0.0539, 2.5317, -1.6678, 1.7411)
     if order == 4:  # a second section of its own poles
         point = point + (3.0, 0.4, -0.1, 0.2, 0.05, -0.1)
-    cascade = dynamic_cascade(point, order, DT)
+    cascade = dynamic_cascade(point, order, DT, hold_filter=True)
     delay, fold = fleet_delay_line(vehicles, scenario), cost_fold(scenario)
     assert native.why_not(vehicles, cascade, scenario, delay, fold) is None
     scan = fleet_costs(vehicles, cascade, scenario, delay, fold, "scan")

@@ -18,7 +18,7 @@ from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
 DT = 0.05
-SIXDOF_DYNAMIC = (0.06190, 1.17530, 0.03800, 7.30900, 0.11950, -0.15130, 0.54340, -0.10120, 2.22430)
+SIXDOF_DYNAMIC = (0.074282, 0.86833, 0.046384, 22.57, 0.47453, -0.023623, 0.36736, 1.5041, 0.51605, 8.7143, 0.27943, -0.045168, 0.42771, -1.2398, 0.67209)
 """The default 6-DOF tune's dynamic controller, to 4 digits (benchmarks/results/tuning/sixdof-dynamic/result.json)."""
 
 
@@ -131,8 +131,8 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     # The default 6-DOF PD's point with its measured rate through a 0.05 s low-pass (one controller state).
     pytest.param(gains_cascade(0.0842, 1.067, 0.0572, rate_filter=0.05, dt=DT), 0.0842, (2.4, 2.8),
                  marks=pytest.mark.slow),
-    # The default 6-DOF tune's dynamic controller (benchmarks/results/tuning/sixdof-dynamic): Ms 1.86 on the nominal.
-    pytest.param(dynamic_cascade(SIXDOF_DYNAMIC, 2, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0), marks=pytest.mark.slow),
+    # The default 6-DOF tune's dynamic controller (benchmarks/results/tuning/sixdof-dynamic): Ms 1.83 on the nominal.
+    pytest.param(dynamic_cascade(SIXDOF_DYNAMIC, 4, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0), marks=pytest.mark.slow),
 ], ids=["pd-rate", "gains-k_theta-0", "gains-rate-filter", "dynamic"])
 def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
     """The full model at trim (`remus_jax.plants.flight_model`) against an independent one: central differences
@@ -262,11 +262,11 @@ def test_the_disk_margin_bounds_every_classical_margin_on_a_fleet(cascade):
 
 @pytest.mark.parametrize("cascade", [gains_cascade(0.21, 0.42, 0.273), h2_cascade(REMUS_NOMINAL, 3.0, 8.0, DT)],
                          ids=["rate-pd", "h2"])
-def test_the_noise_fin_rate_is_the_simulated_rms_fin_rate(cascade):
-    """The linearised loop's RMS fin rate under the deployment's sensor noise (`noise_fin_rate`) against a long
-    noisy run of the nominal vehicle with no limit and no command: the run's RMS applied fin rate over 20,000 s
-    (a sampling error of about 1 %) agrees within 5 % (the integral stops at 0.9 of the Nyquist frequency, the
-    run's first seconds settle from rest)."""
+def test_the_noise_fin_rate_and_deflection_are_the_simulated_rms_ones(cascade):
+    """The linearised loop's RMS fin rate and fin deflection under the deployment's sensor noise (`noise_fin_rate`,
+    `noise_fin`) against a long noisy run of the nominal vehicle with no limit and no command: the run's RMS applied
+    fin rate and fin (about its mean) over 20,000 s (a sampling error of about 1 %) agree within 5 % (the integral
+    stops at 0.9 of the Nyquist frequency, the run's first seconds settle from rest)."""
     from remus_jax.scenario import DEPLOYMENT, Scenario
     from remus_jax.simulate import simulate
 
@@ -275,5 +275,7 @@ def test_the_noise_fin_rate_is_the_simulated_rms_fin_rate(cascade):
                         noise_rate=DEPLOYMENT.noise_rate)
     run = simulate(REMUS_NOMINAL, cascade, scenario)
     simulated = np.degrees(np.sqrt(np.mean(np.asarray(run.fin_rate)[200:] ** 2)))
-    linear = float(vehicle_margins(REMUS_NOMINAL, controller_responses(cascade, DT, margin_omega(DT))).noise_fin_rate_deg_s)
-    assert linear == pytest.approx(simulated, rel=0.05)
+    margins = vehicle_margins(REMUS_NOMINAL, controller_responses(cascade, DT, margin_omega(DT)))
+    assert float(margins.noise_fin_rate_deg_s) == pytest.approx(simulated, rel=0.05)
+    fin = np.asarray(run.delta_s)[200:]
+    assert float(margins.noise_fin_deg) == pytest.approx(np.degrees(np.std(fin)), rel=0.05)

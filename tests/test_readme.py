@@ -355,7 +355,7 @@ def test_the_6dof_shortfall_row_is_the_default_6dof_tune():
     pd = {goal["name"]: goal for goal in result("tune_time.json")["runs"]["nonlinear cold"]["goals"]}
     pd_lost = result("tune_time.json")["runs"]["nonlinear cold"]["held_out"]["losing_depth"]["count"]
     (row,) = [r for r in rows("| question | answer") if r[0] == "What does the 6-DOF tune not achieve?"]
-    assert run["controller"] == "dynamic" and not run["feasible"] and not goals["ms"]["met"]
+    assert run["controller"] == "dynamic4" and not run["feasible"] and not goals["ms"]["met"]
     lost = goals["vehicles losing their depth under noise"]["held_out"]
     assert (f"its worst held-out Ms is {goals['ms']['held_out']:.2f} and PM {goals['phase_margin_deg']['held_out']:.1f} "
             f"deg, where the rate-PD's (`--controller pd`) are {pd['ms']['held_out']:.2f} and "
@@ -514,24 +514,26 @@ def test_the_heave_velocity_table_is_its_probe_file():
 
 
 def test_the_dynamic_controllers_6dof_goals_table_is_its_result():
-    table = rows("| goal | bound | dynamic, train | dynamic, held-out |")
+    table = rows("| goal | bound | order 4, train | order 4, held-out | order 2, held-out |")
     goals = {row["name"]: row for row in result("tuning/sixdof-dynamic/result.json")["constraints"]["goals"]}
+    second = {row["name"]: row for row in result("tuning/sixdof-dynamic2/result.json")["constraints"]["goals"]}
     names = {"Ms": "ms", "phase margin": "phase_margin_deg", "delay margin": "delay_margin_s",
              "noise's RMS fin rate": "noise_fin_rate_deg_s", "decay rate": "decay_rate_per_s",
              "holdable vehicles that do not settle, noise-free": "holdable vehicles that do not settle",
              "vehicles that lose their depth under the noise": "vehicles losing their depth under noise"}
     assert len(table) == len(names)
-    for goal, bound, train, held, _ in table:
+    for goal, bound, train, held, held_second, _ in table:
         row = goals[names[goal]]
-        assert number(bound) == pytest.approx(row["bound"])
-        for cell, value in ((train, row["train"]), (held, row["held_out"])):
+        assert number(bound) == pytest.approx(row["bound"]) == second[names[goal]]["bound"]
+        for cell, value in ((train, row["train"]), (held, row["held_out"]),
+                            (held_second, second[names[goal]]["held_out"])):
             digits = len(cell.split(".")[1]) if "." in cell else 0
             assert number(cell) == pytest.approx(value, abs=0.51 * 10 ** -digits)
 
 
 def test_the_dynamic_controllers_fleet_table_is_sixdof_fleet_json():
     table = rows("| change | guided: settle | tumbled | worst vehicle's overshoot |")
-    entry = FLEET["dynamic (tuned)"]
+    entry = FLEET["dynamic4 (tuned)"]
     assert len(table) == 3
     for change, settle, tumbled, overshoot, band, rate, bare in table:
         guided, noisy, step = (entry[command][change] for command in ("guided", "noisy", "step"))
@@ -543,3 +545,23 @@ def test_the_dynamic_controllers_fleet_table_is_sixdof_fleet_json():
         assert number(rate) == pytest.approx(noisy["fin_rate_rms_deg_s"]["max"], abs=0.051)
         settled, tumbles = (int(part) for part in bare.split(","))
         assert settled == round(step["stable_fraction"] * step["n"]) and tumbles == step["tumbled"]
+
+
+def test_the_noise_holds_figures_are_sixdof_noise_holds_json():
+    points = result("sixdof_noise_holds.json")["points"]
+    tuned = points["benchmarks/results/tuning/sixdof-dynamic/result.json"]["variants"]
+    alone = points["benchmarks/results/sixdof-margins-only/dynamic4/point.json"]["variants"]
+    slow = "U < 0.92 of nominal"
+    text = " ".join(README.split())
+    assert (f"and {alone['as tuned']['margin_plants']['noise_fin_deg']:.1f} deg RMS of fin, which lost "
+            f"{alone['as tuned'][slow]['lost']} of {alone['as tuned'][slow]['n']} slow vehicles' depth against the "
+            f"default point's {tuned['as tuned'][slow]['lost']}") in text
+    assert (f"loses {alone['filter held while the fin falls short']['first 1000']['lost']} of them with its filter "
+            f"held, and {alone['as tuned']['first 1000']['lost']} without") in text
+    assert (f"(g_z x 1.2: {tuned['g_z x 1.2'][slow]['lost']} of the {tuned['g_z x 1.2'][slow]['n']} slow ones lost "
+            f"instead of {tuned['as tuned'][slow]['lost']}), at a worst Ms of "
+            f"{tuned['g_z x 1.2']['margin_plants']['ms']:.2f}") in text
+    assert (f"by {alone['as tuned']['margin_plants']['noise_fin_deg']:.2f} deg RMS (`noise_fin_deg`, the worst margin "
+            f"plant), against {tuned['as tuned']['margin_plants']['noise_fin_deg']:.2f} deg") in text
+    assert (f"the margins-only point loses {alone['as tuned'][slow]['lost']} under the noise and the default tune's "
+            f"point {tuned['as tuned'][slow]['lost']}") in text

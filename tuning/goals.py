@@ -56,6 +56,9 @@ class Goals:
             the linearised loop (`remus_jax.analysis.margins.noise_fin_rate`), mostly the rate gyro's through the fin
             law's high-frequency gain on q. Off by default; on in a 6-DOF tune (`experiments.tune_config`), where a
             loop tuned for its margins alone drives the fin toward its 30 deg/s rate limit on noise.
+        noise_fin_deg: the largest RMS fin deflection [deg] the same noise puts on the fin
+            (`remus_jax.analysis.margins.noise_fin`): what it takes from the fin's reserve beside the trim. Off by
+            default; on in a 6-DOF tune, whose slowest vehicles trim within about 1.3 deg of the fin limit.
         decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
             (`remus_jax.analysis.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
             modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
@@ -70,6 +73,7 @@ class Goals:
     depth_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
     disk_margin: float | None = _goal(None, ">=", "classical")
     noise_fin_rate_deg_s: float | None = _goal(None, "<=", "classical")
+    noise_fin_deg: float | None = _goal(None, "<=", "classical")
     decay_rate_per_s: float | None = _goal(None, ">=", "decay")
     slack: float = 0.01
 

@@ -26,6 +26,8 @@ sample of delay). On a log frequency grid this gives, per vehicle:
 - `noise_to_fin_depth`: max |C_e C1 / (1 + L)| [rad/m], depth-measurement noise to fin;
 - `noise_fin_rate_deg_s`: the RMS fin rate the deployment's sensor noise puts on the fin through the loop
   (`noise_fin_rate`), mostly the rate gyro's through the fin law's high-frequency gain on q;
+- `noise_fin_deg`: the RMS fin deflection the same noise puts on the fin (`noise_fin`): what it takes from the
+  fin's reserve beside the trim, which the slowest vehicles, trimmed near the limit, do not have to spare;
 - `disk_margin`: the symmetric disk margin alpha, simultaneous gain and phase variations at the fin
   (`remus_jax.analysis.disk`).
 
@@ -70,6 +72,7 @@ class Margins(NamedTuple):
     noise_to_fin_depth: jax.Array
     disk_margin: jax.Array
     noise_fin_rate_deg_s: jax.Array
+    noise_fin_deg: jax.Array
 
 
 class ControllerResponses(NamedTuple):
@@ -252,7 +255,7 @@ def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = F
     pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
     return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L),
-                   noise_fin_rate(responses, sensitivity))
+                   noise_fin_rate(responses, sensitivity), noise_fin(responses, sensitivity))
 
 
 def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> jax.Array:
@@ -264,10 +267,23 @@ def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> ja
     frequency with |T_i| held at its last value (exact for a fin law flat there, as a static gain is), where
     |1 - e^{-j W}|^2 = 2 - 2 cos W is largest."""
     omega, dt = responses.omega, responses.dt
-    weight = (jnp.abs(responses.hold) * omega) ** 2  # |1 - e^{-j omega dt}|^2 / dt^2
     top = omega[-1]
     # int_top^{pi/dt} (2 - 2 cos(omega dt)) / dt^2 d omega
     tail = (2.0 * (jnp.pi / dt - top) + 2.0 * jnp.sin(top * dt) / dt) / dt**2
+    return _noise_rms(responses, sensitivity, (jnp.abs(responses.hold) * omega) ** 2, tail)
+
+
+def noise_fin(responses: ControllerResponses, sensitivity: jax.Array) -> jax.Array:
+    """The RMS fin deflection [deg] the deployment's sensor noise puts on the fin through the loop:
+    `noise_fin_rate`'s sum without the difference's weight, sigma_i^2 (1/pi) int_0^pi |T_i|^2 dW."""
+    omega, dt = responses.omega, responses.dt
+    return _noise_rms(responses, sensitivity, jnp.ones_like(omega), jnp.pi / dt - omega[-1])
+
+
+def _noise_rms(responses: ControllerResponses, sensitivity: jax.Array, weight: jax.Array, tail) -> jax.Array:
+    """sqrt(sum_i sigma_i^2 (dt/pi) int_0^{pi/dt} |T_i|^2 weight d omega) in degrees, over the three sensors; `tail`
+    is the weight's integral from the grid's top to the Nyquist frequency (|T_i| held there)."""
+    omega, dt = responses.omega, responses.dt
     paths = ((DEPLOYMENT.noise_pitch, responses.pitch_weight * responses.pitch_error),
              (DEPLOYMENT.noise_depth, responses.pitch_error * responses.depth),
              (DEPLOYMENT.noise_rate, responses.pitch_rate))
@@ -276,7 +292,6 @@ def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> ja
         gain = jnp.abs(path * sensitivity) ** 2
         variance = variance + sigma**2 * (jnp.trapezoid(gain * weight, omega) + gain[-1] * tail)
     return jnp.degrees(jnp.sqrt(variance * dt / jnp.pi))
-
 
 
 @jax.jit
@@ -354,4 +369,5 @@ def worst_margins(margins: Margins) -> dict[str, jax.Array]:
         "noise_to_fin_depth": jnp.max(margins.noise_to_fin_depth),
         "disk_margin": jnp.min(margins.disk_margin),
         "noise_fin_rate_deg_s": jnp.max(margins.noise_fin_rate_deg_s),
+        "noise_fin_deg": jnp.max(margins.noise_fin_deg),
     }

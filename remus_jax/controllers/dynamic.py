@@ -25,9 +25,13 @@ omega > 0 and zeta > 0 keep every pole in the left half plane, so the Tustin-sam
 inside the unit circle by construction, whatever values the search visits; the numerators enter linearly.
 At dc = hf = 0 the filter is zero and the controller is the rate-PD exactly, the point a tune starts from.
 
-Anti-windup: the filter's states are held while the fin is saturated or rate-limited (conditional integration,
-as the H2 depth loop's integrator is; `remus_jax.controllers.cascade.Cascade.command`): no state moves on an
-error the fin cannot answer. The filter is stable, so unsaturated nothing changes.
+Anti-windup: the controller holds no integrator (the depth loop is proportional), and its filter is stable, so
+its states stay bounded while the fin is saturated and nothing winds up. Holding them there (conditional
+integration, `hold_filter=True`, as the H2 depth loop's integrator is held) is not the default, because it breaks the
+controller under the deployment's sensor noise: the gyro's noise rate-limits the fin many times a second, each time
+the filter freezes, and the lead the loop was tuned with is gone. Flown on the first 1000 held-out 6-DOF vehicles
+in the deployment scenario, an order-4 point lost 198 of them with its filter held and none without
+(docs/sixdof.md, "A dynamic controller").
 """
 
 from __future__ import annotations
@@ -76,8 +80,9 @@ def _section(size: int, values) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     return A, B, jnp.stack([one, zero])
 
 
-def dynamic_cascade(values, order: int, dt: float, *, anti_windup: bool = True) -> Cascade:
-    """The dynamic controller at `values` (`knob_names(order)` order), sampled by Tustin at `dt`.
+def dynamic_cascade(values, order: int, dt: float, *, hold_filter: bool = False) -> Cascade:
+    """The dynamic controller at `values` (`knob_names(order)` order), sampled by Tustin at `dt`; `hold_filter`
+    holds the filter's states while the last fin fell short of its command (see the module notes: off by default).
 
     Raises:
         RemusValueError: a value is not finite, a pole's omega or zeta is not > 0, or the order is not in `ORDERS`.
@@ -113,7 +118,7 @@ def dynamic_cascade(values, order: int, dt: float, *, anti_windup: bool = True) 
     D = jnp.stack([-jnp.ones_like(g_q), g_q])
     sampled = tustin(A, B, C, D, dt)
     pitch = LinearController(sampled.A, sampled.B, sampled.C, sampled.D,
-                             hold=jnp.ones((n,), dtype) if anti_windup else None, uses_rate=True)
+                             hold=jnp.ones((n,), dtype) if hold_filter else None, uses_rate=True)
     return Cascade(pitch=pitch, depth=p_depth(-g_z), pitch_weight=g_theta, dt=dt)
 
 

@@ -206,11 +206,13 @@ def _dynamic_knob(name: str) -> Knob:
 
 
 DYNAMIC_BOX = {"g_theta": (0.01, 1.0, False), "g_q": (0.01, 30.0, True), "g_z": (0.02, 10.0, True),
-               "omega": (0.05, 20.0, True), "zeta": (0.1, 5.0, True), "gain": (-4.0, 4.0, False)}
+               "omega": (0.05, 30.0, True), "zeta": (0.1, 5.0, True), "gain": (-10.0, 10.0, False)}
 """The dynamic controller's default box, by knob kind (lower, upper, log scale): the loop gains as the PD tune's, but
 the depth gain g_z from 0.02 rad/m (the margins at the fin input and the noise improve as the depth loop opens, so a
 search on them alone drifts there, to a vehicle that no longer holds its depth: 0.003 rad/m was found), the sections'
-poles from 0.05 to 20 rad/s, and their numerators' gains within +-4."""
+poles from 0.05 to 30 rad/s (a roll-off above the lead, short of the 63 rad/s Nyquist frequency at dt = 0.05 s), and
+their numerators' gains within +-10 (a lead and a roll-off in one fin law need gains past 6 in the sections that
+cancel each other's high-frequency part)."""
 
 
 def dynamic_family(order: int) -> Family:
@@ -219,7 +221,8 @@ def dynamic_family(order: int) -> Family:
     bounds = [DYNAMIC_BOX.get(name, DYNAMIC_BOX.get(name.rsplit("_", 1)[0], DYNAMIC_BOX["gain"])) for name in names]
 
     def build(values, design, dt, plant, anti_windup):
-        return dynamic_cascade([values[name] for name in names], order, dt, anti_windup=anti_windup)
+        # No integrator, a stable filter: nothing winds up, and the filter is not held (`dynamic`'s notes).
+        return dynamic_cascade([values[name] for name in names], order, dt)
 
     search = Search(names, tuple(log for _, _, log in bounds), tuple(low for low, _, _ in bounds),
                     tuple(high for _, high, _ in bounds),
