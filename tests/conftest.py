@@ -75,10 +75,15 @@ def pytest_xdist_auto_num_workers(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    """The tests that read the session's tiny tune run on one worker (`--dist loadgroup`), so it runs once."""
+    """The tests that read the session's tiny tune run on one worker (`--dist loadgroup`), so it runs once; so do a
+    module's tests that share one of its module-scoped fixtures (a trimmed 6-DOF vehicle takes seconds to build)."""
     for item in items:
         if "tiny_tune" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("tiny_tune"))
+            continue
+        definitions = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+        if any(definition.scope == "module" for chain in definitions.values() for definition in chain):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(autouse=True)

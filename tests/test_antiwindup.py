@@ -27,6 +27,7 @@ def step(step_m, **limits):
                     **limits)
 
 
+@pytest.mark.slow
 def test_without_limits_the_anti_windup_forms_are_todays_controllers_bit_for_bit():
     # The paper's scenario, unlimited: the IMC correction and the back-calculation are exactly zero.
     scenario = Scenario(dt=DT)
@@ -37,6 +38,7 @@ def test_without_limits_the_anti_windup_forms_are_todays_controllers_bit_for_bit
             np.testing.assert_array_equal(np.asarray(getattr(guarded, field)), np.asarray(getattr(plain, field)))
 
 
+@pytest.mark.slow
 def test_limits_that_never_bind_change_nothing_either():
     # A 1 m step needs at most 16 deg of fin and 75 deg of pitch command (the PD's gamma): 80 deg limits never act.
     scenario = step(1.0, fin_limit=math.radians(80), pitch_command_limit=math.radians(80))
@@ -99,6 +101,7 @@ def is_stable_run(trajectory):
     return float(np.ptp(np.asarray(trajectory.e_z)[-1200:])) < 0.05
 
 
+@pytest.mark.slow
 def test_nonlinear_plant_unlimited_is_unchanged_by_anti_windup():
     scenario = Scenario(dt=DT, horizon=60.0, reference_depth=0.05, pitch_disturbance=0.0, depth_disturbance=0.0)
     flying = nonlinear.fly(REMUS_NOMINAL)
@@ -108,6 +111,7 @@ def test_nonlinear_plant_unlimited_is_unchanged_by_anti_windup():
     np.testing.assert_array_equal(np.asarray(runs[0].z), np.asarray(runs[1].z))
 
 
+@pytest.mark.slow
 def test_vehicles_that_cannot_hold_depth_are_the_ones_the_closed_form_names():
     # The paper's 1 rad pitch disturbance with the 13.6 deg fin: steady fin = M_theta d / M_ds.
     scenario = Scenario(dt=0.1, horizon=900.0, pitch_disturbance_time=100.0, depth_disturbance=0.0,

@@ -49,6 +49,7 @@ def test_simulate_with_overrides(tmp_path, capsys):
     assert record["metrics"]["ise_depth"] > 0
 
 
+@pytest.mark.slow
 def test_tau_flag_sets_vehicle_and_design(tmp_path, capsys):
     status, _, _ = run(["simulate", "--tau", 0.25, "--dt", 0.05, "--out", tmp_path], capsys)
     assert status == 0
@@ -102,6 +103,7 @@ def test_config_file_is_applied(tmp_path, capsys):
     assert np.max(np.abs(np.load(tmp_path / "trajectory.npz")["delta_s"])) <= np.radians(13.6) + 1e-9
 
 
+@pytest.mark.slow
 def test_deployment_scenario_and_limits_from_the_command_line(tmp_path, capsys):
     argv = ["simulate", "--scenario", "deployment", "--dt", 0.1, "--horizon", 500, "--out", tmp_path]
     status, _, _ = run(argv, capsys)

@@ -131,6 +131,7 @@ def test_nonpositive_performance_degrees_are_refused(lam, lam_bar, fragment):
         h2_cascade(REMUS_NOMINAL, lam, lam_bar, 0.01)
 
 
+@pytest.mark.slow
 def test_the_loop_gain_form_is_the_rate_pd_and_stays_regular_at_no_pitch_feedback():
     """gains_cascade(Kp, Kp tau_d, -Kp gamma) runs the rate-PD cascade's fin law, its pitch command limit
     included (here it binds: 10 deg against gamma e_z of 23 deg at the 1 m step): the same run to rounding.

@@ -106,7 +106,9 @@ needs_kernel = pytest.mark.skipif(not native.LOADED, reason=native.UNAVAILABLE_R
 
 
 @needs_kernel
-@pytest.mark.parametrize("plant, order", [("linear", 2), ("6dof", 2), ("linear", 4), ("6dof", 4)])
+@pytest.mark.parametrize("plant, order", [pytest.param("linear", 2, marks=pytest.mark.slow),
+                                          pytest.param("6dof", 2, marks=pytest.mark.slow), ("linear", 4),
+                                          pytest.param("6dof", 4, marks=pytest.mark.slow)])
 def test_the_kernels_fly_it_as_the_scan_does(plant, order):
     """The second- and fourth-order controllers on the kernels (shapes (2, 0, 0) and (4, 0, 0)) against the scan,
     through the fin's limits (its held states), on the depth plane and on the 6-DOF vehicle."""

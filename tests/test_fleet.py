@@ -90,6 +90,7 @@ def test_batch_costs_equal_single_runs_and_chunking_does_not_matter():
         assert whole["ise"][i] == pytest.approx(single_ise(take(vehicles, i), cascade, SHORT), rel=1e-10)
 
 
+@pytest.mark.slow
 def test_uncertain_delay_uses_each_vehicles_own_delay():
     uncertainty = dict(PAPER_UNCERTAINTY) | {"tau": Spread(0.1)}
     vehicles = sample_vehicles(uncertainty, REMUS_NOMINAL, jax.random.key(2), 6)
@@ -113,6 +114,7 @@ def test_a_vehicle_that_settles_noise_free_but_wanders_under_the_noise_is_counte
     assert summary["depth_band_m"]["max"] == 2.5
 
 
+@pytest.mark.slow
 def test_unstable_vehicles_are_flagged_and_excluded():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 8)
     # A reversed stern plane makes the loop's feedback positive: that vehicle diverges.
@@ -144,6 +146,7 @@ def test_unstable_vehicles_are_flagged_and_excluded():
     assert np.isfinite(float(jax.jit(jax.grad(masked_mean))(10.2)))
 
 
+@pytest.mark.slow
 def test_grid_over_controller_settings():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(4), 3)
     lams = jnp.array([6.0, 10.2])
@@ -180,6 +183,7 @@ def test_sharded_run_matches_unsharded(tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "sharded.npy"), unsharded, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_frequency_responses_match_python_control():
     dt, lam, lb = 0.01, 10.2, 15.8
     omega = np.logspace(-3, 1.5, 60)

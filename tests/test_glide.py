@@ -29,6 +29,7 @@ def nominal():
     return jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], fly(REMUS_NOMINAL, NonlinearPlant()))
 
 
+@pytest.mark.slow
 def test_glides_are_equilibria_and_scipy_finds_the_same(nominal):
     rates = jnp.array([0.0, 0.05, 0.1, 0.15, -0.2])
     descents = steady_glides(nominal.params, Trim(nominal.x0, nominal.inputs0), rates[:4])
@@ -54,6 +55,7 @@ def test_glides_are_equilibria_and_scipy_finds_the_same(nominal):
         np.testing.assert_allclose(solution[5:], np.asarray(inputs), atol=1e-7)
 
 
+@pytest.mark.slow
 def test_descending_slows_the_vehicle_and_needs_more_nose_up_fin(nominal):
     """Thrust drives the 7 N of buoyancy down the path: speed falls and, up to 0.15 m/s, the stern
     plane goes further from 0 (nose up) as the descent steepens."""
@@ -63,6 +65,7 @@ def test_descending_slows_the_vehicle_and_needs_more_nose_up_fin(nominal):
     assert speed[0] < float(nominal.x0[0, 0]) and fin[0] < float(nominal.inputs0[0, 0]) < 0
 
 
+@pytest.mark.slow
 def test_the_envelope_ends_where_the_fin_runs_out_or_no_glide_exists(nominal):
     envelope = glide_envelope(nominal, REMUS_FIN_LIMIT)
     fastest = float(envelope["descent"][0])
@@ -91,6 +94,7 @@ def test_the_slowest_corner_descends_least_and_every_corner_is_held():
     assert glide_envelope(slow_vehicle, np.radians(20.0))["descent"][0] > 3 * slow["descent"][0]
 
 
+@pytest.mark.slow
 def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_it_settles():
     """The slowest corner under a bare 5 m step: the loop pitches it down past what its fin can pull
     out of, and it sinks with the fin at its nose-up limit. Ramped at a fixed 0.02 m/s (no pace), inside its
@@ -110,6 +114,7 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
     assert stable and depth == pytest.approx(5.0, abs=0.01) and abs(fin) < REMUS_FIN_LIMIT
 
 
+@pytest.mark.slow
 def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_plant():
     """`NonlinearPlant.holdable`: the slowest corner holds no steady 0.05 m/s descent within the fin (its glide
     envelope ends at 0.025 m/s, `test_the_slowest_corner_descends_least_and_every_corner_is_held`), so no
@@ -127,6 +132,7 @@ def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_
     assert plant.holdable(pair, DEPLOYMENT.replace(reference_rate=0.05, fin_limit=None)) is None
 
 
+@pytest.mark.slow
 def test_a_6dof_tune_reports_the_vehicles_that_cannot_follow_its_guidance():
     from experiments.tune_config import TuneConfig
     from experiments.tune_fleet import Fleet, authority_report

@@ -33,6 +33,7 @@ def flown(vehicle, scenario):
     return rollout_jit(one, PD, scenario, fleet_delay_line(jax.tree_util.tree_map(jnp.atleast_1d, vehicle), scenario))
 
 
+@pytest.mark.slow
 def test_a_vehicle_with_fin_to_spare_keeps_the_full_rate():
     """The nominal vehicle trims at 9.3 deg and never comes within 2 deg of the limit: its command is the fixed
     ramp's, to rounding (the paced one adds a step at a time)."""
@@ -45,6 +46,7 @@ def test_a_vehicle_with_fin_to_spare_keeps_the_full_rate():
     np.testing.assert_allclose(paced.z, fixed.z, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_slowest_corner_dives_on_a_fixed_ramp_and_settles_on_a_paced_one():
     """At 0.05 m/s the slowest corner is asked for twice its envelope: it runs out of fin and dives. Paced within
     2 deg of the limit, the same controller takes it to 5 m without reaching the fin limit. It trims at 13.17
@@ -64,6 +66,7 @@ def test_the_slowest_corner_dives_on_a_fixed_ramp_and_settles_on_a_paced_one():
     assert np.all(steps >= 0) and np.all(steps <= 0.05 * RAMP.dt + 1e-15)
 
 
+@pytest.mark.slow
 def test_the_paced_guidance_makes_the_slowest_corner_holdable():
     """`NonlinearPlant.holdable` under pacing asks only for the glides the pace asks for: the slowest corner, not
     holdable at a fixed 0.05 m/s, is holdable paced; and the report says the rate is paced."""

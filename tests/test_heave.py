@@ -65,6 +65,7 @@ def python_control_radius(plant, cascade, dt, steps):
     return float(np.max(np.abs(loop.poles())))
 
 
+@pytest.mark.slow
 def test_spectral_radius_matches_python_control_on_both_models(nominal):
     _, four = nominal
     three = depth_plane_model(REMUS_NOMINAL)
@@ -75,7 +76,7 @@ def test_spectral_radius_matches_python_control_on_both_models(nominal):
         assert ours == pytest.approx(python_control_radius(plant, cascade, DT, STEPS), abs=1e-9)
 
 
-@pytest.mark.parametrize("folder", ["sixdof-h2_heave", "sixdof-pd"])
+@pytest.mark.parametrize("folder", [pytest.param("sixdof-h2_heave", marks=pytest.mark.slow), "sixdof-pd"])
 def test_the_recorded_6dof_tunes_hold_the_4_state_model_as_python_control_finds(nominal, folder):
     """The knobs `remus-jax tune --plant nonlinear` recorded (benchmarks/results/tuning): the closed loop on
     the nominal vehicle's 4-state model is stable at tau = 0.4 s, by our matrix and by python-control's
@@ -119,6 +120,7 @@ def test_without_heave_and_sas_the_design_is_the_papers_cascade_exactly():
         np.testing.assert_allclose(np.asarray(mine), np.asarray(theirs), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_margins_of_a_linear_plant_are_the_depth_plane_margins_on_the_3_state_model():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 6)
     cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT)
@@ -128,7 +130,7 @@ def test_margins_of_a_linear_plant_are_the_depth_plane_margins_on_the_3_state_mo
         np.testing.assert_allclose(np.asarray(ours), np.asarray(reference), rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("step_m", [1.0, 5.0])
+@pytest.mark.parametrize("step_m", [1.0, pytest.param(5.0, marks=pytest.mark.slow)])
 def test_the_heave_aware_cascade_flies_the_6dof_vehicle_with_the_fin_limit(nominal, step_m):
     vehicle, four = nominal
     scenario = Scenario(dt=DT, horizon=400.0, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0,
@@ -145,6 +147,7 @@ def test_the_heave_aware_cascade_flies_the_6dof_vehicle_with_the_fin_limit(nomin
     assert not bool(is_stable(trajectory_costs(paper, scenario)))
 
 
+@pytest.mark.slow
 def test_the_stabilising_sweep_finds_a_start_stable_on_every_model(nominal):
     vehicle, four = nominal
     problem = Problem(FAMILIES["h2_heave"], REMUS_NOMINAL, four)

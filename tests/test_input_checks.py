@@ -1,6 +1,7 @@
 """Input that used to run silently wrong or end in a traceback: odd configuration files, a viewer URL with a
 bad port, depth changes that never arrive, a mixed uncertainty set, and misuse of the Python API."""
 
+import functools
 import math
 import os
 import time
@@ -76,6 +77,7 @@ def test_the_ramp_check_names_the_slowest_rate_and_the_horizon_that_would_do():
         scenario.replace(reference_rate=5.0 / 4000.0)
 
 
+@pytest.mark.slow
 def test_a_paced_change_that_the_guidance_never_completes_is_not_settled():
     # The 5 deg pitch offset from t = 0 holds the fin at about 0.84 deg against a 0.9 deg limit paced within
     # 0.85 deg: the pace is about 0.07, so the 5 m change has covered about 1.6 m when the settling window
@@ -107,7 +109,12 @@ def test_uncertain_flags_merge_into_a_files_set_and_replace_the_papers(tmp_path)
 
 
 SCENARIO = Scenario(dt=0.05, horizon=20.0, pitch_disturbance=0.0, depth_disturbance=0.0)
-CASCADE = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.05)
+
+
+@functools.cache
+def _cascade():
+    """The paper's cascade at dt = 0.05 s, built at its first use, not at collection."""
+    return h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.05)
 
 
 def _fleet():
@@ -115,11 +122,11 @@ def _fleet():
 
 
 @pytest.mark.parametrize("call, fragment", [
-    (lambda: simulate("REMUS", CASCADE, SCENARIO), "vehicle = 'REMUS' (str) is not a vehicle"),
-    (lambda: simulate({"U": 1.5}, CASCADE, SCENARIO), "(dict) is not a vehicle"),
+    (lambda: simulate("REMUS", _cascade(), SCENARIO), "vehicle = 'REMUS' (str) is not a vehicle"),
+    (lambda: simulate({"U": 1.5}, _cascade(), SCENARIO), "(dict) is not a vehicle"),
     (lambda: simulate(REMUS_NOMINAL, "h2", SCENARIO), "cascade = 'h2' (str) is not a Cascade"),
-    (lambda: simulate(REMUS_NOMINAL, CASCADE, {"dt": 0.05}), "(dict) is not a Scenario"),
-    (lambda: simulate(_fleet(), CASCADE, SCENARIO), "vehicle is a batch of 4 vehicles"),
+    (lambda: simulate(REMUS_NOMINAL, _cascade(), {"dt": 0.05}), "(dict) is not a Scenario"),
+    (lambda: simulate(_fleet(), _cascade(), SCENARIO), "vehicle is a batch of 4 vehicles"),
     (lambda: simulate(REMUS_NOMINAL, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.01), SCENARIO),
      "the cascade was built at dt = 0.01 s and cannot run at dt = 0.05 s"),
     (lambda: evaluate_fleet(_fleet(), h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.01), SCENARIO),
@@ -128,10 +135,10 @@ def _fleet():
     (lambda: sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, [0, 1], 10), "(list) is not a JAX PRNG key"),
     (lambda: sample_vehicles(PAPER_UNCERTAINTY, _fleet(), jax.random.key(0), 10), "nominal is a batch of 4"),
     (lambda: sample_vehicles(["M_q"], REMUS_NOMINAL, jax.random.key(0), 10), "it takes a mapping of parameter"),
-    (lambda: evaluate_fleet(REMUS_NOMINAL, CASCADE, SCENARIO), "vehicles is one vehicle"),
-    (lambda: evaluate_fleet([REMUS_NOMINAL, REMUS_NOMINAL], CASCADE, SCENARIO), "(list) is not a vehicle"),
-    (lambda: fleet_margins(_fleet(), CASCADE, dt="0.05"), "dt = '0.05' (str) is not allowed; it takes a number"),
-    (lambda: fleet_margins(_fleet(), CASCADE, dt=0.01), "built at dt = 0.05 s and cannot run at dt = 0.01 s"),
+    (lambda: evaluate_fleet(REMUS_NOMINAL, _cascade(), SCENARIO), "vehicles is one vehicle"),
+    (lambda: evaluate_fleet([REMUS_NOMINAL, REMUS_NOMINAL], _cascade(), SCENARIO), "(list) is not a vehicle"),
+    (lambda: fleet_margins(_fleet(), _cascade(), dt="0.05"), "dt = '0.05' (str) is not allowed; it takes a number"),
+    (lambda: fleet_margins(_fleet(), _cascade(), dt=0.01), "built at dt = 0.05 s and cannot run at dt = 0.01 s"),
 ])
 def test_misuse_of_the_public_functions_names_the_argument_and_what_it_takes(call, fragment):
     with pytest.raises(RemusValueError) as error:
@@ -143,5 +150,5 @@ def test_a_cascade_of_static_gains_runs_at_any_step_and_a_built_one_at_its_own()
     from remus_jax.controllers.pd import gains_cascade
 
     assert gains_cascade(0.3, 0.9, 0.1).dt is None
-    assert CASCADE.dt == 0.05
-    assert np.all(np.isfinite(simulate(REMUS_NOMINAL, CASCADE, SCENARIO).z))
+    assert _cascade().dt == 0.05
+    assert np.all(np.isfinite(simulate(REMUS_NOMINAL, _cascade(), SCENARIO).z))

@@ -86,7 +86,8 @@ def _calls_lapack(function, theta) -> bool:
     return "lapack" in text.lower()
 
 
-@pytest.mark.parametrize("name", ["h2_heave", pytest.param("pd", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["h2_heave", "pd"])
 def test_the_6dof_goals_and_their_tangents_call_no_lapack_kernel(name):
     """The heave-H2 6-DOF tune hung in the first L-BFGS iteration with 32 or more training vehicles: two
     batched LAPACK solves of its frequency responses held both of XLA:CPU's pool threads. The goals (design,

@@ -1,6 +1,8 @@
 """Classical margins at the fin input against python-control's `stability_margins`, disk margins against closed
 forms and the classical margins they bound, and their gradients."""
 
+from functools import partial
+
 import control as ct
 import jax
 import jax.numpy as jnp
@@ -49,12 +51,13 @@ def reference_margins(vehicle, cascade, dt):
 
 
 @pytest.mark.parametrize("cascade", [
-    h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT),
-    h2_cascade(REMUS_NOMINAL, 1.32, 2.28, DT),
-    pd_cascade(DT, derivative="rate"),
-    pd_cascade(DT, 0.2, 1.0, -0.5, derivative="error"),
+    partial(h2_cascade, REMUS_NOMINAL, 10.2, 15.8, DT),
+    pytest.param(partial(h2_cascade, REMUS_NOMINAL, 1.32, 2.28, DT), marks=pytest.mark.slow),
+    partial(pd_cascade, DT, derivative="rate"),
+    pytest.param(partial(pd_cascade, DT, 0.2, 1.0, -0.5, derivative="error"), marks=pytest.mark.slow),
 ], ids=["h2-paper", "h2-aggressive", "pd-rate", "pd-error"])
 def test_margins_agree_with_python_control(cascade):
+    cascade = cascade()  # built here, not at collection
     vehicle = REMUS_NOMINAL.replace(M_q=-5.5, M_ds=-30.0)
     ours = vehicle_margins(vehicle, controller_responses(cascade, DT, margin_omega(DT)))
     reference = reference_margins(vehicle, cascade, DT)
@@ -77,6 +80,7 @@ def test_ms_is_the_inverse_distance_to_minus_one_and_noise_gains_are_peaks():
     assert float(margins.noise_to_fin_pitch) >= float(np.abs(responses.pitch_error[-1])) / 1.5
 
 
+@pytest.mark.slow
 def test_worst_margins_are_over_the_fleet_and_differentiable():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), 64)
 
@@ -102,6 +106,7 @@ def test_worst_margins_are_over_the_fleet_and_differentiable():
         np.testing.assert_allclose(gradients[row], numeric[row], rtol=1e-3, atol=1e-6, err_msg=name)
 
 
+@pytest.mark.slow
 def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     # The 6-DOF vehicles' 4-state models (open-loop unstable: the Munk moment) over the margins' grid.
     from remus_jax.plants.heave import heave_fleet
@@ -125,20 +130,21 @@ def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
 @pytest.mark.parametrize("cascade, weight, ms_range", [
     # A rate-PD that flies the 6-DOF vehicle (Kp, tau_d, gamma) = (0.08718, 11.81, -1.020): on the
     # heave-pitch-surge loop Ms is about 2.3, where the 4-state model says 3.8.
-    (pd_cascade(DT, 0.08718, 11.81, -1.020, derivative="rate"), 1.0, (2.0, 2.6)),
+    (partial(pd_cascade, DT, 0.08718, 11.81, -1.020, derivative="rate"), 1.0, (2.0, 2.6)),
     # The loop-gain form with no pitch feedback (k_theta = 0), which no (Kp, tau_d, gamma) reaches.
-    (gains_cascade(0.0, 0.97, 0.053), 0.0, (1.8, 2.2)),
+    pytest.param(partial(gains_cascade, 0.0, 0.97, 0.053), 0.0, (1.8, 2.2), marks=pytest.mark.slow),
     # The default 6-DOF PD's point with its measured rate through a 0.05 s low-pass (one controller state).
-    pytest.param(gains_cascade(0.0842, 1.067, 0.0572, rate_filter=0.05, dt=DT), 0.0842, (2.4, 2.8),
+    pytest.param(partial(gains_cascade, 0.0842, 1.067, 0.0572, rate_filter=0.05, dt=DT), 0.0842, (2.4, 2.8),
                  marks=pytest.mark.slow),
     # The default 6-DOF tune's dynamic controller (benchmarks/results/tuning/sixdof-dynamic): Ms 1.83 on the nominal.
-    pytest.param(dynamic_cascade(SIXDOF_DYNAMIC, 4, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0), marks=pytest.mark.slow),
+    pytest.param(partial(dynamic_cascade, SIXDOF_DYNAMIC, 4, DT), SIXDOF_DYNAMIC[0], (1.7, 2.0), marks=pytest.mark.slow),
 ], ids=["pd-rate", "gains-k_theta-0", "gains-rate-filter", "dynamic"])
 def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, weight, ms_range):
     """The full model at trim (`remus_jax.plants.flight_model`) against an independent one: central differences
     of the 6-DOF equations in all 12 states, the heading hold closed by hand, the horizontal position kept,
     and the loop's margins by python-control from the state-space responses of theta, z and q, with the
     pitch feedback weighted by hand (`weight`)."""
+    cascade = cascade()  # built here, not at collection
     from remus_jax.analysis.closed_loop import closed_loop_matrix, decay_rate, spectral_radius
     from remus_jax.plants.flight_model import flight_model
     from remus_jax.analysis.margins import plant_margins
@@ -243,9 +249,11 @@ def test_the_disk_margin_of_a_static_gain_and_its_ranges():
     assert disk_ranges(2.5)["gain_high"] == float("inf") and disk_ranges(2.5)["gain_low"] == 0.0
 
 
-@pytest.mark.parametrize("cascade", [h2_cascade(REMUS_NOMINAL, 3.0, 5.0, DT), h2_cascade(REMUS_NOMINAL, 10.2, 15.8, DT),
-                                     pd_cascade(DT, derivative="rate")], ids=["h2", "h2-paper", "pd-rate"])
+@pytest.mark.parametrize("cascade", [partial(h2_cascade, REMUS_NOMINAL, 3.0, 5.0, DT),
+                                     partial(h2_cascade, REMUS_NOMINAL, 10.2, 15.8, DT),
+                                     partial(pd_cascade, DT, derivative="rate")], ids=["h2", "h2-paper", "pd-rate"])
 def test_the_disk_margin_bounds_every_classical_margin_on_a_fleet(cascade):
+    cascade = cascade()  # built here, not at collection
     # Loops that hold every vehicle (a disk margin, like Ms, presumes the nominal closed loop stable).
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 64)
     margins = fleet_margins(vehicles, cascade, DT)
@@ -260,13 +268,15 @@ def test_the_disk_margin_bounds_every_classical_margin_on_a_fleet(cascade):
     assert float(worst_margins(margins)["disk_margin"]) == pytest.approx(float(alpha.min()))
 
 
-@pytest.mark.parametrize("cascade", [gains_cascade(0.21, 0.42, 0.273), h2_cascade(REMUS_NOMINAL, 3.0, 8.0, DT)],
+@pytest.mark.parametrize("cascade", [partial(gains_cascade, 0.21, 0.42, 0.273),
+                                     pytest.param(partial(h2_cascade, REMUS_NOMINAL, 3.0, 8.0, DT), marks=pytest.mark.slow)],
                          ids=["rate-pd", "h2"])
 def test_the_noise_fin_rate_and_deflection_are_the_simulated_rms_ones(cascade):
     """The linearised loop's RMS fin rate and fin deflection under the deployment's sensor noise (`noise_fin_rate`,
     `noise_fin`) against a long noisy run of the nominal vehicle with no limit and no command: the run's RMS applied
     fin rate and fin (about its mean) over 20,000 s (a sampling error of about 1 %) agree within 5 % (the integral
     stops at 0.9 of the Nyquist frequency, the run's first seconds settle from rest)."""
+    cascade = cascade()  # built here, not at collection
     from remus_jax.scenario import DEPLOYMENT, Scenario
     from remus_jax.simulate import simulate
 

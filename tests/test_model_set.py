@@ -38,6 +38,7 @@ def test_a_padded_model_has_the_same_response_from_the_fin():
     assert np.all(np.linalg.eigvals(np.asarray(A))[np.abs(np.linalg.eigvals(np.asarray(A)) + 10.0) < 1e-9].size == 3)
 
 
+@pytest.mark.slow
 def test_each_models_vehicles_have_the_margins_of_their_own_plant():
     config = build_run_config(parser().parse_args(["batch", "--dt", "0.05", "--model", "paper", "--model",
                                                    f"{CRUISE}:2"]))

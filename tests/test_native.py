@@ -145,6 +145,7 @@ def test_the_6dof_kernel_and_the_scan_agree_on_random_cases(seed):
     assert_settled_vehicles_agree(*random_flight(np.random.default_rng(seed)), at_least=6)
 
 
+@pytest.mark.slow
 @needs_kernel
 def test_the_6dof_kernel_paces_a_ramp_by_the_fin_reserve_as_the_scan_does():
     """`Scenario.guidance_reserve`: a reserve of 8 deg slows the ramp of every vehicle trimmed past 5.6 deg of fin
@@ -225,6 +226,7 @@ def sixdof_knob_jacobian(engine: str, samples: int = 8, seed: int = 5, drawn=Non
     return jax.jit(lambda p: jax.vmap(lambda e: jax.jvp(costs, (p,), (e,)), out_axes=(None, 0))(basis))(point)
 
 
+@pytest.mark.slow
 @needs_kernel
 def test_the_6dof_kernels_tangents_agree_with_the_scans_forward_mode():
     # Central differences of the kernel's recursion in float64 against forward-mode AD of the scan. The
@@ -272,6 +274,7 @@ def test_a_6dof_delay_of_fractional_steps_is_left_to_the_scan_and_its_error():
         fleet_costs(vehicles, cascade, scenario, delay, fold, "auto")
 
 
+@pytest.mark.slow
 @needs_kernel
 def test_float32_agrees_to_its_precision():
     jax.config.update("jax_enable_x64", False)
@@ -310,7 +313,9 @@ def knob_jacobian(vehicles, scenario, engine: str, problem: str):
 
 
 @needs_kernel
-@pytest.mark.parametrize("problem", ["h2", "gains", "dynamic", pytest.param("pd", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("problem", [pytest.param("h2", marks=pytest.mark.slow), "gains",
+                                     pytest.param("dynamic", marks=pytest.mark.slow),
+                                     pytest.param("pd", marks=pytest.mark.slow)])
 def test_tangents_agree_with_the_scan_and_with_differences(problem):
     scenario = Scenario(dt=0.05, horizon=300.0, pitch_disturbance_time=100.0, depth_disturbance_time=200.0,
                         fin_limit=REMUS_FIN_LIMIT, pitch_command_limit=float(np.radians(20.0)))
@@ -322,6 +327,7 @@ def test_tangents_agree_with_the_scan_and_with_differences(problem):
     np.testing.assert_allclose(tangents, scan_tangents, rtol=1e-7, atol=1e-9 * float(np.max(scale)))
 
 
+@pytest.mark.slow
 @needs_kernel
 def test_a_tangent_of_the_vehicles_is_carried_by_the_scan():
     scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=60.0, depth_disturbance_time=100.0)

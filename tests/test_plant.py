@@ -75,6 +75,7 @@ def test_fractional_delay_is_exact_for_a_held_step(tau):
         np.testing.assert_allclose(x, expected, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_discretisation_is_differentiable_in_tau_and_coefficients():
     dt = 0.05
 

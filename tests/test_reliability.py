@@ -259,6 +259,7 @@ def test_a_run_stuck_at_the_state_clamp_is_not_stable():
     assert bool(is_stable(settled)) and not bool(is_stable(clamped))
 
 
+@pytest.mark.slow
 def test_fleet_bands_leave_unstable_vehicles_out_and_say_so():
     # A 1.2 s delay with the printed gain: about half this fleet does not settle.
     args = parser().parse_args(["batch", "--set", "tau=1.2", "--design-set", "tau=1.2", "--controller", "h2_printed",

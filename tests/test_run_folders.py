@@ -37,6 +37,7 @@ def test_every_command_refuses_a_folder_that_holds_any_finished_results(tmp_path
     assert fingerprint(tmp_path) == before
 
 
+@pytest.mark.slow
 def test_a_batch_into_its_own_finished_folder_is_refused_and_overwrite_replaces_it(tmp_path, capsys):
     status, _, _ = attempt(["batch", "--samples", "4", *SHORT, "--out", tmp_path], capsys)
     assert status == 0 and (tmp_path / "summary.json").exists()
@@ -88,8 +89,9 @@ def _fail_after(monkeypatch, count):
     monkeypatch.setattr(outputs.os, "fsync", fsync)
 
 
-@pytest.mark.parametrize("command, count", [(["simulate"], 1), (["batch", "--samples", "4"], 1),
-                                            (["batch", "--samples", "4"], 2)])
+@pytest.mark.parametrize("command, count", [(["simulate"], 1),
+                                            pytest.param(["batch", "--samples", "4"], 1, marks=pytest.mark.slow),
+                                            pytest.param(["batch", "--samples", "4"], 2, marks=pytest.mark.slow)])
 def test_a_full_disk_is_one_line_and_leaves_no_partial_results(tmp_path, capsys, monkeypatch, command, count):
     _fail_after(monkeypatch, count)
     status, _, err = attempt([*command, *SHORT[:-2], "--out", tmp_path / "out"], capsys)

@@ -66,8 +66,12 @@ def test_a_ramped_depth_command_matches_python_control_driven_by_the_ramp(depth)
     np.testing.assert_allclose(trajectory.z, expected[0], atol=1e-5)
 
 
-@pytest.mark.parametrize("controller", ["h2", "pd_rate"])
-@pytest.mark.parametrize("vehicle", [REMUS_NOMINAL, OFF_NOMINAL], ids=["nominal", "off-nominal"])
+@pytest.mark.parametrize("controller, vehicle", [
+    ("h2", REMUS_NOMINAL),
+    pytest.param("h2", OFF_NOMINAL, marks=pytest.mark.slow),
+    pytest.param("pd_rate", REMUS_NOMINAL, marks=pytest.mark.slow),
+    pytest.param("pd_rate", OFF_NOMINAL, marks=pytest.mark.slow),
+], ids=["nominal-h2", "off-nominal-h2", "nominal-pd_rate", "off-nominal-pd_rate"])
 def test_converges_to_continuous_loop_with_pade_delay(controller, vehicle):
     """Within 5e-3 m of the continuous loop at dt = 0.01, and first order in dt."""
     num, den = ct.pade(0.4, 6)  # Pade orders above 8 lose accuracy in python-control here
@@ -127,6 +131,7 @@ def test_fin_limits():
     assert np.max(np.abs(np.asarray(trajectory.delta_s_cmd))) > np.radians(13.6)
 
 
+@pytest.mark.slow
 def test_gradients_match_central_differences():
     scenario = Scenario(dt=0.05, horizon=200.0, pitch_disturbance_time=100.0, depth_disturbance_time=150.0)
 
@@ -176,6 +181,7 @@ def test_one_program_serves_every_value_of_a_scenario_shape():
     assert rollout_jit._cache_size() == before + 1
 
 
+@pytest.mark.slow
 def test_delay_longer_than_horizon_blocks_and_zero_delay():
     scenario = Scenario(dt=0.1, horizon=50.0, pitch_disturbance_time=20.0, depth_disturbance_time=30.0)
     for tau in (0.0, 0.05, 0.4, 0.45):

@@ -36,6 +36,7 @@ def test_trim_is_an_equilibrium(remus):
     assert np.degrees(float(point.x[9])) == pytest.approx(-5.3, abs=0.3)
 
 
+@pytest.mark.slow
 def test_rk4_converges_at_fourth_order(remus):
     params, point = remus
     x0 = point.x.at[4].set(0.2).at[2].set(0.1)

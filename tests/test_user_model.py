@@ -62,6 +62,7 @@ def test_eq8_brought_as_a_model_flies_as_the_built_in_vehicle_with_true_pitch_ki
         np.testing.assert_allclose(getattr(flown, name), getattr(reference, name), atol=1e-9, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_models_margins_are_the_depth_plane_models_on_the_same_loop(tmp_path):
     config = build_run_config(parser().parse_args(["batch", "--dt", "0.05", "--model", paper_file(tmp_path)]))
     vehicles = sample_vehicles({"M_ds": Spread(0.2)}, REMUS_NOMINAL, jax.random.key(1), 8)

@@ -59,6 +59,7 @@ def test_malformed_rerun_value_is_a_clear_error(argv, fragment, tmp_path, capsys
     assert exit_.value.code == 2 and fragment in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_simulate_records_every_signal_on_sim_time(tmp_path, capsys):
     status, out, _ = run(["simulate", "--out", tmp_path, *SHORT], capsys)
     assert status == 0 and f"rerun {tmp_path / 'run.rrd'}" in out
@@ -71,6 +72,7 @@ def test_simulate_records_every_signal_on_sim_time(tmp_path, capsys):
     assert rows["/vehicle/h2/fin/limit"] == 2
 
 
+@pytest.mark.slow
 def test_batch_records_bands_worst_and_a_columnar_subsample(tmp_path, capsys):
     status, _, _ = run(["batch", "--samples", 80, "--controller", "pd_rate", "--out", tmp_path, *SHORT], capsys)
     assert status == 0
