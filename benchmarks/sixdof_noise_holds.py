@@ -17,7 +17,7 @@ Each set is flown four ways: as tuned; with the filter's states held while the f
 (`dynamic_cascade(..., hold_filter=True)`, conditional integration); noise-free; and with the depth gain g_z
 scaled by 1.2 and 1.4 (a stiffer depth loop, the rest unchanged). For each: how many lose their depth, the band
 (p50, max), and the mean time at the fin limit. Beside them, each variant's worst Ms and the noise's RMS fin and
-fin rate on the tune's 272 margin plants (`tuning.problem`'s per-plant margins), so the trade is in one table.
+fin rate on the tune's 272 margin plants (`tuning.problem.margin_plant_margins`), so the trade is in one table.
 
 Writes benchmarks/results/sixdof_noise_holds.json (with the CPU).
 """
@@ -46,7 +46,7 @@ from remus_jax.controllers.dynamic import dynamic_cascade, knob_names  # noqa: E
 from remus_jax.controllers.families import FAMILIES  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.uncertainty import sample_vehicles, take  # noqa: E402
-from tuning.problem import _plant_margins  # noqa: E402
+from tuning.problem import margin_plant_margins  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TUNED = (ROOT / "benchmarks" / "results" / "tuning" / "sixdof-dynamic" / "result.json",
@@ -105,7 +105,7 @@ def point_record(path: Path) -> dict:
               "slow_vehicles": {"count": int(slow.size), "indices": slow.tolist()}, "variants": {}}
     print(shown_path(path))
     for name, (cascade, run_scenario) in variants.items():
-        margins = _plant_margins(cascade, plants, scenario.dt)
+        margins = margin_plant_margins(cascade, plants, scenario.dt)
         entry = {"margin_plants": {"ms": float(np.max(margins.ms)),
                                    "phase_margin_deg": float(np.min(margins.phase_margin_deg)),
                                    "noise_fin_deg": float(np.max(margins.noise_fin_deg)),

@@ -197,10 +197,11 @@ def _margins(problem, cascade: Cascade, margin_vehicles, dt: float, omega, class
 def _plant_values(cascade: Cascade, plants: MarginPlants, dt: float):
     """Each margin plant's classical margins and its loop's decay rate [1/s] with `cascade`."""
     steps = whole_steps(plants.taus, dt)
-    return _plant_margins(cascade, plants, dt), jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants.plants)
+    return margin_plant_margins(cascade, plants, dt), jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants.plants)
 
 
-def _plant_margins(cascade: Cascade, plants: MarginPlants, dt: float):
+def margin_plant_margins(cascade: Cascade, plants: MarginPlants, dt: float):
+    """Every margin plant's classical margins under `cascade` (`remus_jax.analysis.margins.Margins`, (n,) each)."""
     return (fleet_plant_margins(plants.plants, plants.taus, cascade, dt) if plants.responses is None else
             fleet_response_margins(plants.responses, cascade, dt, margin_omega(dt)))
 
@@ -216,7 +217,7 @@ def vehicle_goal_function(problem, plants: MarginPlants, dt: float, goals: Goals
         if decays:
             margins, decay = _plant_values(cascade, plants, dt)
         else:
-            margins, decay = _plant_margins(cascade, plants, dt), None
+            margins, decay = margin_plant_margins(cascade, plants, dt), None
         return constraint_vector(margins._asdict() | {"decay_rate_per_s": decay}, goals, slack=0.0)
 
     return violations
