@@ -565,3 +565,21 @@ def test_the_noise_holds_figures_are_sixdof_noise_holds_json():
             f"plant), against {tuned['as tuned']['margin_plants']['noise_fin_deg']:.2f} deg") in text
     assert (f"the margins-only point loses {alone['as tuned'][slow]['lost']} under the noise and the default tune's "
             f"point {tuned['as tuned'][slow]['lost']}") in text
+
+
+def test_the_noise_front_table_is_sixdof_noise_front_json():
+    front = result("sixdof_noise_front.json")
+    table = rows("| noise bound | worst Ms | worst PM | worst DM |")
+    recorded = [front["start"]["worst"]] + [entry["worst"] for entry in front["front"]]
+    for cells, worst in zip(table, recorded):
+        assert number(cells[1]) == pytest.approx(worst["ms"], abs=5e-3)
+        assert number(cells[2]) == pytest.approx(worst["phase_margin_deg"], abs=0.05)
+        assert number(cells[3]) == pytest.approx(worst["delay_margin_s"], abs=5e-4)
+        assert number(cells[4]) == pytest.approx(worst["noise_fin_deg"], abs=5e-3)
+    assert [number(cells[0]) for cells in table[1:3]] == [entry["noise_bound_deg_s"] for entry in front["front"]]
+    alone = result("sixdof_noise_holds.json")["points"]["benchmarks/results/sixdof-margins-only/dynamic4/point.json"]
+    worst = alone["variants"]["as tuned"]["margin_plants"]
+    cells = table[3]
+    assert f"{worst['noise_fin_rate_deg_s']:.1f} deg/s" in cells[0] and number(cells[1]) == pytest.approx(worst["ms"], abs=5e-3)
+    assert number(cells[2]) == pytest.approx(worst["phase_margin_deg"], abs=0.05)
+    assert number(cells[4]) == pytest.approx(worst["noise_fin_deg"], abs=5e-3)
