@@ -46,7 +46,8 @@ def test_the_zero_filter_is_the_rate_pd(order):
     np.testing.assert_allclose(run.z, pd.z, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("order", [order if order in (1, 4) else pytest.param(order, marks=pytest.mark.slow)
+                                   for order in ORDERS])
 def test_every_point_of_the_box_has_its_poles_inside_the_unit_circle(order):
     rng = np.random.default_rng(order)
     search = FAMILIES["dynamic" if order == 2 else f"dynamic{order}"].search

@@ -80,6 +80,7 @@ def test_nonpositive_sample_count(n):
         sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), n)
 
 
+@pytest.mark.slow
 def test_batch_costs_equal_single_runs_and_chunking_does_not_matter():
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(1), 9)
     cascade = h2_cascade(REMUS_NOMINAL, 10.2, 15.8, SHORT.dt)

@@ -60,6 +60,7 @@ def test_resuming_a_finished_tune_says_so_and_changes_nothing(tiny_tune, capsys)
     assert fingerprint(folder) == before
 
 
+@pytest.mark.slow
 def test_a_folder_in_use_is_refused_at_once_naming_the_process_that_holds_it(tmp_path, capsys):
     with run_folder.held(tmp_path, "tune"):
         started = time.monotonic()

@@ -118,6 +118,7 @@ def depth_steps(step_m):
     return z_nonlinear, np.asarray(z_linear)
 
 
+@pytest.mark.slow
 def test_small_depth_steps_nonlinear_against_its_linearisation():
     errors = {}
     for step_m in (0.05, 0.005):

@@ -105,6 +105,7 @@ def test_tune_records_each_iteration_for_the_time_slider(tiny_tune):
     assert rows["/nominal/tuned/depth/z"] == steps and rows["/nominal/start/depth/z"] == steps
 
 
+@pytest.mark.slow
 def test_unwritable_save_path_warns_and_the_run_still_writes(tmp_path, capsys):
     blocked = tmp_path / "blocked"
     blocked.mkdir()
