@@ -20,8 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -31,6 +29,7 @@ from experiments import outputs  # noqa: E402
 from experiments.cli import parser as cli_parser  # noqa: E402
 from experiments.commands.tune import tune_config  # noqa: E402
 from experiments.tune_fleet import sample_fleet  # noqa: E402
+from remus_jax.analysis.margins import worst_margins  # noqa: E402
 from tuning.problem import margin_plant_margins, vehicle_goal_function  # noqa: E402
 from tuning.start import toward_the_goals  # noqa: E402
 
@@ -55,10 +54,7 @@ def main() -> None:
 
     def worst(point) -> dict:
         margins = margin_plant_margins(problem.cascade(problem.encode(point), dt), plants, dt)
-        return {"ms": float(np.max(margins.ms)), "phase_margin_deg": float(np.min(margins.phase_margin_deg)),
-                "delay_margin_s": float(np.min(margins.delay_margin_s)),
-                "noise_fin_rate_deg_s": float(np.max(margins.noise_fin_rate_deg_s)),
-                "noise_fin_deg": float(np.max(margins.noise_fin_deg))}
+        return {name: float(value) for name, value in worst_margins(margins).items()}
 
     record["start"] = {"point": dict(zip(problem.names, start)), "worst": worst(start)}
     for bound in args.bounds:

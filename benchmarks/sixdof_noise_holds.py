@@ -42,7 +42,9 @@ from experiments import outputs  # noqa: E402
 from experiments.cli import parser as cli_parser  # noqa: E402
 from experiments.commands.tune import tune_config  # noqa: E402
 from experiments.tune_fleet import sample_fleet  # noqa: E402
-from remus_jax.controllers.dynamic import dynamic_cascade, knob_names  # noqa: E402
+from remus_jax.analysis.margins import worst_margins  # noqa: E402
+from remus_jax.controllers.dynamic import ORDERS, dynamic_cascade, knob_names  # noqa: E402
+from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.controllers.families import FAMILIES  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.uncertainty import sample_vehicles, take  # noqa: E402
@@ -52,8 +54,6 @@ ROOT = Path(__file__).resolve().parents[1]
 TUNED = (ROOT / "benchmarks" / "results" / "tuning" / "sixdof-dynamic" / "result.json",
          ROOT / "benchmarks" / "results" / "sixdof-margins-only" / "dynamic4" / "point.json")
 RESULT = ROOT / "benchmarks" / "results" / "sixdof_noise_holds.json"
-LOST_BAND_M = 1.0
-"""A band over this over the last 60 s: the vehicle lost its depth (as the tune's `losing_depth`)."""
 SLOW_U = 0.92
 """The slowest vehicles: speed factor U below this."""
 SLOW_AMONG = 3000
@@ -69,7 +69,7 @@ def shown_path(path: Path) -> str:
 def flown(simulated, cascade, scenario) -> dict:
     costs = evaluate_fleet(simulated, cascade, scenario)
     band = np.asarray(costs["tail_high"]) - np.asarray(costs["tail_low"])
-    return {"n": int(band.size), "lost": int(np.sum(band > LOST_BAND_M)),
+    return {"n": int(band.size), "lost": int(np.sum(band > LOST_BAND)),
             "band_m": {"p50": float(np.median(band)), "max": float(np.max(band))},
             "saturated_mean_s": float(np.mean(np.asarray(costs["saturated_time"])))}
 
@@ -78,7 +78,7 @@ def point_record(path: Path) -> dict:
     """One tuned point's flights and margins (see the module notes)."""
     result = json.loads(path.read_text())
     family = FAMILIES[result["controller"]]
-    order = next(n for n in (1, 2, 3, 4) if knob_names(n) == family.knob_names)
+    order = next(n for n in ORDERS if knob_names(n) == family.knob_names)
     point = [float(result[name]) for name in family.knob_names]
     config = tune_config(cli_parser().parse_args(["tune", "--plant", "nonlinear", "--controller", family.name]))
     scenario = config.run.scenario
@@ -105,11 +105,8 @@ def point_record(path: Path) -> dict:
               "slow_vehicles": {"count": int(slow.size), "indices": slow.tolist()}, "variants": {}}
     print(shown_path(path))
     for name, (cascade, run_scenario) in variants.items():
-        margins = margin_plant_margins(cascade, plants, scenario.dt)
-        entry = {"margin_plants": {"ms": float(np.max(margins.ms)),
-                                   "phase_margin_deg": float(np.min(margins.phase_margin_deg)),
-                                   "noise_fin_deg": float(np.max(margins.noise_fin_deg)),
-                                   "noise_fin_rate_deg_s": float(np.max(margins.noise_fin_rate_deg_s))}}
+        worst = worst_margins(margin_plant_margins(cascade, plants, scenario.dt))
+        entry = {"margin_plants": {name: float(value) for name, value in worst.items()}}
         for label, simulated in sets.items():
             entry[label] = flown(simulated, cascade, run_scenario)
         record["variants"][name] = entry

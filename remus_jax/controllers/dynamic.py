@@ -30,8 +30,8 @@ its states stay bounded while the fin is saturated and nothing winds up. Holding
 integration, `hold_filter=True`, as the H2 depth loop's integrator is held) is not the default, because it breaks the
 controller under the deployment's sensor noise: the gyro's noise rate-limits the fin many times a second, each time
 the filter freezes, and the lead the loop was tuned with is gone. Flown on the first 1000 held-out 6-DOF vehicles
-in the deployment scenario, an order-4 point lost 198 of them with its filter held and none without
-(docs/sixdof.md, "A dynamic controller").
+in the deployment scenario, the order-4 point tuned on the margins alone lost 266 of them with its filter held and
+3 without (`benchmarks/sixdof_noise_holds.py`; docs/sixdof.md, "A dynamic controller").
 """
 
 from __future__ import annotations
