@@ -39,7 +39,7 @@ from machine import cpu  # noqa: E402
 
 from experiments.outputs import write_json  # noqa: E402
 from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehicles  # noqa: E402
-from experiments.batch import classical_margins, margin_count  # noqa: E402
+from experiments.batch import margin_count  # noqa: E402
 from remus_jax.chunks import in_chunks  # noqa: E402
 from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
@@ -148,7 +148,7 @@ def point_row(gains, vehicles, flying, plant, noisy, runs=None) -> dict:
     cascade = gains_cascade(*gains)
     holdable = plant.holdable(flying, noisy)
     chosen = np.arange(margin_count(vehicles, plant))
-    margins = classical_margins(take(vehicles, chosen), take(flying, chosen), cascade, noisy.dt, plant=plant)
+    margins = plant.margins(take(flying, chosen), cascade, noisy.dt)
     judged = holdable[chosen]
     settles, band = flown(flying, cascade, noisy) if runs is None else runs
     return {"k_theta": gains[0], "k_q": gains[1], "k_z": gains[2],

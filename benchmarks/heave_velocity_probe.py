@@ -38,7 +38,8 @@ from experiments.outputs import write_json  # noqa: E402
 from experiments.tune_fleet import sample_fleet  # noqa: E402
 from remus_jax.analysis.frequency import tuning_omega  # noqa: E402
 from remus_jax.plants.flight_model import FLIGHT_STATES  # noqa: E402
-from tuning.problem import goal_function, margin_plants  # noqa: E402
+from remus_jax.plants.judging import margin_plants  # noqa: E402
+from tuning.problem import goal_function  # noqa: E402
 from tuning.start import toward_the_goals  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,12 +13,10 @@ import numpy as np
 
 from experiments import outputs, plots, viewer
 from experiments.config import RunConfig
-from remus_jax.chunks import in_chunks
-from remus_jax.analysis.closed_loop import fleet_spectral_radii, spectral_radii
 from remus_jax.delay import is_whole
 from remus_jax.analysis.statistics import fleet_summary
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope
-from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins, worst_margins
+from remus_jax.analysis.margins import worst_margins
 from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
 from remus_jax.analysis.frequency import default_omega
 from remus_jax.analysis.robust import robust_margins, uncertainty_responses
@@ -32,30 +30,6 @@ ENVELOPE_SAMPLES = 256
 """Fig. 5 bands use at most this many of the stable samples."""
 RADIUS_TOLERANCE = 1e-9
 """A linear loop counts as growing when its spectral radius exceeds 1 by more than this."""
-def classical_margins(vehicles, simulated, cascade, dt: float, chunk_size: int | None = None,
-                      plant: RunPlant = DEPTH_PLANE):
-    """Per-vehicle classical margins at the fin input (`remus_jax.analysis.margins`) on the model `plant` judges
-    them on (`RunPlant.margin_plants`): the depth-plane `vehicles` themselves, or, for their 6-DOF trims
-    `simulated`, those vehicles' full linearisations at trim (`remus_jax.plants.flight_model`), which keep the
-    surge, heave and roll the depth-plane model drops.
-
-    In pieces of `chunk_size` vehicles (default: all at once) on the depth plane, and of
-    `remus_jax.chunks.CHUNK` on a linearised plant, so that fleets of several sizes share one compiled
-    program; the margins are per vehicle, the same in pieces."""
-    count = batch_size(vehicles)
-    if plant.linearised:
-        # On the host (a fleet sharded over the CPU devices would need cross-device reductions here), in pieces
-        # of one size, the last padded: every fleet then shares the program of each cascade's structure.
-        return in_chunks(lambda piece: fleet_plant_margins(plant.margin_plants(piece), piece.tau, cascade, dt),
-                         jax.tree_util.tree_map(np.asarray, simulated))
-    size = count if chunk_size is None else min(chunk_size, count)
-    if size < count:
-        each = [classical_margins(take(vehicles, piece), None, cascade, dt, plant=plant)
-                for piece in pieces(count, size)]
-        return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *each)
-    return fleet_margins(vehicles, cascade, dt)
-
-
 def margin_count(vehicles, plant: RunPlant = DEPTH_PLANE) -> int:
     """How many of a fleet's first vehicles its classical margins are taken over (`RunPlant.margin_samples`)."""
     return min(batch_size(vehicles), plant.margin_samples)
@@ -64,18 +38,13 @@ def margin_count(vehicles, plant: RunPlant = DEPTH_PLANE) -> int:
 def linear_radii(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000,
                  plant: RunPlant = DEPTH_PLANE) -> np.ndarray | None:
     """Per vehicle, the spectral radius of the unlimited linear loop (`remus_jax.analysis.closed_loop`) on the model
-    `plant` judges it on: of the depth-plane `vehicles`, or, for their 6-DOF trims `simulated`, of those
-    trims' full linearisations (`remus_jax.plants.flight_model`). None where a delay is not one whole number of
-    steps for every vehicle."""
+    `plant` judges it on (`RunPlant.loop_radii`) for the flown vehicles `simulated` (default `vehicles`). None where
+    a delay is not one whole number of steps for every vehicle."""
     flown = vehicles if simulated is None else simulated
     taus = np.unique(np.asarray(flown.tau, dtype=float))
     if taus.size != 1 or not is_whole(float(taus[0]), scenario.dt):
         return None
-    steps = int(round(float(taus[0]) / scenario.dt))
-    if not plant.linearised:
-        return fleet_spectral_radii(vehicles, cascade, scenario.dt, steps, chunk_size)
-    return np.asarray(in_chunks(lambda piece: spectral_radii(plant.margin_plants(piece), cascade, scenario.dt, steps),
-                                jax.tree_util.tree_map(np.asarray, flown)))
+    return plant.loop_radii(flown, cascade, scenario.dt, int(round(float(taus[0]) / scenario.dt)), chunk_size)
 
 
 def linear_divergence(vehicles, simulated, cascade, scenario, chunk_size: int = 10_000,
@@ -105,7 +74,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     is decided without the scenario's measurement noise, and not where its linearised loop grows; the
     costs are those of the scenario as given. The
     margins (`summary["robust"]`, and the worst classical ones at the fin input in
-    `summary["margins"]`, see `classical_margins`) are of at most `ROBUST_SAMPLES` vehicles;
+    `summary["margins"]`, see `RunPlant.margins`) are of at most `ROBUST_SAMPLES` vehicles;
     `options` go to `evaluate_fleet`.
     """
     flown = vehicles if simulated is None else simulated
@@ -135,18 +104,17 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     margins = robust_margins(responses)
     summary["robust"] = {name: float(value) for name, value in margins.items()}
     count = margin_count(vehicles, plant)
-    each = classical_margins(take(vehicles, np.arange(count)), None if simulated is None else
-                             take(simulated, np.arange(count)), cascade, scenario.dt, min(size, count), plant)
+    each = plant.margins(take(flown, np.arange(count)), cascade, scenario.dt, min(size, count))
     summary["margins_of"] = count
     summary["margins"] = worst_of(each, radii, scenario.dt)
     # A set of models (`RunPlant.groups`): every model's worst vehicle, and how many of its vehicles do not settle.
     stable = np.asarray(costs["stable"], bool)
-    flown, measured = plant.groups(batch_size(vehicles)), plant.groups(count)
-    if flown:
+    grouped, measured = plant.groups(batch_size(vehicles)), plant.groups(count)
+    if grouped:
         summary["models"] = {name: {"n": int(index.size), "unstable": int(np.sum(~stable[index])),
                                     "margins": worst_of(take(each, measured[name]),
                                                         None if radii is None else radii[index], scenario.dt)}
-                             for name, index in flown.items()}
+                             for name, index in grouped.items()}
     return costs, summary, margins, responses
 
 

@@ -23,7 +23,7 @@ from experiments.other_models import judged_elsewhere, verdict_lines
 from experiments.report import disk_text
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses, plant_margins, vehicle_margins
+from remus_jax.analysis.margins import controller_responses
 from remus_jax.analysis.metrics import overshoot_pct, settling_time
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
@@ -80,11 +80,7 @@ def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mappi
                 vehicle, cascade)
             runs[(name, step_m)] = trajectory
             rows[f"{step_m:g} m"] = step_row(trajectory, scenario)
-        if plant.linearised:
-            flown = plant.fly(vehicle, fin_limit=run.scenario.fin_limit)
-            margins = plant_margins(plant.margin_plants(flown), vehicle.tau, responses)
-        else:
-            margins = vehicle_margins(vehicle, responses)
+        margins = plant.vehicle_margins(vehicle, plant.fly(vehicle, fin_limit=run.scenario.fin_limit), responses)
         report[name] = {
             "steps": rows,
             "margins": {key: float(value) for key, value in margins._asdict().items()},

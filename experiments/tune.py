@@ -120,7 +120,7 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     evaluations = sum(record.evaluations for record in history) + found["extra_evaluations"]
     tangents = 0 if config.method == "paper-grid" else len(params)
     problem = config.problem
-    baseline_count = config.reporting.baseline_size(config.run.plant.linearised, config.held_out_samples)
+    baseline_count = config.reporting.baseline_size(config.run.plant.tune_defaults, config.held_out_samples)
     stage(f"evaluating the tuned, the paper's and the baseline cascades on {config.training_samples} training and "
           f"{config.held_out_samples} held-out vehicles"
           + ("" if baseline_count == config.held_out_samples else f" (the published ones on the first {baseline_count})"))

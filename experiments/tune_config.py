@@ -31,9 +31,10 @@ from experiments import outputs
 from experiments.config import RunConfig, SEED_LIMIT, build_config, read_toml
 from experiments.tables import check_keys, number, whole
 from remus_jax.controllers.families import FIXED_KNOBS, searched
-from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, GUIDANCE_RESERVE, REMUS_FIN_LIMIT, Scenario
+from remus_jax.plants.tune_defaults import TuneDefaults
+from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
-from tuning.goals import GOAL_NAMES, Goals
+from tuning.goals import GOAL_NAMES, MEASURES, Goals
 from tuning.objective import Box, Objective
 from tuning.optimize import Settings
 from tuning.problem import Problem, tuning_problem
@@ -61,15 +62,14 @@ class Reporting:
     """What a tuning run writes after its search. None of it moves the tuned point, so it is not
     part of the fingerprint that guards `--resume`.
 
-    landscape_points: grid points per knob of landscape.png; None: 15 on the linear plant, 9 on the
-        6-DOF one (whose rollout costs about 15 times more); 0: no landscape.
+    landscape_points: grid points per knob of landscape.png; None: the plant's own
+        (`remus_jax.plants.tune_defaults.TuneDefaults.landscape_points`); 0: no landscape.
     landscape_vehicles: the training vehicles (the first ones) the landscape averages over.
     report_steps: the decision report's depth steps [m].
     report_horizon: the length of each of its step runs [s].
     baseline_vehicles: the held-out vehicles (the first ones) the published cascades it is compared with are
-        summarised on; None: every held-out vehicle on the linear plant, 1000 on the 6-DOF one (where each
-        is a 6-DOF flight, and the published cascades are known to tumble: docs/sixdof.md). The tuned
-        cascade is always summarised on every one.
+        summarised on; None: the plant's own (`TuneDefaults.baseline_vehicles`: every held-out vehicle on the
+        linear plant, 1000 on the 6-DOF one). The tuned cascade is always summarised on every one.
     """
 
     landscape_points: int | None = None
@@ -97,25 +97,14 @@ class Reporting:
         if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count <= 0):
             raise RemusValueError(f"baseline_vehicles = {count!r} is not allowed; it must be a whole number > 0")
 
-    def landscape_size(self, six_dof: bool) -> int:
-        """Grid points per knob of landscape.png (0: none)."""
-        if self.landscape_points is not None:
-            return self.landscape_points
-        return LANDSCAPE_POINTS_6DOF if six_dof else LANDSCAPE_POINTS
+    def landscape_size(self, plant: TuneDefaults) -> int:
+        """Grid points per knob of landscape.png (0: none), the plant's own unless given."""
+        return plant.landscape_points if self.landscape_points is None else self.landscape_points
 
-    def baseline_size(self, six_dof: bool, held_out: int) -> int:
-        """Held-out vehicles the published cascades are summarised on."""
-        if self.baseline_vehicles is not None:
-            return min(self.baseline_vehicles, held_out)
-        return min(BASELINE_VEHICLES_6DOF, held_out) if six_dof else held_out
-
-
-BASELINE_VEHICLES_6DOF = 1000
-"""Held-out vehicles a 6-DOF tune summarises the published cascades on by default."""
-LANDSCAPE_POINTS = 15
-"""landscape.png's grid points per knob by default on the linear plant."""
-LANDSCAPE_POINTS_6DOF = 9
-"""The same on the 6-DOF plant."""
+    def baseline_size(self, plant: TuneDefaults, held_out: int) -> int:
+        """Held-out vehicles the published cascades are summarised on, the plant's own unless given."""
+        count = plant.baseline_vehicles if self.baseline_vehicles is None else self.baseline_vehicles
+        return held_out if count is None else min(count, held_out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,7 +140,7 @@ class TuneConfig:
                                   f"the 6-DOF fleet; use --plant {' or '.join(plants)}")
         if self.scenario_name not in SCENARIOS:
             raise RemusValueError(f"unknown scenario {self.scenario_name!r}; choose one of {', '.join(SCENARIOS)}")
-        for name in () if self.run.plant.linearised else self.goals.measured_by("decay"):
+        for name in () if "decay" in self.run.plant.measures else self.goals.measured_by("decay"):
             raise RemusValueError(f"goal {name} = {getattr(self.goals, name):g} needs a plant judged on linear "
                                   "models (--plant nonlinear, or --model); on the depth-plane plant every vehicle's "
                                   "loop is checked for growth instead; set it to false")
@@ -182,14 +171,18 @@ class TuneConfig:
 
     @property
     def goals_in_use(self) -> Goals:
-        """The goals as enforced. On the depth-plane plant every goal given (the decay-rate floor is
+        """The goals as enforced: those of the measures the plant's loops are judged by (`RunPlant.measures`,
+        `remus_jax.plants.judging`). On the depth-plane plant every goal given (the decay-rate floor is
         refused there: each vehicle's own loop is checked for growth, `experiments.batch.linear_divergence`,
         and a fleet whose delays spread over fractions of a step has no one-step map). On the 6-DOF plant the
         classical margins (Ms, phase and delay margin) and the decay-rate floor are those of the
         vehicles' full linearisations at trim (`remus_jax.plants.flight_model`), in the form for a stable
         loop around an open-loop unstable plant (`remus_jax.analysis.margins.plant_margins`), the floor
         holding the loop stable; the paper's robust tests, of the depth-plane model, are off."""
-        return self.goals.without("robust") if self.run.plant.linearised else self.goals
+        goals = self.goals
+        for measure in MEASURES:
+            goals = goals if measure in self.run.plant.measures else goals.without(measure)
+        return goals
 
     @property
     def box(self) -> Box:
@@ -304,93 +297,26 @@ def method_changes(method: str) -> dict[str, Any]:
     return {"search": "paper-grid"} if method == "paper-grid" else {"search": "gradient", "method": method}
 
 
-SIXDOF_TRAINING_SAMPLES = 256
-"""The training fleet of a 6-DOF tune unless one is given (--samples, [tuning] training_samples): a 6-DOF
-vehicle-step costs about 7 times a depth-plane one on the kernel, and its tangents, by differences in
-float64, about 14 primal runs; 256 vehicles keep a default 6-DOF search to a few minutes on two cores.
-The goals are checked on as many margin vehicles either way (`MARGIN_SAMPLES` plus the corners), and the
-held-out fleet stays 10,000."""
-
-
-SIXDOF_MAX_OUTER = 2
-"""Outer (multiplier) iterations of a 6-DOF tune unless [tuning] gives a number: where the goals cannot
-all be met, each further one only raises the penalty on the same least-violating point (measured: six
-took the default 6-DOF tune to 61 iterations and 9 minutes, against a 5-minute target), so two keep it
-to a few minutes and still return that point."""
-SIXDOF_DECAY_RATE = 0.015
-"""The decay-rate floor [1/s] of a 6-DOF tune unless [goals] gives one: every mode of the linearised loop
-decays with a time constant under 67 s, so a loop tuned for its margins still settles a depth change in
-minutes. It stays below the vehicle's own surge mode, which decays at about 0.024 1/s whatever the fin
-does (the nominal vehicle's full linearisation, `remus_jax.plants.flight_model`)."""
-
-
-SIXDOF_FAMILY = "dynamic4"
-"""The family a 6-DOF tune searches unless one is named: the fourth-order dynamic controller
-(`remus_jax.controllers.dynamic`), which came closer to every goal than the second-order one (held-out Ms 2.35
-against 2.56, PM 25.6 against 24.8 deg, 11 vehicles losing their depth under the noise against 17; docs/sixdof.md).
-The paper's H2 cascade holds none of the 6-DOF margin vehicles stable at any point of its box, and the rate-PD's
-static gains cannot reach the margins below."""
-SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 17.0}
-"""The classical goals of a 6-DOF tune unless [goals] gives them: Ms, PM and DM at what one fixed controller holds over
-the paper's set on the 6-DOF vehicle's linearisations (docs/sixdof.md), not the depth plane's Ms <= 2 and PM >= 30, and
-the deployment's sensor noise held near the rate-PD's RMS fin rate (15.0 deg/s at its default 6-DOF point; 15 left the
-search no way to the margins but to open the depth loop): a loop tuned for its margins alone commands the fin at
-40 deg/s RMS on noise, past the 30 deg/s rate limit, and moves it by 1.5 deg RMS, which the slowest vehicles, trimmed
-within about 1.3 deg of the fin limit, do not have to spare (`benchmarks/results/sixdof_noise_holds.json`)."""
-SIXDOF_MAX_ITERATIONS = 5
-"""Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
-are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its
-fleet with 15 tangents (5 to 50 s an iteration here, line searches included)."""
-
-
-PLANT_DEFAULTS: dict[str, dict[str, Any]] = {
-    "nonlinear": {"training_samples": SIXDOF_TRAINING_SAMPLES, "max_outer": SIXDOF_MAX_OUTER,
-                  "decay_rate_per_s": SIXDOF_DECAY_RATE, "reference_rate": GUIDANCE_RATE,
-                  "guidance_reserve_deg": GUIDANCE_RESERVE, "controller": SIXDOF_FAMILY, **SIXDOF_GOALS,
-                  "max_iterations": SIXDOF_MAX_ITERATIONS},
-    "model": {"decay_rate_per_s": SIXDOF_DECAY_RATE},
-    "set": {"training_samples": SIXDOF_TRAINING_SAMPLES, "max_outer": SIXDOF_MAX_OUTER,
-            "decay_rate_per_s": SIXDOF_DECAY_RATE},
-}
-"""A plant's own tune defaults, by its name (`RunPlant.name`), for what the user did not give. The 6-DOF plant:
-`SIXDOF_TRAINING_SAMPLES` training vehicles, `SIXDOF_MAX_OUTER` outer iterations, the decay-rate floor
-`SIXDOF_DECAY_RATE` among the goals, and the depth change ramped at `GUIDANCE_RATE`, as a vehicle's guidance
-issues it (a bare 5 m step asks some vehicles of the fleet for a descent past their glide envelope,
-`remus_jax.plants.authority`, which traps them in a dive whatever the controller), the ramp paced by the fin's
-reserve (`GUIDANCE_RESERVE`): a vehicle trimmed near its fin limit descends as fast as its fin holds with that
-reserve, not faster. A user's linear model (`remus_jax.plants.user_model`) and a set of models
-(`remus_jax.plants.model_set`): the decay-rate floor, which holds their loops stable where their margins are judged
-(the same form as the 6-DOF's); their scenario is the depth plane's. A set also takes the 6-DOF's smaller
-training fleet and outer iterations: its fleet runs on the `lax.scan` path at the largest model's state size
-(10 with the 6-DOF linearisation), where a 1000-vehicle search took 10 s an iteration here."""
-
-
 def with_plant_defaults(config: TuneConfig, given: set[str]) -> TuneConfig:
-    """`config` with its plant's own defaults (`PLANT_DEFAULTS`) for what the user did not give (names in
-    `given`)."""
-    defaults = {key: value for key, value in PLANT_DEFAULTS.get(config.run.plant.name, {}).items()
-                if key not in given}
-    for name in ("training_samples", "max_outer", "controller"):
-        if name in defaults:
-            config = dataclasses.replace(config, **{name: defaults[name]})
-    if "max_iterations" in defaults:
+    """`config` with its plant's own defaults (`RunPlant.tune_defaults`, `remus_jax.plants.tune_defaults`) for what
+    the user did not give (names in `given`: [tuning], [scenario] and [goals] keys and the flags' own)."""
+    defaults = config.run.plant.tune_defaults
+    changes = {name: getattr(defaults, name) for name in ("training_samples", "max_outer", "controller")
+               if getattr(defaults, name) is not None and name not in given}
+    config = dataclasses.replace(config, **changes)
+    if defaults.max_iterations is not None and "max_iterations" not in given:
         config = dataclasses.replace(config, settings=dataclasses.replace(config.settings,
-                                                                          max_iterations=defaults["max_iterations"]))
-    goals = {name: defaults[name] for name in GOAL_NAMES if name in defaults}
+                                                                          max_iterations=defaults.max_iterations))
+    goals = {name: bound for name, bound in defaults.goals if name not in given}
     if goals:
         config = dataclasses.replace(config, goals=config.goals.replace(**goals))
     scenario = config.run.scenario
-    if "reference_rate" in defaults:
-        scenario = scenario.replace(reference_rate=defaults["reference_rate"])
-    if ("guidance_reserve_deg" in defaults and scenario.reference_rate is not None
-            and scenario.fin_limit is not None):
-        scenario = scenario.replace(guidance_reserve=defaults["guidance_reserve_deg"])
+    if defaults.reference_rate is not None and "reference_rate" not in given:
+        scenario = scenario.replace(reference_rate=defaults.reference_rate)
+    if (defaults.guidance_reserve is not None and "guidance_reserve_deg" not in given
+            and scenario.reference_rate is not None and scenario.fin_limit is not None):
+        scenario = scenario.replace(guidance_reserve=defaults.guidance_reserve)
     return dataclasses.replace(config, run=dataclasses.replace(config.run, scenario=scenario))
-
-
-def plant_default(plant, key: str, otherwise: Any) -> Any:
-    """One of a plant's own tune defaults (`PLANT_DEFAULTS`), or `otherwise` where it has none."""
-    return PLANT_DEFAULTS.get(plant.name, {}).get(key, otherwise)
 
 
 def load_tune_config(path: str | Path, base: TuneConfig = TuneConfig()) -> TuneConfig:

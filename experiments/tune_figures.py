@@ -23,7 +23,7 @@ from experiments.tune_search import grid_iteration
 
 def landscape_points(config: TuneConfig) -> int:
     """Grid points per knob of landscape.png (0: none is drawn)."""
-    return config.reporting.landscape_size(config.run.plant.linearised)
+    return config.reporting.landscape_size(config.run.plant.tune_defaults)
 
 
 def tune_blueprint(config: TuneConfig):

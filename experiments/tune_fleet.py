@@ -10,14 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.batch import classical_margins, fleet_report, margin_count
+from experiments.batch import fleet_report, margin_count
 from experiments.tune_config import TuneConfig
 from remus_jax.costs import RunningCosts
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
 from tuning.objective import fleet_objective
 from remus_jax.analysis.frequency import tuning_omega
-from tuning.problem import (MarginPlants, margin_plants)
+from remus_jax.plants.judging import MarginPlants
 
 
 class Fleet(NamedTuple):
@@ -45,10 +45,9 @@ def sample_fleet(config: TuneConfig, seed: int, count: int) -> Fleet:
     corners = jax.tree_util.tree_map(lambda leaf: jnp.repeat(leaf, copies),
                                      corner_vehicles(uncertainty, config.run.vehicle))
     margin_vehicles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), subset, corners)
-    if config.run.plant.linearised:
-        # E.g. the 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
-        margin_vehicles = margin_plants(config.run.plant.margin_plants(config.run.simulated(margin_vehicles)),
-                                        margin_vehicles.tau, config.run.scenario.dt)
+    # E.g. the 6-DOF vehicles' own linearisations, not the depth-plane model that drops heave.
+    margin_vehicles = config.run.plant.goal_models(margin_vehicles, config.run.simulated(margin_vehicles),
+                                                   config.run.scenario.dt)
     return Fleet(vehicles, simulated, np.ones(count, bool) if holds is None else holds,
                  margin_vehicles, holds is not None)
 
@@ -106,8 +105,8 @@ def worst_margin_vehicles(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     (`RunPlant.groups`) also each model's, under its name."""
     count = margin_count(fleet.vehicles, config.run.plant)
     chosen = np.arange(count)
-    margins = classical_margins(take(fleet.vehicles, chosen), take(fleet.simulated, chosen),
-                                cascade, config.run.scenario.dt, min(chunk_size(config), count), config.run.plant)
+    margins = config.run.plant.margins(take(fleet.simulated, chosen), cascade, config.run.scenario.dt,
+                                       min(chunk_size(config), count))
     ms = np.where(fleet.include[:count], np.asarray(margins.ms), -np.inf)
     worst = {None: take(fleet.vehicles, int(np.argmax(ms)))}
     for name, index in config.run.plant.groups(count).items():

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.checkpoints import load_optimizer_state, restored, save_checkpoint, write_history
-from experiments.tune_config import TuneConfig, plant_default
+from experiments.tune_config import TuneConfig
 from remus_jax.costs import cost_fold, is_stable
 from remus_jax.fleet import fleet_delay_line, lay_out, scan_reason
 from remus_jax.uncertainty import take
@@ -53,11 +53,11 @@ def train_evaluation(config: TuneConfig, train: Fleet):
 
 def resolve_start(config: TuneConfig, train: Fleet, stage: Callable[[str], None]) -> dict:
     """Where the search starts: the given start; the default one on the depth-plane plant; on a plant judged
-    on linear models (`RunPlant.linearised`: the 6-DOF vehicles' full linearisations at trim, a user's model)
+    on linear models at trim (`RunPlant.sweeps_start`: the 6-DOF vehicles' full linearisations, a user's model)
     the default one where it holds every margin model stable and meets every goal there, else the
     stabilising sweep's point (`tuning.start`): of its best few, flown on part of the training fleet, the one
     nearest to meeting the goals, then the cheapest."""
-    if config.start is not None or not config.run.plant.linearised or config.method == "paper-grid":
+    if config.start is not None or not config.run.plant.sweeps_start or config.method == "paper-grid":
         return {"params": config.initial, "how": "given" if config.start is not None else "default"}
     plants = train.margin_vehicles
     scenario = config.run.scenario
@@ -136,7 +136,7 @@ def refuse_unflyable(config: TuneConfig, found) -> None:
     the user named is searched all the same, from the point nearest to stable."""
     if config.controller_named:
         return
-    default = plant_default(config.run.plant, "controller", config.controller)
+    default = config.run.plant.tune_defaults.controller or config.controller
     other = f"; --controller {default} can (the plant's default)" if default != config.controller else ""
     raise NoStablePoint(f"controller {config.controller} cannot fly this plant: none of the {found.points} grid points "
                         f"of its box holds every margin vehicle's loop stable (smallest worst spectral radius "
@@ -208,12 +208,10 @@ def start_cascade(config: TuneConfig):
 
 
 def on_one_device(config: TuneConfig, simulated) -> bool:
-    """A 6-DOF fleet with classical goals in one process, on the `lax.scan` path: that program (the
-    sharded 6-DOF rollouts and the margins of the linearised vehicles in one jit) deadlocks in XLA:CPU's
-    all-reduce across host devices (jaxlib 0.10.2, every thread asleep at 0% CPU; reproduced with 4
-    vehicles, on the scan and on the kernel laid over the devices alike), so that search runs on one
-    device. Where the native kernel runs the fleet, it is on one device anyway (`lay_out`)."""
-    return (config.run.plant.linearised and config.goals_in_use.active and jax.process_count() == 1
+    """A fleet with classical goals on a plant whose goals cannot share a program with a sharded fleet
+    (`RunPlant.shards_with_goals`), in one process, on the `lax.scan` path: that search runs on one device. Where
+    the native kernel runs the fleet, it is on one device anyway (`lay_out`)."""
+    return (not config.run.plant.shards_with_goals and config.goals_in_use.active and jax.process_count() == 1
             and scan_reason(simulated, start_cascade(config), config.run.scenario,
                             fleet_delay_line(simulated, config.run.scenario), cost_fold(config.run.scenario),
                             config.run.engine) is not None)

@@ -168,7 +168,8 @@ def test_a_family_that_cannot_fly_the_plant_is_refused_unless_named():
     import dataclasses
 
     from experiments.config import RunConfig
-    from experiments.tune_config import SIXDOF_FAMILY, TuneConfig
+    from experiments.tune_config import TuneConfig
+    from remus_jax.plants.tune_defaults import SIXDOF_FAMILY
     from experiments.tune_search import NoStablePoint, refuse_unflyable
     from tuning.start import Start
 

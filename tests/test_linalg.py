@@ -14,7 +14,8 @@ from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.analysis.frequency import tuning_omega
 from tuning.goals import Goals
 from tuning.objective import Objective, value_and_forward_grad
-from tuning.problem import fleet_evaluation, goal_function, margin_plants, tuning_problem
+from remus_jax.plants.judging import margin_plants
+from tuning.problem import fleet_evaluation, goal_function, tuning_problem
 
 RNG = np.random.default_rng(7)
 

@@ -9,7 +9,6 @@ import pytest
 
 from cli_runs import attempt
 from experiments.arguments import build_run_config
-from experiments.batch import classical_margins
 from experiments.cli import parser
 from experiments.model_files import load_model, model_set
 from experiments.tune import binding_goal
@@ -46,7 +45,7 @@ def test_each_models_vehicles_have_the_margins_of_their_own_plant():
     assert list(plant.pattern) == [0, 1, 1] or list(plant.pattern) == [1, 0, 1]
     vehicles = sample_vehicles(config.uncertainty_set, REMUS_NOMINAL, jax.random.key(2), 12)
     cascade = h2_cascade(REMUS_NOMINAL, 1.8, 6.5, 0.05)
-    ours = classical_margins(vehicles, config.simulated(vehicles), cascade, 0.05, plant=plant)
+    ours = plant.margins(config.simulated(vehicles), cascade, 0.05)
     groups = plant.groups(12)
     assert sorted(len(index) for index in groups.values()) == [4, 8]
     paper = take(vehicles, groups["paper"])
@@ -54,7 +53,7 @@ def test_each_models_vehicles_have_the_margins_of_their_own_plant():
     cruise = load_model(CRUISE)
     own = take(vehicles, groups["cruise 1.54 m/s"])
     # The cruise model's own spread is the fin gain (M_ds) at +-20 %: the draws are already its own.
-    theirs = classical_margins(own, cruise.fly(own), cascade, 0.05, plant=cruise)
+    theirs = cruise.margins(cruise.fly(own), cascade, 0.05)
     np.testing.assert_allclose(np.asarray(ours.ms)[groups["cruise 1.54 m/s"]], theirs.ms, rtol=1e-6)
 
 
@@ -136,10 +135,10 @@ def test_the_6dof_model_of_a_set_has_the_margins_of_the_6dof_plant():
                       Member("prestero", NonlinearPlant(), tuple(PAPER_UNCERTAINTY.items()))))
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 6)
     cascade = gains_cascade(0.0919, 1.052, 0.0514)
-    ours = classical_margins(vehicles, plant.fly(vehicles), cascade, 0.05, plant=plant)
+    ours = plant.margins(plant.fly(vehicles), cascade, 0.05)
     index = plant.groups(6)["prestero"]
     six = take(vehicles, index)
-    theirs = classical_margins(six, NonlinearPlant().fly(six), cascade, 0.05, plant=NonlinearPlant())
+    theirs = NonlinearPlant().margins(NonlinearPlant().fly(six), cascade, 0.05)
     for name in ("ms", "phase_margin_deg", "delay_margin_s"):
         np.testing.assert_allclose(np.asarray(getattr(ours, name))[index], getattr(theirs, name), rtol=1e-6,
                                    err_msg=name)

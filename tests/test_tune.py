@@ -16,6 +16,7 @@ from experiments.tune import active_bounds, tune
 from experiments.tune_fleet import authority_report, sample_fleet
 from experiments.tune_config import Reporting, scenario_base, tune_config_from_tables
 from remus_jax.plants.authority import steady_fin
+from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, SIXDOF_TUNE
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
 from tiny import TINY, quick
@@ -122,12 +123,12 @@ def test_reporting_settings_come_from_the_tuning_table_and_leave_the_fingerprint
                                                  "landscape_vehicles": 7}})
     assert config.reporting == Reporting(landscape_points=0, landscape_vehicles=7, report_steps=(2.0, 4.0))
     assert config.fingerprint() == tune_config_from_tables({}).fingerprint()
-    assert config.reporting.landscape_size(six_dof=False) == 0
-    assert Reporting().landscape_size(six_dof=False) == 15 and Reporting().landscape_size(six_dof=True) == 9
+    assert config.reporting.landscape_size(DEPTH_PLANE_TUNE) == 0
+    assert Reporting().landscape_size(DEPTH_PLANE_TUNE) == 15 and Reporting().landscape_size(SIXDOF_TUNE) == 9
     # The published cascades: every held-out vehicle on the depth plane, the first 1000 on the 6-DOF plant.
-    assert Reporting().baseline_size(False, 10_000) == 10_000 and Reporting().baseline_size(True, 10_000) == 1000
-    assert Reporting().baseline_size(True, 256) == 256
-    assert tune_config_from_tables({"tuning": {"baseline_vehicles": 50}}).reporting.baseline_size(False, 12) == 12
+    assert Reporting().baseline_size(DEPTH_PLANE_TUNE, 10_000) == 10_000
+    assert Reporting().baseline_size(SIXDOF_TUNE, 10_000) == 1000 and Reporting().baseline_size(SIXDOF_TUNE, 256) == 256
+    assert tune_config_from_tables({"tuning": {"baseline_vehicles": 50}}).reporting.baseline_size(DEPTH_PLANE_TUNE, 12) == 12
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,6 @@ import pytest
 
 from cli_runs import attempt
 from experiments.arguments import build_run_config
-from experiments.batch import classical_margins
 from experiments.cli import parser
 from experiments.model_files import load_model
 from remus_jax import REMUS_NOMINAL, h2_cascade, sample_vehicles
@@ -67,7 +66,7 @@ def test_a_models_margins_are_the_depth_plane_models_on_the_same_loop(tmp_path):
     config = build_run_config(parser().parse_args(["batch", "--dt", "0.05", "--model", paper_file(tmp_path)]))
     vehicles = sample_vehicles({"M_ds": Spread(0.2)}, REMUS_NOMINAL, jax.random.key(1), 8)
     cascade = h2_cascade(REMUS_NOMINAL, 1.8, 6.5, 0.05)
-    ours = classical_margins(vehicles, config.simulated(vehicles), cascade, 0.05, plant=config.plant)
+    ours = config.plant.margins(config.simulated(vehicles), cascade, 0.05)
     theirs = fleet_margins(vehicles, cascade, 0.05)
     for name in ("ms", "phase_margin_deg", "delay_margin_s"):
         np.testing.assert_allclose(getattr(ours, name), getattr(theirs, name), rtol=1e-6, err_msg=name)

@@ -10,7 +10,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.analysis.closed_loop import decay_rate
-from remus_jax.plants.linear import LinearPlant
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
@@ -18,15 +17,9 @@ from remus_jax.fleet import _fleet
 from remus_jax.controllers.families import Family, Search, searched
 from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.plants.judging import MarginPlants
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import (
-    PlantResponse,
-    fleet_margins,
-    fleet_plant_margins,
-    fleet_plant_responses,
-    fleet_response_margins,
-    worst_margins,
-)
+from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins, fleet_response_margins, worst_margins
 from remus_jax.analysis.robust import robust_margins, uncertainty_responses
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
@@ -91,22 +84,6 @@ def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = No
     values = found.search.fixed_values(fixed or {})
     prepare = found.search.prepare
     return Problem(found, design, None if prepare is None else prepare(design, plant), values)
-
-
-class MarginPlants(NamedTuple):
-    """Linear plants the goals are checked on, with their delays: the 6-DOF vehicles' full
-    linearisations at trim (`remus_jax.plants.flight_model.flight_fleet`), where the depth-plane model does
-    not describe them. `responses`: their `remus_jax.analysis.margins.fleet_plant_responses` on
-    `margin_omega(dt)`, computed once (`margin_plants`), or None to compute them at every point."""
-
-    plants: LinearPlant
-    taus: jax.Array
-    responses: PlantResponse | None = None
-
-
-def margin_plants(plants: LinearPlant, taus, dt: float) -> MarginPlants:
-    """`MarginPlants` with their frequency responses on the margins' grid computed once."""
-    return MarginPlants(plants, taus, fleet_plant_responses(plants, taus, margin_omega(dt)))
 
 
 class Evaluation(NamedTuple):

@@ -41,7 +41,9 @@ from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.loop import STATE_BOUND
 from remus_jax.plants.sixdof import STATE, SixDofParams, derivative, invert, mass_matrix, prestero
+from remus_jax.plants.judging import TrimJudged
 from remus_jax.plants.trim import trim_fleet
+from remus_jax.plants.tune_defaults import SIXDOF_TUNE, TuneDefaults
 from remus_jax.validation import RemusValueError, require_positive
 
 TUMBLE_PITCH = 1.2
@@ -52,7 +54,7 @@ TUMBLE_MARK = 10 * DIVERGED_PITCH
 
 
 @dataclasses.dataclass(frozen=True)
-class NonlinearPlant:
+class NonlinearPlant(TrimJudged):
     """Static settings of the 6-DOF plant.
 
     Attributes:
@@ -78,7 +80,7 @@ class NonlinearPlant:
             raise RemusValueError(f"heading_gain = {self.heading_gain!r} is not allowed; it must be > 0 or None")
 
     name: ClassVar[str] = "nonlinear"
-    linearised: ClassVar[bool] = True
+    tune_defaults: ClassVar[TuneDefaults] = SIXDOF_TUNE
     margin_samples: ClassVar[int] = 2000
     """The classical margins of 6-DOF vehicles use at most this many of a fleet: each takes a linear solve of
     its 10-state linearisation at every frequency of the grid (about 2.7 s per 1000 vehicles here,

@@ -8,7 +8,7 @@ models by their weights, and the goals, enforced on the worst vehicle of the fle
 vehicle of every model. Each vehicle is flown as its model's linearisation (`LinearPlant`, the states
 reordered to (q, z, theta, ...) and padded to the largest model with decoupled modes at -`PAD_RATE`, which
 neither the fin nor the outputs reach), so the whole set is one batch: one program simulates it, and its
-margins and loop growth are judged on the same models (`linearised`).
+margins and loop growth are judged on the same models (`remus_jax.plants.judging.TrimJudged`).
 
 A vehicle's draw is the fleet's, rescaled to its model's own spread: a draw nominal (1 + s xi) of the
 fleet's set (the largest spread of any model, `fleet_uncertainty`) becomes nominal (1 + s_model xi).
@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.tune_defaults import SET_TUNE, TuneDefaults
 from remus_jax.plants.user_model import FlownLinear, ModelVehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
 from remus_jax.validation import RemusValueError
@@ -77,6 +78,7 @@ class ModelSet(FlownLinear):
     """The vehicle the fleet's draws are about (default Table 1, `REMUS_NOMINAL`)."""
 
     name: ClassVar[str] = "set"
+    tune_defaults: ClassVar[TuneDefaults] = SET_TUNE
 
     def __post_init__(self) -> None:
         if len(self.members) < 1:

@@ -3,10 +3,10 @@
 linear model (`remus_jax.plants.user_model.ModelPlant`).
 
 A run's plant turns the sampled depth-plane vehicles into what the simulator flies (`fly`), says which
-delays it takes, which vehicles it can hold, and whether its classical margins and loop growth
-are judged on each vehicle's linearisation at trim (`linearised`, `margin_plants`: the 6-DOF vehicles') or
-on the depth-plane model itself, beside the paper's robust tests. Everything above the core asks the plant;
-`PLANTS` names them for the command line. A third plant is one class with these members and one entry.
+delays it takes, which vehicles it can hold, how its loops are judged (`remus_jax.plants.judging`: on the
+depth-plane model itself, beside the paper's robust tests, or on each vehicle's linear model at trim) and what a
+tune on it takes by default (`tune_defaults`). Everything above the core asks the plant; `PLANTS` names them for
+the command line. A third plant is one class with these members and one entry.
 """
 
 from __future__ import annotations
@@ -17,7 +17,11 @@ from typing import Any, ClassVar, Mapping, Protocol
 import jax
 import numpy as np
 
+from remus_jax.analysis.margins import ControllerResponses, Margins
+from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.authority import holdable, steady_fin
+from remus_jax.plants.judging import DepthPlaneJudged, MarginPlants
+from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, TuneDefaults
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
 from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.plants.depth_plane import Vehicle
@@ -30,15 +34,21 @@ class RunPlant(Protocol):
 
     Attributes:
         name: its name on the command line (`--plant`).
-        linearised: its margins, loop growth and tuning start are judged on each vehicle's linearisation
-            at trim (`margin_plants`), with a decay-rate floor and without the paper's robust tests, which
-            are of the depth-plane model.
+        measures: the goal measures its loops are judged by (`tuning.goals.MEASURES`): "robust" where the paper's
+            robust tests of the depth-plane model apply, "decay" where the loop is judged on linear models at trim
+            and held stable by a decay-rate floor.
+        sweeps_start: a tune sweeps the family's box for a start that holds every margin model stable.
+        shards_with_goals: a search with classical goals may lay its fleet over several devices.
         margin_samples: how many vehicles of a fleet its classical margins are taken over.
+        tune_defaults: what a tune on it takes unless the user gives it (`remus_jax.plants.tune_defaults`).
     """
 
     name: ClassVar[str]
-    linearised: ClassVar[bool]
+    measures: ClassVar[tuple[str, ...]]
+    sweeps_start: ClassVar[bool]
+    shards_with_goals: ClassVar[bool]
     margin_samples: ClassVar[int]
+    tune_defaults: ClassVar[TuneDefaults]
 
     def fly(self, vehicles: Vehicle, *, fin_limit: float | None = None) -> Any:
         """What the simulator flies for these depth-plane vehicles (`remus_jax.simulate.rollout`)."""
@@ -74,8 +84,19 @@ class RunPlant(Protocol):
         and the measure's values."""
 
     def margin_plants(self, simulated) -> LinearPlant:
-        """The linear models of `simulated` (a batch or one) at trim: where `linearised`, the ones its classical
-        margins and loop growth are judged on."""
+        """The linear models of `simulated` (a batch or one) at trim."""
+
+    def margins(self, simulated, cascade: Cascade, dt: float, chunk_size: int | None = None) -> Margins:
+        """Per-vehicle classical margins of the flown vehicles (`remus_jax.plants.judging`)."""
+
+    def loop_radii(self, simulated, cascade: Cascade, dt: float, steps: int, chunk_size: int = 10_000) -> np.ndarray:
+        """Per vehicle, the spectral radius of the unlimited linear loop at a delay of `steps` steps."""
+
+    def vehicle_margins(self, vehicle: Vehicle, flown, responses: ControllerResponses) -> Margins:
+        """One vehicle's classical margins (`flown`: it as `fly` gives it) with the controller's responses given."""
+
+    def goal_models(self, vehicles: Vehicle, simulated, dt: float) -> Vehicle | MarginPlants:
+        """What the tune's goals are checked on for these margin vehicles (`simulated`: as `fly` gives them)."""
 
     @property
     def flight_plant(self) -> NonlinearPlant:
@@ -83,12 +104,12 @@ class RunPlant(Protocol):
 
 
 @dataclasses.dataclass(frozen=True)
-class DepthPlanePlant:
+class DepthPlanePlant(DepthPlaneJudged):
     """The paper's linear depth-plane model, eq. (8): the vehicles fly as they are."""
 
     name: ClassVar[str] = "linear"
-    linearised: ClassVar[bool] = False
     margin_samples: ClassVar[int] = 10_000
+    tune_defaults: ClassVar[TuneDefaults] = DEPTH_PLANE_TUNE
 
     def fly(self, vehicles: Vehicle, *, fin_limit: float | None = None) -> Vehicle:
         return vehicles
@@ -120,7 +141,7 @@ class DepthPlanePlant:
 
     def margin_plants(self, simulated: Vehicle) -> LinearPlant:
         """Eq. (8) itself (`remus_jax.plants.linear.depth_plane_model`); its margins are taken on the vehicles
-        directly (`remus_jax.analysis.margins.fleet_margins`), beside the paper's robust tests."""
+        directly (`remus_jax.plants.judging.DepthPlaneJudged`), beside the paper's robust tests."""
         return jax.vmap(depth_plane_model)(simulated) if np.ndim(simulated.tau) else depth_plane_model(simulated)
 
     @property

@@ -37,7 +37,9 @@ import numpy as np
 
 from remus_jax.delay import require_whole
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
+from remus_jax.plants.judging import TrimJudged
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
+from remus_jax.plants.tune_defaults import MODEL_TUNE, TuneDefaults
 from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
 from remus_jax.validation import RemusValueError, require_finite, require_positive
@@ -268,12 +270,11 @@ class ModelVehicle:
         return self.model.loop_plant(scenario, delay)
 
 
-class FlownLinear:
+class FlownLinear(TrimJudged):
     """What the plants that fly linear models (`ModelVehicle`s) share: their margins are taken on the models they fly,
     and which vehicles a fin could hold is not assessed (every depth is an equilibrium of a linear model, at its
     trim fin)."""
 
-    linearised: ClassVar[bool] = True
     margin_samples: ClassVar[int] = 2000
 
     def holdable(self, simulated, scenario: Scenario) -> None:
@@ -296,7 +297,7 @@ class FlownLinear:
 class ModelPlant(FlownLinear):
     """A user's linear model as a run's plant (`remus_jax.plants.run_plant.RunPlant`).
 
-    Its margins and loop growth are judged on the model itself at whole steps of the delay (`linearised`), with
+    Its margins and loop growth are judged on the model itself at whole steps of the delay (`remus_jax.plants.judging.TrimJudged`), with
     a decay-rate floor, and without the paper's robust tests, which are of eq. (8)'s coefficients.
 
     Attributes:
@@ -310,6 +311,7 @@ class ModelPlant(FlownLinear):
     tau_spread: float | None = None
 
     name: ClassVar[str] = "model"
+    tune_defaults: ClassVar[TuneDefaults] = MODEL_TUNE
 
     def __post_init__(self) -> None:
         for label, value in (("gain_spread", self.gain_spread), ("tau_spread", self.tau_spread)):
