@@ -296,7 +296,8 @@ class SixDofLoop:
         x0, rudder = vehicle.x0, vehicle.inputs0[1]
         if plant.heading_gain is not None:
             # A positive rudder gives a negative yaw moment (N_uu-delta_r < 0), so it turns a heading error back.
-            rudder = rudder + plant.heading_gain * ((x[11] - x0[11]) + x[5])
+            psi, r = STATE["psi"], STATE["r"]
+            rudder = rudder + plant.heading_gain * ((x[psi] - x0[psi]) + x[r])
 
         def model(params, x, inputs):
             return derivative(params, x, inputs, vehicle.inverse_mass)

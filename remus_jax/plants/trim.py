@@ -37,7 +37,7 @@ class Trim(NamedTuple):
 
     @property
     def speed(self) -> jax.Array:
-        return self.x[0]
+        return self.x[..., STATE["u"]]
 
 
 def _unpack(unknowns: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -201,7 +201,7 @@ def depth_plane_coefficients(params: SixDofParams, point: Trim) -> dict[str, flo
     for name, (row, variable) in DEPTH_PLANE.items():
         value = by_input[row, 0] if variable == "delta_s" else by_state[row, variables[variable]]
         result[name] = float(value)
-    speed = float(point.x[0])
+    speed = float(point.x[STATE["u"]])
     # The rigid body's -m(-u q) in Z and m x_g u q in M belong to the left-hand side of eq. 9.28-9.29.
     result["Z_q"] -= params.m * speed
     result["M_q"] -= params.m * params.x_g * speed
