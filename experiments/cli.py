@@ -19,7 +19,6 @@ import shutil
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Sequence
 
@@ -27,20 +26,21 @@ import jax
 
 from experiments import cluster, outputs, run_folder
 from experiments.arguments import ENGINE_VARIABLE
-from experiments.commands import batch, reproduce, simulate, steps, tune
+from experiments.commands import Command, batch, reproduce, simulate, steps, tune
 from experiments.interrupts import exit_promptly_on_interrupt, interrupt_message, stop_signal
 from remus_jax.fleet import check_engine
 from remus_jax.validation import RemusValueError
 
-COMMANDS = (reproduce, simulate, batch, steps, tune)
-"""Each command's module: `add(commands)` gives it its flags, and its `run(args)` runs it."""
+COMMANDS: dict[str, Command] = {module.COMMAND.name: module.COMMAND for module in (reproduce, simulate, batch, steps,
+                                                                                    tune)}
+"""Each command's record (`experiments.commands.Command`), by name."""
 
 
 def parser() -> argparse.ArgumentParser:
     """The argument parser of `remus-jax`."""
     top = argparse.ArgumentParser(prog="remus-jax", description="Differentiable REMUS depth-autopilot simulator.")
     commands = top.add_subparsers(dest="command", required=True)
-    for command in COMMANDS:
+    for command in COMMANDS.values():
         command.add(commands)
     return top
 
@@ -94,21 +94,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     (`experiments.run_folder`). An output folder this run created and left empty is removed; a run that
     runs out of disk space removes the result files it had written."""
     args = parser().parse_args(argv)
+    command = COMMANDS[args.command]
     # The one place the environment picks the engine; everything below takes it as an argument.
     args.engine = os.environ.get(ENGINE_VARIABLE, "auto")
     try:
         check_engine(args.engine)
-        processes = cluster.requested(args) if hasattr(args, "process_timeout") else None
+        processes = cluster.requested(args) if command.cluster else None
     except RemusValueError as error:
         print(f"remus-jax: error: {error}", file=sys.stderr)
         return 2
-    if processes is not None and args.command == "tune" and args.out is None:
+    if processes is not None and command.stamped_out is not None and args.out is None:
         # Each process would stamp its own time: they must agree on the folder.
-        print("remus-jax: error: tune with several processes needs --out (the same folder for every process)",
-              file=sys.stderr)
+        print(f"remus-jax: error: {command.name} with several processes needs --out (the same folder for every "
+              "process)", file=sys.stderr)
         return 2
-    if args.command == "tune" and args.out is None:
-        args.out = Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")
+    args.out = command.out(args)
     if args.out.exists() and not args.out.is_dir():
         print(f"remus-jax: error: --out {str(args.out)!r} is a file; it must be a folder", file=sys.stderr)
         return 2
@@ -118,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RemusValueError as error:
         print(f"remus-jax: error: {error}", file=sys.stderr)
         return 2
-    jax.config.update("jax_enable_x64", (args.precision or args.default_precision) == 64)
+    jax.config.update("jax_enable_x64", command.precision(args) == 64)
     _compilation_cache()
     if processes is not None:
         cluster.join(processes)
@@ -134,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if cluster.is_writer():
                 held.enter_context(run_folder.held(args.out, args.command))
             files = held.enter_context(outputs.written())
-            status = args.run(args) or 0
+            status = command.run(args) or 0
             failure = None
             return status
         except RemusValueError as error:

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from experiments.commands import Command
 from experiments import cluster, outputs
 from experiments.arguments import (build_run_config, controller_arguments, count, open_recording, out_argument,
                                    rerun_argument, scenario_arguments, seed, uncertain_argument)
 from remus_jax.scenario import SETTLE_WINDOW
 
 
-def add(commands) -> None:
+def add(commands) -> argparse.ArgumentParser:
     """The `batch` command and its flags."""
     batch = commands.add_parser("batch", help="evaluate one cascade over a fleet of uncertain vehicles")
     batch.add_argument("--samples", type=count, default=1000, help="vehicles to sample (default 1000)")
@@ -24,7 +25,7 @@ def add(commands) -> None:
     uncertain_argument(batch)
     rerun_argument(batch)
     cluster.add_arguments(batch)
-    batch.set_defaults(run=run, default_precision=32)
+    return batch
 
 
 def run(args: argparse.Namespace) -> None:
@@ -75,3 +76,6 @@ def margins_text(worst: dict) -> str:
         return (f"none: some loop grows (slowest decay {decay:.3g} 1/s < 0), and the margins of an unstable loop "
                 f"do not apply")
     return f"{text}, slowest decay {decay:.3g} 1/s"
+
+
+COMMAND = Command("batch", add, run, default_precision=32, cluster=True)

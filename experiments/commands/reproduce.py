@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from experiments.commands import Command
 from experiments import outputs
 from experiments.arguments import (build_run_config, count, open_recording, out_argument, rerun_argument,
                                    scenario_arguments, seed)
 
 
-def add(commands) -> None:
+def add(commands) -> argparse.ArgumentParser:
     """The `reproduce` command and its flags."""
     reproduce = commands.add_parser("reproduce", help="the paper's nominal experiment (Fig. 4) with metrics")
     out_argument(reproduce, Path("runs/reproduce"))
@@ -21,7 +22,7 @@ def add(commands) -> None:
                            help="uncertain vehicles for Figs. 5-6 (default 1000)")
     reproduce.add_argument("--seed", type=seed, default=0, help="PRNG seed of the uncertain vehicles")
     rerun_argument(reproduce)
-    reproduce.set_defaults(run=run, default_precision=64)
+    return reproduce
 
 
 def run(args: argparse.Namespace) -> None:
@@ -34,3 +35,6 @@ def run(args: argparse.Namespace) -> None:
     with open_recording(args, outputs.ensure_dir(args.out), reproduce_blueprint()) as recording:
         reproduce(args.out, config, samples=args.samples, seed=args.seed, recording=recording,
                   on_stage=lambda text: print(text, flush=True))
+
+
+COMMAND = Command("reproduce", add, run)

@@ -6,19 +6,20 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from experiments.commands import Command
 from experiments import outputs, viewer
 from experiments.arguments import (build_run_config, controller_arguments, open_recording, out_argument,
                                    rerun_argument, scenario_arguments)
 
 
-def add(commands) -> None:
+def add(commands) -> argparse.ArgumentParser:
     """The `simulate` command and its flags."""
     simulate = commands.add_parser("simulate", help="simulate one vehicle through one cascade")
     out_argument(simulate, Path("runs/simulate"))
     scenario_arguments(simulate)
     controller_arguments(simulate)
     rerun_argument(simulate)
-    simulate.set_defaults(run=run, default_precision=64)
+    return simulate
 
 
 def run(args: argparse.Namespace) -> None:
@@ -54,3 +55,6 @@ def run(args: argparse.Namespace) -> None:
         viewer.log_trajectory(recording, f"vehicle/{name}", trajectory, config.scenario.fin_limit)
         recording.text("run/config", viewer.config_document(f"remus-jax simulate: {name}",
                                                             dataclasses.asdict(config), [table]))
+
+
+COMMAND = Command("simulate", add, run)

@@ -6,13 +6,14 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from experiments.commands import Command
 from experiments import outputs
 from experiments.arguments import (build_run_config, chosen_plant, open_recording, out_argument, rerun_argument,
                                    scenario_arguments)
 from experiments.config import RunConfig
 
 
-def add(commands) -> None:
+def add(commands) -> argparse.ArgumentParser:
     """The `steps` command and its flags."""
     steps = commands.add_parser("steps", help="depth steps on the nonlinear 6-DOF REMUS, fin saturating, "
                                               "beside the linear plant")
@@ -26,7 +27,7 @@ def add(commands) -> None:
                        help="the PD on the pitch rate (default 0.3 3 -0.3)")
     scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 400.0))
     rerun_argument(steps)
-    steps.set_defaults(run=run, default_precision=64)
+    return steps
 
 
 def run(args: argparse.Namespace) -> None:
@@ -50,3 +51,6 @@ def run(args: argparse.Namespace) -> None:
         result = run_steps(out, config, steps_m=steps_m, specs=specs, plant=plant, recording=recording)
     print(result["table"])
     print(f"wrote {out / 'steps.json'} and {out / 'steps.png'}")
+
+
+COMMAND = Command("steps", add, run)

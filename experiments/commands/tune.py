@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from experiments.commands import Command
 from experiments import cluster, outputs
 from experiments.run_folder import LOCK_FILE
 from experiments.arguments import (chosen_plant, with_plant_delay, count, landscape, limit_arguments, limit_changes, open_recording,
@@ -18,7 +19,7 @@ from remus_jax.scenario import SETTLE_WINDOW
 from remus_jax.validation import RemusValueError
 
 
-def add(commands) -> None:
+def add(commands) -> argparse.ArgumentParser:
     """The `tune` command and its flags."""
     tune_parser = commands.add_parser("tune", help="auto-select lambda and lambda-bar against an uncertain fleet")
     tune_parser.add_argument("--config", type=Path,
@@ -55,7 +56,7 @@ def add(commands) -> None:
     plant_arguments(tune_parser)
     rerun_argument(tune_parser)
     cluster.add_arguments(tune_parser)
-    tune_parser.set_defaults(run=run, default_precision=32)
+    return tune_parser
 
 
 def tune_config(args: argparse.Namespace):
@@ -242,3 +243,6 @@ def summary_lines(config, result: dict) -> str:
                          f"{shown(row['held_out'], '>9.4g')}  {'yes' if row['met'] else 'NO'}")
     lines.append(result["report"]["table"])
     return "\n".join(lines)
+
+
+COMMAND = Command("tune", add, run, default_precision=32, cluster=True, stamped_out="runs/tune")
