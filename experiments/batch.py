@@ -16,6 +16,7 @@ from experiments.config import RunConfig
 from remus_jax.delay import is_whole
 from remus_jax.analysis.statistics import fleet_summary
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope
+from remus_jax.analysis.closed_loop import decay_of_radius
 from remus_jax.analysis.margins import worst_margins
 from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
 from remus_jax.analysis.frequency import default_omega
@@ -123,7 +124,7 @@ def worst_of(margins, radii: np.ndarray | None, dt: float) -> dict:
     known the slowest decay over them [1/s] (< 0: some loop grows), the decay-rate goal's measure."""
     worst = {name: float(value) for name, value in worst_margins(margins).items()}
     if radii is not None:
-        worst["decay_rate_per_s"] = float(-np.log(np.max(radii)) / dt)
+        worst["decay_rate_per_s"] = float(decay_of_radius(np.max(radii), dt))
     return worst
 
 

@@ -61,3 +61,11 @@ def test_goal_signs_and_table():
     assert [row["met"] for row in rows] == [False, True, False, True, False]
     with pytest.raises(RemusValueError, match="goal ms = -1 is not allowed"):
         Goals(ms=-1)
+
+
+def test_a_goal_without_a_held_out_value_is_named_not_a_key_error():
+    worst = {"ms": 2.2, "phase_margin_deg": 33.0, "delay_margin_s": 0.1, "pitch_max_T_Delta": 0.5,
+             "depth_max_T_Delta": 1.2}
+    goals = Goals(decay_rate_per_s=0.015)
+    with pytest.raises(RemusValueError, match=r"goal decay_rate_per_s has no training or held-out value.*\(decay\)"):
+        goal_table(worst, worst, goals)

@@ -165,6 +165,11 @@ def goal_table(worst_train: Mapping[str, float], worst_held_out: Mapping[str, fl
     for name in goals.active:
         bound = getattr(goals, name)
         upper = GOAL[name].upper
+        missing = [side for side, worst in (("training", worst_train), ("held-out", worst_held_out)) if name not in worst]
+        if missing:
+            raise RemusValueError(f"goal {name} has no {' or '.join(missing)} value: its measure "
+                                  f"({GOAL[name].measure}) is not among the fleet's worst values, which hold "
+                                  f"{', '.join(sorted(worst_held_out))}")
         train, held = float(worst_train[name]), float(worst_held_out[name])
         rows.append({"name": name, "sense": "<=" if upper else ">=", "bound": bound, "train": train,
                      "held_out": held, "met": bool(GOAL[name].met(train, bound) and GOAL[name].met(held, bound))})

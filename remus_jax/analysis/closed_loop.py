@@ -106,7 +106,13 @@ def decay_rate(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int
     # eigenvalue routine never sees it.
     finite = jnp.all(jnp.isfinite(matrix))
     safe = jnp.where(finite, matrix, NOT_FINITE_RADIUS * jnp.eye(matrix.shape[-1], dtype=matrix.dtype))
-    return -jnp.log(radius_of(safe)) / dt
+    return decay_of_radius(radius_of(safe), dt)
+
+
+def decay_of_radius(radius, dt: float):
+    """The decay rate [1/s] of a sampled loop whose one-step map has spectral radius `radius`: -ln(radius) / dt
+    (numpy or JAX, as `radius` is)."""
+    return -(jnp.log(radius) if isinstance(radius, jax.Array) else np.log(radius)) / dt
 
 
 def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:
