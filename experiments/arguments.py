@@ -150,40 +150,36 @@ def plant_arguments(group, *, choice: bool = True) -> None:
                                 "fin gain (the file's [spread], default +-20 %%) and the delay. Repeat it for a set "
                                 "of models, built-in ones by name (paper: eq. 8 over the paper's set; prestero: the "
                                 "6-DOF vehicle linearised at trim), each with a whole-number weight")
-    group.add_argument("--coefficients", choices=("adjusted", "unadjusted"),
-                       help="Prestero's coefficient set of the 6-DOF plant (default adjusted, Appendix B)")
-    group.add_argument("--heading-gain", type=float,
-                       help="rudder heading hold k of the 6-DOF plant (default 1; 0 holds the rudder at trim)")
+    for kind in PLANTS.values():
+        for setting in kind.settings:
+            group.add_argument(setting.flag, type=setting.kind, choices=setting.choices, help=setting.help)
 
 
 def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False, default=None, nominal=None):
-    """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the 6-DOF one with `nonlinear`):
-    the 6-DOF `NonlinearPlant` with its own flags (--coefficients, --heading-gain), a user's model or a set of
-    models (--model, `experiments.model_files`; their draws about `nominal`), `default` (the configuration's plant,
-    e.g. its file's [[models]]) where no flag names one, any other as it is."""
-    from remus_jax.plants.flying import NonlinearPlant
-
+    """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the 6-DOF one with `nonlinear`),
+    built from its own settings' flags (`RunPlant.settings`, e.g. the 6-DOF's --coefficients and --heading-gain), a
+    user's model or a set of models (--model, `experiments.model_files`; their draws about `nominal`), or `default`
+    (the configuration's plant, e.g. its file's [[models]]) where no flag names one."""
     given = "nonlinear" if nonlinear else getattr(args, "plant", None)
     name = given or "linear"
     models = getattr(args, "model", None)
     if models and name != "linear":
         raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
-    if name != "nonlinear":
-        for flag in ("coefficients", "heading_gain"):
-            if getattr(args, flag, None) is not None:
-                raise RemusValueError(f"--{flag.replace('_', '-')} sets up the 6-DOF plant; "
-                                      + ("--model flies a linear model" if models else "it needs --plant nonlinear"))
+    chosen = PLANTS[name]
+    for other in PLANTS.values():
+        for setting in () if other is chosen and not models else other.settings:
+            if getattr(args, setting.name, None) is not None:
+                raise RemusValueError(f"{setting.flag} is a setting of --plant {other.name}; "
+                                      + ("--model flies a linear model" if models else
+                                         f"it needs --plant {other.name}"))
     if models:
         from experiments.model_files import model_set, parse_model_flag
 
         return model_set([parse_model_flag(text) for text in models], warn=viewer.warn, nominal=nominal)
-    if name != "nonlinear":
-        return default if given is None and default is not None else PLANTS[name]()
-    gain = 1.0 if args.heading_gain is None else args.heading_gain
-    if not (math.isfinite(gain) and gain >= 0):
-        raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "
-                              f"at trim)")
-    return NonlinearPlant(coefficients=args.coefficients or "adjusted", heading_gain=gain or None)
+    settings = {setting.name: getattr(args, setting.name, None) for setting in chosen.settings}
+    if given is None and default is not None and not any(value is not None for value in settings.values()):
+        return default
+    return chosen.from_settings(**settings)
 
 
 def with_plant_delay(run: RunConfig) -> RunConfig:

@@ -59,15 +59,11 @@ def judged_elsewhere(run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Ve
     return judged
 
 
-PLANT_TITLES = {"linear": "the paper's depth-plane model (eq. 8)",
-                "nonlinear": "Prestero's 6-DOF vehicle linearised at its trim"}
-
-
 def verdict_lines(judged: Mapping[str, Mapping[str, dict]]) -> list[str]:
     """One plain sentence per plant and vehicle: holds (with its margins) or does not (and why)."""
     lines = []
     for name, rows in judged.items():
-        title = PLANT_TITLES.get(name, name)
+        title = PLANTS[name].title
         for label, row in rows.items():
             if row["stable"]:
                 m = row["margins"]

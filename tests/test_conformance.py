@@ -83,6 +83,7 @@ HEAVY = [pytest.param(name, marks=pytest.mark.slow) if name == "nonlinear" else 
 def test_a_plant_declares_what_a_run_asks(flown):
     plant, _, _ = flown
     assert plant.name in PLANTS or plant.name in ("model", "set")
+    assert isinstance(plant.title, str) and plant.title
     assert set(plant.measures) <= set(MEASURES) and "classical" in plant.measures
     assert isinstance(plant.sweeps_start, bool) and isinstance(plant.shards_with_goals, bool)
     assert isinstance(plant.margin_samples, int) and plant.margin_samples > 0

@@ -174,7 +174,7 @@ def test_bad_flags_are_refused_by_the_parser(tmp_path, capsys, argv, fragment):
     (["simulate", "--controller", "h2", "--filter-n", "5"], "--filter-n is not a knob of controller 'h2'"),
     (["simulate", "--controller", "pd", "--lam", "3"], "--lam is not a knob of controller 'pd'"),
     (["simulate", "--set", "tau=0.2", "--tau", "0.6"], "--tau and --set tau=0.2 both set the delay"),
-    (["simulate", "--coefficients", "unadjusted"], "--coefficients sets up the 6-DOF plant"),
+    (["simulate", "--coefficients", "unadjusted"], "--coefficients is a setting of --plant nonlinear; it needs"),
     (["simulate", "--tau", "-0.4"], "--tau = -0.4 is not allowed; it must be > 0"),
     (["simulate", "--tau", "0"], "--tau = 0 is not allowed; it must be > 0"),
     (["simulate", "--lam", "1e-300"], "give controller coefficients that are not finite"),

@@ -42,6 +42,7 @@ from remus_jax.scenario import Scenario
 from remus_jax.loop import STATE_BOUND
 from remus_jax.plants.sixdof import STATE, SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.plants.judging import TrimJudged
+from remus_jax.plants.settings import PlantSetting
 from remus_jax.plants.trim import trim_fleet
 from remus_jax.plants.tune_defaults import SIXDOF_TUNE, TuneDefaults
 from remus_jax.validation import RemusValueError, require_positive
@@ -79,7 +80,25 @@ class NonlinearPlant(TrimJudged):
         if self.heading_gain is not None and not self.heading_gain > 0:
             raise RemusValueError(f"heading_gain = {self.heading_gain!r} is not allowed; it must be > 0 or None")
 
+    settings: ClassVar[tuple[PlantSetting, ...]] = (
+        PlantSetting("coefficients", str, "Prestero's coefficient set of the 6-DOF plant (default adjusted, Appendix B)",
+                     ("adjusted", "unadjusted")),
+        PlantSetting("heading_gain", float, "rudder heading hold k of the 6-DOF plant (default 1; 0 holds the rudder "
+                                            "at trim)"),
+    )
+    """The plant's own flags (`remus_jax.plants.settings`); `from_settings` builds it from those given."""
+
+    @classmethod
+    def from_settings(cls, coefficients: str | None = None, heading_gain: float | None = None) -> "NonlinearPlant":
+        """The plant of the given settings: a heading gain of 0 holds the rudder at its trim (None)."""
+        gain = 1.0 if heading_gain is None else heading_gain
+        if not (math.isfinite(gain) and gain >= 0):
+            raise RemusValueError(f"--heading-gain = {gain:g} is not allowed; it must be >= 0 (0 holds the rudder "
+                                  f"at trim)")
+        return cls(coefficients=coefficients or "adjusted", heading_gain=gain or None)
+
     name: ClassVar[str] = "nonlinear"
+    title: ClassVar[str] = "Prestero's 6-DOF vehicle linearised at its trim"
     tune_defaults: ClassVar[TuneDefaults] = SIXDOF_TUNE
     margin_samples: ClassVar[int] = 2000
     """The classical margins of 6-DOF vehicles use at most this many of a fleet: each takes a linear solve of

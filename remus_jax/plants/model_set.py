@@ -78,6 +78,7 @@ class ModelSet(FlownLinear):
     """The vehicle the fleet's draws are about (default Table 1, `REMUS_NOMINAL`)."""
 
     name: ClassVar[str] = "set"
+    title: ClassVar[str] = "a set of models"
     tune_defaults: ClassVar[TuneDefaults] = SET_TUNE
 
     def __post_init__(self) -> None:

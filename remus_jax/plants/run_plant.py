@@ -21,6 +21,7 @@ from remus_jax.analysis.margins import ControllerResponses, Margins
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.authority import holdable, steady_fin
 from remus_jax.plants.judging import DepthPlaneJudged, MarginPlants
+from remus_jax.plants.settings import PlantSetting
 from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, TuneDefaults
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
 from remus_jax.plants.flying import NonlinearPlant
@@ -34,6 +35,9 @@ class RunPlant(Protocol):
 
     Attributes:
         name: its name on the command line (`--plant`).
+        settings: its own settings, one flag each (`remus_jax.plants.settings`); a registered plant class also has
+            `from_settings(**given)`, the plant of the settings given.
+        title: what a report calls it where it judges a point on it ("the paper's depth-plane model (eq. 8)").
         measures: the goal measures its loops are judged by (`tuning.goals.MEASURES`): "robust" where the paper's
             robust tests of the depth-plane model apply, "decay" where the loop is judged on linear models at trim
             and held stable by a decay-rate floor.
@@ -44,6 +48,8 @@ class RunPlant(Protocol):
     """
 
     name: ClassVar[str]
+    title: ClassVar[str]
+    settings: ClassVar[tuple[PlantSetting, ...]]
     measures: ClassVar[tuple[str, ...]]
     sweeps_start: ClassVar[bool]
     shards_with_goals: ClassVar[bool]
@@ -107,7 +113,14 @@ class RunPlant(Protocol):
 class DepthPlanePlant(DepthPlaneJudged):
     """The paper's linear depth-plane model, eq. (8): the vehicles fly as they are."""
 
+    settings: ClassVar[tuple] = ()
+
+    @classmethod
+    def from_settings(cls) -> "DepthPlanePlant":
+        return cls()
+
     name: ClassVar[str] = "linear"
+    title: ClassVar[str] = "the paper's depth-plane model (eq. 8)"
     margin_samples: ClassVar[int] = 10_000
     tune_defaults: ClassVar[TuneDefaults] = DEPTH_PLANE_TUNE
 

@@ -311,6 +311,7 @@ class ModelPlant(FlownLinear):
     tau_spread: float | None = None
 
     name: ClassVar[str] = "model"
+    title: ClassVar[str] = "a user's linear model"
     tune_defaults: ClassVar[TuneDefaults] = MODEL_TUNE
 
     def __post_init__(self) -> None:
