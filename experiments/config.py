@@ -48,7 +48,8 @@ from remus_jax.fleet import check_engine
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, VEHICLE_PARAMETERS, Vehicle, with_overrides
 from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
 from remus_jax.scenario import SCENARIO_FIELDS, Scenario
-from remus_jax.simulate import Trajectory, simulate, vehicle_delay_line
+from remus_jax.signals import Trajectory
+from remus_jax.simulate import simulate, vehicle_delay_line
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, validate_uncertainty
 from remus_jax.validation import RemusValueError
 from experiments.controller_spec import CONTROLLER_KEYS, ControllerSpec

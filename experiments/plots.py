@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from remus_jax.simulate import Trajectory  # noqa: E402
+from remus_jax.signals import Trajectory  # noqa: E402
 
 _STYLE = {
     "h2": dict(color="tab:blue", lw=1.4, label="H2, eq. (37)"),

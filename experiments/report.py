@@ -8,10 +8,11 @@ from typing import Mapping
 import numpy as np
 
 from remus_jax.analysis.disk import disk_ranges
-from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, is_stable, trajectory_costs
+from remus_jax.costs import SETTLE_OFFSET, SETTLE_TOLERANCE, is_stable, trajectory_costs
+from remus_jax.signals import DIVERGED_PITCH
 from remus_jax.analysis.metrics import sample_times, step_metrics
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import Trajectory
+from remus_jax.signals import Trajectory
 
 
 def stability_report(trajectory: Trajectory, scenario: Scenario) -> dict:

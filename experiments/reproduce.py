@@ -13,7 +13,8 @@ from typing import Callable
 from experiments import batch, outputs, plots, viewer
 from experiments.config import RunConfig
 from experiments.report import format_fleet_table, format_table, metrics_report
-from remus_jax.simulate import Trajectory, simulate
+from remus_jax.signals import Trajectory
+from remus_jax.simulate import simulate
 
 NOMINAL_CONTROLLERS = ("h2", "h2_printed", "pd")
 

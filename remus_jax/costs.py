@@ -13,16 +13,13 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.scenario import REMUS_FIN_LIMIT
-from remus_jax.loop import Sample
-from remus_jax.simulate import Trajectory
+from remus_jax.signals import DIVERGED_PITCH, Sample, Trajectory
 
-DIVERGED_PITCH = 100.0
-"""A vehicle whose |theta| or |q| ever exceeds this [rad, rad/s] is flagged unstable."""
 SETTLE_TOLERANCE = 0.05
 """Settled: the depth error's peak-to-peak over `SETTLE_WINDOW` is at most this [m]."""
 SETTLE_OFFSET = 1.0
 """Settled also means |e_z| stays within this over `SETTLE_WINDOW` [m]: a run stuck at the
-state clamp (`remus_jax.loop.STATE_BOUND`) has no spread but has not settled."""
+state clamp (`remus_jax.signals.STATE_BOUND`) has no spread but has not settled."""
 LOST_BAND = 1.0
 """Lost its depth: a vehicle whose loop settles noise-free but whose depth's peak-to-peak over
 `SETTLE_WINDOW` exceeds this under the scenario's measurement noise [m] (twenty times the settling band,

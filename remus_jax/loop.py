@@ -22,35 +22,15 @@ Signals at step k (time t = k dt), in the order they are computed:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 
 from remus_jax.scenario import GUIDANCE_FILTER, Scenario
+from remus_jax.signals import Sample
 
-if TYPE_CHECKING:  # the plants import this module; the controllers import the plants
-    from remus_jax.controllers.cascade import Cascade, CascadeState
-
-STATE_BOUND = 1e6
-"""|q|, |z| and |theta| are held below this, so that a diverging vehicle keeps finite
-numbers (and finite, maskable gradients) until it is flagged."""
-
-
-class Sample(NamedTuple):
-    """The signals of one step, as the scan produces them (each a scalar)."""
-
-    z: jax.Array
-    z_meas: jax.Array
-    theta: jax.Array
-    q: jax.Array
-    theta_d: jax.Array
-    e_z: jax.Array
-    e_theta: jax.Array
-    delta_s_cmd: jax.Array
-    delta_s: jax.Array
-    fin_rate: jax.Array
-    z_d: jax.Array
+from remus_jax.controllers.cascade import Cascade, CascadeState
 
 
 class Guidance(NamedTuple):

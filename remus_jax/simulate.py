@@ -7,27 +7,18 @@
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
 
 from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.delay import DelayLine, delay_line, delayed_scan
-from remus_jax.loop import Sample, guidance_init, loop_step, scenario_steps, step_signal
+from remus_jax.loop import guidance_init, loop_step, scenario_steps, step_signal
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario, require_scenario
+from remus_jax.signals import Sample, Trajectory
 from remus_jax.validation import RemusValueError, is_concrete, require_vehicle
-
-Trajectory = NamedTuple(
-    "Trajectory", [(name, jax.Array) for name in ("t", "d", "d1") + Sample._fields]
-)
-Trajectory.__doc__ = """One run, sampled at t = k dt, k = 0 .. num_steps - 1 (each field (num_steps,)).
-
-The time t and the disturbances d, d1, then every `Sample` signal (the depth command z_d among them).
-Angles in rad, depths in m (positive down), time in s.
-"""
-
 
 class Fold(Protocol):
     """Reduces the samples of a run inside the scan instead of storing them.

@@ -7,7 +7,7 @@ import pytest
 
 from remus_jax.analysis.metrics import SETTLING_BAND, sample_times, step_metrics, window_bounds
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import Trajectory
+from remus_jax.signals import Trajectory
 
 SCENARIO = Scenario(dt=0.01, horizon=300.0, reference_depth=2.0, pitch_disturbance_time=100.0,
                     depth_disturbance_time=200.0)

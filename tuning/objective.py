@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.analysis.statistics import cvar
-from remus_jax.costs import DIVERGED_PITCH, SETTLE_OFFSET, SETTLE_TOLERANCE, RunningCosts, is_stable
+from remus_jax.costs import SETTLE_OFFSET, SETTLE_TOLERANCE, RunningCosts, is_stable
+from remus_jax.signals import DIVERGED_PITCH
 from remus_jax.validation import RemusValueError
 
 TERMS = ("ise", "iae", "itae", "fin_energy", "fin_excess", "fin_activity", "saturated_time", "pitch_ise")

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import Trajectory
+from remus_jax.signals import Trajectory
 
 SETTLING_BAND = 0.02
 """Settling band, as a fraction of the reference step."""

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from remus_jax.delay import DelayLine
 from remus_jax.linalg import matvec, zoh
-from remus_jax.loop import STATE_BOUND
+from remus_jax.signals import STATE_BOUND
 from remus_jax.validation import (
     RemusValueError,
     require_finite,

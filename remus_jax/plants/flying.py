@@ -32,14 +32,13 @@ import numpy as np
 
 from remus_jax.chunks import in_chunks
 from remus_jax.plants.authority import follows_guidance
-from remus_jax.costs import DIVERGED_PITCH
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import DelayLine, require_whole
 from remus_jax.plants.flight_model import flight_fleet, flight_model
 from remus_jax.integrate import rk4
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.loop import STATE_BOUND
+from remus_jax.signals import DIVERGED_PITCH, STATE_BOUND
 from remus_jax.plants.sixdof import STATE, SixDofParams, derivative, invert, mass_matrix, prestero
 from remus_jax.plants.judging import TrimJudged
 from remus_jax.plants.settings import PlantSetting

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from remus_jax.delay import DelayLine
 from remus_jax.linalg import zoh
-from remus_jax.loop import STATE_BOUND
+from remus_jax.signals import STATE_BOUND
 from remus_jax.plants.depth_plane import Vehicle, state_space
 from remus_jax.validation import RemusValueError
 
