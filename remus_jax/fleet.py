@@ -55,14 +55,19 @@ def scan_reason(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine
     return native.why_not(vehicles, cascade, scenario, delay, fold)
 
 
+def scan_costs(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold) -> RunningCosts:
+    """The "scan" engine, the reference: `jax.vmap` of the `lax.scan` rollout of the vehicles' plant."""
+    return jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold))(vehicles)
+
+
 def _fleet(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold: CostFold,
            engine: str = "auto") -> RunningCosts:
     reason = scan_reason(vehicles, cascade, scenario, delay, fold, engine)
     if reason is None:
-        return native.fleet_costs(vehicles, cascade, scenario, delay, fold)
+        return native.fleet_costs(vehicles, cascade, scenario, delay, fold, scan_costs)
     if engine == "native":
         raise RemusValueError(f"engine = 'native' cannot run this fleet: {reason}")
-    return native.reference_costs(vehicles, cascade, scenario, delay, fold)
+    return scan_costs(vehicles, cascade, scenario, delay, fold)
 
 
 fleet_costs = jax.jit(_fleet, static_argnames=("scenario", "delay", "fold", "engine"))

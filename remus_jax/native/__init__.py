@@ -38,7 +38,6 @@ from remus_jax.delay import DelayLine
 from remus_jax.plants.flying import FlyingVehicle
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.simulate import rollout
 from remus_jax.native.loading import (  # noqa: F401 (what the kernels' build assumed, for callers)
     KERNEL_ISA, LOADED, THREADS, UNAVAILABLE_REASON, VECTOR_BYTES)
 from remus_jax.native.layout import (COSTS, MAX_DIRECTIONS, MAX_TAPS, SHAPES, control_vector, flight_matrix,
@@ -174,23 +173,19 @@ KERNELS = {
 """The kernel of each plant's vehicles, by their type."""
 
 
-def reference_costs(vehicles, cascade: Cascade, scenario: Scenario, delay: DelayLine, fold) -> RunningCosts:
-    """What `fleet_costs` computes, by `jax.vmap` of the `lax.scan` rollout of the vehicles' plant (the
-    reference; `remus_jax.fleet`'s "scan" engine)."""
-    return jax.vmap(lambda vehicle: rollout(vehicle, cascade, scenario, delay, fold))(vehicles)
-
-
 def _costs(matrix: jax.Array) -> RunningCosts:
     return RunningCosts(*(matrix[..., i] for i in range(COSTS)))
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3, 4))
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3, 4, 5))
 def fleet_costs(vehicles: Vehicle | FlyingVehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine,
-                fold) -> RunningCosts:
+                fold, fallback: Callable) -> RunningCosts:
     """`RunningCosts` of every vehicle (leading axis n) under one cascade, by the native kernel.
 
     The same result as `jax.vmap` of `remus_jax.simulate.rollout` with `fold`, to rounding; call only where `why_not` is None
-    (`remus_jax.fleet` does the choosing).
+    (`remus_jax.fleet` does the choosing). `fallback`, the same function on the `lax.scan` path (`remus_jax.fleet`'s
+    "scan" engine, called with the same arguments but itself), carries a tangent of the vehicles, which the kernel
+    does not.
     """
     kernel = KERNELS[type(vehicles)]
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
@@ -208,15 +203,15 @@ def _instantiate(tree, like):
                                   is_leaf=lambda leaf: isinstance(leaf, SymbolicZero))
 
 
-def _fleet_jvp(scenario, delay, fold, primals, tangents):
+def _fleet_jvp(scenario, delay, fold, fallback, primals, tangents):
     vehicles, cascade = primals
     vehicle_tangent, cascade_tangent = tangents
     if _is_zero(vehicle_tangent) and _is_zero(cascade_tangent):
-        costs = fleet_costs(vehicles, cascade, scenario, delay, fold)
+        costs = fleet_costs(vehicles, cascade, scenario, delay, fold, fallback)
         return costs, jax.tree_util.tree_map(jnp.zeros_like, costs)
     if not _is_zero(vehicle_tangent):
         # A tangent of the plant: the lax.scan reference carries it.
-        return jax.jvp(lambda v, c: reference_costs(v, c, scenario, delay, fold), primals,
+        return jax.jvp(lambda v, c: fallback(v, c, scenario, delay, fold), primals,
                        (_instantiate(vehicle_tangent, vehicles), _instantiate(cascade_tangent, cascade)))
     kernel = KERNELS[type(vehicles)]
     plant, control, noise = _arrays(vehicles, cascade, scenario, delay)
