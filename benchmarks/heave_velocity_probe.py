@@ -10,7 +10,7 @@ by the state's index, so the probe gives it q + c w by a change of coordinates o
 controller are the tune's own, with no new code in the loop.
 
 For each c, on the default 6-DOF tune's margin models (the full linearisations at trim of its first 256
-training vehicles and the paper set's 16 corners, `experiments.tune_fleet.sample_fleet`), the three loop gains are
+training vehicles and the paper set's 16 corners, `experiments.tune.fleet.sample_fleet`), the three loop gains are
 moved toward the tune's hard goals (Ms <= 2, PM >= 30 deg, DM >= 0.2 s, decay >= 0.015 1/s) by the tune's own
 phase one (`tuning.start.toward_the_goals`, 40 L-BFGS iterations), from the default tune's point
 (benchmarks/results/tune_time.json, "nonlinear cold"). Recorded: the largest normalised goal violation, the
@@ -35,7 +35,7 @@ from machine import cpu  # noqa: E402
 from experiments.cli import parser  # noqa: E402
 from experiments.commands.tune import tune_config  # noqa: E402
 from experiments.outputs import write_json  # noqa: E402
-from experiments.tune_fleet import sample_fleet  # noqa: E402
+from experiments.tune.fleet import sample_fleet  # noqa: E402
 from remus_jax.analysis.frequency import tuning_omega  # noqa: E402
 from remus_jax.plants.flight_model import FLIGHT_STATES  # noqa: E402
 from remus_jax.plants.judging import margin_plants  # noqa: E402

@@ -28,7 +28,7 @@ from machine import cpu  # noqa: E402
 from experiments import outputs  # noqa: E402
 from experiments.cli import parser as cli_parser  # noqa: E402
 from experiments.commands.tune import tune_config  # noqa: E402
-from experiments.tune_fleet import sample_fleet  # noqa: E402
+from experiments.tune.fleet import sample_fleet  # noqa: E402
 from remus_jax.analysis.margins import worst_margins  # noqa: E402
 from tuning.problem import margin_plant_margins, vehicle_goal_function  # noqa: E402
 from tuning.start import toward_the_goals  # noqa: E402

@@ -41,7 +41,7 @@ from machine import cpu  # noqa: E402
 from experiments import outputs  # noqa: E402
 from experiments.cli import parser as cli_parser  # noqa: E402
 from experiments.commands.tune import tune_config  # noqa: E402
-from experiments.tune_fleet import sample_fleet  # noqa: E402
+from experiments.tune.fleet import sample_fleet  # noqa: E402
 from remus_jax.analysis.margins import worst_margins  # noqa: E402
 from remus_jax.controllers.dynamic import ORDERS, dynamic_cascade, knob_names  # noqa: E402
 from remus_jax.costs import LOST_BAND  # noqa: E402

@@ -2,7 +2,7 @@
 
 Run:  python benchmarks/tuner_comparison.py
 
-Both run `experiments.tune.tune` in the paper's scenario without actuator limits and
+Both run `experiments.tune.pipeline.tune` in the paper's scenario without actuator limits and
 with the robust margins as soft penalties (the paper-grid's own acceptance test; the
 tuner's deployment defaults would leave the grid thousands of 0.004 s steps to
 climb), 1000 training vehicles, 10,000 held-out, dt = 0.05, float32; only the search
@@ -25,8 +25,8 @@ from pathlib import Path
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from experiments.tune import tune  # noqa: E402
-from experiments.tune_config import scenario_base  # noqa: E402
+from experiments.tune.pipeline import tune  # noqa: E402
+from experiments.tune.config import scenario_base  # noqa: E402
 from tuning.goals import GOAL_NAMES, Goals  # noqa: E402
 
 PAPER = scenario_base("paper")

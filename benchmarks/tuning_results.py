@@ -81,8 +81,8 @@ def default_sixdof_pd() -> list[str]:
 
 def paper_authority() -> dict:
     """The paper's scenario with the 13.6 deg fin, over its held-out fleet of 10,000 vehicles."""
-    from experiments.tune_fleet import authority_report, sample_fleet
-    from experiments.tune_config import scenario_base
+    from experiments.tune.fleet import authority_report, sample_fleet
+    from experiments.tune.config import scenario_base
 
     config = scenario_base("paper")
     return authority_report(config, sample_fleet(config, config.held_out_seed, config.held_out_samples))

@@ -3,7 +3,7 @@ run writes a folder at a time (a lock file, held for the run).
 
 A folder holds finished results when it holds a file that only a command's finished run writes
 (`FINISHED`). Every command refuses such a folder up front, naming what is there, unless it is given
-`--overwrite`; a resumed tune (`--resume`) checks its own folder (`experiments.tune.preflight`).
+`--overwrite`; a resumed tune (`--resume`) checks its own folder (`experiments.tune.pipeline.preflight`).
 """
 
 from __future__ import annotations

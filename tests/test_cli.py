@@ -140,11 +140,11 @@ def test_tune_prints_the_knobs_the_goals_and_the_report(tiny_tune):
 
 @pytest.mark.slow
 def test_an_infeasible_tune_exits_3_and_says_by_how_much(tiny_tune, tmp_path, capsys, monkeypatch):
-    import experiments.tune
+    import experiments.tune.pipeline
 
     _, result, _ = tiny_tune
     infeasible = result | {"feasible": False, "violation": 0.25}
-    monkeypatch.setattr(experiments.tune, "tune", lambda *args, **kwargs: infeasible)
+    monkeypatch.setattr(experiments.tune.pipeline, "tune", lambda *args, **kwargs: infeasible)
     config = tmp_path / "tiny.toml"
     config.write_text(TINY_TOML)
     status, out, err = run(["tune", "--config", config, "--out", tmp_path / "run", "--rerun", "off"], capsys)

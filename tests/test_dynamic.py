@@ -168,9 +168,9 @@ def test_a_family_that_cannot_fly_the_plant_is_refused_unless_named():
     import dataclasses
 
     from experiments.config import RunConfig
-    from experiments.tune_config import TuneConfig
+    from experiments.tune.config import TuneConfig
     from remus_jax.plants.tune_defaults import SIXDOF_FAMILY
-    from experiments.tune_search import NoStablePoint, refuse_unflyable
+    from experiments.tune.search import NoStablePoint, refuse_unflyable
     from tuning.start import Start
 
     config = TuneConfig(run=RunConfig(plant=NonlinearPlant()), controller="h2")

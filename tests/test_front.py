@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from experiments import front
+from experiments.tune import front
 from tiny import TINY
 
 

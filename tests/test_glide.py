@@ -134,8 +134,8 @@ def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_
 
 @pytest.mark.slow
 def test_a_6dof_tune_reports_the_vehicles_that_cannot_follow_its_guidance():
-    from experiments.tune_config import TuneConfig
-    from experiments.tune_fleet import Fleet, authority_report
+    from experiments.tune.config import TuneConfig
+    from experiments.tune.fleet import Fleet, authority_report
 
     jax.config.update("jax_enable_x64", True)
     pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)

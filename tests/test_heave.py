@@ -172,7 +172,7 @@ def test_a_sweep_with_no_stable_point_is_refined_once():
 @pytest.mark.slow
 def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linearisation(tmp_path, nominal):
     from experiments.config import RunConfig
-    from experiments.decision import decision_report
+    from experiments.tune.decision import decision_report
     from remus_jax.plants.flight_model import flight_model
     from remus_jax.analysis.frequency import margin_omega
     from remus_jax.analysis.margins import controller_responses, plant_margins, vehicle_margins

@@ -11,7 +11,7 @@ from cli_runs import attempt
 from experiments.arguments import build_run_config
 from experiments.cli import parser
 from experiments.model_files import load_model, model_set
-from experiments.tune import binding_goal
+from experiments.tune.pipeline import binding_goal
 from remus_jax import REMUS_NOMINAL, h2_cascade, sample_vehicles
 from remus_jax.analysis.margins import fleet_margins
 from remus_jax.plants.model_set import Member, ModelSet, standard_form

@@ -18,9 +18,9 @@ from cli_runs import attempt
 from experiments.cli import main, parser
 from experiments.config import RunConfig
 from experiments.steps import STEP_SCENARIO
-from experiments.tune import expected_iterations
-from experiments.tune_figures import tune_blueprint
-from experiments.tune_config import TuneConfig
+from experiments.tune.pipeline import expected_iterations
+from experiments.tune.figures import tune_blueprint
+from experiments.tune.config import TuneConfig
 from remus_jax.costs import RunningCosts, is_stable
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
 from remus_jax.validation import RemusValueError

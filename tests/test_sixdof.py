@@ -259,7 +259,7 @@ def test_a_6dof_loop_whose_linearisation_grows_is_not_counted_as_settled():
 def test_a_6dof_tune_ramps_its_depth_change_and_floors_the_decay_rate_unless_told_otherwise(tmp_path):
     from experiments.cli import parser
     from experiments.commands.tune import tune_config as _tune_config
-    from experiments.tune_config import TuneConfig
+    from experiments.tune.config import TuneConfig
     from remus_jax.plants.tune_defaults import SIXDOF_DECAY_RATE, SIXDOF_FAMILY, SIXDOF_GOALS
     from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE
     from remus_jax.validation import RemusValueError

@@ -10,11 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
+from experiments.tune.checkpoints import load_checkpoint, load_optimizer_state, restored, save_checkpoint, write_history
 from experiments.config import RunConfig
-from experiments.tune import active_bounds, tune
-from experiments.tune_fleet import authority_report, sample_fleet
-from experiments.tune_config import Reporting, scenario_base, tune_config_from_tables
+from experiments.tune.pipeline import active_bounds, tune
+from experiments.tune.fleet import authority_report, sample_fleet
+from experiments.tune.config import Reporting, scenario_base, tune_config_from_tables
 from remus_jax.plants.authority import steady_fin
 from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, SIXDOF_TUNE
 from remus_jax.scenario import Scenario
@@ -267,7 +267,7 @@ def test_paper_grid_is_for_the_h2_knobs_only():
 def test_a_6dof_tune_with_goals_finishes_on_two_host_devices(tmp_path):
     """The 6-DOF fleet with the Ms goal on: XLA:CPU deadlocks in its all-reduce when that search runs
     sharded over host devices (every thread asleep, no error), so the search runs on one device
-    (`experiments.tune_search.search_fleet`). Four vehicles, one iteration: it must end, met or not."""
+    (`experiments.tune.search.search_fleet`). Four vehicles, one iteration: it must end, met or not."""
     import os
     import subprocess
     import sys
@@ -320,7 +320,7 @@ def test_a_checkpoint_round_trips_and_guards_its_configuration(tmp_path):
 
 
 def test_the_published_cascades_part_of_a_fleet_is_its_first_vehicles():
-    from experiments.tune_fleet import held_out_part, sample_fleet
+    from experiments.tune.fleet import held_out_part, sample_fleet
 
     fleet = sample_fleet(TINY, TINY.held_out_seed, 12)
     part = held_out_part(fleet, 5)

@@ -5,7 +5,7 @@ so that they share their compiled programs."""
 import dataclasses
 import tomllib
 
-from experiments.tune_config import Reporting, TuneConfig, tune_config_from_tables
+from experiments.tune.config import Reporting, TuneConfig, tune_config_from_tables
 
 TINY_TOML = """[scenario]
 dt = 0.1

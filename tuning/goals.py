@@ -54,7 +54,7 @@ class Goals:
             (`disk_margin_for_gain`): 0.667 for k = 2, 1 for k = 3. Off by default.
         noise_fin_rate_deg_s: the largest RMS fin rate [deg/s] the deployment's sensor noise puts on the fin through
             the linearised loop (`remus_jax.analysis.margins.noise_fin_rate`), mostly the rate gyro's through the fin
-            law's high-frequency gain on q. Off by default; on in a 6-DOF tune (`experiments.tune_config`), where a
+            law's high-frequency gain on q. Off by default; on in a 6-DOF tune (`experiments.tune.config`), where a
             loop tuned for its margins alone drives the fin toward its 30 deg/s rate limit on noise.
         noise_fin_deg: the largest RMS fin deflection [deg] the same noise puts on the fin
             (`remus_jax.analysis.margins.noise_fin`): what it takes from the fin's reserve beside the trim. Off by
@@ -62,7 +62,7 @@ class Goals:
         decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
             (`remus_jax.analysis.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
             modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
-            off by default, on at 0.015 in a 6-DOF tune (`experiments.tune_config`).
+            off by default, on at 0.015 in a 6-DOF tune (`experiments.tune.config`).
         slack: the constraints are enforced this fraction inside their bounds.
     """
 

@@ -9,7 +9,7 @@ ranks the points by their worst radius; a grid with no stable point is refined o
 (`REFINED_POINTS`). That is cheap (no simulation) and exact for
 the linearised loop; a stable radius does not make a loop that settles under the
 fin limit, noise and the 6-DOF nonlinearity, so the caller then simulates the best
-few on the fleet (`experiments.tune_search.resolve_start`).
+few on the fleet (`experiments.tune.search.resolve_start`).
 """
 
 from __future__ import annotations

@@ -62,7 +62,7 @@ def add(commands) -> argparse.ArgumentParser:
 def tune_config(args: argparse.Namespace):
     """The `TuneConfig` of the flags: the scenario's defaults, the TOML file, then the flags."""
     from experiments.config import read_toml
-    from experiments.tune_config import load_tune_config, method_changes, scenario_base, with_plant_defaults
+    from experiments.tune.config import load_tune_config, method_changes, scenario_base, with_plant_defaults
 
     base = scenario_base(args.scenario)
     config = load_tune_config(args.config, base) if args.config else base
@@ -109,9 +109,9 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from experiments.memory import check_memory
-    from experiments.tune import binding_goal, expected_iterations, preflight, tune
-    from experiments.tune_search import NoStablePoint
-    from experiments.tune_figures import tune_blueprint
+    from experiments.tune.pipeline import binding_goal, expected_iterations, preflight, tune
+    from experiments.tune.search import NoStablePoint
+    from experiments.tune.figures import tune_blueprint
 
     config = tune_config(args)
     out = args.out
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     check_memory(max(config.training_samples, config.held_out_samples), min(config.training_samples, 10_000),
                  "--samples/--held-out", scenario=config.run.scenario, stored=2)
     if args.front:
-        from experiments.front import run_front
+        from experiments.tune.front import run_front
 
         if args.resume:
             raise RemusValueError("--resume does not apply to --front; rerun the front into a new --out")

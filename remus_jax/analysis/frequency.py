@@ -5,7 +5,7 @@ Each is a log grid; they differ because each answers a different question:
   the Nyquist rate, fine enough (1500 points) to find each crossing;
 - `default_omega`: the paper's robust-stability tests (`remus_jax.analysis.robust`, Fig. 6), down to
   1e-4 rad/s and up to a quarter of the Nyquist rate (at most 100 rad/s);
-- `tuning_omega`: the same tests inside a tune (`experiments.tune`), 200 points, independent of dt.
+- `tuning_omega`: the same tests inside a tune (`experiments.tune.pipeline`), 200 points, independent of dt.
 """
 
 from __future__ import annotations

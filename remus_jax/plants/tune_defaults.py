@@ -43,7 +43,7 @@ SIXDOF_TRAINING_SAMPLES = 256
 """The training fleet of a 6-DOF tune unless one is given (--samples, [tuning] training_samples): a 6-DOF
 vehicle-step costs about 7 times a depth-plane one on the kernel, and its tangents, by differences in
 float64, about 14 primal runs; 256 vehicles keep a default 6-DOF search to a few minutes on two cores.
-The goals are checked on as many margin vehicles either way (`experiments.tune_config.MARGIN_SAMPLES` plus the
+The goals are checked on as many margin vehicles either way (`experiments.tune.config.MARGIN_SAMPLES` plus the
 corners), and the held-out fleet stays 10,000."""
 SIXDOF_MAX_OUTER = 2
 """Outer (multiplier) iterations of a 6-DOF tune unless [tuning] gives a number: where the goals cannot

@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Callable
 
 from experiments import outputs, plots, viewer
-from experiments.tune import tune
-from experiments.tune_config import TuneConfig
+from experiments.tune.pipeline import tune
+from experiments.tune.config import TuneConfig
 from tuning.goals import GOAL_NAMES
 
 MS_LEVELS = (1.3, 1.5, 1.75, 2.0, 2.5, 3.0)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.batch import fleet_report, margin_count
-from experiments.tune_config import TuneConfig
+from experiments.tune.config import TuneConfig
 from remus_jax.costs import RunningCosts
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take

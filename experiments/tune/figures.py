@@ -9,17 +9,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import outputs, plots, viewer
-from experiments.checkpoints import restored
-from experiments.stages import Stages
-from experiments.tune_config import TuneConfig
+from experiments.tune.checkpoints import restored
+from experiments.tune.stages import Stages
+from experiments.tune.config import TuneConfig
 from remus_jax.fleet import fleet_delay_line
 from remus_jax.uncertainty import take
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridStep
 from tuning.problem import (fleet_cost_function, goal_function)
-from experiments.tune_fleet import Fleet
+from experiments.tune.fleet import Fleet
 from remus_jax.analysis.frequency import tuning_omega
-from experiments.tune_search import grid_iteration
+from experiments.tune.search import grid_iteration
 
 def landscape_points(config: TuneConfig) -> int:
     """Grid points per knob of landscape.png (0: none is drawn)."""

@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.checkpoints import load_optimizer_state, restored, save_checkpoint, write_history
-from experiments.tune_config import TuneConfig
+from experiments.tune.checkpoints import load_optimizer_state, restored, save_checkpoint, write_history
+from experiments.tune.config import TuneConfig
 from remus_jax.costs import cost_fold, is_stable
 from remus_jax.fleet import fleet_delay_line, lay_out, scan_reason
 from remus_jax.uncertainty import take
@@ -22,7 +22,7 @@ from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
 from tuning.problem import fleet_cost_function, fleet_evaluation, goal_function, vehicle_goal_function, whole_steps
 from tuning.start import stabilising_start, toward_the_goals, worst_radius
-from experiments.tune_fleet import Fleet
+from experiments.tune.fleet import Fleet
 from remus_jax.validation import RemusValueError
 from remus_jax.analysis.frequency import tuning_omega
 

@@ -10,7 +10,7 @@ out of the objective.
 Files in the output folder, each written atomically:
 - checkpoint.json and checkpoint_state.npz after every iteration (`--resume` continues);
 - history.csv (iteration, loss, the knobs, grad_norm, wall_s);
-- result.json; report.md and report.png (`experiments.decision`); convergence.png,
+- result.json; report.md and report.png (`experiments.tune.decision`); convergence.png,
   landscape.png, nominal.png.
 """
 
@@ -25,21 +25,22 @@ from typing import Callable, Mapping
 import jax
 import numpy as np
 
-from experiments import decision, outputs, viewer
+from experiments import outputs, viewer
+from experiments.tune import decision
 from experiments.batch import uncertainty_record
-from experiments.checkpoints import load_checkpoint
+from experiments.tune.checkpoints import load_checkpoint
 from experiments.controller_report import controller_section
-from experiments.stages import Stages
-from experiments.tune_config import TuneConfig
+from experiments.tune.stages import Stages
+from experiments.tune.config import TuneConfig
 from remus_jax.controllers.families import FAMILIES
 from remus_jax.controllers.fin_law import fin_law
 from remus_jax.sharding import check_spread
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL, Goals, goal_table
 from tuning.optimize import Iteration
-from experiments.tune_fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicles
-from experiments.tune_search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
-from experiments.tune_figures import figures, landscape_points, log_iteration, restored_iteration
+from experiments.tune.fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicles
+from experiments.tune.search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
+from experiments.tune.figures import figures, landscape_points, log_iteration, restored_iteration
 
 
 def preflight(out: str | Path, config: TuneConfig, resume: bool, *, overwrite: bool = False) -> dict | None:

@@ -111,7 +111,7 @@ class Reporting:
 class TuneConfig:
     """Everything a tuning run depends on (its fingerprint guards `--resume`). `controller_named`: the user named the
     family (--controller, [tuning] controller), so a family that cannot fly the plant is searched all the same
-    rather than refused (`experiments.tune_search.refuse_unflyable`); it does not move the search."""
+    rather than refused (`experiments.tune.search.refuse_unflyable`); it does not move the search."""
 
     run: RunConfig = RunConfig(scenario=DEPLOYMENT)
     scenario_name: str = "deployment"
