@@ -29,6 +29,7 @@ from remus_jax.plants.flight_model import flight_model
 from remus_jax.plants.heave import heave_model
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import controller_responses, plant_margins
+from remus_jax.analysis.metrics import SATURATED, SETTLING_BAND
 from remus_jax.plants.run_plant import DEPTH_PLANE
 from remus_jax.plants.flying import NonlinearPlant, TUMBLE_MARK, fly
 from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
@@ -111,20 +112,21 @@ def check_steps(steps_m, base: RunConfig) -> tuple[float, ...]:
 
 
 def step_report(trajectory, scenario: Scenario) -> dict:
-    """Time in saturation, overshoot, ISE, settling (2 %) and the final error of one step run
-    (no time in saturation without a fin limit)."""
+    """Time in saturation, overshoot, ISE, settling (within `SETTLING_BAND` of the final depth, where the decision
+    report's `settling_time` tracks the depth command) and the final error of one step run (no time in saturation
+    without a fin limit)."""
     z, fin = np.asarray(trajectory.z, float), np.asarray(trajectory.delta_s, float)
     step, dt = scenario.reference_depth, scenario.dt
     error = step - z
     tumbled = bool(np.any(np.abs(np.asarray(trajectory.theta)) >= TUMBLE_MARK))
-    outside = np.flatnonzero(np.abs(error) > 0.02 * abs(step))
+    outside = np.flatnonzero(np.abs(error) > SETTLING_BAND * abs(step))
     settled = outside.size == 0 or outside[-1] < len(z) - 1
     verdict = stability_report(trajectory, scenario)
     return {
         "stable": verdict["stable"],
         "tail_peak_to_peak_m": verdict["tail_peak_to_peak_m"],
         "saturated_s": 0.0 if scenario.fin_limit is None else float(
-            np.sum(np.abs(fin) >= scenario.fin_limit * (1 - 1e-6)) * dt),
+            np.sum(np.abs(fin) >= scenario.fin_limit * SATURATED) * dt),
         "overshoot_pct": float(max(np.max(z - step), 0.0) / abs(step) * 100),
         "ise": float(np.sum(error**2) * dt),
         "settling_s": float((outside[-1] + 1) * dt) if settled and outside.size else (0.0 if settled else math.inf),

@@ -24,7 +24,7 @@ from experiments.report import disk_text
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import controller_responses
-from remus_jax.analysis.metrics import overshoot_pct, settling_time
+from remus_jax.analysis.metrics import SATURATED, overshoot_pct, settling_time
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 
@@ -32,8 +32,6 @@ REPORT_STEPS = (1.0, 5.0)
 """Depth steps of the report [m]."""
 REPORT_HORIZON = 300.0
 """Length of each step run [s]."""
-SATURATED = 1.0 - 1e-6
-"""The fin counts as saturated at this fraction of its limit or beyond."""
 
 
 def step_scenario(scenario: Scenario, step_m: float, horizon: float = REPORT_HORIZON) -> Scenario:

@@ -16,6 +16,8 @@ from remus_jax.signals import Trajectory
 
 SETTLING_BAND = 0.02
 """Settling band, as a fraction of the reference step."""
+SATURATED = 1.0 - 1e-6
+"""A step report's fin counts as saturated at this fraction of its limit or beyond."""
 SAMPLE_LEAD = 10.0
 """Depth errors are read this many seconds before each event and before the end [s]."""
 
