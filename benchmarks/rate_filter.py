@@ -32,7 +32,8 @@ from machine import cpu  # noqa: E402
 
 from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehicles  # noqa: E402
 from remus_jax.analysis.frequency import margin_omega  # noqa: E402
-from remus_jax.analysis.margins import controller_responses, plant_margins  # noqa: E402
+from remus_jax.analysis.margins import plant_margins  # noqa: E402
+from remus_jax.analysis.loop_gain import controller_responses  # noqa: E402
 from remus_jax.analysis.statistics import fleet_summary  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
 from remus_jax.costs import LOST_BAND  # noqa: E402

@@ -48,7 +48,8 @@ from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, 
 from remus_jax.controllers.families import FAMILIES  # noqa: E402
 from remus_jax.plants.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
-from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, TUMBLE_MARK, fly  # noqa: E402
+from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, fly  # noqa: E402
+from remus_jax.plants.sixdof_loop import TUMBLE_MARK  # noqa: E402
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle  # noqa: E402
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, Scenario  # noqa: E402
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, batch_size, corner_vehicles, sample_vehicles, take  # noqa: E402

@@ -36,7 +36,8 @@ from remus_jax.analysis.closed_loop import decay_rate  # noqa: E402
 from remus_jax.controllers.cascade import Cascade, LinearController  # noqa: E402
 from remus_jax.plants.flight_model import flight_fleet  # noqa: E402
 from remus_jax.analysis.frequency import margin_omega  # noqa: E402
-from remus_jax.analysis.margins import controller_responses, plant_margins  # noqa: E402
+from remus_jax.analysis.margins import plant_margins  # noqa: E402
+from remus_jax.analysis.loop_gain import controller_responses  # noqa: E402
 from remus_jax.plants.flying import fly  # noqa: E402
 from remus_jax.plants.depth_plane import REMUS_NOMINAL  # noqa: E402
 from remus_jax.scenario import REMUS_FIN_LIMIT  # noqa: E402

@@ -45,7 +45,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from remus_jax.plants.model_set import Member, ModelSet
-from remus_jax.plants.user_model import ModelPlant, far_from_built_ins, from_state_space, from_transfer_functions
+from remus_jax.plants.model_plant import ModelPlant
+from remus_jax.plants.user_model import far_from_built_ins, from_state_space, from_transfer_functions
 from remus_jax.uncertainty import PAPER_UNCERTAINTY
 from remus_jax.validation import RemusValueError
 from experiments.tables import read_text, uncertainty_set

@@ -18,7 +18,8 @@ from experiments.config import RunConfig
 from experiments.report import disk_text
 from remus_jax.analysis.closed_loop import closed_loop_matrix, spectral_radius
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses, plant_margins
+from remus_jax.analysis.margins import plant_margins
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.run_plant import PLANTS

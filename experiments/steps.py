@@ -28,10 +28,12 @@ from experiments.report import stability_report
 from remus_jax.plants.flight_model import flight_model
 from remus_jax.plants.heave import heave_model
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses, plant_margins
+from remus_jax.analysis.margins import plant_margins
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.analysis.metrics import SATURATED, SETTLING_BAND
 from remus_jax.plants.run_plant import DEPTH_PLANE
-from remus_jax.plants.flying import NonlinearPlant, TUMBLE_MARK, fly
+from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.sixdof_loop import TUMBLE_MARK
 from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 

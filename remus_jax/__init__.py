@@ -29,7 +29,8 @@ from remus_jax.controllers.pd import pd_cascade
 from remus_jax.fleet import evaluate_fleet, fleet_costs
 from remus_jax.controllers.heave import h2_heave_cascade
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses, fleet_margins, vehicle_margins
+from remus_jax.analysis.margins import fleet_margins, vehicle_margins
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, fly
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.plants.run_plant import PLANTS

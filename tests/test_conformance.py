@@ -15,7 +15,8 @@ import pytest
 
 from experiments.model_files import load_model
 from remus_jax.analysis.frequency import margin_omega, tuning_omega
-from remus_jax.analysis.margins import Margins, controller_responses
+from remus_jax.analysis.margins import Margins
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.controllers.families import FAMILIES, TUNABLE
 from remus_jax.controllers.pd import gains_cascade

@@ -175,7 +175,8 @@ def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linear
     from experiments.tune.decision import decision_report
     from remus_jax.plants.flight_model import flight_model
     from remus_jax.analysis.frequency import margin_omega
-    from remus_jax.analysis.margins import controller_responses, plant_margins, vehicle_margins
+    from remus_jax.analysis.margins import plant_margins, vehicle_margins
+    from remus_jax.analysis.loop_gain import controller_responses
     from remus_jax.plants.flying import fly
 
     _, four = nominal

@@ -15,7 +15,8 @@ from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.export import sampled_tf
 from remus_jax.analysis.disk import disk_margin, disk_margin_for_gain, disk_ranges
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses, fleet_margins, vehicle_margins, worst_margins
+from remus_jax.analysis.margins import fleet_margins, vehicle_margins, worst_margins
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
 
@@ -110,7 +111,7 @@ def test_worst_margins_are_over_the_fleet_and_differentiable():
 def test_the_resolvent_by_the_adjugate_matches_a_solve_and_python_control():
     # The 6-DOF vehicles' 4-state models (open-loop unstable: the Munk moment) over the margins' grid.
     from remus_jax.plants.heave import heave_fleet
-    from remus_jax.analysis.margins import resolvent_rows
+    from remus_jax.analysis.loop_gain import resolvent_rows
     from remus_jax.plants.flying import fly
 
     plants = heave_fleet(fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(3), 4)))
@@ -205,7 +206,8 @@ def test_the_decay_rate_goal_is_differentiable_in_the_knobs():
 def test_margins_from_responses_computed_once_are_the_margins():
     """A tuning run takes the margin plants' frequency responses once and reuses them at every point."""
     from remus_jax.plants.flight_model import flight_fleet
-    from remus_jax.analysis.margins import fleet_plant_margins, fleet_plant_responses, fleet_response_margins
+    from remus_jax.analysis.margins import fleet_plant_margins, fleet_response_margins
+    from remus_jax.analysis.loop_gain import fleet_plant_responses
     from remus_jax.plants.flying import fly
 
     flying = fly(sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 3))

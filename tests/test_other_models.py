@@ -10,7 +10,8 @@ from experiments.config import RunConfig
 from experiments.other_models import judged_elsewhere, verdict_lines
 from remus_jax import REMUS_NOMINAL, Scenario, h2_cascade, simulate
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses, vehicle_margins
+from remus_jax.analysis.margins import vehicle_margins
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.controllers.pd import gains_cascade
 from remus_jax.plants.flying import NonlinearPlant
 from remus_jax.scenario import DEPLOYMENT

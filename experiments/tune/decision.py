@@ -23,7 +23,7 @@ from experiments.other_models import judged_elsewhere, verdict_lines
 from experiments.report import disk_text
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import controller_responses
+from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.analysis.metrics import SATURATED, overshoot_pct, settling_time
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario

@@ -15,7 +15,8 @@ import numpy as np
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts
 from remus_jax.delay import DelayLine
-from remus_jax.plants.flying import FlyingVehicle, TUMBLE_MARK, TUMBLE_PITCH
+from remus_jax.plants.flying import FlyingVehicle
+from remus_jax.plants.sixdof_loop import TUMBLE_MARK, TUMBLE_PITCH
 from remus_jax.plants.sixdof import COEFFICIENT_NAMES, SixDofParams
 from remus_jax.plants.depth_plane import Vehicle, discretize
 from remus_jax.native.loading import THREADS

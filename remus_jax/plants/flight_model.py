@@ -15,7 +15,7 @@ feel:
 
 The fin enters through the first column of B. The rate the pitch loop measures is the body rate q,
 and at the vehicle's trim roll (about -5.3 deg, from the propeller torque) theta' = cos(phi0) q -
-sin(phi0) r is not q: the loop gain reads q's own response (`remus_jax.analysis.margins.plant_loop_gain`).
+sin(phi0) r is not q: the loop gain reads q's own response (`remus_jax.analysis.loop_gain.plant_loop_gain`).
 """
 
 from __future__ import annotations

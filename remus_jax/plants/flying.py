@@ -15,7 +15,7 @@ What the controllers see and do, against the trim (straight, level flight):
     delta_r = held at its trim, or a heading hold (`NonlinearPlant.heading_gain`)
 
 A vehicle whose pitch passes `TUMBLE_PITCH` (69 deg; the Euler angles' singularity
-is at 90 deg) is frozen there and reported with |theta| = `TUMBLE_MARK`, so it is flagged
+is at 90 deg) is frozen there and reported with |theta| = `TUMBLE_MARK` (`remus_jax.plants.sixdof_loop`), so it is flagged
 unstable (`remus_jax.costs.is_stable`) with finite numbers.
 """
 
@@ -35,23 +35,15 @@ from remus_jax.plants.authority import follows_guidance
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import DelayLine, require_whole
 from remus_jax.plants.flight_model import flight_fleet, flight_model
-from remus_jax.integrate import rk4
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
-from remus_jax.signals import DIVERGED_PITCH, STATE_BOUND
-from remus_jax.plants.sixdof import STATE, SixDofParams, derivative, invert, mass_matrix, prestero
+from remus_jax.plants.sixdof import SixDofParams, invert, mass_matrix, prestero
 from remus_jax.plants.judging import TrimJudged
+from remus_jax.plants.sixdof_loop import SixDofLoop
 from remus_jax.plants.settings import PlantSetting
 from remus_jax.plants.trim import trim_fleet
 from remus_jax.plants.tune_defaults import SIXDOF_TUNE, TuneDefaults
 from remus_jax.validation import RemusValueError, require_positive
-
-TUMBLE_PITCH = 1.2
-"""|theta| [rad] (69 deg) beyond which a vehicle counts as tumbled. Closer to 90 deg the
-Euler-angle kinematics (tan theta, 1/cos theta) blow up in a single step; the REMUS's
-own software stops the vehicle at 30 deg."""
-TUMBLE_MARK = 10 * DIVERGED_PITCH
-
 
 @dataclasses.dataclass(frozen=True)
 class NonlinearPlant(TrimJudged):
@@ -102,7 +94,7 @@ class NonlinearPlant(TrimJudged):
     margin_samples: ClassVar[int] = 2000
     """The classical margins of 6-DOF vehicles use at most this many of a fleet: each takes a linear solve of
     its 10-state linearisation at every frequency of the grid (about 2.7 s per 1000 vehicles here,
-    `remus_jax.analysis.margins.plant_response`). Every vehicle's loop is still checked for growth."""
+    `remus_jax.analysis.loop_gain.plant_response`). Every vehicle's loop is still checked for growth."""
 
     def base(self) -> SixDofParams:
         """Prestero's vehicle with this plant's coefficient set and roll torque."""
@@ -271,59 +263,3 @@ def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limi
         plant=plant,
     )
     return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else share_constants(result)
-
-
-@dataclasses.dataclass(frozen=True)
-class SixDofLoop:
-    """A trimmed 6-DOF vehicle as the cascade's loop drives it (`remus_jax.loop.LoopPlant`).
-
-    Its state is the 12 states and whether it has tumbled. Each step holds the fin for dt and
-    integrates with RK4 (`NonlinearPlant.substeps` steps); the rudder is held at its trim or
-    holds the heading.
-    """
-
-    vehicle: FlyingVehicle
-    params: SixDofParams
-    dt: float
-
-    @property
-    def dtype(self):
-        return self.vehicle.x0.dtype
-
-    @property
-    def speed(self):
-        return self.vehicle.x0[STATE["u"]]
-
-    def init(self):
-        return self.vehicle.x0, jnp.zeros((), bool)
-
-    def outputs(self, state):
-        x, x0 = state[0], self.vehicle.x0
-        z, theta, q = STATE["z_n"], STATE["theta"], STATE["q"]
-        return x[z] - x0[z], x[theta] - x0[theta], x[q]
-
-    def fin(self, command):
-        return self.vehicle.inputs0[0] + command
-
-    def initial_fin(self):
-        return self.vehicle.inputs0[0]
-
-    def advance(self, state, fin, d):
-        x, tumbled = state
-        vehicle, plant = self.vehicle, self.vehicle.plant
-        x0, rudder = vehicle.x0, vehicle.inputs0[1]
-        if plant.heading_gain is not None:
-            # A positive rudder gives a negative yaw moment (N_uu-delta_r < 0), so it turns a heading error back.
-            psi, r = STATE["psi"], STATE["r"]
-            rudder = rudder + plant.heading_gain * ((x[psi] - x0[psi]) + x[r])
-
-        def model(params, x, inputs):
-            return derivative(params, x, inputs, vehicle.inverse_mass)
-
-        x_next = rk4(model, self.params, x, jnp.stack([fin, rudder]), self.dt, plant.substeps)
-        x_next = jnp.clip(x_next, -STATE_BOUND, STATE_BOUND)
-        tumbled = tumbled | (jnp.abs(x_next[STATE["theta"]]) > TUMBLE_PITCH) | ~jnp.all(jnp.isfinite(x_next))
-        return jnp.where(tumbled, x, x_next), tumbled
-
-    def pitch_sample(self, theta, state):
-        return jnp.where(state[1], TUMBLE_MARK, theta)

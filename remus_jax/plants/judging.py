@@ -21,8 +21,8 @@ import numpy as np
 
 from remus_jax.analysis.closed_loop import fleet_spectral_radii, spectral_radii
 from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import (ControllerResponses, Margins, PlantResponse, fleet_margins,
-                                        fleet_plant_margins, fleet_plant_responses, plant_margins, vehicle_margins)
+from remus_jax.analysis.loop_gain import ControllerResponses, PlantResponse, fleet_plant_responses
+from remus_jax.analysis.margins import Margins, fleet_margins, fleet_plant_margins, plant_margins, vehicle_margins
 from remus_jax.chunks import in_chunks
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.depth_plane import Vehicle
@@ -33,7 +33,7 @@ from remus_jax.uncertainty import batch_size, take
 class MarginPlants(NamedTuple):
     """Linear plants the goals are checked on, with their delays: the flown vehicles' linear models at trim
     (`TrimJudged.goal_models`), where the depth-plane model does not describe them. `responses`: their
-    `remus_jax.analysis.margins.fleet_plant_responses` on `margin_omega(dt)`, computed once (`margin_plants`),
+    `remus_jax.analysis.loop_gain.fleet_plant_responses` on `margin_omega(dt)`, computed once (`margin_plants`),
     or None to compute them at every point."""
 
     plants: LinearPlant

@@ -25,7 +25,7 @@ import numpy as np
 
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.plants.tune_defaults import SET_TUNE, TuneDefaults
-from remus_jax.plants.user_model import FlownLinear, ModelVehicle
+from remus_jax.plants.model_plant import FlownLinear, ModelVehicle
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread
 from remus_jax.validation import RemusValueError
 

@@ -1,6 +1,6 @@
 """The plants a run flies, behind one interface (`RunPlant`): the paper's depth-plane model
 (`DepthPlanePlant`), Prestero's 6-DOF vehicle (`remus_jax.plants.flying.NonlinearPlant`) and a user's
-linear model (`remus_jax.plants.user_model.ModelPlant`).
+linear model (`remus_jax.plants.model_plant.ModelPlant`).
 
 A run's plant turns the sampled depth-plane vehicles into what the simulator flies (`fly`), says which
 delays it takes, which vehicles it can hold, how its loops are judged (`remus_jax.plants.judging`: on the
@@ -17,7 +17,9 @@ from typing import Any, ClassVar, Mapping, Protocol
 import jax
 import numpy as np
 
-from remus_jax.analysis.margins import ControllerResponses, Margins
+from remus_jax.analysis.margins import Margins
+
+from remus_jax.analysis.loop_gain import ControllerResponses
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.authority import holdable, steady_fin
 from remus_jax.plants.judging import DepthPlaneJudged, MarginPlants
