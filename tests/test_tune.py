@@ -14,7 +14,8 @@ from experiments.tune.checkpoints import load_checkpoint, load_optimizer_state, 
 from experiments.config import RunConfig
 from experiments.tune.pipeline import active_bounds, tune
 from experiments.tune.fleet import authority_report, sample_fleet
-from experiments.tune.config import Reporting, scenario_base, tune_config_from_tables
+from experiments.tune.config import scenario_base, tune_config_from_tables
+from experiments.tune.reporting import Reporting
 from remus_jax.plants.authority import steady_fin
 from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, SIXDOF_TUNE
 from remus_jax.scenario import Scenario

@@ -5,7 +5,8 @@ so that they share their compiled programs."""
 import dataclasses
 import tomllib
 
-from experiments.tune.config import Reporting, TuneConfig, tune_config_from_tables
+from experiments.tune.config import TuneConfig, tune_config_from_tables
+from experiments.tune.reporting import Reporting
 
 TINY_TOML = """[scenario]
 dt = 0.1
