@@ -153,11 +153,22 @@ def quiet(dt: float) -> Scenario:
     return Scenario(dt=dt, horizon=dt, reference_depth=0.0, pitch_disturbance=0.0, depth_disturbance=0.0)
 
 
-def loop_step(plant: LoopPlant, cascade: Cascade, scenario: Scenario, state, controls: CascadeState,
-              last_fin: jax.Array, guidance: Guidance | None, k: jax.Array, delayed: jax.Array | None):
-    """One step of the cascade around `plant` at step k: (next state, controls, delivered fin, guidance,
-    command, `Sample`). `delayed` is the command issued tau earlier (None: no whole-step delay, this
-    step's own)."""
+class LoopState(NamedTuple):
+    """What the loop carries from one step to the next (`loop_step`): the plant's state (a pytree), the controllers'
+    (`CascadeState`), the fin the actuator delivered last, and the paced guidance (`Guidance`, None for a plain step
+    or ramp)."""
+
+    plant: Any
+    controls: CascadeState
+    fin: jax.Array
+    guidance: Guidance | None
+
+
+def loop_step(plant: LoopPlant, cascade: Cascade, scenario: Scenario, carry: LoopState, k: jax.Array,
+              delayed: jax.Array | None) -> tuple[LoopState, jax.Array, Sample]:
+    """One step of the cascade around `plant` at step k: (the next `LoopState`, the command, `Sample`). `delayed` is
+    the command issued tau earlier (None: no whole-step delay, this step's own)."""
+    state, controls, last_fin, guidance = carry
     coupling = 1.0 if scenario.depth_from_pitch_output else 0.0
     _, pitch_disturbance, depth_disturbance = scenario_steps(scenario)
     z, theta, q = plant.outputs(state)
@@ -176,4 +187,4 @@ def loop_step(plant: LoopPlant, cascade: Cascade, scenario: Scenario, state, con
     guidance = advance_guidance(guidance, z_d, fin, scenario)
     sample = Sample(z, z_meas, plant.pitch_sample(theta, state), q, theta_d, z_d - (z + d1), e_theta,
                     plant.fin(command), fin, (fin - last_fin) / scenario.dt, z_d)
-    return state, controls, fin, guidance, command, sample
+    return LoopState(state, controls, fin, guidance), command, sample

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.delay import DelayLine, delay_line, delayed_scan
-from remus_jax.loop import guidance_init, loop_step, scenario_steps, step_signal
+from remus_jax.loop import LoopState, guidance_init, loop_step, scenario_steps, step_signal
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario, require_scenario
 from remus_jax.signals import Sample, Trajectory
@@ -50,19 +50,15 @@ def rollout(vehicle, cascade: Cascade, scenario: Scenario, delay: DelayLine, fol
     dtype = plant.dtype
 
     def step(carry, delayed):
-        state, controls, last_fin, guidance, k, accumulator = carry
-        state, controls, fin, guidance, command, sample = loop_step(plant, cascade, scenario, state, controls,
-                                                                    last_fin, guidance, k, delayed)
+        loop, k, accumulator = carry
+        loop, command, sample = loop_step(plant, cascade, scenario, loop, k, delayed)
         if fold is not None:
             accumulator = fold.update(accumulator, sample, k * scenario.dt)
             sample = None
-        return (state, controls, fin, guidance, k + 1, accumulator), command, sample
+        return (loop, k + 1, accumulator), command, sample
 
     carry = (
-        plant.init(),
-        cascade.init(dtype),
-        plant.initial_fin(),
-        guidance_init(plant, scenario),
+        LoopState(plant.init(), cascade.init(dtype), plant.initial_fin(), guidance_init(plant, scenario)),
         jnp.zeros((), jnp.int32),
         None if fold is None else fold.init(dtype),
     )

@@ -28,7 +28,7 @@ import numpy as np
 from remus_jax.controllers.cascade import Cascade, CascadeState
 from remus_jax.delay import DelayLine
 from remus_jax.linalg import spectral_radius as radius_of
-from remus_jax.loop import loop_step, quiet
+from remus_jax.loop import LoopState, loop_step, quiet
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
 
@@ -56,9 +56,8 @@ def loop_blocks(plant: LinearPlant, cascade: Cascade, dt: float) -> LoopBlocks:
     def core(state, applied):
         x, pitch, depth = jnp.split(state, sizes)
         controls = CascadeState(pitch, depth, rest.model, rest.saturated)
-        x, controls, _, _, command, _ = loop_step(sampled, cascade, scenario, x, controls, last, None, k,
-                                                  applied)
-        return jnp.concatenate([x, controls.pitch, controls.depth]), command
+        carry, command, _ = loop_step(sampled, cascade, scenario, LoopState(x, controls, last, None), k, applied)
+        return jnp.concatenate([carry.plant, carry.controls.pitch, carry.controls.depth]), command
 
     zero = jnp.zeros(n_x + n_p + n_d, dtype=dtype)
     nothing = jnp.zeros((), dtype)
