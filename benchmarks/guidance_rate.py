@@ -44,7 +44,7 @@ from remus_jax.chunks import in_chunks  # noqa: E402
 from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.controllers.pd import gains_cascade  # noqa: E402
 from remus_jax.fleet import evaluate_fleet, fleet_delay_line  # noqa: E402
-from remus_jax.plants.flying import NonlinearPlant  # noqa: E402
+from remus_jax.plants.flying import SixDofPlant  # noqa: E402
 from remus_jax.scenario import GUIDANCE_RESERVE  # noqa: E402
 from remus_jax.simulate import rollout  # noqa: E402
 from remus_jax.uncertainty import take  # noqa: E402
@@ -166,7 +166,7 @@ def main() -> None:
     gains = (knobs["k_theta"], knobs["k_q"], knobs["k_z"])
     cascade = gains_cascade(*gains)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(SEED), VEHICLES)
-    plant = NonlinearPlant()
+    plant = SixDofPlant()
     flying = plant.fly(vehicles, fin_limit=DEPLOYMENT.fin_limit)
     trim_fin = np.degrees(np.abs(np.asarray(flying.inputs0)[:, 0]))
     speed = np.asarray(vehicles.U, float)

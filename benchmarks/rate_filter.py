@@ -39,7 +39,7 @@ from remus_jax.controllers.pd import gains_cascade  # noqa: E402
 from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.plants.flight_model import flight_model  # noqa: E402
-from remus_jax.plants.flying import NonlinearPlant, fly  # noqa: E402
+from remus_jax.plants.flying import SixDofPlant, fly  # noqa: E402
 from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +54,7 @@ def main() -> None:
     noisy = DEPLOYMENT.replace(reference_rate=GUIDANCE_RATE, guidance_reserve=GUIDANCE_RESERVE)
     quiet = noisy.noise_free()
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), VEHICLES)
-    flying = NonlinearPlant().fly(vehicles, fin_limit=noisy.fin_limit)
+    flying = SixDofPlant().fly(vehicles, fin_limit=noisy.fin_limit)
     trim_fin = np.degrees(np.asarray(flying.inputs0)[:, 0])
     nominal = fly(REMUS_NOMINAL)
     model = flight_model(nominal)

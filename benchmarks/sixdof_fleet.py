@@ -48,7 +48,7 @@ from experiments.steps import HEAVE, RATE_PD, STEP_SCENARIO, linearised_report, 
 from remus_jax.controllers.families import FAMILIES  # noqa: E402
 from remus_jax.plants.authority import glide_envelope  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
-from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, fly  # noqa: E402
+from remus_jax.plants.flying import FlyingVehicle, SixDofPlant, fly  # noqa: E402
 from remus_jax.plants.sixdof_loop import TUMBLE_MARK  # noqa: E402
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle  # noqa: E402
 from remus_jax.scenario import DEPLOYMENT, GUIDANCE_RATE, Scenario  # noqa: E402
@@ -78,12 +78,12 @@ class Fleet(NamedTuple):
 
 def sample_fleet(samples: int) -> Fleet:
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), samples)
-    return Fleet(vehicles, fly(vehicles, NonlinearPlant(), fin_limit=STEP_SCENARIO.fin_limit))
+    return Fleet(vehicles, fly(vehicles, SixDofPlant(), fin_limit=STEP_SCENARIO.fin_limit))
 
 
 def envelope_record(fleet: Fleet) -> dict:
     """The steady descent rates the 13.6 deg fin lets the fleet and the box's corners hold."""
-    plant, limit = NonlinearPlant(), STEP_SCENARIO.fin_limit
+    plant, limit = SixDofPlant(), STEP_SCENARIO.fin_limit
     descents = glide_envelope(fleet.flying, limit)["descent"]
     corners = glide_envelope(fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), plant, fin_limit=limit),
                              limit)["descent"]
@@ -99,7 +99,7 @@ def envelope_record(fleet: Fleet) -> dict:
 
 def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0, 5.0, 10.0)) -> dict:
     """The fleet's summary per step size, each change flown in `base` (guided or a bare step)."""
-    plant, (vehicles, flying) = NonlinearPlant(), fleet
+    plant, (vehicles, flying) = SixDofPlant(), fleet
     samples = batch_size(vehicles)
     results = {}
     for step in steps_m:
@@ -135,12 +135,12 @@ def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0
 
 
 def controller_record(spec: ControllerSpec, fleet: Fleet) -> dict:
-    linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, NonlinearPlant())["nominal"]
+    linear = linearised_report(RunConfig(scenario=STEP_SCENARIO), {"nominal": spec}, SixDofPlant())["nominal"]
     nominal = {}
     for step in (1.0, 5.0, 10.0):
         scenario = STEP_SCENARIO.replace(reference_depth=step)
         run = RunConfig(scenario=scenario, vehicle=REMUS_NOMINAL, design=REMUS_NOMINAL, controller=spec,
-                        plant=NonlinearPlant())
+                        plant=SixDofPlant())
         nominal[f"{step:g} m"] = step_report(run.simulate(), scenario)
     return {"controller": dataclasses.asdict(spec), "nominal_steps": nominal,
             **{command: fleet_steps(spec, fleet, base) for command, base in COMMANDS.items()},

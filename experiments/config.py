@@ -87,7 +87,7 @@ class RunConfig:
     controller: ControllerSpec = ControllerSpec()
     plant: RunPlant = DEPTH_PLANE
     """The plant flown (`remus_jax.plants.run_plant`): the paper's depth-plane model, or Prestero's 6-DOF vehicle
-    (a `NonlinearPlant`)."""
+    (a `SixDofPlant`)."""
     uncertainty: tuple[tuple[str, Spread], ...] = tuple(PAPER_UNCERTAINTY.items())
     """The fleets' uncertainty set, as (parameter, spread) pairs: which parameters vary about `vehicle`, how
     far and how (the paper's section 4.2 by default; [uncertainty] in a TOML file, `--uncertain`)."""

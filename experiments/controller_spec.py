@@ -7,7 +7,7 @@ from typing import Any
 
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.controllers.families import KNOBS, family
-from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.flying import SixDofPlant
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.validation import RemusValueError
 
@@ -53,7 +53,7 @@ class ControllerSpec:
         """The family, every knob's value and the anti-windup, as a result file records them."""
         return {"name": self.name, **self.values, "anti_windup": self.anti_windup}
 
-    def build(self, design: Vehicle, dt: float, plant: NonlinearPlant | None = None) -> Cascade:
+    def build(self, design: Vehicle, dt: float, plant: SixDofPlant | None = None) -> Cascade:
         """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on
         the 4-state model of `design` flown as a 6-DOF vehicle (`plant`'s coefficients, default
         adjusted)."""

@@ -135,7 +135,7 @@ ENTRY_KEYS = ("file", "builtin", "name", "weight", "spread")
 def member(entry: Mapping[str, Any], folder: Path = Path("."), warn: Callable[[str], None] | None = None) -> Member:
     """One model of a set from its entry: {"builtin": "paper" | "prestero"} or {"file": path (relative to `folder`)},
     with an optional "name" and "weight"."""
-    from remus_jax.plants.flying import NonlinearPlant
+    from remus_jax.plants.flying import SixDofPlant
     from remus_jax.plants.run_plant import DEPTH_PLANE
 
     _unknown("[[models]]", entry, ENTRY_KEYS)
@@ -150,7 +150,7 @@ def member(entry: Mapping[str, Any], folder: Path = Path("."), warn: Callable[[s
         kind = entry["builtin"]
         if kind not in BUILT_IN:
             raise RemusValueError(f"builtin = {kind!r} is unknown; the built-in models are {', '.join(BUILT_IN)}")
-        plant = DEPTH_PLANE if kind == "paper" else NonlinearPlant()
+        plant = DEPTH_PLANE if kind == "paper" else SixDofPlant()
         # A built-in model's own set, as [uncertainty] is written; the paper's section 4.2 by default.
         spreads = tuple(PAPER_UNCERTAINTY.items()) if spread is None else uncertainty_set(spread)
         return Member(str(entry.get("name", kind)), plant, spreads, weight)

@@ -32,7 +32,7 @@ from remus_jax.analysis.margins import plant_margins
 from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.analysis.metrics import SATURATED, SETTLING_BAND
 from remus_jax.plants.run_plant import DEPTH_PLANE
-from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.plants.sixdof_loop import TUMBLE_MARK
 from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
@@ -62,7 +62,7 @@ def controllers(tuned: tuple[float, float] = TUNED, heave: tuple[float, float, f
     }
 
 
-def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: NonlinearPlant) -> dict:
+def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: SixDofPlant) -> dict:
     """Per controller, on the nominal 6-DOF vehicle's full linearisation at trim (`remus_jax.plants.flight_model`,
     the model the tuner's goals and the decision report use) and on its 4-state (w, q, z, theta) model: the
     closed loop's spectral radius at the vehicle's delay and the largest delay it tolerates
@@ -139,7 +139,7 @@ def step_report(trajectory, scenario: Scenario) -> dict:
 
 
 def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARIO), *, steps_m=STEPS_M,
-              specs: dict[str, ControllerSpec] | None = None, plant: NonlinearPlant = NonlinearPlant(),
+              specs: dict[str, ControllerSpec] | None = None, plant: SixDofPlant = SixDofPlant(),
               recording: viewer.Recording | None = None) -> dict:
     """Every controller (`specs`, default `controllers()`) on every step, on the 6-DOF and the linear
     plant, in `base.scenario` with the step as its reference; write steps.json and steps.png."""

@@ -6,7 +6,7 @@ The names a user needs, from the modules that hold them:
     from remus_jax import REMUS_NOMINAL, Scenario, h2_cascade, simulate
     trajectory = simulate(REMUS_NOMINAL, h2_cascade(REMUS_NOMINAL, 10.2, 15.8, 0.01), Scenario())
 
-- vehicles: `Vehicle`, `REMUS_NOMINAL` (the depth-plane model, Table 1), `fly` and `NonlinearPlant`
+- vehicles: `Vehicle`, `REMUS_NOMINAL` (the depth-plane model, Table 1), `fly` and `SixDofPlant`
   (Prestero's 6-DOF vehicle, trimmed: `FlyingVehicle`), `LinearPlant` (any continuous linear plant);
   `PLANTS`, the plants a run flies, by name;
 - the run: `Scenario`, `DEPLOYMENT`, `REMUS_FIN_LIMIT`;
@@ -31,7 +31,7 @@ from remus_jax.controllers.heave import h2_heave_cascade
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import fleet_margins, vehicle_margins
 from remus_jax.analysis.loop_gain import controller_responses
-from remus_jax.plants.flying import FlyingVehicle, NonlinearPlant, fly
+from remus_jax.plants.flying import FlyingVehicle, SixDofPlant, fly
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.plants.run_plant import PLANTS
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
@@ -42,7 +42,7 @@ from remus_jax.uncertainty import PAPER_UNCERTAINTY, Spread, corner_vehicles, sa
 from remus_jax.validation import RemusValueError
 
 __all__ = [
-    "Cascade", "DEPLOYMENT", "FAMILIES", "FinLaw", "FlyingVehicle", "LinearPlant", "NonlinearPlant", "PAPER_UNCERTAINTY",
+    "Cascade", "DEPLOYMENT", "FAMILIES", "FinLaw", "FlyingVehicle", "LinearPlant", "SixDofPlant", "PAPER_UNCERTAINTY",
     "PLANTS", "REMUS_FIN_LIMIT", "REMUS_NOMINAL", "RemusValueError", "Scenario", "Spread", "Vehicle",
     "controller_responses", "corner_vehicles", "dynamic_cascade", "evaluate_fleet", "fin_law", "fleet_costs", "fleet_margins", "fly",
     "h2_cascade", "h2_heave_cascade", "margin_omega", "pd_cascade", "robust_margins", "rollout", "sample_vehicles",

@@ -23,7 +23,7 @@ from remus_jax.export import fin_law_to_control
 from remus_jax.fleet import fleet_costs, fleet_delay_line
 from remus_jax.loop import measurement_noise
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
-from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import simulate
 from remus_jax.uncertainty import PAPER_UNCERTAINTY, sample_vehicles
@@ -117,7 +117,7 @@ def test_the_kernels_fly_it_as_the_scan_does(plant, order):
     scenario = SCENARIO.replace(fin_limit=REMUS_FIN_LIMIT, fin_rate_limit=float(np.radians(20.0)), horizon=300.0)
     point = POINT
     if plant == "6dof":
-        vehicles = fly(vehicles, NonlinearPlant())
+        vehicles = fly(vehicles, SixDofPlant())
         scenario = scenario.replace(reference_depth=1.0, reference_rate=0.05, pitch_disturbance=0.005)
         point = (0.111, 2.829, 0.0498, 10.87, 0.1934, 0.0539, 2.5317, -1.6678, 1.7411)
     if order == 4:  # a second section of its own poles
@@ -173,7 +173,7 @@ def test_a_family_that_cannot_fly_the_plant_is_refused_unless_named():
     from experiments.tune.search import NoStablePoint, refuse_unflyable
     from tuning.start import Start
 
-    config = TuneConfig(run=RunConfig(plant=NonlinearPlant()), controller="h2")
+    config = TuneConfig(run=RunConfig(plant=SixDofPlant()), controller="h2")
     found = Start([((10.2, 15.8), 1.02)], 0, 81)
     with pytest.raises(NoStablePoint, match=f"controller h2 cannot fly this plant.*--controller {SIXDOF_FAMILY} can"):
         refuse_unflyable(config, found)

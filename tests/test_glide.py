@@ -11,7 +11,7 @@ from experiments.controller_spec import ControllerSpec
 from experiments.steps import STEP_SCENARIO
 from remus_jax.plants.authority import GLIDE_RATE_STEP, glide_envelope
 from remus_jax.costs import is_stable, trajectory_costs
-from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import DEPLOYMENT, REMUS_FIN_LIMIT
 from remus_jax.plants.sixdof import derivative
@@ -26,7 +26,7 @@ SLOW = REMUS_NOMINAL.replace(U=0.9, M_theta=-4.3275, M_ds=-27.68)
 @pytest.fixture(scope="module")
 def nominal():
     jax.config.update("jax_enable_x64", True)
-    return jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], fly(REMUS_NOMINAL, NonlinearPlant()))
+    return jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], fly(REMUS_NOMINAL, SixDofPlant()))
 
 
 @pytest.mark.slow
@@ -82,15 +82,15 @@ def test_the_envelope_ends_where_the_fin_runs_out_or_no_glide_exists(nominal):
 @pytest.mark.slow
 def test_the_slowest_corner_descends_least_and_every_corner_is_held():
     jax.config.update("jax_enable_x64", True)
-    corners = fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT)
+    corners = fly(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL), SixDofPlant(), fin_limit=REMUS_FIN_LIMIT)
     envelope = glide_envelope(corners, REMUS_FIN_LIMIT)
     speeds = np.asarray(corner_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL).U)
     assert np.all(envelope["descent"] > 0)
     assert np.max(envelope["descent"][speeds < 1]) < np.min(envelope["descent"][speeds > 1])
-    slow = glide_envelope(fly(SLOW, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
+    slow = glide_envelope(fly(SLOW, SixDofPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
     assert slow["descent"][0] == pytest.approx(np.min(envelope["descent"])) and slow["descent"][0] < 0.05
     # Its envelope is the fin's: a 20 deg fin would let it descend several times faster.
-    slow_vehicle = fly(SLOW, NonlinearPlant())
+    slow_vehicle = fly(SLOW, SixDofPlant())
     assert glide_envelope(slow_vehicle, np.radians(20.0))["descent"][0] > 3 * slow["descent"][0]
 
 
@@ -105,7 +105,7 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
     for rate in (None, 0.02):
         scenario = STEP_SCENARIO.replace(reference_depth=5.0, reference_rate=rate, guidance_reserve=None)
         trajectory = RunConfig(scenario=scenario, vehicle=SLOW, design=REMUS_NOMINAL, controller=spec,
-                               plant=NonlinearPlant()).simulate()
+                               plant=SixDofPlant()).simulate()
         ends[rate] = (bool(is_stable(trajectory_costs(trajectory, scenario))), float(trajectory.z[-1]),
                       float(trajectory.delta_s[-1]))
     stable, depth, fin = ends[None]
@@ -116,11 +116,11 @@ def test_a_step_past_the_envelope_traps_the_vehicle_in_a_dive_and_a_ramp_inside_
 
 @pytest.mark.slow
 def test_a_vehicle_with_no_glide_at_the_guided_rate_is_not_holdable_on_the_6dof_plant():
-    """`NonlinearPlant.holdable`: the slowest corner holds no steady 0.05 m/s descent within the fin (its glide
+    """`SixDofPlant.holdable`: the slowest corner holds no steady 0.05 m/s descent within the fin (its glide
     envelope ends at 0.025 m/s, `test_the_slowest_corner_descends_least_and_every_corner_is_held`), so no
     controller can follow that guidance; it can follow 0.02 m/s, and the nominal vehicle (0.21 m/s) both."""
     jax.config.update("jax_enable_x64", True)
-    plant = NonlinearPlant()
+    plant = SixDofPlant()
     pair = fly(jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW), plant,
                fin_limit=REMUS_FIN_LIMIT)
     for rate, expected in ((0.05, [True, False]), (0.02, [True, True])):
@@ -140,7 +140,7 @@ def test_a_6dof_tune_reports_the_vehicles_that_cannot_follow_its_guidance():
     jax.config.update("jax_enable_x64", True)
     pair = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW)
     scenario = DEPLOYMENT.replace(reference_rate=0.05)
-    config = TuneConfig(run=RunConfig(scenario=scenario, plant=NonlinearPlant()))
+    config = TuneConfig(run=RunConfig(scenario=scenario, plant=SixDofPlant()))
     flown = config.run.simulated(pair)
     held = config.run.plant.holdable(flown, scenario)
     report = authority_report(config, Fleet(pair, flown, held, None, True))
@@ -152,8 +152,8 @@ def test_a_6dof_tune_reports_the_vehicles_that_cannot_follow_its_guidance():
 @pytest.mark.slow
 def test_the_envelope_in_float32_is_the_float64_one():
     """The default precision of fleets: the glide's residual tolerance follows the dtype, as the trim's."""
-    double = glide_envelope(fly(SLOW, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
+    double = glide_envelope(fly(SLOW, SixDofPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
     jax.config.update("jax_enable_x64", False)
-    single = glide_envelope(fly(SLOW, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
+    single = glide_envelope(fly(SLOW, SixDofPlant(), fin_limit=REMUS_FIN_LIMIT), REMUS_FIN_LIMIT)
     assert single["descent"][0] == pytest.approx(double["descent"][0], abs=GLIDE_RATE_STEP)
     assert single["climb"][0] == pytest.approx(double["climb"][0], abs=GLIDE_RATE_STEP)

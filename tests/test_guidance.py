@@ -13,7 +13,7 @@ from remus_jax.controllers.pd import gains_cascade
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.fleet import fleet_delay_line
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
-from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.scenario import GUIDANCE_RESERVE, REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import rollout_jit
 from remus_jax.validation import RemusValueError
@@ -29,7 +29,7 @@ RAMP = Scenario(dt=0.05, horizon=600.0, reference_depth=5.0, reference_rate=0.05
 
 
 def flown(vehicle, scenario):
-    one = fly(vehicle, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT)
+    one = fly(vehicle, SixDofPlant(), fin_limit=REMUS_FIN_LIMIT)
     return rollout_jit(one, PD, scenario, fleet_delay_line(jax.tree_util.tree_map(jnp.atleast_1d, vehicle), scenario))
 
 
@@ -68,10 +68,10 @@ def test_the_slowest_corner_dives_on_a_fixed_ramp_and_settles_on_a_paced_one():
 
 @pytest.mark.slow
 def test_the_paced_guidance_makes_the_slowest_corner_holdable():
-    """`NonlinearPlant.holdable` under pacing asks only for the glides the pace asks for: the slowest corner, not
+    """`SixDofPlant.holdable` under pacing asks only for the glides the pace asks for: the slowest corner, not
     holdable at a fixed 0.05 m/s, is holdable paced; and the report says the rate is paced."""
     jax.config.update("jax_enable_x64", True)
-    plant = NonlinearPlant()
+    plant = SixDofPlant()
     pair = fly(jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), REMUS_NOMINAL, SLOW), plant,
                fin_limit=REMUS_FIN_LIMIT)
     assert plant.holdable(pair, RAMP).tolist() == [True, False]

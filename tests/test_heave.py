@@ -18,7 +18,7 @@ from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.controllers.heave import h2_heave_cascade
 from remus_jax.plants.heave import heave_fleet, heave_model, open_loop_poles, prestero_heave_model
 from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins
-from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.simulate import rollout_jit, vehicle_delay_line
@@ -37,7 +37,7 @@ FLOWN = (1.0, 10.0, 1.5)
 
 @pytest.fixture(scope="module")
 def nominal():
-    vehicle = fly(REMUS_NOMINAL, NonlinearPlant(), fin_limit=REMUS_FIN_LIMIT)
+    vehicle = fly(REMUS_NOMINAL, SixDofPlant(), fin_limit=REMUS_FIN_LIMIT)
     return vehicle, heave_model(vehicle)
 
 
@@ -181,7 +181,7 @@ def test_the_decision_report_of_a_6dof_tune_takes_its_margins_on_the_full_linear
 
     _, four = nominal
     cascade = h2_heave_cascade(four, REMUS_NOMINAL, *FLOWN, DT)
-    run = RunConfig(scenario=Scenario(dt=DT, fin_limit=REMUS_FIN_LIMIT, reference_rate=0.05), plant=NonlinearPlant())
+    run = RunConfig(scenario=Scenario(dt=DT, fin_limit=REMUS_FIN_LIMIT, reference_rate=0.05), plant=SixDofPlant())
     report = decision_report(tmp_path, run, cascade, {"nominal": REMUS_NOMINAL}, title="6-DOF")
     responses = controller_responses(cascade, DT, margin_omega(DT))
     full = plant_margins(flight_model(fly(REMUS_NOMINAL, fin_limit=REMUS_FIN_LIMIT)), 0.4, responses).ms

@@ -10,7 +10,7 @@ from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehic
 from remus_jax.fleet import fleet_delay_line
 from remus_jax.linalg import det, solve, spectral_radius
 from remus_jax.plants.flight_model import flight_fleet
-from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.flying import SixDofPlant
 from remus_jax.analysis.frequency import tuning_omega
 from tuning.goals import Goals
 from tuning.objective import Objective, value_and_forward_grad
@@ -71,7 +71,7 @@ def test_a_defective_dominant_eigenvalue_gets_a_finite_derivative():
 
 
 def _six_dof_case(count: int):
-    plant = NonlinearPlant()
+    plant = SixDofPlant()
     scenario = DEPLOYMENT.replace(reference_rate=0.05)
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(0), count)
     flying = plant.fly(vehicles, fin_limit=scenario.fin_limit)

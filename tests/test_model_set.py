@@ -129,16 +129,16 @@ def test_the_6dof_model_of_a_set_has_the_margins_of_the_6dof_plant():
     # Prestero's linearisation keeps q, z and theta at states 4, 6 and 8 of 10 (and theta' is not q at the trim
     # roll): reordered and flown in a set, its vehicles keep the 6-DOF plant's own margins.
     from remus_jax.controllers.pd import gains_cascade
-    from remus_jax.plants.flying import NonlinearPlant
+    from remus_jax.plants.flying import SixDofPlant
 
     plant = ModelSet((Member("paper", DEPTH_PLANE, tuple(PAPER_UNCERTAINTY.items())),
-                      Member("prestero", NonlinearPlant(), tuple(PAPER_UNCERTAINTY.items()))))
+                      Member("prestero", SixDofPlant(), tuple(PAPER_UNCERTAINTY.items()))))
     vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(5), 6)
     cascade = gains_cascade(0.0919, 1.052, 0.0514)
     ours = plant.margins(plant.fly(vehicles), cascade, 0.05)
     index = plant.groups(6)["prestero"]
     six = take(vehicles, index)
-    theirs = NonlinearPlant().margins(NonlinearPlant().fly(six), cascade, 0.05)
+    theirs = SixDofPlant().margins(SixDofPlant().fly(six), cascade, 0.05)
     for name in ("ms", "phase_margin_deg", "delay_margin_s"):
         np.testing.assert_allclose(np.asarray(getattr(ours, name))[index], getattr(theirs, name), rtol=1e-6,
                                    err_msg=name)

@@ -27,7 +27,7 @@ from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs, scan_reason
 from remus_jax.controllers.heave import h2_heave_cascade
 from remus_jax.plants.heave import design_heave_model
-from remus_jax.plants.flying import NonlinearPlant, fly
+from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.plants.sixdof_loop import TUMBLE_MARK
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import REMUS_FIN_LIMIT, Scenario
@@ -124,7 +124,7 @@ def random_flight(rng: np.random.Generator):
                         reference_rate=float(rng.uniform(0.03, 0.05)), fin_limit=REMUS_FIN_LIMIT,
                         pitch_disturbance=float(np.radians(rng.uniform(-1, 1))), pitch_disturbance_time=150.0,
                         depth_disturbance=float(rng.uniform(-0.3, 0.3)), depth_disturbance_time=200.0, **options)
-    plant = NonlinearPlant(substeps=int(rng.choice([1, 2])), heading_gain=1.0 if rng.random() < 0.7 else None)
+    plant = SixDofPlant(substeps=int(rng.choice([1, 2])), heading_gain=1.0 if rng.random() < 0.7 else None)
     choice = rng.random()
     if choice < 0.4:
         kind = "h2-heave"

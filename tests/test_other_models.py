@@ -13,10 +13,10 @@ from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import vehicle_margins
 from remus_jax.analysis.loop_gain import controller_responses
 from remus_jax.controllers.pd import gains_cascade
-from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.flying import SixDofPlant
 from remus_jax.scenario import DEPLOYMENT
 
-SIXDOF_RUN = RunConfig(scenario=DEPLOYMENT, plant=NonlinearPlant())
+SIXDOF_RUN = RunConfig(scenario=DEPLOYMENT, plant=SixDofPlant())
 """A 6-DOF run: its other built-in plant is the paper's depth-plane model."""
 
 

@@ -98,7 +98,7 @@ def test_depth_plane_coefficients_against_prestero_table(remus):
 def depth_steps(step_m):
     """z(t) of a small depth step on the 6-DOF vehicle and on its linearisation, same loop, same RK4."""
     # A one-step delay, where this PD stabilises the vehicle.
-    plant = nonlinear.NonlinearPlant(roll_torque=False)
+    plant = nonlinear.SixDofPlant(roll_torque=False)
     flying = nonlinear.fly(REMUS_NOMINAL.replace(tau=0.05), plant)
     scenario = Scenario(dt=0.05, horizon=60.0, reference_depth=step_m, pitch_disturbance=0.0, depth_disturbance=0.0)
     cascade = pd_cascade(scenario.dt, 2.0, 1.0, -0.3)

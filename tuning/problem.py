@@ -15,7 +15,7 @@ from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
 from remus_jax.controllers.families import Family, Search, searched
-from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.flying import SixDofPlant
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.judging import MarginPlants
 from remus_jax.analysis.frequency import margin_omega
@@ -75,7 +75,7 @@ class Problem(Knobs):
         return self.search.build(tuple(self.decode(theta)), self.design, self.prepared, dt, self.fixed)
 
 
-def tuning_problem(name: str, design: Vehicle, plant: NonlinearPlant | None = None,
+def tuning_problem(name: str, design: Vehicle, plant: SixDofPlant | None = None,
                    fixed: Mapping[str, float] | None = None) -> Problem:
     """The tuning problem of the tunable family `name` (`remus_jax.controllers.families.TUNABLE`), designed on `design`;
     `plant` is the 6-DOF plant a design model is taken from, where the family needs one; `fixed` the values of the

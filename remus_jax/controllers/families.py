@@ -26,7 +26,7 @@ from remus_jax.controllers.pd import (
 from remus_jax.controllers.dynamic import dynamic_cascade, knob_names as dynamic_knob_names, rate_pd_start
 from remus_jax.controllers.heave import HEAVE_K_Q, h2_heave_cascade
 from remus_jax.plants.heave import design_heave_model
-from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.flying import SixDofPlant
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.validation import RemusValueError, require_finite, require_positive
 
@@ -85,7 +85,7 @@ class Search:
     upper: tuple[float, ...]
     start: tuple[float, ...]
     build: Callable[[tuple, Vehicle, Any, float], Cascade]
-    prepare: Callable[[Vehicle, NonlinearPlant | None], Any] | None = None
+    prepare: Callable[[Vehicle, SixDofPlant | None], Any] | None = None
     plants: tuple[str, ...] | None = None
     compared_with: str = "h2"
     paper_values: Mapping[str, Any] = dataclasses.field(
@@ -116,7 +116,7 @@ class Family:
     name: str
     doc: str
     knobs: tuple[Knob, ...]
-    build: Callable[[Mapping[str, float], Vehicle, float, NonlinearPlant | None, bool], Cascade]
+    build: Callable[[Mapping[str, float], Vehicle, float, SixDofPlant | None, bool], Cascade]
     search: Search | None = None
 
     @property
@@ -147,7 +147,7 @@ def _h2(gain):
 
 
 def _h2_heave(values, design, dt, plant, anti_windup):
-    return h2_heave_cascade(design_heave_model(design, plant or NonlinearPlant()), design, values["lam"],
+    return h2_heave_cascade(design_heave_model(design, plant or SixDofPlant()), design, values["lam"],
                             values["lam_bar"], values["k_q"], dt, anti_windup=anti_windup)
 
 

@@ -101,7 +101,7 @@ def step_noise(scenario: Scenario, dtype) -> jax.Array:
 @functools.lru_cache(maxsize=None)
 def kernel_attributes(scenario: Scenario, delay: DelayLine, fold, shape: tuple[int, int, int], flight=None) -> tuple:
     """The kernel's static attributes, as (name, value) pairs; `flight` is the 6-DOF plant's
-    `remus_jax.plants.flying.NonlinearPlant` (None for the linear plant, which does not read them)."""
+    `remus_jax.plants.flying.SixDofPlant` (None for the linear plant, which does not read them)."""
     (ref, ref_index), (pitch, pitch_index), (depth, depth_index) = scenario_steps(scenario)
     infinite = math.inf
     values = {

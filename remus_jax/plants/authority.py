@@ -17,7 +17,7 @@ needs no steady fin.
 On the 6-DOF plant the balance is the glide's (`glide_envelope`): a positively buoyant vehicle slows
 as it descends and its fins lose authority, so the slowest vehicles of the paper's set (0.9 U) hold
 no steady descent at the guidance's 0.05 m/s within the fin. `follows_guidance` finds them; the
-6-DOF plant counts them as not holdable (`remus_jax.plants.flying.NonlinearPlant.holdable`).
+6-DOF plant counts them as not holdable (`remus_jax.plants.flying.SixDofPlant.holdable`).
 """
 
 from __future__ import annotations

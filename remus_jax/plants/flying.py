@@ -12,7 +12,7 @@ What the controllers see and do, against the trim (straight, level flight):
               the measurements (the nonlinear depth integrates the true motion)
     delta_s = delta_s_trim + the delayed command, limited as `Scenario` says; the
               samples report the total fin angle, trim included
-    delta_r = held at its trim, or a heading hold (`NonlinearPlant.heading_gain`)
+    delta_r = held at its trim, or a heading hold (`SixDofPlant.heading_gain`)
 
 A vehicle whose pitch passes `TUMBLE_PITCH` (69 deg; the Euler angles' singularity
 is at 90 deg) is frozen there and reported with |theta| = `TUMBLE_MARK` (`remus_jax.plants.sixdof_loop`), so it is flagged
@@ -46,7 +46,7 @@ from remus_jax.plants.tune_defaults import SIXDOF_TUNE, TuneDefaults
 from remus_jax.validation import RemusValueError, require_positive
 
 @dataclasses.dataclass(frozen=True)
-class NonlinearPlant(TrimJudged):
+class SixDofPlant(TrimJudged):
     """Static settings of the 6-DOF plant.
 
     Attributes:
@@ -80,7 +80,7 @@ class NonlinearPlant(TrimJudged):
     """The plant's own flags (`remus_jax.plants.settings`); `from_settings` builds it from those given."""
 
     @classmethod
-    def from_settings(cls, coefficients: str | None = None, heading_gain: float | None = None) -> "NonlinearPlant":
+    def from_settings(cls, coefficients: str | None = None, heading_gain: float | None = None) -> "SixDofPlant":
         """The plant of the given settings: a heading gain of 0 holds the rudder at its trim (None)."""
         gain = 1.0 if heading_gain is None else heading_gain
         if not (math.isfinite(gain) and gain >= 0):
@@ -148,7 +148,7 @@ class NonlinearPlant(TrimJudged):
         return in_chunks(flight_fleet, simulated) if np.ndim(simulated.tau) else flight_model(simulated)
 
     @property
-    def flight_plant(self) -> "NonlinearPlant":
+    def flight_plant(self) -> "SixDofPlant":
         return self
 
 
@@ -173,7 +173,7 @@ class FlyingVehicle:
     x0: jax.Array
     inputs0: jax.Array
     tau: jax.Array
-    plant: NonlinearPlant = NonlinearPlant()
+    plant: SixDofPlant = SixDofPlant()
     shared: tuple = ()
 
     def loop_plant(self, scenario: Scenario, delay: DelayLine) -> "SixDofLoop":
@@ -242,7 +242,7 @@ def _inverse_masses(params: SixDofParams) -> jax.Array:
     return jax.vmap(lambda p: invert(mass_matrix(p)))(params)
 
 
-def fly(vehicles: Vehicle, plant: NonlinearPlant = NonlinearPlant(), *, fin_limit: float | None = None) -> FlyingVehicle:
+def fly(vehicles: Vehicle, plant: SixDofPlant = SixDofPlant(), *, fin_limit: float | None = None) -> FlyingVehicle:
     """Trim every vehicle of a batch (or one); the result is what the nonlinear rollout takes.
 
     Raises:

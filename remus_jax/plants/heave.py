@@ -42,7 +42,7 @@ def heave_fleet(vehicles) -> LinearPlant:
 
 def design_heave_model(design: Vehicle, plant) -> LinearPlant:
     """`heave_model` of the depth-plane `design` flown as a 6-DOF vehicle on `plant`
-    (a `remus_jax.plants.flying.NonlinearPlant`); computed once per design and plant."""
+    (a `remus_jax.plants.flying.SixDofPlant`); computed once per design and plant."""
     fields = tuple(float(getattr(design, field.name)) for field in dataclasses.fields(design))
     return _design_heave_model(fields, plant)
 

@@ -66,9 +66,9 @@ class FlownLinear(TrimJudged):
 
     @property
     def flight_plant(self):
-        from remus_jax.plants.flying import NonlinearPlant
+        from remus_jax.plants.flying import SixDofPlant
 
-        return NonlinearPlant()
+        return SixDofPlant()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """The plants a run flies, behind one interface (`RunPlant`): the paper's depth-plane model
-(`DepthPlanePlant`), Prestero's 6-DOF vehicle (`remus_jax.plants.flying.NonlinearPlant`) and a user's
+(`DepthPlanePlant`), Prestero's 6-DOF vehicle (`remus_jax.plants.flying.SixDofPlant`) and a user's
 linear model (`remus_jax.plants.model_plant.ModelPlant`).
 
 A run's plant turns the sampled depth-plane vehicles into what the simulator flies (`fly`), says which
@@ -26,7 +26,7 @@ from remus_jax.plants.judging import DepthPlaneJudged, MarginPlants
 from remus_jax.plants.settings import PlantSetting
 from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, TuneDefaults
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
-from remus_jax.plants.flying import NonlinearPlant
+from remus_jax.plants.flying import SixDofPlant
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import Spread
@@ -107,7 +107,7 @@ class RunPlant(Protocol):
         """What the tune's goals are checked on for these margin vehicles (`simulated`: as `fly` gives them)."""
 
     @property
-    def flight_plant(self) -> NonlinearPlant:
+    def flight_plant(self) -> SixDofPlant:
         """The 6-DOF settings a design on the flying vehicle takes (h2_heave's model, `remus_jax.controllers.heave`)."""
 
 
@@ -160,10 +160,10 @@ class DepthPlanePlant(DepthPlaneJudged):
         return jax.vmap(depth_plane_model)(simulated) if np.ndim(simulated.tau) else depth_plane_model(simulated)
 
     @property
-    def flight_plant(self) -> NonlinearPlant:
-        return NonlinearPlant()
+    def flight_plant(self) -> SixDofPlant:
+        return SixDofPlant()
 
 
 DEPTH_PLANE = DepthPlanePlant()
-PLANTS = {plant.name: plant for plant in (DepthPlanePlant, NonlinearPlant)}
+PLANTS = {plant.name: plant for plant in (DepthPlanePlant, SixDofPlant)}
 """The plant classes, by `--plant` name. A user's linear model (`ModelPlant`) comes from its file (`--model`)."""

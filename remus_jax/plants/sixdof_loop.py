@@ -29,7 +29,7 @@ class SixDofLoop:
     """A trimmed 6-DOF vehicle as the cascade's loop drives it (`remus_jax.loop.LoopPlant`).
 
     Its state is the 12 states and whether it has tumbled. Each step holds the fin for dt and
-    integrates with RK4 (`NonlinearPlant.substeps` steps); the rudder is held at its trim or
+    integrates with RK4 (`SixDofPlant.substeps` steps); the rudder is held at its trim or
     holds the heading.
     """
 
