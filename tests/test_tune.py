@@ -347,3 +347,25 @@ def test_a_held_knob_goes_from_the_tuning_table_into_every_cascade_the_search_bu
 def test_a_bad_held_knob_is_refused(tuning, fragment):
     with pytest.raises(RemusValueError, match=fragment):
         tune_config_from_tables({"tuning": tuning})
+
+
+def test_the_stages_name_each_program_and_the_stage_that_obtained_it():
+    from experiments.tune.stages import Stages
+
+    def first_program(x):
+        return x * 2.0 + 1.0
+
+    def second_program(x):
+        return jnp.sin(x) - 3.0
+
+    with Stages() as stages:
+        jax.jit(first_program)(jnp.arange(3.0))
+        stages.lap("one")
+        jax.jit(second_program)(jnp.arange(4.0))
+        stages.lap("two")
+    table = stages.table()
+    assert "jit(first_program)" in table["programs"]["one"] and "jit(second_program)" in table["programs"]["two"]
+    assert "jit(second_program)" not in table["programs"]["one"]
+    counted = [entry for programs in table["programs"].values() for entry in programs.values()]
+    assert sum(entry["count"] for entry in counted) == table["xla_programs"]
+    assert sum(entry["from_cache"] for entry in counted) == table["loaded_from_cache"]
