@@ -127,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout = open(os.devnull, "w")
     created = not args.out.exists()
     reported = threading.Event()
-    exit_promptly_on_interrupt(lambda signum: interrupt_message(args, signum), reported)
+    exit_promptly_on_interrupt(lambda signum: interrupt_message(args, signum), reported, run_folder.release_held)
     status, failure = 1, "an unexpected error (see its output)"
     with contextlib.ExitStack() as held:
         try:

@@ -57,14 +57,16 @@ def interrupt_message(args: argparse.Namespace, signum: int = signal.SIGINT) -> 
     return f"remus-jax: {how}; the run did not finish (its rerun recording, if any, is left as run.rrd.partial)"
 
 
-def exit_promptly_on_interrupt(message: Callable[[int], str], reported: threading.Event) -> None:
+def exit_promptly_on_interrupt(message: Callable[[int], str], reported: threading.Event,
+                               release: Callable[[], None] = lambda: None) -> None:
     """Exit with status 130 (143 for SIGTERM) within `INTERRUPT_GRACE_S` of Ctrl-C even while XLA runs;
-    `message(signal)` is the line printed.
+    `message(signal)` is the line printed, and `release()` cleans up what the run's own exit would have (its folder's
+    lock file) before the process ends there.
 
     Python raises KeyboardInterrupt (here `Terminated` for SIGTERM) only between bytecodes, which a long
     compiled call delays; the signal's wakeup byte reaches this watcher thread at once.
     """
-    _INTERRUPT[:] = [message, reported]
+    _INTERRUPT[:] = [message, reported, release]
     if _WAKEUP or threading.current_thread() is not threading.main_thread():
         return
     receiver, sender = socket.socketpair()
@@ -82,9 +84,10 @@ def exit_promptly_on_interrupt(message: Callable[[int], str], reported: threadin
             signum = next((number for number in STOP_SIGNALS if number in data), None)
             if signum is not None:
                 time.sleep(INTERRUPT_GRACE_S)
-                latest, done = _INTERRUPT
+                latest, done, clean_up = _INTERRUPT
                 if not done.is_set():
                     print(latest(signum), file=sys.stderr, flush=True)
+                clean_up()
                 os._exit(128 + signum)
 
     _WAKEUP[:] = [receiver, sender]  # the sockets live as long as the process

@@ -90,8 +90,22 @@ def held(out: Path, command: str) -> Iterator[None]:
     try:
         os.ftruncate(descriptor, 0)
         os.write(descriptor, f"remus-jax {command} (process {os.getpid()})\n".encode())
+        HELD.add(path)
         yield
     finally:
+        HELD.discard(path)
         with contextlib.suppress(OSError):
             path.unlink()
         os.close(descriptor)
+
+
+HELD: set[Path] = set()
+"""The lock files this process holds (`held`)."""
+
+
+def release_held() -> None:
+    """Remove every lock file this process holds: for an exit that skips `held`'s own clean-up (an interrupt
+    that `os._exit`s while XLA runs, `experiments.interrupts`)."""
+    for path in list(HELD):
+        with contextlib.suppress(OSError):
+            path.unlink()

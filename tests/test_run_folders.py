@@ -153,3 +153,14 @@ def test_sigterm_exits_143_with_one_line_like_ctrl_c(tmp_path):
     err = process.stderr.read()
     assert status == 143, err
     assert err.count("\n") == 1 and "remus-jax: terminated (SIGTERM); the run did not finish" in err, err
+
+
+def test_an_exit_that_skips_the_folders_clean_up_still_removes_its_lock(tmp_path):
+    # What the interrupt watcher calls before it ends the process while XLA runs (experiments.interrupts).
+    from experiments.run_folder import LOCK_FILE, held, release_held
+
+    with held(tmp_path / "run", "tune"):
+        assert (tmp_path / "run" / LOCK_FILE).exists()
+        release_held()
+        assert not (tmp_path / "run" / LOCK_FILE).exists()
+    release_held()
