@@ -11,7 +11,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from experiments import outputs, plots, viewer
+from experiments import outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
 from remus_jax.delay import is_whole
 from remus_jax.analysis.statistics import fleet_summary
@@ -197,9 +197,9 @@ def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,
     plots.close(figure)
     if recording is not None:
         name = config.controller.name
-        viewer.log_trajectory(recording, f"nominal/{name}", result["nominal"], config.scenario.fin_limit)
-        viewer.log_fleet(recording, name, result["envelope"], result["worst"])
-        recording.text("run/config", viewer.config_document(
+        viewer_logs.log_trajectory(recording, f"nominal/{name}", result["nominal"], config.scenario.fin_limit)
+        viewer_logs.log_fleet(recording, name, result["envelope"], result["worst"])
+        recording.text("run/config", viewer_logs.config_document(
             f"remus-jax batch: {name}, {samples} vehicles",
             {"config": dataclasses.asdict(config), "samples": samples, "seed": seed},
             [json.dumps(outputs.jsonable(summary), indent=2)]))
@@ -208,6 +208,6 @@ def run_batch(out: str | Path, config: RunConfig, samples: int, seed: int, *,
 
 def batch_blueprint(name: str):
     """Tabs: the fleet's bands, then the nominal vehicle's run."""
-    return viewer.blueprint({f"fleet {name}": viewer.fleet_views(name),
-                             f"nominal {name}": viewer.trajectory_views(f"nominal/{name}")},
-                            names=viewer.fleet_view_names(name))
+    return viewer_logs.blueprint({f"fleet {name}": viewer_logs.fleet_views(name),
+                             f"nominal {name}": viewer_logs.trajectory_views(f"nominal/{name}")},
+                            names=viewer_logs.fleet_view_names(name))

@@ -10,7 +10,7 @@ import dataclasses
 from pathlib import Path
 from typing import Callable
 
-from experiments import batch, outputs, plots, viewer
+from experiments import batch, outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
 from experiments.report import format_fleet_table, format_table, metrics_report
 from remus_jax.signals import Trajectory
@@ -71,9 +71,9 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     print(f"wrote fig4.png, fig5.png, fig6.png and metrics.json to {out}")
     if recording is not None:
         for name, trajectory in runs.items():
-            viewer.log_trajectory(recording, f"nominal/{name}", trajectory, config.scenario.fin_limit)
-            viewer.log_fleet(recording, name, uncertain[name]["envelope"], uncertain[name]["worst"])
-        recording.text("run/config", viewer.config_document(
+            viewer_logs.log_trajectory(recording, f"nominal/{name}", trajectory, config.scenario.fin_limit)
+            viewer_logs.log_fleet(recording, name, uncertain[name]["envelope"], uncertain[name]["worst"])
+        recording.text("run/config", viewer_logs.config_document(
             "remus-jax reproduce", {"config": dataclasses.asdict(config), "samples": samples, "seed": seed},
             [format_table(nominal), format_fleet_table(summaries)]))
     return metrics
@@ -81,7 +81,7 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
 
 def reproduce_blueprint():
     """Tabs: each controller's nominal run, then each controller's fleet."""
-    sections = {f"nominal {name}": viewer.trajectory_views(f"nominal/{name}") for name in NOMINAL_CONTROLLERS}
-    sections |= {f"fleet {name}": viewer.fleet_views(name) for name in NOMINAL_CONTROLLERS}
-    names = {origin: title for name in NOMINAL_CONTROLLERS for origin, title in viewer.fleet_view_names(name).items()}
-    return viewer.blueprint(sections, names=names)
+    sections = {f"nominal {name}": viewer_logs.trajectory_views(f"nominal/{name}") for name in NOMINAL_CONTROLLERS}
+    sections |= {f"fleet {name}": viewer_logs.fleet_views(name) for name in NOMINAL_CONTROLLERS}
+    names = {origin: title for name in NOMINAL_CONTROLLERS for origin, title in viewer_logs.fleet_view_names(name).items()}
+    return viewer_logs.blueprint(sections, names=names)

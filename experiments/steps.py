@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import outputs, plots, viewer
+from experiments import outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
 from experiments.controller_spec import ControllerSpec
 from remus_jax.controllers.h2 import PAPER_LAM, PAPER_LAM_BAR
@@ -171,8 +171,8 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     if recording is not None:
         for (step_m, name, plant_name), trajectory in runs.items():
             prefix = f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant_name}"
-            viewer.log_trajectory(recording, prefix, trajectory, fin_limit)
-        recording.text("run/config", viewer.config_document("remus-jax steps", summary | {"results": None}, [table]))
+            viewer_logs.log_trajectory(recording, prefix, trajectory, fin_limit)
+        recording.text("run/config", viewer_logs.config_document("remus-jax steps", summary | {"results": None}, [table]))
     return summary | {"table": table}
 
 
@@ -180,7 +180,7 @@ def steps_blueprint(steps_m=STEPS_M, names=tuple(controllers())):
     sections = {f"{step_m:g} m": [f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant}/depth"
                                   for name in names for plant in ("nonlinear", "linear")]
                 for step_m in steps_m}
-    return viewer.blueprint(sections)
+    return viewer_logs.blueprint(sections)
 
 
 def _ms_text(ms: float | None) -> str:

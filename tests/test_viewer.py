@@ -10,7 +10,7 @@ import time
 import pytest
 import rerun as rr
 
-from experiments import viewer
+from experiments import viewer, viewer_logs
 from experiments.cli import main
 from tiny import TINY
 
@@ -87,7 +87,7 @@ def test_batch_records_bands_worst_and_a_columnar_subsample(tmp_path, capsys):
               if chunk.entity_path == "/fleet/pd_rate/depth/vehicles" and not chunk.is_static]
     batch = chunks[0].to_record_batch()
     scalars = [name for name in batch.schema.names if name.endswith("Scalars:scalars")]
-    assert len(batch.column(scalars[0])[0]) == viewer.FLEET_SUBSAMPLE
+    assert len(batch.column(scalars[0])[0]) == viewer_logs.FLEET_SUBSAMPLE
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import dataclasses
 from pathlib import Path
 
 from experiments.commands import Command
-from experiments import outputs, viewer
+from experiments import outputs, viewer, viewer_logs
 from experiments.arguments import (build_run_config, controller_arguments, open_recording, out_argument,
                                    rerun_argument, scenario_arguments)
 
@@ -51,9 +51,9 @@ def run(args: argparse.Namespace) -> None:
                     f"does not settle")
     print(f"wrote {out / 'trajectory.npz'} and {out / 'metrics.json'}")
     name = config.controller.name
-    with open_recording(args, out, viewer.blueprint({name: viewer.trajectory_views(f"vehicle/{name}")})) as recording:
-        viewer.log_trajectory(recording, f"vehicle/{name}", trajectory, config.scenario.fin_limit)
-        recording.text("run/config", viewer.config_document(f"remus-jax simulate: {name}",
+    with open_recording(args, out, viewer_logs.blueprint({name: viewer_logs.trajectory_views(f"vehicle/{name}")})) as recording:
+        viewer_logs.log_trajectory(recording, f"vehicle/{name}", trajectory, config.scenario.fin_limit)
+        recording.text("run/config", viewer_logs.config_document(f"remus-jax simulate: {name}",
                                                             dataclasses.asdict(config), [table]))
 
 

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import outputs, plots, viewer
+from experiments import outputs, plots, viewer, viewer_logs
 from experiments.tune.checkpoints import restored
 from experiments.tune.stages import Stages
 from experiments.tune.config import TuneConfig
@@ -30,8 +30,8 @@ def tune_blueprint(config: TuneConfig):
     """Tabs: the tuning curves with the nominal replay (first, so the viewer opens on it), then the
     start and tuned nominal runs."""
     names = [f"tuning/{name}" for name in ("loss", *config.problem.names, "grad_norm")]
-    sections = {f"nominal {name}": viewer.trajectory_views(f"nominal/{name}") for name in ("start", "tuned")}
-    return viewer.blueprint(sections, iteration_views=names, curve_views=["tuning/nominal"])
+    sections = {f"nominal {name}": viewer_logs.trajectory_views(f"nominal/{name}") for name in ("start", "tuned")}
+    return viewer_logs.blueprint(sections, iteration_views=names, curve_views=["tuning/nominal"])
 
 
 def log_iteration(recording: viewer.Recording, config: TuneConfig, record: Iteration, cascade_of) -> None:
@@ -44,7 +44,7 @@ def log_iteration(recording: viewer.Recording, config: TuneConfig, record: Itera
     values |= {f"tuning/{name}": value for name, value in zip(config.problem.names, record.params)}
     reference = np.array([[0.0, 0.0], [0.0, scenario.reference_depth], [scenario.horizon / 60.0,
                                                                           scenario.reference_depth]])
-    recording.at_iteration(record.iteration, values, {"tuning/nominal/depth": viewer.depth_curve(nominal),
+    recording.at_iteration(record.iteration, values, {"tuning/nominal/depth": viewer_logs.depth_curve(nominal),
                                                       "tuning/nominal/z_d": reference})
 
 

@@ -25,7 +25,7 @@ from typing import Callable, Mapping
 import jax
 import numpy as np
 
-from experiments import outputs, viewer
+from experiments import outputs, viewer, viewer_logs
 from experiments.tune import decision
 from experiments.batch import uncertainty_record
 from experiments.tune.checkpoints import load_checkpoint
@@ -189,8 +189,8 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     outputs.write_json(out / "result.json", result)
     if recording is not None:
         for name, trajectory in runs.items():
-            viewer.log_trajectory(recording, f"nominal/{name}", trajectory, scenario.fin_limit)
-        recording.text("run/config", viewer.config_document(
+            viewer_logs.log_trajectory(recording, f"nominal/{name}", trajectory, scenario.fin_limit)
+        recording.text("run/config", viewer_logs.config_document(
             f"remus-jax tune: {config.controller}, {config.method}", dataclasses.asdict(config),
             [result["report"]["table"], json.dumps(outputs.jsonable(result), indent=2)]))
     return result
