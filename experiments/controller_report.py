@@ -9,6 +9,7 @@ from typing import Mapping
 import numpy as np
 
 from experiments import outputs, plots
+from experiments.tune import plots as tune_plots
 from remus_jax.controllers.fin_law import INPUTS, OUTPUT, FinLaw
 
 BODE_POINTS = 400
@@ -20,7 +21,7 @@ def controller_section(out: Path, laws: Mapping[str, FinLaw]) -> str:
     section on them (the first law is the tuned one; its matrices are result.json's `controller_state_space`)."""
     dt = next(iter(laws.values())).dt
     omega = np.logspace(-3, np.log10(np.pi / dt), BODE_POINTS)
-    figure = plots.bode_figure(omega, {name: law.response(omega) for name, law in laws.items()},
+    figure = tune_plots.bode_figure(omega, {name: law.response(omega) for name, law in laws.items()},
                                [f"{name} -> {OUTPUT}" for name in INPUTS])
     outputs.write_figure(out / "controller.png", figure)
     plots.close(figure)

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import outputs, plots, viewer, viewer_logs
+from experiments.tune import plots as tune_plots
 from experiments.tune.checkpoints import restored
 from experiments.tune.stages import Stages
 from experiments.tune.config import TuneConfig
@@ -58,7 +59,7 @@ def restored_iteration(config: TuneConfig, record: dict) -> Iteration:
 def figures(out: Path, config: TuneConfig, train: Fleet, history: list[Iteration], params, start,
              stages: Stages) -> dict:
     """Write the figures; return the nominal runs at the start and at the tuned knobs."""
-    figure = plots.convergence_figure(history, config.problem.names)
+    figure = tune_plots.convergence_figure(history, config.problem.names)
     outputs.write_figure(out / "convergence.png", figure)
     plots.close(figure)
     scenario, problem = config.run.scenario, config.problem
@@ -103,7 +104,7 @@ def _landscape(out: Path, config: TuneConfig, train: Fleet, history: list[Iterat
         violations = np.asarray(jax.jit(lambda p: jax.lax.map(check, p))(points))
     shape = (size, size)
     boundaries = {name: violations[:, i].reshape(shape) for i, name in enumerate(goals.active if goals else ())}
-    figure = plots.landscape_figure(first, second, values.reshape(shape), path, problem.names[:2],
+    figure = tune_plots.landscape_figure(first, second, values.reshape(shape), path, problem.names[:2],
                                     boundaries=boundaries, vehicles=count, log_scaled=problem.log_scaled[:2])
     outputs.write_figure(out / "landscape.png", figure)
     plots.close(figure)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Callable
 
 from experiments import outputs, plots, viewer
+from experiments.tune import plots as tune_plots
 from experiments.tune.pipeline import tune
 from experiments.tune.config import TuneConfig
 from tuning.goals import GOAL_NAMES
@@ -57,7 +58,7 @@ def _reference(summary: dict, label: str) -> dict:
 def plot_front(out: str | Path) -> None:
     """front.png from the folder's front.json."""
     record = json.loads((Path(out) / "front.json").read_text())
-    figure = plots.front_figure(record["rows"], record["references"],
+    figure = tune_plots.front_figure(record["rows"], record["references"],
                                 f"{record['controller'].upper()} front over the Ms goal "
                                 f"({record.get('scenario', 'deployment')} scenario, held-out fleet)")
     outputs.write_figure(Path(out) / "front.png", figure)
