@@ -8,8 +8,8 @@ from pathlib import Path
 
 from experiments.commands import Command
 from experiments import outputs
-from experiments.arguments import (build_run_config, chosen_plant, open_recording, out_argument, rerun_argument,
-                                   scenario_arguments)
+from experiments.arguments import build_run_config, open_recording, out_argument, rerun_argument, scenario_arguments
+from experiments.plant_arguments import chosen_plant
 from experiments.config import RunConfig
 
 

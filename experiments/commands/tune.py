@@ -11,9 +11,9 @@ from pathlib import Path
 from experiments.commands import Command
 from experiments import cluster, outputs
 from experiments.run_folder import LOCK_FILE
-from experiments.arguments import (chosen_plant, with_plant_delay, count, landscape, limit_arguments, limit_changes, open_recording,
-                                   out_argument, plant_arguments, rerun_argument, scenario_choice, seed,
-                                   uncertain_argument, uncertainty_changes)
+from experiments.arguments import (count, landscape, limit_arguments, limit_changes, open_recording, out_argument,
+                                   rerun_argument, scenario_choice, seed, uncertain_argument, uncertainty_changes)
+from experiments.plant_arguments import chosen_plant, plant_arguments, with_plant_delay
 from remus_jax.controllers.families import FIXED_KNOBS, TUNABLE
 from remus_jax.scenario import SETTLE_WINDOW
 from remus_jax.validation import RemusValueError
