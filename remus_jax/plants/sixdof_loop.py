@@ -4,16 +4,13 @@ counts as tumbled (`TUMBLE_PITCH`, `TUMBLE_MARK`)."""
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
+from typing import Any
 
 import jax.numpy as jnp
 
 from remus_jax.integrate import rk4
 from remus_jax.plants.sixdof import STATE, SixDofParams, derivative
 from remus_jax.signals import DIVERGED_PITCH, STATE_BOUND
-
-if TYPE_CHECKING:
-    from remus_jax.plants.flying import FlyingVehicle
 
 TUMBLE_PITCH = 1.2
 """|theta| [rad] (69 deg) beyond which a vehicle counts as tumbled. Closer to 90 deg the
@@ -33,7 +30,8 @@ class SixDofLoop:
     holds the heading.
     """
 
-    vehicle: FlyingVehicle
+    vehicle: Any
+    """The trimmed vehicle (`remus_jax.plants.flying.FlyingVehicle`, which builds this loop)."""
     params: SixDofParams
     dt: float
 
