@@ -12,7 +12,6 @@ Writes benchmarks/results/phase_one_cost.json (with the CPU).
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -25,15 +24,12 @@ import jax.numpy as jnp  # noqa: E402
 
 from machine import cpu  # noqa: E402
 
+from sixdof_point import ROOT, TUNED, tuned_point  # noqa: E402
+
 from experiments import outputs  # noqa: E402
-from experiments.cli import parser as cli_parser  # noqa: E402
-from experiments.commands.tune import tune_config  # noqa: E402
-from experiments.tune.fleet import sample_fleet  # noqa: E402
 from tuning.problem import vehicle_goal_function  # noqa: E402
 from tuning.start import PHASE_ONE_ITERATIONS  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-TUNED = ROOT / "benchmarks" / "results" / "tuning" / "sixdof-dynamic" / "result.json"
 RESULT = ROOT / "benchmarks" / "results" / "phase_one_cost.json"
 CALLS = 10
 
@@ -49,15 +45,13 @@ def timed(function, theta) -> dict:
 
 
 def main() -> None:
-    tuned = json.loads(TUNED.read_text())
-    config = tune_config(cli_parser().parse_args(["tune", "--plant", "nonlinear", "--controller", tuned["controller"]]))
-    problem, dt, goals = config.problem, config.run.scenario.dt, config.goals_in_use
     started = time.perf_counter()
-    plants = sample_fleet(config, config.seed, config.training_samples).margin_vehicles
+    _, config, start, plants = tuned_point()
+    problem, dt, goals = config.problem, config.run.scenario.dt, config.goals_in_use
     record = {"cpu": cpu(), "point": str(TUNED.relative_to(ROOT)), "margin_plants": int(plants.taus.shape[0]),
               "fleet_and_margin_plants_s": round(time.perf_counter() - started, 2),
               "phase_one_steps_at_most": PHASE_ONE_ITERATIONS}
-    theta = problem.encode(tuple(float(tuned[name]) for name in problem.names))
+    theta = problem.encode(start)
 
     def loss(g):
         return jnp.sum(jnp.maximum(g + goals.slack, 0.0) ** 2) + 0.5 * jnp.max(g)

@@ -15,7 +15,6 @@ Writes benchmarks/results/sixdof_noise_front.json (with the CPU).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -25,16 +24,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from machine import cpu  # noqa: E402
 
+from sixdof_point import ROOT, TUNED, tuned_point  # noqa: E402
+
 from experiments import outputs  # noqa: E402
-from experiments.cli import parser as cli_parser  # noqa: E402
-from experiments.commands.tune import tune_config  # noqa: E402
-from experiments.tune.fleet import sample_fleet  # noqa: E402
 from remus_jax.analysis.margins import worst_margins  # noqa: E402
 from tuning.problem import margin_plant_margins, vehicle_goal_function  # noqa: E402
 from tuning.start import toward_the_goals  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-TUNED = ROOT / "benchmarks" / "results" / "tuning" / "sixdof-dynamic" / "result.json"
 RESULT = ROOT / "benchmarks" / "results" / "sixdof_noise_front.json"
 
 
@@ -44,11 +40,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1500, help="the phase one's Adam steps at most, per bound")
     parser.add_argument("--out", type=Path, default=RESULT)
     args = parser.parse_args()
-    tuned = json.loads(TUNED.read_text())
-    config = tune_config(cli_parser().parse_args(["tune", "--plant", "nonlinear", "--controller", tuned["controller"]]))
+    tuned, config, start, plants = tuned_point()
     problem, dt = config.problem, config.run.scenario.dt
-    start = tuple(float(tuned[name]) for name in problem.names)
-    plants = sample_fleet(config, config.seed, config.training_samples).margin_vehicles
     record = {"cpu": cpu(), "tuned": str(TUNED.relative_to(ROOT)), "controller": tuned["controller"],
               "steps": args.steps, "front": []}
 
