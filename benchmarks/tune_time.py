@@ -1,7 +1,7 @@
 """How long a user waits for `remus-jax tune` with its defaults: cold (an empty compile cache) and warm
 (the same command again), on the depth-plane plant and on the 6-DOF one.
 
-    python benchmarks/tune_time.py            # all six runs, a few minutes each on 2 cores
+    python benchmarks/tune_time.py            # all eight runs, a few minutes each on 2 cores (the default 6-DOF: 15)
     python benchmarks/tune_time.py --linear   # the depth-plane tune only
     python benchmarks/tune_time.py --only "nonlinear h2_heave" --cold   # one tune, cold only
 
@@ -25,11 +25,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import cpu  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from remus_jax.controllers.families import FAMILIES  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "tune_time.json"
-PLANTS = {"linear": [], "nonlinear": ["--plant", "nonlinear", "--controller", "pd"],
+PLANTS = {"linear": [], "nonlinear default": ["--plant", "nonlinear"],
+          "nonlinear": ["--plant", "nonlinear", "--controller", "pd"],
           "nonlinear h2_heave": ["--plant", "nonlinear", "--controller", "h2_heave"]}
-"""The README's main job, the default 6-DOF tune, and the heave H2's default 6-DOF tune."""
+"""The README's main job, the default 6-DOF tune (whatever family is its default), the rate-PD's 6-DOF tune (the key
+"nonlinear", which the recorded rate-PD point is read from) and the heave H2's."""
 
 
 def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
@@ -41,7 +46,8 @@ def timed_tune(flags: list[str], cache: Path, out: Path) -> dict:
     if done.returncode not in (0, 3):
         raise SystemExit(f"tune {' '.join(flags)} failed ({done.returncode}):\n{done.stderr[-3000:]}")
     result = json.loads((out / "result.json").read_text())
-    knobs = {name: result[name] for name in ("lam", "lam_bar", "k_theta", "k_q", "k_z", "as_pd") if name in result}
+    names = (*FAMILIES[result["controller"]].knob_names, "k_theta", "k_q", "k_z", "as_pd")
+    knobs = {name: result[name] for name in names if name in result}
     held_out = result["held_out"]
     return {"command": "remus-jax tune " + " ".join(flags), "cpu": cpu(), "process_wall_s": round(wall, 1),
             "exit_status": done.returncode, "stages": result["stages"], "iterations": result["iterations"],

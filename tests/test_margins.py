@@ -291,3 +291,30 @@ def test_the_noise_fin_rate_and_deflection_are_the_simulated_rms_ones(cascade):
     assert float(margins.noise_fin_rate_deg_s) == pytest.approx(simulated, rel=0.05)
     fin = np.asarray(run.delta_s)[200:]
     assert float(margins.noise_fin_deg) == pytest.approx(np.degrees(np.std(fin)), rel=0.05)
+
+
+@pytest.mark.parametrize("cascade, offset", [
+    (partial(gains_cascade, 0.21, 0.42, 0.273), None),
+    (partial(dynamic_cascade, (0.21, 0.42, 0.1, 1.5, 0.6, 0.2, -0.3, 0.1, 0.2), 2, DT), None),
+    (partial(h2_cascade, REMUS_NOMINAL, 3.0, 8.0, DT), 0.0),
+], ids=["rate-pd", "dynamic", "h2"])
+def test_the_pitch_offsets_depth_error_is_the_simulated_steady_one(cascade, offset):
+    """`pitch_offset_depth_m` against the nominal vehicle with its pitch-loop offset on the measurement only
+    (`depth_from_pitch_output=False`), as on the 6-DOF vehicle and its linear models, flown with the deployment's
+    5 deg offset alone (no command, no noise, no limit): its depth error after 600 s, to 1e-3 relative.
+    The H2 depth loop's integrator leaves none (1e-12 m), and the margin, taken at the grid's lowest frequency
+    (1e-3 rad/s), stays within 5 cm of it."""
+    cascade = cascade()  # built here, not at collection
+    from remus_jax.scenario import DEPLOYMENT, Scenario
+    from remus_jax.simulate import simulate
+
+    scenario = Scenario(dt=DT, horizon=600.0, reference_depth=0.0, pitch_disturbance=DEPLOYMENT.pitch_disturbance,
+                        pitch_disturbance_time=0.0, depth_disturbance=0.0, depth_from_pitch_output=False)
+    run = simulate(REMUS_NOMINAL, cascade, scenario)
+    error = float(np.abs(np.asarray(run.z)[-1]))
+    margins = vehicle_margins(REMUS_NOMINAL, controller_responses(cascade, DT, margin_omega(DT)))
+    if offset is None:
+        assert error > 0.05  # a proportional depth loop: the offset is real
+        assert float(margins.pitch_offset_depth_m) == pytest.approx(error, rel=1e-3)
+    else:
+        assert error < 1e-12 and float(margins.pitch_offset_depth_m) < 0.05

@@ -59,6 +59,10 @@ class Goals:
         noise_fin_deg: the largest RMS fin deflection [deg] the same noise puts on the fin
             (`remus_jax.analysis.margins.noise_fin`): what it takes from the fin's reserve beside the trim. Off by
             default; on in a 6-DOF tune, whose slowest vehicles trim within about 1.3 deg of the fin limit.
+        pitch_offset_depth_m: the steady depth error [m] the deployment's 5 deg pitch-loop offset leaves
+            (`remus_jax.analysis.margins.pitch_offset_depth`): |w / C1| d at s = 0, the pitch path's pull against the
+            depth path's. Off by default; on in a 6-DOF tune, where the margins at the fin improve as the depth loop
+            opens, and a search on them alone drifts to a loop that leaves the vehicle metres off its depth.
         decay_rate_per_s: the slowest closed-loop decay rate [1/s] of the linearised loop
             (`remus_jax.analysis.closed_loop.decay_rate`), a floor beside Ms: a loop tuned for Ms alone can keep
             modes that never settle. It needs margin plants of one whole-step delay (`tuning.problem`):
@@ -74,6 +78,7 @@ class Goals:
     disk_margin: float | None = _goal(None, ">=", "classical")
     noise_fin_rate_deg_s: float | None = _goal(None, "<=", "classical")
     noise_fin_deg: float | None = _goal(None, "<=", "classical")
+    pitch_offset_depth_m: float | None = _goal(None, "<=", "classical")
     decay_rate_per_s: float | None = _goal(None, ">=", "decay")
     slack: float = 0.01
 

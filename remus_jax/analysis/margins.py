@@ -28,6 +28,14 @@ sample of delay). On a log frequency grid this gives, per vehicle:
   (`noise_fin_rate`), mostly the rate gyro's through the fin law's high-frequency gain on q;
 - `noise_fin_deg`: the RMS fin deflection the same noise puts on the fin (`noise_fin`): what it takes from the
   fin's reserve beside the trim, which the slowest vehicles, trimmed near the limit, do not have to spare;
+- `pitch_offset_depth_m`: the steady depth error [m] the deployment's pitch-loop offset
+  (`remus_jax.scenario.DEPLOYMENT.pitch_disturbance`, 5 deg) leaves (`pitch_offset_depth`): in level flight at trim
+  the fin and the pitch are back at their trim, so the pitch path's pull w C_e d must be met by the depth path's
+  C_e C1 e_z, and |e_z| = |w / C1| d at s = 0 (taken at the grid's lowest frequency, 1e-3 rad/s: exact for a
+  proportional depth loop, an upper bound for one with an integrator, which leaves none). That is the offset on the
+  measurement, as the 6-DOF vehicle and its linear models see it; eq. (8) flown with the paper's output disturbance
+  in the depth kinematics (`Scenario.depth_from_pitch_output`) settles at another error. A depth loop opened toward
+  better margins at the fin leaves the vehicle off its depth;
 - `disk_margin`: the symmetric disk margin alpha, simultaneous gain and phase variations at the fin
   (`remus_jax.analysis.disk`).
 
@@ -73,6 +81,7 @@ class Margins(NamedTuple):
     disk_margin: jax.Array
     noise_fin_rate_deg_s: jax.Array
     noise_fin_deg: jax.Array
+    pitch_offset_depth_m: jax.Array
 
 
 def _wrap(angle: jax.Array) -> jax.Array:
@@ -125,7 +134,14 @@ def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = F
     pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error * sensitivity))
     depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
     return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L),
-                   noise_fin_rate(responses, sensitivity), noise_fin(responses, sensitivity))
+                   noise_fin_rate(responses, sensitivity), noise_fin(responses, sensitivity),
+                   pitch_offset_depth(responses))
+
+
+def pitch_offset_depth(responses: ControllerResponses) -> jax.Array:
+    """The steady depth error [m] the deployment's pitch-loop offset leaves (module notes): |w / C1| d at the grid's
+    lowest frequency. It depends on the cascade alone."""
+    return DEPLOYMENT.pitch_disturbance * jnp.abs(responses.pitch_weight / responses.depth[0])
 
 
 def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> jax.Array:
@@ -234,4 +250,5 @@ def worst_margins(margins: Margins) -> dict[str, jax.Array]:
         "disk_margin": jnp.min(margins.disk_margin),
         "noise_fin_rate_deg_s": jnp.max(margins.noise_fin_rate_deg_s),
         "noise_fin_deg": jnp.max(margins.noise_fin_deg),
+        "pitch_offset_depth_m": jnp.max(margins.pitch_offset_depth_m),
     }

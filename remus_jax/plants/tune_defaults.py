@@ -61,13 +61,19 @@ SIXDOF_FAMILY = "dynamic4"
 against 2.56, PM 25.6 against 24.8 deg, 11 vehicles losing their depth under the noise against 17; docs/sixdof.md).
 The paper's H2 cascade holds none of the 6-DOF margin vehicles stable at any point of its box, and the rate-PD's
 static gains cannot reach the margins below."""
-SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 17.0}
+SIXDOF_GOALS = {"ms": 2.2, "phase_margin_deg": 27.0, "delay_margin_s": 0.2, "noise_fin_rate_deg_s": 17.0,
+                "pitch_offset_depth_m": 0.5}
 """The classical goals of a 6-DOF tune unless [goals] gives them: Ms, PM and DM at what one fixed controller holds over
 the paper's set on the 6-DOF vehicle's linearisations (docs/sixdof.md), not the depth plane's Ms <= 2 and PM >= 30, and
 the deployment's sensor noise held near the rate-PD's RMS fin rate (15.0 deg/s at its default 6-DOF point; 15 left the
 search no way to the margins but to open the depth loop): a loop tuned for its margins alone commands the fin at
 40 deg/s RMS on noise, past the 30 deg/s rate limit, and moves it by 1.5 deg RMS, which the slowest vehicles, trimmed
-within about 1.3 deg of the fin limit, do not have to spare (`benchmarks/results/sixdof_noise_holds.json`)."""
+within about 1.3 deg of the fin limit, do not have to spare (`benchmarks/results/sixdof_noise_holds.json`); and the steady
+depth error the deployment's 5 deg pitch offset leaves within 0.5 m (`pitch_offset_depth_m`, half the 1 m beyond which a
+run has not settled, `remus_jax.costs.SETTLE_OFFSET`). The margins at the fin improve as the depth loop opens, which the
+box's floor g_z >= 0.02 rad/m does not stop on its own: the error is (g_theta / g_z) d for the dynamic controller, 0.14 m
+at the recorded default point (g_theta / g_z = 1.6 m/rad) and 2.9 m at a point the phase one reached with more freedom
+in the fin law (33 m/rad), where every held-out vehicle ended off its depth."""
 SIXDOF_MAX_ITERATIONS = 5
 """Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
 are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its
