@@ -4,6 +4,7 @@
     python benchmarks/tune_time.py            # all eight runs, a few minutes each on 2 cores (the default 6-DOF: 15)
     python benchmarks/tune_time.py --linear   # the depth-plane tune only
     python benchmarks/tune_time.py --only "nonlinear h2_heave" --cold   # one tune, cold only
+    python benchmarks/tune_time.py --only "nonlinear default" --cold --keep runs/   # and keep its run folder
 
 Each run is the CLI in a fresh process (`python -m experiments.cli tune ...`, exactly what the README's
 command runs, the rerun recording included), with `REMUS_JAX_CACHE` set to a new empty folder for the cold run and to the same folder for
@@ -63,15 +64,18 @@ def main() -> None:
     parser.add_argument("--linear", action="store_true", help="the depth-plane tune only")
     parser.add_argument("--only", choices=tuple(PLANTS), help="this tune only")
     parser.add_argument("--cold", action="store_true", help="the cold run only")
+    parser.add_argument("--keep", type=Path, help="write each run's folder under this one (default: a temporary one)")
     args = parser.parse_args()
     runs = {}
     with tempfile.TemporaryDirectory() as scratch:
+        folders = args.keep or Path(scratch)
         for plant, flags in PLANTS.items():
             if (args.linear and plant != "linear") or (args.only and plant != args.only):
                 continue
             cache = Path(scratch) / f"cache-{plant}"
             for state in ("cold",) if args.cold else ("cold", "warm"):
-                runs[f"{plant} {state}"] = record = timed_tune(flags, cache, Path(scratch) / f"{plant}-{state}")
+                runs[f"{plant} {state}"] = record = timed_tune(flags, cache,
+                                                               folders / f"{plant}-{state}".replace(" ", "-"))
                 print(f"{plant} {state}: {record['process_wall_s']} s, stages {record['stages']['seconds']}",
                       flush=True)
     previous = json.loads(RESULT.read_text())["runs"] if RESULT.exists() else {}
