@@ -26,10 +26,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import cpu  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 from remus_jax.controllers.families import FAMILIES  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "tune_time.json"
 PLANTS = {"linear": [], "nonlinear default": ["--plant", "nonlinear"],
           "nonlinear": ["--plant", "nonlinear", "--controller", "pd"],

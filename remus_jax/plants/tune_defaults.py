@@ -71,9 +71,8 @@ search no way to the margins but to open the depth loop): a loop tuned for its m
 within about 1.3 deg of the fin limit, do not have to spare (`benchmarks/results/sixdof_noise_holds.json`); and the steady
 depth error the deployment's 5 deg pitch offset leaves within 0.5 m (`pitch_offset_depth_m`, half the 1 m beyond which a
 run has not settled, `remus_jax.costs.SETTLE_OFFSET`). The margins at the fin improve as the depth loop opens, which the
-box's floor g_z >= 0.02 rad/m does not stop on its own: the error is (g_theta / g_z) d for the dynamic controller, 0.14 m
-at the recorded default point (g_theta / g_z = 1.6 m/rad) and 2.9 m at a point the phase one reached with more freedom
-in the fin law (33 m/rad), where every held-out vehicle ended off its depth."""
+box's floor g_z >= 0.02 rad/m does not stop on its own, since g_theta may grow: the error is (g_theta / g_z) d for the
+dynamic controller, 0.14 m at the recorded default point (g_theta / g_z = 1.6 m/rad), where the goal does not bind."""
 SIXDOF_MAX_ITERATIONS = 5
 """Inner iterations of each outer one in a 6-DOF tune unless [tuning] gives a number: the search starts where the goals
 are already nearly met (`tuning.start.toward_the_goals`), and each 6-DOF iteration of the dynamic controller flies its
