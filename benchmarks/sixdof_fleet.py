@@ -104,7 +104,7 @@ def fleet_steps(spec: ControllerSpec, fleet: Fleet, base: Scenario, steps_m=(1.0
     results = {}
     for step in steps_m:
         scenario = base.replace(reference_depth=step)
-        cascade = spec.build(REMUS_NOMINAL, scenario.dt, plant)
+        cascade = spec.build(REMUS_NOMINAL, scenario.dt, plant.design_model)
         started = time.perf_counter()
         costs = evaluate_fleet(flying, cascade, scenario, chunk_size=samples)
         elapsed = time.perf_counter() - started

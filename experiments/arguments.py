@@ -107,10 +107,17 @@ def scenario_choice(group, *, default: str) -> None:
                             f"and the REMUS limits in the loop (remus_jax.scenario.DEPLOYMENT) (default {default})")
 
 
-def scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = True, plants: str = "choice",
-                        defaults: tuple[float, float] = (0.01, 1300.0)) -> None:
-    """The scenario's flags. `plants`: "choice" (--plant linear|nonlinear and the 6-DOF settings),
-    "nonlinear" (the 6-DOF settings only: the command always flies it) or "linear" (none)."""
+LIMIT_DEFAULTS = ("none in the paper's scenario, 13.6 in the deployment one", "none in the paper's scenario, 30 in the "
+                  "deployment one", "none in the paper's scenario, 30 in the deployment one")
+"""The fin, fin-rate and noise defaults' help of a command with --scenario."""
+
+
+def scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = True, plants: tuple | None = None,
+                        defaults: tuple[float, float] = (0.01, 1300.0),
+                        limits: tuple[str, str, str] = LIMIT_DEFAULTS) -> None:
+    """The scenario's flags. `plants`: None (--plant, --model and every plant's settings), or the plant classes the
+    command flies without a choice: one (its settings only) or none (the paper's model alone). `limits`: the help's
+    default fin limit [deg], fin rate limit [deg/s] and noise."""
     group = parser.add_argument_group("scenario")
     group.add_argument("--config", type=Path, help="TOML configuration file (see experiments/config.py)")
     if scenarios:
@@ -118,10 +125,7 @@ def scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tru
     group.add_argument("--dt", type=float, help=f"step [s] (default {defaults[0]:g})")
     group.add_argument("--horizon", type=float, help=f"simulated time [s] (default {defaults[1]:g})")
     group.add_argument("--tau", type=float, help="input delay [s] of the vehicle and of the H2 design (default 0.4)")
-    limit_arguments(group, defaults=(
-        ("none in the paper's scenario, 13.6 in the deployment one", "none in the paper's scenario, 30 in the "
-         "deployment one", "none in the paper's scenario, 30 in the deployment one") if plants != "nonlinear" else
-        ("13.6", "none", "30")))
+    limit_arguments(group, defaults=limits)
     group.add_argument("--no-anti-windup", action="store_true",
                        help="run the H2 controllers without their anti-windup (as eqs. 37 and 49 alone)")
     group.add_argument("--true-pitch-kinematics", action="store_true",
@@ -130,8 +134,8 @@ def scenario_arguments(parser: argparse.ArgumentParser, *, scenarios: bool = Tru
     group.add_argument("--precision", type=int, choices=(32, 64),
                        help="floating-point bits (default 64 for single runs, where float32 leaves about 4e-4 m "
                             "of rounding in the H2 integrators after 130,000 steps; 32 for fleets)")
-    if plants != "linear":
-        plant_arguments(group, choice=plants == "choice")
+    if plants is None or plants:
+        plant_arguments(group, only=None if plants is None else plants[0])
     group.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                        help="override a coefficient of the simulated vehicle (repeatable)")
     group.add_argument("--design-set", action="append", default=[], metavar="NAME=VALUE",

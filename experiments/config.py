@@ -123,7 +123,7 @@ class RunConfig:
 
     def cascade(self) -> Cascade:
         """The configured controllers, designed on `design`."""
-        return self.controller.build(self.design, self.scenario.dt, self.plant.flight_plant)
+        return self.controller.build(self.design, self.scenario.dt, self.plant.design_model)
 
     def simulated(self, vehicles: Vehicle):
         """What the fleet simulator runs: `vehicles` themselves, or them trimmed as 6-DOF vehicles."""

@@ -6,8 +6,7 @@ import dataclasses
 from typing import Any
 
 from remus_jax.controllers.cascade import Cascade
-from remus_jax.controllers.families import KNOBS, family
-from remus_jax.plants.flying import SixDofPlant
+from remus_jax.controllers.families import KNOBS, DesignModel, family
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.validation import RemusValueError
 
@@ -53,11 +52,10 @@ class ControllerSpec:
         """The family, every knob's value and the anti-windup, as a result file records them."""
         return {"name": self.name, **self.values, "anti_windup": self.anti_windup}
 
-    def build(self, design: Vehicle, dt: float, plant: SixDofPlant | None = None) -> Cascade:
-        """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on
-        the 4-state model of `design` flown as a 6-DOF vehicle (`plant`'s coefficients, default
-        adjusted)."""
-        return family(self.name).build(self.values, design, dt, plant, self.anti_windup)
+    def build(self, design: Vehicle, dt: float, design_model: DesignModel | None = None) -> Cascade:
+        """The discrete cascade, designed on `design` and sampled at `dt`. h2_heave designs on the 4-state model
+        `design_model` gives of `design` (a run plant's, `remus_jax.plants.run_plant.RunPlant.design_model`)."""
+        return family(self.name).build(self.values, design, dt, design_model, self.anti_windup)
 
 
 CONTROLLER_KEYS = ("name", "anti_windup") + tuple(KNOBS)

@@ -8,12 +8,14 @@ import dataclasses
 
 from experiments import viewer
 from experiments.config import RunConfig
-from remus_jax.plants.run_plant import PLANTS
+from remus_jax.plants.run_plant import DEPTH_PLANE, PLANTS
 from remus_jax.validation import RemusValueError
 
 
-def plant_arguments(group, *, choice: bool = True) -> None:
-    if choice:
+def plant_arguments(group, *, only=None) -> None:
+    """`--plant`, `--model` and every registered plant's settings; with `only` (a plant class the command always
+    flies), that plant's settings alone."""
+    if only is None:
         group.add_argument("--plant", choices=tuple(PLANTS),
                            help="linear: the paper's depth-plane model (default, or a configuration file's "
                                 "[[models]]); nonlinear: Prestero's 6-DOF REMUS")
@@ -23,20 +25,20 @@ def plant_arguments(group, *, choice: bool = True) -> None:
                                 "fin gain (the file's [spread], default +-20 %%) and the delay. Repeat it for a set "
                                 "of models, built-in ones by name (paper: eq. 8 over the paper's set; prestero: the "
                                 "6-DOF vehicle linearised at trim), each with a whole-number weight")
-    for kind in PLANTS.values():
+    for kind in PLANTS.values() if only is None else (only,):
         for setting in kind.settings:
             group.add_argument(setting.flag, type=setting.kind, choices=setting.choices, help=setting.help)
 
 
-def chosen_plant(args: argparse.Namespace, *, nonlinear: bool = False, default=None, nominal=None):
-    """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the 6-DOF one with `nonlinear`),
+def chosen_plant(args: argparse.Namespace, *, only=None, default=None, nominal=None):
+    """The plant the flags ask for (`remus_jax.plants.run_plant.PLANTS`; always the plant class `only`, where given),
     built from its own settings' flags (`RunPlant.settings`, e.g. the 6-DOF's --coefficients and --heading-gain), a
     user's model or a set of models (--model, `experiments.model_files`; their draws about `nominal`), or `default`
     (the configuration's plant, e.g. its file's [[models]]) where no flag names one."""
-    given = "nonlinear" if nonlinear else getattr(args, "plant", None)
-    name = given or "linear"
+    given = only.name if only is not None else getattr(args, "plant", None)
+    name = given or DEPTH_PLANE.name
     models = getattr(args, "model", None)
-    if models and name != "linear":
+    if models and name != DEPTH_PLANE.name:
         raise RemusValueError(f"--model flies your own linear model; it cannot be given with --plant {name}")
     chosen = PLANTS[name]
     for other in PLANTS.values():

@@ -194,15 +194,16 @@ def comparison_figure(runs: Mapping[str, Trajectory], title: str, fin_limit: flo
     return figure
 
 
-def steps_figure(runs: Mapping[tuple, Trajectory], steps_m, names):
-    """Depth (top of each cell) of each controller (column) for each step (row): 6-DOF solid, linear dashed."""
+def steps_figure(runs: Mapping[tuple, Trajectory], steps_m, names, plants: tuple[str, str]):
+    """Depth (top of each cell) of each controller (column) for each step (row) on two plants (`runs`' keys are
+    (step, controller, plant name)): the first solid, the second (the paper's model) dashed."""
     figure, axes = plt.subplots(len(steps_m), len(names), figsize=(4 * len(names), 2.8 * len(steps_m)),
                                 sharex=True, squeeze=False)
     for row, step_m in enumerate(steps_m):
         for column, name in enumerate(names):
             axis = axes[row][column]
-            for plant, style in (("nonlinear", dict(color="tab:blue", lw=1.3, label="6-DOF (Prestero)")),
-                                 ("linear", dict(color="tab:gray", lw=1.0, ls="--", label="linear (paper)"))):
+            for plant, style in zip(plants, (dict(color="tab:blue", lw=1.3, label=f"{plants[0]} (flown)"),
+                                             dict(color="tab:gray", lw=1.0, ls="--", label=f"{plants[1]} (paper)"))):
                 trajectory = runs[(step_m, name, plant)]
                 axis.plot(np.asarray(trajectory.t), np.asarray(trajectory.z), **style)
             axis.axhline(step_m, color="k", lw=0.6, ls=":")

@@ -13,6 +13,7 @@ from typing import Callable
 from experiments import batch, outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
 from experiments.report import format_fleet_table, format_table, metrics_report
+from remus_jax.plants.run_plant import DEPTH_PLANE
 from remus_jax.signals import Trajectory
 from remus_jax.simulate import simulate
 
@@ -36,8 +37,8 @@ def reproduce(out: str | Path, config: RunConfig = RunConfig(), *, samples: int 
     With a `recording`, the nominal runs and the fleets also go to the rerun viewer;
     `on_stage` hears what is being computed, before each long part.
     """
-    if config.plant.name != "linear":
-        raise ValueError(f"reproduce runs the paper's linear plant; config.plant is the {config.plant.name} one")
+    if config.plant != DEPTH_PLANE:
+        raise ValueError(f"reproduce flies {DEPTH_PLANE.title}; config.plant is {config.plant.title}")
     stage = on_stage or (lambda text: None)
     out = outputs.ensure_dir(out)
     stage(f"[1/3] nominal runs of {', '.join(NOMINAL_CONTROLLERS)} ({config.scenario.num_steps} steps each)")

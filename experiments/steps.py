@@ -77,7 +77,7 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
     steps = int(round(tau / dt))
     report = {}
     for name, spec in specs.items():
-        cascade = spec.build(base.design, dt, plant)
+        cascade = spec.build(base.design, dt, plant.design_model)
         report[name] = {
             f"{model}_spectral_radius": spectral_radius(closed_loop_matrix(linear, cascade, dt, steps))
             for model, linear in (("full", full), ("four_state", four), ("three_state", three))}
@@ -149,12 +149,12 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     for step_m in steps_m:
         scenario = base.scenario.replace(reference_depth=step_m)
         for name, spec in specs.items():
-            for plant_name, chosen in (("nonlinear", plant), ("linear", DEPTH_PLANE)):
+            for chosen in (plant, DEPTH_PLANE):
                 config = dataclasses.replace(base, scenario=scenario, controller=spec, plant=chosen)
                 trajectory = config.simulate()
-                results.setdefault(f"{step_m:g} m", {}).setdefault(name, {})[plant_name] = step_report(trajectory,
-                                                                                                      scenario)
-                runs[(step_m, name, plant_name)] = trajectory
+                results.setdefault(f"{step_m:g} m", {}).setdefault(name, {})[chosen.name] = step_report(trajectory,
+                                                                                                       scenario)
+                runs[(step_m, name, chosen.name)] = trajectory
     fin_limit = base.scenario.fin_limit
     summary = {"tau_s": float(base.vehicle.tau), "dt": base.scenario.dt, "horizon_s": base.scenario.horizon,
                "reference_rate_m_s": base.scenario.reference_rate,
@@ -164,7 +164,7 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
                "linearised": linearised_report(base, specs, plant),
                "fin_limit_deg": None if fin_limit is None else math.degrees(fin_limit), "results": results}
     outputs.write_json(out / "steps.json", summary)
-    figure = plots.steps_figure(runs, steps_m, list(specs))
+    figure = plots.steps_figure(runs, steps_m, list(specs), (plant.name, DEPTH_PLANE.name))
     outputs.write_figure(out / "steps.png", figure)
     plots.close(figure)
     table = format_steps_table(results) + "\n\n" + format_linearised_table(summary["linearised"], summary["tau_s"])
@@ -176,9 +176,9 @@ def run_steps(out: str | Path, base: RunConfig = RunConfig(scenario=STEP_SCENARI
     return summary | {"table": table}
 
 
-def steps_blueprint(steps_m=STEPS_M, names=tuple(controllers())):
+def steps_blueprint(steps_m=STEPS_M, names=tuple(controllers()), plants=(SixDofPlant.name, DEPTH_PLANE.name)):
     sections = {f"{step_m:g} m": [f"steps/{step_m:g}m/{name.replace(' ', '_')}/{plant}/depth"
-                                  for name in names for plant in ("nonlinear", "linear")]
+                                  for name in names for plant in plants]
                 for step_m in steps_m}
     return viewer_logs.blueprint(sections)
 

@@ -102,8 +102,12 @@ class Scenario:
     noise_seed: int = 0
     depth_from_pitch_output: bool = True
     exact_delay: bool = False
+    noisy: bool = dataclasses.field(init=False, default=False)
+    """True when any measurement carries noise: set from the noise levels when the scenario is made, and part of
+    the pytree's shape, so that it stays known when they are traced."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "noisy", bool(self.noise_depth or self.noise_pitch or self.noise_rate))
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if isinstance(value, float | int) and not isinstance(value, bool):
@@ -155,13 +159,6 @@ class Scenario:
         if not isinstance(self.noise_seed, int) or isinstance(self.noise_seed, bool) or not 0 <= self.noise_seed < 2**32:
             raise RemusValueError(f"noise_seed = {self.noise_seed!r} is not allowed; it must be a whole number "
                                   f"from 0 to {2**32 - 1}")
-
-    @property
-    def noisy(self) -> bool:
-        """True when any measurement carries noise (part of the shape: known under a trace too)."""
-        if "_noisy" in self.__dict__:
-            return self.__dict__["_noisy"]
-        return bool(self.noise_depth or self.noise_pitch or self.noise_rate)
 
     @property
     def paced(self) -> bool:
@@ -216,14 +213,13 @@ _SCENARIO_SHAPE = tuple(field.name for field in dataclasses.fields(Scenario) if 
 
 
 def _flatten(scenario: Scenario):
-    shape = tuple(getattr(scenario, name) for name in _SCENARIO_SHAPE) + (scenario.noisy,)
-    return tuple(getattr(scenario, name) for name in SCENARIO_VALUES), shape
+    return tuple(getattr(scenario, name) for name in SCENARIO_VALUES), tuple(getattr(scenario, name) for name in _SCENARIO_SHAPE)
 
 
 def _unflatten(shape, values) -> Scenario:
     # Without __post_init__: the values may be tracers, and they were checked when the scenario was made.
     scenario = object.__new__(Scenario)
-    for name, value in zip(_SCENARIO_SHAPE + SCENARIO_VALUES + ("_noisy",), shape[:-1] + tuple(values) + shape[-1:]):
+    for name, value in zip(_SCENARIO_SHAPE + SCENARIO_VALUES, shape + tuple(values)):
         object.__setattr__(scenario, name, value)
     return scenario
 
@@ -267,8 +263,8 @@ DEPLOYMENT = Scenario(
 Every value can be overridden in a TOML [scenario] table.
 """
 
-SCENARIO_FIELDS = tuple(field.name for field in dataclasses.fields(Scenario))
-"""Setting names, for configuration files and error messages."""
+SCENARIO_FIELDS = tuple(field.name for field in dataclasses.fields(Scenario) if field.init)
+"""Setting names, for configuration files and error messages (`noisy` follows from them)."""
 
 
 def require_scenario(name: str, value) -> None:

@@ -131,7 +131,7 @@ def test_a_plant_judges_its_loops_the_same_by_fleet_and_by_vehicle(name):
 @pytest.mark.parametrize("name", HEAVY)
 def test_a_plants_goal_models_give_every_goal_it_measures(name):
     plant, vehicles, simulated = flown_case(name)
-    problem = tuning_problem("pd", REMUS_NOMINAL, SixDofPlant())
+    problem = tuning_problem("pd", REMUS_NOMINAL, SixDofPlant().design_model)
     goals = Goals(decay_rate_per_s=0.015 if "decay" in plant.measures else None)
     for measure in MEASURES:
         goals = goals if measure in plant.measures else goals.without(measure)
@@ -146,7 +146,7 @@ def test_a_family_builds_at_its_defaults_and_flies(name):
     found = FAMILIES[name]
     for knob in found.knobs:
         knob.check(knob.default)
-    cascade = found.build(found.defaults(), REMUS_NOMINAL, DT, SixDofPlant(), True)
+    cascade = found.build(found.defaults(), REMUS_NOMINAL, DT, SixDofPlant().design_model, True)
     assert isinstance(cascade, Cascade)
     trajectory = simulate(REMUS_NOMINAL, cascade, SCENARIO)
     assert np.all(np.isfinite(np.asarray(trajectory.delta_s)))
@@ -163,7 +163,7 @@ def test_a_tunable_family_has_a_valid_box_and_its_start_builds(name):
     assert all(low < high for low, high in zip(search.lower, search.upper))
     assert all(low > 0 for low, log in zip(search.lower, search.log_scaled) if log)
     assert search.plants is None or set(search.plants) <= set(PLANTS)
-    problem = tuning_problem(name, REMUS_NOMINAL, SixDofPlant())
+    problem = tuning_problem(name, REMUS_NOMINAL, SixDofPlant().design_model)
     point = problem.encode(search.start)
     assert np.all(np.isfinite(np.asarray(point)))
     np.testing.assert_allclose(problem.decode(point), search.start, rtol=1e-5)

@@ -16,7 +16,8 @@ from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.controllers.pd import pd_cascade
 from remus_jax.costs import is_stable, trajectory_costs
 from remus_jax.controllers.heave import h2_heave_cascade
-from remus_jax.plants.heave import heave_fleet, heave_model, open_loop_poles, prestero_heave_model
+from remus_jax.plants.heave import heave_fleet, heave_model, prestero_heave_model
+from remus_jax.plants.linear import open_loop_poles
 from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins
 from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.plants.depth_plane import REMUS_NOMINAL

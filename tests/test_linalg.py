@@ -94,7 +94,7 @@ def test_the_6dof_goals_and_their_tangents_call_no_lapack_kernel(name):
     batched LAPACK solves of its frequency responses held both of XLA:CPU's pool threads. The goals (design,
     margins on the full linearisations, decay rate) and their forward tangents hold no LAPACK call now."""
     plant, scenario, _, _, margins = _six_dof_case(2)
-    problem = tuning_problem(name, REMUS_NOMINAL, plant)
+    problem = tuning_problem(name, REMUS_NOMINAL, plant.design_model)
     goals = goal_function(problem, margins, scenario.dt, SIX_DOF_GOALS, tuning_omega())
     assert not _calls_lapack(lambda p: jnp.sum(goals(p)), problem.encode(jnp.asarray(problem.search.start)))
 
@@ -104,7 +104,7 @@ def test_the_6dof_goals_and_their_tangents_call_no_lapack_kernel(name):
 def test_the_6dof_tunes_whole_search_program_calls_no_lapack_kernel(name):
     """The same for what the search runs: the fleet's flight and the goals, with their tangents."""
     plant, scenario, vehicles, flying, margins = _six_dof_case(2)
-    problem = tuning_problem(name, REMUS_NOMINAL, plant)
+    problem = tuning_problem(name, REMUS_NOMINAL, plant.design_model)
     evaluate = fleet_evaluation(problem, flying, scenario, fleet_delay_line(vehicles, scenario),
                                 Objective(weights={"ise": 1.0}), omega=tuning_omega(), margin_vehicles=margins,
                                 goals=SIX_DOF_GOALS, engine="scan")

@@ -14,8 +14,7 @@ from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
-from remus_jax.controllers.families import Family, Search, searched
-from remus_jax.plants.flying import SixDofPlant
+from remus_jax.controllers.families import DesignModel, Family, Search, searched
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.judging import MarginPlants
 from remus_jax.analysis.frequency import margin_omega
@@ -75,15 +74,16 @@ class Problem(Knobs):
         return self.search.build(tuple(self.decode(theta)), self.design, self.prepared, dt, self.fixed)
 
 
-def tuning_problem(name: str, design: Vehicle, plant: SixDofPlant | None = None,
+def tuning_problem(name: str, design: Vehicle, design_model: DesignModel | None = None,
                    fixed: Mapping[str, float] | None = None) -> Problem:
     """The tuning problem of the tunable family `name` (`remus_jax.controllers.families.TUNABLE`), designed on `design`;
-    `plant` is the 6-DOF plant a design model is taken from, where the family needs one; `fixed` the values of the
-    knobs the search holds (`remus_jax.controllers.families.Search.fixed`; the defaults stand for the others)."""
+    `design_model` gives the design vehicle's 4-state model, where the family designs on one (a run plant's
+    `design_model`); `fixed` the values of the knobs the search holds (`remus_jax.controllers.families.Search.fixed`;
+    the defaults stand for the others)."""
     found = searched(name)
     values = found.search.fixed_values(fixed or {})
     prepare = found.search.prepare
-    return Problem(found, design, None if prepare is None else prepare(design, plant), values)
+    return Problem(found, design, None if prepare is None else prepare(design, design_model), values)
 
 
 class Evaluation(NamedTuple):

@@ -15,7 +15,7 @@ def add(commands) -> argparse.ArgumentParser:
     """The `reproduce` command and its flags."""
     reproduce = commands.add_parser("reproduce", help="the paper's nominal experiment (Fig. 4) with metrics")
     out_argument(reproduce, Path("runs/reproduce"))
-    scenario_arguments(reproduce, scenarios=False, plants="linear")
+    scenario_arguments(reproduce, scenarios=False, plants=())
     reproduce.add_argument("--lam", type=float, help="H2 lambda [s] (default 10.2)")
     reproduce.add_argument("--lam-bar", type=float, help="H2 lambda-bar [s] (default 15.8)")
     reproduce.add_argument("--samples", type=count, default=1000,

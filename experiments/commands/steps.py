@@ -11,6 +11,7 @@ from experiments import outputs
 from experiments.arguments import build_run_config, open_recording, out_argument, rerun_argument, scenario_arguments
 from experiments.plant_arguments import chosen_plant
 from experiments.config import RunConfig
+from remus_jax.plants.flying import SixDofPlant
 
 
 def add(commands) -> argparse.ArgumentParser:
@@ -25,7 +26,8 @@ def add(commands) -> argparse.ArgumentParser:
                        help="the heave-aware H2 cascade's values (default 1 10 1.5)")
     steps.add_argument("--rate-pd", type=float, nargs=3, metavar=("KP", "TAU_D", "GAMMA"),
                        help="the PD on the pitch rate (default 0.3 3 -0.3)")
-    scenario_arguments(steps, scenarios=False, plants="nonlinear", defaults=(0.05, 400.0))
+    scenario_arguments(steps, scenarios=False, plants=(SixDofPlant,), defaults=(0.05, 400.0),
+                       limits=("13.6", "none", "30"))
     rerun_argument(steps)
     return steps
 
@@ -42,10 +44,10 @@ def run(args: argparse.Namespace) -> None:
     steps_m = check_steps(args.step, config)
     # Every controller's run on both plants, for each step, is kept whole.
     check_memory(1, 1, scenario=config.scenario, stored=2 * len(specs) * len(steps_m))
-    plant = chosen_plant(args, nonlinear=True)
+    plant = chosen_plant(args, only=SixDofPlant)
     dataclasses.replace(config, plant=plant).check()
     for spec in specs.values():
-        spec.build(config.design, config.scenario.dt)
+        spec.build(config.design, config.scenario.dt, plant.design_model)
     out = outputs.ensure_dir(args.out)
     with open_recording(args, out, steps_blueprint(steps_m, tuple(specs))) as recording:
         result = run_steps(out, config, steps_m=steps_m, specs=specs, plant=plant, recording=recording)

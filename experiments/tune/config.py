@@ -116,7 +116,7 @@ class TuneConfig:
     def problem(self) -> Problem:
         """The knobs (`remus_jax.controllers.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
         k_q) for h2_heave."""
-        return tuning_problem(self.controller, self.run.design, self.run.plant.flight_plant, dict(self.fixed))
+        return tuning_problem(self.controller, self.run.design, self.run.plant.design_model, dict(self.fixed))
 
     @property
     def goals_in_use(self) -> Goals:

@@ -130,7 +130,7 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     # The published design of the family (h2_heave's is the paper's own cascade, which has no SAS, k_q = 0), and
     # the other published one.
     search = problem.search
-    paper, other = (FAMILIES[name].build(FAMILIES[name].defaults(), design, scenario.dt, config.run.plant, True)
+    paper, other = (FAMILIES[name].build(FAMILIES[name].defaults(), design, scenario.dt, config.run.plant.design_model, True)
                     for name in (search.compared_with, search.baseline))
     other_name = f"baseline_{search.baseline}"
     natural = dict(zip(problem.names, params)) | dict(problem.fixed)

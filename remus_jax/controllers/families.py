@@ -25,9 +25,8 @@ from remus_jax.controllers.pd import (
 )
 from remus_jax.controllers.dynamic import dynamic_cascade, knob_names as dynamic_knob_names, rate_pd_start
 from remus_jax.controllers.heave import HEAVE_K_Q, h2_heave_cascade
-from remus_jax.plants.heave import design_heave_model
-from remus_jax.plants.flying import SixDofPlant
 from remus_jax.plants.depth_plane import Vehicle
+from remus_jax.plants.linear import LinearPlant
 from remus_jax.validation import RemusValueError, require_finite, require_positive
 
 
@@ -57,6 +56,11 @@ class Knob:
             require_positive(self.name, value, allow_zero=self.sign == "nonnegative")
 
 
+DesignModel = Callable[[Vehicle], LinearPlant]
+"""A design vehicle -> the 4-state (w, q, z, theta) model a heave-aware design takes: a run plant's
+`remus_jax.plants.run_plant.RunPlant.design_model`."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Search:
     """How a tune searches a family.
@@ -67,7 +71,8 @@ class Search:
         lower, upper, start: the default box and start.
         build: (values, design, prepared, dt, fixed) -> the cascade at a point, `prepared` being what `prepare`
             made and `fixed` the values of the `fixed` knobs.
-        prepare: (design, plant) -> what every point's cascade shares (the design model), or None.
+        prepare: (design, design_model) -> what every point's cascade shares, or None; `design_model` is the run
+            plant's (`remus_jax.plants.run_plant.RunPlant.design_model`), design vehicle -> its 4-state model.
         plants: the plants (`remus_jax.plants.run_plant.PLANTS` names) it is tuned on, or None for any.
         compared_with: the family of the published design a tuned point is compared with, at its defaults.
         paper_values: that design's values, as a tune's result reports them.
@@ -85,7 +90,7 @@ class Search:
     upper: tuple[float, ...]
     start: tuple[float, ...]
     build: Callable[[tuple, Vehicle, Any, float], Cascade]
-    prepare: Callable[[Vehicle, SixDofPlant | None], Any] | None = None
+    prepare: Callable[[Vehicle, DesignModel | None], Any] | None = None
     plants: tuple[str, ...] | None = None
     compared_with: str = "h2"
     paper_values: Mapping[str, Any] = dataclasses.field(
@@ -111,12 +116,16 @@ class Search:
 
 @dataclasses.dataclass(frozen=True)
 class Family:
-    """A controller family: its knobs, its cascade, and how a tune searches it (None: it is not tuned)."""
+    """A controller family: its knobs, its cascade, and how a tune searches it (None: it is not tuned).
+
+    `build(values, design, dt, design_model, anti_windup)` is the cascade of every knob's value, designed on
+    `design`; a family designed on a heave model takes it from `design_model` (`DesignModel`), the others ignore
+    it."""
 
     name: str
     doc: str
     knobs: tuple[Knob, ...]
-    build: Callable[[Mapping[str, float], Vehicle, float, SixDofPlant | None, bool], Cascade]
+    build: Callable[[Mapping[str, float], Vehicle, float, DesignModel, bool], Cascade]
     search: Search | None = None
 
     @property
@@ -141,18 +150,26 @@ RATE_FILTER = Knob("rate_filter", 0.0, "--rate-filter", "time constant T_f [s] o
 
 
 def _h2(gain):
-    def build(values, design, dt, plant, anti_windup):
+    def build(values, design, dt, design_model, anti_windup):
         return h2_cascade(design, values["lam"], values["lam_bar"], dt, pitch_gain=gain, anti_windup=anti_windup)
     return build
 
 
-def _h2_heave(values, design, dt, plant, anti_windup):
-    return h2_heave_cascade(design_heave_model(design, plant or SixDofPlant()), design, values["lam"],
+def heave_design(design: Vehicle, design_model: DesignModel | None) -> LinearPlant:
+    """The 4-state model h2_heave designs on: `design_model`'s of `design`."""
+    if design_model is None:
+        raise RemusValueError("h2_heave designs on the 4-state heave model of its design vehicle, and none was "
+                              "given: pass a run plant's design_model (`remus_jax.plants.run_plant.RunPlant`)")
+    return design_model(design)
+
+
+def _h2_heave(values, design, dt, design_model, anti_windup):
+    return h2_heave_cascade(heave_design(design, design_model), design, values["lam"],
                             values["lam_bar"], values["k_q"], dt, anti_windup=anti_windup)
 
 
 def _pd(derivative):
-    def build(values, design, dt, plant, anti_windup):
+    def build(values, design, dt, design_model, anti_windup):
         return pd_cascade(dt, values["Kp"], values["tau_d"], values["gamma"], derivative=derivative,
                           N=values.get("N", FILTER_N.default), rate_filter=values.get("rate_filter", 0.0))
     return build
@@ -182,7 +199,7 @@ Without a pitch command limit a box through 0 is allowed ([tuning] lower)."""
 H2_HEAVE_SEARCH = Search(
     ("lam", "lam_bar", "k_q"), (True, True, True), (0.1, 0.1, 0.7), (100.0, 100.0, 5.0), (1.0, 10.0, HEAVE_K_Q),
     lambda values, design, heave, dt, fixed: h2_heave_cascade(heave, design, *values, dt),
-    prepare=design_heave_model, plants=("nonlinear",))
+    prepare=heave_design, plants=("nonlinear",))
 """k_q starts at 0.7, above the 0.6 below which the nominal vehicle's reduced pitch model is not damped
 (`remus_jax.controllers.heave`)."""
 
@@ -220,7 +237,7 @@ def dynamic_family(order: int) -> Family:
     names = dynamic_knob_names(order)
     bounds = [DYNAMIC_BOX.get(name, DYNAMIC_BOX.get(name.rsplit("_", 1)[0], DYNAMIC_BOX["gain"])) for name in names]
 
-    def build(values, design, dt, plant, anti_windup):
+    def build(values, design, dt, design_model, anti_windup):
         # No integrator, a stable filter: nothing winds up, and the filter is not held (`dynamic`'s notes).
         return dynamic_cascade([values[name] for name in names], order, dt)
 

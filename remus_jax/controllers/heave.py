@@ -40,8 +40,7 @@ from remus_jax.controllers.cascade import Cascade
 from remus_jax.controllers.h2 import h2_cascade
 from remus_jax.linalg import det, solve
 from remus_jax.plants.depth_plane import Vehicle
-from remus_jax.plants.heave import open_loop_poles, with_sas
-from remus_jax.plants.linear import LinearPlant
+from remus_jax.plants.linear import LinearPlant, open_loop_poles, with_sas
 from remus_jax.validation import RemusValueError, is_concrete, require_finite
 
 HEAVE_K_Q = 1.5

@@ -147,9 +147,10 @@ class SixDofPlant(TrimJudged):
         """Each vehicle's full linearisation at trim (`remus_jax.plants.flight_model`), of a batch or of one."""
         return in_chunks(flight_fleet, simulated) if np.ndim(simulated.tau) else flight_model(simulated)
 
-    @property
-    def flight_plant(self) -> "SixDofPlant":
-        return self
+    def design_model(self, design: Vehicle) -> LinearPlant:
+        from remus_jax.plants.heave import design_heave_model  # heave flies its vehicle with `fly`
+
+        return design_heave_model(design, self)
 
 
 @functools.partial(jax.tree_util.register_dataclass,

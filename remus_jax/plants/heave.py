@@ -69,13 +69,3 @@ def prestero_heave_model(table: dict = PRESTERO_TABLE_9_3, *, m: float = 30.48, 
     B = jnp.array([table["Z_ds"] / heave, table["M_ds"] / pitch, 0.0, 0.0])
     return LinearPlant(A, B, 1, 2, 3, jnp.asarray(U))
 
-
-def with_sas(A, B, q: int, k_q):
-    """The state matrix under delta_s = delta_c + k_q q (state q at index `q`)."""
-    return A + k_q * jnp.outer(B, jnp.eye(A.shape[0])[q])
-
-
-def open_loop_poles(plant: LinearPlant, k_q: float = 0.0) -> np.ndarray:
-    """The poles of the plant with the SAS gain k_q (0: open loop), slowest first."""
-    poles = np.linalg.eigvals(np.asarray(with_sas(jnp.asarray(plant.A), jnp.asarray(plant.B), plant.q, k_q), float))
-    return poles[np.argsort(-poles.real)]

@@ -10,6 +10,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from remus_jax.delay import DelayLine
 from remus_jax.linalg import zoh
@@ -80,3 +81,14 @@ def depth_plane_model(vehicle: Vehicle) -> LinearPlant:
     """Eq. (8): x = (q, z, theta)."""
     model = state_space(vehicle)
     return LinearPlant(model.A, model.B, 0, 1, 2, jnp.asarray(vehicle.U, dtype=float))
+
+
+def with_sas(A, B, q: int, k_q):
+    """The state matrix under delta_s = delta_c + k_q q (state q at index `q`)."""
+    return A + k_q * jnp.outer(B, jnp.eye(A.shape[0])[q])
+
+
+def open_loop_poles(plant: LinearPlant, k_q: float = 0.0) -> np.ndarray:
+    """The poles of the plant with the SAS gain k_q (0: open loop), slowest first."""
+    poles = np.linalg.eigvals(np.asarray(with_sas(jnp.asarray(plant.A), jnp.asarray(plant.B), plant.q, k_q), float))
+    return poles[np.argsort(-poles.real)]

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.delay import require_whole
-from remus_jax.plants.depth_plane import REMUS_NOMINAL
+from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.plants.judging import TrimJudged
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.plants.tune_defaults import MODEL_TUNE, TuneDefaults
@@ -64,11 +64,11 @@ class FlownLinear(TrimJudged):
     def margin_plants(self, simulated: ModelVehicle) -> LinearPlant:
         return simulated.model
 
-    @property
-    def flight_plant(self):
+    def design_model(self, design: Vehicle) -> LinearPlant:
         from remus_jax.plants.flying import SixDofPlant
+        from remus_jax.plants.heave import design_heave_model
 
-        return SixDofPlant()
+        return design_heave_model(design, SixDofPlant())
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,6 +27,7 @@ from remus_jax.plants.settings import PlantSetting
 from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, TuneDefaults
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
 from remus_jax.plants.flying import SixDofPlant
+from remus_jax.plants.heave import design_heave_model
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import Spread
@@ -106,9 +107,10 @@ class RunPlant(Protocol):
     def goal_models(self, vehicles: Vehicle, simulated, dt: float) -> Vehicle | MarginPlants:
         """What the tune's goals are checked on for these margin vehicles (`simulated`: as `fly` gives them)."""
 
-    @property
-    def flight_plant(self) -> SixDofPlant:
-        """The 6-DOF settings a design on the flying vehicle takes (h2_heave's model, `remus_jax.controllers.heave`)."""
+    def design_model(self, design: Vehicle) -> LinearPlant:
+        """The 4-state (w, q, z, theta) model a heave-aware design takes (h2_heave's, `remus_jax.controllers.heave`):
+        `design` flown as a 6-DOF vehicle, on this plant's 6-DOF settings where it has them and the defaults
+        otherwise (`remus_jax.plants.heave.design_heave_model`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,9 +161,8 @@ class DepthPlanePlant(DepthPlaneJudged):
         directly (`remus_jax.plants.judging.DepthPlaneJudged`), beside the paper's robust tests."""
         return jax.vmap(depth_plane_model)(simulated) if np.ndim(simulated.tau) else depth_plane_model(simulated)
 
-    @property
-    def flight_plant(self) -> SixDofPlant:
-        return SixDofPlant()
+    def design_model(self, design: Vehicle) -> LinearPlant:
+        return design_heave_model(design, SixDofPlant())
 
 
 DEPTH_PLANE = DepthPlanePlant()
