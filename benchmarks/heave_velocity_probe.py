@@ -93,7 +93,7 @@ def _worst_margins(problem, plants, dt: float, point) -> dict:
     from remus_jax.analysis.closed_loop import decay_rate
     from remus_jax.analysis.margins import fleet_response_margins, worst_margins
     from remus_jax.analysis.frequency import margin_omega
-    from tuning.problem import whole_steps
+    from remus_jax.plants.judging import whole_steps
 
     cascade = problem.cascade(problem.encode(point), dt)
     worst = worst_margins(fleet_response_margins(plants.responses, cascade, dt, margin_omega(dt)))

@@ -6,7 +6,7 @@ From the default 6-DOF tune's point (benchmarks/results/tuning/sixdof-dynamic/re
 (`tuning.start.toward_the_goals`, the tune's own start) runs again toward the default 6-DOF goals (Ms <= 2.2,
 PM >= 27 deg, DM >= 0.2 s, the decay floor) with the noise's RMS fin rate bounded at each of `--bounds` instead of
 17 deg/s, on the tune's 272 margin plants. For each bound: the point it reached, and its worst Ms, PM, DM, decay
-rate and the noise's RMS fin rate and fin deflection there (`tuning.problem.margin_plant_margins`). Only the
+rate and the noise's RMS fin rate and fin deflection there (`remus_jax.plants.judging.MarginPlants.margins`). Only the
 linearised loops are judged; flying a point (`benchmarks/sixdof_noise_holds.py --tuned`) says what it costs.
 
 Writes benchmarks/results/sixdof_noise_front.json (with the CPU).
@@ -28,7 +28,7 @@ from sixdof_point import ROOT, TUNED, tuned_point  # noqa: E402
 
 from experiments import outputs  # noqa: E402
 from remus_jax.analysis.margins import worst_margins  # noqa: E402
-from tuning.problem import margin_plant_margins, vehicle_goal_function  # noqa: E402
+from tuning.problem import vehicle_goal_function  # noqa: E402
 from tuning.start import toward_the_goals  # noqa: E402
 
 RESULT = ROOT / "benchmarks" / "results" / "sixdof_noise_front.json"
@@ -46,7 +46,7 @@ def main() -> None:
               "steps": args.steps, "front": []}
 
     def worst(point) -> dict:
-        margins = margin_plant_margins(problem.cascade(problem.encode(point), dt), plants, dt)
+        margins = plants.margins(problem.cascade(problem.encode(point), dt), dt)
         return {name: float(value) for name, value in worst_margins(margins).items()}
 
     record["start"] = {"point": dict(zip(problem.names, start)), "worst": worst(start)}

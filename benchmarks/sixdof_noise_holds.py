@@ -17,7 +17,7 @@ Each set is flown four ways: as tuned; with the filter's states held while the f
 (`dynamic_cascade(..., hold_filter=True)`, conditional integration); noise-free; and with the depth gain g_z
 scaled by 1.2 and 1.4 (a stiffer depth loop, the rest unchanged). For each: how many lose their depth, the band
 (p50, max), and the mean time at the fin limit. Beside them, each variant's worst Ms and the noise's RMS fin and
-fin rate on the tune's 272 margin plants (`tuning.problem.margin_plant_margins`), so the trade is in one table.
+fin rate on the tune's 272 margin plants (`remus_jax.plants.judging.MarginPlants.margins`), so the trade is in one table.
 
 Writes benchmarks/results/sixdof_noise_holds.json (with the CPU).
 """
@@ -48,7 +48,6 @@ from remus_jax.costs import LOST_BAND  # noqa: E402
 from remus_jax.controllers.families import FAMILIES  # noqa: E402
 from remus_jax.fleet import evaluate_fleet  # noqa: E402
 from remus_jax.uncertainty import sample_vehicles, take  # noqa: E402
-from tuning.problem import margin_plant_margins  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TUNED = (ROOT / "benchmarks" / "results" / "tuning" / "sixdof-dynamic" / "result.json",
@@ -105,7 +104,7 @@ def point_record(path: Path) -> dict:
               "slow_vehicles": {"count": int(slow.size), "indices": slow.tolist()}, "variants": {}}
     print(shown_path(path))
     for name, (cascade, run_scenario) in variants.items():
-        worst = worst_margins(margin_plant_margins(cascade, plants, scenario.dt))
+        worst = worst_margins(plants.margins(cascade, scenario.dt))
         entry = {"margin_plants": {name: float(value) for name, value in worst.items()}}
         for label, simulated in sets.items():
             entry[label] = flown(simulated, cascade, run_scenario)

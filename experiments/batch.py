@@ -17,7 +17,7 @@ from remus_jax.delay import is_whole
 from remus_jax.analysis.statistics import fleet_summary
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope
 from remus_jax.analysis.closed_loop import decay_of_radius
-from remus_jax.analysis.margins import worst_margins
+from remus_jax.analysis.fleet_analysis import FleetAnalysis
 from remus_jax.plants.run_plant import DEPTH_PLANE, RunPlant
 from remus_jax.analysis.frequency import default_omega
 from remus_jax.analysis.robust import robust_margins, uncertainty_responses
@@ -69,14 +69,17 @@ def pieces(count: int, size: int) -> list[np.ndarray]:
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, plant: RunPlant = DEPTH_PLANE,
                  **options):
-    """Costs, fleet summary with robust and classical margins, margins and responses of one cascade on a fleet.
+    """Costs, fleet summary with robust and classical margins, the fleet's analysis and responses of one cascade on
+    a fleet.
 
     `simulated` is what runs (default `vehicles`; e.g. their 6-DOF counterparts on `plant`). Whether each settles
     is decided without the scenario's measurement noise, and not where its linearised loop grows; the
     costs are those of the scenario as given. The
     margins (`summary["robust"]`, and the worst classical ones at the fin input in
     `summary["margins"]`, see `RunPlant.margins`) are of at most `ROBUST_SAMPLES` vehicles;
-    `options` go to `evaluate_fleet`.
+    `options` go to `evaluate_fleet`. The analysis (`remus_jax.analysis.fleet_analysis.FleetAnalysis`: the
+    classical margins of those vehicles, every loop's decay rate where the plant judges its loops by their linear
+    models, the robust margins, and for a set each model's own) is what the goals' measures read (`tuning.goals`).
     """
     flown = vehicles if simulated is None else simulated
     costs = evaluate_fleet(flown, cascade, scenario, **options)
@@ -102,30 +105,24 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     # The bounds are the largest over the vehicles, exactly the same in pieces.
     responses = parts[0]._replace(Delta_m=np.max([part.Delta_m for part in parts], axis=0),
                                   Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
-    margins = robust_margins(responses)
-    summary["robust"] = {name: float(value) for name, value in margins.items()}
+    robust = robust_margins(responses)
+    summary["robust"] = {name: float(value) for name, value in robust.items()}
     count = margin_count(vehicles, plant)
     each = plant.margins(take(flown, np.arange(count)), cascade, scenario.dt, min(size, count))
-    summary["margins_of"] = count
-    summary["margins"] = worst_of(each, radii, scenario.dt)
-    # A set of models (`RunPlant.groups`): every model's worst vehicle, and how many of its vehicles do not settle.
-    stable = np.asarray(costs["stable"], bool)
+    decay = None if radii is None else decay_of_radius(radii, scenario.dt)
+    # A set of models (`RunPlant.groups`): every model's own analysis, and how many of its vehicles do not settle.
     grouped, measured = plant.groups(batch_size(vehicles)), plant.groups(count)
+    analysis = FleetAnalysis(each, decay, robust, {
+        name: FleetAnalysis(take(each, measured[name]), None if decay is None else decay[index])
+        for name, index in grouped.items()} or None)
+    summary["margins_of"] = count
+    summary["margins"] = analysis.worst()
+    stable = np.asarray(costs["stable"], bool)
     if grouped:
         summary["models"] = {name: {"n": int(index.size), "unstable": int(np.sum(~stable[index])),
-                                    "margins": worst_of(take(each, measured[name]),
-                                                        None if radii is None else radii[index], scenario.dt)}
+                                    "margins": analysis.models[name].worst()}
                              for name, index in grouped.items()}
-    return costs, summary, margins, responses
-
-
-def worst_of(margins, radii: np.ndarray | None, dt: float) -> dict:
-    """The worst of per-vehicle classical margins (`worst_margins`), and where the loops' spectral radii are
-    known the slowest decay over them [1/s] (< 0: some loop grows), the decay-rate goal's measure."""
-    worst = {name: float(value) for name, value in worst_margins(margins).items()}
-    if radii is not None:
-        worst["decay_rate_per_s"] = float(decay_of_radius(np.max(radii), dt))
-    return worst
+    return costs, summary, analysis, responses
 
 
 def evaluate(

@@ -10,7 +10,7 @@ import numpy as np
 from remus_jax.analysis.disk import disk_ranges
 from remus_jax.costs import SETTLE_OFFSET, SETTLE_TOLERANCE, is_stable, trajectory_costs
 from remus_jax.signals import DIVERGED_PITCH
-from remus_jax.analysis.metrics import sample_times, step_metrics
+from remus_jax.analysis.metrics import sample_times, step_figures
 from remus_jax.scenario import Scenario
 from remus_jax.signals import Trajectory
 
@@ -47,19 +47,20 @@ def stability_report(trajectory: Trajectory, scenario: Scenario) -> dict:
 
 
 def metrics_report(trajectory: Trajectory, scenario: Scenario) -> dict:
-    """`step_metrics` as plain floats, with depth errors keyed by their time in s, and the
-    stability verdict (`stability_report`); an unstable run has no settling time."""
-    values = {name: np.asarray(value, dtype=float) for name, value in step_metrics(trajectory, scenario).items()}
+    """The run's figures (`remus_jax.analysis.metrics.step_figures`) of the paper's scenario, with depth errors
+    keyed by their time in s, and the stability verdict (`stability_report`); an unstable run has no settling
+    time."""
+    figures = step_figures(trajectory, scenario)
     stability = stability_report(trajectory, scenario)
-    settling = float(values["settling_time_s"])
+    settling = figures["settling_time_s"]
     return {
         **stability,
         "settling_time_s": settling if math.isfinite(settling) and stability["stable"] else None,
-        "overshoot_pct": float(values["overshoot_pct"]),
-        "peak_fin_rad": [float(v) for v in values["peak_fin_rad"]],
-        "depth_error_m": {f"{time:g}": float(v) for time, v in zip(sample_times(scenario), values["depth_error_m"])},
-        "ise_depth": float(values["ise_depth"]),
-        "peak_depth_error_after_pitch_disturbance_m": float(values["peak_depth_error_after_pitch_disturbance_m"]),
+        "overshoot_pct": figures["overshoot_pct"],
+        "peak_fin_rad": figures["peak_fin_rad"],
+        "depth_error_m": {f"{time:g}": value for time, value in zip(sample_times(scenario), figures["depth_error_m"])},
+        "ise_depth": figures["ise_depth"],
+        "peak_depth_error_after_pitch_disturbance_m": figures["peak_depth_error_after_pitch_disturbance_m"],
     }
 
 

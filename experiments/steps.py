@@ -16,8 +16,6 @@ import dataclasses
 import math
 from pathlib import Path
 
-import numpy as np
-
 from experiments import outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
 from experiments.controller_spec import ControllerSpec
@@ -30,10 +28,9 @@ from remus_jax.plants.heave import heave_model
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import plant_margins
 from remus_jax.analysis.loop_gain import controller_responses
-from remus_jax.analysis.metrics import SATURATED, SETTLING_BAND
+from remus_jax.analysis.metrics import step_figures
 from remus_jax.plants.run_plant import DEPTH_PLANE
 from remus_jax.plants.flying import SixDofPlant, fly
-from remus_jax.plants.sixdof_loop import TUMBLE_MARK
 from remus_jax.scenario import GUIDANCE_RATE, GUIDANCE_RESERVE, PITCH_COMMAND_LIMIT, REMUS_FIN_LIMIT, Scenario
 from remus_jax.validation import RemusValueError
 
@@ -114,27 +111,21 @@ def check_steps(steps_m, base: RunConfig) -> tuple[float, ...]:
 
 
 def step_report(trajectory, scenario: Scenario) -> dict:
-    """Time in saturation, overshoot, ISE, settling (within `SETTLING_BAND` of the final depth, where the decision
-    report's `settling_time` tracks the depth command) and the final error of one step run (no time in saturation
-    without a fin limit)."""
-    z, fin = np.asarray(trajectory.z, float), np.asarray(trajectory.delta_s, float)
-    step, dt = scenario.reference_depth, scenario.dt
-    error = step - z
-    tumbled = bool(np.any(np.abs(np.asarray(trajectory.theta)) >= TUMBLE_MARK))
-    outside = np.flatnonzero(np.abs(error) > SETTLING_BAND * abs(step))
-    settled = outside.size == 0 or outside[-1] < len(z) - 1
+    """Time in saturation, overshoot, ISE, settling (the arrival at the final depth, where the decision report's
+    settling tracks the depth command) and the final error of one step run (`remus_jax.analysis.metrics.step_figures`;
+    no time in saturation without a fin limit), beside the stability verdict."""
+    figures = step_figures(trajectory, scenario)
     verdict = stability_report(trajectory, scenario)
     return {
         "stable": verdict["stable"],
         "tail_peak_to_peak_m": verdict["tail_peak_to_peak_m"],
-        "saturated_s": 0.0 if scenario.fin_limit is None else float(
-            np.sum(np.abs(fin) >= scenario.fin_limit * SATURATED) * dt),
-        "overshoot_pct": float(max(np.max(z - step), 0.0) / abs(step) * 100),
-        "ise": float(np.sum(error**2) * dt),
-        "settling_s": float((outside[-1] + 1) * dt) if settled and outside.size else (0.0 if settled else math.inf),
-        "final_error_m": float(error[-1]),
-        "peak_pitch_deg": float(np.degrees(np.max(np.abs(np.asarray(trajectory.theta))))) if not tumbled else None,
-        "tumbled": tumbled,
+        "saturated_s": figures["saturated_s"],
+        "overshoot_pct": figures["overshoot_pct"],
+        "ise": figures["ise_target"],
+        "settling_s": figures["arrival_time_s"],
+        "final_error_m": figures["final_target_error_m"],
+        "peak_pitch_deg": None if figures["tumbled"] else figures["peak_pitch_deg"],
+        "tumbled": figures["tumbled"],
     }
 
 

@@ -13,6 +13,9 @@ STATE_BOUND = 1e6
 numbers (and finite, maskable gradients) until it is flagged."""
 DIVERGED_PITCH = 100.0
 """A vehicle whose |theta| or |q| ever exceeds this [rad, rad/s] is flagged unstable."""
+TUMBLE_MARK = 10 * DIVERGED_PITCH
+"""The pitch a tumbled vehicle's samples carry from then on (`remus_jax.plants.sixdof_loop`): far past
+`DIVERGED_PITCH`, so its run counts as unstable."""
 
 
 class Sample(NamedTuple):

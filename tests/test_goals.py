@@ -69,3 +69,29 @@ def test_a_goal_without_a_held_out_value_is_named_not_a_key_error():
     goals = Goals(decay_rate_per_s=0.015)
     with pytest.raises(RemusValueError, match=r"goal decay_rate_per_s has no training or held-out value.*\(decay\)"):
         goal_table(worst, worst, goals)
+
+
+def test_every_goals_measure_reads_its_worst_value_from_one_fleet_analysis():
+    # One analysis, built from per-model margins and decay rates and the robust tests: each goal's worst value is
+    # the worst of its own measure, in its sense, and the held-out report's summary of the same analysis
+    # (`FleetAnalysis.worst`) shows the same numbers.
+    from remus_jax.analysis.fleet_analysis import FleetAnalysis
+    from remus_jax.analysis.margins import Margins
+    from tuning.goals import GOALS, model_values, worst_values
+
+    rng = np.random.default_rng(0)
+    margins = Margins(*(jnp.asarray(rng.uniform(0.5, 3.0, 5)) for _ in Margins._fields))
+    decay = jnp.asarray(rng.uniform(-0.01, 0.05, 5))
+    robust = {"pitch_max_T_Delta": jnp.asarray(0.7), "depth_max_T_Delta": jnp.asarray(0.4)}
+    analysis = FleetAnalysis(margins, decay, robust)
+    every = Goals(**{goal.name: 1.0 for goal in GOALS})
+    worst = worst_values(analysis, every)
+    assert set(worst) == {goal.name for goal in GOALS}
+    shown = analysis.worst() | {name: float(value) for name, value in robust.items()}
+    for goal in GOALS:
+        values = np.asarray(model_values(analysis, every)[goal.name])
+        expected = values.max() if goal.upper else values.min()
+        assert float(worst[goal.name]) == pytest.approx(float(expected), abs=0) == pytest.approx(shown[goal.name], abs=0)
+    # A part the analysis did not compute gives no value, which the goal table names.
+    without = worst_values(FleetAnalysis(margins), every)
+    assert "decay_rate_per_s" not in without and "pitch_max_T_Delta" not in without and "ms" in without

@@ -1,7 +1,9 @@
 """Hard tuning goals, the way `systune` treats them: classical margins on the worst vehicle.
 
-Each goal is a bound on a fleet's worst case (`remus_jax.analysis.margins.worst_margins` and the
-robust margins of `remus_jax.analysis.robust`). As constraints they are written g <= 0 with g
+Each goal is one record (`Goal`): its name, sense, default bound and a measure, a function of one fleet's analysis
+(`remus_jax.analysis.fleet_analysis.FleetAnalysis`: each model's classical margins and decay rate, the paper's
+robust tests) that gives each model's value, whose worst over the fleet the bound holds. The training goals and the
+held-out report read the same measure (`worst_values`). As constraints they are written g <= 0 with g
 normalised by its bound, and enforced by an augmented Lagrangian
 (Powell-Hestenes-Rockafellar, for inequalities; Nocedal and Wright, Numerical
 Optimization, sec. 17.4):
@@ -18,23 +20,40 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Mapping, NamedTuple
+from typing import Callable, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from remus_jax.analysis.fleet_analysis import FleetAnalysis
 from remus_jax.validation import RemusValueError
 
 MEASURES = ("classical", "robust", "decay")
-"""What measures a goal's worst value: the classical margins (`remus_jax.analysis.margins.worst_margins`), the paper's
-robust-stability tests (`remus_jax.analysis.robust.robust_margins`), or the closed loop's slowest decay rate
-(`remus_jax.analysis.closed_loop.decay_rate`)."""
+"""The parts of a `FleetAnalysis` a goal's measure reads: the classical margins (`remus_jax.analysis.margins`), the
+paper's robust-stability tests (`remus_jax.analysis.robust.robust_margins`), or the closed loop's slowest decay rate
+(`remus_jax.analysis.closed_loop.decay_rate`). A plant says which of them its loops are judged by
+(`remus_jax.plants.run_plant.RunPlant.measures`), and an analysis computes only the parts its goals read."""
 
 
-def _goal(default: float | None, sense: str, measure: str):
+def margin(field: str) -> Callable[[FleetAnalysis], jax.Array]:
+    """The measure of a classical margin: each model's `Margins` field."""
+    return lambda analysis: getattr(analysis.margins, field)
+
+
+def robust_test(name: str) -> Callable[[FleetAnalysis], jax.Array]:
+    """The measure of one of the paper's robust tests: the fleet's max |T Delta| (one value)."""
+    return lambda analysis: analysis.robust[name]
+
+
+def decay(analysis: FleetAnalysis) -> jax.Array:
+    """The measure of the decay-rate floor: each model's slowest decay rate [1/s]."""
+    return analysis.decay
+
+
+def _goal(default: float | None, sense: str, kind: str, measure: Callable[[FleetAnalysis], jax.Array]):
     """A `Goals` field that is a goal: its default bound, its sense ("<=": the worst value must stay at or
-    below the bound; ">=": at or above) and what measures it (`MEASURES`)."""
-    return dataclasses.field(default=default, metadata={"sense": sense, "measure": measure})
+    below the bound; ">=": at or above), the part of the analysis it reads (`MEASURES`) and its measure."""
+    return dataclasses.field(default=default, metadata={"sense": sense, "kind": kind, "measure": measure})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,16 +89,16 @@ class Goals:
         slack: the constraints are enforced this fraction inside their bounds.
     """
 
-    ms: float | None = _goal(2.0, "<=", "classical")
-    phase_margin_deg: float | None = _goal(30.0, ">=", "classical")
-    delay_margin_s: float | None = _goal(0.2, ">=", "classical")
-    pitch_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
-    depth_max_T_Delta: float | None = _goal(1.0, "<=", "robust")
-    disk_margin: float | None = _goal(None, ">=", "classical")
-    noise_fin_rate_deg_s: float | None = _goal(None, "<=", "classical")
-    noise_fin_deg: float | None = _goal(None, "<=", "classical")
-    pitch_offset_depth_m: float | None = _goal(None, "<=", "classical")
-    decay_rate_per_s: float | None = _goal(None, ">=", "decay")
+    ms: float | None = _goal(2.0, "<=", "classical", margin("ms"))
+    phase_margin_deg: float | None = _goal(30.0, ">=", "classical", margin("phase_margin_deg"))
+    delay_margin_s: float | None = _goal(0.2, ">=", "classical", margin("delay_margin_s"))
+    pitch_max_T_Delta: float | None = _goal(1.0, "<=", "robust", robust_test("pitch_max_T_Delta"))
+    depth_max_T_Delta: float | None = _goal(1.0, "<=", "robust", robust_test("depth_max_T_Delta"))
+    disk_margin: float | None = _goal(None, ">=", "classical", margin("disk_margin"))
+    noise_fin_rate_deg_s: float | None = _goal(None, "<=", "classical", margin("noise_fin_rate_deg_s"))
+    noise_fin_deg: float | None = _goal(None, "<=", "classical", margin("noise_fin_deg"))
+    pitch_offset_depth_m: float | None = _goal(None, "<=", "classical", margin("pitch_offset_depth_m"))
+    decay_rate_per_s: float | None = _goal(None, ">=", "decay", decay)
     slack: float = 0.01
 
     def __post_init__(self) -> None:
@@ -97,39 +116,59 @@ class Goals:
         return tuple(name for name in GOAL_NAMES if getattr(self, name) is not None)
 
     def measured_by(self, measure: str) -> tuple[str, ...]:
-        """The goals on that `measure` measures."""
-        return tuple(name for name in self.active if GOAL[name].measure == measure)
+        """The goals on that read the analysis' part `measure` (`MEASURES`)."""
+        return tuple(name for name in self.active if GOAL[name].kind == measure)
 
     def without(self, measure: str) -> "Goals":
-        """These goals with every one that `measure` measures off."""
-        return self.replace(**{goal.name: None for goal in GOALS if goal.measure == measure})
+        """These goals with every one that reads the analysis' part `measure` off."""
+        return self.replace(**{goal.name: None for goal in GOALS if goal.kind == measure})
 
     def replace(self, **changes) -> "Goals":
         return dataclasses.replace(self, **changes)
 
 
 class Goal(NamedTuple):
-    """One hard goal: its name (the `Goals` field and TOML key), sense ("<=" or ">=") and measure (`MEASURES`)."""
+    """One hard goal: its name (the `Goals` field and TOML key), sense ("<=" or ">="), default bound (None: off),
+    the part of a fleet's analysis it reads (`MEASURES`) and its measure: analysis -> each model's value (or the
+    fleet's one value, for the robust tests)."""
 
     name: str
     sense: str
-    measure: str
+    bound: float | None
+    kind: str
+    measure: Callable[[FleetAnalysis], jax.Array]
 
     @property
     def upper(self) -> bool:
         """True: the worst value must stay at or below the bound."""
         return self.sense == "<="
 
+    def worst(self, analysis: FleetAnalysis) -> jax.Array:
+        """The fleet's worst value: the largest of the measure's values for an upper bound, else the smallest."""
+        values = jnp.asarray(self.measure(analysis))
+        return jnp.max(values) if self.upper else jnp.min(values)
+
     def met(self, value: float | None, bound: float) -> bool:
         """Whether a worst value meets this goal at `bound` (no value: not met)."""
         return value is not None and (value <= bound if self.upper else value >= bound)
 
 
-GOALS = tuple(Goal(field.name, field.metadata["sense"], field.metadata["measure"])
-              for field in dataclasses.fields(Goals) if field.metadata)
+GOALS = tuple(Goal(field.name, field.metadata["sense"], field.default, field.metadata["kind"],
+                   field.metadata["measure"]) for field in dataclasses.fields(Goals) if field.metadata)
 """The hard goals, in the order of the constraint vector."""
 GOAL = {goal.name: goal for goal in GOALS}
 GOAL_NAMES = tuple(GOAL)
+
+
+def worst_values(analysis: FleetAnalysis, goals: Goals) -> dict[str, jax.Array]:
+    """Each active goal's worst value over the analysed fleet, by its measure (training and held-out alike); a goal
+    whose part the analysis did not compute has none (`goal_table` names it)."""
+    return {name: GOAL[name].worst(analysis) for name in goals.active if analysis.has(GOAL[name].kind)}
+
+
+def model_values(analysis: FleetAnalysis, goals: Goals) -> dict[str, jax.Array]:
+    """Each active goal's measure on every model, before the worst case ((n,) each)."""
+    return {name: GOAL[name].measure(analysis) for name in goals.active}
 
 
 def constraint_vector(worst: Mapping[str, jax.Array], goals: Goals, *, slack: float | None = None) -> jax.Array:
@@ -172,8 +211,8 @@ def goal_table(worst_train: Mapping[str, float], worst_held_out: Mapping[str, fl
         upper = GOAL[name].upper
         missing = [side for side, worst in (("training", worst_train), ("held-out", worst_held_out)) if name not in worst]
         if missing:
-            raise RemusValueError(f"goal {name} has no {' or '.join(missing)} value: its measure "
-                                  f"({GOAL[name].measure}) is not among the fleet's worst values, which hold "
+            raise RemusValueError(f"goal {name} has no {' or '.join(missing)} value: the fleet's analysis did not "
+                                  f"compute its part ({GOAL[name].kind}); the fleet's worst values hold "
                                   f"{', '.join(sorted(worst_held_out))}")
         train, held = float(worst_train[name]), float(worst_held_out[name])
         rows.append({"name": name, "sense": "<=" if upper else ">=", "bound": bound, "train": train,

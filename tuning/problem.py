@@ -7,22 +7,18 @@ from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from remus_jax.analysis.closed_loop import decay_rate
+from remus_jax.analysis.fleet_analysis import FleetAnalysis
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.costs import RunningCosts, cost_fold
 from remus_jax.delay import DelayLine
 from remus_jax.fleet import _fleet
 from remus_jax.controllers.families import DesignModel, Family, Search, searched
 from remus_jax.plants.depth_plane import Vehicle
-from remus_jax.plants.judging import MarginPlants
-from remus_jax.analysis.frequency import margin_omega
-from remus_jax.analysis.margins import fleet_margins, fleet_plant_margins, fleet_response_margins, worst_margins
-from remus_jax.analysis.robust import robust_margins, uncertainty_responses
+from remus_jax.plants.judging import DepthPlaneModels, MarginPlants
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
-from tuning.goals import Goals, constraint_vector
+from tuning.goals import Goals, constraint_vector, model_values, worst_values
 from tuning.objective import Objective, decode, encode, fleet_objective
 
 
@@ -92,17 +88,21 @@ class Evaluation(NamedTuple):
     Attributes:
         objective: the cost f (with the robust-margin penalties only when no goals are given).
         costs: every simulated vehicle's running costs.
-        robust: the robust margins max |T Delta| of the margin vehicles, or None.
-        worst: the margin vehicles' worst classical margins (`remus_jax.analysis.margins.worst_margins`), or None.
+        analysis: the margin models' analysis (`remus_jax.analysis.fleet_analysis.FleetAnalysis`): the robust
+            margins max |T Delta| where they apply, and with goals the classical margins and what else they read.
         constraints: the goals as g <= 0 with their slack, and without it ((0,) without goals).
     """
 
     objective: jax.Array
     costs: RunningCosts
-    robust: dict[str, jax.Array] | None
-    worst: dict[str, jax.Array] | None
+    analysis: FleetAnalysis
     constraints: jax.Array
     violations: jax.Array
+
+    @property
+    def robust(self) -> dict[str, jax.Array] | None:
+        """The robust margins max |T Delta| of the margin vehicles, or None."""
+        return self.analysis.robust
 
 
 def fleet_evaluation(
@@ -113,7 +113,7 @@ def fleet_evaluation(
     objective: Objective,
     *,
     omega: jax.Array | None = None,
-    margin_vehicles: Vehicle | MarginPlants | None = None,
+    margin_vehicles: DepthPlaneModels | MarginPlants | None = None,
     goals: Goals | None = None,
     include: jax.Array | None = None,
     engine: str = "auto",
@@ -122,100 +122,75 @@ def fleet_evaluation(
     the same vehicles as an argument (e.g. laid over several processes, `remus_jax.sharding.spread_fleet`).
 
     `vehicles` are what is simulated: depth-plane `Vehicle`s, or 6-DOF
-    `remus_jax.plants.flying.FlyingVehicle`s. With `omega`, the robust margins of
-    `margin_vehicles` (default `vehicles`, which must then be depth-plane ones)
-    against the design model are computed; without `goals` they enter the objective
-    as penalties (see `tuning.objective.fleet_objective`), with `goals` they and the
-    classical margins of the same vehicles are the constraints. With `MarginPlants`
-    instead, the classical margins are those plants' and there are no robust margins
-    (the paper's multiplicative uncertainty is of the depth-plane model). `include` (bool, one
+    `remus_jax.plants.flying.FlyingVehicle`s. `margin_vehicles` are the goal models
+    (`remus_jax.plants.run_plant.RunPlant.goal_models`; default `vehicles` as `DepthPlaneModels`, which they
+    must then be). With `omega`, the robust margins of depth-plane models against the design model are
+    computed; without `goals` they enter the objective as penalties (see `tuning.objective.fleet_objective`),
+    with `goals` each goal's measure of the models' analysis is a constraint (`tuning.goals`). `MarginPlants`
+    have classical margins and decay rates and no robust margins (the paper's multiplicative uncertainty
+    is of the depth-plane model). `include` (bool, one
     per simulated vehicle) leaves vehicles out of the objective, e.g. those no
     controller can hold (`remus_jax.plants.authority.holdable`). `engine` picks how the fleet is simulated
     (`remus_jax.fleet.ENGINES`): reverse mode (`jax.grad`) needs "scan"; forward mode works on all.
     """
-    margin_vehicles = vehicles if margin_vehicles is None else margin_vehicles
+    margin_vehicles = DepthPlaneModels(vehicles) if margin_vehicles is None else margin_vehicles
     fold = cost_fold(scenario)
     if goals is not None and omega is None:
         raise RemusValueError("goals need the robust margins' frequency grid (omega)")
+    parts = ("robust",) if goals is None else _parts(goals)
 
     def evaluate(log_params: jax.Array, simulated=vehicles) -> Evaluation:
         # `simulated` passed in is a traced argument: a fleet laid over several processes must be one.
         cascade = problem.cascade(log_params, scenario.dt)
         costs = _fleet(simulated, cascade, scenario, delay, fold, engine)
-        robust, worst = _margins(problem, cascade, margin_vehicles, scenario.dt, omega, goals is not None)
+        analysis = _analysis(problem, cascade, margin_vehicles, scenario.dt, omega, parts)
         if goals is not None:
-            robust = robust or {}
-            g = constraint_vector(worst | robust, goals)
-            g_true = constraint_vector(worst | robust, goals, slack=0.0)
+            worst = worst_values(analysis, goals)
+            g = constraint_vector(worst, goals)
+            g_true = constraint_vector(worst, goals, slack=0.0)
         else:
             g = g_true = jnp.zeros((0,))
-        value = fleet_objective(costs, None if goals is not None else robust, objective, include=include)
-        return Evaluation(value, costs, robust, worst, g, g_true)
+        value = fleet_objective(costs, None if goals is not None else analysis.robust, objective, include=include)
+        return Evaluation(value, costs, analysis, g, g_true)
 
     return evaluate
 
 
-def _margins(problem, cascade: Cascade, margin_vehicles, dt: float, omega, classical: bool):
-    """The robust margins (with `omega`, of depth-plane vehicles) and, if `classical`, the worst classical
-    ones of `margin_vehicles`; None for what is not computed."""
-    linear = isinstance(margin_vehicles, MarginPlants)
-    robust = worst = None
-    if omega is not None and not linear:
-        robust = robust_margins(uncertainty_responses(problem.design, margin_vehicles, cascade, dt, omega))
-    if classical and linear:
-        margins, decay = _plant_values(cascade, margin_vehicles, dt)
-        worst = worst_margins(margins)
-        worst["decay_rate_per_s"] = jnp.min(decay)
-    elif classical:
-        worst = worst_margins(fleet_margins(margin_vehicles, cascade, dt))
-    return robust, worst
+def _analysis(problem, cascade: Cascade, models, dt: float, omega, parts) -> FleetAnalysis:
+    """The `parts` (`tuning.goals.MEASURES`) of `cascade`'s analysis on the goal models `models`
+    (`remus_jax.plants.run_plant.RunPlant.goal_models`), the robust tests only with `omega`."""
+    return models.analyse(problem.design, cascade, dt, omega, parts)
 
 
-def _plant_values(cascade: Cascade, plants: MarginPlants, dt: float):
-    """Each margin plant's classical margins and its loop's decay rate [1/s] with `cascade`."""
-    steps = whole_steps(plants.taus, dt)
-    return margin_plant_margins(cascade, plants, dt), jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(plants.plants)
-
-
-def margin_plant_margins(cascade: Cascade, plants: MarginPlants, dt: float):
-    """Every margin plant's classical margins under `cascade` (`remus_jax.analysis.margins.Margins`, (n,) each)."""
-    return (fleet_plant_margins(plants.plants, plants.taus, cascade, dt) if plants.responses is None else
-            fleet_response_margins(plants.responses, cascade, dt, margin_omega(dt)))
+def _parts(goals: Goals) -> tuple[str, ...]:
+    """What an analysis for `goals` computes: the robust tests where the models have them (they price the objective
+    without goals, and are cheap), the classical margins with any goal, the decay rate only for its goal (an
+    eigenvalue problem per model)."""
+    return ("robust", "classical") + (("decay",) if goals.measured_by("decay") else ())
 
 
 def vehicle_goal_function(problem, plants: MarginPlants, dt: float, goals: Goals) -> Callable[[jax.Array], jax.Array]:
     """theta -> every margin plant's normalised goal values without slack, (goals, plants) (<= 0: met), for the
     classical and decay goals (those of a plant judged on linear models): `goal_function` before its worst case.
     Without a decay goal no eigenvalue is computed (the classical margins alone cost about a seventh)."""
-    decays = bool(goals.measured_by("decay"))
+    parts = _parts(goals)
 
     def violations(log_params: jax.Array) -> jax.Array:
-        cascade = problem.cascade(log_params, dt)
-        if decays:
-            margins, decay = _plant_values(cascade, plants, dt)
-        else:
-            margins, decay = margin_plant_margins(cascade, plants, dt), None
-        return constraint_vector(margins._asdict() | {"decay_rate_per_s": decay}, goals, slack=0.0)
+        analysis = _analysis(problem, problem.cascade(log_params, dt), plants, dt, None, parts)
+        return constraint_vector(model_values(analysis, goals), goals, slack=0.0)
 
     return violations
 
 
-def whole_steps(taus, dt: float) -> int:
-    """The one delay of the margin plants in whole steps of dt (the 6-DOF rollout's own delay line)."""
-    values = np.unique(np.round(np.asarray(taus, dtype=float) / dt))
-    if values.size != 1:
-        raise RemusValueError(f"the margin plants have delays of {values.tolist()} steps; they need one")
-    return int(values[0])
-
-
-def goal_function(problem, margin_vehicles: Vehicle | MarginPlants, dt: float, goals: Goals,
+def goal_function(problem, margin_vehicles, dt: float, goals: Goals,
                   omega: jax.Array) -> Callable[[jax.Array], jax.Array]:
-    """theta -> the goals' normalised values without slack (<= 0: met) on `margin_vehicles`, as in
-    `fleet_evaluation`'s `violations`, with no simulation (pure; e.g. vmap it over a grid)."""
+    """theta -> the goals' normalised values without slack (<= 0: met) on the goal models `margin_vehicles`, as
+    in `fleet_evaluation`'s `violations`, with no simulation (pure; e.g. vmap it over a grid)."""
+    parts = _parts(goals)
 
     def violations(log_params: jax.Array) -> jax.Array:
-        robust, worst = _margins(problem, problem.cascade(log_params, dt), margin_vehicles, dt, omega, True)
-        return constraint_vector(worst | (robust or {}), goals, slack=0.0)
+        analysis = _analysis(problem, problem.cascade(log_params, dt), margin_vehicles, dt, omega, parts)
+        return constraint_vector(worst_values(analysis, goals), goals, slack=0.0)
 
     return violations
 

@@ -24,7 +24,7 @@ from experiments.report import disk_text
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.loop_gain import controller_responses
-from remus_jax.analysis.metrics import SATURATED, overshoot_pct, settling_time
+from remus_jax.analysis.metrics import step_figures
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 
@@ -42,18 +42,13 @@ def step_scenario(scenario: Scenario, step_m: float, horizon: float = REPORT_HOR
 
 
 def step_row(trajectory, scenario: Scenario) -> dict:
-    """Settling (2%), overshoot, peak pitch, peak applied fin and time at the fin limit of one step run."""
-    fin = np.abs(np.asarray(trajectory.delta_s))
-    limit = scenario.fin_limit
-    settle = float(settling_time(trajectory, scenario))
-    return {
-        "settling_time_s": settle if math.isfinite(settle) else None,
-        "overshoot_pct": float(overshoot_pct(trajectory, scenario)),
-        "peak_pitch_deg": float(np.degrees(np.max(np.abs(np.asarray(trajectory.theta))))),
-        "peak_fin_deg": float(np.degrees(fin.max())),
-        "saturated_s": 0.0 if limit is None else float(np.sum(fin >= SATURATED * limit) * scenario.dt),
-        "final_error_m": float(np.asarray(trajectory.e_z)[-1]),
-    }
+    """Settling (2%, on the command), overshoot, peak pitch, peak applied fin, time at the fin limit and the final
+    error of one step run (`remus_jax.analysis.metrics.step_figures`)."""
+    figures = step_figures(trajectory, scenario)
+    settle = figures["settling_time_s"]
+    return {"settling_time_s": settle if math.isfinite(settle) else None,
+            **{name: figures[name] for name in ("overshoot_pct", "peak_pitch_deg", "peak_fin_deg", "saturated_s",
+                                                "final_error_m")}}
 
 
 def decision_report(out: Path, run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Vehicle], *,

@@ -15,9 +15,10 @@ from experiments.tune.config import TuneConfig
 from remus_jax.costs import RunningCosts
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
+from tuning.goals import worst_values
 from tuning.objective import fleet_objective
 from remus_jax.analysis.frequency import tuning_omega
-from remus_jax.plants.judging import MarginPlants
+from remus_jax.plants.judging import DepthPlaneModels, MarginPlants
 
 
 class Fleet(NamedTuple):
@@ -29,7 +30,7 @@ class Fleet(NamedTuple):
     vehicles: Vehicle
     simulated: Any
     include: np.ndarray
-    margin_vehicles: Vehicle | MarginPlants
+    margin_vehicles: DepthPlaneModels | MarginPlants
     assessed: bool
 
 
@@ -84,14 +85,23 @@ def chunk_size(config: TuneConfig) -> int:
     return min(config.training_samples, 10_000)
 
 
+def _goal_values(analysis, goals) -> dict[str, float]:
+    return {name: float(value) for name, value in worst_values(analysis, goals).items()}
+
+
 def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
-    """Fleet summary, robust and classical margins, and the tuning objective of `cascade` on `fleet`."""
-    costs, summary, margins, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
-                                              tuning_omega(), simulated=fleet.simulated, plant=config.run.plant,
-                                              chunk_size=chunk_size(config), engine=config.run.engine)
+    """Fleet summary, robust and classical margins, each goal's worst value by its measure (`goals`; for a set of
+    models, each model's too), and the tuning objective of `cascade` on `fleet`."""
+    costs, summary, analysis, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
+                                               tuning_omega(), simulated=fleet.simulated, plant=config.run.plant,
+                                               chunk_size=chunk_size(config), engine=config.run.engine)
+    goals = config.goals_in_use
+    summary["goals"] = _goal_values(analysis, goals)
+    for name, model in (analysis.models or {}).items():
+        summary["models"][name]["goals"] = _goal_values(model, goals.without("robust"))
     running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
     include = jnp.asarray(fleet.include)
-    penalties = None if config.goals_in_use.active else margins
+    penalties = None if goals.active else analysis.robust
     summary["objective"] = float(_objective(running, penalties, config.objective, include))
     stable = np.asarray(costs["stable"], bool)
     summary["holdable_stable_fraction"] = float(stable[fleet.include].mean()) if fleet.include.any() else None

@@ -231,7 +231,7 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
     that can be held settles, on both fleets. The training values are those the goals were enforced
     on (`MARGIN_SAMPLES` training vehicles and the box's corners); the held-out ones are over the
     held-out fleet."""
-    rows = goal_table(goals_train, _worst(result["held_out"]), config.goals_in_use)
+    rows = goal_table(goals_train, result["held_out"]["goals"], config.goals_in_use)
     settle = {fleet: result[fleet]["holdable_unstable"] == 0 for fleet in ("train", "held_out")}
     rows.append({"name": "holdable vehicles that do not settle", "sense": "<=", "bound": 0,
                  "train": result["train"]["holdable_unstable"], "held_out": result["held_out"]["holdable_unstable"],
@@ -254,7 +254,7 @@ def constraint_report(result: Mapping, config: TuneConfig, goals_train: Mapping[
         report["models"] = {}
         for name, held in models.items():
             train = result["train"]["models"][name]
-            rows = goal_table(train["margins"], held["margins"], config.goals_in_use)
+            rows = goal_table(train["goals"], held["goals"], config.goals_in_use)
             if any(fleet["margins"].get("decay_rate_per_s", 1.0) < 0 for fleet in (train, held)):
                 # Some loop of this model grows: no margin of it is met, whatever its numbers.
                 rows = [row | {"met": False} for row in rows]
@@ -288,6 +288,3 @@ def binding_goal(constraints: Mapping) -> str | None:
                                      f"against {row['sense']} {row['bound']:g}"))
     return min(failed)[1] if failed else None
 
-
-def _worst(summary: Mapping) -> dict:
-    return {**summary["margins"], **summary["robust"]}

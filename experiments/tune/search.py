@@ -20,7 +20,8 @@ from tuning.augmented import minimize_augmented
 from tuning.goals import goal_values
 from tuning.optimize import Iteration
 from tuning.paper_grid import GridCheck, GridStep, paper_grid
-from tuning.problem import fleet_cost_function, fleet_evaluation, goal_function, vehicle_goal_function, whole_steps
+from remus_jax.plants.judging import whole_steps
+from tuning.problem import fleet_cost_function, fleet_evaluation, goal_function, vehicle_goal_function
 from tuning.start import stabilising_start, toward_the_goals, worst_radius
 from experiments.tune.fleet import Fleet
 from remus_jax.validation import RemusValueError

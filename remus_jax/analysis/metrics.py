@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from remus_jax.scenario import Scenario
-from remus_jax.signals import Trajectory
+from remus_jax.signals import TUMBLE_MARK, Trajectory
 
 SETTLING_BAND = 0.02
 """Settling band, as a fraction of the reference step."""
@@ -54,12 +55,16 @@ def settling_time(trajectory: Trajectory, scenario: Scenario) -> jax.Array:
     Measured before the pitch disturbance; inf when it never settles there.
     """
     start, stop, _, _ = window_bounds(scenario)
-    error = jnp.abs(trajectory.e_z[start:stop])
-    band = SETTLING_BAND * abs(scenario.reference_depth)
-    index = jnp.arange(stop - start)
-    last_outside = jnp.max(jnp.where(error > band, index, -1))
-    settled = last_outside < stop - start - 1
-    return jnp.where(settled, (last_outside + 1) * scenario.dt, jnp.inf)
+    return _time_inside(jnp.abs(trajectory.e_z[start:stop]), SETTLING_BAND * abs(scenario.reference_depth),
+                        scenario.dt, jnp)
+
+
+def _time_inside(error, band: float, dt: float, xp):
+    """The time from the first sample after which `error` stays within `band` to the last one; 0 when it always
+    is, inf when the last sample is outside (`xp`: numpy or jax.numpy)."""
+    index = xp.arange(error.shape[0])
+    last_outside = xp.max(xp.where(error > band, index, -1))
+    return xp.where(last_outside < error.shape[0] - 1, (last_outside + 1) * dt, xp.inf)
 
 
 def overshoot_pct(trajectory: Trajectory, scenario: Scenario) -> jax.Array:
@@ -101,4 +106,38 @@ def step_metrics(trajectory: Trajectory, scenario: Scenario) -> dict[str, jax.Ar
         "depth_error_m": depth_errors(trajectory, scenario),
         "ise_depth": ise(trajectory.e_z, scenario.dt),
         "peak_depth_error_after_pitch_disturbance_m": peak_error_after_pitch_disturbance(trajectory, scenario),
+    }
+
+
+def step_figures(trajectory: Trajectory, scenario: Scenario) -> dict:
+    """Every figure of one depth-step run, each defined once, as plain numbers (the step reports of
+    `experiments.report`, `experiments.tune.decision` and `experiments.steps` pick theirs): `step_metrics`' (the
+    fin's peaks and the depth errors as lists), and
+
+    - `settling_time_s`: `settling_time`, on the depth command (inf: never);
+    - `arrival_time_s`: from the start, the time after which the depth stays within `SETTLING_BAND` of the step's
+      target to the end (0: always; inf: never), what a guided change takes to arrive;
+    - `overshoot_pct`: `overshoot_pct`;
+    - `peak_pitch_deg`: max |theta|; `tumbled`: |theta| reached `TUMBLE_MARK` (a 6-DOF vehicle that tumbled);
+    - `peak_fin_deg`: max |delta_s| of the applied fin; `saturated_s`: the time it spends at its limit (from
+      `SATURATED` of it; 0 without a limit);
+    - `final_error_m`: e_z at the end, on the command; `final_target_error_m`: the target less the depth at the end;
+    - `ise_target`: the integral of (target - depth)^2 [m^2 s].
+    """
+    # Peaks in the run's own precision; sums and differences in float64.
+    z, theta, fin = np.asarray(trajectory.z, float), np.abs(np.asarray(trajectory.theta)), np.abs(np.asarray(trajectory.delta_s))
+    target, dt, limit = scenario.reference_depth, scenario.dt, scenario.fin_limit
+    miss = target - z
+    metrics = {name: np.asarray(value, dtype=float) for name, value in step_metrics(trajectory, scenario).items()}
+    return {
+        **{name: value.tolist() if value.ndim else float(value) for name, value in metrics.items()},
+        "arrival_time_s": float(_time_inside(np.abs(miss), SETTLING_BAND * abs(target), dt, np)),
+        "overshoot_pct": float(overshoot_pct(trajectory, scenario)),
+        "peak_pitch_deg": float(np.degrees(np.max(theta))),
+        "tumbled": bool(np.any(theta >= TUMBLE_MARK)),
+        "peak_fin_deg": float(np.degrees(fin.max())),
+        "saturated_s": 0.0 if limit is None else float(np.sum(fin.astype(float) >= SATURATED * limit) * dt),
+        "final_error_m": float(np.asarray(trajectory.e_z)[-1]),
+        "final_target_error_m": float(miss[-1]),
+        "ise_target": float(np.sum(miss**2) * dt),
     }

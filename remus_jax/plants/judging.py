@@ -8,7 +8,8 @@ are checked on. Two ways, each one class a run plant inherits (`remus_jax.plants
   decay-rate floor holding that loop stable, and without the robust tests, which are of eq. (8)'s coefficients.
 
 What a tune or a report asks of either is the same call (`margins`, `loop_radii`, `vehicle_margins`,
-`goal_models`), so nothing above the core asks which plant it has.
+`goal_models`), so nothing above the core asks which plant it has. The goal models of either (`DepthPlaneModels`,
+`MarginPlants`) analyse a cascade by one call too (`analyse`, a `remus_jax.analysis.fleet_analysis.FleetAnalysis`).
 """
 
 from __future__ import annotations
@@ -19,15 +20,35 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from remus_jax.analysis.closed_loop import fleet_spectral_radii, spectral_radii
+from remus_jax.analysis.closed_loop import decay_rate, fleet_spectral_radii, spectral_radii
+from remus_jax.analysis.fleet_analysis import FleetAnalysis
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.loop_gain import ControllerResponses, PlantResponse, fleet_plant_responses
-from remus_jax.analysis.margins import Margins, fleet_margins, fleet_plant_margins, plant_margins, vehicle_margins
+from remus_jax.analysis.margins import (
+    Margins, fleet_margins, fleet_plant_margins, fleet_response_margins, plant_margins, vehicle_margins)
+from remus_jax.analysis.robust import robust_margins, uncertainty_responses
 from remus_jax.chunks import in_chunks
 from remus_jax.controllers.cascade import Cascade
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.uncertainty import batch_size, take
+from remus_jax.validation import RemusValueError
+
+
+class DepthPlaneModels(NamedTuple):
+    """The depth-plane vehicles the goals are checked on (`DepthPlaneJudged.goal_models`): their own margins
+    (eq. 8, exactly sampled at any delay) and the paper's robust tests of the same model."""
+
+    vehicles: Vehicle
+
+    def analyse(self, design: Vehicle, cascade: Cascade, dt: float, omega, parts) -> FleetAnalysis:
+        """The `parts` (`tuning.goals.MEASURES`) of the analysis these models have: the robust tests against
+        `design` on `omega` (where given) and the classical margins; no decay rate (each vehicle's own loop is
+        checked for growth instead)."""
+        robust = (robust_margins(uncertainty_responses(design, self.vehicles, cascade, dt, omega))
+                  if "robust" in parts and omega is not None else None)
+        margins = fleet_margins(self.vehicles, cascade, dt) if "classical" in parts else None
+        return FleetAnalysis(margins, None, robust)
 
 
 class MarginPlants(NamedTuple):
@@ -39,6 +60,30 @@ class MarginPlants(NamedTuple):
     plants: LinearPlant
     taus: jax.Array
     responses: PlantResponse | None = None
+
+    def analyse(self, design: Vehicle, cascade: Cascade, dt: float, omega, parts) -> FleetAnalysis:
+        """The `parts` (`tuning.goals.MEASURES`) of the analysis these plants have: the classical margins and each
+        loop's decay rate at the plants' one delay in whole steps; no robust tests (they are of eq. (8)'s
+        coefficients). The decay rate costs an eigenvalue problem per plant, about six times the margins."""
+        margins = self.margins(cascade, dt) if "classical" in parts else None
+        decay = None
+        if "decay" in parts:
+            steps = whole_steps(self.taus, dt)
+            decay = jax.vmap(lambda plant: decay_rate(plant, cascade, dt, steps))(self.plants)
+        return FleetAnalysis(margins, decay, None)
+
+    def margins(self, cascade: Cascade, dt: float) -> Margins:
+        """Every plant's classical margins under `cascade` (`remus_jax.analysis.margins.Margins`, (n,) each)."""
+        return (fleet_plant_margins(self.plants, self.taus, cascade, dt) if self.responses is None else
+                fleet_response_margins(self.responses, cascade, dt, margin_omega(dt)))
+
+
+def whole_steps(taus, dt: float) -> int:
+    """The one delay of margin plants in whole steps of dt (the 6-DOF rollout's own delay line)."""
+    values = np.unique(np.round(np.asarray(taus, dtype=float) / dt))
+    if values.size != 1:
+        raise RemusValueError(f"the margin plants have delays of {values.tolist()} steps; they need one")
+    return int(values[0])
 
 
 def margin_plants(plants: LinearPlant, taus, dt: float) -> MarginPlants:
@@ -82,9 +127,9 @@ class DepthPlaneJudged:
         """One vehicle's margins with the controller's responses given."""
         return vehicle_margins(vehicle, responses)
 
-    def goal_models(self, vehicles: Vehicle, simulated: Vehicle, dt: float) -> Vehicle:
+    def goal_models(self, vehicles: Vehicle, simulated: Vehicle, dt: float) -> DepthPlaneModels:
         """What the tune's goals are checked on: the depth-plane vehicles, whose robust tests are the paper's."""
-        return vehicles
+        return DepthPlaneModels(vehicles)
 
 
 class TrimJudged:

@@ -10,15 +10,12 @@ import jax.numpy as jnp
 
 from remus_jax.integrate import rk4
 from remus_jax.plants.sixdof import STATE, SixDofParams, derivative
-from remus_jax.signals import DIVERGED_PITCH, STATE_BOUND
+from remus_jax.signals import STATE_BOUND, TUMBLE_MARK
 
 TUMBLE_PITCH = 1.2
 """|theta| [rad] (69 deg) beyond which a vehicle counts as tumbled. Closer to 90 deg the
 Euler-angle kinematics (tan theta, 1/cos theta) blow up in a single step; the REMUS's
 own software stops the vehicle at 30 deg."""
-TUMBLE_MARK = 10 * DIVERGED_PITCH
-"""The pitch a tumbled vehicle's samples carry from then on: far past `DIVERGED_PITCH`, so its run counts as
-unstable."""
 
 
 @dataclasses.dataclass(frozen=True)
