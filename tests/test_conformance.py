@@ -140,6 +140,18 @@ def test_a_plants_goal_models_give_every_goal_it_measures(name):
     assert values.shape == (len(goals.active),) and np.all(np.isfinite(np.asarray(values)))
 
 
+@pytest.mark.slow
+def test_a_plant_hands_out_a_heave_design_model_of_the_design_vehicle():
+    # What a heave-aware family designs on (h2_heave): the design vehicle trimmed as a 6-DOF one, 4 states
+    # (w, q, z, theta), open-loop unstable in pitch and heave (the Munk moment); the plants without 6-DOF settings
+    # of their own take the default ones.
+    models = {name: plant.design_model(REMUS_NOMINAL) for name, plant in PLANT_CASES.items()}
+    for name, model in models.items():
+        assert np.shape(model.A) == (4, 4) and np.shape(model.B) == (4,), name
+        assert np.max(np.linalg.eigvals(np.asarray(model.A)).real) > 0, name
+        np.testing.assert_allclose(model.A, models["nonlinear"].A, rtol=1e-12, err_msg=name)
+
+
 @pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.slow) if name == "h2_heave" else name
                                   for name in FAMILIES])
 def test_a_family_builds_at_its_defaults_and_flies(name):
