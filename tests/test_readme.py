@@ -248,8 +248,13 @@ def test_the_benchmark_table_is_the_benchmark_files():
     assert f"remus-jax {fleet['speedup_vs_numpy']:.1f}x; the scan path {fleet['scan_speedup_vs_numpy']:.1f}x" in numpy_row
     assert f"{fleet['speedup_vs_python_control']:.0f}x" in benchmark("the same, python-control")[2]
     assert shown(benchmark("peak memory")[2], fleet["remus-jax"]["peak_rss_mb"])
-    big = result("batch_1m.json")
-    assert g(big["summary"]["vehicle_steps_per_s"], 3) in benchmark("fleet, N = 1,000,000")[2]
+    big, row = result("batch_1m.json"), benchmark("fleet, N = 1,000,000")[2]
+    for run in (big["after"], big["before"]):
+        summary = run["summary"]
+        simulated = summary["n"] * 26_000 / summary["vehicle_steps_per_s"]
+        for text in (f"{summary['wall_time_s']:.1f} s", g(summary["vehicle_steps_per_s"], 3), f"({simulated:.1f} s)",
+                     f"{summary['wall_time_s'] - simulated:.1f} s outside it", f"{run['max_rss_mb']:.0f} MB"):
+            assert text in row, text
     gradient = result("gradient_cost.json")["horizon_1300s"]
     assert benchmark("tuning gradient")[2].startswith(f"{gradient['gradient_over_primal']:.1f}x on the native kernel")
     scan_gradient = result("gradient_cost.json")["scan_horizon_1300s"]
