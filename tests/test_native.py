@@ -26,7 +26,7 @@ from remus_jax.controllers.pd import gains_cascade, pd_cascade
 from remus_jax.costs import RunningCosts, cost_fold, is_stable
 from remus_jax.fleet import fleet_costs, fleet_delay_line, grid_costs, scan_reason
 from remus_jax.controllers.heave import h2_heave_cascade
-from remus_jax.plants.heave import design_heave_model
+from remus_jax.plants.flying import design_heave_model
 from remus_jax.plants.flying import SixDofPlant, fly
 from remus_jax.plants.sixdof_loop import TUMBLE_MARK
 from remus_jax.plants.depth_plane import REMUS_NOMINAL

@@ -349,12 +349,11 @@ def test_refusals_come_before_any_design_or_trim(tmp_path, capsys, monkeypatch, 
     # Designing the heave-aware cascade trims a 6-DOF vehicle, and flying trims every one: a refusal
     # must not wait for either.
     import remus_jax.plants.flying as nonlinear
-    import remus_jax.plants.heave as heave
 
     def forbidden(*args, **kwargs):
         raise AssertionError("a design or trim ran before the input was checked")
 
-    monkeypatch.setattr(heave, "_design_heave_model", forbidden)
+    monkeypatch.setattr(nonlinear, "_design_heave_model", forbidden)
     monkeypatch.setattr(nonlinear, "fly", forbidden)
     status, _, err = run([*argv, "--out", tmp_path / "out"], capsys)
     assert status == 2 and fragment in err, err

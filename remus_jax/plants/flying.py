@@ -35,6 +35,7 @@ from remus_jax.plants.authority import follows_guidance
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.delay import DelayLine, require_whole
 from remus_jax.plants.flight_model import flight_fleet, flight_model
+from remus_jax.plants.heave import heave_model
 from remus_jax.plants.depth_plane import REMUS_NOMINAL, Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.plants.sixdof import SixDofParams, invert, mass_matrix, prestero
@@ -148,8 +149,6 @@ class SixDofPlant(TrimJudged):
         return in_chunks(flight_fleet, simulated) if np.ndim(simulated.tau) else flight_model(simulated)
 
     def design_model(self, design: Vehicle) -> LinearPlant:
-        from remus_jax.plants.heave import design_heave_model  # heave flies its vehicle with `fly`
-
         return design_heave_model(design, self)
 
 
@@ -264,3 +263,15 @@ def fly(vehicles: Vehicle, plant: SixDofPlant = SixDofPlant(), *, fin_limit: flo
         plant=plant,
     )
     return jax.tree_util.tree_map(lambda leaf: leaf[0], result) if single else share_constants(result)
+
+
+def design_heave_model(design: Vehicle, plant) -> LinearPlant:
+    """`heave_model` of the depth-plane `design` flown as a 6-DOF vehicle on `plant`
+    (a `remus_jax.plants.flying.SixDofPlant`); computed once per design and plant."""
+    fields = tuple(float(getattr(design, field.name)) for field in dataclasses.fields(design))
+    return _design_heave_model(fields, plant)
+
+
+@functools.lru_cache(maxsize=32)
+def _design_heave_model(fields: tuple[float, ...], plant) -> LinearPlant:
+    return jax.tree_util.tree_map(np.asarray, heave_model(fly(Vehicle(*fields), plant)))

@@ -3,20 +3,15 @@
 The paper's 3-state depth-plane model drops heave. Prestero's vehicle linearised at trim
 (`heave_model`, the rows and columns of its linearisation) is open-loop unstable in heave and
 pitch: the Munk moment M_w > 0 feeds the pitch back through w. `remus_jax.controllers.heave`
-designs the heave-aware H2 cascade on it.
+designs the heave-aware H2 cascade on it, taken of a design vehicle flown as a 6-DOF one
+(`remus_jax.plants.flying.design_heave_model`, which a run plant's `design_model` hands out).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from remus_jax.plants.depth_plane import Vehicle
-from remus_jax.plants.flying import fly
 from remus_jax.plants.linear import LinearPlant
 from remus_jax.plants.sixdof import STATE
 from remus_jax.plants.trim import PRESTERO_TABLE_9_3, Trim, linearise
@@ -38,18 +33,6 @@ def heave_model(vehicle) -> LinearPlant:
 def heave_fleet(vehicles) -> LinearPlant:
     """`heave_model` of every vehicle of a batch of trimmed 6-DOF vehicles (leading axis n), as one program."""
     return jax.vmap(heave_model)(vehicles)
-
-
-def design_heave_model(design: Vehicle, plant) -> LinearPlant:
-    """`heave_model` of the depth-plane `design` flown as a 6-DOF vehicle on `plant`
-    (a `remus_jax.plants.flying.SixDofPlant`); computed once per design and plant."""
-    fields = tuple(float(getattr(design, field.name)) for field in dataclasses.fields(design))
-    return _design_heave_model(fields, plant)
-
-
-@functools.lru_cache(maxsize=32)
-def _design_heave_model(fields: tuple[float, ...], plant) -> LinearPlant:
-    return jax.tree_util.tree_map(np.asarray, heave_model(fly(Vehicle(*fields), plant)))
 
 
 def prestero_heave_model(table: dict = PRESTERO_TABLE_9_3, *, m: float = 30.48, I_yy: float = 3.45,

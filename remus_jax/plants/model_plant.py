@@ -65,8 +65,7 @@ class FlownLinear(TrimJudged):
         return simulated.model
 
     def design_model(self, design: Vehicle) -> LinearPlant:
-        from remus_jax.plants.flying import SixDofPlant
-        from remus_jax.plants.heave import design_heave_model
+        from remus_jax.plants.flying import SixDofPlant, design_heave_model
 
         return design_heave_model(design, SixDofPlant())
 

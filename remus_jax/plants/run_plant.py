@@ -26,8 +26,7 @@ from remus_jax.plants.judging import DepthPlaneJudged, MarginPlants
 from remus_jax.plants.settings import PlantSetting
 from remus_jax.plants.tune_defaults import DEPTH_PLANE_TUNE, TuneDefaults
 from remus_jax.plants.linear import LinearPlant, depth_plane_model
-from remus_jax.plants.flying import SixDofPlant
-from remus_jax.plants.heave import design_heave_model
+from remus_jax.plants.flying import SixDofPlant, design_heave_model
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.scenario import Scenario
 from remus_jax.uncertainty import Spread
@@ -110,7 +109,7 @@ class RunPlant(Protocol):
     def design_model(self, design: Vehicle) -> LinearPlant:
         """The 4-state (w, q, z, theta) model a heave-aware design takes (h2_heave's, `remus_jax.controllers.heave`):
         `design` flown as a 6-DOF vehicle, on this plant's 6-DOF settings where it has them and the defaults
-        otherwise (`remus_jax.plants.heave.design_heave_model`)."""
+        otherwise (`remus_jax.plants.flying.design_heave_model`)."""
 
 
 @dataclasses.dataclass(frozen=True)
