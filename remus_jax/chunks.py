@@ -9,6 +9,7 @@ host; inside a traced function, call the batched function itself.
 
 from __future__ import annotations
 
+import os
 from typing import Callable, TypeVar
 
 import jax
@@ -19,6 +20,9 @@ Result = TypeVar("Result")
 
 CHUNK = 256
 """The piece size the 6-DOF trim, linearisation and margins use."""
+CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+"""The cores this process may run on: what a native kernel call spreads its vehicles over
+(`remus_jax.native.THREADS`) and what host work in pieces is split over (`remus_jax.analysis.closed_loop`)."""
 
 
 def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK) -> Result:

@@ -143,7 +143,7 @@ def fleet_evaluation(
         # `simulated` passed in is a traced argument: a fleet laid over several processes must be one.
         cascade = problem.cascade(log_params, scenario.dt)
         costs = _fleet(simulated, cascade, scenario, delay, fold, engine)
-        analysis = _analysis(problem, cascade, margin_vehicles, scenario.dt, omega, parts)
+        analysis = margin_vehicles.analyse(problem.design, cascade, scenario.dt, omega, parts)
         if goals is not None:
             worst = worst_values(analysis, goals)
             g = constraint_vector(worst, goals)
@@ -154,12 +154,6 @@ def fleet_evaluation(
         return Evaluation(value, costs, analysis, g, g_true)
 
     return evaluate
-
-
-def _analysis(problem, cascade: Cascade, models, dt: float, omega, parts) -> FleetAnalysis:
-    """The `parts` (`tuning.goals.MEASURES`) of `cascade`'s analysis on the goal models `models`
-    (`remus_jax.plants.run_plant.RunPlant.goal_models`), the robust tests only with `omega`."""
-    return models.analyse(problem.design, cascade, dt, omega, parts)
 
 
 def _parts(goals: Goals) -> tuple[str, ...]:
@@ -176,7 +170,7 @@ def vehicle_goal_function(problem, plants: MarginPlants, dt: float, goals: Goals
     parts = _parts(goals)
 
     def violations(log_params: jax.Array) -> jax.Array:
-        analysis = _analysis(problem, problem.cascade(log_params, dt), plants, dt, None, parts)
+        analysis = plants.analyse(problem.design, problem.cascade(log_params, dt), dt, None, parts)
         return constraint_vector(model_values(analysis, goals), goals, slack=0.0)
 
     return violations
@@ -189,7 +183,7 @@ def goal_function(problem, margin_vehicles, dt: float, goals: Goals,
     parts = _parts(goals)
 
     def violations(log_params: jax.Array) -> jax.Array:
-        analysis = _analysis(problem, problem.cascade(log_params, dt), margin_vehicles, dt, omega, parts)
+        analysis = margin_vehicles.analyse(problem.design, problem.cascade(log_params, dt), dt, omega, parts)
         return constraint_vector(worst_values(analysis, goals), goals, slack=0.0)
 
     return violations

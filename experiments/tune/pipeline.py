@@ -130,7 +130,8 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     # The published design of the family (h2_heave's is the paper's own cascade, which has no SAS, k_q = 0), and
     # the other published one.
     search = problem.search
-    paper, other = (FAMILIES[name].build(FAMILIES[name].defaults(), design, scenario.dt, config.run.plant.design_model, True)
+    paper, other = (FAMILIES[name].build(FAMILIES[name].defaults(), design, scenario.dt,
+                                         config.run.plant.design_model, True)
                     for name in (search.compared_with, search.baseline))
     other_name = f"baseline_{search.baseline}"
     natural = dict(zip(problem.names, params)) | dict(problem.fixed)
@@ -287,4 +288,3 @@ def binding_goal(constraints: Mapping) -> str | None:
                 failed.append((rank, f"{row['name']}{where}: {value:.4g} on the {fleet.replace('_', '-')} fleet "
                                      f"against {row['sense']} {row['bound']:g}"))
     return min(failed)[1] if failed else None
-

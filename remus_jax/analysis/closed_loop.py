@@ -19,7 +19,6 @@ number, for a tuning goal.
 from __future__ import annotations
 
 import functools
-import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
@@ -27,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from remus_jax.chunks import CORES
 from remus_jax.controllers.cascade import Cascade, CascadeState
 from remus_jax.delay import DelayLine
 from remus_jax.linalg import spectral_radius as radius_of
@@ -144,19 +144,18 @@ def spectral_radii(plants: LinearPlant, cascade: Cascade, dt: float, delay_steps
     return radii
 
 
-EIGEN_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-"""Host threads the batched eigenvalue problems are split over: numpy's LAPACK loop releases the GIL and runs one
-small matrix at a time, so a fleet's radii take every core (1.7 times faster on 2 cores; the same numbers)."""
 EIGEN_PIECE = 512
-"""Fewer matrices than this are not split."""
+"""Fewer matrices than this are not split over the cores."""
 
 
 def _largest_moduli(matrices: np.ndarray) -> np.ndarray:
-    """max |eigenvalue| of each matrix of a stack, over `EIGEN_THREADS` threads."""
+    """max |eigenvalue| of each matrix of a stack, split over the cores (`remus_jax.chunks.CORES`): numpy's LAPACK
+    loop releases the GIL and runs one small matrix at a time, so one thread a core gives the same numbers sooner
+    (40,000 H2 loops of 16 states: 0.94 s against 2.30 s on 2 cores)."""
     def moduli(part):
         return np.max(np.abs(np.linalg.eigvals(part)), axis=-1)
 
-    parts = min(EIGEN_THREADS, len(matrices) // EIGEN_PIECE)
+    parts = min(CORES, len(matrices) // EIGEN_PIECE)
     if parts < 2:
         return moduli(matrices)
     with ThreadPoolExecutor(parts) as pool:

@@ -114,10 +114,10 @@ def step_figures(trajectory: Trajectory, scenario: Scenario) -> dict:
     `experiments.report`, `experiments.tune.decision` and `experiments.steps` pick theirs): `step_metrics`' (the
     fin's peaks and the depth errors as lists), and
 
-    - `settling_time_s`: `settling_time`, on the depth command (inf: never);
+    - `settling_time_s` (from `step_metrics`): `settling_time`, on the depth command (inf: never);
     - `arrival_time_s`: from the start, the time after which the depth stays within `SETTLING_BAND` of the step's
       target to the end (0: always; inf: never), what a guided change takes to arrive;
-    - `overshoot_pct`: `overshoot_pct`;
+    - `overshoot_pct` (from `step_metrics`): `overshoot_pct`;
     - `peak_pitch_deg`: max |theta|; `tumbled`: |theta| reached `TUMBLE_MARK` (a 6-DOF vehicle that tumbled);
     - `peak_fin_deg`: max |delta_s| of the applied fin; `saturated_s`: the time it spends at its limit (from
       `SATURATED` of it; 0 without a limit);
@@ -125,14 +125,14 @@ def step_figures(trajectory: Trajectory, scenario: Scenario) -> dict:
     - `ise_target`: the integral of (target - depth)^2 [m^2 s].
     """
     # Peaks in the run's own precision; sums and differences in float64.
-    z, theta, fin = np.asarray(trajectory.z, float), np.abs(np.asarray(trajectory.theta)), np.abs(np.asarray(trajectory.delta_s))
+    z = np.asarray(trajectory.z, float)
+    theta, fin = np.abs(np.asarray(trajectory.theta)), np.abs(np.asarray(trajectory.delta_s))
     target, dt, limit = scenario.reference_depth, scenario.dt, scenario.fin_limit
     miss = target - z
     metrics = {name: np.asarray(value, dtype=float) for name, value in step_metrics(trajectory, scenario).items()}
     return {
         **{name: value.tolist() if value.ndim else float(value) for name, value in metrics.items()},
         "arrival_time_s": float(_time_inside(np.abs(miss), SETTLING_BAND * abs(target), dt, np)),
-        "overshoot_pct": float(overshoot_pct(trajectory, scenario)),
         "peak_pitch_deg": float(np.degrees(np.max(theta))),
         "tumbled": bool(np.any(theta >= TUMBLE_MARK)),
         "peak_fin_deg": float(np.degrees(fin.max())),

@@ -5,9 +5,10 @@ from __future__ import annotations
 import ctypes
 import importlib.metadata
 import importlib.util
-import os
 
 import jax
+
+from remus_jax.chunks import CORES
 
 
 
@@ -68,7 +69,7 @@ LOADED, UNAVAILABLE_REASON, KERNEL_ISA, VECTOR_BYTES = _load()
 VECTOR_BYTES / 4 in float32, / 8 in float64)."""
 
 
-THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+THREADS = CORES
 """CPU threads a kernel call spreads its vehicles over: every core this process may run on. A call runs
 on one device; fleets are laid over several host devices only for the `lax.scan` path
 (`remus_jax.fleet`), so the kernel never shares the cores with a copy of itself."""
