@@ -26,7 +26,7 @@ from tuning.objective import Box, value_and_forward_grad
 METHODS = ("lbfgs", "adam")
 
 
-def forward_mode(function: Callable[..., jax.Array]) -> Callable[..., jax.Array]:
+def forward_mode(function: Callable[..., jax.Array], *, own_program: bool = False) -> Callable[..., jax.Array]:
     """`function(point, args)` with a custom VJP that computes its gradient in `point` by forward mode.
 
     optax's L-BFGS line search asks for reverse-mode gradients; through a long scan
@@ -34,14 +34,25 @@ def forward_mode(function: Callable[..., jax.Array]) -> Callable[..., jax.Array]
     parameters, one jvp per parameter costs about as much as a primal run each and
     needs no trajectory memory. `args` (any pytree, e.g. the multipliers of
     `tuning.augmented`) is traced but not differentiated.
+
+    With `own_program`, the value and gradient are one XLA program of their own, which the caller's program
+    calls back (`jax.pure_callback`) wherever it asks for either: an L-BFGS iteration traces the objective once
+    for its first evaluation and again inside its line search, and inlined, each copy would be compiled (the
+    fleet's simulation, tangents and margins twice over in one program); called back, they are compiled once.
+    Its arguments then pass through the host, so they must live on one device.
     """
+    def value_and_gradient(point, args):
+        return value_and_forward_grad(lambda p: function(p, args), point)
+
+    if own_program:
+        value_and_gradient = _called_back(jax.jit(value_and_gradient))
 
     @jax.custom_vjp
     def wrapped(point, args):
-        return function(point, args)
+        return value_and_gradient(point, args)[0] if own_program else function(point, args)
 
     def forward(point, args):
-        value, gradient = value_and_forward_grad(lambda p: function(p, args), point)
+        value, gradient = value_and_gradient(point, args)
         return value, (gradient, args)
 
     def backward(residuals, cotangent):
@@ -50,6 +61,21 @@ def forward_mode(function: Callable[..., jax.Array]) -> Callable[..., jax.Array]
 
     wrapped.defvjp(forward, backward)
     return wrapped
+
+
+def _called_back(program: Callable) -> Callable:
+    """`program` (jitted) as a host callback: a program that calls it compiles none of it."""
+
+    def call(*operands):
+        return jax.pure_callback(program, jax.eval_shape(program, *operands), *operands)
+
+    return call
+
+
+def single_device(tree) -> bool:
+    """Whether every array of `tree` lives on a single device (a host callback may take it)."""
+    return all(len(leaf.sharding.device_set) == 1 for leaf in jax.tree_util.tree_leaves(tree)
+               if isinstance(leaf, jax.Array))
 
 
 def _zero_cotangent(leaf):
@@ -121,9 +147,10 @@ def _transformation(settings: Settings) -> optax.GradientTransformation:
 
 
 @functools.lru_cache(maxsize=16)
-def _stepper(cost: Callable, box: Box, settings: Settings):
-    """The jitted iteration of `minimize`, built once per cost, box and settings (no recompiles)."""
-    objective = forward_mode(lambda u, args: cost(to_theta(box, u), args))
+def _stepper(cost: Callable, box: Box, settings: Settings, own_program: bool):
+    """The jitted iteration of `minimize`, built once per cost, box and settings (no recompiles); with
+    `own_program`, the objective's value and gradient are a program of their own (`forward_mode`)."""
+    objective = forward_mode(lambda u, args: cost(to_theta(box, u), args), own_program=own_program)
     transformation = _transformation(settings)
     # L-BFGS keeps the line search's last value and gradient in its state; reuse them.
     value_and_grad = (
@@ -180,7 +207,7 @@ def minimize(
     """
     if args is None:
         cost, args = _without_args(cost), ()
-    step = _stepper(cost, box, settings)
+    step = _stepper(cost, box, settings, single_device(args))
     if resume is None:
         u = to_unconstrained(box, start)
         state, history = _transformation(settings).init(u), []

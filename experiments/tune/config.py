@@ -21,6 +21,7 @@ An unknown key is an error that lists the valid ones.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -112,10 +113,10 @@ class TuneConfig:
         """"paper-grid", or the optimiser of the gradient search."""
         return "paper-grid" if self.search == "paper-grid" else self.settings.method
 
-    @property
+    @functools.cached_property
     def problem(self) -> Problem:
         """The knobs (`remus_jax.controllers.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
-        k_q) for h2_heave."""
+        k_q) for h2_heave. One per config, so that its cascade's program is compiled once (`Problem.cascade`)."""
         return tuning_problem(self.controller, self.run.design, self.run.plant.design_model, dict(self.fixed))
 
     @property
