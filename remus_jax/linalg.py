@@ -5,7 +5,8 @@ a product of a vmapped batch of such matrices becomes a batched dot or a reducti
 that XLA:CPU runs through slow generic kernels at large batch sizes; as explicit
 multiply-adds over the (static) small dimension it fuses into elementwise loops.
 `expm` is the matrix exponential the exact sampling uses, and `zoh` the zero-order-hold
-sampling built on it; `solve` and `det` are Gaussian elimination with partial pivoting.
+sampling built on it; `solve` and `det` are Gaussian elimination with partial pivoting, and `inverse` the closed
+form of a matrix of up to three states.
 
 No traced program calls LAPACK. jaxlib 0.10.2's CPU LAPACK kernels split a batched call
 into tasks on XLA:CPU's intra-op thread pool and block their own pool thread until the
@@ -44,7 +45,8 @@ MAX_SQUARINGS = 30
 TAYLOR_TERMS = 12
 
 
-def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+def matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a @ b for small matrices, as a broadcast product and a sum over the inner dimension."""
     return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 
 
@@ -66,10 +68,10 @@ def expm(matrix: jax.Array) -> jax.Array:
     identity = jnp.eye(n, dtype=matrix.dtype)
     result = identity
     for order in range(TAYLOR_TERMS, 0, -1):
-        result = identity + _matmul(scaled, result) / order
+        result = identity + matmul(scaled, result) / order
 
     def square(value, count):
-        squared = _matmul(value, value)
+        squared = matmul(value, value)
         keep = count < squarings
         return jnp.where(keep, squared, value), None
 
@@ -94,6 +96,26 @@ def solve(A: jax.Array, B: jax.Array) -> jax.Array:
             row = row - upper[k, j] * solution[j]
         solution[k] = row / upper[k, k]
     return jnp.stack(solution).reshape(B.shape)
+
+
+def inverse(A: jax.Array) -> jax.Array:
+    """A^-1 of a small square A, real or complex: the adjugate over the determinant in closed form for n <= 3 (a
+    controller's or the IMC model's 1 to 3 states), else `solve`. Against the elimination the closed form is a few
+    dozen multiply-adds with no pivot selects: tracing a design through it (its Tustin sampling, its frequency
+    responses) makes a program a fifth the size, which compiles five times faster."""
+    n = A.shape[-1]
+    if n == 1:
+        return 1.0 / A
+    if n == 2:
+        a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+        return jnp.stack([jnp.stack([d, -b]), jnp.stack([-c, a])]) / (a * d - b * c)
+    if n == 3:
+        # cofactor[i][j] of A, by the cyclic form of the 2 x 2 minors.
+        cofactor = [[A[(i + 1) % 3, (j + 1) % 3] * A[(i + 2) % 3, (j + 2) % 3]
+                     - A[(i + 1) % 3, (j + 2) % 3] * A[(i + 2) % 3, (j + 1) % 3] for j in range(3)] for i in range(3)]
+        determinant = A[0, 0] * cofactor[0][0] + A[0, 1] * cofactor[0][1] + A[0, 2] * cofactor[0][2]
+        return jnp.stack([jnp.stack([cofactor[j][i] for j in range(3)]) for i in range(3)]) / determinant
+    return solve(A, jnp.eye(n, dtype=A.dtype))
 
 
 def det(A: jax.Array) -> jax.Array:

@@ -8,7 +8,7 @@ import pytest
 
 from remus_jax import DEPLOYMENT, PAPER_UNCERTAINTY, REMUS_NOMINAL, sample_vehicles
 from remus_jax.fleet import fleet_delay_line
-from remus_jax.linalg import det, solve, spectral_radius
+from remus_jax.linalg import det, inverse, solve, spectral_radius
 from remus_jax.plants.flight_model import flight_fleet
 from remus_jax.plants.flying import SixDofPlant
 from remus_jax.analysis.frequency import tuning_omega
@@ -110,3 +110,16 @@ def test_the_6dof_tunes_whole_search_program_calls_no_lapack_kernel(name):
                                 goals=SIX_DOF_GOALS, engine="scan")
     assert not _calls_lapack(lambda p: evaluate(p).objective + jnp.sum(evaluate(p).constraints),
                              problem.encode(jnp.asarray(problem.search.start)))
+
+
+def test_inverse_matches_numpy_for_real_and_complex_matrices_of_one_to_four_states():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4):
+        for complex_entries in (False, True):
+            A = rng.normal(size=(n, n)) + 2.0 * np.eye(n)
+            if complex_entries:
+                A = A + 1j * rng.normal(size=(n, n))
+            expected = np.linalg.inv(A)
+            got = np.asarray(jax.jit(inverse)(jnp.asarray(A)))
+            np.testing.assert_allclose(got, expected, rtol=2e-5, atol=2e-6)
+            np.testing.assert_allclose(got @ A, np.eye(n), atol=2e-5)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
@@ -17,7 +16,6 @@ from remus_jax.fleet import _fleet
 from remus_jax.controllers.families import DesignModel, Family, Search, searched
 from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.plants.judging import DepthPlaneModels, MarginPlants
-from remus_jax.programs import own_program
 from remus_jax.scenario import Scenario
 from remus_jax.validation import RemusValueError
 from tuning.goals import Goals, constraint_vector, model_values, worst_values
@@ -69,18 +67,7 @@ class Problem(Knobs):
         return self.search.log_scaled
 
     def cascade(self, theta: jax.Array, dt: float) -> Cascade:
-        """The cascade at theta, discretised at `dt`: designed by one program per problem and step, which every
-        program that designs one calls (`remus_jax.programs.own_program`) instead of compiling the design again."""
-        return _designer(self, dt)(jnp.asarray(theta))
-
-    def designed(self, theta: jax.Array, dt: float) -> Cascade:
-        """The cascade at theta, traced inline (what `cascade`'s own program computes)."""
         return self.search.build(tuple(self.decode(theta)), self.design, self.prepared, dt, self.fixed)
-
-
-@functools.lru_cache(maxsize=32)
-def _designer(problem: Problem, dt: float) -> Callable[[jax.Array], Cascade]:
-    return own_program(lambda theta: problem.designed(theta, dt))
 
 
 def tuning_problem(name: str, design: Vehicle, design_model: DesignModel | None = None,
