@@ -99,8 +99,8 @@ def solve(A: jax.Array, B: jax.Array) -> jax.Array:
 
 
 def inverse(A: jax.Array) -> jax.Array:
-    """A^-1 of a small square A, real or complex: the adjugate over the determinant in closed form for n <= 3 (a
-    controller's or the IMC model's 1 to 3 states), else `solve`. Against the elimination the closed form is a few
+    """A^-1 of a small square A, real or complex: the adjugate over the determinant in closed form for n <= 3 (the
+    H2, PD and IMC controllers' 1 to 3 states), else `solve` against the identity. Against the elimination the closed form is a few
     dozen multiply-adds with no pivot selects: tracing a design through it (its Tustin sampling, its frequency
     responses) makes a program a fifth the size, which compiles five times faster."""
     n = A.shape[-1]

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from remus_jax.controllers.cascade import Cascade, LinearController
-from remus_jax.linalg import inverse, matmul
+from remus_jax.linalg import inverse, matmul, solve
 from remus_jax.plants.depth_plane import Vehicle
 
 
@@ -51,7 +51,8 @@ def controller_response(controller: LinearController, omega: jax.Array, dt: floa
         if n == 0:
             error_part, rate_part = controller.D[0], controller.D[1]
         else:
-            resolvent = matmul(inverse(zk * jnp.eye(n) - controller.A), controller.B.astype(zk.dtype))
+            shifted, inputs = zk * jnp.eye(n) - controller.A, controller.B.astype(zk.dtype)
+            resolvent = matmul(inverse(shifted), inputs) if n <= 3 else solve(shifted, inputs)
             error_part = controller.C @ resolvent[:, 0] + controller.D[0]
             rate_part = controller.C @ resolvent[:, 1] + controller.D[1]
         return error_part + rate_gain * 1j * wk * rate_part

@@ -49,7 +49,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from remus_jax.linalg import dot, inverse, matmul, matvec
+from remus_jax.linalg import dot, inverse, matmul, matvec, solve
 from remus_jax.validation import RemusValueError
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["A", "B", "C", "D", "windup", "hold"],
@@ -231,10 +231,17 @@ def tustin(A, B, C, D, dt: float) -> LinearController:
     if n == 0:
         return LinearController(A=A, B=B, C=C, D=D)
     identity = jnp.eye(n, dtype=A.dtype)
-    left = inverse(identity - 0.5 * dt * A)
-    Ad = matmul(left, identity + 0.5 * dt * A)
-    Bd = matmul(left, dt * B)
-    Cd = matvec(left.T, C)
+    if n <= 3:
+        # M^-1 in closed form (`remus_jax.linalg.inverse`): a fifth of the elimination's program.
+        left = inverse(identity - 0.5 * dt * A)
+        Ad = matmul(left, identity + 0.5 * dt * A)
+        Bd = matmul(left, dt * B)
+        Cd = matvec(left.T, C)
+    else:
+        left = identity - 0.5 * dt * A
+        Ad = solve(left, identity + 0.5 * dt * A)
+        Bd = solve(left, dt * B)
+        Cd = solve(left.T, C)
     Dd = D + 0.5 * (C @ Bd)
     return LinearController(A=Ad, B=Bd, C=Cd, D=Dd)
 
