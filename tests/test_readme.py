@@ -284,7 +284,7 @@ def test_the_benchmark_table_is_the_benchmark_files():
     cold, warm = times["linear cold"], times["linear warm"]
     assert (f"cold {cold['process_wall_s']:.1f} s ({cold['stages']['compiled']} of {cold['stages']['xla_programs']} XLA "
             f"programs compiled), warm {warm['process_wall_s']:.1f} s") in row
-    assert ("**not met**" in row) == (cold["process_wall_s"] > 60 or warm["process_wall_s"] > 30)
+    assert ("**not met**" in row) == (cold["process_wall_s"] > 30 or warm["process_wall_s"] > 12)
     cold, warm = times["nonlinear cold"], times["nonlinear warm"]
     row = benchmark("`remus-jax tune --plant nonlinear --controller pd`, defaults")[2]
     assert f"cold {cold['process_wall_s']:.0f} s, warm {warm['process_wall_s']:.0f} s" in row
