@@ -13,7 +13,6 @@ import os
 from typing import Callable, TypeVar
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 Result = TypeVar("Result")
@@ -36,9 +35,9 @@ def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK) -> Resu
     results = []
     for start in range(0, total, size):
         index = np.minimum(np.arange(start, start + size), total - 1)
-        piece = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf[index]), host)
+        piece = jax.tree_util.tree_map(lambda leaf: jax.device_put(leaf[index]), host)
         kept = min(size, total - start)
         results.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:kept], function(piece)))
     if len(results) == 1:
-        return jax.tree_util.tree_map(jnp.asarray, results[0])
-    return jax.tree_util.tree_map(lambda *parts: jnp.asarray(np.concatenate(parts)), *results)
+        return jax.tree_util.tree_map(jax.device_put, results[0])
+    return jax.tree_util.tree_map(lambda *parts: jax.device_put(np.concatenate(parts)), *results)

@@ -10,6 +10,7 @@ the logarithms of the controller knobs, inside box bounds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable, Mapping
 
@@ -187,12 +188,14 @@ class Box:
                 raise RemusValueError(f"start {name} = {value:g} is outside its bounds [{low:g}, {high:g}]")
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def encode(scales: tuple[bool, ...], point) -> jax.Array:
     """theta of natural parameters `point`: log(knob) for a log-scaled knob, the knob itself otherwise."""
     values = jnp.asarray(point, dtype=float)
     return jnp.stack([jnp.log(values[i]) if log else values[i] for i, log in enumerate(scales)])
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def decode(scales: tuple[bool, ...], theta) -> jax.Array:
     """The natural parameters of theta (`encode`'s inverse)."""
     theta = jnp.asarray(theta)

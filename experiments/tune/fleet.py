@@ -99,8 +99,8 @@ def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     summary["goals"] = _goal_values(analysis, goals)
     for name, model in (analysis.models or {}).items():
         summary["models"][name]["goals"] = _goal_values(model, goals.without("robust"))
-    running = RunningCosts(**{name: jnp.asarray(costs[name]) for name in RunningCosts._fields})
-    include = jnp.asarray(fleet.include)
+    running = RunningCosts(**{name: jax.device_put(costs[name]) for name in RunningCosts._fields})
+    include = jax.device_put(fleet.include)
     penalties = None if goals.active else analysis.robust
     summary["objective"] = float(_objective(running, penalties, config.objective, include))
     stable = np.asarray(costs["stable"], bool)
