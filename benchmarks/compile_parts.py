@@ -7,8 +7,9 @@ gradient in the two knobs, as the search's `value_and_gradient` program carries 
 Each part is lowered and compiled on its own (`jax.jit(f).lower(theta).compile()`), with the persistent
 compilation cache pointed at a new empty folder, so every figure is a compile, not a load. Per part: the seconds to
 trace and lower, the seconds to compile, the size of its StableHLO text (characters) and one call's seconds. Run it
-on another tree with `PYTHONPATH=TREE python benchmarks/compile_parts.py --out FILE` to compare two versions.
-Writes benchmarks/results/compile_parts.json (with the CPU).
+on another tree with `cd TREE && PYTHONPATH=TREE python PATH/benchmarks/compile_parts.py --label NAME` to compare
+two versions. Writes the run under its label (default "this tree") in benchmarks/results/compile_parts.json, beside
+the runs already there (with the CPU).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def timed(function, theta) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=RESULT, help="where to write the record")
+    parser.add_argument("--label", default="this tree", help="the run's name in the record")
     args = parser.parse_args()
     config = TuneConfig()
     train = sample_fleet(config, config.seed, config.training_samples)
@@ -89,8 +90,9 @@ def main() -> None:
             "value": timed(part, theta),
             "value_and_gradient": timed(lambda t, part=part: value_and_forward_grad(lambda q: _total(part(q)), t), theta)}
         print(name, record["parts"][name], flush=True)
-    args.out.write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    runs = json.loads(RESULT.read_text())["runs"] if RESULT.exists() else {}
+    RESULT.write_text(json.dumps({"runs": runs | {args.label: record}}, indent=2) + "\n")
+    print(f"wrote {RESULT}")
 
 
 if __name__ == "__main__":

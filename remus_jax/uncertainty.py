@@ -146,10 +146,8 @@ def batch_size(vehicles) -> int:
 
 def take(vehicles: Vehicle, index) -> Vehicle:
     """The vehicle(s) at `index` of a batch; a concrete batch is indexed on the host (numpy), without a
-    compiled gather per leaf shape, and put back on the device as a transfer (`jax.device_put`). Through
-    `jnp.asarray`, an operation dispatched on its own, the 1050 leaves a default tune takes cost it 4 to 8 s
-    of wall time (two warm tunes back to back under `python -m cProfile -m experiments.cli tune`: 8.3 s in
-    `take` before, 0.5 s after)."""
+    compiled gather per leaf shape, and put back on the device by a transfer (`jax.device_put`), not by an
+    operation of its own per leaf (`jnp.asarray`)."""
     return jax.tree_util.tree_map(
         lambda leaf: leaf[index] if isinstance(leaf, jax.core.Tracer) else jax.device_put(np.asarray(leaf)[index]),
         vehicles)
