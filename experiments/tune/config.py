@@ -116,7 +116,7 @@ class TuneConfig:
     @functools.cached_property
     def problem(self) -> Problem:
         """The knobs (`remus_jax.controllers.families`): (lam, lam_bar) for H2, (k_theta, k_q, k_z) for PD, (lam, lam_bar,
-        k_q) for h2_heave. One per config, so that its cascade's program is compiled once (`Problem.cascade`)."""
+        k_q) for h2_heave. Built once per config: each access built a new `Problem` and what its search prepares."""
         return tuning_problem(self.controller, self.run.design, self.run.plant.design_model, dict(self.fixed))
 
     @property
