@@ -116,8 +116,9 @@ def write_npz(path: str | Path, **arrays: Any) -> Path:
 
 
 def write_figure(path: str | Path, figure) -> Path:
-    """Atomically save a matplotlib figure (format from the suffix)."""
+    """Atomically save a matplotlib figure (format from the suffix), laid out by the figure itself (`tight_layout`
+    in `experiments.plots`): a tight bounding box here would draw it once more (about 0.2 s a figure)."""
     path = Path(path)
     buffer = io.BytesIO()
-    figure.savefig(buffer, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+    figure.savefig(buffer, format=path.suffix.lstrip(".") or "png", dpi=120)
     return write_bytes(path, buffer.getvalue())

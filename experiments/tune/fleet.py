@@ -17,6 +17,7 @@ from remus_jax.plants.depth_plane import Vehicle
 from remus_jax.uncertainty import corner_vehicles, sample_vehicles, take
 from tuning.goals import worst_values
 from tuning.objective import fleet_objective
+from remus_jax.analysis.fleet_analysis import FleetAnalysis
 from remus_jax.analysis.frequency import tuning_omega
 from remus_jax.plants.judging import DepthPlaneModels, MarginPlants
 
@@ -92,6 +93,11 @@ def _goal_values(analysis, goals) -> dict[str, float]:
 def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     """Fleet summary, robust and classical margins, each goal's worst value by its measure (`goals`; for a set of
     models, each model's too), and the tuning objective of `cascade` on `fleet`."""
+    return analysed_summaries(config, fleet, cascade)[0]
+
+
+def analysed_summaries(config: TuneConfig, fleet: Fleet, cascade) -> tuple[dict, FleetAnalysis]:
+    """`summaries` and the fleet's analysis they come from (its vehicles' margins, for `worst_margin_vehicles`)."""
     costs, summary, analysis, _ = fleet_report(config.run.design, fleet.vehicles, cascade, config.run.scenario,
                                                tuning_omega(), simulated=fleet.simulated, plant=config.run.plant,
                                                chunk_size=chunk_size(config), engine=config.run.engine)
@@ -106,18 +112,15 @@ def summaries(config: TuneConfig, fleet: Fleet, cascade) -> dict:
     stable = np.asarray(costs["stable"], bool)
     summary["holdable_stable_fraction"] = float(stable[fleet.include].mean()) if fleet.include.any() else None
     summary["holdable_unstable"] = int(np.sum(~stable & fleet.include))
-    return summary
+    return summary, analysis
 
 
-def worst_margin_vehicles(config: TuneConfig, fleet: Fleet, cascade) -> dict:
+def worst_margin_vehicles(config: TuneConfig, fleet: Fleet, analysis: FleetAnalysis) -> dict:
     """The vehicle with the largest peak sensitivity Ms (the one closest to instability), among those the fleet
-    report takes margins over (`experiments.batch.margin_count`), under the key None; for a set of models
-    (`RunPlant.groups`) also each model's, under its name."""
+    report took margins over (`experiments.batch.margin_count`; `analysis`, the fleet's from `analysed_summaries`),
+    under the key None; for a set of models (`RunPlant.groups`) also each model's, under its name."""
     count = margin_count(fleet.vehicles, config.run.plant)
-    chosen = np.arange(count)
-    margins = config.run.plant.margins(take(fleet.simulated, chosen), cascade, config.run.scenario.dt,
-                                       min(chunk_size(config), count))
-    ms = np.where(fleet.include[:count], np.asarray(margins.ms), -np.inf)
+    ms = np.where(fleet.include[:count], np.asarray(analysis.margins.ms), -np.inf)
     worst = {None: take(fleet.vehicles, int(np.argmax(ms)))}
     for name, index in config.run.plant.groups(count).items():
         worst[name] = take(fleet.vehicles, int(index[np.argmax(ms[index])]))

@@ -38,7 +38,8 @@ from remus_jax.sharding import check_spread
 from remus_jax.validation import RemusValueError
 from tuning.goals import GOAL, Goals, goal_table
 from tuning.optimize import Iteration
-from experiments.tune.fleet import authority_report, held_out_part, sample_fleet, summaries, worst_margin_vehicles
+from experiments.tune.fleet import (analysed_summaries, authority_report, held_out_part, sample_fleet, summaries,
+                                    worst_margin_vehicles)
 from experiments.tune.search import START_VEHICLES, gradient_search, paper_grid_search, resolve_start
 from experiments.tune.figures import figures, landscape_points, log_iteration, restored_iteration
 
@@ -139,6 +140,8 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
         natural |= search.other_forms(tuple(params))
     paper_settings = dict(search.paper_values)
     compared = held_out_part(held_out, baseline_count)
+    train_summary = summaries(config, train, tuned)
+    held_out_summary, held_out_analysis = analysed_summaries(config, held_out, tuned)
     result = {
         "controller": config.controller, "method": config.method, "scenario": config.scenario_name, **natural,
         "objective": found["cost"], "converged": found["converged"], "feasible": found["feasible"],
@@ -148,8 +151,8 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
         "vehicle_simulations": evaluations * config.training_samples,
         "primal_equivalent_simulations": evaluations * (1 + tangents) * config.training_samples,
         "authority": {"train": authority_report(config, train), "held_out": authority_report(config, held_out)},
-        "train": summaries(config, train, tuned),
-        "held_out": summaries(config, held_out, tuned),
+        "train": train_summary,
+        "held_out": held_out_summary,
         "paper_values": {
             **paper_settings,
             "train": summaries(config, train, paper),
@@ -163,7 +166,7 @@ def _tune(out, config: TuneConfig, resume: bool, overwrite: bool, on_iteration, 
     stages.lap("held_out_and_baselines")
     steps_text = " and ".join(f"{step:g}" for step in config.reporting.report_steps)
     stage(f"decision report: the nominal and the worst held-out vehicle on {steps_text} m steps")
-    worst = worst_margin_vehicles(config, held_out, tuned)
+    worst = worst_margin_vehicles(config, held_out, held_out_analysis)
     vehicles, plants = {"nominal": config.run.vehicle, "worst held-out": worst[None]}, {}
     models = config.run.plant.groups(config.held_out_samples)
     if models:
