@@ -16,7 +16,7 @@ import numpy as np
 
 from experiments.config import RunConfig
 from experiments.report import disk_text
-from remus_jax.analysis.closed_loop import closed_loop_matrix, spectral_radius
+from remus_jax.analysis.closed_loop import loop_spectral_radius
 from remus_jax.analysis.frequency import margin_omega
 from remus_jax.analysis.margins import plant_margins
 from remus_jax.analysis.loop_gain import controller_responses
@@ -48,7 +48,7 @@ def judged_elsewhere(run: RunConfig, cascade: Cascade, vehicles: Mapping[str, Ve
             except RemusValueError as error:
                 rows[label] = {"stable": False, "spectral_radius": None, "margins": None, "why": str(error)}
                 continue
-            radius = spectral_radius(closed_loop_matrix(linear, cascade, dt, steps))
+            radius = loop_spectral_radius(linear, cascade, dt, steps)
             stable = math.isfinite(radius) and radius < 1.0
             margins = plant_margins(linear, tau, responses) if stable else None
             rows[label] = {"stable": bool(stable), "spectral_radius": radius,

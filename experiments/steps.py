@@ -20,7 +20,7 @@ from experiments import outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
 from experiments.controller_spec import ControllerSpec
 from remus_jax.controllers.h2 import PAPER_LAM, PAPER_LAM_BAR
-from remus_jax.analysis.closed_loop import closed_loop_matrix, largest_delay, spectral_radius
+from remus_jax.analysis.closed_loop import largest_delay, loop_spectral_radius
 from remus_jax.plants.linear import depth_plane_model
 from experiments.report import stability_report
 from remus_jax.plants.flight_model import flight_model
@@ -76,7 +76,7 @@ def linearised_report(base: RunConfig, specs: dict[str, ControllerSpec], plant: 
     for name, spec in specs.items():
         cascade = spec.build(base.design, dt, plant.design_model)
         report[name] = {
-            f"{model}_spectral_radius": spectral_radius(closed_loop_matrix(linear, cascade, dt, steps))
+            f"{model}_spectral_radius": loop_spectral_radius(linear, cascade, dt, steps)
             for model, linear in (("full", full), ("four_state", four), ("three_state", three))}
         responses = controller_responses(cascade, dt, margin_omega(dt))
         for model, linear in (("full", full), ("four_state", four), ("three_state", three)):

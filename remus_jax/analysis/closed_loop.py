@@ -72,6 +72,11 @@ _blocks = jax.jit(loop_blocks, static_argnames=("dt",))
 """`loop_blocks` compiled once per shape (called eagerly, its jacobians would compile op by op)."""
 
 
+def _host_blocks(plant: LinearPlant, cascade: Cascade, dt: float) -> LoopBlocks:
+    """`loop_blocks` from its compiled program, on the host in float64 (for `assemble(..., xp=np)`)."""
+    return LoopBlocks(*(np.asarray(block, float) for block in _blocks(plant, cascade, dt)))
+
+
 def assemble(blocks: LoopBlocks, delay_steps: int, xp=jnp):
     """The one-step map of the loop with a delay of `delay_steps` whole steps: the state is (core, the
     pending commands, newest first); `xp` is jax.numpy (traceable) or numpy (no compile per size)."""
@@ -93,6 +98,12 @@ def closed_loop_matrix(plant: LinearPlant, cascade: Cascade, dt: float, delay_st
 def spectral_radius(matrix) -> float:
     """max |eigenvalue| (< 1: the loop is stable)."""
     return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
+
+
+def loop_spectral_radius(plant: LinearPlant, cascade: Cascade, dt: float, delay_steps: int) -> float:
+    """`spectral_radius` of `closed_loop_matrix`, the matrix assembled on the host (assembled eagerly by jax.numpy,
+    each delay and size would compile operations of their own)."""
+    return spectral_radius(assemble(_host_blocks(plant, cascade, dt), delay_steps, np))
 
 
 NOT_FINITE_RADIUS = 2.0
@@ -119,7 +130,7 @@ def decay_of_radius(radius, dt: float):
 def largest_delay(plant: LinearPlant, cascade: Cascade, dt: float, max_delay: float) -> float:
     """The largest input delay, in whole steps of dt up to `max_delay`, at which the loop is still
     stable (spectral radius < 1) at every delay from 0 up to it; 0.0 when even none is."""
-    blocks = LoopBlocks(*(np.asarray(block, float) for block in _blocks(plant, cascade, dt)))
+    blocks = _host_blocks(plant, cascade, dt)
     stable_up_to = None
     for steps in range(int(round(max_delay / dt)) + 1):
         if spectral_radius(assemble(blocks, steps, np)) >= 1.0:

@@ -109,6 +109,10 @@ def step_metrics(trajectory: Trajectory, scenario: Scenario) -> dict[str, jax.Ar
     }
 
 
+_step_metrics = jax.jit(step_metrics, static_argnums=1)
+"""`step_metrics` as one program per run length and scenario (called eagerly, each of its operations would be one)."""
+
+
 def step_figures(trajectory: Trajectory, scenario: Scenario) -> dict:
     """Every figure of one depth-step run, each defined once, as plain numbers (the step reports of
     `experiments.report`, `experiments.tune.decision` and `experiments.steps` pick theirs): `step_metrics`' (the
@@ -129,7 +133,7 @@ def step_figures(trajectory: Trajectory, scenario: Scenario) -> dict:
     theta, fin = np.abs(np.asarray(trajectory.theta)), np.abs(np.asarray(trajectory.delta_s))
     target, dt, limit = scenario.reference_depth, scenario.dt, scenario.fin_limit
     miss = target - z
-    metrics = {name: np.asarray(value, dtype=float) for name, value in step_metrics(trajectory, scenario).items()}
+    metrics = {name: np.asarray(value, dtype=float) for name, value in _step_metrics(trajectory, scenario).items()}
     return {
         **{name: value.tolist() if value.ndim else float(value) for name, value in metrics.items()},
         "arrival_time_s": float(_time_inside(np.abs(miss), SETTLING_BAND * abs(target), dt, np)),

@@ -23,14 +23,18 @@ def cvar(values, mask=None, alpha: float = CVAR_ALPHA):
     n is the batch size, so the count is static (the tuner's objective differentiates it, `tuning.objective`);
     with vehicles masked out the tail holds ceil(alpha n) of the others. A float for numpy input, else an array.
     """
-    concrete = isinstance(values, np.ndarray | list | tuple) and mask is None
+    if isinstance(values, np.ndarray | list | tuple) and mask is None:
+        # On the host, in numpy: the traced path below, run eagerly, would compile a program per fleet size.
+        values = np.asarray(values, dtype=float)
+        k = max(1, int(math.ceil(alpha * values.shape[0])))
+        return float(np.mean(np.partition(values, values.shape[0] - k)[values.shape[0] - k:]))
     values = jnp.asarray(values)
     mask = jnp.ones(values.shape, bool) if mask is None else mask
     k = max(1, int(math.ceil(alpha * values.shape[0])))
     # With no value masked in, every value is the floor 0 (the caller has zeroed them).
     floor = jnp.where(jnp.any(mask), jnp.min(jnp.where(mask, values, jnp.inf)), 0.0)
     top, _ = jax.lax.top_k(jnp.where(mask, values, floor), k)
-    return float(jnp.mean(top)) if concrete else jnp.mean(top)
+    return jnp.mean(top)
 
 
 def fleet_summary(costs: dict[str, np.ndarray], vehicles: Vehicle, fin_limit: float,
