@@ -146,7 +146,7 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, we
     and the loop's margins by python-control from the state-space responses of theta, z and q, with the
     pitch feedback weighted by hand (`weight`)."""
     cascade = cascade()  # built here, not at collection
-    from remus_jax.analysis.closed_loop import closed_loop_matrix, decay_rate, spectral_radius
+    from remus_jax.analysis.closed_loop import closed_loop_matrix, decay_rate, loop_spectral_radius, spectral_radius
     from remus_jax.plants.flight_model import flight_model
     from remus_jax.analysis.margins import plant_margins
     from remus_jax.plants.flying import fly
@@ -179,6 +179,8 @@ def test_margins_on_the_6dof_linearisation_agree_with_python_control(cascade, we
     # The margins are of a stable loop (its spectral radius), and the decay rate is its logarithm.
     radius = spectral_radius(closed_loop_matrix(model, cascade, DT, 8))
     assert radius < 1
+    # Assembled on the host, the same matrix to the bit: the same radius.
+    assert loop_spectral_radius(model, cascade, DT, 8) == radius
     assert float(decay_rate(model, cascade, DT, 8)) == pytest.approx(-np.log(radius) / DT, rel=1e-6)
     assert ms_range[0] < float(ours.ms) < ms_range[1]
     np.testing.assert_allclose(float(ours.ms), 1.0 / np.min(sm), rtol=5e-3)

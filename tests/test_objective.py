@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from remus_jax.analysis.statistics import cvar
 from remus_jax.fleet import fleet_delay_line
 from remus_jax.plants.depth_plane import REMUS_NOMINAL
 from remus_jax.scenario import Scenario
@@ -32,6 +33,15 @@ def test_aggregates_match_numpy_over_stable_vehicles():
     for kind, value in expected.items():
         objective = Objective(aggregate=kind, beta=0.5, temperature=30.0)
         assert float(aggregate(jnp.asarray(values), jnp.asarray(stable), objective)) == pytest.approx(value, rel=1e-10)
+
+
+def test_cvar_of_a_concrete_fleet_is_the_traced_one():
+    # On the host (numpy, float64) and traced (jax.numpy, float32): the mean of the same ceil(0.1 n) largest values.
+    values = np.random.default_rng(1).gamma(2.0, 100.0, size=1003)
+    tail = np.sort(values)[::-1][:101].mean()
+    assert cvar(values) == pytest.approx(tail, rel=1e-12)
+    assert float(jax.jit(cvar)(jnp.asarray(values))) == pytest.approx(tail, rel=1e-6)
+    assert cvar(values[:5]) == pytest.approx(values[:5].max(), rel=1e-12)  # one value: ceil(0.5) = 1
 
 
 def test_unstable_vehicle_contributes_no_gradient():
