@@ -63,8 +63,10 @@ def growing_loops(radii: np.ndarray | None) -> np.ndarray | None:
 
 
 def pieces(count: int, size: int) -> list[np.ndarray]:
-    """The indices 0 .. count - 1 in consecutive pieces of at most `size`."""
-    return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
+    """The indices 0 .. count - 1 in consecutive pieces of exactly `size`, the last padded with the last index: a
+    bound over the vehicles of each is the same, and one compiled program serves every piece (a short last one
+    would compile its own, e.g. 10,000 held-out vehicles in pieces of 256)."""
+    return [np.minimum(np.arange(start, start + size), count - 1) for start in range(0, count, size)]
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, plant: RunPlant = DEPTH_PLANE,
@@ -102,7 +104,7 @@ def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, 
     size = min(options.get("chunk_size", count), count)
     parts = [uncertainty_responses(design, take(vehicles, piece), cascade, scenario.dt, omega)
              for piece in pieces(count, size)]
-    # The bounds are the largest over the vehicles, exactly the same in pieces.
+    # The bounds are the largest over the vehicles, exactly the same in pieces (and with a vehicle repeated).
     responses = parts[0]._replace(Delta_m=np.max([part.Delta_m for part in parts], axis=0),
                                   Delta_1m=np.max([part.Delta_1m for part in parts], axis=0))
     robust = robust_margins(responses)
