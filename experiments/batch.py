@@ -13,6 +13,7 @@ import numpy as np
 
 from experiments import outputs, plots, viewer, viewer_logs
 from experiments.config import RunConfig
+from remus_jax.chunks import padded_piece
 from remus_jax.delay import is_whole
 from remus_jax.analysis.statistics import fleet_summary
 from remus_jax.fleet import engine_of, evaluate_fleet, fleet_envelope
@@ -66,7 +67,7 @@ def pieces(count: int, size: int) -> list[np.ndarray]:
     """The indices 0 .. count - 1 in consecutive pieces of exactly `size`, the last padded with the last index: a
     bound over the vehicles of each is the same, and one compiled program serves every piece (a short last one
     would compile its own, e.g. 10,000 held-out vehicles in pieces of 256)."""
-    return [np.minimum(np.arange(start, start + size), count - 1) for start in range(0, count, size)]
+    return [padded_piece(start, size, count) for start in range(0, count, size)]
 
 
 def fleet_report(design, vehicles, cascade, scenario, omega, *, simulated=None, plant: RunPlant = DEPTH_PLANE,

@@ -24,6 +24,12 @@ CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os
 (`remus_jax.native.THREADS`) and what host work in pieces is split over (`remus_jax.analysis.closed_loop`)."""
 
 
+def padded_piece(start: int, size: int, total: int) -> np.ndarray:
+    """The indices start .. start + size - 1 of a batch of `total`, those past its end repeating its last one: a
+    piece of exactly `size`, so that one compiled program serves every piece."""
+    return np.minimum(np.arange(start, start + size), total - 1)
+
+
 def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK) -> Result:
     """`function(batch)` for a `function` that maps each vehicle of `batch` (a pytree whose leaves lead
     with the batch axis) on its own, computed on pieces of exactly `size` vehicles and joined."""
@@ -34,7 +40,7 @@ def in_chunks(function: Callable[..., Result], batch, size: int = CHUNK) -> Resu
     host = jax.tree_util.tree_map(np.asarray, batch)
     results = []
     for start in range(0, total, size):
-        index = np.minimum(np.arange(start, start + size), total - 1)
+        index = padded_piece(start, size, total)
         piece = jax.tree_util.tree_map(lambda leaf: jax.device_put(leaf[index]), host)
         kept = min(size, total - start)
         results.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:kept], function(piece)))

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from remus_jax import native
+from remus_jax.chunks import padded_piece
 from remus_jax.controllers.cascade import Cascade, require_cascade
 from remus_jax.costs import CostFold, RunningCosts, cost_fold, is_stable
 from remus_jax.delay import DelayLine, delay_line, is_whole
@@ -157,7 +158,7 @@ def evaluate_fleet(
     pieces = []
     for start in range(first, first + block, size):
         stop = min(start + size, first + block)
-        index = np.minimum(np.arange(start, start + size), total - 1)
+        index = padded_piece(start, size, total)
         chunk = shard(take(host, index), spread)
         costs = fleet_costs(chunk, cascade, scenario, delay, fold, engine)
         costs = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[: stop - start], costs)
@@ -206,7 +207,7 @@ def fleet_envelope(
     delay = fleet_delay_line(vehicles, scenario)
     pieces = []
     for start in range(0, total, chunk_size):
-        index = np.minimum(np.arange(start, start + chunk_size), total - 1)
+        index = padded_piece(start, chunk_size, total)
         chunk = decimated_trajectories(take(vehicles, jnp.asarray(index)), cascade, scenario, delay, stride)
         pieces.append({name: np.asarray(value)[: min(chunk_size, total - start)] for name, value in chunk.items()})
     runs = {name: np.concatenate([piece[name] for piece in pieces]) for name in ENVELOPE_FIELDS}
