@@ -222,6 +222,38 @@ def test_margins_from_responses_computed_once_are_the_margins():
         np.testing.assert_allclose(getattr(reused, name), getattr(direct, name), rtol=1e-12, err_msg=name)
 
 
+def test_a_fleets_phase_at_its_crossovers_is_the_whole_grids():
+    """A fleet's margins take the phase at each loop's first gain crossovers only; where a loop has more, the batch
+    takes the whole grid. Either way every margin is each loop's own on the whole grid (float64 here: to 1e-12)."""
+    from remus_jax.analysis import margins
+    from remus_jax.analysis.loop_gain import PlantResponse, fleet_plant_responses
+    from remus_jax.plants.linear import depth_plane_model
+
+    omega = margin_omega(DT)
+    cascade = h2_cascade(REMUS_NOMINAL, 3.0, 5.0, DT)
+    responses = controller_responses(cascade, DT, omega)
+    vehicles = sample_vehicles(PAPER_UNCERTAINTY, REMUS_NOMINAL, jax.random.key(11), 6)
+    plants = fleet_plant_responses(jax.vmap(depth_plane_model)(vehicles), vehicles.tau, omega)
+    # A ripple in |L| around its crossover gives these loops many gain crossovers.
+    ripple = 1.0 + 0.5 * jnp.sin(40.0 * jnp.log(omega))
+    rippled = PlantResponse(plants.theta * ripple, plants.z * ripple, plants.q * ripple, plants.delay, plants.U)
+    crossings = jax.vmap(lambda plant: jnp.sum(jnp.diff(jnp.sign(jnp.abs(margins.response_loop_gain(
+        plant, responses)) - 1.0)) != 0))(rippled)
+    assert int(jnp.max(crossings)) > margins.GAIN_CROSSINGS
+
+    def one_by_one(margins_of, batch):
+        return [margins_of(jax.tree_util.tree_map(lambda leaf: leaf[i], batch)) for i in range(6)]
+
+    for fleet, each in ((fleet_margins(vehicles, cascade, DT), one_by_one(lambda v: vehicle_margins(v, responses), vehicles)),
+                        (margins.fleet_response_margins(plants, cascade, DT, omega),
+                         one_by_one(lambda r: margins.response_margins(r, responses), plants)),
+                        (margins.fleet_response_margins(rippled, cascade, DT, omega),
+                         one_by_one(lambda r: margins.response_margins(r, responses), rippled))):
+        for name in fleet._fields:
+            alone = np.array([float(getattr(m, name)) for m in each])
+            np.testing.assert_allclose(np.asarray(getattr(fleet, name)), alone, rtol=1e-12, err_msg=name)
+
+
 def test_the_loop_gain_form_has_the_rate_pds_margins():
     # The same fin law, so the same loop at the fin input, noise gains included (the pitch noise enters
     # through k_theta, not through the unit pitch loop).

@@ -21,11 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def disk_margin(L: jax.Array) -> jax.Array:
+def disk_margin(L: jax.Array, distance: jax.Array | None = None) -> jax.Array:
     """The symmetric disk margin alpha of a loop gain L on a frequency grid: min 2 |1 + L| / |1 - L|
-    (the module notes)."""
-    distance = jnp.abs(1.0 - L)
-    return jnp.min(2.0 * jnp.abs(1.0 + L) / jnp.maximum(distance, jnp.finfo(distance.dtype).tiny))
+    (the module notes); `distance`, where given, is |1 + L| already computed."""
+    distance = jnp.abs(1.0 + L) if distance is None else distance
+    away = jnp.abs(1.0 - L)
+    return jnp.min(2.0 * distance / jnp.maximum(away, jnp.finfo(away.dtype).tiny))
 
 
 def disk_ranges(alpha: float) -> dict[str, float]:

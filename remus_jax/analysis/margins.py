@@ -42,7 +42,8 @@ sample of delay). On a log frequency grid this gives, per vehicle:
 Crossings are found between grid points and placed by linear interpolation, so the
 margins are piecewise smooth in the knobs and carry gradients (`jax.grad` works
 through them). A grid of 1500 points per decade-spanning range resolves them to
-well under a percent against python-control (tests/test_margins.py).
+well under a percent against python-control (tests/test_margins.py). A fleet takes arg L only at its loops'
+gain crossovers (`GAIN_CROSSINGS`, `_exactly`), the rest of the grid needing none.
 """
 
 from __future__ import annotations
@@ -88,8 +89,15 @@ def _wrap(angle: jax.Array) -> jax.Array:
     return jnp.angle(jnp.exp(1j * angle))
 
 
-def margins_from_loop(L: jax.Array, omega: jax.Array, *, stable_loop: bool = False) -> tuple[jax.Array, ...]:
-    """(gain margin, gain-reduction margin, phase margin [deg], delay margin [s], Ms) of a loop gain on `omega`.
+GAIN_CROSSINGS = 8
+"""Gain crossovers per loop at which a fleet's margins take the phase (arg L, two thirds of their cost on the whole
+grid); a batch with a loop that has more takes it on the whole grid (`_exactly`), so the numbers are the same."""
+
+
+def margins_from_loop(L: jax.Array, omega: jax.Array, *, stable_loop: bool = False,
+                      crossings: int | None = None) -> tuple[jax.Array, ...]:
+    """(gain margin, gain-reduction margin, phase margin [deg], delay margin [s]) of a loop gain on `omega`, and
+    whether the loop has more gain crossovers than `crossings`.
 
     By default the phase margin is the smallest 180 deg + arg L over the gain crossovers, and a negative
     one (a delay margin < 0) marks an unstable loop, as it does around an open-loop stable plant. With
@@ -98,23 +106,36 @@ def margins_from_loop(L: jax.Array, omega: jax.Array, *, stable_loop: bool = Fal
     encircles -1 and can cross |L| = 1 with 180 deg + arg L < 0: the phase margin is then the smallest
     |180 deg + arg L| (the phase either way that brings L to -1) and the delay margin the smallest extra
     delay that does, (180 deg + arg L mod 360 deg) / w over the crossovers. Where every crossover has
-    0 < 180 deg + arg L < 180 deg, both forms agree."""
+    0 < 180 deg + arg L < 180 deg, both forms agree.
+
+    With `crossings`, the phase is taken at the first `crossings` gain crossovers only, the same numbers as on the
+    whole grid where the loop has no more (else the flag is set and the caller takes the whole grid, `_exactly`)."""
     log_omega = jnp.log(omega)
     # Gain crossovers: log|L| changes sign between neighbours.
     level = jnp.log(jnp.abs(L))
     a, b = level[:-1], level[1:]
     gain_cross = (a * b <= 0) & (a != b)
     t = jnp.where(gain_cross, a / jnp.where(gain_cross, a - b, 1.0), 0.0)
-    phase = jnp.angle(-L)  # phase margin at a point where |L| = 1, in (-pi, pi]
-    crossing_phase = phase[:-1] + t * _wrap(phase[1:] - phase[:-1])
-    crossing_omega = jnp.exp(log_omega[:-1] + t * (log_omega[1:] - log_omega[:-1]))
-    if stable_loop:
-        pm = jnp.min(jnp.where(gain_cross, jnp.abs(crossing_phase), jnp.radians(NO_CROSSING)))
-        dm = jnp.min(jnp.where(gain_cross, jnp.mod(crossing_phase, 2 * jnp.pi) / crossing_omega, NO_CROSSING))
+    if crossings is None:
+        phase = jnp.angle(-L)  # phase margin at a point where |L| = 1, in (-pi, pi]
+        low, high, at, more = phase[:-1], phase[1:], gain_cross, jnp.asarray(False)
+        frequencies = (log_omega[:-1], log_omega[1:])
     else:
-        pm = jnp.min(jnp.where(gain_cross, crossing_phase, jnp.radians(NO_CROSSING)))
+        # The same arithmetic at the crossovers alone (the others are masked out of every minimum below).
+        # top_k of the mask: every crossover where there are at most `crossings` (a cheaper pass than nonzero).
+        index = jax.lax.top_k(gain_cross.astype(level.dtype), min(crossings, gain_cross.shape[-1]))[1]
+        low, high, t = jnp.angle(-L[index]), jnp.angle(-L[index + 1]), t[index]
+        at, more = gain_cross[index], jnp.sum(gain_cross) > crossings
+        frequencies = (log_omega[index], log_omega[index + 1])
+    crossing_phase = low + t * _wrap(high - low)
+    crossing_omega = jnp.exp(frequencies[0] + t * (frequencies[1] - frequencies[0]))
+    if stable_loop:
+        pm = jnp.min(jnp.where(at, jnp.abs(crossing_phase), jnp.radians(NO_CROSSING)))
+        dm = jnp.min(jnp.where(at, jnp.mod(crossing_phase, 2 * jnp.pi) / crossing_omega, NO_CROSSING))
+    else:
+        pm = jnp.min(jnp.where(at, crossing_phase, jnp.radians(NO_CROSSING)))
         # A crossing with negative phase margin gives a negative delay margin: the loop is unstable there.
-        dm = jnp.min(jnp.where(gain_cross, crossing_phase / crossing_omega, NO_CROSSING))
+        dm = jnp.min(jnp.where(at, crossing_phase / crossing_omega, NO_CROSSING))
     # Phase crossovers: Im L changes sign where Re L < 0.
     im, re = L.imag, L.real
     phase_cross = (im[:-1] * im[1:] <= 0) & (im[:-1] != im[1:])
@@ -124,18 +145,32 @@ def margins_from_loop(L: jax.Array, omega: jax.Array, *, stable_loop: bool = Fal
     gm_all = 1.0 / jnp.where(negative, -real_at, 1.0)
     gm = jnp.min(jnp.where(negative & (gm_all > 1.0), gm_all, NO_CROSSING))
     reduction = jnp.max(jnp.where(negative & (gm_all < 1.0), gm_all, 0.0))
-    ms = jnp.max(1.0 / jnp.abs(1.0 + L))
-    return gm, reduction, jnp.degrees(pm), dm, ms
+    return gm, reduction, jnp.degrees(pm), dm, more
 
 
-def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = False) -> Margins:
-    gm, reduction, pm, dm, ms = margins_from_loop(L, responses.omega, stable_loop=stable_loop)
-    sensitivity = 1.0 / (1.0 + L)
-    pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error * sensitivity))
-    depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth * sensitivity))
-    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L),
-                   noise_fin_rate(responses, sensitivity), noise_fin(responses, sensitivity),
-                   pitch_offset_depth(responses))
+def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = False,
+             crossings: int | None = None) -> tuple[Margins, jax.Array]:
+    """The loop's `Margins`, and whether it has more gain crossovers than `crossings` (`margins_from_loop`). Every
+    measure of the sensitivity S = 1 / (1 + L) takes its magnitude |S| = 1 / |1 + L|, computed once."""
+    gm, reduction, pm, dm, more = margins_from_loop(L, responses.omega, stable_loop=stable_loop, crossings=crossings)
+    distance = jnp.abs(1.0 + L)
+    # max 1 / |1 + L| is 1 / min |1 + L|, to the bit (the reciprocal is rounded monotonically).
+    ms = 1.0 / jnp.min(distance)
+    pitch_noise = jnp.max(jnp.abs(responses.pitch_weight * responses.pitch_error) / distance)
+    depth_noise = jnp.max(jnp.abs(responses.pitch_error * responses.depth) / distance)
+    sensitivity_squared = 1.0 / (distance * distance)
+    return Margins(gm, reduction, pm, dm, ms, pitch_noise, depth_noise, disk_margin(L, distance),
+                   noise_fin_rate(responses, sensitivity_squared), noise_fin(responses, sensitivity_squared),
+                   pitch_offset_depth(responses)), more
+
+
+def _exactly(margins_of, *loops) -> Margins:
+    """`margins_of(*one loop's arguments, crossings)` (a `_margins`) over a batch (leading axis of `loops`): with the
+    phase at the first `GAIN_CROSSINGS` gain crossovers of every loop, or on the whole grid where a loop of the
+    batch has more; the same numbers either way."""
+    fast, more = jax.vmap(lambda *one: margins_of(*one, GAIN_CROSSINGS))(*loops)
+    return jax.lax.cond(jnp.any(more), lambda: jax.vmap(lambda *one: margins_of(*one, None)[0])(*loops),
+                        lambda: fast)
 
 
 def pitch_offset_depth(responses: ControllerResponses) -> jax.Array:
@@ -144,46 +179,46 @@ def pitch_offset_depth(responses: ControllerResponses) -> jax.Array:
     return DEPLOYMENT.pitch_disturbance * jnp.abs(responses.pitch_weight / responses.depth[0])
 
 
-def noise_fin_rate(responses: ControllerResponses, sensitivity: jax.Array) -> jax.Array:
+def noise_fin_rate(responses: ControllerResponses, sensitivity_squared: jax.Array) -> jax.Array:
     """The RMS fin rate [deg/s] the deployment's sensor noise (`remus_jax.scenario.DEPLOYMENT`: white, per step)
     puts on the fin through the loop: per sensor i of standard deviation sigma_i, whose noise reaches the fin through
-    T_i (w C_e S for the pitch, C_e C1 S for the depth, C_r S for the rate gyro; S = 1 / (1 + L)), the fin's
-    difference per step has the variance sigma_i^2 (1/pi) int_0^pi |T_i|^2 |1 - e^{-j W}|^2 dW, W = omega dt.
-    The integral is taken on the margins' grid, and from its top (0.9 of the Nyquist frequency) to the Nyquist
-    frequency with |T_i| held at its last value (exact for a fin law flat there, as a static gain is), where
+    T_i (w C_e S for the pitch, C_e C1 S for the depth, C_r S for the rate gyro; S = 1 / (1 + L), given as |S|^2),
+    the fin's difference per step has the variance sigma_i^2 (1/pi) int_0^pi |T_i|^2 |1 - e^{-j W}|^2 dW,
+    W = omega dt. The integral is taken on the margins' grid, and from its top (0.9 of the Nyquist frequency) to the
+    Nyquist frequency with |T_i| held at its last value (exact for a fin law flat there, as a static gain is), where
     |1 - e^{-j W}|^2 = 2 - 2 cos W is largest."""
     omega, dt = responses.omega, responses.dt
     top = omega[-1]
     # int_top^{pi/dt} (2 - 2 cos(omega dt)) / dt^2 d omega
     tail = (2.0 * (jnp.pi / dt - top) + 2.0 * jnp.sin(top * dt) / dt) / dt**2
-    return _noise_rms(responses, sensitivity, (jnp.abs(responses.hold) * omega) ** 2, tail)
+    return _noise_rms(responses, sensitivity_squared, (jnp.abs(responses.hold) * omega) ** 2, tail)
 
 
-def noise_fin(responses: ControllerResponses, sensitivity: jax.Array) -> jax.Array:
+def noise_fin(responses: ControllerResponses, sensitivity_squared: jax.Array) -> jax.Array:
     """The RMS fin deflection [deg] the deployment's sensor noise puts on the fin through the loop:
     `noise_fin_rate`'s sum without the difference's weight, sigma_i^2 (1/pi) int_0^pi |T_i|^2 dW."""
     omega, dt = responses.omega, responses.dt
-    return _noise_rms(responses, sensitivity, jnp.ones_like(omega), jnp.pi / dt - omega[-1])
+    return _noise_rms(responses, sensitivity_squared, jnp.ones_like(omega), jnp.pi / dt - omega[-1])
 
 
-def _noise_rms(responses: ControllerResponses, sensitivity: jax.Array, weight: jax.Array, tail) -> jax.Array:
+def _noise_rms(responses: ControllerResponses, sensitivity_squared: jax.Array, weight: jax.Array, tail) -> jax.Array:
     """sqrt(sum_i sigma_i^2 (dt/pi) int_0^{pi/dt} |T_i|^2 weight d omega) in degrees, over the three sensors; `tail`
-    is the weight's integral from the grid's top to the Nyquist frequency (|T_i| held there)."""
+    is the weight's integral from the grid's top to the Nyquist frequency (|T_i| held there). |T_i|^2 is the
+    controller's |path_i|^2 (the same for every loop of a fleet) times |S|^2, so the sensors' sum is one weight on
+    the grid, and each loop's integral one pass over its |S|^2."""
     omega, dt = responses.omega, responses.dt
     paths = ((DEPLOYMENT.noise_pitch, responses.pitch_weight * responses.pitch_error),
              (DEPLOYMENT.noise_depth, responses.pitch_error * responses.depth),
              (DEPLOYMENT.noise_rate, responses.pitch_rate))
-    variance = 0.0
-    for sigma, path in paths:
-        gain = jnp.abs(path * sensitivity) ** 2
-        variance = variance + sigma**2 * (jnp.trapezoid(gain * weight, omega) + gain[-1] * tail)
+    noise = sum(sigma**2 * jnp.abs(path) ** 2 for sigma, path in paths)
+    variance = jnp.trapezoid(noise * weight * sensitivity_squared, omega) + noise[-1] * sensitivity_squared[-1] * tail
     return jnp.degrees(jnp.sqrt(variance * dt / jnp.pi))
 
 
 @jax.jit
 def vehicle_margins(vehicle: Vehicle, responses: ControllerResponses) -> Margins:
-    """Every margin of the module notes for one vehicle (vmap it over a fleet)."""
-    return _margins(loop_gain(vehicle, responses), responses)
+    """Every margin of the module notes for one vehicle (`fleet_margins` for a fleet)."""
+    return _margins(loop_gain(vehicle, responses), responses)[0]
 
 
 @jax.jit
@@ -198,7 +233,11 @@ def plant_margins(plant: LinearPlant, tau, responses: ControllerResponses) -> Ma
 @jax.jit
 def response_margins(response: PlantResponse, responses: ControllerResponses) -> Margins:
     """`plant_margins` from the plant's `PlantResponse` on the controllers' grid."""
-    return _margins(response_loop_gain(response, responses), responses, stable_loop=True)
+    return _response_margins(response, responses)[0]
+
+
+def _response_margins(response: PlantResponse, responses: ControllerResponses, crossings: int | None = None):
+    return _margins(response_loop_gain(response, responses), responses, stable_loop=True, crossings=crossings)
 
 
 def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array | None = None) -> Margins:
@@ -212,7 +251,8 @@ def fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Arr
 @functools.partial(jax.jit, static_argnames=("dt",))
 def _fleet_margins(vehicles: Vehicle, cascade: Cascade, dt: float, omega: jax.Array) -> Margins:
     responses = controller_responses(cascade, dt, omega)
-    return jax.vmap(lambda vehicle: vehicle_margins(vehicle, responses))(vehicles)
+    return _exactly(lambda vehicle, crossings: _margins(loop_gain(vehicle, responses), responses,
+                                                        crossings=crossings), vehicles)
 
 
 def fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float,
@@ -224,7 +264,8 @@ def fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float,
 @functools.partial(jax.jit, static_argnames=("dt",))
 def _fleet_plant_margins(plants: LinearPlant, taus, cascade: Cascade, dt: float, omega: jax.Array) -> Margins:
     responses = controller_responses(cascade, dt, omega)
-    return jax.vmap(lambda plant, tau: plant_margins(plant, tau, responses))(plants, taus)
+    return _exactly(lambda plant, tau, crossings: _response_margins(plant_response_on(plant, tau, omega), responses,
+                                                                    crossings), plants, taus)
 
 
 def fleet_response_margins(responses_of_plants: PlantResponse, cascade: Cascade, dt: float,
@@ -232,7 +273,7 @@ def fleet_response_margins(responses_of_plants: PlantResponse, cascade: Cascade,
     """`fleet_plant_margins` from the plants' `fleet_plant_responses` on `omega`: the same numbers,
     with no linear solve per frequency (what a tuning run evaluates at every point)."""
     responses = controller_responses(cascade, dt, omega)
-    return jax.vmap(lambda response: response_margins(response, responses))(responses_of_plants)
+    return _exactly(lambda response, crossings: _response_margins(response, responses, crossings), responses_of_plants)
 
 
 @jax.jit
