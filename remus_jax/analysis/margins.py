@@ -167,10 +167,12 @@ def _margins(L: jax.Array, responses: ControllerResponses, stable_loop: bool = F
 def _exactly(margins_of, *loops) -> Margins:
     """`margins_of(*one loop's arguments, crossings)` (a `_margins`) over a batch (leading axis of `loops`): with the
     phase at the first `GAIN_CROSSINGS` gain crossovers of every loop, or on the whole grid where a loop of the
-    batch has more; the same numbers either way."""
+    batch has more; the same numbers either way. The whole grid's branch is rematerialised (`jax.checkpoint`): a
+    gradient through the conditional would otherwise carry that branch's intermediates, zeros on the crossovers'
+    branch, and take twice as long (the 6-DOF phase one's, `tuning.start`)."""
     fast, more = jax.vmap(lambda *one: margins_of(*one, GAIN_CROSSINGS))(*loops)
-    return jax.lax.cond(jnp.any(more), lambda: jax.vmap(lambda *one: margins_of(*one, None)[0])(*loops),
-                        lambda: fast)
+    whole = jax.checkpoint(lambda *loops: jax.vmap(lambda *one: margins_of(*one, None)[0])(*loops))
+    return jax.lax.cond(jnp.any(more), lambda: whole(*loops), lambda: fast)
 
 
 def pitch_offset_depth(responses: ControllerResponses) -> jax.Array:
