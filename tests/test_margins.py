@@ -244,7 +244,8 @@ def test_a_fleets_phase_at_its_crossovers_is_the_whole_grids():
     def one_by_one(margins_of, batch):
         return [margins_of(jax.tree_util.tree_map(lambda leaf: leaf[i], batch)) for i in range(6)]
 
-    for fleet, each in ((fleet_margins(vehicles, cascade, DT), one_by_one(lambda v: vehicle_margins(v, responses), vehicles)),
+    for fleet, each in ((fleet_margins(vehicles, cascade, DT),
+                         one_by_one(lambda v: vehicle_margins(v, responses), vehicles)),
                         (margins.fleet_response_margins(plants, cascade, DT, omega),
                          one_by_one(lambda r: margins.response_margins(r, responses), plants)),
                         (margins.fleet_response_margins(rippled, cascade, DT, omega),
